@@ -1,0 +1,42 @@
+"""quadjax: a differentiable, batched quadrotor simulator in JAX.
+
+Conventions: world frame z up (gravity along -z); body frame x forward,
+y left, z up; quaternions scalar first (w, x, y, z), body to world; SI units
+except rotor commands, whose unit is ``params.command_unit``.
+"""
+
+from quadjax import control, dynamics, integrators, layouts, rotations
+from quadjax.control import Controller, PIDGains, Setpoint, cascaded_pid, setpoint
+from quadjax.integrators import Tableau
+from quadjax.layouts import QUAD_PLUS, QUAD_X, Layout
+from quadjax.model import (
+    BodyState,
+    EulerState,
+    Model,
+    State,
+    attitude_quat,
+    initial_state,
+    to_quaternion_state,
+    world_velocity,
+)
+from quadjax.params import (
+    PRESETS,
+    Params,
+    broadcast_params,
+    hover_command,
+    make_params,
+    preset,
+    thrust_to_command,
+    validate_params,
+)
+from quadjax.simulate import rollout, rollout_controlled, simulate, step
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BodyState", "Controller", "EulerState", "Layout", "Model", "PIDGains", "PRESETS", "Params",
+    "QUAD_PLUS", "QUAD_X", "Setpoint", "State", "Tableau", "attitude_quat", "broadcast_params",
+    "cascaded_pid", "control", "dynamics", "hover_command", "initial_state", "integrators", "layouts",
+    "make_params", "preset", "rollout", "rollout_controlled", "rotations", "setpoint", "simulate",
+    "step", "thrust_to_command", "to_quaternion_state", "validate_params", "world_velocity",
+]

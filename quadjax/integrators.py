@@ -1,0 +1,102 @@
+"""Explicit Runge–Kutta integrators (seed 000 §F) on pytrees.
+
+An explicit method is a Butcher tableau ``(a, b, c)``; stage ``i`` evaluates
+the vector field at ``t + c_i·dt`` and ``y + dt·Σ_j a_ij k_j``. Zero
+coefficients are skipped at trace time, so a tableau costs exactly what a
+hand-written scheme would.
+
+The vector field is split in two, as a rigid body's is: ``kinematics(y)``
+gives the derivatives of position and attitude from the velocities in ``y``;
+``rates(c, y)`` gives the derivatives of the velocities at the fraction ``c``
+of the step. Explicit RK uses both together; semi-implicit (symplectic)
+Euler first advances the velocities, then the positions with the new
+velocities.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Union
+
+import jax
+
+Pytree = Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Tableau:
+    """An explicit Butcher tableau. ``a[i]`` holds the ``i`` coefficients of stage ``i``."""
+
+    name: str
+    a: tuple[tuple[float, ...], ...]
+    b: tuple[float, ...]
+    c: tuple[float, ...]
+    order: int
+
+    def __post_init__(self) -> None:
+        s = len(self.b)
+        if len(self.a) != s or len(self.c) != s:
+            raise ValueError(f"Tableau {self.name!r}: a, b, c must have {s} stages")
+        for i, row in enumerate(self.a):
+            if len(row) != i:
+                raise ValueError(f"Tableau {self.name!r}: a[{i}] has {len(row)} entries, expected {i} (explicit)")
+            if abs(sum(row) - self.c[i]) > 1e-12:
+                raise ValueError(f"Tableau {self.name!r}: sum(a[{i}]) = {sum(row)} != c[{i}] = {self.c[i]}")
+        if abs(sum(self.b) - 1.0) > 1e-12:
+            raise ValueError(f"Tableau {self.name!r}: sum(b) = {sum(self.b)}, expected 1")
+
+
+EULER = Tableau("euler", a=((),), b=(1.0,), c=(0.0,), order=1)
+MIDPOINT = Tableau("midpoint", a=((), (0.5,)), b=(0.0, 1.0), c=(0.0, 0.5), order=2)
+HEUN = Tableau("heun", a=((), (1.0,)), b=(0.5, 0.5), c=(0.0, 1.0), order=2)
+RK3 = Tableau("rk3", a=((), (0.5,), (-1.0, 2.0)), b=(1 / 6, 2 / 3, 1 / 6), c=(0.0, 0.5, 1.0), order=3)
+RK4 = Tableau(
+    "rk4",
+    a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)),
+    b=(1 / 6, 1 / 3, 1 / 3, 1 / 6),
+    c=(0.0, 0.5, 0.5, 1.0),
+    order=4,
+)
+
+TABLEAUS = {t.name: t for t in (EULER, MIDPOINT, HEUN, RK3, RK4)}
+INTEGRATORS = tuple(TABLEAUS) + ("semi_implicit",)
+
+
+def get_integrator(integrator: Union[str, Tableau]) -> Union[str, Tableau]:
+    """Resolve a name to a :class:`Tableau` (or ``"semi_implicit"``)."""
+    if isinstance(integrator, Tableau):
+        return integrator
+    if integrator == "semi_implicit":
+        return integrator
+    try:
+        return TABLEAUS[integrator]
+    except (KeyError, TypeError):
+        raise ValueError(f"integrator = {integrator!r}, expected one of {INTEGRATORS} or a Tableau") from None
+
+
+def _axpy(y: Pytree, terms: list[tuple[float, Pytree]], dt: Any) -> Pytree:
+    """``y + dt · Σ coef·k`` over the non-zero terms."""
+    terms = [(c, k) for c, k in terms if c != 0.0]
+    if not terms:
+        return y
+
+    def leaf(y0, *ks):
+        acc = terms[0][0] * ks[0]
+        for (c, _), k in zip(terms[1:], ks[1:]):
+            acc = acc + c * k
+        return y0 + dt * acc
+
+    return jax.tree.map(leaf, y, *[k for _, k in terms])
+
+
+def explicit_rk(tableau: Tableau, vector_field: Callable[[float, Pytree], Pytree], y: Pytree, dt: Any) -> Pytree:
+    """One step of an explicit RK method.
+
+    ``vector_field(c, y)`` is evaluated at the fraction ``c`` (a Python float)
+    of the step, i.e. at elapsed time ``c·dt``.
+    """
+    ks: list[Pytree] = []
+    for i in range(len(tableau.b)):
+        yi = _axpy(y, list(zip(tableau.a[i], ks)), dt)
+        ks.append(vector_field(float(tableau.c[i]), yi))
+    return _axpy(y, list(zip(tableau.b, ks)), dt)

@@ -1,0 +1,211 @@
+"""Static model description and the state of one vehicle in each formulation.
+
+Frames: the world frame is inertial with **z up** (gravity along -z); the body
+frame is x forward, y left, z up (the thrust axis). See
+:mod:`quadjax.rotations` for the quaternion convention and
+:mod:`quadjax.layouts` for rotor numbering and spin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Union
+
+import jax
+import jax.numpy as jnp
+
+from quadjax import rotations as rot
+from quadjax._pytree import pytree_dataclass
+from quadjax.integrators import Tableau, get_integrator
+from quadjax.layouts import QUAD_X, Layout, get_layout
+from quadjax.params import Params, hover_command
+
+FORMULATIONS = ("quaternion", "euler", "body")
+
+
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """What changes the program's structure (static, hashable).
+
+    Attributes:
+      layout: rotor geometry (:class:`~quadjax.layouts.Layout` or a name:
+        ``"x"`` Crazyflie, ``"plus"``, ``"hexa"``, ``"octo"``).
+      formulation: ``"quaternion"`` (quaternion attitude, world-frame
+        velocity; the default), ``"euler"`` (ZYX Euler angles, 12 states) or
+        ``"body"`` (quaternion attitude, body-frame velocity u, v, w).
+      integrator: ``"euler"``, ``"semi_implicit"``, ``"midpoint"``,
+        ``"heun"``, ``"rk3"``, ``"rk4"`` or any explicit
+        :class:`~quadjax.integrators.Tableau`.
+      motor_lag: first-order lag from command to rotor speed (exact
+        exponential discretisation); when off, rotors follow the command
+        instantly.
+      drag: linear drag ``F_b = -params.drag · v_b``.
+      gyroscopic: rotor gyroscopic torque ``-ω × h_rotors`` and reaction torque
+        of rotor acceleration (needs rpm or rad/s commands and ``rotor_inertia``).
+      gimbal_tol: the Euler formulation raises when ``|cos θ| < gimbal_tol``
+        (pitch within about 0.6° of ±90° for the default 1e-2).
+    """
+
+    layout: Layout = QUAD_X
+    formulation: str = "quaternion"
+    integrator: Union[str, Tableau] = "rk4"
+    motor_lag: bool = True
+    drag: bool = True
+    gyroscopic: bool = False
+    gimbal_tol: float = 1e-2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "layout", get_layout(self.layout))
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(f"Model.formulation = {self.formulation!r}, expected one of {FORMULATIONS}")
+        get_integrator(self.integrator)  # raises on unknown names
+        if not 0.0 < float(self.gimbal_tol) < 1.0:
+            raise ValueError(f"Model.gimbal_tol = {self.gimbal_tol!r}, expected a number in (0, 1)")
+
+    @property
+    def num_rotors(self) -> int:
+        return self.layout.num_rotors
+
+    def replace(self, **changes: Any) -> "Model":
+        return dataclasses.replace(self, **changes)
+
+
+# Model carries no arrays: register it as a leafless pytree so it can be
+# passed straight through jit/vmap (it becomes part of the cache key).
+jax.tree_util.register_pytree_node(Model, lambda m: ((), m), lambda m, _: m)
+
+
+@pytree_dataclass
+class State:
+    """Quaternion formulation (the default).
+
+    Attributes:
+      pos: (3,) m, position of the centre of mass in the world frame.
+      vel: (3,) m/s, velocity in the world frame.
+      quat: (4,) unit quaternion (w, x, y, z), body to world.
+      omega: (3,) rad/s, body rates (p, q, r) in the body frame.
+      rotor: (n,) rotor speeds in the command unit.
+    """
+
+    pos: jax.Array
+    vel: jax.Array
+    quat: jax.Array
+    omega: jax.Array
+    rotor: jax.Array
+
+
+@pytree_dataclass
+class EulerState:
+    """Euler-angle formulation, the 12-state model of seed 001 eq. 3.22 plus rotors.
+
+    Attributes:
+      pos: (3,) m, world frame.
+      vel: (3,) m/s, world frame.
+      euler: (3,) rad, ZYX angles (roll φ, pitch θ, yaw ψ).
+      omega: (3,) rad/s, body rates.
+      rotor: (n,) rotor speeds in the command unit.
+    """
+
+    pos: jax.Array
+    vel: jax.Array
+    euler: jax.Array
+    omega: jax.Array
+    rotor: jax.Array
+
+
+@pytree_dataclass
+class BodyState:
+    """Body-velocity formulation, seed 000 §IX: Q = [u, v, w, p, q, r, q̄, x, y, z].
+
+    Attributes:
+      pos: (3,) m, world frame.
+      vel_b: (3,) m/s, velocity (u, v, w) in the body frame.
+      quat: (4,) unit quaternion (w, x, y, z), body to world.
+      omega: (3,) rad/s, body rates.
+      rotor: (n,) rotor speeds in the command unit.
+    """
+
+    pos: jax.Array
+    vel_b: jax.Array
+    quat: jax.Array
+    omega: jax.Array
+    rotor: jax.Array
+
+
+AnyState = Union[State, EulerState, BodyState]
+STATE_TYPES = {"quaternion": State, "euler": EulerState, "body": BodyState}
+
+
+def initial_state(
+    model: Model,
+    params: Params,
+    *,
+    pos: Any = (0.0, 0.0, 0.0),
+    vel: Any = (0.0, 0.0, 0.0),
+    quat: Any = None,
+    euler: Any = None,
+    omega: Any = (0.0, 0.0, 0.0),
+    rotor: Any = None,
+    dtype: Any = None,
+) -> AnyState:
+    """A state of ``model.formulation`` for one vehicle.
+
+    Velocity is given in the world frame. Attitude as ``quat`` (w, x, y, z) or
+    ``euler`` (φ, θ, ψ); level by default. Rotors default to the hover command
+    of ``params``.
+    """
+    if quat is not None and euler is not None:
+        raise ValueError("initial_state: give quat or euler, not both")
+    dtype = dtype or params.mass.dtype
+    f = lambda x, n, name: _vec(x, n, name, dtype)
+    pos, vel, omega = f(pos, 3, "pos"), f(vel, 3, "vel"), f(omega, 3, "omega")
+    if euler is not None:
+        q = rot.euler_to_quat(f(euler, 3, "euler"))
+    elif quat is not None:
+        q = f(quat, 4, "quat")
+        norm = float(jnp.linalg.norm(q))
+        if abs(norm - 1.0) > 1e-3:
+            raise ValueError(f"initial_state: quat = {q.tolist()} has norm {norm:.6f}, expected a unit quaternion")
+        q = q / norm
+    else:
+        q = jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype)
+    n = model.num_rotors
+    if rotor is None:
+        rotor = jnp.full((n,), hover_command(params, n), dtype)
+    rotor = f(rotor, n, "rotor")
+    if model.formulation == "quaternion":
+        return State(pos=pos, vel=vel, quat=q, omega=omega, rotor=rotor)
+    if model.formulation == "body":
+        return BodyState(pos=pos, vel_b=rot.quat_rotate_inverse(q, vel), quat=q, omega=omega, rotor=rotor)
+    e = rot.quat_to_euler(q) if euler is None else f(euler, 3, "euler")
+    return EulerState(pos=pos, vel=vel, euler=e, omega=omega, rotor=rotor)
+
+
+def _vec(x: Any, n: int, name: str, dtype: Any) -> jax.Array:
+    a = jnp.asarray(x, dtype=dtype)
+    if a.shape != (n,):
+        raise ValueError(f"initial_state: {name} has shape {a.shape}, expected ({n},)")
+    if not bool(jnp.all(jnp.isfinite(a))):
+        raise ValueError(f"initial_state: {name} = {a.tolist()} contains NaN or inf")
+    return a
+
+
+def to_quaternion_state(state: AnyState) -> State:
+    """Express any formulation's state as a :class:`State` (world velocity, quaternion)."""
+    if isinstance(state, State):
+        return state
+    if isinstance(state, BodyState):
+        return State(pos=state.pos, vel=rot.quat_rotate(state.quat, state.vel_b), quat=state.quat, omega=state.omega, rotor=state.rotor)
+    if isinstance(state, EulerState):
+        return State(pos=state.pos, vel=state.vel, quat=rot.euler_to_quat(state.euler), omega=state.omega, rotor=state.rotor)
+    raise TypeError(f"to_quaternion_state: unsupported state type {type(state).__name__}")
+
+
+def attitude_quat(state: AnyState) -> jax.Array:
+    """(4,) attitude quaternion of any formulation's state."""
+    return rot.euler_to_quat(state.euler) if isinstance(state, EulerState) else state.quat
+
+
+def world_velocity(state: AnyState) -> jax.Array:
+    """(3,) world-frame velocity of any formulation's state."""
+    return rot.quat_rotate(state.quat, state.vel_b) if isinstance(state, BodyState) else state.vel

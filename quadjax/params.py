@@ -1,0 +1,348 @@
+"""Physical parameters: a pytree of arrays, validated, with named presets.
+
+Every physical number is an array leaf, so it can be batched with ``vmap``
+(one value per vehicle) and differentiated. The only static field is the unit
+of the rotor command, which fixes the units of ``thrust_coef`` and friends.
+
+Rotor model, per rotor with rotor speed (or command) ``u`` in ``command_unit``::
+
+    F_i = thrust_const + thrust_lin · u + thrust_coef · u²     [N]  (seed 001 eq. 3.20: C_F)
+    M_i = moment_coef · u²                                     [N m] (C_M)
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadjax._pytree import pytree_dataclass, static_field
+
+COMMAND_UNITS = ("pwm", "rpm", "rad_s")
+
+#: Factor that turns a rotor speed in each unit into rad/s (PWM has none).
+RAD_S_PER_UNIT = {"rpm": 2.0 * math.pi / 60.0, "rad_s": 1.0}
+
+
+@pytree_dataclass
+class Params:
+    """Physical parameters of one vehicle (leading axes batch several).
+
+    Attributes:
+      mass: () kg.
+      inertia: (3,) kg m², principal moments (Ixx, Iyy, Izz) in the body frame.
+      arm_length: () m, centre of mass to rotor axis.
+      thrust_coef: () N/unit², C_F.
+      moment_coef: () N m/unit², C_M (rotor drag moment).
+      thrust_lin: () N/unit, linear thrust term (0 for the pure quadratic law).
+      thrust_const: () N, constant thrust term.
+      drag: (3, 3) N s/m, linear drag matrix in the body frame: F_b = -drag · v_b.
+      tau_up: () s, motor time constant while the rotor speeds up.
+      tau_down: () s, motor time constant while it slows down.
+      rotor_inertia: () kg m², moment of inertia of one rotor about its axis.
+      gravity: () m/s², acting along world -z.
+      u_min: () unit, lowest rotor command (used by controllers to saturate).
+      u_max: () unit, highest rotor command.
+      command_unit: static, one of ``"pwm"``, ``"rpm"``, ``"rad_s"``.
+    """
+
+    mass: jax.Array
+    inertia: jax.Array
+    arm_length: jax.Array
+    thrust_coef: jax.Array
+    moment_coef: jax.Array
+    thrust_lin: jax.Array
+    thrust_const: jax.Array
+    drag: jax.Array
+    tau_up: jax.Array
+    tau_down: jax.Array
+    rotor_inertia: jax.Array
+    gravity: jax.Array
+    u_min: jax.Array
+    u_max: jax.Array
+    command_unit: str = static_field(default="rpm")
+
+
+#: Trailing shape each field must have.
+FIELD_SHAPES: dict[str, tuple[int, ...]] = {
+    "mass": (),
+    "inertia": (3,),
+    "arm_length": (),
+    "thrust_coef": (),
+    "moment_coef": (),
+    "thrust_lin": (),
+    "thrust_const": (),
+    "drag": (3, 3),
+    "tau_up": (),
+    "tau_down": (),
+    "rotor_inertia": (),
+    "gravity": (),
+    "u_min": (),
+    "u_max": (),
+}
+
+FIELD_UNITS = {
+    "mass": "kg",
+    "inertia": "kg m^2",
+    "arm_length": "m",
+    "thrust_coef": "N/unit^2",
+    "moment_coef": "N m/unit^2",
+    "thrust_lin": "N/unit",
+    "thrust_const": "N",
+    "drag": "N s/m",
+    "tau_up": "s",
+    "tau_down": "s",
+    "rotor_inertia": "kg m^2",
+    "gravity": "m/s^2",
+    "u_min": "unit",
+    "u_max": "unit",
+}
+
+
+def thrust_to_command(params: Params, thrust: jax.Array) -> jax.Array:
+    """Invert the per-rotor thrust law: the command ``u ≥ 0`` giving ``thrust`` N.
+
+    Solves ``thrust_coef·u² + thrust_lin·u + thrust_const = thrust`` with the
+    numerically stable root. Thrust below ``thrust_const`` has no non-negative
+    solution: the result is then ``u = 0`` -- callers that need to know should
+    compare against ``thrust_const`` themselves.
+    """
+    a, b, c = params.thrust_coef, params.thrust_lin, params.thrust_const - thrust
+    disc = jnp.maximum(b * b - 4.0 * a * c, 0.0)
+    # u = (-b + sqrt(disc)) / (2a) = -2c / (b + sqrt(disc)); the latter avoids cancellation.
+    denom = b + jnp.sqrt(disc)
+    safe = jnp.where(denom > 0, denom, 1.0)
+    return jnp.where(denom > 0, jnp.maximum(-2.0 * c / safe, 0.0), 0.0)
+
+
+def hover_command(params: Params, num_rotors: int = 4) -> jax.Array:
+    """Rotor command at which ``num_rotors`` equal rotors carry the weight ``m g``."""
+    return thrust_to_command(params, params.mass * params.gravity / num_rotors)
+
+
+def make_params(
+    *,
+    mass: float,
+    inertia: Any,
+    arm_length: float,
+    thrust_coef: float,
+    moment_coef: float,
+    thrust_lin: float = 0.0,
+    thrust_const: float = 0.0,
+    drag: Any = 0.0,
+    tau_up: float = 0.05,
+    tau_down: float | None = None,
+    rotor_inertia: float = 0.0,
+    gravity: float = 9.81,
+    u_min: float = 0.0,
+    u_max: float = math.inf,
+    command_unit: str = "rpm",
+    dtype: Any = None,
+    validate: bool = True,
+) -> Params:
+    """Build (and by default validate) a :class:`Params`.
+
+    ``drag`` may be a scalar (isotropic), a (3,) diagonal or a (3, 3) matrix.
+    ``tau_down`` defaults to ``tau_up``. ``dtype`` defaults to JAX's default
+    float (float32 unless ``jax_enable_x64``).
+    """
+    dtype = dtype or jnp.zeros(()).dtype
+    drag_arr = np.asarray(drag, dtype=float)
+    if drag_arr.shape == ():
+        drag_arr = drag_arr * np.eye(3)
+    elif drag_arr.shape == (3,):
+        drag_arr = np.diag(drag_arr)
+    values = dict(
+        mass=mass,
+        inertia=inertia,
+        arm_length=arm_length,
+        thrust_coef=thrust_coef,
+        moment_coef=moment_coef,
+        thrust_lin=thrust_lin,
+        thrust_const=thrust_const,
+        drag=drag_arr,
+        tau_up=tau_up,
+        tau_down=tau_up if tau_down is None else tau_down,
+        rotor_inertia=rotor_inertia,
+        gravity=gravity,
+        u_min=u_min,
+        u_max=u_max,
+    )
+    if command_unit not in COMMAND_UNITS:
+        raise ValueError(f"command_unit = {command_unit!r}, expected one of {COMMAND_UNITS}")
+    if validate:
+        validate_params(values)
+    params = Params(**{k: jnp.asarray(v, dtype=dtype) for k, v in values.items()}, command_unit=command_unit)
+    return params
+
+
+def validate_params(params: Params | dict) -> None:
+    """Check shapes and physical validity eagerly; raise ``ValueError`` naming the field.
+
+    Works on concrete values only (call it outside ``jit``). Leading batch axes
+    are allowed; every element is checked.
+
+    Raises:
+      ValueError: wrong trailing shape, NaN/inf, non-positive mass, inertia,
+        arm length, thrust coefficient or time constant, negative moment
+        coefficient or rotor inertia, inertia violating the triangle
+        inequality, or ``u_max <= u_min``.
+    """
+    vals = params if isinstance(params, dict) else {k: getattr(params, k) for k in FIELD_SHAPES}
+    if not isinstance(params, dict) and params.command_unit not in COMMAND_UNITS:
+        raise ValueError(f"command_unit = {params.command_unit!r}, expected one of {COMMAND_UNITS}")
+    arrs: dict[str, np.ndarray] = {}
+    batch: tuple[int, ...] | None = None
+    for name, trailing in FIELD_SHAPES.items():
+        if name not in vals:
+            raise ValueError(f"params: missing field {name!r}")
+        try:
+            a = np.asarray(vals[name], dtype=float)
+        except (TypeError, jax.errors.TracerArrayConversionError) as e:
+            raise ValueError(f"params.{name}: cannot validate a traced value; validate outside jit") from e
+        nd = len(trailing)
+        if a.ndim < nd or (nd and a.shape[-nd:] != trailing):
+            raise ValueError(f"params.{name}: shape {a.shape}, expected {trailing} (with optional leading batch axes)")
+        lead = a.shape[: a.ndim - nd]
+        if batch is None or len(lead) > len(batch):
+            batch = lead
+        arrs[name] = a
+    for name, a in arrs.items():
+        bad = ~np.isfinite(a) if name != "u_max" else np.isnan(a)
+        if bad.any():
+            raise ValueError(f"params.{name} = {_show(a)}: contains NaN or inf, expected finite values")
+
+    def positive(name: str) -> None:
+        a = arrs[name]
+        if (a <= 0).any():
+            raise ValueError(f"params.{name} = {_show(a)} {FIELD_UNITS[name]}: expected > 0")
+
+    def nonnegative(name: str) -> None:
+        a = arrs[name]
+        if (a < 0).any():
+            raise ValueError(f"params.{name} = {_show(a)} {FIELD_UNITS[name]}: expected >= 0")
+
+    for name in ("mass", "inertia", "arm_length", "thrust_coef", "tau_up", "tau_down"):
+        positive(name)
+    for name in ("moment_coef", "rotor_inertia", "gravity"):
+        nonnegative(name)
+    i = arrs["inertia"]
+    ixx, iyy, izz = i[..., 0], i[..., 1], i[..., 2]
+    tol = 1e-9 * np.maximum(np.maximum(ixx, iyy), izz)
+    if ((ixx + iyy < izz - tol) | (iyy + izz < ixx - tol) | (izz + ixx < iyy - tol)).any():
+        raise ValueError(
+            f"params.inertia = {_show(i)} kg m^2: violates the triangle inequality "
+            "(each principal moment must be <= the sum of the other two)"
+        )
+    if (arrs["u_max"] <= arrs["u_min"]).any():
+        raise ValueError(f"params.u_max = {_show(arrs['u_max'])}: expected > u_min = {_show(arrs['u_min'])}")
+
+
+def _show(a: np.ndarray) -> str:
+    return np.array2string(np.asarray(a), precision=6, threshold=12)
+
+
+def broadcast_params(params: Params, n: int) -> Params:
+    """Tile one vehicle's parameters to a batch of ``n`` (leading axis)."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), params)
+
+
+def astype(params: Params, dtype: Any) -> Params:
+    """Cast every leaf to ``dtype`` (e.g. ``jnp.float64`` with x64 enabled)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), params)
+
+
+# --------------------------------------------------------------------------
+# Presets
+# --------------------------------------------------------------------------
+
+
+def crazyflie20(dtype: Any = None) -> Params:
+    """Crazyflie 2.0, after J. Förster, "System Identification of the Crazyflie
+    2.0 Nano Quadrocopter", BSc thesis, ETH Zürich, 2015.
+
+    Commands are rotor speeds in rpm. Values and where they come from:
+
+    * mass 0.027 kg, inertia (1.395, 1.436, 2.173)e-5 kg m² -- measured by
+      Förster (diagonal of his identified tensor);
+    * C_F = 3.1582e-10 N/rpm², C_M = 7.9379e-12 N m/rpm² -- measured by
+      Förster on a thrust/torque stand;
+    * arm length 0.046 m -- Bitcraze's geometry (92 mm motor-to-motor
+      diagonal), the value in the Crazyflie firmware;
+    * drag diag(5.6, 5.6, 6.3)e-3 N s/m -- Förster's rotor-speed-proportional
+      drag (about 9.2e-7 and 10.3e-7 kg/rad times the sum of rotor speeds)
+      evaluated at hover, an approximation;
+    * motor time constants 0.05 s -- assumed (not part of Förster's
+      identification);
+    * command range 0 to 21666 rpm -- Förster's rpm = 0.2685·PWM + 4070.3 at
+      full PWM.
+    """
+    return make_params(
+        mass=0.027,
+        inertia=(1.395e-5, 1.436e-5, 2.173e-5),
+        arm_length=0.046,
+        thrust_coef=3.1582e-10,
+        moment_coef=7.9379e-12,
+        drag=(5.6e-3, 5.6e-3, 6.3e-3),
+        tau_up=0.05,
+        tau_down=0.05,
+        gravity=9.81,
+        u_min=0.0,
+        u_max=21666.0,
+        command_unit="rpm",
+        dtype=dtype,
+    )
+
+
+def crazyflie21(dtype: Any = None) -> Params:
+    """Crazyflie 2.1 with stock propellers. Commands are rotor speeds in rpm.
+
+    * C_F = 2.2185e-10 N/rpm² -- measured: least-squares fit of total thrust
+      against Σ rpm² on Bitcraze's 2021 thrust-stand data for the Crazyflie
+      2.1 stock propeller (about 7 % relative RMS residual);
+    * command range 0 to 23750 rpm -- measured, the highest rpm on that stand
+      at full battery;
+    * mass 0.027 kg -- as used by Eschmann, Albani & Loianno (2024) for their
+      Crazyflie 2.1 flights;
+    * motor time constants 0.07 s -- the order of magnitude identified by
+      Eschmann et al. (2024) from flight data;
+    * inertia (1.395, 1.436, 2.173)e-5 kg m² -- assumed equal to Förster's
+      Crazyflie 2.0 measurement (same frame);
+    * C_M = 0.005964552 m × C_F -- assumed: the thrust-to-torque ratio of the
+      Crazyflie firmware;
+    * arm length 0.046 m -- Bitcraze's geometry;
+    * drag as in :func:`crazyflie20`, rescaled to this vehicle's hover rotor
+      speed -- assumed.
+    """
+    c_f = 2.2185e-10
+    hover_ratio = math.sqrt(3.1582e-10 / c_f)  # hover rpm of the 2.1 over the 2.0
+    return make_params(
+        mass=0.027,
+        inertia=(1.395e-5, 1.436e-5, 2.173e-5),
+        arm_length=0.046,
+        thrust_coef=c_f,
+        moment_coef=0.005964552 * c_f,
+        drag=tuple(hover_ratio * d for d in (5.6e-3, 5.6e-3, 6.3e-3)),
+        tau_up=0.07,
+        tau_down=0.07,
+        gravity=9.81,
+        u_min=0.0,
+        u_max=23750.0,
+        command_unit="rpm",
+        dtype=dtype,
+    )
+
+
+PRESETS: dict[str, Callable[..., Params]] = {"crazyflie20": crazyflie20, "crazyflie21": crazyflie21}
+
+
+def preset(name: str, dtype: Any = None) -> Params:
+    """Parameters of a named vehicle: ``"crazyflie20"`` or ``"crazyflie21"``."""
+    try:
+        factory = PRESETS[name]
+    except KeyError:
+        raise ValueError(f"preset = {name!r}, expected one of {sorted(PRESETS)}") from None
+    return factory(dtype=dtype)

@@ -1,0 +1,219 @@
+"""Stepping and rolling out: pure functions for one vehicle, plus batched helpers.
+
+Single-vehicle functions take one vehicle's ``params``, ``state`` and
+``command``; batch them with ``jax.vmap``::
+
+    batched = jax.vmap(step, in_axes=(None, 0, 0, 0, None))   # per-vehicle params
+    shared  = jax.vmap(step, in_axes=(None, None, 0, 0, None))  # shared params
+
+:func:`simulate` does this (and the ``jit``) for you.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+
+from quadjax import dynamics
+from quadjax import rotations as rot
+from quadjax.integrators import explicit_rk, get_integrator
+from quadjax.model import STATE_TYPES, AnyState, Model
+from quadjax.params import FIELD_SHAPES, Params
+
+Array = jax.Array
+
+
+def _check_structure(model: Model, params: Params, state: AnyState, command: Array) -> None:
+    expected = STATE_TYPES[model.formulation]
+    if not isinstance(state, expected):
+        raise TypeError(
+            f"state is a {type(state).__name__}, but Model.formulation = {model.formulation!r} expects "
+            f"{expected.__name__}; build it with quadjax.initial_state(model, params, ...)"
+        )
+    n = model.num_rotors
+    if jnp.shape(command) != (n,):
+        raise ValueError(f"command has shape {jnp.shape(command)}, expected ({n},) rotor commands for layout {model.layout.name!r}")
+    if jnp.shape(state.rotor) != (n,):
+        raise ValueError(f"state.rotor has shape {jnp.shape(state.rotor)}, expected ({n},)")
+    for name, shape in FIELD_SHAPES.items():
+        if jnp.shape(getattr(params, name)) != shape:
+            raise ValueError(
+                f"params.{name} has shape {jnp.shape(getattr(params, name))}, expected {shape} for one vehicle "
+                "(vmap over a batch of params, or use quadjax.simulate)"
+            )
+
+
+def step(
+    model: Model,
+    params: Params,
+    state: AnyState,
+    command: Array,
+    dt: Any,
+    *,
+    ext_force: Optional[Array] = None,
+    ext_torque: Optional[Array] = None,
+) -> AnyState:
+    """Advance one vehicle by ``dt`` seconds holding ``command``.
+
+    Args:
+      model: static model (layout, formulation, integrator, options).
+      params: one vehicle's :class:`~quadjax.params.Params`.
+      state: a state of ``model.formulation``.
+      command: (n,) rotor commands in ``params.command_unit``; held over the
+        step (zero-order hold). Not clipped: stay within ``[u_min, u_max]``.
+      dt: step in seconds.
+      ext_force: optional (3,) N disturbance force in the world frame.
+      ext_torque: optional (3,) N m disturbance torque in the body frame.
+
+    Returns:
+      The state after ``dt``. Quaternions are renormalised after each step
+      (seed 000 §G).
+
+    Raises:
+      TypeError / ValueError: at trace time, for a state of the wrong
+        formulation or arrays of the wrong shape.
+    """
+    _check_structure(model, params, state, command)
+    command = jnp.asarray(command, dtype=state.rotor.dtype)
+    profile = dynamics.motor_profile(model, params, state.rotor, command)
+
+    def field(c: float, y: Any) -> Any:
+        rotor, rotor_rate = profile(c, dt)
+        return dynamics.vector_field(model, params, y, rotor, rotor_rate, ext_force, ext_torque)
+
+    y = state.replace(rotor=None)
+    integrator = get_integrator(model.integrator)
+    if integrator == "semi_implicit":
+        rotor, rotor_rate = profile(0.0, dt)
+        r = dynamics.rates(model, params, y, rotor, rotor_rate, ext_force, ext_torque)
+        y = y.replace(**{k: getattr(y, k) + dt * v for k, v in r.items()})
+        kin = dynamics.kinematics(model, y)
+        y = y.replace(**{k: getattr(y, k) + dt * v for k, v in kin.items()})
+    else:
+        y = explicit_rk(integrator, field, y, dt)
+    if hasattr(y, "quat"):
+        y = y.replace(quat=rot.quat_normalize(y.quat))
+    return y.replace(rotor=profile(1.0, dt)[0])
+
+
+def rollout(
+    model: Model,
+    params: Params,
+    state: AnyState,
+    commands: Array,
+    dt: Any,
+    *,
+    num_steps: Optional[int] = None,
+    trajectory: bool = True,
+    checkpoint: bool = False,
+    unroll: int = 1,
+) -> AnyState:
+    """Simulate one vehicle over a command sequence with ``lax.scan``.
+
+    Args:
+      commands: (T, n) commands, one per step; or, with ``num_steps``, one (n,)
+        command held for ``num_steps`` steps.
+      trajectory: return every state (leading axis T, the state *after* each
+        step) or only the final state.
+      checkpoint: wrap the step in ``jax.checkpoint`` (recompute instead of
+        store in reverse mode; for long horizons).
+      unroll: passed to ``lax.scan``.
+    """
+    commands = jnp.asarray(commands)
+    body_step = functools.partial(step, model, params)
+    if checkpoint:
+        body_step = jax.checkpoint(body_step)
+    if num_steps is not None:
+        if commands.shape != (model.num_rotors,):
+            raise ValueError(f"with num_steps, commands must be one ({model.num_rotors},) command, got shape {commands.shape}")
+
+        def body(s, _):
+            s = body_step(s, commands, dt)
+            return s, (s if trajectory else None)
+
+        final, traj = jax.lax.scan(body, state, None, length=num_steps, unroll=unroll)
+    else:
+        if commands.ndim != 2 or commands.shape[1] != model.num_rotors:
+            raise ValueError(f"commands has shape {commands.shape}, expected (T, {model.num_rotors})")
+
+        def body(s, u):
+            s = body_step(s, u, dt)
+            return s, (s if trajectory else None)
+
+        final, traj = jax.lax.scan(body, state, commands, unroll=unroll)
+    return traj if trajectory else final
+
+
+def rollout_controlled(
+    model: Model,
+    params: Params,
+    state: AnyState,
+    controller: Any,
+    setpoint: Any,
+    dt: Any,
+    num_steps: int,
+    *,
+    controller_params: Optional[Params] = None,
+    controller_state: Any = None,
+    trajectory: bool = True,
+    checkpoint: bool = False,
+) -> tuple[AnyState, Array, Any]:
+    """Closed-loop rollout: at each step ``controller.update`` picks the command.
+
+    Args:
+      controller: an ``(init, update)`` pair such as
+        :func:`quadjax.control.cascaded_pid`.
+      setpoint: the controller's set-point (held constant).
+      controller_params: the parameters the controller believes in (defaults
+        to the true ``params``; pass nominal values to study mismatch).
+      controller_state: initial controller state (defaults to ``init``).
+
+    Returns:
+      ``(states, commands, controller_state)``; states and commands have a
+      leading time axis when ``trajectory`` is true, otherwise the final state
+      and last command.
+    """
+    cparams = params if controller_params is None else controller_params
+    cstate = controller.init(cparams) if controller_state is None else controller_state
+
+    def body(carry, _):
+        s, cs = carry
+        u, cs = controller.update(cs, s, setpoint, cparams, dt)
+        s = step(model, params, s, u, dt)
+        return (s, cs), ((s, u) if trajectory else None)
+
+    if checkpoint:
+        body = jax.checkpoint(body)
+    (final, cstate), out = jax.lax.scan(body, (state, cstate), None, length=num_steps)
+    if trajectory:
+        return out[0], out[1], cstate
+    u, _ = controller.update(cstate, final, setpoint, cparams, dt)
+    return final, u, cstate
+
+
+@functools.partial(jax.jit, static_argnames=("model", "num_steps", "trajectory", "checkpoint", "unroll"))
+def simulate(
+    model: Model,
+    params: Params,
+    states: AnyState,
+    commands: Array,
+    dt: Any,
+    *,
+    num_steps: Optional[int] = None,
+    trajectory: bool = True,
+    checkpoint: bool = False,
+    unroll: int = 1,
+) -> AnyState:
+    """Jitted :func:`rollout` of N vehicles at once.
+
+    ``states`` has a leading vehicle axis N. ``params`` is either one vehicle's
+    parameters (shared) or a batch with leading axis N (one per vehicle).
+    ``commands`` is (N, T, n), or (N, n) with ``num_steps``. Trajectories come
+    back as (N, T, ...).
+    """
+    params_axis = 0 if jnp.ndim(params.mass) == 1 else None
+    fn = functools.partial(rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll)
+    return jax.vmap(fn, in_axes=(None, params_axis, 0, 0, None))(model, params, states, commands, dt)
