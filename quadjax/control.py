@@ -29,6 +29,7 @@ import numpy as np
 
 from quadjax import rotations as rot
 from quadjax._pytree import pytree_dataclass
+from quadjax.dynamics import rotor_forces
 from quadjax.model import AnyState, Model, attitude_quat, world_velocity
 from quadjax.params import Params, thrust_to_command
 
@@ -90,16 +91,16 @@ def default_gains(dtype: Any = None) -> PIDGains:
     """Gains tuned for a Crazyflie-sized vehicle with ~0.05–0.07 s motor lag."""
     a = lambda x: jnp.asarray(x, dtype or jnp.zeros(()).dtype)
     return PIDGains(
-        pos_p=a([1.5, 1.5, 2.0]),
-        vel_p=a([3.0, 3.0, 4.0]),
-        vel_i=a([1.0, 1.0, 2.0]),
-        att_p=a([7.0, 7.0, 3.0]),
-        rate_p=a([18.0, 18.0, 8.0]),
+        pos_p=a([3.0, 3.0, 3.6]),
+        vel_p=a([6.0, 6.0, 7.2]),
+        vel_i=a([2.0, 2.0, 3.0]),
+        att_p=a([10.0, 10.0, 3.0]),
+        rate_p=a([25.0, 25.0, 8.0]),
         rate_i=a([0.0, 0.0, 0.0]),
         max_vel=a(1.5),
         max_tilt=a(np.deg2rad(35.0)),
         max_rate=a([6.0, 6.0, 3.0]),
-        vel_i_limit=a(1.0),
+        vel_i_limit=a(2.0),
         rate_i_limit=a(0.5),
     )
 
@@ -139,12 +140,24 @@ def mixer_matrix(model: Model) -> np.ndarray:
 
 
 def mix(model: Model, params: Params, thrust: Array, torque: Array) -> Array:
-    """Rotor commands (n,) realising collective ``thrust`` (N) and body ``torque`` (3,) N m,
-    saturated to ``[params.u_min, params.u_max]``."""
+    """Rotor commands (n,) realising collective ``thrust`` (N) and body ``torque`` (3,) N m.
+
+    Attitude has priority: when some rotor would leave its range, the
+    collective thrust is moved (as the Crazyflie firmware does) so that the
+    torques are still produced; only if that is impossible are the commands
+    clipped to ``[params.u_min, params.u_max]``.
+    """
     pinv = jnp.asarray(mixer_matrix(model), dtype=thrust.dtype)
     kappa = params.moment_coef / params.thrust_coef
-    w = jnp.stack([thrust, torque[0] / params.arm_length, torque[1] / params.arm_length, torque[2] / kappa])
-    forces = pinv @ w
+    w_tau = jnp.stack([torque[0] / params.arm_length, torque[1] / params.arm_length, torque[2] / kappa])
+    per_thrust = pinv[:, 0]  # force of each rotor per newton of collective thrust (> 0)
+    f_tau = pinv[:, 1:] @ w_tau
+    f_lo = jnp.maximum(rotor_forces(params, params.u_min), params.thrust_const)
+    f_hi = rotor_forces(params, params.u_max)
+    t_hi = jnp.min((f_hi - f_tau) / per_thrust)
+    t_lo = jnp.max((f_lo - f_tau) / per_thrust)
+    thrust = jnp.minimum(jnp.maximum(thrust, t_lo), t_hi)
+    forces = per_thrust * thrust + f_tau
     u = thrust_to_command(params, jnp.maximum(forces, params.thrust_const))
     return jnp.clip(u, params.u_min, params.u_max)
 

@@ -58,7 +58,7 @@ def quat_mul(p: Array, q: Array) -> Array:
 
 def quat_conj(q: Array) -> Array:
     """Conjugate ``q* = (w, -x, -y, -z)``; the inverse of a unit quaternion."""
-    return q * jnp.asarray([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+    return jnp.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
 
 
 def quat_normalize(q: Array) -> Array:

@@ -1,0 +1,231 @@
+"""Batching, gradients, the controller, and structural input checks."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import quadjax as qj
+
+F64 = jnp.float64
+
+
+def cf21():
+    return qj.preset("crazyflie21", dtype=F64)
+
+
+def _random_fleet(model, n, seed=0):
+    rng = np.random.default_rng(seed)
+    base = cf21()
+    params = qj.broadcast_params(base, n)
+    params = params.replace(
+        mass=params.mass * (1 + 0.1 * rng.uniform(-1, 1, n)),
+        thrust_coef=params.thrust_coef * (1 + 0.1 * rng.uniform(-1, 1, n)),
+        inertia=params.inertia * (1 + 0.1 * rng.uniform(-1, 1, (n, 3))),
+        tau_up=params.tau_up * (1 + 0.3 * rng.uniform(-1, 1, n)),
+    )
+    states = [qj.initial_state(model, base, pos=rng.normal(size=3), euler=0.2 * rng.normal(size=3), omega=rng.normal(size=3)) for _ in range(n)]
+    states = jax.tree.map(lambda *x: jnp.stack(x), *states)
+    hover = float(qj.hover_command(base))
+    commands = jnp.asarray(hover * (1 + 0.05 * rng.normal(size=(n, 30, 4))))
+    return params, states, commands
+
+
+@pytest.mark.parametrize("formulation", ["quaternion", "body"])
+def test_vmap_equals_python_loop(formulation):
+    model = qj.Model(formulation=formulation)
+    params, states, commands = _random_fleet(model, 5)
+    batched = qj.simulate(model, params, states, commands, 0.005)
+    one = jax.jit(functools.partial(qj.rollout, model))
+    for i in range(5):
+        p_i = jax.tree.map(lambda x: x[i], params)
+        s_i = jax.tree.map(lambda x: x[i], states)
+        ref = one(p_i, s_i, commands[i], 0.005)
+        for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(jax.tree.map(lambda x: x[i], batched))):
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+
+
+def test_shared_params_and_held_commands():
+    model = qj.Model()
+    params, states, commands = _random_fleet(model, 3)
+    shared = cf21()
+    final = qj.simulate(model, shared, states, commands[:, 0], 0.005, num_steps=30, trajectory=False)
+    held = jnp.broadcast_to(commands[:, :1], commands.shape)
+    traj = qj.simulate(model, shared, states, held, 0.005)
+    for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(jax.tree.map(lambda x: x[:, -1], traj))):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+# --- gradients against finite differences (float64) -------------------------
+
+MODEL = qj.Model()
+DT, T = 0.01, 25
+
+
+def _loss(params, s0, commands):
+    traj = qj.rollout(MODEL, params, s0, commands, DT)
+    target = jnp.asarray([0.1, -0.05, 0.02])
+    return jnp.sum((traj.pos - target[None]) ** 2) + 0.1 * jnp.sum(traj.omega**2) + 1e-2 * jnp.sum(traj.quat[:, 1:] ** 2)
+
+
+def _setup():
+    params = cf21()
+    s0 = qj.initial_state(MODEL, params, vel=(0.2, 0.0, -0.1), euler=(0.1, -0.05, 0.3), omega=(0.3, 0.2, -0.1))
+    hover = float(qj.hover_command(params))
+    rng = np.random.default_rng(3)
+    commands = jnp.asarray(hover * (1 + 0.03 * rng.normal(size=(T, 4))))
+    return params, s0, commands
+
+
+def test_gradients_wrt_physical_parameters_match_finite_differences():
+    params, s0, commands = _setup()
+    # Differentiate in relative terms so each parameter is O(1).
+    names = ("mass", "thrust_coef", "moment_coef", "inertia", "tau_up", "tau_down", "drag", "arm_length")
+    base = {k: getattr(params, k) for k in names}
+
+    def f(scales):
+        p = params.replace(**{k: base[k] * scales[k] for k in names})
+        return _loss(p, s0, commands)
+
+    ones = {k: jnp.ones_like(v) for k, v in base.items()}
+    check_grads(f, (ones,), order=1, modes=("rev", "fwd"), eps=1e-6, atol=1e-6, rtol=1e-5)
+    # Not trivially zero: every parameter matters here.
+    g = jax.grad(f)(ones)
+    for k in ("mass", "thrust_coef", "moment_coef", "inertia", "tau_up", "drag", "arm_length"):
+        assert float(jnp.abs(g[k]).max()) > 1e-8, k
+
+
+def test_gradients_wrt_commands_and_initial_state_match_finite_differences():
+    params, s0, commands = _setup()
+    scale = float(qj.hover_command(params))
+    check_grads(lambda c: _loss(params, s0, c * scale), (commands / scale,), order=1, modes=("rev", "fwd"), eps=1e-6, atol=1e-6, rtol=1e-5)
+    check_grads(lambda s: _loss(params, s, commands), (s0,), order=1, modes=("rev",), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+def test_checkpointed_rollout_has_the_same_gradient():
+    params, s0, commands = _setup()
+
+    def loss(c, checkpoint):
+        traj = qj.rollout(MODEL, params, s0, c, DT, checkpoint=checkpoint)
+        return jnp.sum(traj.pos**2)
+
+    g1 = jax.grad(loss)(commands, False)
+    g2 = jax.grad(loss)(commands, True)
+    np.testing.assert_allclose(g2, g1, rtol=1e-10, atol=1e-30)
+
+
+# --- controller ---------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _closed_loop(model, steps):
+    ctrl = qj.cascaded_pid(model)
+    return jax.jit(lambda p, s, sp: qj.rollout_controlled(model, p, s, ctrl, sp, 0.002, steps))
+
+
+@pytest.mark.parametrize("formulation,layout", [("quaternion", "x"), ("euler", "x"), ("quaternion", "plus"), ("body", "hexa")])
+def test_controller_returns_perturbed_vehicle_to_setpoint(formulation, layout):
+    model = qj.Model(formulation=formulation, layout=layout)
+    params = cf21()
+    s0 = qj.initial_state(model, params, pos=(0.4, -0.3, 0.8), vel=(0.5, 0.2, -0.3), euler=(np.radians(25), np.radians(-20), 1.0), omega=(1.0, -1.0, 0.5))
+    sp = qj.setpoint(pos=(0.0, 0.0, 1.0), yaw=0.3, dtype=F64)
+    states, commands, _ = _closed_loop(model, 2500)(params, s0, sp)  # 5 s
+    pos = np.asarray(states.pos)
+    assert np.linalg.norm(pos[-1] - [0, 0, 1.0]) < 0.02
+    assert np.abs(np.asarray(qj.world_velocity(jax.tree.map(lambda x: x[-1], states)))).max() < 0.02
+    yaw = np.asarray(qj.rotations.quat_to_euler(qj.attitude_quat(jax.tree.map(lambda x: x[-1], states))))[2]
+    assert abs(yaw - 0.3) < np.radians(2)
+    c = np.asarray(commands)
+    assert c.min() >= float(params.u_min) and c.max() <= float(params.u_max)
+
+
+def test_controller_handles_parameter_mismatch():
+    # The controller believes the preset; the plant is 15 % heavier with weaker rotors.
+    model = qj.Model()
+    nominal = cf21()
+    plant = nominal.replace(mass=nominal.mass * 1.15, thrust_coef=nominal.thrust_coef * 0.92)
+    s0 = qj.initial_state(model, nominal, pos=(0.3, 0.3, 0.5))
+    ctrl = qj.cascaded_pid(model)
+    sp = qj.setpoint(pos=(0.0, 0.0, 1.0), dtype=F64)
+    states, _, _ = jax.jit(lambda: qj.rollout_controlled(model, plant, s0, ctrl, sp, 0.002, 4000, controller_params=nominal))()
+    assert np.linalg.norm(np.asarray(states.pos[-1]) - [0, 0, 1.0]) < 0.02  # the integrators absorb the mismatch
+
+
+def test_mixer_inverts_the_wrench():
+    model = qj.Model()
+    params = cf21()
+    thrust, torque = jnp.asarray(0.3, F64), jnp.asarray([1e-4, -2e-4, 5e-5], F64)
+    u = qj.control.mix(model, params, thrust, torque)
+    t2, tau2 = qj.dynamics.body_wrench(model, params, u, jnp.zeros(4), jnp.zeros(3))
+    np.testing.assert_allclose(t2, thrust, rtol=1e-10)
+    np.testing.assert_allclose(tau2, torque, rtol=1e-8)
+
+
+# --- structural input checks ------------------------------------------------------
+
+
+def test_wrong_state_type_is_reported():
+    params = cf21()
+    s = qj.initial_state(qj.Model(), params)
+    with pytest.raises(TypeError, match=r"Model.formulation = 'euler' expects EulerState"):
+        qj.step(qj.Model(formulation="euler"), params, s, s.rotor, 0.01)
+
+
+def test_wrong_command_shape_is_reported():
+    model, params = qj.Model(), cf21()
+    s = qj.initial_state(model, params)
+    with pytest.raises(ValueError, match=r"command has shape \(3,\), expected \(4,\)"):
+        qj.step(model, params, s, jnp.ones(3), 0.01)
+    with pytest.raises(ValueError, match=r"commands has shape \(10, 3\), expected \(T, 4\)"):
+        qj.rollout(model, params, s, jnp.ones((10, 3)), 0.01)
+
+
+def test_batched_params_into_single_vehicle_step_is_reported():
+    model, params = qj.Model(), cf21()
+    s = qj.initial_state(model, params)
+    with pytest.raises(ValueError, match=r"params.mass has shape \(2,\), expected \(\)"):
+        qj.step(model, qj.broadcast_params(params, 2), s, s.rotor, 0.01)
+
+
+def test_gimbal_lock_is_reported_not_silent():
+    model = qj.Model(formulation="euler")
+    params = cf21()
+    s0 = qj.initial_state(model, params, euler=(0.0, np.radians(89.8), 0.0))
+    with pytest.raises(Exception, match="gimbal lock"):
+        jax.block_until_ready(jax.jit(functools.partial(qj.step, model))(params, s0, s0.rotor, 0.001))
+    # Far from it, the same jitted step is fine.
+    s_ok = qj.initial_state(model, params, euler=(0.0, np.radians(60.0), 0.0))
+    out = jax.jit(functools.partial(qj.step, model))(params, s_ok, s_ok.rotor, 0.001)
+    assert np.all(np.isfinite(np.asarray(out.euler)))
+
+
+def test_bad_model_options_are_reported():
+    with pytest.raises(ValueError, match="Model.formulation = 'matrix'"):
+        qj.Model(formulation="matrix")
+    with pytest.raises(ValueError, match="integrator = 'rk45'"):
+        qj.Model(integrator="rk45")
+    with pytest.raises(ValueError, match="layout = 'tri'"):
+        qj.Model(layout="tri")
+    with pytest.raises(ValueError, match="spin\\[1\\] = 0"):
+        qj.layouts.custom([(1, 0), (-1, 0)], [1, 0])
+
+
+def test_gyroscopic_needs_a_rotor_speed_unit():
+    params = qj.make_params(mass=0.03, inertia=(1e-5, 1e-5, 2e-5), arm_length=0.04, thrust_coef=3e-11, moment_coef=2e-13, command_unit="pwm", dtype=F64)
+    model = qj.Model(gyroscopic=True)
+    s = qj.initial_state(model, params)
+    with pytest.raises(ValueError, match="command_unit = 'pwm'"):
+        qj.step(model, params, s, s.rotor, 0.01)
+
+
+def test_initial_state_checks():
+    model, params = qj.Model(), cf21()
+    with pytest.raises(ValueError, match=r"pos has shape \(2,\), expected \(3,\)"):
+        qj.initial_state(model, params, pos=(0, 0))
+    with pytest.raises(ValueError, match="norm"):
+        qj.initial_state(model, params, quat=(1.0, 1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="NaN"):
+        qj.initial_state(model, params, vel=(0.0, float("nan"), 0.0))
