@@ -185,7 +185,8 @@ def cascaded_pid(model: Model, gains: PIDGains | None = None) -> Controller:
         return PIDState(vel_int=z, rate_int=z)
 
     def update(cs: PIDState, state: AnyState, sp: Setpoint, params: Params, dt: Any) -> tuple[Array, PIDState]:
-        g = gains
+        dtype = state.pos.dtype
+        g = jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)  # gains follow the state's precision
         q = attitude_quat(state)
         vel = world_velocity(state)
         r_wb = rot.quat_to_rotmat(q)

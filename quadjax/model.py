@@ -152,7 +152,8 @@ def initial_state(
 
     Velocity is given in the world frame. Attitude as ``quat`` (w, x, y, z) or
     ``euler`` (φ, θ, ψ); level by default. Rotors default to the hover command
-    of ``params``.
+    of ``params``. Shapes are always checked; values (NaN, quaternion norm)
+    when they are concrete, so the function also works under ``vmap``.
     """
     if quat is not None and euler is not None:
         raise ValueError("initial_state: give quat or euler, not both")
@@ -163,9 +164,9 @@ def initial_state(
         q = rot.euler_to_quat(f(euler, 3, "euler"))
     elif quat is not None:
         q = f(quat, 4, "quat")
-        norm = float(jnp.linalg.norm(q))
-        if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f"initial_state: quat = {q.tolist()} has norm {norm:.6f}, expected a unit quaternion")
+        norm = jnp.linalg.norm(q)
+        if not isinstance(norm, jax.core.Tracer) and abs(float(norm) - 1.0) > 1e-3:
+            raise ValueError(f"initial_state: quat = {q.tolist()} has norm {float(norm):.6f}, expected a unit quaternion")
         q = q / norm
     else:
         q = jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype)
@@ -185,7 +186,7 @@ def _vec(x: Any, n: int, name: str, dtype: Any) -> jax.Array:
     a = jnp.asarray(x, dtype=dtype)
     if a.shape != (n,):
         raise ValueError(f"initial_state: {name} has shape {a.shape}, expected ({n},)")
-    if not bool(jnp.all(jnp.isfinite(a))):
+    if not isinstance(a, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(a))):
         raise ValueError(f"initial_state: {name} = {a.tolist()} contains NaN or inf")
     return a
 

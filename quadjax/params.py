@@ -152,7 +152,7 @@ def make_params(
     dtype = dtype or jnp.zeros(()).dtype
     drag_arr = np.asarray(drag, dtype=float)
     if drag_arr.shape == ():
-        drag_arr = drag_arr * np.eye(3)
+        drag_arr = np.diag(np.full(3, float(drag_arr)))
     elif drag_arr.shape == (3,):
         drag_arr = np.diag(drag_arr)
     values = dict(

@@ -159,6 +159,7 @@ def rollout_controlled(
     controller_params: Optional[Params] = None,
     controller_state: Any = None,
     trajectory: bool = True,
+    record_every: int = 1,
     checkpoint: bool = False,
 ) -> tuple[AnyState, Array, Any]:
     """Closed-loop rollout: at each step ``controller.update`` picks the command.
@@ -167,31 +168,43 @@ def rollout_controlled(
       controller: an ``(init, update)`` pair such as
         :func:`quadjax.control.cascaded_pid`.
       setpoint: the controller's set-point (held constant).
+      num_steps: number of steps; a multiple of ``record_every``.
       controller_params: the parameters the controller believes in (defaults
         to the true ``params``; pass nominal values to study mismatch).
       controller_state: initial controller state (defaults to ``init``).
+      trajectory: return states and commands over time, or only the last.
+      record_every: with ``trajectory``, keep every k-th step (the state after
+        steps k, 2k, ... and the command that produced it).
+      checkpoint: rematerialise each step in reverse mode.
 
     Returns:
       ``(states, commands, controller_state)``; states and commands have a
-      leading time axis when ``trajectory`` is true, otherwise the final state
-      and last command.
+      leading time axis of ``num_steps // record_every`` when ``trajectory``
+      is true, otherwise they are the final state and the last command.
     """
+    if num_steps % record_every:
+        raise ValueError(f"num_steps = {num_steps} is not a multiple of record_every = {record_every}")
     cparams = params if controller_params is None else controller_params
     cstate = controller.init(cparams) if controller_state is None else controller_state
 
-    def body(carry, _):
-        s, cs = carry
+    def one(carry, _):
+        s, cs, _u = carry
         u, cs = controller.update(cs, s, setpoint, cparams, dt)
         s = step(model, params, s, u, dt)
-        return (s, cs), ((s, u) if trajectory else None)
+        return (s, cs, u), None
 
     if checkpoint:
-        body = jax.checkpoint(body)
-    (final, cstate), out = jax.lax.scan(body, (state, cstate), None, length=num_steps)
+        one = jax.checkpoint(one)
+
+    def chunk(carry, _):
+        carry, _ = jax.lax.scan(one, carry, None, length=record_every)
+        return carry, ((carry[0], carry[2]) if trajectory else None)
+
+    u0 = jnp.zeros((model.num_rotors,), state.rotor.dtype)
+    (final, cstate, last_u), out = jax.lax.scan(chunk, (state, cstate, u0), None, length=num_steps // record_every)
     if trajectory:
         return out[0], out[1], cstate
-    u, _ = controller.update(cstate, final, setpoint, cparams, dt)
-    return final, u, cstate
+    return final, last_u, cstate
 
 
 @functools.partial(jax.jit, static_argnames=("model", "num_steps", "trajectory", "checkpoint", "unroll"))
