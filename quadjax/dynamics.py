@@ -32,18 +32,47 @@ times: stable for any ``dt/τ`` and without lowering the method's order.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Any, Callable, Optional
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from quadjax import rotations as rot
+from quadjax import _components as C
 from quadjax.model import BodyState, EulerState, Model, State
 from quadjax.params import RAD_S_PER_UNIT, Params
 
 Array = jax.Array
-_E_Z = jnp.asarray([0.0, 0.0, 1.0])
+
+
+# --------------------------------------------------------------------------
+# Parameters in component form (computed once per rollout, outside the loop)
+# --------------------------------------------------------------------------
+
+
+def component_params(model: Model, params: Params) -> SimpleNamespace:
+    """Scalars and reciprocals the hot loop needs, unpacked from ``params``."""
+    ixx, iyy, izz = C.unpack(params.inertia)
+    p = SimpleNamespace(
+        inv_m=1.0 / params.mass,
+        ixx=ixx, iyy=iyy, izz=izz,
+        inv_ixx=1.0 / ixx, inv_iyy=1.0 / iyy, inv_izz=1.0 / izz,
+        arm=params.arm_length,
+        cf=params.thrust_coef, cm=params.moment_coef, k1=params.thrust_lin, k0=params.thrust_const,
+        drag=tuple(C.unpack(params.drag[..., i, :]) for i in range(3)),
+        inv_tau_up=1.0 / params.tau_up, inv_tau_down=1.0 / params.tau_down,
+        g=params.gravity,
+        gyro=None,
+    )
+    if model.gyroscopic:
+        k = RAD_S_PER_UNIT.get(params.command_unit)
+        if k is None:
+            raise ValueError(
+                f"Model.gyroscopic needs rotor speeds in rpm or rad/s, but params.command_unit = {params.command_unit!r}"
+            )
+        p.gyro = params.rotor_inertia * k
+    return p
 
 
 # --------------------------------------------------------------------------
@@ -51,29 +80,33 @@ _E_Z = jnp.asarray([0.0, 0.0, 1.0])
 # --------------------------------------------------------------------------
 
 
-def motor_profile(model: Model, params: Params, rotor0: Array, command: Array) -> Callable[[float, Any], tuple[Array, Array]]:
-    """Rotor speed and its rate at fraction ``c`` of a step of length ``dt``.
-
-    Returns ``profile(c, dt) -> (u(c·dt), u̇(c·dt))``; results are cached per
-    ``c`` so RK stages that share a time share the exponential.
-    """
+def _motor_profile(model: Model, p: SimpleNamespace, rotor0: tuple, command: tuple) -> Callable[[float, Any], tuple[tuple, tuple]]:
     if not model.motor_lag:
-        zero = jnp.zeros_like(command)
+        zero = tuple(jnp.zeros_like(c) for c in command)
         return lambda c, dt: (command, zero)
-    inv_tau = jnp.where(command >= rotor0, 1.0 / params.tau_up, 1.0 / params.tau_down)
-    delta = rotor0 - command
-    cache: dict[float, tuple[Array, Array]] = {}
+    inv_tau = tuple(jnp.where(u >= r, p.inv_tau_up, p.inv_tau_down) for u, r in zip(command, rotor0))
+    delta = tuple(r - u for r, u in zip(rotor0, command))
+    cache: dict[float, tuple[tuple, tuple]] = {}
 
-    def profile(c: float, dt: Any) -> tuple[Array, Array]:
+    def profile(c: float, dt: Any) -> tuple[tuple, tuple]:
         if c not in cache:
             if c == 0.0:
-                cache[c] = (rotor0, -delta * inv_tau)
+                cache[c] = (rotor0, tuple(-d * k for d, k in zip(delta, inv_tau)))
             else:
-                d = delta * jnp.exp(-(c * dt) * inv_tau)
-                cache[c] = (command + d, -d * inv_tau)
+                d = tuple(dl * jnp.exp(-(c * dt) * k) for dl, k in zip(delta, inv_tau))
+                cache[c] = (tuple(u + di for u, di in zip(command, d)), tuple(-di * k for di, k in zip(d, inv_tau)))
         return cache[c]
 
     return profile
+
+
+def motor_profile(model: Model, params: Params, rotor0: Array, command: Array) -> Callable[[float, Any], tuple[Array, Array]]:
+    """Rotor speed and its rate at fraction ``c`` of a step of length ``dt``.
+
+    Returns ``profile(c, dt) -> (u(c·dt), u̇(c·dt))`` as (n,) arrays.
+    """
+    prof = _motor_profile(model, component_params(model, params), C.unpack(rotor0), C.unpack(command))
+    return lambda c, dt: tuple(C.pack(x) for x in prof(c, dt))
 
 
 def motor_step(model: Model, params: Params, rotor: Array, command: Array, dt: Any) -> Array:
@@ -87,154 +120,145 @@ def motor_step(model: Model, params: Params, rotor: Array, command: Array, dt: A
 
 
 def rotor_forces(params: Params, rotor: Array) -> Array:
-    """(n,) thrust of each rotor in N."""
+    """Thrust of each rotor in N (any shape)."""
     return params.thrust_const + rotor * (params.thrust_lin + params.thrust_coef * rotor)
+
+
+def _wrench(model: Model, p: SimpleNamespace, u: tuple, rate: tuple, omega: tuple) -> tuple[Any, tuple]:
+    layout = model.layout
+    f = [p.k0 + ui * (p.k1 + p.cf * ui) for ui in u]
+    thrust = C.weighted_sum(f, [1.0] * len(f))
+    tx = p.arm * C.weighted_sum(f, [xy[1] for xy in layout.xy])
+    ty = -p.arm * C.weighted_sum(f, [xy[0] for xy in layout.xy])
+    tz = -p.cm * C.weighted_sum([ui * ui for ui in u], layout.spin)
+    if p.gyro is not None:
+        h = p.gyro * C.weighted_sum(list(u), layout.spin)
+        hdot = p.gyro * C.weighted_sum(list(rate), layout.spin)
+        tx = tx - omega[1] * h
+        ty = ty + omega[0] * h
+        tz = tz - hdot
+    return thrust, (tx, ty, tz)
 
 
 def body_wrench(model: Model, params: Params, rotor: Array, rotor_rate: Array, omega: Array) -> tuple[Array, Array]:
     """Collective thrust (N, along body +z) and body torque (3,) N m from the rotors."""
-    layout = model.layout
-    n = layout.num_rotors
-    if rotor.shape[-1] != n:
-        raise ValueError(f"rotor speeds have shape {rotor.shape}, expected ({n},) for layout {layout.name!r}")
-    u = [rotor[..., i] for i in range(n)]
-    f = [params.thrust_const + ui * (params.thrust_lin + params.thrust_coef * ui) for ui in u]
-    thrust = _weighted_sum(f, [1.0] * n)
-    tx = params.arm_length * _weighted_sum(f, [p[1] for p in layout.xy])
-    ty = -params.arm_length * _weighted_sum(f, [p[0] for p in layout.xy])
-    tz = -params.moment_coef * _weighted_sum([ui * ui for ui in u], layout.spin)
-    if model.gyroscopic:
-        k = RAD_S_PER_UNIT.get(params.command_unit)
-        if k is None:
-            raise ValueError(
-                f"Model.gyroscopic needs rotor speeds in rpm or rad/s, but params.command_unit = {params.command_unit!r}"
-            )
-        h = params.rotor_inertia * k * _weighted_sum(u, layout.spin)
-        hdot = params.rotor_inertia * k * _weighted_sum([rotor_rate[..., i] for i in range(n)], layout.spin)
-        p, q = omega[..., 0], omega[..., 1]
-        tx = tx - q * h
-        ty = ty + p * h
-        tz = tz - hdot
-    return thrust, jnp.stack([tx, ty, tz], axis=-1)
+    n = model.layout.num_rotors
+    if jnp.shape(rotor)[-1:] != (n,):
+        raise ValueError(f"rotor speeds have shape {jnp.shape(rotor)}, expected ({n},) for layout {model.layout.name!r}")
+    thrust, torque = _wrench(model, component_params(model, params), C.unpack(rotor), C.unpack(rotor_rate), C.unpack(omega))
+    return thrust, C.pack(torque)
 
 
-def _weighted_sum(xs: list, ws) -> Array:
-    acc = None
-    for x, w in zip(xs, ws):
-        if w == 0:
-            continue
-        term = x if w == 1 else (-x if w == -1 else w * x)
-        acc = term if acc is None else acc + term
-    return acc if acc is not None else jnp.zeros_like(xs[0])
-
-
-def body_force(model: Model, params: Params, thrust: Array, vel_b: Optional[Array]) -> Array:
-    """Rotor thrust plus drag in the body frame (3,) N (gravity excluded)."""
-    zero = jnp.zeros_like(thrust)
+def _body_force(model: Model, p: SimpleNamespace, thrust: Any, vel_b: Optional[tuple]) -> tuple:
     if not model.drag:
-        return jnp.stack([zero, zero, thrust], axis=-1)
-    d = params.drag
-    vx, vy, vz = vel_b[..., 0], vel_b[..., 1], vel_b[..., 2]
-    fx = -(d[..., 0, 0] * vx + d[..., 0, 1] * vy + d[..., 0, 2] * vz)
-    fy = -(d[..., 1, 0] * vx + d[..., 1, 1] * vy + d[..., 1, 2] * vz)
-    fz = thrust - (d[..., 2, 0] * vx + d[..., 2, 1] * vy + d[..., 2, 2] * vz)
-    return jnp.stack([fx, fy, fz], axis=-1)
+        z = jnp.zeros_like(thrust)
+        return (z, z, thrust)
+    d = C.matvec(p.drag, vel_b)
+    return (-d[0], -d[1], thrust - d[2])
+
+
+def _euler_equations(p: SimpleNamespace, omega: tuple, torque: tuple) -> tuple:
+    wx, wy, wz = omega
+    return (
+        (torque[0] - (p.izz - p.iyy) * wy * wz) * p.inv_ixx,
+        (torque[1] - (p.ixx - p.izz) * wx * wz) * p.inv_iyy,
+        (torque[2] - (p.iyy - p.ixx) * wx * wy) * p.inv_izz,
+    )
 
 
 def euler_equations(params: Params, omega: Array, torque: Array) -> Array:
     """``ω̇ = I⁻¹ (τ - ω × I ω)`` for a diagonal inertia (seed 001 eq. 3.26)."""
-    ixx, iyy, izz = params.inertia[..., 0], params.inertia[..., 1], params.inertia[..., 2]
-    p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
-    return jnp.stack(
-        [
-            (torque[..., 0] - (izz - iyy) * q * r) / ixx,
-            (torque[..., 1] - (ixx - izz) * p * r) / iyy,
-            (torque[..., 2] - (iyy - ixx) * p * q) / izz,
-        ],
-        axis=-1,
-    )
+    ixx, iyy, izz = C.unpack(params.inertia)
+    p = SimpleNamespace(ixx=ixx, iyy=iyy, izz=izz, inv_ixx=1 / ixx, inv_iyy=1 / iyy, inv_izz=1 / izz)
+    return C.pack(_euler_equations(p, C.unpack(omega), C.unpack(torque)))
 
 
 # --------------------------------------------------------------------------
 # Vector fields, split into kinematics (position/attitude) and rates
-# (velocities), per formulation.
+# (velocities), per formulation. ``y`` holds tuples of scalars.
 # --------------------------------------------------------------------------
 
 
-def kinematics(model: Model, y: Any) -> dict[str, Array]:
-    """Derivatives of position and attitude given the velocities in ``y``."""
+def _kinematics(model: Model, y: Any) -> dict[str, tuple]:
     if isinstance(y, State):
-        return {"pos": y.vel, "quat": rot.quat_derivative(y.quat, y.omega)}
+        return {"pos": y.vel, "quat": C.quat_derivative(y.quat, y.omega)}
     if isinstance(y, BodyState):
-        return {"pos": rot.quat_rotate(y.quat, y.vel_b), "quat": rot.quat_derivative(y.quat, y.omega)}
+        return {"pos": C.rotate(y.quat, y.vel_b), "quat": C.quat_derivative(y.quat, y.omega)}
     if isinstance(y, EulerState):
-        euler = _check_gimbal(model, y.euler)
-        phi, theta = euler[..., 0], euler[..., 1]
+        phi, theta, _ = _check_gimbal(model, y.euler)
         cf, sf, ct, tt = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.tan(theta)
-        p, q, r = y.omega[..., 0], y.omega[..., 1], y.omega[..., 2]
+        p, q, r = y.omega
         qs = q * sf + r * cf
-        rates = jnp.stack([p + tt * qs, q * cf - r * sf, qs / ct], axis=-1)  # T(φ, θ) ω, seed 001 eq. 3.6
-        return {"pos": y.vel, "euler": rates}
+        return {"pos": y.vel, "euler": (p + tt * qs, q * cf - r * sf, qs / ct)}  # T(φ, θ) ω, seed 001 eq. 3.6
     raise TypeError(f"unsupported state type {type(y).__name__}")
 
 
-def _check_gimbal(model: Model, euler: Array) -> Array:
-    cos_theta = jnp.cos(euler[..., 1])
+def _check_gimbal(model: Model, euler: tuple) -> tuple:
     return eqx.error_if(
         euler,
-        jnp.abs(cos_theta) < model.gimbal_tol,
+        jnp.abs(jnp.cos(euler[1])) < model.gimbal_tol,
         "Euler formulation: pitch is within gimbal_tol of ±90 degrees (gimbal lock), where ZYX Euler "
         "angles are singular; use formulation='quaternion' or 'body' for this manoeuvre",
     )
 
 
-def rates(
-    model: Model,
-    params: Params,
-    y: Any,
-    rotor: Array,
-    rotor_rate: Array,
-    ext_force: Optional[Array] = None,
-    ext_torque: Optional[Array] = None,
-) -> dict[str, Array]:
-    """Derivatives of the velocities (linear and angular)."""
-    thrust, torque = body_wrench(model, params, rotor, rotor_rate, y.omega)
+def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None) -> dict[str, tuple]:
+    thrust, torque = _wrench(model, p, rotor, rotor_rate, y.omega)
     if ext_torque is not None:
-        torque = torque + ext_torque
-    omega_dot = euler_equations(params, y.omega, torque)
-    g = params.gravity
-    inv_m = 1.0 / params.mass
+        torque = tuple(a + b for a, b in zip(torque, ext_torque))
+    omega_dot = _euler_equations(p, y.omega, torque)
     if isinstance(y, (State, EulerState)):
         if isinstance(y, State):
-            to_world = lambda v: rot.quat_rotate(y.quat, v)
-            to_body = lambda v: rot.quat_rotate_inverse(y.quat, v)
+            to_world = lambda v: C.rotate(y.quat, v)
+            to_body = lambda v: C.rotate_inverse(y.quat, v)
         else:
-            r_wb = rot.euler_to_rotmat(y.euler)
-            to_world = lambda v: jnp.einsum("...ij,...j->...i", r_wb, v)
-            to_body = lambda v: jnp.einsum("...ji,...j->...i", r_wb, v)
-        f_b = body_force(model, params, thrust, to_body(y.vel) if model.drag else None)
-        acc = to_world(f_b) * inv_m[..., None]
+            r_wb = C.euler_rotmat(y.euler)
+            to_world = lambda v: C.matvec(r_wb, v)
+            to_body = lambda v: C.matvec_t(r_wb, v)
+        f_b = _body_force(model, p, thrust, to_body(y.vel) if model.drag else None)
+        f_w = to_world(f_b)
         if ext_force is not None:
-            acc = acc + ext_force * inv_m[..., None]
-        acc = acc - g[..., None] * _E_Z.astype(acc.dtype)
+            f_w = tuple(a + b for a, b in zip(f_w, ext_force))
+        acc = (f_w[0] * p.inv_m, f_w[1] * p.inv_m, f_w[2] * p.inv_m - p.g)
         return {"vel": acc, "omega": omega_dot}
     if isinstance(y, BodyState):
-        f_b = body_force(model, params, thrust, y.vel_b)
+        f_b = _body_force(model, p, thrust, y.vel_b)
         if ext_force is not None:
-            f_b = f_b + rot.quat_rotate_inverse(y.quat, ext_force)
-        w = y.quat
-        # R(q)ᵀ (0, 0, -g): minus g times the third row of W_R_B.
-        g_b = -g[..., None] * jnp.stack(
-            [2 * (w[..., 1] * w[..., 3] - w[..., 0] * w[..., 2]),
-             2 * (w[..., 2] * w[..., 3] + w[..., 0] * w[..., 1]),
-             w[..., 0] ** 2 - w[..., 1] ** 2 - w[..., 2] ** 2 + w[..., 3] ** 2],
-            axis=-1,
-        )
-        acc_b = f_b * inv_m[..., None] + g_b - rot.cross(y.omega, y.vel_b)
-        return {"vel_b": acc_b, "omega": omega_dot}
+            f_b = tuple(a + b for a, b in zip(f_b, C.rotate_inverse(y.quat, ext_force)))
+        zb = C.world_z_in_body(y.quat)
+        wxv = C.cross(y.omega, y.vel_b)
+        acc = tuple(f_b[i] * p.inv_m - p.g * zb[i] - wxv[i] for i in range(3))
+        return {"vel_b": acc, "omega": omega_dot}
     raise TypeError(f"unsupported state type {type(y).__name__}")
 
 
+def _vector_field(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None) -> Any:
+    return y.replace(**_kinematics(model, y), **_rates(model, p, y, rotor, rotor_rate, ext_force, ext_torque))
+
+
+# Array-level versions of the vector field (one vehicle, or any leading axes).
+
+
+def _unpack_y(y: Any) -> Any:
+    return C.unpack_tree(y.replace(rotor=None)) if getattr(y, "rotor", None) is not None else C.unpack_tree(y)
+
+
+def kinematics(model: Model, y: Any) -> dict[str, Array]:
+    """Derivatives of position and attitude given the velocities in state ``y``."""
+    return {k: C.pack(v) for k, v in _kinematics(model, _unpack_y(y)).items()}
+
+
+def rates(model: Model, params: Params, y: Any, rotor: Array, rotor_rate: Array, ext_force: Optional[Array] = None,
+          ext_torque: Optional[Array] = None) -> dict[str, Array]:
+    """Derivatives of the velocities (linear and angular) of state ``y``."""
+    p = component_params(model, params)
+    ef = None if ext_force is None else C.unpack(ext_force)
+    et = None if ext_torque is None else C.unpack(ext_torque)
+    out = _rates(model, p, _unpack_y(y), C.unpack(rotor), C.unpack(rotor_rate), ef, et)
+    return {k: C.pack(v) for k, v in out.items()}
+
+
 def vector_field(model: Model, params: Params, y: Any, rotor: Array, rotor_rate: Array, ext_force=None, ext_torque=None) -> Any:
-    """Full time derivative of the rigid-body part of ``y`` (rotor excluded)."""
-    return y.replace(**kinematics(model, y), **rates(model, params, y, rotor, rotor_rate, ext_force, ext_torque))
+    """Full time derivative of the rigid-body part of state ``y`` (its ``rotor`` field becomes None)."""
+    d = {**kinematics(model, y), **rates(model, params, y, rotor, rotor_rate, ext_force, ext_torque)}
+    return y.replace(rotor=None, **d)

@@ -17,8 +17,8 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 
+from quadjax import _components as C
 from quadjax import dynamics
-from quadjax import rotations as rot
 from quadjax.integrators import explicit_rk, get_integrator
 from quadjax.model import STATE_TYPES, AnyState, Model
 from quadjax.params import FIELD_SHAPES, Params
@@ -44,6 +44,29 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
                 f"params.{name} has shape {jnp.shape(getattr(params, name))}, expected {shape} for one vehicle "
                 "(vmap over a batch of params, or use quadjax.simulate)"
             )
+
+
+def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, ext_force=None, ext_torque=None) -> Any:
+    """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`)."""
+    profile = dynamics._motor_profile(model, p, state.rotor, command)
+
+    def field(c: float, y: Any) -> Any:
+        rotor, rotor_rate = profile(c, dt)
+        return dynamics._vector_field(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
+
+    y = state.replace(rotor=None)
+    integrator = get_integrator(model.integrator)
+    if integrator == "semi_implicit":
+        rotor, rotor_rate = profile(0.0, dt)
+        r = dynamics._rates(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
+        y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in r.items()})
+        kin = dynamics._kinematics(model, y)
+        y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in kin.items()})
+    else:
+        y = explicit_rk(integrator, field, y, dt)
+    if hasattr(y, "quat"):
+        y = y.replace(quat=C.normalize(y.quat))
+    return y.replace(rotor=profile(1.0, dt)[0])
 
 
 def step(
@@ -78,25 +101,11 @@ def step(
     """
     _check_structure(model, params, state, command)
     command = jnp.asarray(command, dtype=state.rotor.dtype)
-    profile = dynamics.motor_profile(model, params, state.rotor, command)
-
-    def field(c: float, y: Any) -> Any:
-        rotor, rotor_rate = profile(c, dt)
-        return dynamics.vector_field(model, params, y, rotor, rotor_rate, ext_force, ext_torque)
-
-    y = state.replace(rotor=None)
-    integrator = get_integrator(model.integrator)
-    if integrator == "semi_implicit":
-        rotor, rotor_rate = profile(0.0, dt)
-        r = dynamics.rates(model, params, y, rotor, rotor_rate, ext_force, ext_torque)
-        y = y.replace(**{k: getattr(y, k) + dt * v for k, v in r.items()})
-        kin = dynamics.kinematics(model, y)
-        y = y.replace(**{k: getattr(y, k) + dt * v for k, v in kin.items()})
-    else:
-        y = explicit_rk(integrator, field, y, dt)
-    if hasattr(y, "quat"):
-        y = y.replace(quat=rot.quat_normalize(y.quat))
-    return y.replace(rotor=profile(1.0, dt)[0])
+    p = dynamics.component_params(model, params)
+    ef = None if ext_force is None else C.unpack(jnp.asarray(ext_force))
+    et = None if ext_torque is None else C.unpack(jnp.asarray(ext_torque))
+    out = _step_components(model, p, C.unpack_tree(state), C.unpack(command), dt, ef, et)
+    return C.pack_tree(out)
 
 
 def rollout(
@@ -121,30 +130,33 @@ def rollout(
       checkpoint: wrap the step in ``jax.checkpoint`` (recompute instead of
         store in reverse mode; for long horizons).
       unroll: passed to ``lax.scan``.
+
+    The loop carries the state as scalar components (one contiguous array per
+    component once vmapped), which is what makes batched rollouts fast.
     """
-    commands = jnp.asarray(commands)
-    body_step = functools.partial(step, model, params)
-    if checkpoint:
-        body_step = jax.checkpoint(body_step)
+    commands = jnp.asarray(commands, dtype=state.rotor.dtype)
+    n = model.num_rotors
     if num_steps is not None:
-        if commands.shape != (model.num_rotors,):
-            raise ValueError(f"with num_steps, commands must be one ({model.num_rotors},) command, got shape {commands.shape}")
-
-        def body(s, _):
-            s = body_step(s, commands, dt)
-            return s, (s if trajectory else None)
-
-        final, traj = jax.lax.scan(body, state, None, length=num_steps, unroll=unroll)
+        if commands.shape != (n,):
+            raise ValueError(f"with num_steps, commands must be one ({n},) command, got shape {commands.shape}")
+        _check_structure(model, params, state, commands)
     else:
-        if commands.ndim != 2 or commands.shape[1] != model.num_rotors:
-            raise ValueError(f"commands has shape {commands.shape}, expected (T, {model.num_rotors})")
+        if commands.ndim != 2 or commands.shape[1] != n:
+            raise ValueError(f"commands has shape {commands.shape}, expected (T, {n})")
+        _check_structure(model, params, state, commands[0])
+    p = dynamics.component_params(model, params)
+    one = functools.partial(_step_components, model, p, dt=dt)
+    if checkpoint:
+        one = jax.checkpoint(one)
+    held = C.unpack(commands) if num_steps is not None else None
 
-        def body(s, u):
-            s = body_step(s, u, dt)
-            return s, (s if trajectory else None)
+    def body(s, u):
+        s = one(s, held if u is None else u)
+        return s, (C.pack_tree(s) if trajectory else None)
 
-        final, traj = jax.lax.scan(body, state, commands, unroll=unroll)
-    return traj if trajectory else final
+    xs = None if num_steps is not None else C.unpack(commands)
+    final, traj = jax.lax.scan(body, C.unpack_tree(state), xs, length=num_steps, unroll=unroll)
+    return traj if trajectory else C.pack_tree(final)
 
 
 def rollout_controlled(

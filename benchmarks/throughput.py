@@ -1,0 +1,98 @@
+"""Vehicle-steps per second of the batched simulator, compile time apart.
+
+Workload: N Crazyflie 2.1 vehicles, each with its own parameters (mass, C_F,
+inertia jittered by ±10 %), its own initial tilt and body rates, and its own
+held rotor command near hover, float32,
+motor lag and drag on, quaternion formulation, dt = 2 ms. Only the final state
+is kept (no trajectory stored), so the number measures the dynamics.
+
+    python benchmarks/throughput.py [--n 1 256 4096 65536] [--integrators euler rk4] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import quadjax as qj
+
+
+def make_batch(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    base = qj.preset("crazyflie21", dtype=jnp.float32)
+    params = qj.broadcast_params(base, n)
+    j = lambda shape=(): jnp.asarray(1.0 + 0.1 * rng.uniform(-1, 1, (n,) + shape), jnp.float32)
+    params = params.replace(mass=params.mass * j(), thrust_coef=params.thrust_coef * j(), inertia=params.inertia * j((3,)))
+    model = qj.Model()
+    euler = jnp.asarray(np.radians(5.0) * rng.uniform(-1, 1, (n, 3)), jnp.float32)
+    omega = jnp.asarray(0.1 * rng.uniform(-1, 1, (n, 3)), jnp.float32)
+    states = jax.vmap(lambda p, e, w: qj.initial_state(model, p, euler=e, omega=w, dtype=jnp.float32))(params, euler, omega)
+    # Balanced rotors, each vehicle 2 % above or below its hover command: every
+    # vehicle climbs or sinks while tumbling slowly (bounded for any horizon).
+    hover = jax.vmap(qj.hover_command)(params)
+    commands = (hover * jnp.asarray(1.0 + 0.02 * rng.uniform(-1, 1, n), jnp.float32))[:, None] * jnp.ones((1, 4), jnp.float32)
+    return params, states, commands
+
+
+def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool = True, drag: bool = True) -> dict:
+    model = qj.Model(integrator=integrator, motor_lag=motor_lag, drag=drag)
+    params, states, commands = make_batch(n)
+    fn = jax.jit(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False))
+    t0 = time.perf_counter()
+    compiled = fn.lower(params, states, commands).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(params, states, commands))
+    first_s = time.perf_counter() - t0
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(params, states, commands))
+        best = min(best, time.perf_counter() - t0)
+    assert np.isfinite(np.asarray(out.pos)).all(), "simulation produced NaN"
+    return {
+        "integrator": integrator,
+        "n": n,
+        "steps": steps,
+        "steps_per_s": n * steps / best,
+        "compile_s": compile_s,
+        "first_call_s": compile_s + first_s,
+        "run_s": best,
+        "motor_lag": motor_lag,
+        "drag": drag,
+    }
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[1, 256, 4096, 65536])
+    parser.add_argument("--integrators", nargs="+", default=["euler", "rk4"])
+    parser.add_argument("--work", type=float, default=2e7, help="vehicle-steps per timed run (default: %(default)g)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", help="write the records to this file")
+    args = parser.parse_args(argv)
+    dev = jax.devices()[0]
+    print(f"quadjax throughput: jax {jax.__version__}, {dev.platform} ({getattr(dev, 'device_kind', '')}), "
+          f"{platform.processor() or platform.machine()}, float32, motor lag + drag on, dt = 2 ms")
+    print(f"{'integrator':>10} {'N':>8} {'steps':>7} {'M veh-steps/s':>14} {'compile s':>10} {'run s':>8}")
+    records = []
+    for integrator in args.integrators:
+        for n in args.n:
+            steps = int(max(50, min(5000, args.work // n)))
+            r = bench(integrator, n, steps, args.repeats)
+            records.append(r)
+            print(f"{integrator:>10} {n:>8} {steps:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": str(dev), "jax": jax.__version__, "records": records}, f, indent=2)
+    return records
+
+
+if __name__ == "__main__":
+    main()
