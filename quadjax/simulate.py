@@ -152,11 +152,12 @@ def rollout(
 
     def body(s, u):
         s = one(s, held if u is None else u)
-        return s, (C.pack_tree(s) if trajectory else None)
+        return s, (s if trajectory else None)
 
     xs = None if num_steps is not None else C.unpack(commands)
     final, traj = jax.lax.scan(body, C.unpack_tree(state), xs, length=num_steps, unroll=unroll)
-    return traj if trajectory else C.pack_tree(final)
+    # Components are stacked over time inside the loop and packed once here.
+    return C.pack_tree(traj) if trajectory else C.pack_tree(final)
 
 
 def rollout_controlled(

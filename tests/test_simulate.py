@@ -65,6 +65,7 @@ MODEL = qj.Model()
 DT, T = 0.01, 25
 
 
+@jax.jit
 def _loss(params, s0, commands):
     traj = qj.rollout(MODEL, params, s0, commands, DT)
     target = jnp.asarray([0.1, -0.05, 0.02])
@@ -86,6 +87,7 @@ def test_gradients_wrt_physical_parameters_match_finite_differences():
     names = ("mass", "thrust_coef", "moment_coef", "inertia", "tau_up", "tau_down", "drag", "arm_length")
     base = {k: getattr(params, k) for k in names}
 
+    @jax.jit
     def f(scales):
         p = params.replace(**{k: base[k] * scales[k] for k in names})
         return _loss(p, s0, commands)
