@@ -218,12 +218,12 @@ def validate_params(params: Params | dict) -> None:
     def positive(name: str) -> None:
         a = arrs[name]
         if (a <= 0).any():
-            raise ValueError(f"params.{name} = {_show(a)} {FIELD_UNITS[name]}: expected > 0")
+            raise ValueError(f"params.{name} = {_show(a)} {FIELD_UNITS[name]}: expected > 0{_where(a <= 0, name)}")
 
     def nonnegative(name: str) -> None:
         a = arrs[name]
         if (a < 0).any():
-            raise ValueError(f"params.{name} = {_show(a)} {FIELD_UNITS[name]}: expected >= 0")
+            raise ValueError(f"params.{name} = {_show(a)} {FIELD_UNITS[name]}: expected >= 0{_where(a < 0, name)}")
 
     for name in ("mass", "inertia", "arm_length", "thrust_coef", "tau_up", "tau_down"):
         positive(name)
@@ -232,13 +232,24 @@ def validate_params(params: Params | dict) -> None:
     i = arrs["inertia"]
     ixx, iyy, izz = i[..., 0], i[..., 1], i[..., 2]
     tol = 1e-9 * np.maximum(np.maximum(ixx, iyy), izz)
-    if ((ixx + iyy < izz - tol) | (iyy + izz < ixx - tol) | (izz + ixx < iyy - tol)).any():
+    bad = (ixx + iyy < izz - tol) | (iyy + izz < ixx - tol) | (izz + ixx < iyy - tol)
+    if bad.any():
         raise ValueError(
             f"params.inertia = {_show(i)} kg m^2: violates the triangle inequality "
-            "(each principal moment must be <= the sum of the other two)"
+            f"(each principal moment must be <= the sum of the other two){_where(bad, 'inertia')}"
         )
     if (arrs["u_max"] <= arrs["u_min"]).any():
         raise ValueError(f"params.u_max = {_show(arrs['u_max'])}: expected > u_min = {_show(arrs['u_min'])}")
+
+
+def _where(bad: np.ndarray, name: str) -> str:
+    """' (first at vehicle index (i,))' for batched values, '' for a single vehicle."""
+    lead = bad.ndim - len(FIELD_SHAPES[name])
+    if lead <= 0:
+        return ""
+    flat = bad.reshape(bad.shape[:lead] + (-1,)).any(-1) if len(FIELD_SHAPES[name]) else bad
+    idx = tuple(int(k) for k in np.argwhere(flat)[0])
+    return f" (first at vehicle index {idx}, {int(flat.sum())} vehicle(s) in all)"
 
 
 def _show(a: np.ndarray) -> str:

@@ -65,7 +65,7 @@ def test_validate_checks_every_vehicle_of_a_batch():
     params = qj.broadcast_params(qj.make_params(**GOOD), 4)
     qj.validate_params(params)
     bad = params.replace(mass=params.mass.at[2].set(-0.1))
-    with pytest.raises(ValueError, match="params.mass"):
+    with pytest.raises(ValueError, match=r"params.mass = .*expected > 0 \(first at vehicle index \(2,\), 1 vehicle\(s\) in all\)"):
         qj.validate_params(bad)
 
 
