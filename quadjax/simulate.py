@@ -47,7 +47,16 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
 
 
 def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, ext_force=None, ext_torque=None) -> Any:
-    """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`)."""
+    """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`).
+
+    The quaternion is renormalised on the way *in* (seed 000 §G), so every step
+    integrates from a unit quaternion while the loop carry may hold the
+    unnormalised result of the previous step: the same arithmetic as
+    normalising after each step, without a separate pass over memory.
+    Callers normalise what they hand out (:func:`_finish`).
+    """
+    if hasattr(state, "quat"):
+        state = state.replace(quat=C.normalize(state.quat))
     profile = dynamics._motor_profile(model, p, state.rotor, command)
 
     def field(c: float, y: Any) -> Any:
@@ -64,9 +73,14 @@ def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, 
         y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in kin.items()})
     else:
         y = explicit_rk(integrator, field, y, dt)
-    if hasattr(y, "quat"):
-        y = y.replace(quat=C.normalize(y.quat))
     return y.replace(rotor=profile(1.0, dt)[0])
+
+
+def _finish(state: Any) -> Any:
+    """Normalise the quaternion of a component state and pack it into arrays."""
+    if hasattr(state, "quat"):
+        state = state.replace(quat=C.normalize(state.quat))
+    return C.pack_tree(state)
 
 
 def step(
@@ -105,7 +119,7 @@ def step(
     ef = None if ext_force is None else C.unpack(jnp.asarray(ext_force))
     et = None if ext_torque is None else C.unpack(jnp.asarray(ext_torque))
     out = _step_components(model, p, C.unpack_tree(state), C.unpack(command), dt, ef, et)
-    return C.pack_tree(out)
+    return _finish(out)
 
 
 def rollout(
@@ -157,7 +171,7 @@ def rollout(
     xs = None if num_steps is not None else C.unpack(commands)
     final, traj = jax.lax.scan(body, C.unpack_tree(state), xs, length=num_steps, unroll=unroll)
     # Components are stacked over time inside the loop and packed once here.
-    return C.pack_tree(traj) if trajectory else C.pack_tree(final)
+    return _finish(traj) if trajectory else _finish(final)
 
 
 def rollout_controlled(
