@@ -50,7 +50,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--integrator", default="euler")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json")
+    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
     args = parser.parse_args(argv)
+    if not args.default_xla:
+        qj.xla_cpu.tune()
+    import os
+
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
 
     model = qj.Model(integrator=args.integrator)
     params = qj.preset("crazyflie21", dtype=jnp.float32)

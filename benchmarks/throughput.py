@@ -76,7 +76,13 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--work", type=float, default=2e7, help="vehicle-steps per timed run (default: %(default)g)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", help="write the records to this file")
+    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
     args = parser.parse_args(argv)
+    if not args.default_xla:
+        qj.xla_cpu.tune()
+    import os
+
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     dev = jax.devices()[0]
     print(f"quadjax throughput: jax {jax.__version__}, {dev.platform} ({getattr(dev, 'device_kind', '')}), "
           f"{platform.processor() or platform.machine()}, float32, motor lag + drag on, dt = 2 ms")

@@ -87,7 +87,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json")
+    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
     args = parser.parse_args(argv)
+    if not args.default_xla:
+        qj.xla_cpu.tune()
+    import os
+
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     try:
         import crazyflow  # noqa: F401
     except ImportError:

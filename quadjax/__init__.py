@@ -5,7 +5,7 @@ y left, z up; quaternions scalar first (w, x, y, z), body to world; SI units
 except rotor commands, whose unit is ``params.command_unit``.
 """
 
-from quadjax import control, dynamics, integrators, layouts, rotations
+from quadjax import control, dynamics, integrators, layouts, rotations, xla_cpu
 from quadjax.control import Controller, PIDGains, Setpoint, cascaded_pid, setpoint
 from quadjax.integrators import Tableau
 from quadjax.layouts import QUAD_PLUS, QUAD_X, Layout
@@ -38,5 +38,5 @@ __all__ = [
     "QUAD_PLUS", "QUAD_X", "Setpoint", "State", "Tableau", "attitude_quat", "broadcast_params",
     "cascaded_pid", "control", "dynamics", "hover_command", "initial_state", "integrators", "layouts",
     "make_params", "preset", "rollout", "rollout_controlled", "rotations", "setpoint", "simulate",
-    "step", "thrust_to_command", "to_quaternion_state", "validate_params", "world_velocity",
+    "step", "thrust_to_command", "to_quaternion_state", "validate_params", "world_velocity", "xla_cpu",
 ]

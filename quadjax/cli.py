@@ -81,6 +81,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, float]) -> int:
+    from quadjax import xla_cpu
+
+    xla_cpu.tune()  # before the first computation; a no-op where it does not apply
     import jax
 
     if args.x64:

@@ -52,15 +52,29 @@ Array = jax.Array
 
 
 def component_params(model: Model, params: Params) -> SimpleNamespace:
-    """Scalars and reciprocals the hot loop needs, unpacked from ``params``."""
+    """Scalars the hot loop needs, unpacked from ``params`` and pre-scaled.
+
+    Everything that is constant over a rollout is combined here, once, so
+    each step reads as few per-vehicle arrays as possible: thrust
+    coefficients per unit mass, lever arms and moment coefficient per unit
+    inertia, the gyroscopic coupling ratios of Euler's equations, drag per
+    unit mass.
+    """
     ixx, iyy, izz = C.unpack(params.inertia)
+    inv_m = 1.0 / params.mass
+    inv_i = (1.0 / ixx, 1.0 / iyy, 1.0 / izz)
     p = SimpleNamespace(
-        inv_m=1.0 / params.mass,
-        ixx=ixx, iyy=iyy, izz=izz,
-        inv_ixx=1.0 / ixx, inv_iyy=1.0 / iyy, inv_izz=1.0 / izz,
+        # raw values (public wrench API)
+        ixx=ixx, iyy=iyy, izz=izz, inv_i=inv_i, inv_m=inv_m,
         arm=params.arm_length,
         cf=params.thrust_coef, cm=params.moment_coef, k1=params.thrust_lin, k0=params.thrust_const,
-        drag=tuple(C.unpack(params.drag[..., i, :]) for i in range(3)),
+        # hot loop
+        thrust_m=(params.thrust_const * inv_m, params.thrust_lin * inv_m, params.thrust_coef * inv_m),
+        lever_x=params.arm_length * inv_i[0],
+        lever_y=params.arm_length * inv_i[1],
+        moment_z=params.moment_coef * inv_i[2],
+        coupling=((izz - iyy) * inv_i[0], (ixx - izz) * inv_i[1], (iyy - ixx) * inv_i[2]),
+        drag_m=tuple(tuple(d * inv_m for d in C.unpack(params.drag[..., i, :])) for i in range(3)),
         inv_tau_up=1.0 / params.tau_up, inv_tau_down=1.0 / params.tau_down,
         g=params.gravity,
         gyro=None,
@@ -140,6 +154,33 @@ def _wrench(model: Model, p: SimpleNamespace, u: tuple, rate: tuple, omega: tupl
     return thrust, (tx, ty, tz)
 
 
+def _poly_sum(p: SimpleNamespace, coef: tuple, u: tuple, ws) -> Any:
+    """``Σ w_i (c0 + c1 u_i + c2 u_i²)`` with static weights; the c0 term vanishes when ``Σ w = 0``."""
+    c0, c1, c2 = coef
+    total = c2 * C.weighted_sum([ui * ui for ui in u], ws) + c1 * C.weighted_sum(list(u), ws)
+    wsum = float(sum(ws))
+    return total + wsum * c0 if abs(wsum) > 1e-12 else total
+
+
+def _specific_wrench(model: Model, p: SimpleNamespace, u: tuple, rate: tuple, omega: tuple) -> tuple[Any, tuple]:
+    """Thrust per unit mass (m/s²) and torque per unit inertia (rad/s², per axis) from the rotors."""
+    layout = model.layout
+    xs = [xy[0] for xy in layout.xy]
+    ys = [xy[1] for xy in layout.xy]
+    coef = (p.k0, p.k1, p.cf)
+    thrust_m = _poly_sum(p, p.thrust_m, u, [1.0] * len(u))
+    ax = p.lever_x * _poly_sum(p, coef, u, ys)
+    ay = -p.lever_y * _poly_sum(p, coef, u, xs)
+    az = -p.moment_z * C.weighted_sum([ui * ui for ui in u], layout.spin)
+    if p.gyro is not None:
+        h = p.gyro * C.weighted_sum(list(u), layout.spin)
+        hdot = p.gyro * C.weighted_sum(list(rate), layout.spin)
+        ax = ax - omega[1] * h * p.inv_i[0]
+        ay = ay + omega[0] * h * p.inv_i[1]
+        az = az - hdot * p.inv_i[2]
+    return thrust_m, (ax, ay, az)
+
+
 def body_wrench(model: Model, params: Params, rotor: Array, rotor_rate: Array, omega: Array) -> tuple[Array, Array]:
     """Collective thrust (N, along body +z) and body torque (3,) N m from the rotors."""
     n = model.layout.num_rotors
@@ -149,27 +190,19 @@ def body_wrench(model: Model, params: Params, rotor: Array, rotor_rate: Array, o
     return thrust, C.pack(torque)
 
 
-def _body_force(model: Model, p: SimpleNamespace, thrust: Any, vel_b: Optional[tuple]) -> tuple:
-    if not model.drag:
-        z = jnp.zeros_like(thrust)
-        return (z, z, thrust)
-    d = C.matvec(p.drag, vel_b)
-    return (-d[0], -d[1], thrust - d[2])
-
-
 def _euler_equations(p: SimpleNamespace, omega: tuple, torque: tuple) -> tuple:
     wx, wy, wz = omega
     return (
-        (torque[0] - (p.izz - p.iyy) * wy * wz) * p.inv_ixx,
-        (torque[1] - (p.ixx - p.izz) * wx * wz) * p.inv_iyy,
-        (torque[2] - (p.iyy - p.ixx) * wx * wy) * p.inv_izz,
+        torque[0] * p.inv_i[0] - p.coupling[0] * wy * wz,
+        torque[1] * p.inv_i[1] - p.coupling[1] * wx * wz,
+        torque[2] * p.inv_i[2] - p.coupling[2] * wx * wy,
     )
 
 
 def euler_equations(params: Params, omega: Array, torque: Array) -> Array:
     """``ω̇ = I⁻¹ (τ - ω × I ω)`` for a diagonal inertia (seed 001 eq. 3.26)."""
     ixx, iyy, izz = C.unpack(params.inertia)
-    p = SimpleNamespace(ixx=ixx, iyy=iyy, izz=izz, inv_ixx=1 / ixx, inv_iyy=1 / iyy, inv_izz=1 / izz)
+    p = SimpleNamespace(inv_i=(1 / ixx, 1 / iyy, 1 / izz), coupling=((izz - iyy) / ixx, (ixx - izz) / iyy, (iyy - ixx) / izz))
     return C.pack(_euler_equations(p, C.unpack(omega), C.unpack(torque)))
 
 
@@ -203,10 +236,11 @@ def _check_gimbal(model: Model, euler: tuple) -> tuple:
 
 
 def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None) -> dict[str, tuple]:
-    thrust, torque = _wrench(model, p, rotor, rotor_rate, y.omega)
+    thrust_m, alpha = _specific_wrench(model, p, rotor, rotor_rate, y.omega)
     if ext_torque is not None:
-        torque = tuple(a + b for a, b in zip(torque, ext_torque))
-    omega_dot = _euler_equations(p, y.omega, torque)
+        alpha = tuple(a + t * k for a, t, k in zip(alpha, ext_torque, p.inv_i))
+    wx, wy, wz = y.omega
+    omega_dot = (alpha[0] - p.coupling[0] * wy * wz, alpha[1] - p.coupling[1] * wx * wz, alpha[2] - p.coupling[2] * wx * wy)
     if isinstance(y, (State, EulerState)):
         if isinstance(y, State):
             to_world = lambda v: C.rotate(y.quat, v)
@@ -215,21 +249,28 @@ def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: t
             r_wb = C.euler_rotmat(y.euler)
             to_world = lambda v: C.matvec(r_wb, v)
             to_body = lambda v: C.matvec_t(r_wb, v)
-        f_b = _body_force(model, p, thrust, to_body(y.vel) if model.drag else None)
-        f_w = to_world(f_b)
+        a_b = _specific_force(model, p, thrust_m, to_body(y.vel) if model.drag else None)
+        a_w = to_world(a_b)
         if ext_force is not None:
-            f_w = tuple(a + b for a, b in zip(f_w, ext_force))
-        acc = (f_w[0] * p.inv_m, f_w[1] * p.inv_m, f_w[2] * p.inv_m - p.g)
-        return {"vel": acc, "omega": omega_dot}
+            a_w = tuple(a + f * p.inv_m for a, f in zip(a_w, ext_force))
+        return {"vel": (a_w[0], a_w[1], a_w[2] - p.g), "omega": omega_dot}
     if isinstance(y, BodyState):
-        f_b = _body_force(model, p, thrust, y.vel_b)
+        a_b = _specific_force(model, p, thrust_m, y.vel_b)
         if ext_force is not None:
-            f_b = tuple(a + b for a, b in zip(f_b, C.rotate_inverse(y.quat, ext_force)))
+            a_b = tuple(a + f * p.inv_m for a, f in zip(a_b, C.rotate_inverse(y.quat, ext_force)))
         zb = C.world_z_in_body(y.quat)
         wxv = C.cross(y.omega, y.vel_b)
-        acc = tuple(f_b[i] * p.inv_m - p.g * zb[i] - wxv[i] for i in range(3))
-        return {"vel_b": acc, "omega": omega_dot}
+        return {"vel_b": tuple(a_b[i] - p.g * zb[i] - wxv[i] for i in range(3)), "omega": omega_dot}
     raise TypeError(f"unsupported state type {type(y).__name__}")
+
+
+def _specific_force(model: Model, p: SimpleNamespace, thrust_m: Any, vel_b: Optional[tuple]) -> tuple:
+    """Thrust plus drag per unit mass in the body frame (m/s²)."""
+    if not model.drag:
+        z = jnp.zeros_like(thrust_m)
+        return (z, z, thrust_m)
+    d = C.matvec(p.drag_m, vel_b)
+    return (-d[0], -d[1], thrust_m - d[2])
 
 
 def _vector_field(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None) -> Any:

@@ -277,3 +277,29 @@ def test_external_force_and_torque():
     s1 = qj.step(model, params, s0, s0.rotor, 0.01, ext_force=jnp.asarray([0.027, 0.0, 0.0]), ext_torque=jnp.asarray([0.0, 0.0, 2.173e-5 * 0 + 1e-6]))
     np.testing.assert_allclose(s1.vel, [0.01, 0.0, 0.0], atol=1e-12)  # a = F/m = 1 m/s² along world x
     np.testing.assert_allclose(s1.omega[2], 1e-6 / float(params.inertia[2]) * 0.01, rtol=1e-9)
+
+
+@pytest.mark.parametrize("formulation", ["quaternion", "euler", "body"])
+def test_hot_path_rates_equal_newton_euler_from_the_public_wrench(formulation):
+    # The integrator uses pre-scaled coefficients; recompute the same derivatives from
+    # body_wrench (N, N m) and textbook Newton-Euler to check the scaling.
+    model = qj.Model(formulation=formulation, gyroscopic=True)
+    params = cf21().replace(thrust_lin=jnp.asarray(1e-7, F64), thrust_const=jnp.asarray(2e-3, F64),
+                            rotor_inertia=jnp.asarray(4e-8, F64), drag=jnp.asarray(np.diag([0.01, 0.02, 0.03]) + 0.002, F64))
+    s = qj.initial_state(model, params, vel=(0.5, -0.3, 0.2), euler=(0.3, -0.2, 1.0), omega=(1.0, -2.0, 0.7))
+    rotor = jnp.asarray([15000.0, 16000.0, 17000.0, 18000.0], F64)
+    rate = jnp.asarray([1e4, -2e4, 3e4, -1e4], F64)
+    got = qj.dynamics.rates(model, params, s, rotor, rate)
+    thrust, torque = qj.dynamics.body_wrench(model, params, rotor, rate, s.omega)
+    omega_dot = qj.dynamics.euler_equations(params, s.omega, torque)
+    np.testing.assert_allclose(got["omega"], omega_dot, rtol=1e-12)
+    q = np.asarray(qj.attitude_quat(s))
+    r = np.asarray(rot.quat_to_rotmat(q))
+    v_w = np.asarray(qj.world_velocity(s))
+    f_b = np.array([0, 0, float(thrust)]) - np.asarray(params.drag) @ (r.T @ v_w)
+    a_w = r @ f_b / float(params.mass) - np.array([0, 0, 9.81])
+    if formulation == "body":
+        a_b = r.T @ a_w - np.cross(np.asarray(s.omega), np.asarray(s.vel_b))  # v̇_b = Rᵀ a_w − ω × v_b
+        np.testing.assert_allclose(got["vel_b"], a_b, rtol=1e-10, atol=1e-12)
+    else:
+        np.testing.assert_allclose(got["vel"], a_w, rtol=1e-10, atol=1e-12)
