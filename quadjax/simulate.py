@@ -132,7 +132,7 @@ def rollout(
     num_steps: Optional[int] = None,
     trajectory: bool = True,
     checkpoint: bool = False,
-    unroll: int = 1,
+    unroll: Optional[int] = None,
 ) -> AnyState:
     """Simulate one vehicle over a command sequence with ``lax.scan``.
 
@@ -143,7 +143,9 @@ def rollout(
         step) or only the final state.
       checkpoint: wrap the step in ``jax.checkpoint`` (recompute instead of
         store in reverse mode; for long horizons).
-      unroll: passed to ``lax.scan``.
+      unroll: passed to ``lax.scan``; by default 2 for the one-stage methods
+        (``euler``, ``semi_implicit``: measured ~12 % faster batched on CPU)
+        and 1 otherwise.
 
     The loop carries the state as scalar components (one contiguous array per
     component once vmapped), which is what makes batched rollouts fast.
@@ -158,6 +160,10 @@ def rollout(
         if commands.ndim != 2 or commands.shape[1] != n:
             raise ValueError(f"commands has shape {commands.shape}, expected (T, {n})")
         _check_structure(model, params, state, commands[0])
+    if unroll is None:
+        integrator = get_integrator(model.integrator)
+        single_stage = integrator == "semi_implicit" or len(integrator.b) == 1
+        unroll = 2 if single_stage else 1
     p = dynamics.component_params(model, params)
     one = functools.partial(_step_components, model, p, dt=dt)
     if checkpoint:
@@ -245,7 +251,7 @@ def simulate(
     num_steps: Optional[int] = None,
     trajectory: bool = True,
     checkpoint: bool = False,
-    unroll: int = 1,
+    unroll: Optional[int] = None,
 ) -> AnyState:
     """Jitted :func:`rollout` of N vehicles at once.
 
