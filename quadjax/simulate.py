@@ -11,6 +11,7 @@ Single-vehicle functions take one vehicle's ``params``, ``state`` and
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, Optional
 
@@ -36,8 +37,14 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
     n = model.num_rotors
     if jnp.shape(command) != (n,):
         raise ValueError(f"command has shape {jnp.shape(command)}, expected ({n},) rotor commands for layout {model.layout.name!r}")
-    if jnp.shape(state.rotor) != (n,):
-        raise ValueError(f"state.rotor has shape {jnp.shape(state.rotor)}, expected ({n},)")
+    for field in dataclasses.fields(state):
+        want = (n,) if field.name == "rotor" else ((4,) if field.name == "quat" else (3,))
+        got = jnp.shape(getattr(state, field.name))
+        if got != want:
+            raise ValueError(
+                f"state.{field.name} has shape {got}, expected {want} for one vehicle "
+                "(vmap over a batch of states, or use quadjax.simulate)"
+            )
     for name, shape in FIELD_SHAPES.items():
         if jnp.shape(getattr(params, name)) != shape:
             raise ValueError(
@@ -132,7 +139,7 @@ def rollout(
     num_steps: Optional[int] = None,
     trajectory: bool = True,
     checkpoint: bool = False,
-    unroll: Optional[int] = None,
+    unroll: int = 1,
 ) -> AnyState:
     """Simulate one vehicle over a command sequence with ``lax.scan``.
 
@@ -143,9 +150,9 @@ def rollout(
         step) or only the final state.
       checkpoint: wrap the step in ``jax.checkpoint`` (recompute instead of
         store in reverse mode; for long horizons).
-      unroll: passed to ``lax.scan``; by default 2 for the one-stage methods
-        (``euler``, ``semi_implicit``: measured ~12 % faster batched on CPU)
-        and 1 otherwise.
+      unroll: passed to ``lax.scan``. On CPU, 2 makes forward-only batched
+        Euler rollouts (``trajectory=False``) about 12 % faster, but slows
+        reverse-mode gradients and RK4; 1 (the default) is the safe choice.
 
     The loop carries the state as scalar components (one contiguous array per
     component once vmapped), which is what makes batched rollouts fast.
@@ -160,10 +167,6 @@ def rollout(
         if commands.ndim != 2 or commands.shape[1] != n:
             raise ValueError(f"commands has shape {commands.shape}, expected (T, {n})")
         _check_structure(model, params, state, commands[0])
-    if unroll is None:
-        integrator = get_integrator(model.integrator)
-        single_stage = integrator == "semi_implicit" or len(integrator.b) == 1
-        unroll = 2 if single_stage else 1
     p = dynamics.component_params(model, params)
     one = functools.partial(_step_components, model, p, dt=dt)
     if checkpoint:
@@ -251,7 +254,7 @@ def simulate(
     num_steps: Optional[int] = None,
     trajectory: bool = True,
     checkpoint: bool = False,
-    unroll: Optional[int] = None,
+    unroll: int = 1,
 ) -> AnyState:
     """Jitted :func:`rollout` of N vehicles at once.
 

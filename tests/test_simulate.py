@@ -185,6 +185,15 @@ def test_wrong_command_shape_is_reported():
         qj.rollout(model, params, s, jnp.ones((10, 3)), 0.01)
 
 
+def test_wrong_state_shapes_are_reported():
+    model, params = qj.Model(), cf21()
+    s = qj.initial_state(model, params)
+    with pytest.raises(ValueError, match=r"state.pos has shape \(2, 3\), expected \(3,\)"):
+        qj.step(model, params, s.replace(pos=jnp.zeros((2, 3))), s.rotor, 0.01)
+    with pytest.raises(ValueError, match=r"state.quat has shape \(3,\), expected \(4,\)"):
+        qj.rollout(model, params, s.replace(quat=jnp.zeros(3)), s.rotor, 0.01, num_steps=3)
+
+
 def test_batched_params_into_single_vehicle_step_is_reported():
     model, params = qj.Model(), cf21()
     s = qj.initial_state(model, params)
