@@ -6,7 +6,7 @@ held rotor command near hover, float32,
 motor lag and drag on, quaternion formulation, dt = 2 ms. Only the final state
 is kept (no trajectory stored), so the number measures the dynamics.
 
-    python benchmarks/throughput.py [--n 1 256 4096 65536] [--integrators euler rk4] [--json out.json]
+    python benchmarks/throughput.py [--n 1 256 4096 65536] [--integrators euler rk4] [--devices 2] [--json out.json]
 """
 
 from __future__ import annotations
@@ -43,6 +43,12 @@ def make_batch(n: int, seed: int = 0):
 def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool = True, drag: bool = True) -> dict:
     model = qj.Model(integrator=integrator, motor_lag=motor_lag, drag=drag)
     params, states, commands = make_batch(n)
+    devices = len(jax.devices())
+    if devices > 1 and n % devices == 0:
+        mesh = qj.vehicle_mesh()
+        params, states, commands = (qj.shard_vehicles(x, mesh) for x in (params, states, commands))
+    else:
+        devices = 1
     fn = jax.jit(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False))
     t0 = time.perf_counter()
     compiled = fn.lower(params, states, commands).compile()
@@ -66,7 +72,30 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
         "run_s": best,
         "motor_lag": motor_lag,
         "drag": drag,
+        "devices": devices,
     }
+
+
+def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3) -> dict:
+    """The public single-vehicle ``step`` inside a user's own ``lax.scan`` (as an env or MPC loop would call it)."""
+    model = qj.Model(integrator=integrator)
+    params, states, commands = make_batch(n)
+
+    def loop(p, s, u):
+        return jax.lax.scan(lambda s, _: (qj.step(model, p, s, u, 0.002), None), s, None, length=steps)[0]
+
+    fn = jax.jit(jax.vmap(loop))
+    t0 = time.perf_counter()
+    compiled = fn.lower(params, states, commands).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(params, states, commands))
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(params, states, commands))
+        best = min(best, time.perf_counter() - t0)
+    return {"integrator": integrator, "n": n, "steps": steps, "steps_per_s": n * steps / best, "compile_s": compile_s,
+            "run_s": best, "api": "step in user scan", "devices": 1}
 
 
 def main(argv=None) -> list[dict]:
@@ -77,23 +106,34 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", help="write the records to this file")
     parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
+    parser.add_argument("--devices", type=int, default=1,
+                        help="split the CPU into this many XLA devices and shard the vehicles over them (default: %(default)s)")
     args = parser.parse_args(argv)
     if not args.default_xla:
-        qj.xla_cpu.tune()
+        qj.xla_cpu.tune(host_devices=args.devices if args.devices > 1 else None)
+    elif args.devices > 1:
+        import os
+
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}").strip()
     import os
 
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     dev = jax.devices()[0]
     print(f"quadjax throughput: jax {jax.__version__}, {dev.platform} ({getattr(dev, 'device_kind', '')}), "
           f"{platform.processor() or platform.machine()}, float32, motor lag + drag on, dt = 2 ms")
-    print(f"{'integrator':>10} {'N':>8} {'steps':>7} {'M veh-steps/s':>14} {'compile s':>10} {'run s':>8}")
+    print(f"{'integrator':>10} {'N':>8} {'steps':>7} {'M veh-steps/s':>14} {'compile s':>10} {'run s':>8} {'devices':>8}")
     records = []
     for integrator in args.integrators:
         for n in args.n:
             steps = int(max(50, min(5000, args.work // n)))
             r = bench(integrator, n, steps, args.repeats)
             records.append(r)
-            print(f"{integrator:>10} {n:>8} {steps:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f}", flush=True)
+            print(f"{integrator:>10} {n:>8} {steps:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} {r['devices']:>8}", flush=True)
+    for integrator in args.integrators:
+        r = bench_step_loop(integrator, 4096, 500, args.repeats)
+        records.append(r)
+        print(f"{integrator:>10} {4096:>8} {500:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} "
+              f"{1:>8}  (public step() in a user scan)", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": str(dev), "jax": jax.__version__, "records": records}, f, indent=2)

@@ -24,8 +24,18 @@ def unpack(x: jax.Array) -> Vec:
 
 
 def pack(t: Sequence[jax.Array]) -> jax.Array:
-    """Tuple of k (...) arrays -> (..., k) array."""
-    return jnp.stack(list(t), axis=-1)
+    """Tuple of k (...) arrays -> (..., k) array.
+
+    Written as k in-place slice updates rather than ``jnp.stack``: XLA's CPU
+    fusion emitters turn a concatenate of large expressions (the end of an
+    RK4 step) into code that is ~100x slower, while slice updates keep each
+    component's expression in its own loop.
+    """
+    t = [jnp.asarray(c) for c in t]
+    out = jnp.zeros(jnp.broadcast_shapes(*[c.shape for c in t]) + (len(t),), jnp.result_type(*t))
+    for i, c in enumerate(t):
+        out = out.at[..., i].set(c)
+    return out
 
 
 def unpack_tree(tree: Any) -> Any:
@@ -107,8 +117,19 @@ def weighted_sum(xs: Sequence[Any], ws: Sequence[float]) -> Any:
     """``Σ w_i x_i`` with the static weights folded at trace time (0 skipped, ±1 without a multiply)."""
     acc = None
     for x, w in zip(xs, ws):
+        w = float(w)  # a Python float is weakly typed: keeps the operands' precision
         if w == 0:
             continue
         term = x if w == 1 else (-x if w == -1 else w * x)
         acc = term if acc is None else acc + term
     return acc if acc is not None else jnp.zeros_like(xs[0])
+
+
+def quat_to_rotmat_rows(q: Vec) -> tuple[Vec, Vec, Vec]:
+    """Rows of ``W_R_B`` for a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return (
+        (w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z),
+    )

@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-drag", action="store_true", help="no linear drag")
     sim.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    sim.add_argument("--devices", type=_positive(int), default=1,
+                     help="split the CPU into this many XLA devices and shard the vehicles over them; "
+                          "on a multi-core CPU, one per core is fastest (default: %(default)s)")
     sim.add_argument("--record-every", type=_positive(int), default=10, help="keep every k-th step in the output (default: %(default)s)")
     sim.add_argument("--out", type=Path, help="write the trajectories to this NPZ file")
     sim.add_argument("--plot", type=Path, help="save a plot of the trajectories to this image file")
@@ -83,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, float]) -> int:
     from quadjax import xla_cpu
 
-    xla_cpu.tune()  # before the first computation; a no-op where it does not apply
+    xla_cpu.tune(host_devices=args.devices if args.devices > 1 else None)  # before the first computation
     import jax
 
     if args.x64:
@@ -141,6 +144,10 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
             return jax.vmap(one)(params, states)
 
     run = jax.jit(run)
+    ndev = len(jax.devices())
+    if ndev > 1 and n % ndev == 0:
+        mesh = qj.vehicle_mesh()
+        params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
     t0 = time.perf_counter()
     compiled = run.lower(params, states).compile()
     compile_s = time.perf_counter() - t0
@@ -155,7 +162,8 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     final = err[:, -1]
     print(f"quadjax simulate: {n} x {args.preset} ({model.layout.name} layout, {model.formulation}, {args.integrator}, "
           f"dt={args.dt:g} s, {num_steps} steps, {'open loop' if args.open_loop else 'cascaded PID'})")
-    print(f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s")
+    print(f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s "
+          f"on {len(states.pos.sharding.device_set)} device(s)")
     print(f"  distance to set-point {tuple(setpoint)} m: start mean {np.linalg.norm(pos0 - sp, axis=-1).mean():.3f}, "
           f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}")
     print(f"  within 5 cm at the end: {np.mean(final < 0.05) * 100:.1f} %; any NaN: {bool(np.isnan(pos).any())}")

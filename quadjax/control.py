@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadjax import rotations as rot
+from quadjax import _components as C
 from quadjax._pytree import pytree_dataclass
 from quadjax.dynamics import rotor_forces
 from quadjax.model import AnyState, Model, attitude_quat, world_velocity
@@ -147,11 +147,13 @@ def mix(model: Model, params: Params, thrust: Array, torque: Array) -> Array:
     torques are still produced; only if that is impossible are the commands
     clipped to ``[params.u_min, params.u_max]``.
     """
-    pinv = jnp.asarray(mixer_matrix(model), dtype=thrust.dtype)
+    pinv = mixer_matrix(model)  # static (n, 4)
     kappa = params.moment_coef / params.thrust_coef
-    w_tau = jnp.stack([torque[0] / params.arm_length, torque[1] / params.arm_length, torque[2] / kappa])
-    per_thrust = pinv[:, 0]  # force of each rotor per newton of collective thrust (> 0)
-    f_tau = pinv[:, 1:] @ w_tau
+    w_tau = (torque[0] / params.arm_length, torque[1] / params.arm_length, torque[2] / kappa)
+    # Per-rotor forces from the torques, with the static pseudo-inverse folded in
+    # (explicit sums: tiny batched matmuls are slow on XLA's CPU backend).
+    f_tau = jnp.stack([C.weighted_sum(list(w_tau), pinv[i, 1:]) for i in range(pinv.shape[0])])
+    per_thrust = jnp.asarray(pinv[:, 0], thrust.dtype)  # force of each rotor per newton of collective thrust (> 0)
     f_lo = jnp.maximum(rotor_forces(params, params.u_min), params.thrust_const)
     f_hi = rotor_forces(params, params.u_max)
     t_hi = jnp.min((f_hi - f_tau) / per_thrust)
@@ -162,8 +164,13 @@ def mix(model: Model, params: Params, thrust: Array, torque: Array) -> Array:
     return jnp.clip(u, params.u_min, params.u_max)
 
 
-def _unit(v: Array) -> Array:
-    return v / jnp.linalg.norm(v)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _unit(v):
+    inv = jax.lax.rsqrt(_dot(v, v))
+    return tuple(c * inv for c in v)
 
 
 def cascaded_pid(model: Model, gains: PIDGains | None = None) -> Controller:
@@ -187,40 +194,53 @@ def cascaded_pid(model: Model, gains: PIDGains | None = None) -> Controller:
     def update(cs: PIDState, state: AnyState, sp: Setpoint, params: Params, dt: Any) -> tuple[Array, PIDState]:
         dtype = state.pos.dtype
         g = jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)  # gains follow the state's precision
-        q = attitude_quat(state)
-        vel = world_velocity(state)
-        r_wb = rot.quat_to_rotmat(q)
+        q = C.unpack(attitude_quat(state))
+        vel = C.unpack(world_velocity(state))
+        pos, omega = C.unpack(state.pos), C.unpack(state.omega)
+        sp_pos, sp_vel = C.unpack(sp.pos), C.unpack(sp.vel)
+        pos_p, vel_p, vel_i = C.unpack(g.pos_p), C.unpack(g.vel_p), C.unpack(g.vel_i)
         # Position -> velocity (capped) -> acceleration.
-        v_cmd = g.pos_p * (sp.pos - state.pos)
-        speed = jnp.linalg.norm(v_cmd)
-        v_cmd = v_cmd * jnp.minimum(1.0, g.max_vel / jnp.maximum(speed, 1e-9)) + sp.vel
-        e_v = v_cmd - vel
-        vel_int = jnp.clip(cs.vel_int + e_v * dt, -g.vel_i_limit, g.vel_i_limit)
-        acc = g.vel_p * e_v + g.vel_i * vel_int
+        v_cmd = [k * (a - b) for k, a, b in zip(pos_p, sp_pos, pos)]
+        speed = jnp.sqrt(sum(v * v for v in v_cmd))
+        scale = jnp.minimum(1.0, g.max_vel / jnp.maximum(speed, 1e-9))
+        e_v = [v * scale + f - w for v, f, w in zip(v_cmd, sp_vel, vel)]
+        vel_int = [jnp.clip(i + e * dt, -g.vel_i_limit, g.vel_i_limit) for i, e in zip(C.unpack(cs.vel_int), e_v)]
+        acc = [kp * e + ki * i for kp, e, ki, i in zip(vel_p, e_v, vel_i, vel_int)]
         # Desired force (world), with the tilt capped.
-        f = params.mass * (acc + jnp.asarray([0.0, 0.0, 1.0], acc.dtype) * params.gravity)
-        fz = jnp.maximum(f[2], 0.1 * params.mass * params.gravity)
-        fxy = f[:2]
-        nxy = jnp.linalg.norm(fxy)
-        cap = jnp.tan(g.max_tilt) * fz
-        fxy = fxy * jnp.minimum(1.0, cap / jnp.maximum(nxy, 1e-12))
-        f = jnp.concatenate([fxy, fz[None]])
-        z_d = _unit(f)
-        thrust = jnp.maximum(jnp.dot(f, r_wb[:, 2]), 0.0)
-        # Desired attitude from z_d and the yaw set-point.
-        x_c = jnp.stack([jnp.cos(sp.yaw), jnp.sin(sp.yaw), jnp.zeros_like(sp.yaw)])
-        y_d = _unit(rot.cross(z_d, x_c))
-        x_d = rot.cross(y_d, z_d)
-        r_d = jnp.stack([x_d, y_d, z_d], axis=-1)
-        e_m = r_d.T @ r_wb - r_wb.T @ r_d
-        e_r = 0.5 * jnp.stack([e_m[2, 1], e_m[0, 2], e_m[1, 0]])
-        omega_cmd = jnp.clip(-g.att_p * e_r, -g.max_rate, g.max_rate)
+        m, grav = params.mass, params.gravity
+        fz = jnp.maximum(m * (acc[2] + grav), 0.1 * m * grav)
+        fx, fy = m * acc[0], m * acc[1]
+        nxy = jnp.sqrt(fx * fx + fy * fy)
+        cap = jnp.minimum(1.0, jnp.tan(g.max_tilt) * fz / jnp.maximum(nxy, 1e-12))
+        f = (fx * cap, fy * cap, fz)
+        inv_f = jax.lax.rsqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        z_d = tuple(c * inv_f for c in f)
+        r_wb = C.quat_to_rotmat_rows(q)
+        body_z = (r_wb[0][2], r_wb[1][2], r_wb[2][2])
+        thrust = jnp.maximum(_dot(f, body_z), 0.0)
+        # Desired attitude from z_d and the yaw set-point: columns x_d, y_d, z_d.
+        x_c = (jnp.cos(sp.yaw), jnp.sin(sp.yaw), jnp.zeros_like(sp.yaw))
+        y_d = _unit(C.cross(z_d, x_c))
+        x_d = C.cross(y_d, z_d)
+        d = (x_d, y_d, z_d)
+        r = tuple((r_wb[0][j], r_wb[1][j], r_wb[2][j]) for j in range(3))  # body axes in the world frame
+        # e_R = ½ vee(R_dᵀR - RᵀR_d), with (R_dᵀR)_ij = d_i · r_j.
+        e_r = (
+            0.5 * (_dot(d[2], r[1]) - _dot(d[1], r[2])),
+            0.5 * (_dot(d[0], r[2]) - _dot(d[2], r[0])),
+            0.5 * (_dot(d[1], r[0]) - _dot(d[0], r[1])),
+        )
+        att_p, max_rate = C.unpack(g.att_p), C.unpack(g.max_rate)
+        omega_cmd = [jnp.clip(-k * e, -mr, mr) for k, e, mr in zip(att_p, e_r, max_rate)]
         # Rates -> torque (model-based: τ = I α + ω × I ω).
-        e_w = omega_cmd - state.omega
-        rate_int = jnp.clip(cs.rate_int + e_w * dt, -g.rate_i_limit, g.rate_i_limit)
-        alpha = g.rate_p * e_w + g.rate_i * rate_int
-        i_w = params.inertia * state.omega
-        torque = params.inertia * alpha + rot.cross(state.omega, i_w)
+        e_w = [a - b for a, b in zip(omega_cmd, omega)]
+        rate_int = [jnp.clip(i + e * dt, -g.rate_i_limit, g.rate_i_limit) for i, e in zip(C.unpack(cs.rate_int), e_w)]
+        inertia = C.unpack(params.inertia)
+        alpha = [kp * e + ki * i for kp, e, ki, i in zip(C.unpack(g.rate_p), e_w, C.unpack(g.rate_i), rate_int)]
+        i_w = tuple(i * w for i, w in zip(inertia, omega))
+        gyro = C.cross(omega, i_w)
+        torque = tuple(i * a + c for i, a, c in zip(inertia, alpha, gyro))
+        vel_int, rate_int = C.pack(vel_int), C.pack(rate_int)
         u = mix(model, params, thrust, torque)
         return u, PIDState(vel_int=vel_int, rate_int=rate_int)
 

@@ -53,16 +53,20 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
             )
 
 
-def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, ext_force=None, ext_torque=None) -> Any:
+def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, ext_force=None, ext_torque=None,
+                     normalize_input: bool = True) -> Any:
     """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`).
 
     The quaternion is renormalised on the way *in* (seed 000 §G), so every step
     integrates from a unit quaternion while the loop carry may hold the
     unnormalised result of the previous step: the same arithmetic as
     normalising after each step, without a separate pass over memory.
-    Callers normalise what they hand out (:func:`_finish`).
+    Callers normalise what they hand out (:func:`_finish`); :func:`step`,
+    whose output is always normalised, skips the entry normalisation (doing
+    both would chain two normalisations per step, which XLA's CPU fusion
+    emitters handle very badly inside user loops).
     """
-    if hasattr(state, "quat"):
+    if normalize_input and hasattr(state, "quat"):
         state = state.replace(quat=C.normalize(state.quat))
     profile = dynamics._motor_profile(model, p, state.rotor, command)
 
@@ -125,7 +129,7 @@ def step(
     p = dynamics.component_params(model, params)
     ef = None if ext_force is None else C.unpack(jnp.asarray(ext_force))
     et = None if ext_torque is None else C.unpack(jnp.asarray(ext_torque))
-    out = _step_components(model, p, C.unpack_tree(state), C.unpack(command), dt, ef, et)
+    out = _step_components(model, p, C.unpack_tree(state), C.unpack(command), dt, ef, et, normalize_input=False)
     return _finish(out)
 
 
@@ -266,3 +270,40 @@ def simulate(
     params_axis = 0 if jnp.ndim(params.mass) == 1 else None
     fn = functools.partial(rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll)
     return jax.vmap(fn, in_axes=(None, params_axis, 0, 0, None))(model, params, states, commands, dt)
+
+
+def vehicle_mesh(devices: Any = None, axis: str = "vehicles") -> jax.sharding.Mesh:
+    """A one-dimensional mesh over ``devices`` (default: all) for the vehicle axis.
+
+    Its axis type is ``Auto``: the compiler propagates the sharding through
+    the rollout (and through a controller's own ops) by itself.
+    """
+    from jax.sharding import AxisType
+
+    devices = list(jax.devices() if devices is None else devices)
+    return jax.make_mesh((len(devices),), (axis,), axis_types=(AxisType.Auto,), devices=devices)
+
+
+def shard_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) -> Any:
+    """Place a batch (leading vehicle axis) on ``mesh``, split along ``axis``.
+
+    Every array leaf with a leading axis is sharded over the mesh axis (the
+    first one by default); scalars are replicated. Build the mesh with
+    :func:`vehicle_mesh`. :func:`simulate` and any
+    ``jit(vmap(...))`` then run each device on its own share of the fleet;
+    results equal the unsharded run.
+    """
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    axis = axis or mesh.axis_names[0]
+    size = mesh.shape[axis]
+
+    def put(x):
+        x = jnp.asarray(x)
+        if x.ndim == 0:
+            return jax.device_put(x, NamedSharding(mesh, PartitionSpec()))
+        if x.shape[0] % size:
+            raise ValueError(f"shard_vehicles: leading axis {x.shape[0]} is not divisible by mesh axis {axis!r} of size {size}")
+        return jax.device_put(x, NamedSharding(mesh, PartitionSpec(axis)))
+
+    return jax.tree.map(put, tree)

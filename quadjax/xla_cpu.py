@@ -9,6 +9,11 @@ its CPU client, i.e. before the first computation::
 
     import quadjax as qj
     qj.xla_cpu.tune()      # first thing in the program
+
+On a multi-core CPU, splitting the host into one XLA device per core and
+sharding the vehicle axis over them (:func:`quadjax.shard_vehicles`) runs
+the cores on independent halves of the fleet instead of splitting every
+small kernel between threads: ``tune(host_devices=os.cpu_count())``.
 """
 
 from __future__ import annotations
@@ -36,17 +41,28 @@ def backends_initialized() -> bool:
         return False
 
 
-def tune() -> bool:
-    """Add the 512-bit vector preference to ``XLA_FLAGS`` when it helps and is still possible.
+def tune(host_devices: int | None = None) -> bool:
+    """Add the 512-bit vector preference (and optionally a host device count) to ``XLA_FLAGS``.
 
-    Returns True when the flag is (now) in effect. Does nothing when the CPU
-    lacks AVX-512, when the user already set ``xla_cpu_prefer_vector_width``,
-    or when JAX's backends already exist (then it is too late to change).
+    Args:
+      host_devices: if given, also ask XLA for this many CPU devices
+        (``--xla_force_host_platform_device_count``), for sharding.
+
+    Returns True when the vector flag is (now) in effect. Nothing is changed
+    when JAX's backends already exist (then it is too late), and a setting the
+    user already made in ``XLA_FLAGS`` is never overridden. The vector flag is
+    only added on CPUs with AVX-512.
     """
+    if host_devices is not None and (not isinstance(host_devices, int) or host_devices < 1):
+        raise ValueError(f"host_devices = {host_devices!r}, expected a positive integer")
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_prefer_vector_width" in flags:
+    if backends_initialized():
         return FLAG in flags
-    if not has_avx512() or backends_initialized():
-        return False
-    os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
-    return True
+    extra = []
+    if "xla_cpu_prefer_vector_width" not in flags and has_avx512():
+        extra.append(FLAG)
+    if host_devices is not None and "xla_force_host_platform_device_count" not in flags:
+        extra.append(f"--xla_force_host_platform_device_count={host_devices}")
+    if extra:
+        os.environ["XLA_FLAGS"] = " ".join([flags] + extra).strip()
+    return FLAG in os.environ.get("XLA_FLAGS", "")
