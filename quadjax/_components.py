@@ -43,9 +43,14 @@ def unpack_tree(tree: Any) -> Any:
     return jax.tree.map(unpack, tree)
 
 
-def pack_tree(tree: Any) -> Any:
-    """Inverse of :func:`unpack_tree`: every tuple of scalars becomes one array."""
-    return jax.tree.map(pack, tree, is_leaf=lambda x: isinstance(x, tuple))
+def pack_tree(tree: Any, stack: bool = False) -> Any:
+    """Inverse of :func:`unpack_tree`: every tuple of scalars becomes one array.
+
+    ``stack=True`` uses ``jnp.stack``, right for components that are already
+    materialised (e.g. trajectories coming out of ``lax.scan``).
+    """
+    fn = (lambda t: jnp.stack(list(t), axis=-1)) if stack else pack
+    return jax.tree.map(fn, tree, is_leaf=lambda x: isinstance(x, tuple))
 
 
 def cross(a: Vec, b: Vec) -> Vec:

@@ -87,11 +87,11 @@ def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, 
     return y.replace(rotor=profile(1.0, dt)[0])
 
 
-def _finish(state: Any) -> Any:
+def _finish(state: Any, stack: bool = False) -> Any:
     """Normalise the quaternion of a component state and pack it into arrays."""
     if hasattr(state, "quat"):
         state = state.replace(quat=C.normalize(state.quat))
-    return C.pack_tree(state)
+    return C.pack_tree(state, stack=stack)
 
 
 def step(
@@ -184,7 +184,7 @@ def rollout(
     xs = None if num_steps is not None else C.unpack(commands)
     final, traj = jax.lax.scan(body, C.unpack_tree(state), xs, length=num_steps, unroll=unroll)
     # Components are stacked over time inside the loop and packed once here.
-    return _finish(traj) if trajectory else _finish(final)
+    return _finish(traj, stack=True) if trajectory else _finish(final)
 
 
 def rollout_controlled(
