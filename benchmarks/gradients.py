@@ -18,29 +18,15 @@ body-rate penalty. Timed (compile apart, best of repeats, block_until_ready):
 from __future__ import annotations
 
 import argparse
-import json
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import quadjax as qj
+from _common import apply_xla_arguments, compile_and_time, write_json
 
 PARAM_NAMES = ("C_F", "C_M", "Ixx", "Iyy", "Izz")
-
-
-def timed(fn, *args, repeats=3):
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best, compile_s, out
 
 
 def main(argv=None) -> dict:
@@ -52,11 +38,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--json")
     parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
     args = parser.parse_args(argv)
-    if not args.default_xla:
-        qj.xla_cpu.tune()
-    import os
-
-    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    args.devices = 1
+    apply_xla_arguments(args)
 
     model = qj.Model(integrator=args.integrator)
     params = qj.preset("crazyflie21", dtype=jnp.float32)
@@ -91,7 +74,8 @@ def main(argv=None) -> dict:
     records = {}
     fwd = None
     for name, (fn, fargs) in cases.items():
-        t, c, out = timed(fn, *fargs, repeats=args.repeats)
+        r = compile_and_time(fn, fargs, args.repeats)
+        t, c, out = r["run_s"], r["compile_s"], r["out"]
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(out)), name
         fwd = t if name == "forward" else fwd
         records[name] = {"time_s": t, "ratio_to_forward": t / fwd, "compile_s": c}
@@ -101,9 +85,7 @@ def main(argv=None) -> dict:
     print(f"  d loss / d log(theta) for {PARAM_NAMES}: reverse {np.array2string(g_rev, precision=4)}, "
           f"forward {np.array2string(g_fwd, precision=4)}")
     result = {"n": n, "steps": steps, "integrator": args.integrator, "device": str(dev), "cases": records}
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+    write_json(args.json, result)
     return result
 
 

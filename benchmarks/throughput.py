@@ -12,15 +12,14 @@ is kept (no trajectory stored), so the number measures the dynamics.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import quadjax as qj
+from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, write_json
 
 
 def make_batch(n: int, seed: int = 0):
@@ -49,18 +48,9 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
         params, states, commands = (qj.shard_vehicles(x, mesh) for x in (params, states, commands))
     else:
         devices = 1
-    fn = jax.jit(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False))
-    t0 = time.perf_counter()
-    compiled = fn.lower(params, states, commands).compile()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(params, states, commands))
-    first_s = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(compiled(params, states, commands))
-        best = min(best, time.perf_counter() - t0)
+    fn = lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False)
+    t = compile_and_time(fn, (params, states, commands), repeats)
+    out, best, compile_s = t["out"], t["run_s"], t["compile_s"]
     assert np.isfinite(np.asarray(out.pos)).all(), "simulation produced NaN"
     return {
         "integrator": integrator,
@@ -68,7 +58,7 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
         "steps": steps,
         "steps_per_s": n * steps / best,
         "compile_s": compile_s,
-        "first_call_s": compile_s + first_s,
+        "first_call_s": t["first_call_s"],
         "run_s": best,
         "motor_lag": motor_lag,
         "drag": drag,
@@ -84,16 +74,8 @@ def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3) -> di
     def loop(p, s, u):
         return jax.lax.scan(lambda s, _: (qj.step(model, p, s, u, 0.002), None), s, None, length=steps)[0]
 
-    fn = jax.jit(jax.vmap(loop))
-    t0 = time.perf_counter()
-    compiled = fn.lower(params, states, commands).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(params, states, commands))
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(params, states, commands))
-        best = min(best, time.perf_counter() - t0)
+    t = compile_and_time(jax.vmap(loop), (params, states, commands), repeats)
+    best, compile_s = t["run_s"], t["compile_s"]
     return {"integrator": integrator, "n": n, "steps": steps, "steps_per_s": n * steps / best, "compile_s": compile_s,
             "run_s": best, "api": "step in user scan", "devices": 1}
 
@@ -105,19 +87,9 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--work", type=float, default=2e7, help="vehicle-steps per timed run (default: %(default)g)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", help="write the records to this file")
-    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
-    parser.add_argument("--devices", type=int, default=1,
-                        help="split the CPU into this many XLA devices and shard the vehicles over them (default: %(default)s)")
+    add_xla_arguments(parser)
     args = parser.parse_args(argv)
-    if not args.default_xla:
-        qj.xla_cpu.tune(host_devices=args.devices if args.devices > 1 else None)
-    elif args.devices > 1:
-        import os
-
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}").strip()
-    import os
-
-    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    apply_xla_arguments(args)
     dev = jax.devices()[0]
     print(f"quadjax throughput: jax {jax.__version__}, {dev.platform} ({getattr(dev, 'device_kind', '')}), "
           f"{platform.processor() or platform.machine()}, float32, motor lag + drag on, dt = 2 ms")
@@ -134,9 +106,7 @@ def main(argv=None) -> list[dict]:
         records.append(r)
         print(f"{integrator:>10} {4096:>8} {500:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} "
               f"{1:>8}  (public step() in a user scan)", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": str(dev), "jax": jax.__version__, "records": records}, f, indent=2)
+    write_json(args.json, {"device": str(dev), "jax": jax.__version__, "records": records})
     return records
 
 

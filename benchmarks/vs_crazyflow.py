@@ -16,25 +16,14 @@ Needs the optional peer: ``pip install -e '.[peers]'`` (crazyflow 0.4.0).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import quadjax as qj
-
-
-def best_of(fn, args, repeats):
-    best = np.inf
-    out = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, write_json
 
 
 def run_quadjax(n: int, steps: int, repeats: int, mesh=None) -> dict:
@@ -48,14 +37,10 @@ def run_quadjax(n: int, steps: int, repeats: int, mesh=None) -> dict:
     commands = jnp.broadcast_to(jax.vmap(qj.hover_command)(params)[:, None], (n, 4)) * jnp.float32(1.001)
     if mesh is not None:
         params, states, commands = (qj.shard_vehicles(x, mesh) for x in (params, states, commands))
-    fn = jax.jit(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False))
-    t0 = time.perf_counter()
-    compiled = fn.lower(params, states, commands).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(params, states, commands))
-    t, out = best_of(compiled, (params, states, commands), repeats)
-    assert np.isfinite(np.asarray(out.pos)).all()
-    return {"steps_per_s": n * steps / t, "run_s": t, "compile_s": compile_s}
+    r = compile_and_time(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False),
+                         (params, states, commands), repeats)
+    assert np.isfinite(np.asarray(r["out"].pos)).all()
+    return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"]}
 
 
 def run_crazyflow(n: int, steps: int, repeats: int, mesh=None) -> dict:
@@ -78,14 +63,9 @@ def run_crazyflow(n: int, steps: int, repeats: int, mesh=None) -> dict:
         cmd = jax.device_put(cmd, NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])))
     sim.rotor_vel_control(cmd)
     step = sim._step
-    data = sim.data
-    t0 = time.perf_counter()
-    compiled = jax.jit(lambda d: step(d, n_steps=steps)).lower(data).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(data))
-    t, out = best_of(compiled, (data,), repeats)
-    assert np.isfinite(np.asarray(out.states.pos)).all()
-    return {"steps_per_s": n * steps / t, "run_s": t, "compile_s": compile_s}
+    r = compile_and_time(lambda d: step(d, n_steps=steps), (sim.data,), repeats)
+    assert np.isfinite(np.asarray(r["out"].states.pos)).all()
+    return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"]}
 
 
 def main(argv=None) -> dict:
@@ -94,19 +74,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json")
-    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
-    parser.add_argument("--devices", type=int, default=1,
-                        help="split the CPU into this many XLA devices; both simulators shard their worlds over them")
+    add_xla_arguments(parser)  # with --devices > 1 both simulators shard their worlds
     args = parser.parse_args(argv)
-    if not args.default_xla:
-        qj.xla_cpu.tune(host_devices=args.devices if args.devices > 1 else None)
-    elif args.devices > 1:
-        import os
-
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}").strip()
-    import os
-
-    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    apply_xla_arguments(args)
     try:
         import crazyflow  # noqa: F401
     except ImportError:
@@ -130,9 +100,7 @@ def main(argv=None) -> dict:
         print(f"{name:>10} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f}")
     print(f"ratio quadjax / crazyflow: {ratio:.2f}")
     result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+    write_json(args.json, result)
     return result
 
 

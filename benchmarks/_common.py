@@ -1,0 +1,53 @@
+"""Shared pieces of the benchmark scripts: XLA options, timing, JSON output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+import quadjax as qj
+
+
+def add_xla_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
+    parser.add_argument("--devices", type=int, default=1,
+                        help="split the CPU into this many XLA devices and shard the vehicles over them (default: %(default)s)")
+
+
+def apply_xla_arguments(args: argparse.Namespace) -> None:
+    """Set XLA_FLAGS from the arguments (before JAX's first computation) and print them."""
+    if not args.default_xla:
+        qj.xla_cpu.tune(host_devices=args.devices if args.devices > 1 else None)
+    elif args.devices > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        flag = f"--xla_force_host_platform_device_count={args.devices}"
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+
+
+def compile_and_time(fn: Callable, args: tuple, repeats: int) -> dict[str, Any]:
+    """Compile ``jax.jit(fn)`` for ``args`` (timed apart), warm up once, then take the best of ``repeats``."""
+    import jax
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    first_s = time.perf_counter() - t0
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t0)
+    return {"compile_s": compile_s, "first_call_s": compile_s + first_s, "run_s": best, "out": out}
+
+
+def write_json(path: str | None, obj: Any) -> None:
+    if path:
+        with open(path, "w") as f:
+            json.dump(obj, f, indent=2)
