@@ -243,8 +243,9 @@ def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: t
     omega_dot = (alpha[0] - p.coupling[0] * wy * wz, alpha[1] - p.coupling[1] * wx * wz, alpha[2] - p.coupling[2] * wx * wy)
     if isinstance(y, (State, EulerState)):
         if isinstance(y, State):
-            to_world = lambda v: C.rotate(y.quat, v)
-            to_body = lambda v: C.rotate_inverse(y.quat, v)
+            r_wb = C.quat_to_rotmat_rows(y.quat)
+            to_world = lambda v: C.matvec(r_wb, v)
+            to_body = lambda v: C.matvec_t(r_wb, v)
         else:
             r_wb = C.euler_rotmat(y.euler)
             to_world = lambda v: C.matvec(r_wb, v)
