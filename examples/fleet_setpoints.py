@@ -1,6 +1,6 @@
 """A fleet of vehicles, each with its own parameters and set-point, flown by the cascaded PID.
 
-Shows the two ``vmap`` axes the brief cares about: over vehicles (states,
+Shows the two ``vmap`` axes of a fleet simulation: over vehicles (states,
 set-points) and over parameters (one Params per vehicle), with the
 controller believing the nominal preset (model mismatch).
 
