@@ -3,7 +3,9 @@
 Workload (both simulators): first-principles quadrotor model with rotor-speed
 (rpm) commands held near hover, rotor dynamics (motor lag), linear drag and
 rotor gyroscopic/reaction torques, one drone per world, N worlds, explicit
-Euler at 500 Hz, float32, on the same JAX device. quadjax additionally gives
+Euler at 500 Hz, float32, on the same JAX device. crazyflow's drag matrix is
+diagonal; quadjax runs once with its full 3x3 drag and once with
+``Model(drag="diagonal")``. quadjax additionally gives
 every vehicle its own parameters (crazyflow's are shared by all worlds).
 Compile time is reported apart; the timed number is the best of repeats with
 ``block_until_ready``.
@@ -26,8 +28,8 @@ import quadjax as qj
 from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, write_json
 
 
-def run_quadjax(n: int, steps: int, repeats: int, mesh=None) -> dict:
-    model = qj.Model(integrator="euler", motor_lag=True, drag=True, gyroscopic=True)
+def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full") -> dict:
+    model = qj.Model(integrator="euler", motor_lag=True, drag=True if drag == "full" else drag, gyroscopic=True)
     base = qj.preset("crazyflie21", dtype=jnp.float32).replace(rotor_inertia=jnp.asarray(3.893e-8, jnp.float32))
     rng = np.random.default_rng(0)
     params = qj.broadcast_params(base, n)
@@ -94,12 +96,15 @@ def main(argv=None) -> dict:
         qx_mesh = qj.vehicle_mesh()
     cf = run_crazyflow(args.n, args.steps, args.repeats, cf_mesh)
     qx = run_quadjax(args.n, args.steps, args.repeats, qx_mesh)
+    qx_diag = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal")
     ratio = qx["steps_per_s"] / cf["steps_per_s"]
-    print(f"{'simulator':>10} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10}")
-    for name, r in (("crazyflow", cf), ("quadjax", qx)):
-        print(f"{name:>10} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f}")
-    print(f"ratio quadjax / crazyflow: {ratio:.2f}")
-    result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
+    print(f"{'simulator':>28} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10} {'ratio':>6}")
+    for name, r in (("crazyflow", cf), ("quadjax (3x3 drag)", qx), ("quadjax (diagonal drag)", qx_diag)):
+        print(f"{name:>28} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
+              f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f}")
+    print(f"ratio quadjax / crazyflow: {ratio:.2f} (3x3 drag), {qx_diag['steps_per_s'] / cf['steps_per_s']:.2f} (diagonal drag)")
+    result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "quadjax_diagonal_drag": qx_diag,
+              "ratio_diagonal_drag": qx_diag["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
     write_json(args.json, result)
     return result
 

@@ -74,7 +74,7 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
         lever_y=params.arm_length * inv_i[1],
         moment_z=params.moment_coef * inv_i[2],
         coupling=((izz - iyy) * inv_i[0], (ixx - izz) * inv_i[1], (iyy - ixx) * inv_i[2]),
-        drag_m=tuple(tuple(d * inv_m for d in C.unpack(params.drag[..., i, :])) for i in range(3)),
+        drag_m=_drag_per_mass(model, params.drag, inv_m),
         inv_tau_up=1.0 / params.tau_up, inv_tau_down=1.0 / params.tau_down,
         g=params.gravity,
         gyro=None,
@@ -92,6 +92,13 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
 # --------------------------------------------------------------------------
 # Motor model
 # --------------------------------------------------------------------------
+
+
+def _drag_per_mass(model: Model, drag: Array, inv_m: Array) -> tuple:
+    rows = [C.unpack(drag[..., i, :]) for i in range(3)]
+    if model.drag == "diagonal":  # only the diagonal is read (and scaled): fewer arrays per step
+        return tuple(tuple(rows[i][j] * inv_m if i == j else None for j in range(3)) for i in range(3))
+    return tuple(tuple(d * inv_m for d in row) for row in rows)
 
 
 def _motor_profile(model: Model, p: SimpleNamespace, rotor0: tuple, command: tuple) -> Callable[[float, Any], tuple[tuple, tuple]]:
@@ -270,7 +277,10 @@ def _specific_force(model: Model, p: SimpleNamespace, thrust_m: Any, vel_b: Opti
     if not model.drag:
         z = jnp.zeros_like(thrust_m)
         return (z, z, thrust_m)
-    d = C.matvec(p.drag_m, vel_b)
+    if model.drag == "diagonal":
+        d = tuple(p.drag_m[i][i] * vel_b[i] for i in range(3))
+    else:
+        d = C.matvec(p.drag_m, vel_b)
     return (-d[0], -d[1], thrust_m - d[2])
 
 

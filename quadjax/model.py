@@ -39,7 +39,10 @@ class Model:
       motor_lag: first-order lag from command to rotor speed (exact
         exponential discretisation); when off, rotors follow the command
         instantly.
-      drag: linear drag ``F_b = -params.drag · v_b``.
+      drag: linear drag ``F_b = -params.drag · v_b``: ``True`` (the full 3×3
+        matrix), ``"diagonal"`` (only its diagonal is used: about 25 % faster
+        batched Euler steps on CPU, for vehicles whose drag matrix is
+        diagonal, as the presets' is) or ``False`` (no drag).
       gyroscopic: rotor gyroscopic torque ``-ω × h_rotors`` and reaction torque
         of rotor acceleration (needs rpm or rad/s commands and ``rotor_inertia``).
       gimbal_tol: the Euler formulation raises when ``|cos θ| < gimbal_tol``
@@ -50,7 +53,7 @@ class Model:
     formulation: str = "quaternion"
     integrator: Union[str, Tableau] = "rk4"
     motor_lag: bool = True
-    drag: bool = True
+    drag: Union[bool, str] = True
     gyroscopic: bool = False
     gimbal_tol: float = 1e-2
 
@@ -59,6 +62,8 @@ class Model:
         if self.formulation not in FORMULATIONS:
             raise ValueError(f"Model.formulation = {self.formulation!r}, expected one of {FORMULATIONS}")
         get_integrator(self.integrator)  # raises on unknown names
+        if self.drag not in (True, False, "diagonal"):
+            raise ValueError(f"Model.drag = {self.drag!r}, expected True (full 3x3 matrix), 'diagonal' or False")
         if not 0.0 < float(self.gimbal_tol) < 1.0:
             raise ValueError(f"Model.gimbal_tol = {self.gimbal_tol!r}, expected a number in (0, 1)")
 

@@ -303,3 +303,17 @@ def test_hot_path_rates_equal_newton_euler_from_the_public_wrench(formulation):
         np.testing.assert_allclose(got["vel_b"], a_b, rtol=1e-10, atol=1e-12)
     else:
         np.testing.assert_allclose(got["vel"], a_w, rtol=1e-10, atol=1e-12)
+
+
+def test_diagonal_drag_option_equals_full_matrix_for_diagonal_drag():
+    params = cf21()  # diagonal drag matrix
+    u = _maneuver_commands(params, 300, 1e-3)
+    out = []
+    for drag in (True, "diagonal"):
+        model = qj.Model(drag=drag)
+        s0 = qj.initial_state(model, params, vel=(1.0, -0.5, 0.3), euler=(0.2, -0.3, 0.5))
+        out.append(jitted_rollout(model)(params, s0, u, 1e-3))
+    for a, b in zip(jax.tree.leaves(out[0]), jax.tree.leaves(out[1])):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="Model.drag = 'quadratic'"):
+        qj.Model(drag="quadratic")
