@@ -4,9 +4,10 @@ Workload (both simulators): first-principles quadrotor model with rotor-speed
 (rpm) commands held near hover, rotor dynamics (motor lag), linear drag and
 rotor gyroscopic/reaction torques, one drone per world, N worlds, explicit
 Euler at 500 Hz, float32, on the same JAX device. crazyflow's drag matrix is
-diagonal; quadjax runs once with its full 3x3 drag and once with
-``Model(drag="diagonal")``. quadjax additionally gives
-every vehicle its own parameters (crazyflow's are shared by all worlds).
+diagonal and its parameters are shared by all worlds; quadjax runs with
+per-vehicle parameters and its full 3x3 drag, with per-vehicle parameters and
+``Model(drag="diagonal")``, and with shared parameters and diagonal drag
+(exactly crazyflow's workload).
 Compile time is reported apart; the timed number is the best of repeats with
 ``block_until_ready``.
 
@@ -28,7 +29,7 @@ import quadjax as qj
 from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, write_json
 
 
-def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full") -> dict:
+def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared_params=False) -> dict:
     model = qj.Model(integrator="euler", motor_lag=True, drag=True if drag == "full" else drag, gyroscopic=True)
     base = qj.preset("crazyflie21", dtype=jnp.float32).replace(rotor_inertia=jnp.asarray(3.893e-8, jnp.float32))
     rng = np.random.default_rng(0)
@@ -37,8 +38,12 @@ def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full") -> dic
     params = params.replace(mass=params.mass * j(), thrust_coef=params.thrust_coef * j(), inertia=params.inertia * j((3,)))
     states = jax.vmap(lambda p: qj.initial_state(model, p, dtype=jnp.float32))(params)
     commands = jnp.broadcast_to(jax.vmap(qj.hover_command)(params)[:, None], (n, 4)) * jnp.float32(1.001)
+    if shared_params:  # one parameter set for the whole fleet, as crazyflow has
+        params = base
     if mesh is not None:
-        params, states, commands = (qj.shard_vehicles(x, mesh) for x in (params, states, commands))
+        states, commands = (qj.shard_vehicles(x, mesh) for x in (states, commands))
+        if not shared_params:
+            params = qj.shard_vehicles(params, mesh)
     r = compile_and_time(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False),
                          (params, states, commands), repeats)
     assert np.isfinite(np.asarray(r["out"].pos)).all()
@@ -97,14 +102,20 @@ def main(argv=None) -> dict:
     cf = run_crazyflow(args.n, args.steps, args.repeats, cf_mesh)
     qx = run_quadjax(args.n, args.steps, args.repeats, qx_mesh)
     qx_diag = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal")
+    qx_shared = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal", shared_params=True)
     ratio = qx["steps_per_s"] / cf["steps_per_s"]
-    print(f"{'simulator':>28} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10} {'ratio':>6}")
-    for name, r in (("crazyflow", cf), ("quadjax (3x3 drag)", qx), ("quadjax (diagonal drag)", qx_diag)):
-        print(f"{name:>28} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
+    print(f"{'simulator':>44} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10} {'ratio':>6}")
+    rows = (("crazyflow (shared params)", cf), ("quadjax (per-vehicle params, 3x3 drag)", qx),
+            ("quadjax (per-vehicle params, diagonal drag)", qx_diag), ("quadjax (shared params, diagonal drag)", qx_shared))
+    for name, r in rows:
+        print(f"{name:>44} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
               f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f}")
-    print(f"ratio quadjax / crazyflow: {ratio:.2f} (3x3 drag), {qx_diag['steps_per_s'] / cf['steps_per_s']:.2f} (diagonal drag)")
+    print(f"ratio quadjax / crazyflow: {ratio:.2f} (per-vehicle, 3x3), {qx_diag['steps_per_s'] / cf['steps_per_s']:.2f} "
+          f"(per-vehicle, diagonal), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} (shared, diagonal: crazyflow's workload)")
     result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "quadjax_diagonal_drag": qx_diag,
-              "ratio_diagonal_drag": qx_diag["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
+              "ratio_diagonal_drag": qx_diag["steps_per_s"] / cf["steps_per_s"],
+              "quadjax_shared_params_diagonal_drag": qx_shared,
+              "ratio_shared_params_diagonal_drag": qx_shared["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
     write_json(args.json, result)
     return result
 
