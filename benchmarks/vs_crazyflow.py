@@ -75,12 +75,58 @@ def run_crazyflow(n: int, steps: int, repeats: int, mesh=None) -> dict:
     return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"]}
 
 
+def gradient_quadjax(n: int, steps: int, repeats: int) -> dict:
+    """Loss on the final positions after ``steps`` held commands; gradient w.r.t. the (n, 4) commands."""
+    model = qj.Model(integrator="euler", motor_lag=True, drag="diagonal", gyroscopic=True)
+    base = qj.preset("crazyflie21", dtype=jnp.float32).replace(rotor_inertia=jnp.asarray(3.893e-8, jnp.float32))
+    states = jax.vmap(lambda _: qj.initial_state(model, base, dtype=jnp.float32))(jnp.arange(n))
+    u0 = jnp.full((n, 4), 1.001 * qj.hover_command(base), jnp.float32)
+
+    def loss(u):
+        final = qj.simulate(model, base, states, u, 0.002, num_steps=steps, trajectory=False)
+        return jnp.mean(jnp.sum(final.pos**2, -1))
+
+    fwd = compile_and_time(loss, (u0,), repeats)
+    rev = compile_and_time(jax.grad(loss), (u0,), repeats)
+    assert np.isfinite(np.asarray(rev["out"])).all()
+    return {"forward_s": fwd["run_s"], "reverse_s": rev["run_s"], "compile_reverse_s": rev["compile_s"]}
+
+
+def gradient_crazyflow(n: int, steps: int, repeats: int) -> dict:
+    from crazyflow.control import Control
+    from crazyflow.dynamics import Dynamics
+    from crazyflow.sim import Sim
+    from crazyflow.sim.functional import rotor_vel_control
+    from crazyflow.sim.integration import Integrator
+
+    sim = Sim(n_worlds=n, n_drones=1, dynamics=Dynamics.first_principles, control=Control.rotor_vel,
+              integrator=Integrator.euler, freq=500, device=jax.devices()[0].platform)
+    sim.reset()
+    p = sim.data.params
+    mass = float(np.asarray(p.mass).ravel()[0])
+    k0, k1, k2 = (float(c) for c in np.asarray(p.rpm2thrust).ravel())
+    hover = (-k1 + np.sqrt(k1 * k1 - 4 * k2 * (k0 - mass * 9.81 / 4))) / (2 * k2)
+    data, step = sim.data, sim._step
+    u0 = jnp.full((n, 1, 4), 1.001 * hover, jnp.float32)
+
+    def loss(u):
+        d = step(rotor_vel_control(data, u), n_steps=steps)
+        return jnp.mean(jnp.sum(d.states.pos**2, -1))
+
+    fwd = compile_and_time(loss, (u0,), repeats)
+    rev = compile_and_time(jax.grad(loss), (u0,), repeats)
+    assert np.isfinite(np.asarray(rev["out"])).all()
+    return {"forward_s": fwd["run_s"], "reverse_s": rev["run_s"], "compile_reverse_s": rev["compile_s"]}
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=4096)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json")
+    parser.add_argument("--grad-n", type=int, default=1024, help="worlds for the gradient comparison (0 skips it)")
+    parser.add_argument("--grad-steps", type=int, default=1000)
     add_xla_arguments(parser)  # with --devices > 1 both simulators shard their worlds
     args = parser.parse_args(argv)
     apply_xla_arguments(args)
@@ -112,7 +158,18 @@ def main(argv=None) -> dict:
               f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f}")
     print(f"ratio quadjax / crazyflow: {ratio:.2f} (per-vehicle, 3x3), {qx_diag['steps_per_s'] / cf['steps_per_s']:.2f} "
           f"(per-vehicle, diagonal), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} (shared, diagonal: crazyflow's workload)")
-    result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "quadjax_diagonal_drag": qx_diag,
+    grads = {}
+    if args.grad_n:
+        grads = {"crazyflow": gradient_crazyflow(args.grad_n, args.grad_steps, args.repeats),
+                 "quadjax": gradient_quadjax(args.grad_n, args.grad_steps, args.repeats)}
+        print(f"reverse-mode gradient of a final-position loss w.r.t. the held commands, {args.grad_n} worlds x "
+              f"{args.grad_steps} steps:")
+        for name, r in grads.items():
+            print(f"{name:>10}: forward {r['forward_s']:.4f} s, reverse {r['reverse_s']:.4f} s "
+                  f"({r['reverse_s'] / r['forward_s']:.1f}x forward)")
+        grads["ratio_reverse"] = grads["crazyflow"]["reverse_s"] / grads["quadjax"]["reverse_s"]
+        print(f"quadjax reverse mode is {grads['ratio_reverse']:.1f}x faster")
+    result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "gradients": grads, "quadjax_diagonal_drag": qx_diag,
               "ratio_diagonal_drag": qx_diag["steps_per_s"] / cf["steps_per_s"],
               "quadjax_shared_params_diagonal_drag": qx_shared,
               "ratio_shared_params_diagonal_drag": qx_shared["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
