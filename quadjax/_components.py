@@ -74,12 +74,6 @@ def rotate_inverse(q: Vec, v: Vec) -> Vec:
     return rotate((w, -x, -y, -z), v)
 
 
-def world_z_in_body(q: Vec) -> Vec:
-    """Third row of ``W_R_B``: the world z-axis expressed in the body frame."""
-    w, x, y, z = q
-    return (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z)
-
-
 def quat_derivative(q: Vec, omega: Vec) -> Vec:
     """``½ q ⊗ (0, ω)``."""
     w, x, y, z = q

@@ -64,11 +64,8 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
     inv_m = 1.0 / params.mass
     inv_i = (1.0 / ixx, 1.0 / iyy, 1.0 / izz)
     p = SimpleNamespace(
-        # raw values (public wrench API)
         ixx=ixx, iyy=iyy, izz=izz, inv_i=inv_i, inv_m=inv_m,
-        arm=params.arm_length,
-        cf=params.thrust_coef, cm=params.moment_coef, k1=params.thrust_lin, k0=params.thrust_const,
-        # hot loop
+        thrust_poly=(params.thrust_const, params.thrust_lin, params.thrust_coef),  # N per rotor
         thrust_m=(params.thrust_const * inv_m, params.thrust_lin * inv_m, params.thrust_coef * inv_m),
         lever_x=params.arm_length * inv_i[0],
         lever_y=params.arm_length * inv_i[1],
@@ -145,23 +142,7 @@ def rotor_forces(params: Params, rotor: Array) -> Array:
     return params.thrust_const + rotor * (params.thrust_lin + params.thrust_coef * rotor)
 
 
-def _wrench(model: Model, p: SimpleNamespace, u: tuple, rate: tuple, omega: tuple) -> tuple[Any, tuple]:
-    layout = model.layout
-    f = [p.k0 + ui * (p.k1 + p.cf * ui) for ui in u]
-    thrust = C.weighted_sum(f, [1.0] * len(f))
-    tx = p.arm * C.weighted_sum(f, [xy[1] for xy in layout.xy])
-    ty = -p.arm * C.weighted_sum(f, [xy[0] for xy in layout.xy])
-    tz = -p.cm * C.weighted_sum([ui * ui for ui in u], layout.spin)
-    if p.gyro is not None:
-        h = p.gyro * C.weighted_sum(list(u), layout.spin)
-        hdot = p.gyro * C.weighted_sum(list(rate), layout.spin)
-        tx = tx - omega[1] * h
-        ty = ty + omega[0] * h
-        tz = tz - hdot
-    return thrust, (tx, ty, tz)
-
-
-def _poly_sum(p: SimpleNamespace, coef: tuple, u: tuple, ws) -> Any:
+def _poly_sum(coef: tuple, u: tuple, ws) -> Any:
     """``Σ w_i (c0 + c1 u_i + c2 u_i²)`` with static weights; the c0 term vanishes when ``Σ w = 0``."""
     c0, c1, c2 = coef
     total = c2 * C.weighted_sum([ui * ui for ui in u], ws) + c1 * C.weighted_sum(list(u), ws)
@@ -174,10 +155,9 @@ def _specific_wrench(model: Model, p: SimpleNamespace, u: tuple, rate: tuple, om
     layout = model.layout
     xs = [xy[0] for xy in layout.xy]
     ys = [xy[1] for xy in layout.xy]
-    coef = (p.k0, p.k1, p.cf)
-    thrust_m = _poly_sum(p, p.thrust_m, u, [1.0] * len(u))
-    ax = p.lever_x * _poly_sum(p, coef, u, ys)
-    ay = -p.lever_y * _poly_sum(p, coef, u, xs)
+    thrust_m = _poly_sum(p.thrust_m, u, [1.0] * len(u))
+    ax = p.lever_x * _poly_sum(p.thrust_poly, u, ys)
+    ay = -p.lever_y * _poly_sum(p.thrust_poly, u, xs)
     az = -p.moment_z * C.weighted_sum([ui * ui for ui in u], layout.spin)
     if p.gyro is not None:
         h = p.gyro * C.weighted_sum(list(u), layout.spin)
@@ -193,24 +173,27 @@ def body_wrench(model: Model, params: Params, rotor: Array, rotor_rate: Array, o
     n = model.layout.num_rotors
     if jnp.shape(rotor)[-1:] != (n,):
         raise ValueError(f"rotor speeds have shape {jnp.shape(rotor)}, expected ({n},) for layout {model.layout.name!r}")
-    thrust, torque = _wrench(model, component_params(model, params), C.unpack(rotor), C.unpack(rotor_rate), C.unpack(omega))
-    return thrust, C.pack(torque)
+    # The integrator's own (mass- and inertia-scaled) wrench, scaled back to N and N m.
+    p = component_params(model, params)
+    thrust_m, alpha = _specific_wrench(model, p, C.unpack(rotor), C.unpack(rotor_rate), C.unpack(omega))
+    return thrust_m * params.mass, C.pack(tuple(a * i for a, i in zip(alpha, (p.ixx, p.iyy, p.izz))))
 
 
-def _euler_equations(p: SimpleNamespace, omega: tuple, torque: tuple) -> tuple:
+def _euler_equations(p: SimpleNamespace, omega: tuple, alpha: tuple) -> tuple:
+    """``ω̇ = α - I⁻¹(ω × I ω)`` with ``α = I⁻¹ τ`` (diagonal inertia)."""
     wx, wy, wz = omega
     return (
-        torque[0] * p.inv_i[0] - p.coupling[0] * wy * wz,
-        torque[1] * p.inv_i[1] - p.coupling[1] * wx * wz,
-        torque[2] * p.inv_i[2] - p.coupling[2] * wx * wy,
+        alpha[0] - p.coupling[0] * wy * wz,
+        alpha[1] - p.coupling[1] * wx * wz,
+        alpha[2] - p.coupling[2] * wx * wy,
     )
 
 
 def euler_equations(params: Params, omega: Array, torque: Array) -> Array:
     """``ω̇ = I⁻¹ (τ - ω × I ω)`` for a diagonal inertia (seed 001 eq. 3.26)."""
-    ixx, iyy, izz = C.unpack(params.inertia)
-    p = SimpleNamespace(inv_i=(1 / ixx, 1 / iyy, 1 / izz), coupling=((izz - iyy) / ixx, (ixx - izz) / iyy, (iyy - ixx) / izz))
-    return C.pack(_euler_equations(p, C.unpack(omega), C.unpack(torque)))
+    p = component_params(Model(gyroscopic=False), params)
+    alpha = tuple(t * k for t, k in zip(C.unpack(torque), p.inv_i))
+    return C.pack(_euler_equations(p, C.unpack(omega), alpha))
 
 
 # --------------------------------------------------------------------------
@@ -246,8 +229,7 @@ def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: t
     thrust_m, alpha = _specific_wrench(model, p, rotor, rotor_rate, y.omega)
     if ext_torque is not None:
         alpha = tuple(a + t * k for a, t, k in zip(alpha, ext_torque, p.inv_i))
-    wx, wy, wz = y.omega
-    omega_dot = (alpha[0] - p.coupling[0] * wy * wz, alpha[1] - p.coupling[1] * wx * wz, alpha[2] - p.coupling[2] * wx * wy)
+    omega_dot = _euler_equations(p, y.omega, alpha)
     if isinstance(y, (State, EulerState)):
         if isinstance(y, State):
             r_wb = C.quat_to_rotmat_rows(y.quat)
@@ -266,7 +248,7 @@ def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: t
         a_b = _specific_force(model, p, thrust_m, y.vel_b)
         if ext_force is not None:
             a_b = tuple(a + f * p.inv_m for a, f in zip(a_b, C.rotate_inverse(y.quat, ext_force)))
-        zb = C.world_z_in_body(y.quat)
+        zb = C.quat_to_rotmat_rows(y.quat)[2]  # world z-axis in the body frame
         wxv = C.cross(y.omega, y.vel_b)
         return {"vel_b": tuple(a_b[i] - p.g * zb[i] - wxv[i] for i in range(3)), "omega": omega_dot}
     raise TypeError(f"unsupported state type {type(y).__name__}")

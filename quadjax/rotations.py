@@ -12,8 +12,9 @@ Conventions (used everywhere in quadjax):
 * Body rates ``ω_b = (p, q, r)`` are the angular velocity of the body relative
   to the world, expressed in the body frame.
 
-All functions act on the trailing axis and broadcast over leading axes. They
-are written component-wise (no gathers), which keeps them fast under ``vmap``.
+All functions act on the trailing axis and broadcast over leading axes. The
+formulas live once, in :mod:`quadjax._components` (the hot loop's scalar
+form); these are their array front-ends.
 
 Notes on the reference documents: seed 000 §II.B.1 prints ``R_y`` with a
 missing cosine and its composed ``R_zyx`` has ``s(θ)`` where ``s(φ)`` belongs
@@ -27,6 +28,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from quadjax import _components as C
+
 Array = jnp.ndarray
 
 
@@ -34,11 +37,13 @@ def _split(v: Array, n: int) -> tuple[Array, ...]:
     return tuple(v[..., i] for i in range(n))
 
 
+def _matrix(rows) -> Array:
+    return jnp.stack([C.pack(r) for r in rows], axis=-2)
+
+
 def cross(a: Array, b: Array) -> Array:
     """Cross product ``a × b`` of (..., 3) vectors."""
-    ax, ay, az = _split(a, 3)
-    bx, by, bz = _split(b, 3)
-    return jnp.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+    return C.pack(C.cross(C.unpack(a), C.unpack(b)))
 
 
 def quat_mul(p: Array, q: Array) -> Array:
@@ -72,10 +77,7 @@ def quat_rotate(q: Array, v: Array) -> Array:
     Uses the identity ``v' = v + 2w (u × v) + 2 u × (u × v)`` with ``u`` the
     vector part, which equals the sandwich product for unit ``q``.
     """
-    w = q[..., :1]
-    u = q[..., 1:]
-    t = 2.0 * cross(u, v)
-    return v + w * t + cross(u, t)
+    return C.pack(C.rotate(C.unpack(q), C.unpack(v)))
 
 
 def quat_rotate_inverse(q: Array, v: Array) -> Array:
@@ -85,16 +87,7 @@ def quat_rotate_inverse(q: Array, v: Array) -> Array:
 
 def quat_to_rotmat(q: Array) -> Array:
     """Rotation matrix ``W_R_B`` (..., 3, 3) of a unit quaternion."""
-    w, x, y, z = _split(q, 4)
-    ww, xx, yy, zz = w * w, x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    rows = [
-        [ww + xx - yy - zz, 2 * (xy - wz), 2 * (xz + wy)],
-        [2 * (xy + wz), ww - xx + yy - zz, 2 * (yz - wx)],
-        [2 * (xz - wy), 2 * (yz + wx), ww - xx - yy + zz],
-    ]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+    return _matrix(C.quat_to_rotmat_rows(C.unpack(q)))
 
 
 def rotmat_to_quat(m: Array) -> Array:
@@ -154,16 +147,7 @@ def quat_to_euler(q: Array) -> Array:
 
 def euler_to_rotmat(euler: Array) -> Array:
     """``W_R_B = R_z(ψ) R_y(θ) R_x(φ)`` (the transpose of seed 001 eq. 3.2)."""
-    phi, theta, psi = _split(euler, 3)
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    cs, ss = jnp.cos(psi), jnp.sin(psi)
-    rows = [
-        [cs * ct, cs * st * sf - ss * cf, cs * st * cf + ss * sf],
-        [ss * ct, ss * st * sf + cs * cf, ss * st * cf - cs * sf],
-        [-st, ct * sf, ct * cf],
-    ]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+    return _matrix(C.euler_rotmat(C.unpack(euler)))
 
 
 def euler_rates_matrix(euler: Array) -> Array:
@@ -188,17 +172,7 @@ def body_rates_matrix(euler: Array) -> Array:
 
 def quat_derivative(q: Array, omega_b: Array) -> Array:
     """``q̇ = ½ q ⊗ (0, ω_b)`` for body-frame rates (seed 001 eq. 3.19)."""
-    w, x, y, z = _split(q, 4)
-    p, qq, r = _split(omega_b, 3)
-    return 0.5 * jnp.stack(
-        [
-            -x * p - y * qq - z * r,
-            w * p + y * r - z * qq,
-            w * qq - x * r + z * p,
-            w * r + x * qq - y * p,
-        ],
-        axis=-1,
-    )
+    return C.pack(C.quat_derivative(C.unpack(q), C.unpack(omega_b)))
 
 
 def quat_from_axis_angle(axis: Array, angle: Array) -> Array:
