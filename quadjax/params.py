@@ -347,6 +347,52 @@ def crazyflie21(dtype: Any = None) -> Params:
     )
 
 
+#: Rotor speed against PWM command of the Crazyflie 2.1 stock motor at full battery,
+#: ``rpm ≈ RPM_PER_PWM · pwm + RPM_OFFSET`` (Bitcraze's 2021 thrust-stand data).
+RPM_PER_PWM = 0.29
+RPM_OFFSET = 4600.0
+PWM_MAX = 65535.0
+
+
+def pwm_params(params: Params, rpm_per_pwm: float = RPM_PER_PWM, rpm_offset: float = RPM_OFFSET) -> Params:
+    """The same vehicle with rotor commands in PWM counts (0-65535): a starting point for PWM logs.
+
+    Motor drivers set PWM, not rpm; with ``rpm = rpm_per_pwm · pwm + rpm_offset``
+    the thrust law becomes a quadratic in PWM with linear and constant terms.
+    This returns the *pure quadratic* law in PWM (``thrust_lin = thrust_const
+    = 0``) that gives the same thrust and moment as ``params`` at hover, which
+    is what identification from PWM logs starts from and fits. Mass,
+    inertia, arm, drag and time constants are kept (a first-order lag on the
+    PWM equals the lag on the rotor speed when the map is affine);
+    ``u_min, u_max = 0, 65535``.
+
+    Raises:
+      ValueError: ``params`` not in rpm, or the hover PWM outside (0, 65535].
+    """
+    if params.command_unit != "rpm":
+        raise ValueError(f"pwm_params: params.command_unit = {params.command_unit!r}, expected 'rpm'")
+    rpm_h = np.asarray(hover_command(params))
+    pwm_h = (rpm_h - rpm_offset) / rpm_per_pwm
+    if not (np.all(pwm_h > 0) and np.all(pwm_h <= PWM_MAX)):
+        raise ValueError(f"pwm_params: hover at {rpm_h} rpm maps to PWM {pwm_h}, outside (0, {PWM_MAX:.0f}]")
+    k = (rpm_h / pwm_h) ** 2
+    dtype = params.mass.dtype
+    return params.replace(
+        thrust_coef=jnp.asarray(rotor_thrust_at(params, rpm_h) / pwm_h**2, dtype),
+        moment_coef=jnp.asarray(params.moment_coef * k, dtype),
+        thrust_lin=jnp.zeros_like(params.thrust_lin),
+        thrust_const=jnp.zeros_like(params.thrust_const),
+        u_min=jnp.zeros_like(params.u_min),
+        u_max=jnp.full_like(params.u_max, PWM_MAX),
+        command_unit="pwm",
+    )
+
+
+def rotor_thrust_at(params: Params, u: Any) -> jax.Array:
+    """Thrust of one rotor (N) at command ``u``."""
+    return params.thrust_const + u * (params.thrust_lin + params.thrust_coef * u)
+
+
 PRESETS: dict[str, Callable[..., Params]] = {"crazyflie20": crazyflie20, "crazyflie21": crazyflie21}
 
 

@@ -1,0 +1,905 @@
+"""System identification: fit physical parameters to flight logs by differentiating the simulator.
+
+Method (multiple shooting, one least-squares problem):
+
+1. Each log is resampled onto a uniform grid of step ``dt`` (the log's median
+   sample interval by default): commands zero-order held, measurements
+   linearly interpolated (quaternions by normalised interpolation).
+2. The grid is cut into windows of ``window`` seconds. A window starts from
+   the *measured* state at its first sample (position, velocity, attitude and
+   body rates, each from a local quadratic fit over a few samples, so one
+   noisy sample does not set the start), and its rotor speeds from running
+   the motor model over the ``preroll`` seconds of logged commands before it
+   (the rotor state is not measured in PWM logs; the pre-roll's own start
+   error decays as ``exp(-preroll/tau)``, 1e-3 for the defaults). Measured
+   rotor speeds, when the log has them and they are used as commands, start
+   the rotors directly.
+3. Each window is simulated with the logged commands through the motor model
+   (RK4 by default) and compared, at every grid sample, with every signal the
+   log has: gyro (rad/s), accelerometer (m/s², body-frame specific force),
+   position (m), velocity (m/s), attitude (rad, rotation-vector error). Each
+   signal's residuals are divided by its noise level. Windows are batched with
+   ``vmap``.
+4. Parameters are optimised in scaled coordinates (positive ones as
+   ``log(value / start)``, so C_F ≈ 1e-10 N/rpm² and I ≈ 1e-5 kg m² are both
+   O(1)): first a few steps of any optax optimiser, then Levenberg–Marquardt
+   with forward-mode Jacobians (``jax.jvp`` for each parameter, batched),
+   which is what Gauss–Newton needs and cheaper than reverse mode for a
+   handful of parameters. Noise levels are re-estimated from the residuals
+   after the first fit (the maximum-likelihood estimate for unknown
+   per-signal noise) and the fit is refined with them.
+5. Standard errors from the Gauss–Newton approximation of the Fisher
+   information ``s² (JᵀJ)⁻¹``, and a window-clustered sandwich estimate that
+   allows for residuals correlated within a window (model error, sensor
+   filtering); correlations; held-out windows for validation.
+
+Identifiability: rigid-body motion sees the yaw torque only through
+``C_M / Izz`` (``ṙ = (τz - (Iyy - Ixx) p q) / Izz`` with ``τz ∝ C_M``; the
+coupling term is tiny for a near-symmetric vehicle). When both C_M and Izz are
+asked for with neither fixed, the ratio ``C_M/Izz`` is fitted in their place
+(Izz held at its starting value) and both are reported as not separately
+identifiable; fix one (``fix={"Izz": ...}``) to get the other. Beyond that, a
+parameter whose relative standard error exceeds ``poor_std`` or that is
+correlated beyond ``poor_correlation`` with another is reported as poorly
+identified by the data.
+
+Fittable names (:data:`FITTABLE`): ``C_F`` (thrust_coef), ``C_M``
+(moment_coef), ``Ixx``, ``Iyy``, ``Izz``, ``tau`` (tau_up = tau_down),
+``tau_up``, ``tau_down``, ``drag_x``, ``drag_y``, ``drag_z`` (diagonal of the
+body drag; need velocity or position in the log), ``thrust_lin``,
+``thrust_const``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from typing import Any, Callable, Mapping, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from quadjax import dynamics
+from quadjax import rotations as rot
+from quadjax.logs import FlightLog, LogError, _interp_quat
+from quadjax.model import Model, State
+from quadjax.params import Params, hover_command, validate_params
+from quadjax.simulate import rollout
+
+Array = jax.Array
+
+#: Fitted by default. The motor time constant is fitted with the inertia
+#: because the two are strongly coupled in real data (see the module docstring).
+DEFAULT_FIT = ("C_F", "C_M", "Ixx", "Iyy", "Izz", "tau")
+SIGNALS = ("gyro", "accel", "pos", "vel", "quat")
+SIGNAL_UNITS = {"gyro": "rad/s", "accel": "m/s^2", "pos": "m", "vel": "m/s", "quat": "rad"}
+RATIO = "C_M/Izz"
+
+
+@dataclasses.dataclass(frozen=True)
+class _Spec:
+    field: str
+    index: Optional[tuple]
+    positive: bool
+    unit: str  # "{u}" stands for the command unit
+
+
+FITTABLE: dict[str, _Spec] = {
+    "C_F": _Spec("thrust_coef", None, True, "N/{u}^2"),
+    "C_M": _Spec("moment_coef", None, True, "N m/{u}^2"),
+    "Ixx": _Spec("inertia", (0,), True, "kg m^2"),
+    "Iyy": _Spec("inertia", (1,), True, "kg m^2"),
+    "Izz": _Spec("inertia", (2,), True, "kg m^2"),
+    "tau": _Spec("tau_up+tau_down", None, True, "s"),
+    "tau_up": _Spec("tau_up", None, True, "s"),
+    "tau_down": _Spec("tau_down", None, True, "s"),
+    "drag_x": _Spec("drag", (0, 0), True, "N s/m"),
+    "drag_y": _Spec("drag", (1, 1), True, "N s/m"),
+    "drag_z": _Spec("drag", (2, 2), True, "N s/m"),
+    "thrust_lin": _Spec("thrust_lin", None, False, "N/{u}"),
+    "thrust_const": _Spec("thrust_const", None, False, "N"),
+}
+#: Scalar parameters that can be fixed but not fitted.
+FIXABLE_ONLY = {"mass": ("mass", "kg"), "arm_length": ("arm_length", "m"), "gravity": ("gravity", "m/s^2"),
+                "rotor_inertia": ("rotor_inertia", "kg m^2")}
+
+
+def get_value(params: Params, name: str) -> Array:
+    """A named scalar parameter (see :data:`FITTABLE`, plus ``mass``, ``arm_length``, ``C_M/Izz``...)."""
+    if name == RATIO:
+        return params.moment_coef / params.inertia[2]
+    if name in FIXABLE_ONLY:
+        return getattr(params, FIXABLE_ONLY[name][0])
+    spec = _spec(name)
+    if spec.field == "tau_up+tau_down":
+        return params.tau_up
+    a = getattr(params, spec.field)
+    return a if spec.index is None else a[spec.index]
+
+
+def set_value(params: Params, name: str, value: Any) -> Params:
+    """``params`` with one named scalar replaced (differentiable in ``value``)."""
+    if name == RATIO:
+        return params.replace(moment_coef=value * params.inertia[2])
+    if name in FIXABLE_ONLY:
+        return params.replace(**{FIXABLE_ONLY[name][0]: jnp.asarray(value, params.mass.dtype)})
+    spec = _spec(name)
+    value = jnp.asarray(value, params.mass.dtype)
+    if spec.field == "tau_up+tau_down":
+        return params.replace(tau_up=value, tau_down=value)
+    if spec.index is None:
+        return params.replace(**{spec.field: value})
+    return params.replace(**{spec.field: getattr(params, spec.field).at[spec.index].set(value)})
+
+
+def unit_of(name: str, command_unit: str) -> str:
+    if name == RATIO:
+        return f"N m/{command_unit}^2/(kg m^2)"
+    if name in FIXABLE_ONLY:
+        return FIXABLE_ONLY[name][1]
+    return _spec(name).unit.format(u=command_unit)
+
+
+def _spec(name: str) -> _Spec:
+    try:
+        return FITTABLE[name]
+    except KeyError:
+        raise ValueError(f"parameter {name!r} is not fittable; expected one of {sorted(FITTABLE)}") from None
+
+
+# --------------------------------------------------------------------------
+# Data: logs -> batched windows
+# --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Windows:
+    """Batched multiple-shooting windows (numpy, W windows of L steps after P pre-roll steps).
+
+    Attributes:
+      commands: (W, P + L, n) commands in the parameters' unit; step k holds ``commands[:, k]``.
+      start: dict of initial values at the window start: ``pos``, ``vel`` (3,),
+        ``quat`` (4,), ``omega`` (3,), optionally ``rotor`` (n,) -- each (W, ...).
+      targets: dict signal -> (W, L, c) measurements at the L samples after the start.
+      log_index: (W,) which log each window came from; t0: (W,) start time (s, log time).
+    """
+
+    commands: np.ndarray
+    start: dict
+    targets: dict
+    log_index: np.ndarray
+    t0: np.ndarray
+
+    def take(self, idx: np.ndarray) -> "Windows":
+        return Windows(self.commands[idx], {k: v[idx] for k, v in self.start.items()},
+                       {k: v[idx] for k, v in self.targets.items()}, self.log_index[idx], self.t0[idx])
+
+    @property
+    def num(self) -> int:
+        return int(self.commands.shape[0])
+
+
+def _local_fit(t: np.ndarray, y: np.ndarray, k: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """Value and slope at sample k of a quadratic least-squares fit over samples k-h..k+h."""
+    lo, hi = max(0, k - h), min(len(t), k + h + 1)
+    tt = t[lo:hi] - t[k]
+    if hi - lo < 3:
+        return y[k], np.zeros_like(y[k])
+    a = np.stack([np.ones_like(tt), tt, tt * tt], axis=-1)
+    coef, *_ = np.linalg.lstsq(a, y[lo:hi].reshape(hi - lo, -1), rcond=None)
+    shape = y.shape[1:]
+    return coef[0].reshape(shape), coef[1].reshape(shape)
+
+
+def make_windows(
+    logs: Sequence[FlightLog],
+    params: Params,
+    *,
+    dt: float,
+    window: float,
+    preroll: float,
+    signals: Sequence[str],
+    use_rotor_speed: bool,
+    time_ranges: Optional[Sequence[tuple[float, float]]] = None,
+    min_command: Optional[float] = None,
+    smooth: float = 0.01,
+) -> tuple[Windows, list[dict]]:
+    """Resample every log onto a ``dt`` grid and cut it into windows (see the module docstring).
+
+    Windows whose mean command (over rotors and the window with its pre-roll)
+    is below ``min_command`` are dropped: the vehicle is on the ground or
+    landing there, where contact forces the model does not have act on it.
+    The default is a quarter of the hover command of ``params``.
+    """
+    num_steps = int(round(window / dt))
+    pre = int(round(preroll / dt)) if not use_rotor_speed else 0
+    if num_steps < 2:
+        raise ValueError(f"window = {window} s is shorter than two steps of dt = {dt} s")
+    if min_command is None:
+        min_command = 0.25 * float(np.max(np.asarray(hover_command(params, logs[0].num_rotors))))
+    h_fast = max(1, int(round(smooth / dt)))
+    h_pos = max(2, int(round(2.0 * smooth / dt)))
+    rows: dict[str, list] = {"commands": [], "log_index": [], "t0": []}
+    start: dict[str, list] = {k: [] for k in ("pos", "vel", "quat", "omega")}
+    if use_rotor_speed:
+        start["rotor"] = []
+    targets: dict[str, list] = {s: [] for s in signals}
+    info = []
+    for li, log in enumerate(logs):
+        ranges = time_ranges or [(log.time[0], log.time[-1])]
+        kept = dropped = 0
+        for lo, hi in ranges:
+            lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
+            if hi - lo < (num_steps + pre + 1) * dt:
+                continue
+            grid = lo + dt * np.arange(int(math.floor((hi - lo) / dt)) + 1)
+            held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
+            if use_rotor_speed:
+                cmds = log.rotor_speed[held] * _rad_s_to(params.command_unit)
+            else:
+                cmds = log.commands[held]
+            meas = {}
+            for s in ("gyro", "accel", "pos", "vel"):
+                if getattr(log, s) is not None:
+                    a = getattr(log, s)
+                    meas[s] = np.stack([np.interp(grid, log.time, a[:, i]) for i in range(a.shape[1])], axis=-1)
+            if log.quat is not None:
+                meas["quat"] = _interp_quat(grid, log.time, log.quat)
+            for k0 in range(pre, len(grid) - num_steps, num_steps):
+                c = cmds[k0 - pre:k0 + num_steps]
+                if c.mean() < min_command:
+                    dropped += 1
+                    continue
+                kept += 1
+                rows["commands"].append(c)
+                rows["log_index"].append(li)
+                rows["t0"].append(grid[k0])
+                if "gyro" in meas:
+                    w0, _ = _local_fit(grid, meas["gyro"], k0, h_fast)
+                else:
+                    w0 = np.zeros(3)
+                start["omega"].append(w0)
+                if "pos" in meas:
+                    p0, v_fit = _local_fit(grid, meas["pos"], k0, h_pos)
+                else:
+                    p0, v_fit = np.zeros(3), np.zeros(3)
+                start["pos"].append(p0)
+                if "vel" in meas:
+                    start["vel"].append(_local_fit(grid, meas["vel"], k0, h_fast)[0])
+                else:
+                    start["vel"].append(v_fit)
+                start["quat"].append(meas["quat"][k0] if "quat" in meas else np.array([1.0, 0.0, 0.0, 0.0]))
+                if use_rotor_speed:
+                    start["rotor"].append(cmds[k0])
+                for s in signals:
+                    targets[s].append(meas[s][k0 + 1:k0 + 1 + num_steps])
+        info.append({"file": log.source, "duration_s": round(log.duration, 6), "samples": log.num_samples,
+                     "signals": log.signals, "command_unit": log.command_unit,
+                     "windows": kept, "windows_dropped_on_ground": dropped})
+    if not rows["commands"]:
+        raise LogError(
+            f"{', '.join(l.source for l in logs)}: no window of {window} s (+ {preroll} s pre-roll) with mean command "
+            f">= {min_command:.6g} {params.command_unit} (the vehicle flying); check time ranges and --command-unit")
+    w = Windows(
+        commands=np.asarray(rows["commands"]),
+        start={k: np.asarray(v) for k, v in start.items()},
+        targets={k: np.asarray(v) for k, v in targets.items()},
+        log_index=np.asarray(rows["log_index"]),
+        t0=np.asarray(rows["t0"]),
+    )
+    return w, info
+
+
+def _rad_s_to(unit: str) -> float:
+    return {"rpm": 60.0 / (2.0 * math.pi), "rad_s": 1.0}[unit]
+
+
+# --------------------------------------------------------------------------
+# Simulation of windows and residuals (pure JAX)
+# --------------------------------------------------------------------------
+
+
+def specific_force(model: Model, params: Params, state: State) -> Array:
+    """What an accelerometer at the centre of mass reads, in the body frame (m/s²).
+
+    ``(thrust ẑ + F_drag,b) / m``: gravity is not felt, so a hovering vehicle
+    reads ``+g`` along body z.
+    """
+    thrust = jnp.sum(dynamics.rotor_forces(params, state.rotor), axis=-1)
+    f = jnp.zeros(jnp.shape(thrust) + (3,), thrust.dtype).at[..., 2].set(thrust)
+    if model.drag:
+        v_b = rot.quat_rotate_inverse(state.quat, state.vel)
+        drag = params.drag if model.drag is True else jnp.diag(jnp.diagonal(params.drag, axis1=-2, axis2=-1))
+        f = f - jnp.einsum("ij,...j->...i", drag, v_b)
+    return f / params.mass
+
+
+def simulate_windows(model: Model, params: Params, commands: Array, start: dict, dt: float, preroll_steps: int) -> dict:
+    """Predicted signals of every window: dict signal -> (W, L, c)."""
+
+    def one(cmds, s0):
+        if "rotor" in s0:
+            rotor = s0["rotor"]
+        elif model.motor_lag and preroll_steps:
+            rotor, _ = jax.lax.scan(lambda r, u: (dynamics.motor_step(model, params, r, u, dt), None),
+                                    cmds[0], cmds[:preroll_steps])
+        else:
+            rotor = cmds[preroll_steps]
+        state = State(pos=s0["pos"], vel=s0["vel"], quat=s0["quat"], omega=s0["omega"], rotor=rotor)
+        traj = rollout(model, params, state, cmds[preroll_steps:], dt)
+        return {"gyro": traj.omega, "accel": specific_force(model, params, traj), "pos": traj.pos,
+                "vel": traj.vel, "quat": traj.quat}
+
+    return jax.vmap(one)(commands, start)
+
+
+def quat_error(q_meas: Array, q_sim: Array) -> Array:
+    """Rotation vector (rad, small-angle: ``2·vec(q_meas* ⊗ q_sim)``, sign-aligned) from measured to simulated."""
+    d = rot.quat_mul(rot.quat_conj(q_meas), q_sim)
+    return 2.0 * jnp.sign(d[..., :1] + 1e-30) * d[..., 1:]
+
+
+def residuals(pred: dict, targets: dict) -> dict:
+    """Unweighted residuals (simulated - measured) per signal, (W, L, 3)."""
+    out = {}
+    for s, meas in targets.items():
+        out[s] = quat_error(meas, pred[s]) if s == "quat" else pred[s] - meas
+    return out
+
+
+# --------------------------------------------------------------------------
+# The problem in scaled coordinates
+# --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Problem:
+    model: Model
+    names: tuple  # parameters actually optimised (may contain RATIO)
+    start: Params
+    dt: float
+    preroll_steps: int
+    signals: tuple
+
+    def to_params(self, theta: Array) -> Params:
+        p = self.start
+        for i, name in enumerate(self.names):
+            s0 = get_value(self.start, name)
+            if name == RATIO or FITTABLE[name].positive:
+                p = set_value(p, name, s0 * jnp.exp(theta[i]))
+            else:
+                p = set_value(p, name, s0 + _additive_scale(self.start, name) * theta[i])
+        return p
+
+    def weighted(self, theta: Array, win: dict, inv_sigma: dict) -> Array:
+        pred = simulate_windows(self.model, self.to_params(theta), win["commands"], win["start"], self.dt,
+                                self.preroll_steps)
+        res = residuals(pred, win["targets"])
+        return jnp.concatenate([(res[s] * inv_sigma[s]).reshape(-1) for s in self.signals])
+
+
+def _additive_scale(params: Params, name: str) -> Array:
+    """Scale of a signed parameter: its hover-level magnitude (thrust per rotor, or that over the command)."""
+    u_h = hover_command(params)
+    f_h = params.mass * params.gravity / 4.0
+    return f_h if name == "thrust_const" else f_h / u_h
+
+
+# --------------------------------------------------------------------------
+# Report
+# --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class IdentificationReport:
+    """What :func:`identify` found. ``to_dict()`` gives the JSON layout of ``quadjax identify --json``.
+
+    Attributes:
+      params: name -> {"value", "std", "std_robust", "unit", "start"} for every fitted parameter.
+      fixed: name -> {"value", "unit", "why"} for the parameters held fixed.
+      fit: {"train", "validation"} -> signal -> {"rmse", "r2", "rmse_start", "r2_start", "unit"}.
+      identifiability: name -> verdict, plus "notes" (a list of sentences).
+      correlation: {"names": [...], "matrix": [[...]]} of the fitted parameters.
+      logs: per log: file, duration, samples, signals, windows.
+      noise: signal -> noise level (residual RMS at the fit) used as weight.
+      optimizer: iterations, cost history, convergence, wall time.
+    """
+
+    params: dict
+    fixed: dict
+    fit: dict
+    identifiability: dict
+    correlation: dict
+    logs: list
+    noise: dict
+    optimizer: dict
+    settings: dict
+
+    def to_dict(self) -> dict:
+        return _jsonable(dataclasses.asdict(self))
+
+    def to_json(self, **kwargs: Any) -> str:
+        return json.dumps(self.to_dict(), **kwargs)
+
+    def summary(self) -> str:
+        """A plain-text table of the estimates, verdicts and fit quality."""
+        lines = [f"{'parameter':<12} {'value':>13} {'std':>11} {'std (robust)':>13} {'start':>13}  unit       verdict"]
+        for name, p in self.params.items():
+            lines.append(f"{name:<12} {p['value']:>13.6g} {p['std']:>11.3g} {p['std_robust']:>13.3g} {p['start']:>13.6g}"
+                         f"  {p['unit']:<10} {self.identifiability.get(name, '')}")
+        for name, p in self.fixed.items():
+            lines.append(f"{name:<12} {p['value']:>13.6g} {'fixed':>11} {'':>13} {'':>13}  {p['unit']:<10} {p['why']}")
+        for note in self.identifiability.get("notes", []):
+            lines.append(f"note: {note}")
+        lines.append(f"{'fit':<12} {'signal':<7} {'RMSE':>11} {'R^2':>8}   {'RMSE start':>11} {'R^2 start':>9}")
+        for split in ("train", "validation"):
+            for s, q in self.fit[split].items():
+                lines.append(f"{split:<12} {s:<7} {q['rmse']:>11.4g} {q['r2']:>8.4f}   {q['rmse_start']:>11.4g} "
+                             f"{q['r2_start']:>9.4f}  {q['unit']}")
+        return "\n".join(lines)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.ndarray, jax.Array)):
+        return _jsonable(np.asarray(x).tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    return x
+
+
+# --------------------------------------------------------------------------
+# identify()
+# --------------------------------------------------------------------------
+
+
+def identify(
+    logs: FlightLog | Sequence[FlightLog],
+    params: Params,
+    fit: Sequence[str] = DEFAULT_FIT,
+    *,
+    fix: Optional[Mapping[str, float]] = None,
+    model: Optional[Model] = None,
+    dt: Optional[float] = None,
+    window: float = 0.2,
+    preroll: float = 0.5,
+    time_ranges: Optional[Sequence[tuple[float, float]]] = None,
+    validation_every: int = 5,
+    min_command: Optional[float] = None,
+    noise: Optional[Mapping[str, float]] = None,
+    optimizer: Optional[optax.GradientTransformation] = None,
+    optax_steps: int = 50,
+    max_iterations: int = 50,
+    tol: float = 1e-9,
+    poor_std: float = 0.1,
+    poor_correlation: float = 0.99,
+    progress: bool = True,
+) -> tuple[Params, IdentificationReport]:
+    """Fit named parameters of ``params`` to flight logs.
+
+    Args:
+      logs: one :class:`~quadjax.logs.FlightLog` or several (same rotors and units).
+      params: the starting point and every parameter not fitted (mass, arm
+        length, layout-dependent values...). Its ``command_unit`` must match
+        the logs' commands, or be rpm / rad_s for logs that hold measured
+        rotor speeds (then those are the commands and the motor lag is off).
+      fit: names from :data:`FITTABLE` (default :data:`DEFAULT_FIT`).
+      fix: name -> value set before fitting (e.g. ``{"Izz": 2.2e-5}``); a
+        fixed name is not fitted.
+      model: the structure to simulate (default ``Model()``: quaternion, RK4,
+        motor lag, drag; drag is switched off when the logs have no velocity
+        or position, since it could not be seen).
+      dt: simulation and comparison step (default: the first log's median
+        sample interval).
+      window, preroll: window and motor pre-roll lengths in seconds.
+      time_ranges: (start, stop) pairs in log time to use (default: all).
+      validation_every: every k-th window is held out for validation.
+      min_command: windows with a lower mean command are dropped (ground).
+      noise: signal -> noise level to use as a fixed weight instead of the
+        residual-based estimate.
+      optimizer: optax transformation for the first stage (default
+        ``optax.adam(0.02)``); ``optax_steps`` steps of it (0 to skip).
+      max_iterations, tol: Levenberg–Marquardt limits (relative cost change).
+      poor_std, poor_correlation: thresholds of the identifiability verdict.
+      progress: print a progress bar to stderr.
+
+    Returns:
+      ``(fitted params, report)``.
+
+    Raises:
+      ValueError: unknown names, bad values, incompatible logs or units.
+      LogError: no usable window in the logs.
+    """
+    t_start = time.perf_counter()
+    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    if not logs:
+        raise ValueError("identify: no logs given")
+    validate_params(params)
+    if jnp.ndim(params.mass) != 0:
+        raise ValueError("identify: params must describe one vehicle (no batch axis)")
+    notes: list[str] = []
+    model = Model() if model is None else model
+    n = model.num_rotors
+    for log in logs:
+        if log.num_rotors != n:
+            raise ValueError(f"{log.source}: {log.num_rotors} rotor commands, but the model's layout has {n} rotors")
+    # Commands: logged commands, or measured rotor speeds.
+    use_rotor_speed = False
+    units = {log.command_unit for log in logs}
+    if params.command_unit not in units or len(units) > 1:
+        if params.command_unit in ("rpm", "rad_s") and all(log.rotor_speed is not None for log in logs):
+            use_rotor_speed = True
+            model = model.replace(motor_lag=False)
+            notes.append(f"commands are the measured rotor speeds (in {params.command_unit}); motor lag not modelled")
+        else:
+            raise ValueError(
+                f"identify: params.command_unit = {params.command_unit!r} but the logs' commands are in {sorted(units)}"
+                + ("" if params.command_unit == "pwm" else " and not every log has measured rotor speeds")
+                + "; start from parameters in the logs' unit (e.g. quadjax.params.pwm_params(preset))")
+    # Signals common to all logs.
+    have = [set(log.signals) for log in logs]
+    signals = [s for s in SIGNALS if all(s in h for h in have)]
+    if "quat" not in signals:
+        for s in ("pos", "vel"):
+            if s in signals:
+                signals.remove(s)
+                notes.append(f"{s} not compared: the logs have no attitude to start the windows from")
+    if not ({"gyro", "accel"} & set(signals)) and not signals:
+        raise LogError(f"{', '.join(l.source for l in logs)}: missing required signals: need gyro, accelerometer "
+                       f"or pose to compare with (found {sorted(set().union(*have))})")
+    sees_velocity = any(s in signals for s in ("pos", "vel"))
+    if model.drag and not sees_velocity:
+        model = model.replace(drag=False)
+        notes.append("drag not modelled: the logs have no velocity or pose, so it cannot be seen")
+    # Names to fit / fix.
+    fix = dict(fix or {})
+    start = params
+    fixed: dict[str, dict] = {}
+    for name, value in fix.items():
+        if name not in FITTABLE and name not in FIXABLE_ONLY:
+            raise ValueError(f"fix: unknown parameter {name!r}; expected one of {sorted(FITTABLE) + sorted(FIXABLE_ONLY)}")
+        start = set_value(start, name, float(value))
+        fixed[name] = {"value": float(value), "unit": unit_of(name, params.command_unit), "why": "fixed by the user"}
+    validate_params(start)
+    fit = list(dict.fromkeys(fit))
+    for name in fit:
+        _spec(name)
+    fit = [f for f in fit if f not in fix]
+    if use_rotor_speed:
+        for name in ("tau", "tau_up", "tau_down"):
+            if name in fit:
+                fit.remove(name)
+                notes.append(f"{name} not fitted: the commands are measured rotor speeds")
+    elif not model.motor_lag:
+        for name in ("tau", "tau_up", "tau_down"):
+            if name in fit:
+                raise ValueError(f"fit: {name!r} needs Model(motor_lag=True)")
+    if "tau" in fit and ("tau_up" in fit or "tau_down" in fit):
+        raise ValueError("fit: give 'tau' (one time constant) or 'tau_up'/'tau_down', not both")
+    for name in ("drag_x", "drag_y", "drag_z"):
+        if name in fit and not sees_velocity:
+            raise ValueError(f"fit: {name!r} needs velocity or pose in the logs (found {sorted(set().union(*have))})")
+        if name in fit and not model.drag:
+            raise ValueError(f"fit: {name!r} needs Model(drag=True or 'diagonal')")
+    if not fit:
+        raise ValueError("fit: nothing left to fit")
+    identifiability: dict[str, Any] = {}
+    names = list(fit)
+    both = "C_M" in names and "Izz" in names
+    if both:
+        # Izz before the ratio, so that C_M = ratio * (fitted Izz) in to_params.
+        names = [x for x in names if x != "C_M"]
+        names.insert(names.index("Izz") + 1, RATIO)
+        identifiability["C_M"] = (
+            "not identifiable separately from Izz: rigid-body motion sees the yaw torque only through C_M/Izz, "
+            "which is reported instead; fix Izz (or C_M) to report the other")
+        notes.append("C_M and Izz were both requested: fitted C_M/Izz, and Izz only through the gyroscopic coupling "
+                     "of roll and pitch ((Izz - Iyy) q r, (Ixx - Izz) p r); fix one of them to report both")
+    for name in ("C_M", "Izz"):
+        if name in names and not both:
+            other = "Izz" if name == "C_M" else "C_M"
+            notes.append(f"{name} identified through C_M/Izz, given {other} = {float(get_value(start, other)):.6g} "
+                         f"{unit_of(other, params.command_unit)}")
+    if not use_rotor_speed and model.motor_lag and not any(x in names for x in ("tau", "tau_up", "tau_down")):
+        notes.append("the motor time constant is held fixed; inertia estimates depend on it strongly")
+    for name in sorted(FIXABLE_ONLY):
+        if name not in fixed:
+            fixed[name] = {"value": float(get_value(start, name)), "unit": unit_of(name, params.command_unit),
+                           "why": "input (not fitted)"}
+    for name in FITTABLE:
+        if name not in names and name not in fixed and not (name in ("tau_up", "tau_down") and "tau" in names) \
+                and not (name == "tau" and ("tau_up" in names or "tau_down" in names)):
+            if name.startswith("drag") and not model.drag:
+                continue
+            if name.startswith("tau") and not model.motor_lag:
+                continue
+            fixed[name] = {"value": float(get_value(start, name)), "unit": unit_of(name, params.command_unit),
+                           "why": "not fitted (starting value)"}
+
+    # Data.
+    if dt is None:
+        dt = float(np.median(np.diff(logs[0].time)))
+        dt = float(np.round(dt, 6)) or dt
+    if not dt > 0:
+        raise ValueError(f"dt = {dt!r}: expected a positive step in seconds")
+    windows, log_info = make_windows(logs, start, dt=dt, window=window, preroll=preroll, signals=signals,
+                                     use_rotor_speed=use_rotor_speed, time_ranges=time_ranges,
+                                     min_command=min_command)
+    idx = np.arange(windows.num)
+    if windows.num >= 2 * validation_every and validation_every > 1:
+        val_mask = (idx % validation_every) == validation_every // 2
+    else:
+        val_mask = np.zeros(windows.num, bool)
+        if windows.num >= 2:
+            val_mask[-1] = True
+        notes.append(f"only {windows.num} window(s): {int(val_mask.sum())} held out for validation")
+    train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
+    for info in log_info:
+        li = log_info.index(info)
+        info["windows_train"] = int(((train.log_index == li)).sum())
+        info["windows_validation"] = int(((val.log_index == li)).sum())
+    dtype = start.mass.dtype
+    problem = _Problem(model=model, names=tuple(names), start=start, dt=dt,
+                       preroll_steps=0 if use_rotor_speed else int(round(preroll / dt)), signals=tuple(signals))
+    to_jax = lambda w: {"commands": jnp.asarray(w.commands, dtype),
+                        "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
+                        "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()}}
+    train_j, val_j = to_jax(train), to_jax(val)
+    p = len(names)
+
+    @jax.jit
+    def raw_fn(theta, win):
+        pred = simulate_windows(model, problem.to_params(theta), win["commands"], win["start"], dt,
+                                problem.preroll_steps)
+        return residuals(pred, win["targets"])
+
+    @jax.jit
+    def lin_fn(theta, win):
+        # Forward mode: one batched JVP per parameter gives residuals and Jacobian together.
+        basis = jnp.eye(p, dtype=theta.dtype)
+        return jax.vmap(lambda v: jax.jvp(lambda th: raw_fn(th, win), (theta,), (v,)), out_axes=(None, -1))(basis)
+
+    def flat(res: dict, sig: dict) -> np.ndarray:
+        return np.concatenate([np.asarray(res[s], float).reshape(-1) / sig[s] for s in signals])
+
+    def flat_jac(jac: dict, sig: dict) -> np.ndarray:
+        return np.concatenate([np.asarray(jac[s], float).reshape(-1, p) / sig[s] for s in signals])
+
+    def sigma_from(res: dict) -> dict:
+        return {s: float(noise[s]) if noise and s in noise else
+                max(float(np.sqrt(np.mean(np.asarray(res[s], float) ** 2))), 1e-12) for s in signals}
+
+    theta = jnp.zeros(p, dtype)
+    res0 = raw_fn(theta, train_j)
+    sigma = sigma_from(res0)
+    history: list[float] = []
+    bar = _Progress(progress, total=optax_steps + 2 * max_iterations)
+
+    def linearise(th):
+        res, jac = lin_fn(th, train_j)
+        return flat(res, sigma), flat_jac(jac, sigma)
+
+    def cost_at(th):
+        r = flat(raw_fn(th, train_j), sigma)
+        return 0.5 * float(r @ r)
+
+    # Stage 1: optax on the mean squared weighted residual (gradient Jᵀr / N from the forward-mode Jacobian).
+    opt = optimizer if optimizer is not None else optax.adam(0.02)
+    if optax_steps:
+        state = opt.init(theta)
+        best = (math.inf, theta)
+        for k in range(optax_steps):
+            r, jac = linearise(theta)
+            val_ = 0.5 * float(r @ r) / r.size
+            if not math.isfinite(val_):
+                break
+            if val_ < best[0]:
+                best = (val_, theta)
+            history.append(val_ * r.size)
+            bar.update(f"optax {k + 1}/{optax_steps} cost {val_ * r.size:.6g}")
+            g = jnp.asarray(jac.T @ r / r.size, dtype)
+            upd, state = opt.update(g, state, theta)
+            theta = optax.apply_updates(theta, upd)
+            if k >= 5 and abs(history[-5] - history[-1]) <= 1e-4 * history[-1]:
+                break
+        theta = best[1]
+
+    # Stage 2: Levenberg–Marquardt; then noise levels from its residuals, and refine.
+    converged = False
+    iterations = 0
+    for rnd in range(2):
+        if rnd == 1:
+            sigma = sigma_from(raw_fn(theta, train_j))
+        theta, converged, it, hist = _levenberg_marquardt(linearise, cost_at, theta, max_iterations, tol, bar)
+        iterations += it
+        history.extend(hist)
+    bar.close()
+
+    # Uncertainty.
+    r, jac = linearise(theta)
+    dof = max(r.size - p, 1)
+    s2 = float(r @ r) / dof
+    jtj = jac.T @ jac
+    cov = s2 * np.linalg.pinv(jtj)
+    # Window-clustered sandwich: residual blocks per window.
+    nw = train.num
+    per_sig = [np.prod(train.targets[s].shape[1:]) for s in signals]
+    blocks = []
+    off = 0
+    for s, m in zip(signals, per_sig):
+        blocks.append((off, m))
+        off += nw * m
+    meat = np.zeros((p, p))
+    for wi in range(nw):
+        g = np.zeros(p)
+        for o, m in blocks:
+            sl = slice(o + wi * m, o + (wi + 1) * m)
+            g += jac[sl].T @ r[sl]
+        meat += np.outer(g, g)
+    bread = np.linalg.pinv(jtj)
+    cov_robust = bread @ meat @ bread * nw / max(nw - 1, 1)
+    std_log = np.sqrt(np.clip(np.diag(cov), 0, None))
+    std_rob_log = np.sqrt(np.clip(np.diag(cov_robust), 0, None))
+    d = np.where(std_log > 0, std_log, 1.0)
+    corr = cov / np.outer(d, d)
+    fitted = problem.to_params(jnp.asarray(theta, dtype))
+    out_params = {}
+    for i, name in enumerate(names):
+        v = float(get_value(fitted, name))
+        if name == RATIO or FITTABLE[name].positive:
+            sd, sdr = v * std_log[i], v * std_rob_log[i]  # delta method from log space
+        else:
+            scale = float(_additive_scale(start, name))
+            sd, sdr = scale * std_log[i], scale * std_rob_log[i]
+        out_params[name] = {"value": v, "std": sd, "std_robust": sdr, "unit": unit_of(name, params.command_unit),
+                            "start": float(get_value(start, name))}
+        rel = max(sd, sdr) / abs(v) if v else float("inf")
+        partners = [names[j] for j in range(p) if j != i and abs(corr[i, j]) > poor_correlation]
+        if not np.isfinite(rel) or rel > poor_std:
+            identifiability[name] = (f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}")
+        elif partners:
+            identifiability[name] = (f"poorly identified by these data: correlation > {poor_correlation} with "
+                                     f"{', '.join(partners)}")
+        else:
+            identifiability[name] = "identified"
+        if both and name == "Izz":
+            identifiability[name] = ("seen only through the gyroscopic coupling of roll and pitch, not through yaw "
+                                     "(C_M/Izz is the identified combination); " + identifiability[name])
+    eig = np.linalg.eigvalsh(jtj)
+    if eig[0] <= 1e-10 * max(eig[-1], 1e-300):
+        notes.append(f"the information matrix is (nearly) singular (eigenvalues {eig[0]:.3g} ... {eig[-1]:.3g}): "
+                     "some combination of the fitted parameters is not seen by the data")
+    notes.append("standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
+                 "residuals correlated within each window; the verdict uses the larger")
+    identifiability["notes"] = notes
+    # Fit quality: every window in one batch (one more compilation), split afterwards.
+    all_j = to_jax(windows)
+    raw_fit_all = raw_fn(theta, all_j)
+    raw_start_all = raw_fn(jnp.zeros(p, dtype), all_j)
+    quality = {}
+    for split, sel in (("train", ~val_mask), ("validation", val_mask)):
+        quality[split] = {}
+        if not sel.any():
+            continue
+        for s in signals:
+            meas = np.asarray(windows.targets[s][sel], float)
+            if s == "quat":
+                tot = float("nan")  # R² of an attitude error has no natural baseline
+            else:
+                tot = float(np.sum((meas - meas.reshape(-1, meas.shape[-1]).mean(0)) ** 2))
+            sse_f = float(np.sum(np.asarray(raw_fit_all[s], float)[sel] ** 2))
+            sse_s = float(np.sum(np.asarray(raw_start_all[s], float)[sel] ** 2))
+            cnt = meas[..., 0].size * 3
+            quality[split][s] = {"rmse": math.sqrt(sse_f / cnt), "r2": 1.0 - sse_f / tot if tot else float("nan"),
+                                 "rmse_start": math.sqrt(sse_s / cnt),
+                                 "r2_start": 1.0 - sse_s / tot if tot else float("nan"),
+                                 "unit": SIGNAL_UNITS[s]}
+    try:
+        validate_params(fitted)
+    except ValueError as e:
+        notes.append(f"the fitted parameters are not physical: {e}")
+    report = IdentificationReport(
+        params=out_params,
+        fixed=fixed,
+        fit=quality,
+        identifiability=identifiability,
+        correlation={"names": list(names), "matrix": corr},
+        logs=log_info,
+        noise={s: {"value": sigma[s], "unit": SIGNAL_UNITS[s]} for s in signals},
+        optimizer={"iterations_lm": iterations, "converged": converged, "cost_history": history,
+                   "wall_time_s": time.perf_counter() - t_start},
+        settings={"dt": dt, "window": window, "preroll": preroll, "signals": list(signals),
+                  "windows_train": train.num, "windows_validation": val.num,
+                  "model": {"formulation": model.formulation, "integrator": str(model.integrator),
+                            "motor_lag": model.motor_lag, "drag": model.drag, "layout": model.layout.name},
+                  "command_unit": params.command_unit, "uses_measured_rotor_speed": use_rotor_speed},
+    )
+    return fitted, report
+
+
+def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, max_iterations: int, tol: float,
+                         bar: "_Progress") -> tuple[Array, bool, int, list]:
+    """Minimise ½|r(θ)|² by Levenberg–Marquardt with Marquardt's diagonal scaling.
+
+    ``linearise(θ) -> (r, J)`` as numpy arrays, ``cost_at(θ) -> ½|r|²``.
+    Stops when the relative cost decrease or the step falls below ``tol``.
+    """
+    lam = 1e-3
+    r, jac = linearise(theta)
+    cost = 0.5 * float(r @ r)
+    hist = [cost]
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):
+        jtj, g = jac.T @ jac, jac.T @ r
+        diag = np.maximum(np.diag(jtj), 1e-12 * max(float(np.max(np.diag(jtj))), 1e-300))
+        if np.max(np.abs(g) / np.sqrt(diag)) <= tol * max(math.sqrt(2.0 * cost), 1e-300):
+            converged = True
+            break
+        improved = False
+        for _ in range(12):
+            a = jtj + lam * np.diag(diag)
+            try:
+                delta = -np.linalg.solve(a, g)
+            except np.linalg.LinAlgError:
+                delta = -np.linalg.lstsq(a, g, rcond=None)[0]
+            cand = theta + jnp.asarray(delta, theta.dtype)
+            c_new = cost_at(cand)
+            if math.isfinite(c_new) and c_new < cost:
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            converged = True  # no descent left at working precision
+            break
+        rel = (cost - c_new) / max(cost, 1e-300)
+        theta, cost = cand, c_new
+        lam = max(lam / 10.0, 1e-9)
+        hist.append(cost)
+        bar.update(f"LM {it} cost {cost:.6g} lambda {lam:.1e}")
+        if rel < tol or np.max(np.abs(delta)) < 1e-9:
+            converged = True
+            break
+        r, jac = linearise(theta)
+    return theta, converged, it, hist
+
+
+class _Progress:
+    """A progress bar on stderr (tqdm when installed and stderr is a terminal-like stream)."""
+
+    def __init__(self, enabled: bool, total: int):
+        self.bar = None
+        self.enabled = enabled
+        if enabled:
+            try:
+                from tqdm.auto import tqdm
+
+                self.bar = tqdm(total=total, desc="identify", file=sys.stderr, leave=False)
+            except ImportError:
+                self.bar = None
+
+    def update(self, text: str) -> None:
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.set_postfix_str(text, refresh=False)
+            self.bar.update(1)
+        else:
+            print(f"\ridentify: {text}", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        elif self.enabled:
+            print(file=sys.stderr)

@@ -1,0 +1,740 @@
+"""Flight logs: one in-memory structure, readers for Crazyflie micro-SD binary, CSV and NPZ.
+
+A :class:`FlightLog` holds every signal in SI units and the project's frames
+(world z up, body x forward / y left / z up, quaternions ``(w, x, y, z)``
+body to world), sampled on one time base. Unit conversions happen once, in
+the readers; nothing downstream ever sees degrees, g or xyzw quaternions.
+
+Canonical signal names (used by the CSV reader and ``mapping=`` arguments):
+
+=================  ==========================  =====================================
+name               FlightLog field             unit once loaded
+=================  ==========================  =====================================
+``time``           ``time``                    s
+``motor.m1..mN``   ``commands[:, i]``          ``command_unit`` (pwm, rpm or rad_s)
+``rpm.m1..mN``     ``rotor_speed[:, i]``       rad/s (measured rotor speed)
+``pos.x/y/z``      ``pos``                     m, world frame
+``vel.x/y/z``      ``vel``                     m/s, world frame
+``quat.w/x/y/z``   ``quat``                    unit quaternion, body to world
+``gyro.x/y/z``     ``gyro``                    rad/s, body frame
+``acc.x/y/z``      ``accel``                   m/s², body-frame specific force
+``vbat``           ``vbat``                    V
+=================  ==========================  =====================================
+
+Crazyflie micro-SD binary log (versions 1 and 2), as written by the
+Crazyflie's SD-card deck::
+
+    0xBC | uint16 version | uint16 number of event types
+    per event type: uint16 id | name NUL | uint16 number of variables | per variable "name(t)" NUL
+    records: uint16 event id | timestamp (v1: uint32 ms, v2: uint64 µs) | values, little-endian
+    uint32 CRC32 of everything before it (absent when the file was cut mid-flight)
+
+Crazyflie variable names are mapped to the canonical ones by
+:data:`CRAZYFLIE_NAMES` (``acc.x`` in g, ``gyro.x`` in deg/s, ``motor.m1`` in
+PWM counts, ``rpm.m1`` in rpm, ``stateEstimate.x`` / ``locSrv.qw`` ...). When
+signals live in several event streams at different rates, the stream holding
+the motor commands is the time base: commands are used as logged, the other
+signals are interpolated linearly onto its timestamps (quaternions by
+normalised linear interpolation, sign-aligned), and the log is trimmed to the
+interval every stream covers.
+
+Every problem with a file raises :class:`LogError` naming the file; a
+truncated final record (power cut) is dropped with a :class:`LogWarning` and
+recorded in ``FlightLog.meta["truncated_bytes"]``. Input files are only ever
+opened for reading.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import struct
+import warnings
+import zlib
+from pathlib import Path
+from typing import Any, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+from quadjax.params import COMMAND_UNITS
+
+PathLike = Union[str, Path]
+
+#: Standard gravity, used to turn accelerometer readings in g into m/s².
+STANDARD_GRAVITY = 9.80665
+MAGIC = 0xBC
+SDLOG_VERSIONS = (1, 2)
+
+VECTOR_SIGNALS = {"pos": "xyz", "vel": "xyz", "quat": "wxyz", "gyro": "xyz", "acc": "xyz"}
+FIELD_OF = {"pos": "pos", "vel": "vel", "quat": "quat", "gyro": "gyro", "acc": "accel"}
+
+#: Crazyflie log variable -> (canonical name, factor to SI).
+CRAZYFLIE_NAMES: dict[str, tuple[str, float]] = {
+    **{f"acc.{a}": (f"acc.{a}", STANDARD_GRAVITY) for a in "xyz"},
+    **{f"gyro.{a}": (f"gyro.{a}", math.pi / 180.0) for a in "xyz"},
+    **{f"motor.m{i}": (f"motor.m{i}", 1.0) for i in range(1, 9)},
+    **{f"rpm.m{i}": (f"rpm.m{i}", 2.0 * math.pi / 60.0) for i in range(1, 9)},
+    **{f"stateEstimate.{a}": (f"pos.{a}", 1.0) for a in "xyz"},
+    **{f"stateEstimate.v{a}": (f"vel.{a}", 1.0) for a in "xyz"},
+    **{f"stateEstimate.q{a}": (f"quat.{a}", 1.0) for a in "wxyz"},
+    **{f"locSrv.{a}": (f"pos.{a}", 1.0) for a in "xyz"},
+    **{f"locSrv.q{a}": (f"quat.{a}", 1.0) for a in "wxyz"},
+    "pm.vbat": ("vbat", 1.0),
+}
+#: Preference when two Crazyflie variables give the same signal: the motion-capture one wins.
+_PRIORITY = ("locSrv.", "stateEstimate.")
+
+
+class LogError(ValueError):
+    """A flight log that cannot be read or used; the message names the file and the problem."""
+
+
+class LogWarning(UserWarning):
+    """A recoverable problem with a log (a truncated final record)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightLog:
+    """One flight, every signal in SI units on one time base of ``N`` samples.
+
+    Attributes:
+      time: (N,) s, strictly increasing.
+      commands: (N, n) rotor commands in ``command_unit``, held until the next sample.
+      command_unit: ``"pwm"`` (0-65535), ``"rpm"`` or ``"rad_s"``.
+      rotor_speed: (N, n) rad/s, measured rotor speeds, or None.
+      pos: (N, 3) m, world frame, or None.
+      vel: (N, 3) m/s, world frame, or None.
+      quat: (N, 4) unit quaternions (w, x, y, z), body to world, or None.
+      gyro: (N, 3) rad/s, body rates, or None.
+      accel: (N, 3) m/s², specific force in the body frame (what an
+        accelerometer at the centre of mass reads: +g along z in hover), or None.
+      vbat: (N,) V, battery voltage, or None.
+      source: where it came from (a path, or a description).
+      meta: anything else the reader found (format version, truncation, ...).
+    """
+
+    time: np.ndarray
+    commands: np.ndarray
+    command_unit: str = "pwm"
+    rotor_speed: Optional[np.ndarray] = None
+    pos: Optional[np.ndarray] = None
+    vel: Optional[np.ndarray] = None
+    quat: Optional[np.ndarray] = None
+    gyro: Optional[np.ndarray] = None
+    accel: Optional[np.ndarray] = None
+    vbat: Optional[np.ndarray] = None
+    source: str = "<memory>"
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_log(self)
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def num_rotors(self) -> int:
+        return int(self.commands.shape[1])
+
+    @property
+    def duration(self) -> float:
+        return float(self.time[-1] - self.time[0])
+
+    @property
+    def signals(self) -> list[str]:
+        """Names of the optional signals present."""
+        return [f for f in OPTIONAL_FIELDS if getattr(self, f) is not None]
+
+    def replace(self, **changes: Any) -> "FlightLog":
+        return dataclasses.replace(self, **changes)
+
+    def slice_time(self, start: float, stop: float) -> "FlightLog":
+        """The samples with ``start <= time < stop``."""
+        sel = (self.time >= start) & (self.time < stop)
+        if sel.sum() < 2:
+            raise LogError(f"{self.source}: time range [{start}, {stop}) s holds {int(sel.sum())} sample(s); "
+                           f"the log covers [{self.time[0]:.3f}, {self.time[-1]:.3f}] s")
+        return self.replace(**{f: (getattr(self, f)[sel] if getattr(self, f) is not None else None)
+                               for f in ("time", "commands") + OPTIONAL_FIELDS})
+
+
+OPTIONAL_FIELDS = ("rotor_speed", "pos", "vel", "quat", "gyro", "accel", "vbat")
+_TRAILING = {"pos": 3, "vel": 3, "quat": 4, "gyro": 3, "accel": 3, "vbat": None}
+
+
+def check_log(log: FlightLog) -> None:
+    """Validate shapes, finiteness and time order; raise :class:`LogError` naming the source."""
+    src = log.source
+    t = np.asarray(log.time)
+    if t.ndim != 1 or t.shape[0] < 2:
+        raise LogError(f"{src}: time has shape {t.shape}, expected (N,) with N >= 2 samples")
+    _check_finite(src, "time", t)
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise LogError(f"{src}: time not increasing at sample {k}: t = {t[k]!r} s after {t[k - 1]!r} s "
+                       f"({bad.size} such sample(s))")
+    if log.command_unit not in COMMAND_UNITS:
+        raise LogError(f"{src}: command_unit = {log.command_unit!r}, expected one of {COMMAND_UNITS}")
+    c = np.asarray(log.commands)
+    if c.ndim != 2 or c.shape[0] != t.shape[0] or c.shape[1] < 1:
+        raise LogError(f"{src}: commands has shape {c.shape}, expected ({t.shape[0]}, num_rotors)")
+    _check_finite(src, "commands", c)
+    for name in OPTIONAL_FIELDS:
+        a = getattr(log, name)
+        if a is None:
+            continue
+        a = np.asarray(a)
+        trailing = c.shape[1] if name == "rotor_speed" else _TRAILING[name]
+        expected = (t.shape[0],) if trailing is None else (t.shape[0], trailing)
+        if a.shape != expected:
+            raise LogError(f"{src}: {name} has shape {a.shape}, expected {expected}")
+        _check_finite(src, name, a)
+    if log.quat is not None:
+        norm = np.linalg.norm(log.quat, axis=-1)
+        worst = int(np.argmax(np.abs(norm - 1.0)))
+        if abs(norm[worst] - 1.0) > 1e-2:
+            raise LogError(f"{src}: quat at sample {worst} has norm {norm[worst]:.4f}, expected unit quaternions")
+
+
+def _check_finite(src: str, name: str, a: np.ndarray) -> None:
+    bad = ~np.isfinite(a)
+    if bad.any():
+        k = int(np.argwhere(bad)[0][0])
+        raise LogError(f"{src}: {name} contains NaN or inf ({int(bad.sum())} value(s), first at sample {k})")
+
+
+# --------------------------------------------------------------------------
+# From named channels to a FlightLog
+# --------------------------------------------------------------------------
+
+
+def from_channels(
+    channels: Mapping[str, np.ndarray],
+    *,
+    command_unit: str = "pwm",
+    source: str = "<memory>",
+    meta: Optional[dict] = None,
+) -> FlightLog:
+    """Build a :class:`FlightLog` from canonical channels already in SI units on one time base.
+
+    ``channels`` maps canonical names (``"time"``, ``"motor.m1"``, ``"gyro.x"``,
+    ...; see the module docstring) to (N,) arrays. A vector signal must be
+    complete (all of ``gyro.x/y/z``) or absent.
+
+    Raises:
+      LogError: no time, no motor commands, a partial vector signal, or any
+        check of :func:`check_log`.
+    """
+    if "time" not in channels:
+        raise LogError(f"{source}: missing required signal 'time'")
+    motors = _numbered(channels, "motor.m")
+    if not motors:
+        raise LogError(f"{source}: missing required signals: rotor commands 'motor.m1', 'motor.m2', ... "
+                       f"(found {sorted(channels)})")
+    fields: dict[str, Any] = {"time": np.asarray(channels["time"], dtype=float)}
+    fields["commands"] = np.stack([np.asarray(channels[m], dtype=float) for m in motors], axis=-1)
+    rpm = _numbered(channels, "rpm.m")
+    if rpm:
+        if len(rpm) != len(motors):
+            raise LogError(f"{source}: {len(rpm)} rotor-speed signals for {len(motors)} motors")
+        fields["rotor_speed"] = np.stack([np.asarray(channels[m], dtype=float) for m in rpm], axis=-1)
+    for sig, axes in VECTOR_SIGNALS.items():
+        names = [f"{sig}.{a}" for a in axes]
+        have = [n for n in names if n in channels]
+        if not have:
+            continue
+        if len(have) != len(names):
+            missing = sorted(set(names) - set(have))
+            raise LogError(f"{source}: signal {sig!r} is incomplete: missing {missing}")
+        fields[FIELD_OF[sig]] = np.stack([np.asarray(channels[n], dtype=float) for n in names], axis=-1)
+    if "vbat" in channels:
+        fields["vbat"] = np.asarray(channels["vbat"], dtype=float)
+    if "quat" in fields:
+        q = fields["quat"]
+        _check_finite(source, "quat", q)
+        norm = np.linalg.norm(q, axis=-1, keepdims=True)
+        if (np.abs(norm - 1.0) < 1e-2).all():
+            fields["quat"] = q / norm
+    return FlightLog(command_unit=command_unit, source=source, meta=dict(meta or {}), **fields)
+
+
+def _numbered(channels: Mapping[str, Any], prefix: str) -> list[str]:
+    names = []
+    i = 1
+    while f"{prefix}{i}" in channels:
+        names.append(f"{prefix}{i}")
+        i += 1
+    extra = [k for k in channels if k.startswith(prefix) and k not in names and k[len(prefix):].isdigit()]
+    if extra:
+        raise LogError(f"{prefix}1..{len(names)} are numbered with a gap: also found {sorted(extra)}")
+    return names
+
+
+# --------------------------------------------------------------------------
+# Crazyflie micro-SD binary
+# --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class EventStream:
+    """One event type of a micro-SD log: its timestamps (s) and raw values per variable."""
+
+    name: str
+    time: np.ndarray
+    values: dict[str, np.ndarray]
+
+
+def read_sdlog_streams(path: PathLike) -> tuple[dict[str, EventStream], dict]:
+    """Parse a Crazyflie micro-SD binary log into its raw event streams (no unit conversion).
+
+    Returns ``(streams by event name, meta)``. Raises :class:`LogError` for a
+    wrong magic byte, an unknown version, a malformed header, an unknown event
+    id, a bad CRC or an empty file; warns (:class:`LogWarning`) and drops a
+    truncated final record.
+    """
+    src = str(path)
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise LogError(f"{src}: cannot read: {e.strerror or e}") from None
+    if not data:
+        raise LogError(f"{src}: empty file")
+    if data[0] != MAGIC:
+        raise LogError(f"{src}: wrong magic byte 0x{data[0]:02X}, expected 0x{MAGIC:02X} (not a Crazyflie micro-SD log)")
+    pos = 1
+
+    def need(n: int, what: str) -> None:
+        if pos + n > len(data):
+            raise LogError(f"{src}: header truncated while reading {what} (byte {pos} of {len(data)})")
+
+    def cstring(what: str) -> str:
+        nonlocal pos
+        end = data.find(b"\x00", pos)
+        if end < 0:
+            raise LogError(f"{src}: header truncated while reading {what} (no NUL terminator after byte {pos})")
+        raw = data[pos:end]
+        pos = end + 1
+        try:
+            return raw.decode("ascii")
+        except UnicodeDecodeError:
+            raise LogError(f"{src}: {what} {raw!r} is not ASCII (corrupt header)") from None
+
+    need(4, "the version")
+    version, num_events = struct.unpack_from("<HH", data, pos)
+    pos += 4
+    if version not in SDLOG_VERSIONS:
+        raise LogError(f"{src}: unknown format version {version}, expected one of {SDLOG_VERSIONS}")
+    if num_events == 0:
+        raise LogError(f"{src}: the header declares no event types")
+    ts_fmt = "<I" if version == 1 else "<Q"
+    ts_size = struct.calcsize(ts_fmt)
+    ts_scale = 1e-3 if version == 1 else 1e-6
+    events: dict[int, tuple[str, list[str], np.dtype]] = {}
+    for _ in range(num_events):
+        need(2, "an event id")
+        (eid,) = struct.unpack_from("<H", data, pos)
+        pos += 2
+        ename = cstring("an event name")
+        need(2, f"the variable count of event {ename!r}")
+        (nvars,) = struct.unpack_from("<H", data, pos)
+        pos += 2
+        names, fmts = [], []
+        for _ in range(nvars):
+            spec = cstring(f"a variable of event {ename!r}")
+            if not (spec.endswith(")") and "(" in spec):
+                raise LogError(f"{src}: variable {spec!r} of event {ename!r}: expected 'name(t)' with a struct type code")
+            vname, code = spec[:-1].rsplit("(", 1)
+            if len(code) != 1 or code not in "bBhHiIqQfd?":
+                raise LogError(f"{src}: variable {spec!r} of event {ename!r}: unsupported type code {code!r}")
+            names.append(vname)
+            fmts.append(code)
+        if eid in events:
+            raise LogError(f"{src}: event id {eid} declared twice")
+        dtype = np.dtype([(f"v{i}", "<" + c) for i, c in enumerate(fmts)]) if fmts else np.dtype([])
+        events[eid] = (ename, names, dtype)
+    header_end = pos
+
+    meta: dict[str, Any] = {"format": "crazyflie-sdlog", "version": version, "truncated_bytes": 0, "crc": "ok"}
+    sizes = {eid: 2 + ts_size + ev[2].itemsize for eid, ev in events.items()}
+    crc_ok = len(data) - header_end >= 4 and zlib.crc32(data[:-4]) == struct.unpack_from("<I", data, len(data) - 4)[0]
+    end = len(data) - 4 if crc_ok else len(data)
+    # Walk the records: read each id, jump by that event's size.
+    offsets: dict[int, list[int]] = {eid: [] for eid in events}
+    pos = header_end
+    while pos + 2 <= end:
+        eid = data[pos] | (data[pos + 1] << 8)
+        size = sizes.get(eid)
+        if size is None:
+            if not crc_ok and end - pos == 4:
+                break  # probably the CRC: decided below
+            raise LogError(f"{src}: unknown event id {eid} at byte {pos} (declared: {sorted(events)}); the file is corrupt")
+        if pos + size > end:
+            break
+        offsets[eid].append(pos)
+        pos += size
+    leftover = end - pos
+    if crc_ok and leftover:
+        raise LogError(f"{src}: CRC matches but {leftover} byte(s) after the last record do not form a record")
+    if not crc_ok:
+        if leftover == 4:
+            stored = struct.unpack_from("<I", data, len(data) - 4)[0]
+            raise LogError(f"{src}: bad CRC32: stored 0x{stored:08X}, computed 0x{zlib.crc32(data[:-4]):08X} "
+                           f"(the file is corrupt)")
+        meta["crc"] = "missing"
+        if leftover:
+            meta["truncated_bytes"] = leftover
+            warnings.warn(f"{src}: truncated final record ({leftover} byte(s)) dropped; no CRC to check", LogWarning,
+                          stacklevel=3)
+        else:
+            warnings.warn(f"{src}: no CRC at the end of the file (cut at a record boundary?); not checked", LogWarning,
+                          stacklevel=3)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    streams: dict[str, EventStream] = {}
+    for eid, (ename, names, dtype) in events.items():
+        offs = np.asarray(offsets[eid], dtype=np.int64)
+        if offs.size == 0:
+            continue
+        ts_bytes = buf[(offs[:, None] + 2 + np.arange(ts_size))].copy().view(ts_fmt)
+        t = ts_bytes.reshape(-1).astype(np.float64) * ts_scale
+        vals_bytes = buf[(offs[:, None] + 2 + ts_size + np.arange(dtype.itemsize))].copy()
+        rec = vals_bytes.view(dtype).reshape(-1) if dtype.itemsize else None
+        values = {n: rec[f"v{i}"].astype(np.float64) for i, n in enumerate(names)}
+        streams[ename] = EventStream(ename, t, values)
+    if not streams:
+        raise LogError(f"{src}: no records (empty event streams)")
+    meta["streams"] = {s.name: len(s.time) for s in streams.values()}
+    return streams, meta
+
+
+def read_sdlog(path: PathLike, *, command_unit: str = "pwm", mapping: Optional[Mapping[str, str]] = None) -> FlightLog:
+    """Read a Crazyflie micro-SD binary log (format version 1 or 2) into a :class:`FlightLog`.
+
+    Args:
+      path: the file (only read).
+      command_unit: unit of the ``motor.m*`` variables (``"pwm"`` for the
+        Crazyflie firmware's motor outputs).
+      mapping: extra or overriding ``{canonical name: log variable}`` pairs,
+        for variables :data:`CRAZYFLIE_NAMES` does not know; their values are
+        taken as already in SI units.
+
+    Raises:
+      LogError: see :func:`read_sdlog_streams`, plus missing commands, NaN,
+        time not increasing, streams that do not overlap in time.
+    """
+    src = str(path)
+    streams, meta = read_sdlog_streams(path)
+    # canonical name -> (stream, variable, factor)
+    where: dict[str, tuple[str, str, float]] = {}
+    for s in streams.values():
+        for var in s.values:
+            if var in CRAZYFLIE_NAMES:
+                canon, factor = CRAZYFLIE_NAMES[var]
+                prev = where.get(canon)
+                if prev is None or _rank(var) < _rank(prev[1]):
+                    where[canon] = (s.name, var, factor)
+    for canon, var in (mapping or {}).items():
+        found = [s.name for s in streams.values() if var in s.values]
+        if not found:
+            raise LogError(f"{src}: mapping {canon}={var}: no variable {var!r} in the log "
+                           f"(variables: {sorted(v for s in streams.values() for v in s.values)})")
+        where[canon] = (found[0], var, 1.0)
+    if "motor.m1" not in where:
+        raise LogError(f"{src}: missing required signals: rotor commands (motor.m1, motor.m2, ...); "
+                       f"variables found: {sorted(v for s in streams.values() for v in s.values)}")
+    base = streams[where["motor.m1"][0]]
+    src_t = {n: s.time for n, s in streams.items()}
+    for name, t in src_t.items():
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            k = int(bad[0]) + 1
+            raise LogError(f"{src}: time not increasing in event stream {name!r} at record {k}: "
+                           f"t = {t[k]:.6f} s after {t[k - 1]:.6f} s")
+    used = {w[0] for w in where.values()}
+    lo = max(src_t[n][0] for n in used)
+    hi = min(src_t[n][-1] for n in used)
+    keep = (base.time >= lo) & (base.time <= hi)
+    if keep.sum() < 2:
+        raise LogError(f"{src}: event streams {sorted(used)} do not overlap in time")
+    t = base.time[keep]
+    channels: dict[str, np.ndarray] = {"time": t}
+    quat_src = None
+    for canon, (sname, var, factor) in where.items():
+        s = streams[sname]
+        v = s.values[var] * factor
+        if sname == base.name:
+            channels[canon] = v[keep]
+        elif canon.startswith("quat."):
+            quat_src = sname
+        elif canon.startswith("motor.m"):
+            raise LogError(f"{src}: motor commands are split across event streams ({sname!r} and {base.name!r})")
+        else:
+            channels[canon] = np.interp(t, s.time, v)
+    if quat_src is not None:
+        s = streams[quat_src]
+        q = np.stack([s.values[where[f"quat.{a}"][1]] for a in "wxyz"], axis=-1)
+        channels.update({f"quat.{a}": c for a, c in zip("wxyz", _interp_quat(t, s.time, q).T)})
+    meta["time_base"] = base.name
+    return from_channels(channels, command_unit=command_unit, source=src, meta=meta)
+
+
+def _rank(var: str) -> int:
+    for i, p in enumerate(_PRIORITY):
+        if var.startswith(p):
+            return i
+    return len(_PRIORITY)
+
+
+def _interp_quat(t: np.ndarray, ts: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Normalised linear interpolation of quaternions with consecutive signs aligned."""
+    q = q.copy()
+    flip = np.cumsum(np.r_[False, np.sum(q[1:] * q[:-1], axis=-1) < 0]) % 2 == 1
+    q[flip] *= -1.0
+    out = np.stack([np.interp(t, ts, q[:, i]) for i in range(4)], axis=-1)
+    norm = np.linalg.norm(out, axis=-1, keepdims=True)
+    return out / np.where(norm > 0, norm, 1.0)
+
+
+def write_sdlog(
+    path: PathLike,
+    streams: Sequence[tuple[str, np.ndarray, Mapping[str, np.ndarray], Mapping[str, str]]],
+    *,
+    version: int = 2,
+    crc: bool = True,
+) -> None:
+    """Write a Crazyflie micro-SD binary log.
+
+    Args:
+      streams: ``(event name, time in s, {variable: values}, {variable: struct code})``
+        per event type; records are interleaved in time order.
+      version: 1 (uint32 ms timestamps) or 2 (uint64 µs).
+      crc: append the CRC32 (False writes a file as if power was cut).
+    """
+    if version not in SDLOG_VERSIONS:
+        raise ValueError(f"version = {version!r}, expected one of {SDLOG_VERSIONS}")
+    scale, ts_code = (1e3, "I") if version == 1 else (1e6, "Q")
+    head = bytearray([MAGIC]) + struct.pack("<HH", version, len(streams))
+    records = []
+    for eid, (name, t, values, codes) in enumerate(streams):
+        head += struct.pack("<H", eid) + name.encode() + b"\x00" + struct.pack("<H", len(values))
+        for var in values:
+            head += f"{var}({codes[var]})".encode() + b"\x00"
+        dtype = np.dtype([("id", "<u2"), ("t", "<" + ts_code)] + [(v, "<" + codes[v]) for v in values])
+        rec = np.zeros(len(t), dtype)
+        rec["id"] = eid
+        rec["t"] = np.round(np.asarray(t) * scale).astype(rec["t"].dtype)
+        for var, v in values.items():
+            v = np.asarray(v)
+            rec[var] = np.round(v) if np.dtype(codes[var]).kind in "iu" else v
+        records.extend((float(ti), eid, r.tobytes()) for ti, r in zip(t, rec))
+    records.sort(key=lambda r: (r[0], r[1]))
+    body = bytes(head) + b"".join(r[2] for r in records)
+    if crc:
+        body += struct.pack("<I", zlib.crc32(body))
+    Path(path).write_bytes(body)
+
+
+def write_crazyflie_log(path: PathLike, log: FlightLog, *, version: int = 2, pose_every: int = 1) -> None:
+    """Write a :class:`FlightLog` as a Crazyflie micro-SD log in the firmware's units.
+
+    The fast stream ``fixedFrequency`` holds ``acc`` (g), ``gyro`` (deg/s),
+    ``motor.m*`` (uint16 for PWM, float otherwise) and ``rpm.m*``; pose and
+    velocity go to a second stream ``pose`` (``locSrv.*``, ``stateEstimate.v*``)
+    holding every ``pose_every``-th sample, as a motion-capture system at a
+    lower rate would.
+    """
+    fast: dict[str, np.ndarray] = {}
+    codes: dict[str, str] = {}
+    if log.accel is not None:
+        for i, a in enumerate("xyz"):
+            fast[f"acc.{a}"], codes[f"acc.{a}"] = log.accel[:, i] / STANDARD_GRAVITY, "f"
+    if log.gyro is not None:
+        for i, a in enumerate("xyz"):
+            fast[f"gyro.{a}"], codes[f"gyro.{a}"] = np.degrees(log.gyro[:, i]), "f"
+    pwm = log.command_unit == "pwm"
+    for i in range(log.num_rotors):
+        fast[f"motor.m{i + 1}"], codes[f"motor.m{i + 1}"] = log.commands[:, i], ("H" if pwm else "f")
+    if log.rotor_speed is not None:
+        for i in range(log.num_rotors):
+            fast[f"rpm.m{i + 1}"], codes[f"rpm.m{i + 1}"] = log.rotor_speed[:, i] * 60.0 / (2.0 * math.pi), "f"
+    if log.vbat is not None:
+        fast["pm.vbat"], codes["pm.vbat"] = log.vbat, "f"
+    streams = [("fixedFrequency", log.time, fast, codes)]
+    slow: dict[str, np.ndarray] = {}
+    sl = slice(None, None, pose_every)
+    if log.pos is not None:
+        slow.update({f"locSrv.{a}": log.pos[sl, i] for i, a in enumerate("xyz")})
+    if log.quat is not None:
+        slow.update({f"locSrv.q{a}": log.quat[sl, i] for i, a in enumerate("wxyz")})
+    if log.vel is not None:
+        slow.update({f"stateEstimate.v{a}": log.vel[sl, i] for i, a in enumerate("xyz")})
+    if slow:
+        streams.append(("pose", log.time[sl], slow, {k: "f" for k in slow}))
+    write_sdlog(path, streams, version=version)
+
+
+# --------------------------------------------------------------------------
+# CSV and NPZ
+# --------------------------------------------------------------------------
+
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+GYRO_UNITS = {"rad_s": 1.0, "deg_s": math.pi / 180.0}
+ACC_UNITS = {"m_s2": 1.0, "g": STANDARD_GRAVITY}
+ROTOR_UNITS = {"rad_s": 1.0, "rpm": 2.0 * math.pi / 60.0}
+
+
+def read_csv(
+    path: PathLike,
+    *,
+    mapping: Optional[Mapping[str, str]] = None,
+    command_unit: str = "pwm",
+    time_unit: str = "s",
+    gyro_unit: str = "rad_s",
+    acc_unit: str = "m_s2",
+    rotor_unit: str = "rpm",
+    quat_order: str = "wxyz",
+) -> FlightLog:
+    """Read a CSV flight log with a header row.
+
+    Columns are the canonical names of the module docstring (``time``,
+    ``motor.m1``, ``gyro.x``, ``quat.w``, ...) unless ``mapping`` renames
+    them: ``{"gyro.x": "gyro_x", "time": "timestamp"}``. Units of the file are
+    declared by ``time_unit`` (s, ms, us), ``gyro_unit`` (rad_s, deg_s),
+    ``acc_unit`` (m_s2, g), ``rotor_unit`` (rpm, rad_s) and ``quat_order``
+    (``"wxyz"``, or ``"xyzw"`` when the columns named ``quat.w/x/y/z`` hold a
+    scalar-last quaternion in that column order: ``quat.w`` is then read as x).
+    Columns not mentioned are ignored.
+
+    Raises:
+      LogError: no header, a mapped column missing, a value that is not a
+        number, missing commands, NaN, time not increasing.
+    """
+    src = str(path)
+    for name, value, table in (("time_unit", time_unit, TIME_UNITS), ("gyro_unit", gyro_unit, GYRO_UNITS),
+                               ("acc_unit", acc_unit, ACC_UNITS), ("rotor_unit", rotor_unit, ROTOR_UNITS),
+                               ("quat_order", quat_order, {"wxyz": 0, "xyzw": 0})):
+        if value not in table:
+            raise ValueError(f"{name} = {value!r}, expected one of {sorted(table)}")
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as e:
+        raise LogError(f"{src}: cannot read: {e.strerror or e}") from None
+    except (csv.Error, UnicodeDecodeError) as e:
+        raise LogError(f"{src}: not a readable CSV file: {e}") from None
+    if not rows:
+        raise LogError(f"{src}: empty file")
+    header = [h.strip() for h in rows[0]]
+    body = [r for r in rows[1:] if any(c.strip() for c in r)]
+    if not body:
+        raise LogError(f"{src}: no data rows after the header")
+    col = {h: i for i, h in enumerate(header)}
+    mapping = dict(mapping or {})
+    for canon, name in mapping.items():
+        if name not in col:
+            raise LogError(f"{src}: mapping {canon}={name}: no column {name!r} (columns: {header})")
+    wanted = {h: h for h in header}
+    for canon, name in mapping.items():
+        wanted.pop(name, None)
+        wanted[canon] = name
+    canonical = {c: n for c, n in wanted.items() if _is_canonical(c)}
+    channels: dict[str, np.ndarray] = {}
+    for canon, name in canonical.items():
+        j = col[name]
+        vals = np.empty(len(body))
+        for k, r in enumerate(body):
+            try:
+                vals[k] = float(r[j])
+            except (IndexError, ValueError):
+                cell = r[j] if j < len(r) else "<missing>"
+                raise LogError(f"{src}: row {k + 2}, column {name!r}: {cell!r} is not a number") from None
+        channels[canon] = vals
+    if "time" in channels:
+        channels["time"] = channels["time"] * TIME_UNITS[time_unit]
+    for a in "xyz":
+        if f"gyro.{a}" in channels:
+            channels[f"gyro.{a}"] = channels[f"gyro.{a}"] * GYRO_UNITS[gyro_unit]
+        if f"acc.{a}" in channels:
+            channels[f"acc.{a}"] = channels[f"acc.{a}"] * ACC_UNITS[acc_unit]
+    for k in [k for k in channels if k.startswith("rpm.m")]:
+        channels[k] = channels[k] * ROTOR_UNITS[rotor_unit]
+    if quat_order == "xyzw" and "quat.w" in channels:
+        w, x, y, z = (channels[f"quat.{a}"] for a in "wxyz")
+        channels.update({"quat.w": z, "quat.x": w, "quat.y": x, "quat.z": y})
+    return from_channels(channels, command_unit=command_unit, source=src, meta={"format": "csv"})
+
+
+def _is_canonical(name: str) -> bool:
+    if name in ("time", "vbat"):
+        return True
+    for prefix in ("motor.m", "rpm.m"):
+        if name.startswith(prefix) and name[len(prefix):].isdigit():
+            return True
+    sig, _, axis = name.partition(".")
+    return sig in VECTOR_SIGNALS and len(axis) == 1 and axis in VECTOR_SIGNALS[sig]
+
+
+def save_npz(path: PathLike, log: FlightLog) -> None:
+    """Write a :class:`FlightLog` to an NPZ file (SI units, the fields by name)."""
+    arrays = {f: getattr(log, f) for f in ("time", "commands") + OPTIONAL_FIELDS if getattr(log, f) is not None}
+    np.savez(path, command_unit=np.asarray(log.command_unit), **arrays)
+
+
+def read_npz(path: PathLike) -> FlightLog:
+    """Read an NPZ written by :func:`save_npz` (or by hand with the same field names, in SI units)."""
+    src = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as e:
+        raise LogError(f"{src}: not a readable NPZ file: {e}") from None
+    for req in ("time", "commands"):
+        if req not in data:
+            raise LogError(f"{src}: missing required array {req!r} (arrays: {sorted(data)})")
+    unit = str(data.pop("command_unit", "pwm"))
+    unknown = sorted(set(data) - {"time", "commands", *OPTIONAL_FIELDS})
+    if unknown:
+        raise LogError(f"{src}: unknown arrays {unknown}; expected some of {['time', 'commands', *OPTIONAL_FIELDS]}")
+    try:
+        fields = {k: np.asarray(v, dtype=float) for k, v in data.items()}
+    except (TypeError, ValueError) as e:
+        raise LogError(f"{src}: non-numeric array: {e}") from None
+    return FlightLog(command_unit=unit, source=src, meta={"format": "npz"}, **fields)
+
+
+def load_log(path: PathLike, *, format: Optional[str] = None, **kwargs: Any) -> FlightLog:
+    """Read a log, choosing the reader from ``format`` (``"sdlog"``, ``"csv"``, ``"npz"``) or the file.
+
+    Without ``format``: ``.csv`` → CSV, ``.npz`` → NPZ, a file starting with
+    the byte 0xBC → micro-SD binary. ``kwargs`` go to the reader.
+    """
+    p = Path(path)
+    if format is None:
+        suffix = p.suffix.lower()
+        if suffix == ".csv":
+            format = "csv"
+        elif suffix == ".npz":
+            format = "npz"
+        else:
+            try:
+                with open(p, "rb") as f:
+                    first = f.read(1)
+            except OSError as e:
+                raise LogError(f"{p}: cannot read: {e.strerror or e}") from None
+            if first == bytes([MAGIC]):
+                format = "sdlog"
+            else:
+                shown = f"0x{first[0]:02X}" if first else "nothing (empty file)"
+                raise LogError(f"{p}: unknown log format: starts with {shown}; expected a Crazyflie micro-SD log "
+                               f"(magic byte 0x{MAGIC:02X}), a .csv or a .npz file")
+    readers = {"sdlog": read_sdlog, "csv": read_csv, "npz": read_npz}
+    if format not in readers:
+        raise ValueError(f"format = {format!r}, expected one of {sorted(readers)}")
+    if format == "npz":
+        kwargs.pop("command_unit", None)
+        kwargs.pop("mapping", None)
+    if format == "sdlog":
+        kwargs = {k: v for k, v in kwargs.items() if k in ("command_unit", "mapping")}
+    return readers[format](p, **kwargs)
