@@ -9,7 +9,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -67,6 +67,45 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--record-every", type=_positive(int), default=10, help="keep every k-th step in the output (default: %(default)s)")
     sim.add_argument("--out", type=Path, help="write the trajectories to this NPZ file")
     sim.add_argument("--plot", type=Path, help="save a plot of the trajectories to this image file")
+
+    from quadjax.identify import DEFAULT_FIT, FITTABLE, GROUPS, NUISANCE
+
+    ide = sub.add_parser(
+        "identify", help="fit C_F, C_M, inertia, motor lag... to flight logs (Crazyflie micro-SD, CSV or NPZ)",
+        description="Identify physical parameters from flight logs by multiple shooting through the simulator. "
+                    f"Fittable: {', '.join(sorted(FITTABLE))}; nuisance: {', '.join(sorted(NUISANCE))} "
+                    f"(groups {', '.join(sorted(GROUPS))}).")
+    ide.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="log files (.csv, .npz, or Crazyflie micro-SD binary)")
+    ide.add_argument("--mass", type=_positive(float), required=True, help="vehicle mass in kg (an input, not fitted)")
+    ide.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS),
+                     help="starting values and fixed parameters (default: %(default)s)")
+    ide.add_argument("--layout", default="x", choices=sorted(LAYOUTS), help="rotor layout (default: %(default)s)")
+    ide.add_argument("--arm-length", type=_positive(float), help="centre to rotor axis in m (default: the preset's)")
+    ide.add_argument("--motor-unit", default="pwm", choices=("pwm", "rpm", "rad_s"),
+                     help="unit of the motor.m* commands in the files (default: %(default)s, as the Crazyflie logs them)")
+    ide.add_argument("--command-unit", choices=("pwm", "rpm", "rad_s"),
+                     help="unit to identify in (default: --motor-unit); rpm or rad_s with PWM logs uses the "
+                          "measured rotor speeds (rpm.m*) as the commands")
+    ide.add_argument("--fit", default=",".join(DEFAULT_FIT), help="comma-separated names to fit (default: %(default)s)")
+    ide.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="hold a parameter at a value (repeatable)")
+    ide.add_argument("--window", type=_positive(float), default=0.1, help="multiple-shooting window in s (default: %(default)s)")
+    ide.add_argument("--preroll", type=float, default=0.5, help="motor-model pre-roll before each window in s (default: %(default)s)")
+    ide.add_argument("--dt", type=_positive(float), help="simulation step in s (default: the log's median sample interval)")
+    ide.add_argument("--time", action="append", default=[], metavar="START:STOP",
+                     help="use only this range of log time in s (repeatable; default: the whole log)")
+    ide.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN",
+                     help="read a signal from a differently named column/variable, e.g. gyro.x=gyro_x (repeatable)")
+    ide.add_argument("--time-unit", default="s", choices=("s", "ms", "us"), help="CSV time unit (default: %(default)s)")
+    ide.add_argument("--gyro-unit", default="rad_s", choices=("rad_s", "deg_s"), help="CSV gyro unit (default: %(default)s)")
+    ide.add_argument("--acc-unit", default="m_s2", choices=("m_s2", "g"), help="CSV accelerometer unit (default: %(default)s)")
+    ide.add_argument("--quat-order", default="wxyz", choices=("wxyz", "xyzw"), help="CSV quaternion order (default: %(default)s)")
+    ide.add_argument("--validation-every", type=_positive(int), default=5,
+                     help="hold out every k-th window for validation (default: %(default)s)")
+    ide.add_argument("--optax-steps", type=int, default=20, help="Adam steps before Levenberg-Marquardt (default: %(default)s)")
+    ide.add_argument("--max-iterations", type=_positive(int), default=50, help="Levenberg-Marquardt iterations (default: %(default)s)")
+    ide.add_argument("--json", type=Path, help="write the report to this JSON file")
+    ide.add_argument("--plot", type=Path, help="save measured-vs-simulated traces of held-out windows to this image")
+    ide.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -79,6 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except argparse.ArgumentTypeError as e:
             parser.error(str(e))
         return simulate_command(args, setpoint)
+    if args.command == "identify":
+        return identify_command(parser, args)
     parser.error(f"unknown command {args.command!r}")
     return 2
 
@@ -182,8 +223,116 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     return 0
 
 
-def plot_fleet(path: Path, t: np.ndarray, pos: np.ndarray, err: np.ndarray, setpoint: np.ndarray, title: str = "") -> None:
-    """3-D paths of up to 48 vehicles and the distance to the set-point over time."""
+def _pairs(parser: argparse.ArgumentParser, items: Sequence[str], flag: str, number: bool) -> dict:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name or not value:
+            parser.error(f"{flag} {item!r}: expected NAME=VALUE")
+        if number:
+            try:
+                out[name.strip()] = float(value)
+            except ValueError:
+                parser.error(f"{flag} {item!r}: {value!r} is not a number")
+        else:
+            out[name.strip()] = value.strip()
+    return out
+
+
+def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # identification is done in float64
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax import identify as ident
+    from quadjax.logs import LogError, load_log
+    from quadjax.params import in_command_unit
+
+    fix = _pairs(parser, args.fix, "--fix", number=True)
+    mapping = _pairs(parser, args.map, "--map", number=False)
+    ranges = []
+    for item in args.time:
+        try:
+            a, b = (float(v) for v in item.split(":"))
+        except ValueError:
+            parser.error(f"--time {item!r}: expected START:STOP in seconds")
+        if not b > a:
+            parser.error(f"--time {item!r}: STOP must be after START")
+        ranges.append((a, b))
+    fit = [f.strip() for f in args.fit.split(",") if f.strip()]
+    unit = args.command_unit or args.motor_unit
+    try:
+        logs = []
+        for path in args.logs:
+            kw = dict(command_unit=args.motor_unit, mapping=mapping or None)
+            if path.suffix.lower() == ".csv":
+                kw.update(time_unit=args.time_unit, gyro_unit=args.gyro_unit, acc_unit=args.acc_unit,
+                          quat_order=args.quat_order)
+            logs.append(load_log(path, **kw))
+        start = qj.preset(args.preset, dtype=jnp.float64)
+        start = start.replace(mass=jnp.asarray(args.mass, jnp.float64))
+        if args.arm_length:
+            start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
+        start = in_command_unit(start, unit)
+        model = qj.Model(layout=args.layout)
+        fitted, report = ident.identify(
+            logs, start, fit, fix=fix, model=model, dt=args.dt, window=args.window, preroll=args.preroll,
+            time_ranges=ranges or None, validation_every=args.validation_every, optax_steps=args.optax_steps,
+            max_iterations=args.max_iterations, progress=not args.quiet)
+    except (LogError, ValueError) as e:
+        print(f"quadjax identify: error: {e}", file=sys.stderr)
+        return 2
+    total = sum(l.duration for l in logs)
+    print(f"quadjax identify: {len(logs)} log(s), {total:.1f} s, signals {report.settings['signals']}, "
+          f"{report.settings['windows_train']} training + {report.settings['windows_validation']} held-out windows "
+          f"of {args.window} s; {report.optimizer['wall_time_s']:.1f} s")
+    print(report.summary())
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(report.to_json(indent=2))
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_identification(args.plot, report)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def plot_identification(path: Path, report: Any) -> None:
+    """Measured vs simulated (fitted and starting parameters) signals in a few held-out windows."""
+    plt = _pyplot()
+    tr = report.traces
+    sigs = [s for s in ("gyro", "accel", "pos", "vel") if s in tr]
+    k = tr["time"].shape[0]
+    fig, axes = plt.subplots(len(sigs), k, figsize=(3.6 * k, 2.6 * len(sigs)), squeeze=False)
+    labels = {"gyro": "body rate [rad/s]", "accel": "specific force [m/s²]", "pos": "position [m]", "vel": "velocity [m/s]"}
+    colors = ("tab:red", "tab:green", "tab:blue")
+    for i, s in enumerate(sigs):
+        for j in range(k):
+            ax = axes[i, j]
+            t = tr["time"][j]
+            for c in range(3):
+                ax.plot(t, tr[s]["measured"][j, :, c], ".", ms=2, color=colors[c], alpha=0.5)
+                ax.plot(t, tr[s]["fitted"][j, :, c], "-", lw=1.2, color=colors[c], label=f"{'xyz'[c]} fitted" if c == 0 else None)
+                ax.plot(t, tr[s]["start"][j, :, c], "--", lw=0.8, color=colors[c], alpha=0.7,
+                        label="start" if c == 0 else None)
+            if j == 0:
+                ax.set_ylabel(labels[s])
+            if i == 0:
+                ax.set_title(f"held-out window at {t[0]:.2f} s", fontsize=9)
+            if i == len(sigs) - 1:
+                ax.set_xlabel("log time [s]")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("dots: measured (x red, y green, z blue); solid: identified; dashed: starting parameters", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _pyplot():
     try:
         import matplotlib
 
@@ -191,6 +340,12 @@ def plot_fleet(path: Path, t: np.ndarray, pos: np.ndarray, err: np.ndarray, setp
         import matplotlib.pyplot as plt
     except ImportError as e:  # pragma: no cover - depends on the install
         raise SystemExit("--plot needs matplotlib: pip install 'quadjax[plot]'") from e
+    return plt
+
+
+def plot_fleet(path: Path, t: np.ndarray, pos: np.ndarray, err: np.ndarray, setpoint: np.ndarray, title: str = "") -> None:
+    """3-D paths of up to 48 vehicles and the distance to the set-point over time."""
+    plt = _pyplot()
     fig = plt.figure(figsize=(12, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     for i in range(min(48, pos.shape[0])):

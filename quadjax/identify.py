@@ -75,7 +75,7 @@ Array = jax.Array
 
 #: Fitted by default. The motor time constant is fitted with the inertia
 #: because the two are strongly coupled in real data (see the module docstring).
-DEFAULT_FIT = ("C_F", "C_M", "Ixx", "Iyy", "Izz", "tau")
+DEFAULT_FIT = ("C_F", "C_M", "Ixx", "Iyy", "Izz", "tau", "torque_bias")
 SIGNALS = ("gyro", "accel", "pos", "vel", "quat")
 SIGNAL_UNITS = {"gyro": "rad/s", "accel": "m/s^2", "pos": "m", "vel": "m/s", "quat": "rad"}
 RATIO = "C_M/Izz"
@@ -104,6 +104,21 @@ FITTABLE: dict[str, _Spec] = {
     "thrust_lin": _Spec("thrust_lin", None, False, "N/{u}"),
     "thrust_const": _Spec("thrust_const", None, False, "N"),
 }
+#: Nuisance parameters of the identification (not part of :class:`Params`): a
+#: constant body torque (centre-of-mass offset, rotor imbalance: the trim a real
+#: vehicle's integral control absorbs) and an accelerometer bias.
+NUISANCE: dict[str, tuple[str, int, str]] = {
+    **{f"torque_bias_{a}": ("torque_bias", i, "N m") for i, a in enumerate("xyz")},
+    **{f"acc_bias_{a}": ("acc_bias", i, "m/s^2") for i, a in enumerate("xyz")},
+}
+#: A pure transport delay of the commands (s), fitted with a positive start value.
+DELAY = "delay"
+DELAY_START = 0.01
+#: Longest delay the identification represents (s).
+MAX_DELAY = 0.1
+#: Names that stand for several.
+GROUPS = {"torque_bias": ("torque_bias_x", "torque_bias_y", "torque_bias_z"),
+          "acc_bias": ("acc_bias_x", "acc_bias_y", "acc_bias_z")}
 #: Scalar parameters that can be fixed but not fitted.
 FIXABLE_ONLY = {"mass": ("mass", "kg"), "arm_length": ("arm_length", "m"), "gravity": ("gravity", "m/s^2"),
                 "rotor_inertia": ("rotor_inertia", "kg m^2")}
@@ -138,6 +153,10 @@ def set_value(params: Params, name: str, value: Any) -> Params:
 
 
 def unit_of(name: str, command_unit: str) -> str:
+    if name == DELAY:
+        return "s"
+    if name in NUISANCE:
+        return NUISANCE[name][2]
     if name == RATIO:
         return f"N m/{command_unit}^2/(kg m^2)"
     if name in FIXABLE_ONLY:
@@ -149,7 +168,20 @@ def _spec(name: str) -> _Spec:
     try:
         return FITTABLE[name]
     except KeyError:
-        raise ValueError(f"parameter {name!r} is not fittable; expected one of {sorted(FITTABLE)}") from None
+        raise ValueError(f"parameter {name!r} is not fittable; expected one of "
+                         f"{sorted(FITTABLE) + sorted(NUISANCE) + sorted(GROUPS)}") from None
+
+
+def expand_names(names: Sequence[str]) -> list[str]:
+    """Expand group names (``torque_bias``, ``acc_bias``) and check every name."""
+    out: list[str] = []
+    for name in names:
+        for n in GROUPS.get(name, (name,)):
+            if n not in NUISANCE and n != DELAY:
+                _spec(n)
+            if n not in out:
+                out.append(n)
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -319,8 +351,33 @@ def specific_force(model: Model, params: Params, state: State) -> Array:
     return f / params.mass
 
 
-def simulate_windows(model: Model, params: Params, commands: Array, start: dict, dt: float, preroll_steps: int) -> dict:
-    """Predicted signals of every window: dict signal -> (W, L, c)."""
+def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = MAX_DELAY) -> Array:
+    """``commands`` (..., T, n) delayed by ``delay`` seconds, by linear interpolation between samples.
+
+    Differentiable in ``delay`` (piecewise linear); samples before the start
+    repeat the first one. ``delay`` must lie in ``[0, max_delay]``.
+    """
+    steps = int(math.ceil(max_delay / dt))
+    shift = delay / dt
+    j = jnp.arange(steps + 1, dtype=commands.dtype)
+    w = jnp.maximum(0.0, 1.0 - jnp.abs(j - shift))
+    t = commands.shape[-2]
+    first = jnp.repeat(commands[..., :1, :], steps, axis=-2)
+    padded = jnp.concatenate([first, commands], axis=-2)
+    return sum(w[i] * padded[..., steps - i:steps - i + t, :] for i in range(steps + 1))
+
+
+def simulate_windows(model: Model, params: Params, commands: Array, start: dict, dt: float, preroll_steps: int,
+                     torque_bias: Optional[Array] = None, acc_bias: Optional[Array] = None,
+                     delay: Optional[Array] = None) -> dict:
+    """Predicted signals of every window: dict signal -> (W, L, c).
+
+    ``torque_bias`` (3,) N m acts on the body throughout; ``acc_bias`` (3,)
+    m/s² is added to the predicted accelerometer; ``delay`` (s) shifts the
+    commands later in time (see :func:`delay_commands`).
+    """
+    if delay is not None:
+        commands = delay_commands(commands, delay, dt)
 
     def one(cmds, s0):
         if "rotor" in s0:
@@ -331,8 +388,11 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
         else:
             rotor = cmds[preroll_steps]
         state = State(pos=s0["pos"], vel=s0["vel"], quat=s0["quat"], omega=s0["omega"], rotor=rotor)
-        traj = rollout(model, params, state, cmds[preroll_steps:], dt)
-        return {"gyro": traj.omega, "accel": specific_force(model, params, traj), "pos": traj.pos,
+        traj = rollout(model, params, state, cmds[preroll_steps:], dt, ext_torque=torque_bias)
+        acc = specific_force(model, params, traj)
+        if acc_bias is not None:
+            acc = acc + acc_bias
+        return {"gyro": traj.omega, "accel": acc, "pos": traj.pos,
                 "vel": traj.vel, "quat": traj.quat}
 
     return jax.vmap(one)(commands, start)
@@ -365,10 +425,15 @@ class _Problem:
     dt: float
     preroll_steps: int
     signals: tuple
+    delay0: float = DELAY_START
+    fixed_delay: Optional[float] = None
+    fixed_nuisance: tuple = ()
 
     def to_params(self, theta: Array) -> Params:
         p = self.start
         for i, name in enumerate(self.names):
+            if name in NUISANCE or name == DELAY:
+                continue
             s0 = get_value(self.start, name)
             if name == RATIO or FITTABLE[name].positive:
                 p = set_value(p, name, s0 * jnp.exp(theta[i]))
@@ -376,11 +441,34 @@ class _Problem:
                 p = set_value(p, name, s0 + _additive_scale(self.start, name) * theta[i])
         return p
 
-    def weighted(self, theta: Array, win: dict, inv_sigma: dict) -> Array:
+    def nuisance(self, theta: Array) -> dict:
+        """``torque_bias`` and ``acc_bias`` (3,) vectors (None when not fitted)."""
+        out: dict[str, Any] = {"torque_bias": None, "acc_bias": None, "delay": None}
+        if self.fixed_delay is not None:
+            out["delay"] = jnp.asarray(self.fixed_delay, theta.dtype)
+        for name, value in self.fixed_nuisance:
+            group, axis, _ = NUISANCE[name]
+            out[group] = (jnp.zeros(3, theta.dtype) if out[group] is None else out[group]).at[axis].set(value)
+        for i, name in enumerate(self.names):
+            if name == DELAY:
+                out["delay"] = jnp.minimum(self.delay0 * jnp.exp(theta[i]), MAX_DELAY)
+            elif name in NUISANCE:
+                group, axis, _ = NUISANCE[name]
+                if out[group] is None:
+                    out[group] = jnp.zeros(3, theta.dtype)
+                out[group] = out[group].at[axis].add(_nuisance_scale(self.start, name) * theta[i])
+        return out
+
+    def residuals(self, theta: Array, win: dict) -> dict:
         pred = simulate_windows(self.model, self.to_params(theta), win["commands"], win["start"], self.dt,
-                                self.preroll_steps)
-        res = residuals(pred, win["targets"])
-        return jnp.concatenate([(res[s] * inv_sigma[s]).reshape(-1) for s in self.signals])
+                                self.preroll_steps, **self.nuisance(theta))
+        return residuals(pred, win["targets"])
+
+
+def _nuisance_scale(params: Params, name: str) -> Array:
+    if NUISANCE[name][0] == "torque_bias":
+        return 0.01 * params.mass * params.gravity * params.arm_length  # 1 % of the weight at the arm
+    return 0.1 * jnp.ones_like(params.mass)  # m/s²
 
 
 def _additive_scale(params: Params, name: str) -> Array:
@@ -408,6 +496,9 @@ class IdentificationReport:
       logs: per log: file, duration, samples, signals, windows.
       noise: signal -> noise level (residual RMS at the fit) used as weight.
       optimizer: iterations, cost history, convergence, wall time.
+      settings: dt, window, signals, model.
+      traces: a few held-out windows: ``time`` (k, L), and per signal
+        ``measured``, ``fitted``, ``start`` (k, L, 3) -- for plots.
     """
 
     params: dict
@@ -419,9 +510,12 @@ class IdentificationReport:
     noise: dict
     optimizer: dict
     settings: dict
+    traces: dict = dataclasses.field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
-        return _jsonable(dataclasses.asdict(self))
+        """Everything but ``traces`` (the plotted held-out windows), as JSON-ready values."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "traces"}
+        return _jsonable(d)
 
     def to_json(self, **kwargs: Any) -> str:
         return json.dumps(self.to_dict(), **kwargs)
@@ -566,16 +660,23 @@ def identify(
     fix = dict(fix or {})
     start = params
     fixed: dict[str, dict] = {}
+    fixed_delay = None
     for name, value in fix.items():
-        if name not in FITTABLE and name not in FIXABLE_ONLY:
+        if name == DELAY:
+            if not 0.0 <= float(value) <= MAX_DELAY:
+                raise ValueError(f"fix: delay = {value} s, expected a value in [0, {MAX_DELAY}]")
+            fixed_delay = float(value)
+            fixed[name] = {"value": fixed_delay, "unit": "s", "why": "fixed by the user"}
+            continue
+        if name not in FITTABLE and name not in FIXABLE_ONLY and name not in NUISANCE:
             raise ValueError(f"fix: unknown parameter {name!r}; expected one of {sorted(FITTABLE) + sorted(FIXABLE_ONLY)}")
+        if name in NUISANCE:
+            fixed[name] = {"value": float(value), "unit": NUISANCE[name][2], "why": "fixed by the user"}
+            continue
         start = set_value(start, name, float(value))
         fixed[name] = {"value": float(value), "unit": unit_of(name, params.command_unit), "why": "fixed by the user"}
     validate_params(start)
-    fit = list(dict.fromkeys(fit))
-    for name in fit:
-        _spec(name)
-    fit = [f for f in fit if f not in fix]
+    fit = [f for f in expand_names(fit) if f not in fix]
     if use_rotor_speed:
         for name in ("tau", "tau_up", "tau_down"):
             if name in fit:
@@ -592,6 +693,11 @@ def identify(
             raise ValueError(f"fit: {name!r} needs velocity or pose in the logs (found {sorted(set().union(*have))})")
         if name in fit and not model.drag:
             raise ValueError(f"fit: {name!r} needs Model(drag=True or 'diagonal')")
+    for name in fit:
+        if name.startswith("acc_bias") and "accel" not in signals:
+            raise ValueError(f"fit: {name!r} needs an accelerometer in the logs")
+        if name.startswith("torque_bias") and not ({"gyro", "quat"} & set(signals)):
+            raise ValueError(f"fit: {name!r} needs gyro or attitude in the logs")
     if not fit:
         raise ValueError("fit: nothing left to fit")
     identifiability: dict[str, Any] = {}
@@ -651,18 +757,16 @@ def identify(
         info["windows_validation"] = int(((val.log_index == li)).sum())
     dtype = start.mass.dtype
     problem = _Problem(model=model, names=tuple(names), start=start, dt=dt,
-                       preroll_steps=0 if use_rotor_speed else int(round(preroll / dt)), signals=tuple(signals))
+                       preroll_steps=0 if use_rotor_speed else int(round(preroll / dt)), signals=tuple(signals),
+                       fixed_delay=fixed_delay,
+                       fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE))
     to_jax = lambda w: {"commands": jnp.asarray(w.commands, dtype),
                         "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
                         "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()}}
     train_j, val_j = to_jax(train), to_jax(val)
     p = len(names)
 
-    @jax.jit
-    def raw_fn(theta, win):
-        pred = simulate_windows(model, problem.to_params(theta), win["commands"], win["start"], dt,
-                                problem.preroll_steps)
-        return residuals(pred, win["targets"])
+    raw_fn = jax.jit(problem.residuals)
 
     @jax.jit
     def lin_fn(theta, win):
@@ -755,7 +859,24 @@ def identify(
     corr = cov / np.outer(d, d)
     fitted = problem.to_params(jnp.asarray(theta, dtype))
     out_params = {}
+    nuis = problem.nuisance(jnp.asarray(theta, dtype))
     for i, name in enumerate(names):
+        if name == DELAY:
+            v = float(nuis["delay"])
+            out_params[name] = {"value": v, "std": v * std_log[i], "std_robust": v * std_rob_log[i], "unit": "s",
+                                "start": problem.delay0}
+            rel = std_rob_log[i]
+            identifiability[name] = "identified" if rel <= poor_std else (
+                f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}")
+            continue
+        if name in NUISANCE:
+            group, axis, _ = NUISANCE[name]
+            v = float(nuis[group][axis])
+            scale = float(_nuisance_scale(start, name))
+            sd, sdr = scale * std_log[i], scale * std_rob_log[i]
+            out_params[name] = {"value": v, "std": sd, "std_robust": sdr, "unit": NUISANCE[name][2], "start": 0.0}
+            identifiability[name] = "nuisance (not a vehicle parameter)"
+            continue
         v = float(get_value(fitted, name))
         if name == RATIO or FITTABLE[name].positive:
             sd, sdr = v * std_log[i], v * std_rob_log[i]  # delta method from log space
@@ -805,6 +926,19 @@ def identify(
                                  "rmse_start": math.sqrt(sse_s / cnt),
                                  "r2_start": 1.0 - sse_s / tot if tot else float("nan"),
                                  "unit": SIGNAL_UNITS[s]}
+    # A few held-out windows (the most excited ones) for plots.
+    pick = np.flatnonzero(val_mask) if val_mask.any() else np.arange(windows.num)
+    if "gyro" in signals:
+        pick = pick[np.argsort(-np.abs(windows.targets["gyro"][pick]).max(axis=(1, 2)))]
+    pick = np.sort(pick[:4])
+    traces = {"time": windows.t0[pick, None] + dt * np.arange(1, windows.targets[signals[0]].shape[1] + 1),
+              "log": [logs[i].source for i in windows.log_index[pick]]}
+    for s in signals:
+        meas = np.asarray(windows.targets[s][pick], float)
+        if s == "quat":
+            continue
+        traces[s] = {"measured": meas, "fitted": meas + np.asarray(raw_fit_all[s], float)[pick],
+                     "start": meas + np.asarray(raw_start_all[s], float)[pick]}
     try:
         validate_params(fitted)
     except ValueError as e:
@@ -824,6 +958,7 @@ def identify(
                   "model": {"formulation": model.formulation, "integrator": str(model.integrator),
                             "motor_lag": model.motor_lag, "drag": model.drag, "layout": model.layout.name},
                   "command_unit": params.command_unit, "uses_measured_rotor_speed": use_rotor_speed},
+        traces=traces,
     )
     return fitted, report
 

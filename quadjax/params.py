@@ -388,6 +388,23 @@ def pwm_params(params: Params, rpm_per_pwm: float = RPM_PER_PWM, rpm_offset: flo
     )
 
 
+def in_command_unit(params: Params, unit: str, **pwm_map: float) -> Params:
+    """``params`` with rotor commands in ``unit``: rpm <-> rad/s exactly, rpm -> PWM by :func:`pwm_params`."""
+    if unit not in COMMAND_UNITS:
+        raise ValueError(f"unit = {unit!r}, expected one of {COMMAND_UNITS}")
+    if unit == params.command_unit:
+        return params
+    if unit == "pwm":
+        return pwm_params(params, **pwm_map)
+    if params.command_unit == "pwm":
+        raise ValueError("in_command_unit: PWM parameters cannot be converted to rotor speeds without a motor map")
+    k = RAD_S_PER_UNIT[unit] / RAD_S_PER_UNIT[params.command_unit]  # new units per old unit
+    return params.replace(
+        thrust_coef=params.thrust_coef / k**2, moment_coef=params.moment_coef / k**2, thrust_lin=params.thrust_lin / k,
+        u_min=params.u_min * k, u_max=params.u_max * k, rotor_inertia=params.rotor_inertia, command_unit=unit,
+    )
+
+
 def rotor_thrust_at(params: Params, u: Any) -> jax.Array:
     """Thrust of one rotor (N) at command ``u``."""
     return params.thrust_const + u * (params.thrust_lin + params.thrust_coef * u)

@@ -144,6 +144,8 @@ def rollout(
     trajectory: bool = True,
     checkpoint: bool = False,
     unroll: int = 1,
+    ext_force: Optional[Array] = None,
+    ext_torque: Optional[Array] = None,
 ) -> AnyState:
     """Simulate one vehicle over a command sequence with ``lax.scan``.
 
@@ -157,6 +159,9 @@ def rollout(
       unroll: passed to ``lax.scan``. On CPU, 2 makes forward-only batched
         Euler rollouts (``trajectory=False``) about 12 % faster, but slows
         reverse-mode gradients and RK4; 1 (the default) is the safe choice.
+      ext_force: optional (3,) N constant force in the world frame.
+      ext_torque: optional (3,) N m constant torque in the body frame (a
+        centre-of-mass offset or rotor imbalance, for instance).
 
     The loop carries the state as scalar components (one contiguous array per
     component once vmapped), which is what makes batched rollouts fast.
@@ -172,7 +177,9 @@ def rollout(
             raise ValueError(f"commands has shape {commands.shape}, expected (T, {n})")
         _check_structure(model, params, state, commands[0])
     p = dynamics.component_params(model, params)
-    one = functools.partial(_step_components, model, p, dt=dt)
+    ef = None if ext_force is None else C.unpack(jnp.asarray(ext_force))
+    et = None if ext_torque is None else C.unpack(jnp.asarray(ext_torque))
+    one = functools.partial(_step_components, model, p, dt=dt, ext_force=ef, ext_torque=et)
     if checkpoint:
         one = jax.checkpoint(one)
     held = C.unpack(commands) if num_steps is not None else None

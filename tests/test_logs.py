@@ -1,0 +1,263 @@
+"""Flight-log readers: round trips, unit conversions, every bad-log case, random corruption."""
+
+import math
+import struct
+import warnings
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from quadjax import logs as L
+
+
+def _fast_stream(n=200, rate=500.0, t0=3.0, seed=0):
+    rng = np.random.default_rng(seed)
+    t = t0 + np.arange(n) / rate
+    values = {
+        "acc.x": rng.normal(0, 0.1, n), "acc.y": rng.normal(0, 0.1, n), "acc.z": 1.0 + rng.normal(0, 0.1, n),
+        "gyro.x": rng.normal(0, 30, n), "gyro.y": rng.normal(0, 30, n), "gyro.z": rng.normal(0, 30, n),
+        **{f"motor.m{i}": rng.integers(20000, 60000, n).astype(float) for i in range(1, 5)},
+    }
+    codes = {k: ("H" if k.startswith("motor") else "f") for k in values}
+    return t, values, codes
+
+
+def _pose_stream(t_fast, every=5):
+    t = t_fast[::every]
+    ang = 0.3 * np.sin(t)
+    values = {"locSrv.x": np.cos(t), "locSrv.y": np.sin(t), "locSrv.z": 1.0 + 0 * t,
+              "locSrv.qw": np.cos(ang / 2), "locSrv.qx": 0 * t, "locSrv.qy": 0 * t, "locSrv.qz": np.sin(ang / 2)}
+    return t, values, {k: "f" for k in values}
+
+
+@pytest.fixture
+def sdlog(tmp_path):
+    t, v, c = _fast_stream()
+    path = tmp_path / "flight.bin"
+    L.write_sdlog(path, [("fixedFrequency", t, v, c)], version=2)
+    return path, t, v
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_sdlog_round_trip_converts_units_and_aligns_streams(tmp_path, version):
+    t, v, c = _fast_stream()
+    tp, vp, cp = _pose_stream(t)
+    path = tmp_path / "two_streams.bin"
+    L.write_sdlog(path, [("fixedFrequency", t, v, c), ("pose", tp, vp, cp)], version=version)
+    before = path.read_bytes()
+    log = L.read_sdlog(path)
+    assert path.read_bytes() == before  # input never modified
+    assert log.meta["version"] == version and log.meta["crc"] == "ok"
+    assert log.meta["streams"] == {"fixedFrequency": 200, "pose": 40}
+    # The command stream is the time base, trimmed to where the pose stream also has data.
+    keep = (t >= tp[0]) & (t <= tp[-1])
+    tol_t = 1e-3 if version == 1 else 1e-6  # v1 stores ms
+    np.testing.assert_allclose(log.time, t[keep], atol=tol_t)
+    np.testing.assert_array_equal(log.commands, np.stack([v[f"motor.m{i}"] for i in range(1, 5)], -1)[keep])
+    np.testing.assert_allclose(log.gyro[:, 0], np.radians(v["gyro.x"][keep]), rtol=1e-6)
+    np.testing.assert_allclose(log.accel[:, 2], L.STANDARD_GRAVITY * v["acc.z"][keep], rtol=1e-6)
+    # Pose interpolated linearly between its 100 Hz samples (cos/sin: error below h²/8 · max|f''|).
+    np.testing.assert_allclose(log.pos[:, 0], np.cos(log.time), atol=(0.01**2) / 8 + 1e-6 + tol_t)
+    yaw = 2 * np.arctan2(log.quat[:, 3], log.quat[:, 0])
+    np.testing.assert_allclose(yaw, 0.3 * np.sin(log.time), atol=1e-4 + tol_t)
+    np.testing.assert_allclose(np.linalg.norm(log.quat, axis=1), 1.0, atol=1e-12)
+
+
+def test_real_format_header_parses(shared_data):
+    log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log16")
+    assert log.meta["crc"] == "ok" and log.meta["version"] == 2
+    assert log.signals == ["gyro", "accel"] and log.num_rotors == 4
+    assert log.num_samples == 47182
+    assert 46.0 < log.duration < 47.0
+    # On the ground before take-off: the accelerometer reads +1 g along body z, gyro ~0.
+    ground = log.time < log.time[0] + 2.0
+    assert np.mean(log.accel[ground, 2]) == pytest.approx(9.81, abs=0.1)
+    assert np.abs(log.gyro[ground]).max() < 0.05
+
+
+def test_truncated_final_record_warns_and_is_dropped(sdlog, tmp_path):
+    path, t, _ = sdlog
+    data = path.read_bytes()[:-4]  # no CRC: power cut ...
+    cut = tmp_path / "cut.bin"
+    cut.write_bytes(data[:-7])  # ... in the middle of the last record
+    with pytest.warns(L.LogWarning, match=r"cut.bin: truncated final record \(\d+ byte\(s\)\) dropped"):
+        log = L.read_sdlog(cut)
+    assert log.num_samples == len(t) - 1
+    assert log.meta["truncated_bytes"] > 0 and log.meta["crc"] == "missing"
+
+
+def test_file_without_crc_at_record_boundary_warns(sdlog, tmp_path):
+    path, t, _ = sdlog
+    nocrc = tmp_path / "nocrc.bin"
+    nocrc.write_bytes(path.read_bytes()[:-4])
+    with pytest.warns(L.LogWarning, match="no CRC"):
+        assert L.read_sdlog(nocrc).num_samples == len(t)
+
+
+def _header_len(data: bytes) -> int:
+    return data.index(b"motor.m4(H)\x00") + len("motor.m4(H)\x00")
+
+
+@pytest.mark.parametrize(
+    "mutate,match",
+    [
+        (lambda d: b"\xbd" + d[1:], r"wrong magic byte 0xBD, expected 0xBC"),
+        (lambda d: d[:1] + struct.pack("<H", 3) + d[3:], r"unknown format version 3, expected one of \(1, 2\)"),
+        (lambda d: d[:-1] + bytes([d[-1] ^ 0xFF]), r"bad CRC32: stored 0x[0-9A-F]{8}, computed 0x[0-9A-F]{8}"),
+        (lambda d: d[:30], r"header truncated"),
+        (lambda d: b"", r"empty file"),
+        (lambda d: d[:_header_len(d)], r"no records \(empty event streams\)"),
+    ],
+    ids=["magic", "version", "crc", "header", "empty", "no-records"],
+)
+def test_bad_sdlogs_raise_naming_the_file(sdlog, tmp_path, mutate, match):
+    path, _, _ = sdlog
+    bad = tmp_path / "bad.bin"
+    bad.write_bytes(mutate(path.read_bytes()))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", L.LogWarning)
+        with pytest.raises(L.LogError, match=r"bad.bin: " + match):
+            L.read_sdlog(bad)
+
+
+def test_unknown_event_id_and_time_going_backwards(tmp_path):
+    t, v, c = _fast_stream(n=20)
+    path = tmp_path / "a.bin"
+    L.write_sdlog(path, [("fixedFrequency", t, v, c)])
+    data = bytearray(path.read_bytes()[:-4])
+    h = _header_len(bytes(data))
+    data[h:h + 2] = struct.pack("<H", 7)
+    bad = tmp_path / "id.bin"
+    bad.write_bytes(bytes(data) + struct.pack("<I", zlib.crc32(bytes(data))))
+    with pytest.raises(L.LogError, match=r"id.bin: unknown event id 7 at byte \d+"):
+        L.read_sdlog(bad)
+    t2 = t.copy()
+    t2[10] = t2[5]
+    L.write_sdlog(tmp_path / "back.bin", [("fixedFrequency", t2, v, c)])
+    with pytest.raises(L.LogError, match=r"back.bin: time not increasing in event stream 'fixedFrequency' at record 6"):
+        L.read_sdlog(tmp_path / "back.bin")
+
+
+def test_missing_commands_and_nan(tmp_path):
+    t, v, c = _fast_stream(n=20)
+    no_motor = {k: x for k, x in v.items() if not k.startswith("motor")}
+    L.write_sdlog(tmp_path / "m.bin", [("imu", t, no_motor, c)])
+    with pytest.raises(L.LogError, match=r"m.bin: missing required signals: rotor commands \(motor.m1"):
+        L.read_sdlog(tmp_path / "m.bin")
+    v2 = dict(v)
+    v2["gyro.y"] = v["gyro.y"].copy()
+    v2["gyro.y"][4] = np.nan
+    L.write_sdlog(tmp_path / "nan.bin", [("fixedFrequency", t, v2, c)])
+    with pytest.raises(L.LogError, match=r"nan.bin: gyro contains NaN or inf \(1 value\(s\), first at sample 4\)"):
+        L.read_sdlog(tmp_path / "nan.bin")
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_random_corruption_raises_only_log_error(tmp_path_factory, data):
+    """Flip, delete or truncate bytes anywhere: the reader returns a log or raises LogError, nothing else."""
+    t, v, c = _fast_stream(n=30)
+    tp, vp, cp = _pose_stream(t, every=3)
+    path = tmp_path_factory.mktemp("fuzz") / "f.bin"
+    L.write_sdlog(path, [("fixedFrequency", t, v, c), ("pose", tp, vp, cp)], version=data.draw(st.sampled_from([1, 2])))
+    raw = bytearray(path.read_bytes())
+    kind = data.draw(st.sampled_from(["flip", "truncate", "delete", "insert"]))
+    pos = data.draw(st.integers(0, len(raw) - 1))
+    if kind == "flip":
+        raw[pos] ^= data.draw(st.integers(1, 255))
+    elif kind == "truncate":
+        raw = raw[:pos]
+    elif kind == "delete":
+        del raw[pos:pos + data.draw(st.integers(1, 16))]
+    else:
+        raw[pos:pos] = bytes(data.draw(st.lists(st.integers(0, 255), min_size=1, max_size=8)))
+    path.write_bytes(bytes(raw))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", L.LogWarning)
+        try:
+            log = L.read_sdlog(path)
+        except L.LogError as e:
+            assert str(path) in str(e)
+        else:
+            assert np.all(np.diff(log.time) > 0) and np.all(np.isfinite(log.commands))
+
+
+def test_csv_with_mapping_and_units(tmp_path):
+    t = np.arange(50) * 0.002
+    rows = ["stamp_ms,m1,m2,m3,m4,gx,gy,gz,ax,ay,az,qx,qy,qz,qw,extra"]
+    for k, tk in enumerate(t):
+        rows.append(f"{tk * 1e3},{30000 + k},{30001},{30002},{30003},{90.0},{0},{-180.0},0,0,1.0,0,0,0.0998334,0.9950042,x")
+    path = tmp_path / "log.csv"
+    path.write_text("\n".join(rows) + "\n")
+    mapping = {"time": "stamp_ms", **{f"motor.m{i}": f"m{i}" for i in range(1, 5)},
+               **{f"gyro.{a}": f"g{a}" for a in "xyz"}, **{f"acc.{a}": f"a{a}" for a in "xyz"},
+               "quat.w": "qx", "quat.x": "qy", "quat.y": "qz", "quat.z": "qw"}
+    log = L.read_csv(path, mapping=mapping, time_unit="ms", gyro_unit="deg_s", acc_unit="g", quat_order="xyzw")
+    np.testing.assert_allclose(log.time, t)
+    np.testing.assert_allclose(log.gyro[0], [math.pi / 2, 0, -math.pi])
+    np.testing.assert_allclose(log.accel[0], [0, 0, L.STANDARD_GRAVITY])
+    np.testing.assert_allclose(log.quat[0], [0.9950042, 0, 0, 0.0998334], atol=1e-7)  # scalar first now
+    assert log.commands[3, 0] == 30003 and log.signals == ["quat", "gyro", "accel"]
+
+
+def test_csv_canonical_names_and_errors(tmp_path):
+    good = tmp_path / "good.csv"
+    good.write_text("time,motor.m1,motor.m2,motor.m3,motor.m4,gyro.x,gyro.y,gyro.z\n0,1,1,1,1,0,0,0\n0.01,1,1,1,1,0,0,0\n")
+    assert L.load_log(good).num_samples == 2
+    cases = {
+        "time,motor.m1\n0,1\n0.01,abc\n": r"row 3, column 'motor.m1': 'abc' is not a number",
+        "time,gyro.x,gyro.y,gyro.z\n0,0,0,0\n0.1,0,0,0\n": r"missing required signals: rotor commands",
+        "time,motor.m1,gyro.x\n0,1,0\n0.1,1,0\n": r"signal 'gyro' is incomplete: missing \['gyro.y', 'gyro.z'\]",
+        "time,motor.m1\n0,1\n0,1\n": r"time not increasing at sample 1",
+        "time,motor.m1\n": r"no data rows after the header",
+        "": r"empty file",
+    }
+    for i, (text, match) in enumerate(cases.items()):
+        p = tmp_path / f"bad{i}.csv"
+        p.write_text(text)
+        with pytest.raises(L.LogError, match=rf"bad{i}.csv: {match}"):
+            L.load_log(p)
+    with pytest.raises(L.LogError, match=r"mapping gyro.x=nope: no column 'nope'"):
+        L.read_csv(good, mapping={"gyro.x": "nope"})
+
+
+def test_npz_round_trip_and_unknown_format(tmp_path, sdlog):
+    path, _, _ = sdlog
+    log = L.read_sdlog(path)
+    L.save_npz(tmp_path / "x.npz", log)
+    back = L.load_log(tmp_path / "x.npz")
+    np.testing.assert_array_equal(back.time, log.time)
+    np.testing.assert_array_equal(back.gyro, log.gyro)
+    assert back.command_unit == "pwm" and back.signals == log.signals
+    (tmp_path / "x.txt").write_bytes(b"hello")
+    with pytest.raises(L.LogError, match=r"x.txt: unknown log format: starts with 0x68"):
+        L.load_log(tmp_path / "x.txt")
+    with pytest.raises(L.LogError, match=r"missing.bin: cannot read"):
+        L.load_log(tmp_path / "missing.bin")
+
+
+def test_crazyflie_writer_round_trip(tmp_path):
+    t = np.arange(100) * 0.002
+    q = np.c_[np.cos(0.1 * t), np.zeros((100, 2)), np.sin(0.1 * t)]
+    log = L.FlightLog(time=t, commands=np.full((100, 4), 40000.0), gyro=np.full((100, 3), 0.5),
+                      accel=np.full((100, 3), 9.0), pos=np.c_[t, t, t], quat=q)
+    L.write_crazyflie_log(tmp_path / "cf.bin", log, pose_every=5)
+    back = L.read_sdlog(tmp_path / "cf.bin")
+    assert back.signals == ["pos", "quat", "gyro", "accel"]
+    np.testing.assert_allclose(back.gyro, 0.5, rtol=1e-6)
+    np.testing.assert_allclose(back.accel, 9.0, rtol=1e-6)
+    np.testing.assert_allclose(back.pos, log.pos[: back.num_samples], atol=1e-6)
+    np.testing.assert_allclose(back.quat, q[: back.num_samples], atol=1e-6)
+
+
+def test_flightlog_checks_shapes():
+    t = np.arange(5) * 0.01
+    with pytest.raises(L.LogError, match=r"gyro has shape \(5, 2\), expected \(5, 3\)"):
+        L.FlightLog(time=t, commands=np.ones((5, 4)), gyro=np.ones((5, 2)))
+    with pytest.raises(L.LogError, match=r"quat at sample 0 has norm 2.0000, expected unit quaternions"):
+        L.FlightLog(time=t, commands=np.ones((5, 4)), quat=np.full((5, 4), 1.0))
+    with pytest.raises(L.LogError, match=r"time has shape \(1,\), expected \(N,\) with N >= 2"):
+        L.FlightLog(time=t[:1], commands=np.ones((1, 4)))
