@@ -566,7 +566,7 @@ def identify(
     fix: Optional[Mapping[str, float]] = None,
     model: Optional[Model] = None,
     dt: Optional[float] = None,
-    window: float = 0.2,
+    window: float = 0.1,
     preroll: float = 0.5,
     time_ranges: Optional[Sequence[tuple[float, float]]] = None,
     validation_every: int = 5,

@@ -42,3 +42,17 @@ def test_bad_arguments_are_reported(argv, message, capsys):
         cli.main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_identify_reports_bad_input(tmp_path, capsys):
+    from quadjax.cli import main
+
+    bad = tmp_path / "bad.bin"
+    bad.write_bytes(b"\xbc\x05\x00\x01\x00")
+    assert main(["identify", str(bad), "--mass", "0.027", "--quiet"]) == 2
+    assert "bad.bin: unknown format version 5, expected one of (1, 2)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["identify", str(bad), "--mass", "0.027", "--fix", "Izz"])
+    assert "--fix 'Izz': expected NAME=VALUE" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["identify", str(bad)])  # --mass is required

@@ -26,3 +26,17 @@ def test_fleet_setpoints(tmp_path):
     out = load("fleet_setpoints").main(num=8, duration=6.0, plot=str(tmp_path / "fleet.png"))
     assert np.all(out["final_error"] < 0.05)
     assert (tmp_path / "fleet.png").exists()
+
+
+def test_sysid_demo_end_to_end(tmp_path, capsys):
+    """Fly, write a micro-SD log, run `quadjax identify` on it, compare with the truth (10 s flight here)."""
+    mod = load("sysid_demo")
+    report = mod.main(["--out", str(tmp_path), "--duration", "10", "--quiet"])
+    truth = mod.true_vehicle()
+    for name in ("C_F", "Ixx", "Iyy", "C_M/Izz", "tau"):
+        true = float(mod.ident.get_value(truth, name))
+        assert abs(report["params"][name]["value"] / true - 1.0) < 0.02, name
+    assert (tmp_path / "identify.png").stat().st_size > 10_000
+    assert (tmp_path / "demo_flight.sdlog").read_bytes()[0] == 0xBC
+    out = capsys.readouterr().out
+    assert "true   identified" in out and "C_M itself: not identifiable separately" in out

@@ -1,0 +1,175 @@
+"""System identification: recovery of known parameters, identifiability verdicts, errors, real data."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import identify as I
+from quadjax import logs as L
+from quadjax.params import pwm_params
+from quadjax.synthetic import SensorNoise, excitation_flight
+
+NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
+# "True" vehicle: every identified quantity differs from the preset the fit starts from.
+TRUE = NOMINAL.replace(
+    thrust_coef=NOMINAL.thrust_coef * 1.08,
+    moment_coef=NOMINAL.moment_coef * 0.9,
+    inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]),
+    tau_up=jnp.asarray(0.05),
+    tau_down=jnp.asarray(0.05),
+)
+
+
+def rel_err(fitted, name):
+    return float(I.get_value(fitted, name)) / float(I.get_value(TRUE, name)) - 1.0
+
+
+@pytest.fixture(scope="module")
+def flight():
+    """30 s at 500 Hz, cascaded PID believing the preset + multisine excitation, IMU and mocap noise."""
+    return excitation_flight(TRUE, duration=30.0, controller_params=NOMINAL, seed=1)
+
+
+@pytest.fixture(scope="module")
+def recovery(flight):
+    return I.identify(flight, NOMINAL, progress=False)
+
+
+def test_recovers_parameters_from_noisy_30s_log(recovery):
+    fitted, report = recovery
+    for name in ("C_F", "Ixx", "Iyy"):
+        assert abs(rel_err(fitted, name)) < 0.02, name
+    assert abs(rel_err(fitted, "C_M/Izz")) < 0.02
+    assert abs(rel_err(fitted, "tau")) < 0.02
+    # The reported uncertainty covers the error (robust standard error, 4 sigma).
+    for name in ("C_F", "Ixx", "Iyy", "C_M/Izz", "tau"):
+        p = report.params[name]
+        assert abs(p["value"] - float(I.get_value(TRUE, name))) < 4 * p["std_robust"] + 1e-3 * abs(p["value"]), name
+    # The torque bias the vehicle does not have comes out negligible: < 1e-3 of hover torque scale.
+    for a in "xyz":
+        assert abs(report.params[f"torque_bias_{a}"]["value"]) < 2e-6
+    # Held-out windows: the fitted model explains the gyro to its noise (0.02 rad/s) and beats the preset.
+    val = report.fit["validation"]
+    assert val["gyro"]["rmse"] < 0.03 and val["gyro"]["r2"] > 0.999
+    assert val["gyro"]["rmse"] < 0.1 * val["gyro"]["rmse_start"]
+    assert val["accel"]["rmse"] < 0.25 and val["accel"]["r2"] > val["accel"]["r2_start"]
+    assert report.optimizer["converged"]
+
+
+def test_cm_and_izz_are_reported_as_not_separately_identifiable(recovery):
+    fitted, report = recovery
+    assert "C_M" not in report.params and "C_M/Izz" in report.params
+    assert report.identifiability["C_M"].startswith("not identifiable separately from Izz")
+    assert "seen only through the gyroscopic coupling" in report.identifiability["Izz"]
+    assert any("C_M/Izz" in n for n in report.identifiability["notes"])
+    # The ratio is what the fitted parameters carry.
+    assert float(fitted.moment_coef / fitted.inertia[2]) == pytest.approx(report.params["C_M/Izz"]["value"])
+
+
+def test_report_json_layout(recovery):
+    _, report = recovery
+    d = json.loads(report.to_json())
+    assert set(d) >= {"params", "fixed", "fit", "identifiability", "logs", "correlation", "noise"}
+    assert set(d["params"]["C_F"]) >= {"value", "std", "unit"} and d["params"]["C_F"]["unit"] == "N/rpm^2"
+    assert d["fixed"]["mass"]["value"] == pytest.approx(0.027)
+    assert set(d["fit"]) == {"train", "validation"} and {"rmse", "r2"} <= set(d["fit"]["validation"]["gyro"])
+    assert d["logs"][0]["duration_s"] == pytest.approx(30.0, abs=0.01)
+    assert sorted(d["logs"][0]["signals"]) == ["accel", "gyro", "pos", "quat"]
+    corr = np.array(d["correlation"]["matrix"])
+    np.testing.assert_allclose(np.diag(corr), 1.0)
+    assert "traces" not in d
+
+
+def test_imu_only_with_izz_fixed_identifies_cf_cm_and_inertia(flight):
+    imu = flight.replace(pos=None, quat=None)
+    fitted, report = I.identify(imu, NOMINAL, ("C_F", "C_M", "Ixx", "Iyy", "tau"),
+                                fix={"Izz": float(TRUE.inertia[2])}, progress=False, optax_steps=0)
+    assert report.settings["signals"] == ["gyro", "accel"]
+    for name in ("C_F", "C_M", "Ixx", "Iyy", "tau"):
+        assert abs(rel_err(fitted, name)) < 0.02, (name, rel_err(fitted, name))
+        assert report.identifiability[name] == "identified"
+    assert any("drag not modelled" in n for n in report.identifiability["notes"])
+    assert report.fixed["Izz"]["why"] == "fixed by the user"
+
+
+def test_unexcited_thrust_polynomial_is_reported_unidentifiable():
+    """Hovering with a constant command cannot separate C_F from the linear and constant thrust terms."""
+    hover = excitation_flight(TRUE, duration=4.0, controller_params=TRUE, excitation=0.0, box=0.0, max_yaw=0.0,
+                              seed=2, noise=SensorNoise(pos=None, quat=None))
+    _, report = I.identify(hover, NOMINAL, ("C_F", "thrust_lin", "thrust_const"), progress=False, optax_steps=0,
+                           max_iterations=10)
+    verdicts = [report.identifiability[n] for n in ("C_F", "thrust_lin", "thrust_const")]
+    assert all(v.startswith("poorly identified by these data") for v in verdicts), verdicts
+
+
+def test_delay_commands_interpolates_between_samples():
+    c = jnp.asarray(np.arange(20.0)[None, :, None] * np.ones((2, 1, 4)))
+    out = I.delay_commands(c, jnp.asarray(0.0035), dt=0.001, max_delay=0.01)
+    np.testing.assert_allclose(np.asarray(out)[0, 10:, 0], np.arange(10.0, 20.0) - 3.5)
+    np.testing.assert_allclose(np.asarray(out)[0, :3, 0], 0.0)  # before the start: the first sample
+
+
+def test_specific_force_reads_plus_g_in_hover():
+    model = qj.Model()
+    s = qj.initial_state(model, NOMINAL, vel=(0.0, 0.0, 0.0))
+    np.testing.assert_allclose(I.specific_force(model, NOMINAL, s), [0, 0, 9.81], rtol=1e-12)
+
+
+def test_bad_requests_raise_clear_errors(flight):
+    imu = flight.replace(pos=None, quat=None)
+    with pytest.raises(ValueError, match=r"parameter 'Ixy' is not fittable; expected one of \[.*'C_F'"):
+        I.identify(flight, NOMINAL, ("C_F", "Ixy"), progress=False)
+    with pytest.raises(ValueError, match=r"params.command_unit = 'pwm' but the logs' commands are in \['rpm'\]"):
+        I.identify(flight, pwm_params(NOMINAL), progress=False)
+    with pytest.raises(ValueError, match=r"fit: 'drag_x' needs velocity or pose in the logs"):
+        I.identify(imu, NOMINAL, ("C_F", "drag_x"), progress=False)
+    grounded = flight.replace(commands=np.zeros_like(flight.commands))
+    with pytest.raises(L.LogError, match=r"no window of 0.2 s .* with mean command >= .* rpm \(the vehicle flying\)"):
+        I.identify(grounded, NOMINAL, progress=False)
+    with pytest.raises(ValueError, match=r"fix: unknown parameter 'mas'"):
+        I.identify(flight, NOMINAL, fix={"mas": 0.03}, progress=False)
+
+
+# --------------------------------------------------------------------------
+# Real Crazyflie 2.1 flight (IMU + PWM only)
+# --------------------------------------------------------------------------
+
+# Eschmann, Albani & Loianno (2024), as listed in ../shared/data/README.md.
+AUTHORS_THRUST_X2 = 0.150  # N per motor at x = PWM/65535 = 1 (pure quadratic fit)
+AUTHORS_IXX, AUTHORS_IYY = 1.029e-5, 1.105e-5  # kg m^2 with rotors at +-0.028 m
+
+
+def thrust_stand_cf_pwm(folder):
+    """C_F in N/PWM² fitted to Bitcraze's 2021 thrust stand: total thrust = 4 C_F pwm² (grams-force -> N)."""
+    import csv
+
+    thrust, pwm = [], []
+    with open(folder / "cf21_stock2.csv") as f:
+        for row in csv.DictReader(f):
+            thrust.append(float(row["weight[g]"]) * 1e-3 * 9.80665)
+            pwm.append(float(row["pwm"]))
+    thrust, pwm = np.array(thrust), np.array(pwm)
+    sel = pwm > 15000  # the part of the curve a flying vehicle uses
+    x = 4.0 * pwm[sel] ** 2
+    return float(x @ thrust[sel] / (x @ x))
+
+
+def test_real_roll_pitch_flight_thrust_and_inertia(shared_data):
+    log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
+    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
+    fitted, report = I.identify(log, start, ("C_F", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
+                                time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
+    c_f = float(fitted.thrust_coef)
+    assert c_f * 65535.0**2 == pytest.approx(AUTHORS_THRUST_X2, rel=0.10)
+    assert c_f == pytest.approx(thrust_stand_cf_pwm(shared_data / "bitcraze-thrust-stand-2021"), rel=0.15)
+    ixx, iyy = (float(x) for x in fitted.inertia[:2])
+    # Physically plausible for a 27 g Crazyflie (Förster's pendulum measurement: 1.4e-5); see the README for
+    # how these compare with the authors' values (about twice theirs).
+    assert 1.0e-5 < ixx < 3.0e-5 and 1.0e-5 < iyy < 3.0e-5
+    assert 0.7 < iyy / ixx < 1.5
+    val = report.fit["validation"]
+    assert val["gyro"]["r2"] > 0.8 and val["gyro"]["r2"] > val["gyro"]["r2_start"] + 0.05
+    assert 0.0 < report.params["delay"]["value"] < 0.05 and 0.01 < report.params["tau"]["value"] < 0.15
