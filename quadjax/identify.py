@@ -53,6 +53,7 @@ body drag; need velocity or position in the log), ``thrust_lin``,
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -369,8 +370,14 @@ def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = 
 
 def simulate_windows(model: Model, params: Params, commands: Array, start: dict, dt: float, preroll_steps: int,
                      torque_bias: Optional[Array] = None, acc_bias: Optional[Array] = None,
-                     delay: Optional[Array] = None) -> dict:
+                     delay: Optional[Array] = None, symmetric_lag: bool = False) -> dict:
     """Predicted signals of every window: dict signal -> (W, L, c).
+
+    The rotors start each window where the motor model leaves them after
+    ``preroll_steps`` of the window's first commands, starting from the first
+    command. With ``symmetric_lag`` (``tau_up == tau_down``) the recursion
+    ``r ← a r + (1 - a) u`` with ``a = exp(-dt/tau)`` is linear and its result
+    is computed in closed form as one weighted sum; otherwise it is scanned.
 
     ``torque_bias`` (3,) N m acts on the body throughout; ``acc_bias`` (3,)
     m/s² is added to the predicted accelerometer; ``delay`` (s) shifts the
@@ -382,6 +389,10 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
     def one(cmds, s0):
         if "rotor" in s0:
             rotor = s0["rotor"]
+        elif model.motor_lag and preroll_steps and symmetric_lag:
+            a = jnp.exp(-dt / params.tau_up)
+            w = (1.0 - a) * a ** jnp.arange(preroll_steps - 1, -1, -1, dtype=cmds.dtype)
+            rotor = a**preroll_steps * cmds[0] + w @ cmds[:preroll_steps]
         elif model.motor_lag and preroll_steps:
             rotor, _ = jax.lax.scan(lambda r, u: (dynamics.motor_step(model, params, r, u, dt), None),
                                     cmds[0], cmds[:preroll_steps])
@@ -419,29 +430,31 @@ def residuals(pred: dict, targets: dict) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class _Problem:
+    """The static part of an identification problem (hashable: the jitted functions' cache key)."""
+
     model: Model
     names: tuple  # parameters actually optimised (may contain RATIO)
-    start: Params
     dt: float
     preroll_steps: int
     signals: tuple
     delay0: float = DELAY_START
     fixed_delay: Optional[float] = None
     fixed_nuisance: tuple = ()
+    symmetric_lag: bool = False
 
-    def to_params(self, theta: Array) -> Params:
-        p = self.start
+    def to_params(self, theta: Array, start: Params) -> Params:
+        p = start
         for i, name in enumerate(self.names):
             if name in NUISANCE or name == DELAY:
                 continue
-            s0 = get_value(self.start, name)
+            s0 = get_value(start, name)
             if name == RATIO or FITTABLE[name].positive:
                 p = set_value(p, name, s0 * jnp.exp(theta[i]))
             else:
-                p = set_value(p, name, s0 + _additive_scale(self.start, name) * theta[i])
+                p = set_value(p, name, s0 + _additive_scale(start, name) * theta[i])
         return p
 
-    def nuisance(self, theta: Array) -> dict:
+    def nuisance(self, theta: Array, start: Params) -> dict:
         """``torque_bias`` and ``acc_bias`` (3,) vectors (None when not fitted)."""
         out: dict[str, Any] = {"torque_bias": None, "acc_bias": None, "delay": None}
         if self.fixed_delay is not None:
@@ -456,13 +469,26 @@ class _Problem:
                 group, axis, _ = NUISANCE[name]
                 if out[group] is None:
                     out[group] = jnp.zeros(3, theta.dtype)
-                out[group] = out[group].at[axis].add(_nuisance_scale(self.start, name) * theta[i])
+                out[group] = out[group].at[axis].add(_nuisance_scale(start, name) * theta[i])
         return out
 
-    def residuals(self, theta: Array, win: dict) -> dict:
-        pred = simulate_windows(self.model, self.to_params(theta), win["commands"], win["start"], self.dt,
-                                self.preroll_steps, **self.nuisance(theta))
+    def residuals(self, theta: Array, start: Params, win: dict) -> dict:
+        pred = simulate_windows(self.model, self.to_params(theta, start), win["commands"], win["start"], self.dt,
+                                self.preroll_steps, symmetric_lag=self.symmetric_lag, **self.nuisance(theta, start))
         return residuals(pred, win["targets"])
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _residuals_jit(problem: _Problem, theta: Array, start: Params, win: dict) -> dict:
+    return problem.residuals(theta, start, win)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _linearise_jit(problem: _Problem, theta: Array, start: Params, win: dict) -> tuple[dict, dict]:
+    """Residuals and their Jacobian (trailing parameter axis): one batched forward-mode JVP per parameter."""
+    basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+    f = lambda th: problem.residuals(th, start, win)
+    return jax.vmap(lambda v: jax.jvp(f, (theta,), (v,)), out_axes=(None, -1))(basis)
 
 
 def _nuisance_scale(params: Params, name: str) -> Array:
@@ -528,6 +554,11 @@ class IdentificationReport:
                          f"  {p['unit']:<10} {self.identifiability.get(name, '')}")
         for name, p in self.fixed.items():
             lines.append(f"{name:<12} {p['value']:>13.6g} {'fixed':>11} {'':>13} {'':>13}  {p['unit']:<10} {p['why']}")
+        names, corr = self.correlation["names"], np.asarray(self.correlation["matrix"])
+        strong = [(abs(corr[i, j]), names[i], names[j], corr[i, j]) for i in range(len(names))
+                  for j in range(i + 1, len(names)) if abs(corr[i, j]) >= 0.3]
+        for _, a, b, c in sorted(strong, reverse=True):
+            lines.append(f"correlation {a} / {b}: {c:+.2f}")
         for note in self.identifiability.get("notes", []):
             lines.append(f"note: {note}")
         lines.append(f"{'fit':<12} {'signal':<7} {'RMSE':>11} {'R^2':>8}   {'RMSE start':>11} {'R^2 start':>9}")
@@ -573,7 +604,7 @@ def identify(
     min_command: Optional[float] = None,
     noise: Optional[Mapping[str, float]] = None,
     optimizer: Optional[optax.GradientTransformation] = None,
-    optax_steps: int = 50,
+    optax_steps: int = 20,
     max_iterations: int = 50,
     tol: float = 1e-9,
     poor_std: float = 0.1,
@@ -756,9 +787,11 @@ def identify(
         info["windows_train"] = int(((train.log_index == li)).sum())
         info["windows_validation"] = int(((val.log_index == li)).sum())
     dtype = start.mass.dtype
-    problem = _Problem(model=model, names=tuple(names), start=start, dt=dt,
+    problem = _Problem(model=model, names=tuple(names), dt=dt,
                        preroll_steps=0 if use_rotor_speed else int(round(preroll / dt)), signals=tuple(signals),
                        fixed_delay=fixed_delay,
+                       symmetric_lag=("tau_up" not in names and "tau_down" not in names
+                                      and float(start.tau_up) == float(start.tau_down)),
                        fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE))
     to_jax = lambda w: {"commands": jnp.asarray(w.commands, dtype),
                         "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
@@ -766,13 +799,9 @@ def identify(
     train_j, val_j = to_jax(train), to_jax(val)
     p = len(names)
 
-    raw_fn = jax.jit(problem.residuals)
-
-    @jax.jit
-    def lin_fn(theta, win):
-        # Forward mode: one batched JVP per parameter gives residuals and Jacobian together.
-        basis = jnp.eye(p, dtype=theta.dtype)
-        return jax.vmap(lambda v: jax.jvp(lambda th: raw_fn(th, win), (theta,), (v,)), out_axes=(None, -1))(basis)
+    # Compiled once per problem structure and shapes; a second identify() of the same kind reuses them.
+    raw_fn = lambda th, win: _residuals_jit(problem, th, start, win)
+    lin_fn = lambda th, win: _linearise_jit(problem, th, start, win)
 
     def flat(res: dict, sig: dict) -> np.ndarray:
         return np.concatenate([np.asarray(res[s], float).reshape(-1) / sig[s] for s in signals])
@@ -857,9 +886,9 @@ def identify(
     std_rob_log = np.sqrt(np.clip(np.diag(cov_robust), 0, None))
     d = np.where(std_log > 0, std_log, 1.0)
     corr = cov / np.outer(d, d)
-    fitted = problem.to_params(jnp.asarray(theta, dtype))
+    fitted = problem.to_params(jnp.asarray(theta, dtype), start)
     out_params = {}
-    nuis = problem.nuisance(jnp.asarray(theta, dtype))
+    nuis = problem.nuisance(jnp.asarray(theta, dtype), start)
     for i, name in enumerate(names):
         if name == DELAY:
             v = float(nuis["delay"])

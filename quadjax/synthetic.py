@@ -12,7 +12,7 @@ discretisation.
 Sensor models (each optional, Gaussian, independent per sample):
 gyro (rad/s), accelerometer (m/s², body-frame specific force), position (m)
 and attitude (small rotation of σ rad about a random axis) as from a
-motion-capture system.
+motion-capture system, and optionally measured rotor speeds (rad/s).
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ class SensorNoise:
     accel: Optional[float] = 0.2
     pos: Optional[float] = 5e-4
     quat: Optional[float] = 5e-3
+    rotor_speed: Optional[float] = None  # rad/s; None: no rotor-speed sensor
 
 
 def excitation_flight(
@@ -112,6 +113,11 @@ def excitation_flight(
         fields["accel"] = noisy(accel, noise.accel)
     if noise.pos is not None:
         fields["pos"] = noisy(truth.pos, noise.pos)
+    if noise.rotor_speed is not None:
+        if params.command_unit == "pwm":
+            raise ValueError("excitation_flight: a rotor-speed sensor needs params in rpm or rad_s")
+        to_rad_s = 2.0 * math.pi / 60.0 if params.command_unit == "rpm" else 1.0
+        fields["rotor_speed"] = noisy(truth.rotor * to_rad_s, noise.rotor_speed)
     if noise.quat is not None:
         q = truth.quat
         if noise.quat:

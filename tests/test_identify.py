@@ -127,7 +127,7 @@ def test_bad_requests_raise_clear_errors(flight):
     with pytest.raises(ValueError, match=r"fit: 'drag_x' needs velocity or pose in the logs"):
         I.identify(imu, NOMINAL, ("C_F", "drag_x"), progress=False)
     grounded = flight.replace(commands=np.zeros_like(flight.commands))
-    with pytest.raises(L.LogError, match=r"no window of 0.2 s .* with mean command >= .* rpm \(the vehicle flying\)"):
+    with pytest.raises(L.LogError, match=r"no window of 0.1 s .* with mean command >= .* rpm \(the vehicle flying\)"):
         I.identify(grounded, NOMINAL, progress=False)
     with pytest.raises(ValueError, match=r"fix: unknown parameter 'mas'"):
         I.identify(flight, NOMINAL, fix={"mas": 0.03}, progress=False)
@@ -173,3 +173,28 @@ def test_real_roll_pitch_flight_thrust_and_inertia(shared_data):
     val = report.fit["validation"]
     assert val["gyro"]["r2"] > 0.8 and val["gyro"]["r2"] > val["gyro"]["r2_start"] + 0.05
     assert 0.0 < report.params["delay"]["value"] < 0.05 and 0.01 < report.params["tau"]["value"] < 0.15
+
+
+def test_measured_rotor_speeds_are_used_as_commands():
+    """A PWM log with an rpm sensor, identified in rpm: the rotor speeds drive the model, no motor lag."""
+    log = excitation_flight(TRUE, duration=8.0, controller_params=NOMINAL, seed=4,
+                            noise=SensorNoise(pos=None, quat=None, rotor_speed=2.0))
+    pwm_log = log.replace(commands=log.commands / 0.29, command_unit="pwm")  # what the motors were told
+    fitted, report = I.identify(pwm_log, NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(TRUE.inertia[2])},
+                                progress=False, optax_steps=0)
+    assert report.settings["uses_measured_rotor_speed"] and not report.settings["model"]["motor_lag"]
+    assert "tau" not in report.params and any("tau not fitted" in n for n in report.identifiability["notes"])
+    for name in ("C_F", "Ixx", "Iyy"):
+        assert abs(rel_err(fitted, name)) < 0.02, (name, rel_err(fitted, name))
+
+
+def test_closed_form_preroll_equals_scanned_motor_model():
+    model = qj.Model()
+    rng = np.random.default_rng(0)
+    cmds = jnp.asarray(rng.uniform(10000, 20000, (3, 60, 4)))
+    start = {"pos": jnp.zeros((3, 3)), "vel": jnp.zeros((3, 3)), "quat": jnp.tile(jnp.array([1.0, 0, 0, 0]), (3, 1)),
+             "omega": jnp.zeros((3, 3))}
+    a = I.simulate_windows(model, NOMINAL, cmds, start, 0.002, 50, symmetric_lag=True)
+    b = I.simulate_windows(model, NOMINAL, cmds, start, 0.002, 50, symmetric_lag=False)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-12)
