@@ -884,8 +884,15 @@ def identify(
     cov_robust = bread @ meat @ bread * nw / max(nw - 1, 1)
     std_log = np.sqrt(np.clip(np.diag(cov), 0, None))
     std_rob_log = np.sqrt(np.clip(np.diag(cov_robust), 0, None))
-    d = np.where(std_log > 0, std_log, 1.0)
-    corr = cov / np.outer(d, d)
+    d = np.where(std_log > 1e-12, std_log, np.inf)  # a parameter the data do not move has no correlation
+    corr = np.clip(cov / np.outer(d, d), -1.0, 1.0)
+    np.fill_diagonal(corr, 1.0)
+    theta_np = np.asarray(theta, float)
+    # A scaled coordinate far from 0 means a positive parameter that ran off by orders of magnitude
+    # (towards 0 or infinity): the data do not pin it down, whatever its formal standard error.
+    runaway = {names[i] for i in range(p) if (names[i] == RATIO or names[i] == DELAY or
+                                             (names[i] in FITTABLE and FITTABLE[names[i]].positive))
+               and abs(theta_np[i]) > math.log(1e3)}
     fitted = problem.to_params(jnp.asarray(theta, dtype), start)
     out_params = {}
     nuis = problem.nuisance(jnp.asarray(theta, dtype), start)
@@ -895,8 +902,13 @@ def identify(
             out_params[name] = {"value": v, "std": v * std_log[i], "std_robust": v * std_rob_log[i], "unit": "s",
                                 "start": problem.delay0}
             rel = std_rob_log[i]
-            identifiability[name] = "identified" if rel <= poor_std else (
-                f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}")
+            if v < 0.05 * dt:
+                identifiability[name] = (f"at its lower bound: no delay seen (fitted {v:.2g} s, below 5 % of a "
+                                         f"step); drop it from the fit")
+            elif name in runaway or rel > poor_std:
+                identifiability[name] = f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}"
+            else:
+                identifiability[name] = "identified"
             continue
         if name in NUISANCE:
             group, axis, _ = NUISANCE[name]
@@ -916,7 +928,10 @@ def identify(
                             "start": float(get_value(start, name))}
         rel = max(sd, sdr) / abs(v) if v else float("inf")
         partners = [names[j] for j in range(p) if j != i and abs(corr[i, j]) > poor_correlation]
-        if not np.isfinite(rel) or rel > poor_std:
+        if name in runaway:
+            identifiability[name] = (f"not identified by these data: moved by a factor {math.exp(abs(theta_np[i])):.3g} "
+                                     f"from its start towards {'infinity' if theta_np[i] > 0 else 'zero'}")
+        elif not np.isfinite(rel) or rel > poor_std:
             identifiability[name] = (f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}")
         elif partners:
             identifiability[name] = (f"poorly identified by these data: correlation > {poor_correlation} with "
@@ -928,8 +943,10 @@ def identify(
                                      "(C_M/Izz is the identified combination); " + identifiability[name])
     eig = np.linalg.eigvalsh(jtj)
     if eig[0] <= 1e-10 * max(eig[-1], 1e-300):
+        vec = np.linalg.eigh(jtj)[1][:, 0]
+        involved = [names[i] for i in np.argsort(-np.abs(vec)) if abs(vec[i]) > 0.3]
         notes.append(f"the information matrix is (nearly) singular (eigenvalues {eig[0]:.3g} ... {eig[-1]:.3g}): "
-                     "some combination of the fitted parameters is not seen by the data")
+                     f"the data do not see a combination of {', '.join(involved)}")
     notes.append("standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
                  "residuals correlated within each window; the verdict uses the larger")
     identifiability["notes"] = notes
