@@ -198,3 +198,16 @@ def test_closed_form_preroll_equals_scanned_motor_model():
     b = I.simulate_windows(model, NOMINAL, cmds, start, 0.002, 50, symmetric_lag=False)
     for k in a:
         np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-12)
+
+
+def test_drag_identified_from_pose_and_accelerometer():
+    true = TRUE.replace(drag=TRUE.drag * jnp.array([1.5, 0.7, 1.3])[:, None])
+    log = excitation_flight(true, duration=15.0, controller_params=NOMINAL, seed=5)
+    fitted, report = I.identify(log, NOMINAL, ("C_F", "drag_x", "drag_y", "drag_z"),
+                                fix={"Ixx": float(true.inertia[0]), "Iyy": float(true.inertia[1]),
+                                     "Izz": float(true.inertia[2]), "C_M": float(true.moment_coef), "tau": 0.05},
+                                progress=False, optax_steps=0)
+    for i, a in enumerate("xyz"):
+        est, std = report.params[f"drag_{a}"]["value"], report.params[f"drag_{a}"]["std_robust"]
+        assert est == pytest.approx(float(true.drag[i, i]), rel=0.1), a
+        assert abs(est - float(true.drag[i, i])) < 4 * std + 0.02 * est
