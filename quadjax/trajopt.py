@@ -1,0 +1,803 @@
+"""Gradient-based trajectory optimisation through the simulator.
+
+A :class:`Problem` is data: horizon and step, initial state, goal, waypoints
+at given steps, weights of each cost term, command bounds and soft limits.
+Costs are pure functions ``term(problem, x, u, t)`` (stage) and
+``term(problem, x)`` (terminal) of the flat state ``x`` (:func:`state_to_vec`)
+and the rotor command ``u``; a solver sums the tuples of terms it is given
+(:data:`STAGE_TERMS`, :data:`TERMINAL_TERMS` by default), so new terms
+compose with the built-in ones.
+
+Commands stay inside ``[u_min, u_max]`` by reparameterisation,
+``u = u_min + (u_max - u_min) · sigmoid(z)``: every solver optimises the
+unconstrained ``z``, so no clip ever zeroes a gradient.
+
+Solvers (each a pure function of arrays: ``jax.vmap`` one over a batch of
+problems, e.g. 256 goals, and it solves them all at once):
+
+* :func:`shooting` -- direct single shooting with any optax optimiser;
+* :func:`multiple_shooting` -- the horizon cut into segments with their own
+  start states, continuity enforced by an augmented Lagrangian;
+* :func:`ilqr` -- iterative LQR (Gauss–Newton DDP) with JAX derivatives of
+  the step and the costs, Levenberg regularisation of ``Q_uu`` and a
+  parallel backtracking line search.
+
+Each returns a :class:`Solution`: commands, states, cost history and
+convergence status. :func:`min_snap` and :func:`flat_commands` give a
+minimum-snap polynomial reference through waypoints and, by differential
+flatness, the commands that fly it (a warm start).
+
+Flat state ``x`` (17,) = ``pos (3), vel (3), quat (4, w x y z), omega (3),
+rotor (4)`` of the quaternion formulation.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any, Callable, NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from quadjax import _components as C
+from quadjax import control, dynamics
+from quadjax import rotations as rot
+from quadjax._pytree import pytree_dataclass, static_field
+from quadjax.model import Model, State
+from quadjax.params import Params, hover_command
+from quadjax.simulate import _step_components, rollout
+
+Array = jax.Array
+
+
+# --------------------------------------------------------------------------
+# State <-> flat vector
+# --------------------------------------------------------------------------
+
+
+def state_to_vec(s: State) -> Array:
+    """(..., 17) = pos, vel, quat, omega, rotor."""
+    return jnp.concatenate([s.pos, s.vel, s.quat, s.omega, s.rotor], axis=-1)
+
+
+def vec_to_state(x: Array, n: int = 4) -> State:
+    q = x[..., 6:10]
+    return State(pos=x[..., 0:3], vel=x[..., 3:6], quat=q / jnp.linalg.norm(q, axis=-1, keepdims=True),
+                 omega=x[..., 10:13], rotor=x[..., 13:13 + n])
+
+
+def flat_step(model: Model, params: Params, x: Array, u: Array, dt: Any) -> Array:
+    """One step of the quaternion model on the flat state: ``x_next = f(x, u)`` (17,) for one vehicle.
+
+    The same arithmetic as :func:`quadjax.step`, assembled with ``jnp.stack``
+    from the scalar components: under ``vmap`` of ``jax.jacfwd`` (linearising
+    along a trajectory) this is about 1000x faster on CPU than going through
+    the packed state, whose slice updates XLA batches very poorly.
+    """
+    if model.formulation != "quaternion":
+        raise ValueError(f"trajectory optimisation uses the quaternion formulation, got {model.formulation!r}")
+    cp = dynamics.component_params(model, params)
+    q = x[6:10]
+    s = State(pos=C.unpack(x[0:3]), vel=C.unpack(x[3:6]), quat=C.normalize(C.unpack(q)), omega=C.unpack(x[10:13]),
+              rotor=C.unpack(x[13:]))
+    out = _step_components(model, cp, s, C.unpack(u), dt, normalize_input=False)
+    comps = list(out.pos) + list(out.vel) + list(C.normalize(out.quat)) + list(out.omega) + list(out.rotor)
+    return jnp.stack(comps, axis=-1)
+
+
+# --------------------------------------------------------------------------
+# Problems
+# --------------------------------------------------------------------------
+
+
+@pytree_dataclass
+class Weights:
+    """Weights of the built-in cost terms (0 switches a term off).
+
+    Attributes:
+      goal_pos, goal_vel, goal_att, goal_omega: terminal errors (m, m/s,
+        ``1 - (q·q_goal)²``, rad/s).
+      effort: ``Σ ((u - u_hover)/u_hover)²`` per step.
+      smooth: ``Σ ((u - rotor)/u_hover)²`` per step: commands that jump away
+        from the rotor speed (a first-order proxy of command rate).
+      rate_limit: ``Σ relu(|ω_i| - max_rate_i)²`` per step.
+      tilt_limit: ``relu(cos(max_tilt) - z_body·z_world)²`` per step.
+      waypoint_pos, waypoint_att: scale of the per-waypoint weights.
+      running_pos: ``|pos - goal_pos|²`` at every step (keeps paths short).
+    """
+
+    goal_pos: Array
+    goal_vel: Array
+    goal_att: Array
+    goal_omega: Array
+    effort: Array
+    smooth: Array
+    rate_limit: Array
+    tilt_limit: Array
+    waypoint_pos: Array
+    waypoint_att: Array
+    running_pos: Array
+
+
+def weights(**kw: float) -> Weights:
+    base = dict(goal_pos=100.0, goal_vel=10.0, goal_att=10.0, goal_omega=1.0, effort=1e-3, smooth=1e-2,
+                rate_limit=10.0, tilt_limit=0.0, waypoint_pos=100.0, waypoint_att=10.0, running_pos=0.0)
+    unknown = set(kw) - set(base)
+    if unknown:
+        raise ValueError(f"weights: unknown terms {sorted(unknown)}; expected {sorted(base)}")
+    base.update(kw)
+    return Weights(**{k: jnp.asarray(v) for k, v in base.items()})
+
+
+@pytree_dataclass
+class Problem:
+    """One trajectory optimisation problem (a pytree: batch problems along a leading axis).
+
+    Attributes:
+      x0: (17,) initial flat state.
+      dt: () step in seconds.
+      goal_pos, goal_vel (3,), goal_quat (4,), goal_omega (3,): terminal target.
+      waypoint_steps: (K,) int, the step index k (1..horizon-1) whose state x_k each waypoint constrains.
+      waypoint_pos: (K, 3) m; waypoint_quat: (K, 4).
+      waypoint_pos_w, waypoint_att_w: (K,) per-waypoint weights (0 to leave a waypoint's part free).
+      weights: :class:`Weights`.
+      u_min, u_max: () command bounds (hard, by reparameterisation).
+      u_hover: () reference command of the effort terms.
+      max_rate: (3,) rad/s; max_tilt: () rad (soft limits).
+      horizon: static number of steps.
+    """
+
+    x0: Array
+    dt: Array
+    goal_pos: Array
+    goal_vel: Array
+    goal_quat: Array
+    goal_omega: Array
+    waypoint_steps: Array
+    waypoint_pos: Array
+    waypoint_quat: Array
+    waypoint_pos_w: Array
+    waypoint_att_w: Array
+    weights: Weights
+    u_min: Array
+    u_max: Array
+    u_hover: Array
+    max_rate: Array
+    max_tilt: Array
+    horizon: int = static_field(default=100)
+
+
+def problem(
+    params: Params,
+    x0: State,
+    *,
+    horizon: int,
+    dt: float,
+    goal_pos: Any,
+    goal_vel: Any = (0.0, 0.0, 0.0),
+    goal_quat: Any = (1.0, 0.0, 0.0, 0.0),
+    goal_omega: Any = (0.0, 0.0, 0.0),
+    waypoints: Optional[Sequence[dict]] = None,
+    cost_weights: Optional[Weights] = None,
+    max_rate: Any = (20.0, 20.0, 10.0),
+    max_tilt: float = math.radians(60.0),
+) -> Problem:
+    """Build a :class:`Problem`. ``waypoints`` are dicts ``{"t": s, "pos": (3,), "quat": (4,), "pos_w", "att_w"}``
+    (``pos`` or ``quat`` may be omitted; their weight is then 0)."""
+    dtype = params.mass.dtype
+    wps = list(waypoints or [])
+    steps, pos, quat, pw, aw = [], [], [], [], []
+    for w in wps:
+        k = int(round(float(w["t"]) / dt))
+        if not 1 <= k <= horizon - 1:
+            raise ValueError(f"waypoint at t = {w['t']} s is step {k}, expected 1..{horizon - 1} (inside the horizon)")
+        steps.append(k)
+        pos.append(w.get("pos", (0.0, 0.0, 0.0)))
+        quat.append(w.get("quat", (1.0, 0.0, 0.0, 0.0)))
+        pw.append(w.get("pos_w", 1.0) if "pos" in w else 0.0)
+        aw.append(w.get("att_w", 1.0) if "quat" in w else 0.0)
+    if not wps:  # one inert waypoint keeps shapes static
+        steps, pos, quat, pw, aw = [1], [(0.0, 0.0, 0.0)], [(1.0, 0.0, 0.0, 0.0)], [0.0], [0.0]
+    a = lambda v: jnp.asarray(v, dtype)
+    return Problem(
+        x0=state_to_vec(x0).astype(dtype), dt=a(dt), goal_pos=a(goal_pos), goal_vel=a(goal_vel),
+        goal_quat=a(goal_quat), goal_omega=a(goal_omega), waypoint_steps=jnp.asarray(steps, jnp.int32),
+        waypoint_pos=a(pos), waypoint_quat=a(quat), waypoint_pos_w=a(pw), waypoint_att_w=a(aw),
+        weights=jax.tree.map(a, cost_weights if cost_weights is not None else weights()),
+        u_min=a(params.u_min), u_max=a(params.u_max), u_hover=a(hover_command(params)),
+        max_rate=a(max_rate), max_tilt=a(max_tilt), horizon=int(horizon),
+    )
+
+
+# --------------------------------------------------------------------------
+# Cost terms
+# --------------------------------------------------------------------------
+
+
+def _att_err(q: Array, qg: Array) -> Array:
+    """``1 - (q·q_g)²``: 0 at the goal attitude, sign-invariant, ``sin²(angle/2)``."""
+    return 1.0 - jnp.sum(q * qg) ** 2
+
+
+def effort_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    return p.weights.effort * jnp.sum(((u - p.u_hover) / p.u_hover) ** 2)
+
+
+def smooth_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    return p.weights.smooth * jnp.sum(((u - x[13:]) / p.u_hover) ** 2)
+
+
+def rate_limit_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    return p.weights.rate_limit * jnp.sum(jnp.maximum(jnp.abs(x[10:13]) - p.max_rate, 0.0) ** 2)
+
+
+def tilt_limit_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    q = x[6:10]
+    cos_tilt = 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)  # body z · world z for a unit quaternion
+    return p.weights.tilt_limit * jnp.maximum(jnp.cos(p.max_tilt) - cos_tilt, 0.0) ** 2
+
+
+def waypoint_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    hit = (p.waypoint_steps == t).astype(x.dtype)
+    q = x[6:10] / jnp.linalg.norm(x[6:10])
+    dpos = jnp.sum((x[0:3] - p.waypoint_pos) ** 2, axis=-1)
+    datt = jax.vmap(lambda qw: _att_err(q, qw))(p.waypoint_quat)
+    return jnp.sum(hit * (p.weights.waypoint_pos * p.waypoint_pos_w * dpos
+                          + p.weights.waypoint_att * p.waypoint_att_w * datt))
+
+
+def running_pos_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    return p.weights.running_pos * jnp.sum((x[0:3] - p.goal_pos) ** 2) * p.dt
+
+
+def goal_cost(p: Problem, x: Array) -> Array:
+    q = x[6:10] / jnp.linalg.norm(x[6:10])
+    w = p.weights
+    return (w.goal_pos * jnp.sum((x[0:3] - p.goal_pos) ** 2) + w.goal_vel * jnp.sum((x[3:6] - p.goal_vel) ** 2)
+            + w.goal_att * _att_err(q, p.goal_quat) + w.goal_omega * jnp.sum((x[10:13] - p.goal_omega) ** 2))
+
+
+STAGE_TERMS: tuple[Callable, ...] = (effort_cost, smooth_cost, rate_limit_cost, tilt_limit_cost, waypoint_cost,
+                                     running_pos_cost)
+TERMINAL_TERMS: tuple[Callable, ...] = (goal_cost,)
+
+
+def trajectory_cost(p: Problem, xs: Array, us: Array, stage_terms: Sequence[Callable] = STAGE_TERMS,
+                    terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> Array:
+    """Total cost of states ``xs`` (T+1, 17) and commands ``us`` (T, n)."""
+    t = jnp.arange(us.shape[0])
+    stage = jax.vmap(lambda x, u, k: sum(term(p, x, u, k) for term in stage_terms))(xs[:-1], us, t)
+    return jnp.sum(stage) + sum(term(p, xs[-1]) for term in terminal_terms)
+
+
+# --------------------------------------------------------------------------
+# Commands by reparameterisation
+# --------------------------------------------------------------------------
+
+
+def to_command(p: Problem, z: Array) -> Array:
+    """``u = u_min + (u_max - u_min) · sigmoid(z)``: always inside the bounds, gradients never cut."""
+    return p.u_min + (p.u_max - p.u_min) * jax.nn.sigmoid(z)
+
+
+def from_command(p: Problem, u: Array) -> Array:
+    """Inverse of :func:`to_command` (commands at a bound map to ±9.2, just inside)."""
+    frac = jnp.clip((u - p.u_min) / (p.u_max - p.u_min), 1e-4, 1.0 - 1e-4)
+    return jnp.log(frac) - jnp.log1p(-frac)
+
+
+def simulate_commands(model: Model, params: Params, p: Problem, us: Array) -> Array:
+    """States (T+1, 17) from ``p.x0`` under commands ``us`` (T, n)."""
+    traj = rollout(model, params, vec_to_state(p.x0, model.num_rotors), us, p.dt)
+    return jnp.concatenate([p.x0[None], state_to_vec(traj)], axis=0)
+
+
+# --------------------------------------------------------------------------
+# Solutions
+# --------------------------------------------------------------------------
+
+
+class Solution(NamedTuple):
+    """What a solver returns.
+
+    Attributes:
+      commands: (T, n) rotor commands (inside the bounds).
+      states: (T+1, 17) flat states (:func:`vec_to_state` gives a :class:`State`).
+      cost_history: (iterations,) total cost after each iteration.
+      cost: () final cost.
+      converged: () bool, the relative cost change fell below ``tol``.
+      iterations: () int, iterations until convergence (or the limit).
+      defect: () largest continuity defect (multiple shooting; 0 otherwise).
+    """
+
+    commands: Array
+    states: Array
+    cost_history: Array
+    cost: Array
+    converged: Array
+    iterations: Array
+    defect: Array
+
+
+def _convergence(history: Array, tol: float) -> tuple[Array, Array]:
+    rel = jnp.abs(jnp.diff(history)) / jnp.maximum(jnp.abs(history[1:]), 1e-12)
+    small = rel < tol
+    converged = jnp.any(small)
+    first = jnp.where(converged, jnp.argmax(small) + 2, history.shape[0])
+    return converged, first
+
+
+def violations(model: Model, p: Problem, sol: Solution) -> dict:
+    """Largest violation of each limit (0 when respected): command bounds, body rates, tilt."""
+    xs, us = sol.states, sol.commands
+    q = xs[:, 6:10]
+    cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+    return {
+        "command_below_min": float(jnp.max(jnp.maximum(p.u_min - us, 0.0))),
+        "command_above_max": float(jnp.max(jnp.maximum(us - p.u_max, 0.0))),
+        "rate_over_limit_rad_s": float(jnp.max(jnp.maximum(jnp.abs(xs[:, 10:13]) - p.max_rate, 0.0))),
+        "tilt_over_limit_rad": float(jnp.max(jnp.maximum(jnp.arccos(jnp.clip(cos_tilt, -1, 1)) - p.max_tilt, 0.0))),
+    }
+
+
+# --------------------------------------------------------------------------
+# Direct shooting
+# --------------------------------------------------------------------------
+
+
+def shooting(model: Model, params: Params, p: Problem, us0: Array, *, iterations: int = 300,
+             optimizer: Optional[optax.GradientTransformation] = None, tol: float = 1e-6,
+             stage_terms: Sequence[Callable] = STAGE_TERMS,
+             terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> Solution:
+    """Single shooting: optimise the (reparameterised) command sequence by gradient descent on the rollout cost.
+
+    Args:
+      us0: (T, n) initial guess (hover, or :func:`flat_commands`).
+      optimizer: any optax transformation (default ``optax.adam(0.05)`` on z).
+    """
+    opt = optimizer if optimizer is not None else optax.adam(0.05)
+
+    def loss(z):
+        us = to_command(p, z)
+        return trajectory_cost(p, simulate_commands(model, params, p, us), us, stage_terms, terminal_terms)
+
+    vg = jax.value_and_grad(loss)
+
+    def body(carry, _):
+        z, s, best_z, best = carry
+        val, g = vg(z)
+        better = val < best
+        best_z = jnp.where(better, z, best_z)
+        best = jnp.minimum(val, best)
+        upd, s = opt.update(g, s, z)
+        return (optax.apply_updates(z, upd), s, best_z, best), val
+
+    z0 = from_command(p, us0)
+    (_, _, z, best), hist = jax.lax.scan(body, (z0, opt.init(z0), z0, jnp.asarray(jnp.inf, z0.dtype)), None,
+                                         length=iterations)
+    us = to_command(p, z)
+    xs = simulate_commands(model, params, p, us)
+    converged, its = _convergence(hist, tol)
+    return Solution(us, xs, hist, best, converged, its, jnp.zeros((), xs.dtype))
+
+
+def multiple_shooting(model: Model, params: Params, p: Problem, us0: Array, *, segments: int = 5,
+                      iterations: int = 300, inner: int = 25, rho: float = 100.0,
+                      optimizer: Optional[optax.GradientTransformation] = None, tol: float = 1e-6,
+                      stage_terms: Sequence[Callable] = STAGE_TERMS,
+                      terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> Solution:
+    """Multiple shooting: ``segments`` equal pieces, each from its own (optimised) start state.
+
+    Continuity ``x_end(segment k) = x_start(segment k+1)`` is enforced by an
+    augmented Lagrangian (penalty ``rho``, multipliers updated every ``inner``
+    optimiser steps). Segments are simulated in parallel with ``vmap``. The
+    horizon must be a multiple of ``segments``. The returned states are a
+    single rollout of the final commands from ``x0`` (no defects);
+    ``Solution.defect`` is the largest defect left in the optimised segments.
+    """
+    T = p.horizon
+    if T % segments:
+        raise ValueError(f"horizon {T} is not a multiple of segments = {segments}")
+    L = T // segments
+    opt = optimizer if optimizer is not None else optax.adam(0.05)
+    n = model.num_rotors
+
+    def seg_roll(x0, us):
+        traj = rollout(model, params, vec_to_state(x0, n), us, p.dt)
+        return jnp.concatenate([x0[None], state_to_vec(traj)], axis=0)  # (L+1, 17)
+
+    def parts(v):
+        z, s = v
+        us = to_command(p, z)
+        starts = jnp.concatenate([p.x0[None], s], axis=0)
+        xs = jax.vmap(seg_roll)(starts, us.reshape(segments, L, n))  # (S, L+1, 17)
+        defects = xs[:-1, -1] - s
+        full = jnp.concatenate([xs[:, :-1].reshape(T, -1), xs[-1, -1:]], axis=0)
+        return us, full, defects
+
+    def lagrangian(v, lam):
+        us, full, d = parts(v)
+        cost = trajectory_cost(p, full, us, stage_terms, terminal_terms)
+        return cost + jnp.sum(lam * d) + 0.5 * rho * jnp.sum(d * d), cost
+
+    vg = jax.value_and_grad(lagrangian, has_aux=True)
+    x_init = simulate_commands(model, params, p, us0)
+    v0 = (from_command(p, us0), x_init[L:T:L])
+    lam0 = jnp.zeros_like(v0[1])
+
+    def inner_body(carry, _):
+        v, s, lam = carry
+        (_, cost), g = vg(v, lam)
+        upd, s = opt.update(g, s, v)
+        return (optax.apply_updates(v, upd), s, lam), cost
+
+    def outer(carry, _):
+        v, s, lam = carry
+        (v, s, lam), costs = jax.lax.scan(inner_body, (v, s, lam), None, length=inner)
+        _, _, d = parts(v)
+        return (v, s, lam + rho * d), costs
+
+    (v, _, _), hist = jax.lax.scan(outer, (v0, opt.init(v0), lam0), None, length=max(1, iterations // inner))
+    hist = hist.reshape(-1)
+    us, _, d = parts(v)
+    xs = simulate_commands(model, params, p, us)
+    cost = trajectory_cost(p, xs, us, stage_terms, terminal_terms)
+    converged, its = _convergence(hist, tol)
+    return Solution(us, xs, hist, cost, converged, its, jnp.max(jnp.abs(d)))
+
+
+# --------------------------------------------------------------------------
+# iLQR
+# --------------------------------------------------------------------------
+
+
+def ilqr(model: Model, params: Params, p: Problem, us0: Array, *, iterations: int = 100, tol: float = 1e-6,
+         mu0: float = 1e-2, stage_terms: Sequence[Callable] = STAGE_TERMS,
+         terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> tuple[Solution, Array, Array]:
+    """Iterative LQR on the reparameterised commands.
+
+    Linearises the discrete step (``jax.jacfwd``) and takes the exact
+    gradient and Hessian of the costs along the current trajectory, solves the
+    time-varying LQR backward pass with ``Q_zz + mu I`` (``mu`` raised when a
+    step fails, lowered when it succeeds), and tries step sizes
+    1, 1/2, ..., 1/64 in parallel, keeping the best one that lowers the cost.
+
+    Returns:
+      ``(solution, K, k)``: the feedback gains ``K`` (T, n, 17) and
+      feed-forwards ``k`` (T, n) of the last backward pass, on ``z``; with
+      :func:`to_command` they give the time-varying LQR tracker of
+      :func:`quadjax.controllers.tvlqr`.
+    """
+    n = model.num_rotors
+    T = p.horizon
+    alphas = 0.5 ** jnp.arange(7.0)
+
+    def f(x, z):
+        return flat_step(model, params, x, to_command(p, z), p.dt)
+
+    def l_stage(x, z, t):
+        return sum(term(p, x, to_command(p, z), t) for term in stage_terms)
+
+    def l_term(x):
+        return sum(term(p, x) for term in terminal_terms)
+
+    def forward(xs_ref, zs_ref, K, k, alpha):
+        def body(x, inp):
+            xr, zr, Kt, kt = inp
+            z = zr + alpha * kt + Kt @ (x - xr)
+            return f(x, z), (x, z)
+
+        xT, (xs, zs) = jax.lax.scan(body, p.x0, (xs_ref[:-1], zs_ref, K, k))
+        xs = jnp.concatenate([xs, xT[None]], axis=0)
+        return xs, zs, total(xs, zs)
+
+    def total(xs, zs):
+        t = jnp.arange(T)
+        return jnp.sum(jax.vmap(l_stage)(xs[:-1], zs, t)) + l_term(xs[-1])
+
+    def backward(xs, zs, mu):
+        t = jnp.arange(T)
+        fx, fz = jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(xs[:-1], zs)
+        lx, lz = jax.vmap(jax.grad(l_stage, argnums=(0, 1)))(xs[:-1], zs, t)
+        hess = jax.vmap(jax.hessian(l_stage, argnums=(0, 1)))(xs[:-1], zs, t)
+        lxx, lxz, lzz = hess[0][0], hess[0][1], hess[1][1]
+        vx = jax.grad(l_term)(xs[-1])
+        vxx = jax.hessian(l_term)(xs[-1])
+        eye = jnp.eye(n, dtype=xs.dtype)
+
+        def body(carry, inp):
+            vx, vxx, ok = carry
+            fxt, fzt, lxt, lzt, lxxt, lxzt, lzzt = inp
+            qx = lxt + fxt.T @ vx
+            qz = lzt + fzt.T @ vx
+            qxx = lxxt + fxt.T @ vxx @ fxt
+            qzz = lzzt + fzt.T @ vxx @ fzt
+            qzx = lxzt.T + fzt.T @ vxx @ fxt
+            qzz_r = 0.5 * (qzz + qzz.T) + mu * eye
+            chol = jnp.linalg.cholesky(qzz_r)
+            good = jnp.all(jnp.isfinite(chol))
+            solve = lambda b: jax.scipy.linalg.cho_solve((chol, True), b)
+            kt = -solve(qz)
+            Kt = -solve(qzx)
+            vx = qx + Kt.T @ qzz @ kt + Kt.T @ qz + qzx.T @ kt
+            vxx = qxx + Kt.T @ qzz @ Kt + Kt.T @ qzx + qzx.T @ Kt
+            vxx = 0.5 * (vxx + vxx.T)
+            return (vx, vxx, ok & good), (Kt, kt)
+
+        (_, _, ok), (K, k) = jax.lax.scan(body, (vx, vxx, jnp.asarray(True)),
+                                          (fx, fz, lx, lz, lxx, lxz, lzz), reverse=True)
+        return K, k, ok
+
+    zs0 = from_command(p, us0)
+    xs0 = simulate_commands(model, params, p, to_command(p, zs0))
+    c0 = total(xs0, zs0)
+    zeros_K = jnp.zeros((T, n, xs0.shape[-1]), xs0.dtype)
+
+    def iteration(carry, _):
+        xs, zs, cost, mu, K_last, k_last, done, count = carry
+        K, k, ok = backward(xs, zs, mu)
+        K = jnp.where(ok, K, 0.0)
+        k = jnp.where(ok, k, 0.0)
+        cand = jax.vmap(lambda a: forward(xs, zs, K, k, a))(alphas)
+        costs = jnp.where(jnp.isfinite(cand[2]), cand[2], jnp.inf)
+        i = jnp.argmin(costs)
+        better = ok & (costs[i] < cost)
+        xs = jnp.where(better, cand[0][i], xs)
+        zs = jnp.where(better, cand[1][i], zs)
+        rel = (cost - jnp.where(better, costs[i], cost)) / jnp.maximum(jnp.abs(cost), 1e-12)
+        mu = jnp.clip(jnp.where(better, mu * 0.3, mu * 10.0), 1e-6, 1e10)
+        # Converged: an accepted step that gains less than tol, or no step found even at mu = 1e10.
+        done = done | (better & (rel < tol)) | (mu >= 1e10)
+        count = count + jnp.where(done, 0, 1)
+        K_last = jnp.where(better, K, K_last)
+        k_last = jnp.where(better, k, k_last)
+        cost = jnp.where(better, costs[i], cost)
+        return (xs, zs, cost, mu, K_last, k_last, done, count), cost
+
+    init = (xs0, zs0, c0, jnp.asarray(mu0, xs0.dtype), zeros_K, jnp.zeros((T, n), xs0.dtype),
+            jnp.asarray(False), jnp.asarray(0))
+    (xs, zs, cost, _, K, k, done, count), hist = jax.lax.scan(iteration, init, None, length=iterations)
+    sol = Solution(to_command(p, zs), xs, hist, cost, done, count, jnp.zeros((), xs.dtype))
+    return sol, K, k
+
+
+# --------------------------------------------------------------------------
+# Minimum snap and differential flatness
+# --------------------------------------------------------------------------
+
+
+class PiecewisePolynomial(NamedTuple):
+    """Piecewise 7th-order polynomial in 3-D: ``coefs`` (M, 8, 3) in local time, ``times`` (M+1,)."""
+
+    coefs: np.ndarray
+    times: np.ndarray
+
+    def __call__(self, t: Any, derivative: int = 0) -> np.ndarray:
+        t = np.clip(np.asarray(t, float), self.times[0], self.times[-1])
+        seg = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
+        tau = t - self.times[seg]
+        out = np.zeros(t.shape + (3,))
+        for i in range(derivative, 8):
+            fac = math.factorial(i) / math.factorial(i - derivative)
+            out += fac * (tau ** (i - derivative))[..., None] * self.coefs[seg, i]
+        return out
+
+
+def min_snap(waypoints: Any, times: Any) -> PiecewisePolynomial:
+    """The minimum-snap path through ``waypoints`` (K, 3) at ``times`` (K,), at rest at both ends.
+
+    Piecewise 7th-order polynomials, one per segment, minimising ``∫ |d⁴p/dt⁴|²``
+    subject to passing through every waypoint, continuity of velocity,
+    acceleration, jerk and snap at interior waypoints, and zero velocity,
+    acceleration and jerk at the ends (Mellinger & Kumar 2011), solved as
+    one equality-constrained QP (KKT system) per axis.
+    """
+    wp = np.asarray(waypoints, float)
+    ts = np.asarray(times, float)
+    if wp.ndim != 2 or wp.shape[1] != 3 or wp.shape[0] < 2 or ts.shape != (wp.shape[0],):
+        raise ValueError(f"min_snap: waypoints {wp.shape} and times {ts.shape}: expected (K, 3) and (K,), K >= 2")
+    if np.any(np.diff(ts) <= 0):
+        raise ValueError(f"min_snap: times {ts.tolist()} must increase")
+    m = wp.shape[0] - 1
+    nc = 8 * m
+
+    def basis(tau, d):
+        row = np.zeros(8)
+        for i in range(d, 8):
+            row[i] = math.factorial(i) / math.factorial(i - d) * tau ** (i - d)
+        return row
+
+    q = np.zeros((nc, nc))
+    for s in range(m):
+        h = ts[s + 1] - ts[s]
+        for i in range(4, 8):
+            for j in range(4, 8):
+                ci = math.factorial(i) / math.factorial(i - 4)
+                cj = math.factorial(j) / math.factorial(j - 4)
+                q[8 * s + i, 8 * s + j] = ci * cj * h ** (i + j - 7) / (i + j - 7)
+    rows, rhs = [], []
+
+    def add(row, val):
+        rows.append(row)
+        rhs.append(val)
+
+    for s in range(m):
+        h = ts[s + 1] - ts[s]
+        r = np.zeros(nc); r[8 * s:8 * s + 8] = basis(0.0, 0); add(r, wp[s])
+        r = np.zeros(nc); r[8 * s:8 * s + 8] = basis(h, 0); add(r, wp[s + 1])
+    for d in (1, 2, 3):
+        r = np.zeros(nc); r[0:8] = basis(0.0, d); add(r, np.zeros(3))
+        r = np.zeros(nc); r[8 * (m - 1):8 * m] = basis(ts[-1] - ts[-2], d); add(r, np.zeros(3))
+    for s in range(m - 1):
+        h = ts[s + 1] - ts[s]
+        for d in (1, 2, 3, 4):
+            r = np.zeros(nc)
+            r[8 * s:8 * s + 8] = basis(h, d)
+            r[8 * (s + 1):8 * (s + 1) + 8] = -basis(0.0, d)
+            add(r, np.zeros(3))
+    a = np.asarray(rows)
+    b = np.asarray(rhs)
+    kkt = np.block([[2 * q, a.T], [a, np.zeros((a.shape[0], a.shape[0]))]])
+    sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros((nc, 3)), b]), rcond=None)[0]
+    return PiecewisePolynomial(sol[:nc].reshape(m, 8, 3), ts)
+
+
+def flat_states_and_commands(model: Model, params: Params, ref: Callable[[np.ndarray, int], np.ndarray],
+                             times: np.ndarray, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Differential flatness: states (N, 17) and rotor commands (N, n) that fly ``ref`` (yaw held).
+
+    ``ref(t, d)`` gives the d-th derivative of the position (N, 3). Thrust and
+    attitude from the acceleration, body rates from the jerk, angular
+    acceleration by differentiating the rates numerically, torques from
+    Euler's equations, rotor forces from the mixer, and the motor lag
+    inverted (``u_cmd = u + tau u̇``).
+    """
+    g = float(params.gravity)
+    m = float(params.mass)
+    acc = ref(times, 2) + np.array([0.0, 0.0, g])
+    jerk = ref(times, 3)
+    thrust = m * np.linalg.norm(acc, axis=-1)
+    zb = acc / np.linalg.norm(acc, axis=-1, keepdims=True)
+    xc = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    yb = np.cross(zb, xc)
+    yb /= np.linalg.norm(yb, axis=-1, keepdims=True)
+    xb = np.cross(yb, zb)
+    rmat = np.stack([xb, yb, zb], axis=-1)
+    h = (m / thrust)[:, None] * (jerk - np.sum(zb * jerk, axis=-1, keepdims=True) * zb)
+    omega = np.stack([-np.sum(h * yb, -1), np.sum(h * xb, -1), np.zeros_like(thrust)], axis=-1)
+    omega_dot = np.gradient(omega, times, axis=0)
+    inertia = np.asarray(params.inertia, float)
+    torque = inertia * omega_dot + np.cross(omega, inertia * omega)
+    mix = jax.vmap(lambda f, tq: control.mix(model, params, f, tq))
+    u = np.asarray(mix(jnp.asarray(thrust, params.mass.dtype), jnp.asarray(torque, params.mass.dtype)))
+    if model.motor_lag:
+        u_cmd = u + float(params.tau_up) * np.gradient(u, times, axis=0)
+    else:
+        u_cmd = u
+    u_cmd = np.clip(u_cmd, float(params.u_min), float(params.u_max))
+    quat = np.asarray(rot.rotmat_to_quat(jnp.asarray(rmat)))
+    states = np.concatenate([ref(times, 0), ref(times, 1), quat, omega, u], axis=-1)
+    return states, u_cmd
+
+
+def flat_commands(model: Model, params: Params, p: Problem, ref: Callable, t0: float = 0.0) -> Array:
+    """Commands (T, n) along ``ref`` at the problem's steps: a warm start for the solvers."""
+    dt = float(p.dt)
+    times = t0 + dt * np.arange(p.horizon)
+    _, u = flat_states_and_commands(model, params, ref, times)
+    return jnp.asarray(u, p.x0.dtype)
+
+
+# --------------------------------------------------------------------------
+# Tasks
+# --------------------------------------------------------------------------
+
+
+def axis_angle_quat(axis: Sequence[float], angle: float) -> tuple[float, float, float, float]:
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    return (math.cos(angle / 2), *(math.sin(angle / 2) * a))
+
+
+def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, Array]:
+    """A shipped task and its warm start: ``"goto"``, ``"waypoints"`` or ``"flip"``.
+
+    * goto: rest to rest, from hover at (0, 0, 1) to ``goal`` (default (1, 0.5, 1.5)) in ``duration`` s.
+    * waypoints: a course through ``points`` at ``times`` (default a 1 m square, 4 s), ending at rest;
+      warm start: the minimum-snap path by differential flatness.
+    * flip: a 360° roll from hover at (0, 0, 1), ending in hover at the same place (1.5 s, dt 0.01).
+      Attitude waypoints at 0°, 90°, 180°, 270° and 360° of roll, ``flip_time`` apart around
+      ``t_flip``, fix the direction and make it exactly one turn.
+    """
+    dtype = params.mass.dtype
+    x0 = State(pos=jnp.asarray(kw.pop("start", (0.0, 0.0, 1.0)), dtype), vel=jnp.zeros(3, dtype),
+               quat=jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype), omega=jnp.zeros(3, dtype),
+               rotor=jnp.full((model.num_rotors,), hover_command(params), dtype))
+    hover = jnp.full((model.num_rotors,), hover_command(params), dtype)
+    if name == "goto":
+        dt = kw.pop("dt", 0.02)
+        duration = kw.pop("duration", 1.5)
+        goal = kw.pop("goal", (1.0, 0.5, 1.5))
+        horizon = int(round(duration / dt))
+        prob = problem(params, x0, horizon=horizon, dt=dt, goal_pos=goal,
+                       cost_weights=weights(running_pos=kw.pop("running_pos", 0.0)), **kw)
+        return prob, jnp.tile(hover, (horizon, 1))
+    if name == "waypoints":
+        dt = kw.pop("dt", 0.02)
+        pts = np.asarray(kw.pop("points", [(0, 0, 1), (1, 0, 1), (1, 1, 1.3), (0, 1, 1), (0, 0, 1)]), float)
+        times = np.asarray(kw.pop("times", np.linspace(0.0, 4.0, len(pts))), float)
+        horizon = int(round(times[-1] / dt))
+        x0 = x0.replace(pos=jnp.asarray(pts[0], dtype))
+        wps = [{"t": float(t), "pos": tuple(pt)} for t, pt in zip(times[1:-1], pts[1:-1])]
+        prob = problem(params, x0, horizon=horizon, dt=dt, goal_pos=pts[-1], waypoints=wps, **kw)
+        ref = min_snap(pts, times)
+        return prob, flat_commands(model, params, prob, ref)
+    if name == "flip":
+        dt = kw.pop("dt", 0.01)
+        duration = kw.pop("duration", 1.5)
+        horizon = int(round(duration / dt))
+        t_mid = kw.pop("t_flip", 0.55)
+        spread = kw.pop("flip_time", 0.12)
+        # Level, 90°, 180°, 270°, level again, a quarter turn every `spread` seconds: exactly one turn.
+        wps = [{"t": t_mid + (i - 2) * spread, "quat": axis_angle_quat((1, 0, 0), math.pi / 2 * i), "att_w": 1.0}
+               for i in range(5)]
+        prob = problem(params, x0, horizon=horizon, dt=dt, goal_pos=np.asarray(x0.pos), waypoints=wps,
+                       cost_weights=weights(goal_pos=300.0, goal_vel=30.0, goal_att=100.0, goal_omega=3.0,
+                                            waypoint_att=30.0), max_rate=(30.0, 10.0, 10.0), **kw)
+        return prob, flip_warm_start(model, params, prob, t_mid, spread)
+    raise ValueError(f"task = {name!r}, expected 'goto', 'waypoints' or 'flip'")
+
+
+def flip_warm_start(model: Model, params: Params, p: Problem, t_mid: float, spread: float) -> Array:
+    """A bang-bang roll schedule that breaks the symmetry of the flip (the 90° and 270° waypoints pull opposite
+    ways from hover): climb, spin up the roll with the left rotors, brake it with the right ones, hover."""
+    dt = float(p.dt)
+    t = dt * np.arange(p.horizon)
+    u_h = float(p.u_hover)
+    lo, hi = float(p.u_min), float(p.u_max)
+    left = np.asarray([xy[1] > 0 for xy in model.layout.xy])
+    tau = float(params.tau_up) if model.motor_lag else 0.0
+    f = lambda u: float(params.thrust_const + u * (params.thrust_lin + params.thrust_coef * u))
+    u_lo = max(0.3 * u_h, lo)
+    lever = float(params.arm_length) * float(np.mean(np.abs([xy[1] for xy in model.layout.xy])))
+    alpha = lever * left.sum() * (f(hi) - f(u_lo)) / float(params.inertia[0])
+    t_a0 = math.sqrt(2 * math.pi / alpha)  # accelerate then brake: alpha t_a² = 2π without motor lag
+
+    def schedule(t_a: float) -> np.ndarray:
+        us = np.full((p.horizon, model.num_rotors), u_h)
+        us[(t >= t_mid - t_a - tau - 0.3) & (t < t_mid - t_a - tau - 0.1)] = min(1.4 * u_h, hi)  # climb
+        spin = (t >= t_mid - t_a - tau) & (t < t_mid - tau)
+        brake = (t >= t_mid - tau) & (t < t_mid + t_a - tau)
+        us[np.ix_(spin, left)] = hi
+        us[np.ix_(spin, ~left)] = u_lo
+        us[np.ix_(brake, left)] = u_lo
+        us[np.ix_(brake, ~left)] = hi
+        return us
+
+    def turned(t_a: float) -> float:  # total roll of the schedule, by simulation
+        xs = simulate_commands(model, params, p, jnp.asarray(schedule(t_a), p.x0.dtype))
+        return float(jnp.sum(xs[:-1, 10]) * p.dt)
+
+    a, b = 0.2 * t_a0, 1.5 * t_a0  # bisection on the spin time so that the schedule turns once
+    for _ in range(12):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if turned(mid) < 2 * math.pi else (a, mid)
+    us = schedule(0.5 * (a + b))
+    return jnp.asarray(us, p.x0.dtype)
+
+
+SOLVERS = ("ilqr", "shooting", "multiple_shooting")
+
+
+@functools.partial(jax.jit, static_argnames=("model", "solver", "iterations"))
+def solve(model: Model, params: Params, p: Problem, us0: Array, solver: str = "ilqr", iterations: int = 100) -> Solution:
+    """Jitted front-end: one of :data:`SOLVERS` with default options. ``jax.vmap`` it over problems."""
+    if solver == "ilqr":
+        return ilqr(model, params, p, us0, iterations=iterations)[0]
+    if solver == "shooting":
+        return shooting(model, params, p, us0, iterations=iterations)
+    if solver == "multiple_shooting":
+        return multiple_shooting(model, params, p, us0, iterations=iterations)
+    raise ValueError(f"solver = {solver!r}, expected one of {SOLVERS}")
