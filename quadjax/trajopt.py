@@ -243,7 +243,7 @@ def tilt_limit_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
 def waypoint_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
     hit = (p.waypoint_steps == t).astype(x.dtype)
     q = x[6:10] / jnp.linalg.norm(x[6:10])
-    dpos = jnp.sum((x[0:3] - p.waypoint_pos) ** 2, axis=-1)
+    dpos = jnp.sum((x[None, 0:3] - p.waypoint_pos) ** 2, axis=-1)
     datt = jax.vmap(lambda qw: _att_err(q, qw))(p.waypoint_quat)
     return jnp.sum(hit * (p.weights.waypoint_pos * p.waypoint_pos_w * dpos
                           + p.weights.waypoint_att * p.waypoint_att_w * datt))
@@ -338,7 +338,7 @@ def violations(model: Model, p: Problem, sol: Solution) -> dict:
     return {
         "command_below_min": float(jnp.max(jnp.maximum(p.u_min - us, 0.0))),
         "command_above_max": float(jnp.max(jnp.maximum(us - p.u_max, 0.0))),
-        "rate_over_limit_rad_s": float(jnp.max(jnp.maximum(jnp.abs(xs[:, 10:13]) - p.max_rate, 0.0))),
+        "rate_over_limit_rad_s": float(jnp.max(jnp.maximum(jnp.abs(xs[:, 10:13]) - p.max_rate[None, :], 0.0))),
         "tilt_over_limit_rad": float(jnp.max(jnp.maximum(jnp.arccos(jnp.clip(cos_tilt, -1, 1)) - p.max_tilt, 0.0))),
     }
 
@@ -356,97 +356,124 @@ def shooting(model: Model, params: Params, p: Problem, us0: Array, *, iterations
 
     Args:
       us0: (T, n) initial guess (hover, or :func:`flat_commands`).
-      optimizer: any optax transformation (default ``optax.adam(0.05)`` on z).
+      optimizer: any optax transformation (default ``optax.lbfgs()``, with its line search, on z).
     """
-    opt = optimizer if optimizer is not None else optax.adam(0.05)
+    opt = optax.with_extra_args_support(optimizer if optimizer is not None else optax.lbfgs())
 
     def loss(z):
         us = to_command(p, z)
         return trajectory_cost(p, simulate_commands(model, params, p, us), us, stage_terms, terminal_terms)
 
-    vg = jax.value_and_grad(loss)
-
-    def body(carry, _):
-        z, s, best_z, best = carry
-        val, g = vg(z)
-        better = val < best
-        best_z = jnp.where(better, z, best_z)
-        best = jnp.minimum(val, best)
-        upd, s = opt.update(g, s, z)
-        return (optax.apply_updates(z, upd), s, best_z, best), val
-
     z0 = from_command(p, us0)
-    (_, _, z, best), hist = jax.lax.scan(body, (z0, opt.init(z0), z0, jnp.asarray(jnp.inf, z0.dtype)), None,
-                                         length=iterations)
+    z, hist = _minimise(opt, loss, z0, iterations)
     us = to_command(p, z)
     xs = simulate_commands(model, params, p, us)
     converged, its = _convergence(hist, tol)
-    return Solution(us, xs, hist, best, converged, its, jnp.zeros((), xs.dtype))
+    return Solution(us, xs, hist, loss(z), converged, its, jnp.zeros((), xs.dtype))
+
+
+def straight_line_states(p: Problem) -> Array:
+    """(T+1, 17): positions on the straight line from ``x0`` to the goal, level, at the mean velocity."""
+    s = jnp.linspace(0.0, 1.0, p.horizon + 1)[:, None]
+    pos = p.x0[None, 0:3] + s * (p.goal_pos - p.x0[0:3])[None, :]
+    vel = jnp.broadcast_to(((p.goal_pos - p.x0[0:3]) / (p.horizon * p.dt))[None, :], pos.shape)
+    rest = jnp.broadcast_to(p.x0[6:], (p.horizon + 1, p.x0.shape[0] - 6))
+    return jnp.concatenate([pos, vel, rest], axis=-1)
+
+
+def _minimise(opt: optax.GradientTransformationExtraArgs, loss: Callable, v0: Any, iterations: int) -> tuple[Any, Array]:
+    """``iterations`` steps of ``opt`` on ``loss`` (lax.scan); the best iterate and the cost history.
+
+    Line-search optimisers (``optax.lbfgs``) get ``value``, ``grad`` and ``value_fn``; others ignore them.
+    """
+    stores_value = optax.tree_utils.tree_get(opt.init(v0), "value", default=None) is not None
+    vg = optax.value_and_grad_from_state(loss) if stores_value else (lambda v, state: jax.value_and_grad(loss)(v))
+
+    def body(carry, _):
+        v, s, best_v, best = carry
+        val, g = vg(v, state=s)
+        better = val < best
+        best_v = jax.tree.map(lambda a, b: jnp.where(better, a, b), v, best_v)
+        best = jnp.minimum(val, best)
+        upd, s = opt.update(g, s, v, value=val, grad=g, value_fn=loss)
+        return (optax.apply_updates(v, upd), s, best_v, best), val
+
+    init = (v0, opt.init(v0), v0, jnp.asarray(jnp.inf, jax.tree.leaves(v0)[0].dtype))
+    (v, _, best_v, best), hist = jax.lax.scan(body, init, None, length=iterations)
+    final = loss(v)
+    return jax.tree.map(lambda a, b: jnp.where(final < best, a, b), v, best_v), hist
 
 
 def multiple_shooting(model: Model, params: Params, p: Problem, us0: Array, *, segments: int = 5,
-                      iterations: int = 300, inner: int = 25, rho: float = 100.0,
+                      iterations: int = 300, inner: int = 100, rho: float = 10.0, rho_growth: float = 3.0,
                       optimizer: Optional[optax.GradientTransformation] = None, tol: float = 1e-6,
                       stage_terms: Sequence[Callable] = STAGE_TERMS,
-                      terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> Solution:
+                      terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+                      states0: Optional[Array] = None) -> Solution:
     """Multiple shooting: ``segments`` equal pieces, each from its own (optimised) start state.
 
     Continuity ``x_end(segment k) = x_start(segment k+1)`` is enforced by an
-    augmented Lagrangian (penalty ``rho``, multipliers updated every ``inner``
-    optimiser steps). Segments are simulated in parallel with ``vmap``. The
-    horizon must be a multiple of ``segments``. The returned states are a
-    single rollout of the final commands from ``x0`` (no defects);
-    ``Solution.defect`` is the largest defect left in the optimised segments.
+    augmented Lagrangian: multipliers updated every ``inner`` optimiser steps,
+    the penalty starting at ``rho`` and growing by ``rho_growth`` each time. Segments are simulated in parallel with ``vmap``. The
+    horizon must be a multiple of ``segments``. ``states0`` (T+1, 17) seeds the
+    segment starts (default: the rollout of ``us0``); a guess that already
+    reaches the goal (:func:`straight_line_states`) is what lets multiple
+    shooting spread the goal's pull over all segments at once. The returned
+    states are the optimised segments stitched together and ``Solution.defect``
+    the largest continuity defect left, in units of 1 cm, 1 cm/s, 1e-3
+    (quaternion), 0.01 rad/s and 0.1 % of the hover command: a quadrotor is
+    open-loop unstable, so replaying the commands from ``x0`` amplifies even
+    small defects; fly the result with feedback (:func:`tracking_gains`).
     """
     T = p.horizon
     if T % segments:
         raise ValueError(f"horizon {T} is not a multiple of segments = {segments}")
     L = T // segments
-    opt = optimizer if optimizer is not None else optax.adam(0.05)
+    opt = optax.with_extra_args_support(optimizer if optimizer is not None else optax.lbfgs())
     n = model.num_rotors
 
     def seg_roll(x0, us):
         traj = rollout(model, params, vec_to_state(x0, n), us, p.dt)
         return jnp.concatenate([x0[None], state_to_vec(traj)], axis=0)  # (L+1, 17)
 
+    # Segment starts and defects in units of the precision that matters: 1 cm, 1 cm/s, 1e-3 (quaternion),
+    # 0.01 rad/s, 0.1 % of the hover command.
+    scale = jnp.concatenate([jnp.full((6,), 1e-2), jnp.full((4,), 1e-3), jnp.full((3,), 1e-2),
+                             jnp.full((n,), 1e-3) * p.u_hover]).astype(p.x0.dtype)
+
     def parts(v):
-        z, s = v
+        z, s_scaled = v
+        s = s_scaled * scale[None, :]
         us = to_command(p, z)
         starts = jnp.concatenate([p.x0[None], s], axis=0)
         xs = jax.vmap(seg_roll)(starts, us.reshape(segments, L, n))  # (S, L+1, 17)
-        defects = xs[:-1, -1] - s
+        defects = (xs[:-1, -1] - s) / scale[None, :]
         full = jnp.concatenate([xs[:, :-1].reshape(T, -1), xs[-1, -1:]], axis=0)
         return us, full, defects
 
-    def lagrangian(v, lam):
+    def lagrangian(v, lam, r):
         us, full, d = parts(v)
         cost = trajectory_cost(p, full, us, stage_terms, terminal_terms)
-        return cost + jnp.sum(lam * d) + 0.5 * rho * jnp.sum(d * d), cost
+        return cost + jnp.sum(lam * d) + 0.5 * r * jnp.sum(d * d)
 
-    vg = jax.value_and_grad(lagrangian, has_aux=True)
-    x_init = simulate_commands(model, params, p, us0)
-    v0 = (from_command(p, us0), x_init[L:T:L])
+    x_init = simulate_commands(model, params, p, us0) if states0 is None else states0
+    v0 = (from_command(p, us0), x_init[L:T:L] / scale[None, :])
     lam0 = jnp.zeros_like(v0[1])
 
-    def inner_body(carry, _):
-        v, s, lam = carry
-        (_, cost), g = vg(v, lam)
-        upd, s = opt.update(g, s, v)
-        return (optax.apply_updates(v, upd), s, lam), cost
-
     def outer(carry, _):
-        v, s, lam = carry
-        (v, s, lam), costs = jax.lax.scan(inner_body, (v, s, lam), None, length=inner)
+        v, lam, r = carry
+        v, costs = _minimise(opt, lambda w: lagrangian(w, lam, r), v, inner)
         _, _, d = parts(v)
-        return (v, s, lam + rho * d), costs
+        return (v, lam + r * d, jnp.minimum(r * rho_growth, 1e6)), costs
 
-    (v, _, _), hist = jax.lax.scan(outer, (v0, opt.init(v0), lam0), None, length=max(1, iterations // inner))
+    (v, _, _), hist = jax.lax.scan(outer, (v0, lam0, jnp.asarray(rho, p.x0.dtype)), None,
+                                   length=max(1, iterations // inner))
     hist = hist.reshape(-1)
-    us, _, d = parts(v)
-    xs = simulate_commands(model, params, p, us)
+    us, xs, d = parts(v)
     cost = trajectory_cost(p, xs, us, stage_terms, terminal_terms)
     converged, its = _convergence(hist, tol)
-    return Solution(us, xs, hist, cost, converged, its, jnp.max(jnp.abs(d)))
+    # Largest defect in units of `scale` (1 = 1 cm, 1 cm/s, 1e-3 of quaternion, 0.01 rad/s, 0.1 % of hover).
+    return Solution(us, xs, hist, cost, converged, its, jnp.max(jnp.abs(d), initial=0.0))
 
 
 # --------------------------------------------------------------------------
@@ -562,6 +589,37 @@ def ilqr(model: Model, params: Params, p: Problem, us0: Array, *, iterations: in
     (xs, zs, cost, _, K, k, done, count), hist = jax.lax.scan(iteration, init, None, length=iterations)
     sol = Solution(to_command(p, zs), xs, hist, cost, done, count, jnp.zeros((), xs.dtype))
     return sol, K, k
+
+
+def tracking_gains(model: Model, params: Params, p: Problem, states: Array, commands: Array,
+                   q: Optional[Array] = None, r: float = 1.0, terminal: float = 10.0) -> Array:
+    """Time-varying LQR gains (T, n, 17) on ``z`` for tracking a trajectory: ``z = z̄ + K (x - x̄)``.
+
+    A Riccati backward pass along the trajectory with the Jacobians of the
+    step (``jax.jacfwd``) and a positive-definite tracking cost ``Σ dxᵀQdx +
+    r |dz|²`` (``Q`` defaults to 100 on position, 10 on velocity and
+    attitude, 1 on rates, 0 on rotor speeds; ``terminal`` scales ``Q`` at the
+    end). Unlike the gains of the optimisation's own cost, whose Hessian can be
+    indefinite (attitude terms), these are stabilising around the nominal.
+    """
+    n = model.num_rotors
+    dtype = states.dtype
+    qd = jnp.asarray([100.0] * 3 + [10.0] * 3 + [10.0] * 4 + [1.0] * 3 + [0.0] * n, dtype) if q is None \
+        else jnp.asarray(q, dtype)
+    qm = jnp.diag(qd)
+    zs = from_command(p, commands)
+    f = lambda x, z: flat_step(model, params, x, to_command(p, z), p.dt)
+    fx, fz = jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(states[:-1], zs)
+    rm = r * jnp.eye(n, dtype=dtype)
+
+    def body(pm, ab):
+        a, b = ab
+        k = jnp.linalg.solve(rm + b.T @ pm @ b, b.T @ pm @ a)
+        pm = qm + a.T @ pm @ (a - b @ k)
+        return 0.5 * (pm + pm.T), -k
+
+    _, gains = jax.lax.scan(body, terminal * qm, (fx, fz), reverse=True)
+    return gains
 
 
 # --------------------------------------------------------------------------
