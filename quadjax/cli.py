@@ -106,6 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
     ide.add_argument("--json", type=Path, help="write the report to this JSON file")
     ide.add_argument("--plot", type=Path, help="save measured-vs-simulated traces of held-out windows to this image")
     ide.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    opt = sub.add_parser("optimize", help="optimise a trajectory: rest-to-rest goto, a waypoint course, or a 360° flip")
+    opt.add_argument("--task", default="goto", choices=("goto", "waypoints", "flip"), help="(default: %(default)s)")
+    opt.add_argument("--solver", default="ilqr", choices=("ilqr", "shooting", "multiple_shooting"),
+                     help="(default: %(default)s)")
+    opt.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS), help="(default: %(default)s)")
+    opt.add_argument("--iterations", type=_positive(int), default=100, help="solver iterations (default: %(default)s)")
+    opt.add_argument("--goal", default="1,0.5,1.5", metavar="X,Y,Z", help="goto: goal position in m (default: %(default)s)")
+    opt.add_argument("--duration", type=_positive(float), help="goto/flip: horizon in s (task default if omitted)")
+    opt.add_argument("--json", type=Path, help="write the solution (commands, states, costs, violations) to JSON")
+    opt.add_argument("--plot", type=Path, help="save the 3-D path, attitude and commands to this image")
+    opt.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -120,6 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return simulate_command(args, setpoint)
     if args.command == "identify":
         return identify_command(parser, args)
+    if args.command == "optimize":
+        return optimize_command(parser, args)
     parser.error(f"unknown command {args.command!r}")
     return 2
 
@@ -297,6 +311,132 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         plot_identification(args.plot, report)
         print(f"wrote {args.plot}")
     return 0
+
+
+def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    import json
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax import trajopt as T
+
+    model = qj.Model()
+    params = qj.preset(args.preset, dtype=jnp.float64)
+    kw = {}
+    if args.task == "goto":
+        try:
+            kw["goal"] = _floats(args.goal, 3, "--goal")
+        except argparse.ArgumentTypeError as e:
+            parser.error(str(e))
+    if args.duration and args.task in ("goto", "flip"):
+        kw["duration"] = args.duration
+    t0 = time.perf_counter()
+    prob, us = T.task(args.task, model, params, **kw)
+    chunk = min(10, args.iterations)
+    if args.solver == "ilqr":
+        run = jax.jit(lambda p, u: T.ilqr(model, params, p, u, iterations=chunk)[0])
+    elif args.solver == "shooting":
+        run = jax.jit(lambda p, u: T.shooting(model, params, p, u, iterations=chunk))
+    else:
+        states0 = T.straight_line_states(prob) if args.task == "goto" else None
+        run = jax.jit(lambda p, u: T.multiple_shooting(model, params, p, u, iterations=max(chunk, 100), inner=100,
+                                                       states0=states0))
+        chunk = max(chunk, 100)
+    start_cost = float(T.trajectory_cost(prob, T.simulate_commands(model, params, prob, us), us))
+    history = [start_cost]
+    bar = None
+    if not args.quiet:
+        try:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=args.iterations, desc=f"optimize {args.task} ({args.solver})", file=sys.stderr, leave=False)
+        except ImportError:
+            bar = None
+    done = 0
+    sol = None
+    while done < args.iterations:  # in chunks, warm-starting each from the last, for the progress bar
+        sol = run(prob, us)
+        us = sol.commands
+        history.extend(float(c) for c in sol.cost_history)
+        done += chunk
+        if bar is not None:
+            bar.update(chunk)
+            bar.set_postfix_str(f"cost {float(sol.cost):.5g}", refresh=False)
+        if args.solver != "multiple_shooting" and len(history) > chunk + 1 and \
+                abs(history[-chunk - 1] - history[-1]) <= 1e-7 * abs(history[-1]):
+            break
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t0
+    viol = T.violations(model, prob, sol)
+    xs = np.asarray(sol.states)
+    final_att = 2.0 * np.degrees(np.arccos(min(1.0, abs(float(np.dot(xs[-1, 6:10], np.asarray(prob.goal_quat)))))))
+    final = {"position_error_m": float(np.linalg.norm(xs[-1, :3] - np.asarray(prob.goal_pos))),
+             "attitude_error_deg": final_att, "speed_m_s": float(np.linalg.norm(xs[-1, 3:6])),
+             "roll_turned_deg": float(np.degrees(np.sum(xs[:-1, 10]) * float(prob.dt)))}
+    print(f"quadjax optimize: task {args.task}, solver {args.solver}, {prob.horizon} steps of {float(prob.dt):g} s, "
+          f"{done} iterations in {wall:.1f} s (compilation included)")
+    print(f"  cost {start_cost:.6g} -> {float(sol.cost):.6g}" + (f", defect {float(sol.defect):.3g}" if
+                                                                args.solver == "multiple_shooting" else ""))
+    print(f"  final: position error {final['position_error_m'] * 100:.2f} cm, attitude error "
+          f"{final['attitude_error_deg']:.2f} deg, speed {final['speed_m_s']:.3f} m/s, roll turned "
+          f"{final['roll_turned_deg']:.0f} deg")
+    print("  constraint violations: " + ", ".join(f"{k} {v:.3g}" for k, v in viol.items()))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "task": args.task, "solver": args.solver, "dt": float(prob.dt), "horizon": prob.horizon,
+            "cost_start": start_cost, "cost": float(sol.cost), "cost_history": history, "iterations": done,
+            "wall_time_s": wall, "violations": viol, "final": final, "defect": float(sol.defect),
+            "commands": np.asarray(sol.commands).tolist(), "states": xs.tolist(),
+            "state_layout": "pos(3) vel(3) quat wxyz(4) omega(3) rotor(4)"}, indent=1))
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_trajectory(args.plot, xs, np.asarray(sol.commands), float(prob.dt),
+                        title=f"{args.task} ({args.solver}): cost {float(sol.cost):.4g}",
+                        waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0])
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def plot_trajectory(path: Path, xs: np.ndarray, us: np.ndarray, dt: float, title: str = "",
+                    waypoints: Any = None) -> None:
+    """3-D path, attitude (unwrapped roll/pitch/yaw) and rotor commands over time."""
+    import quadjax.rotations as rot
+
+    plt = _pyplot()
+    t = dt * np.arange(xs.shape[0])
+    eul = np.unwrap(np.asarray(rot.quat_to_euler(xs[:, 6:10])), axis=0)
+    fig = plt.figure(figsize=(13, 4.2))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    ax.plot(xs[:, 0], xs[:, 1], xs[:, 2], lw=1.5)
+    step = max(1, len(t) // 15)
+    for k in range(0, len(t), step):  # body z axis along the path
+        zb = np.asarray(rot.quat_rotate(xs[k, 6:10], np.array([0.0, 0.0, 0.08])))
+        ax.plot([xs[k, 0], xs[k, 0] + zb[0]], [xs[k, 1], xs[k, 1] + zb[1]], [xs[k, 2], xs[k, 2] + zb[2]], "r-", lw=0.8)
+    if waypoints is not None and len(waypoints):
+        ax.scatter(*np.asarray(waypoints).T, color="k", s=20, label="waypoints")
+        ax.legend(loc="upper left", fontsize=7)
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    ax.set_title("path (red: body z axis)", fontsize=9)
+    ax2 = fig.add_subplot(1, 3, 2)
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        ax2.plot(t, np.degrees(eul[:, i]), label=name)
+    ax2.set_xlabel("time [s]"), ax2.set_ylabel("attitude [deg] (unwrapped ZYX)")
+    ax2.legend(fontsize=8), ax2.grid(alpha=0.3)
+    ax3 = fig.add_subplot(1, 3, 3)
+    for i in range(us.shape[1]):
+        ax3.step(t[:-1], us[:, i], where="post", lw=1, label=f"M{i + 1}")
+    ax3.set_xlabel("time [s]"), ax3.set_ylabel("rotor command"), ax3.legend(fontsize=8), ax3.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def plot_identification(path: Path, report: Any) -> None:

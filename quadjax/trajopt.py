@@ -823,26 +823,31 @@ def flip_warm_start(model: Model, params: Params, p: Problem, t_mid: float, spre
     alpha = lever * left.sum() * (f(hi) - f(u_lo)) / float(params.inertia[0])
     t_a0 = math.sqrt(2 * math.pi / alpha)  # accelerate then brake: alpha t_a² = 2π without motor lag
 
-    def schedule(t_a: float) -> np.ndarray:
+    def schedule(t_a: float, shift: float = 0.0) -> np.ndarray:
+        tm = t_mid + shift
         us = np.full((p.horizon, model.num_rotors), u_h)
-        us[(t >= t_mid - t_a - tau - 0.3) & (t < t_mid - t_a - tau - 0.1)] = min(1.4 * u_h, hi)  # climb
-        spin = (t >= t_mid - t_a - tau) & (t < t_mid - tau)
-        brake = (t >= t_mid - tau) & (t < t_mid + t_a - tau)
+        us[(t >= tm - t_a - tau - 0.3) & (t < tm - t_a - tau - 0.1)] = min(1.4 * u_h, hi)  # climb
+        spin = (t >= tm - t_a - tau) & (t < tm - tau)
+        brake = (t >= tm - tau) & (t < tm + t_a - tau)
         us[np.ix_(spin, left)] = hi
         us[np.ix_(spin, ~left)] = u_lo
         us[np.ix_(brake, left)] = u_lo
         us[np.ix_(brake, ~left)] = hi
         return us
 
-    def turned(t_a: float) -> float:  # total roll of the schedule, by simulation
-        xs = simulate_commands(model, params, p, jnp.asarray(schedule(t_a), p.x0.dtype))
-        return float(jnp.sum(xs[:-1, 10]) * p.dt)
+    def roll_angle(us: np.ndarray) -> np.ndarray:  # accumulated roll of a schedule, by simulation
+        xs = simulate_commands(model, params, p, jnp.asarray(us, p.x0.dtype))
+        return np.cumsum(np.asarray(xs[:-1, 10])) * dt
 
     a, b = 0.2 * t_a0, 1.5 * t_a0  # bisection on the spin time so that the schedule turns once
     for _ in range(12):
         mid = 0.5 * (a + b)
-        a, b = (mid, b) if turned(mid) < 2 * math.pi else (a, mid)
-    us = schedule(0.5 * (a + b))
+        a, b = (mid, b) if roll_angle(schedule(mid))[-1] < 2 * math.pi else (a, mid)
+    t_a = 0.5 * (a + b)
+    # Then shift it in time so that it is upside down at t_mid, as the waypoints ask.
+    ang = roll_angle(schedule(t_a))
+    shift = t_mid - t[int(np.argmax(ang >= math.pi))]
+    us = schedule(t_a, shift)
     return jnp.asarray(us, p.x0.dtype)
 
 

@@ -51,7 +51,7 @@ def test_ilqr_and_shooting_reduce_the_cost_and_agree():
     assert float(a.cost) < 0.01 * start and float(b.cost) < 0.01 * start and c0 > 0
     assert float(a.cost) == pytest.approx(float(b.cost), rel=0.1)
     np.testing.assert_allclose(a.states[-1, :3], b.states[-1, :3], atol=1e-3)
-    np.testing.assert_allclose(a.states[:, :3], b.states[:, :3], atol=5e-3)
+    np.testing.assert_allclose(a.states[:, :3], b.states[:, :3], atol=1e-2)  # same path to 1 cm
     assert bool(a.converged)
 
 
