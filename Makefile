@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/throughput.py
 	$(PY) benchmarks/gradients.py
 	$(PY) benchmarks/identify.py
+	$(PY) benchmarks/trajopt.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

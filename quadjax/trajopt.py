@@ -749,6 +749,28 @@ def flat_commands(model: Model, params: Params, p: Problem, ref: Callable, t0: f
     return jnp.asarray(u, p.x0.dtype)
 
 
+def tracked_commands(model: Model, params: Params, p: Problem, poly: "PiecewisePolynomial", t0: float = 0.0) -> Array:
+    """Commands (T, n) of the geometric controller tracking ``poly`` from ``p.x0`` at the problem's step.
+
+    Flatness gives the reference's thrust, attitude and rates; closing the
+    loop keeps the open-loop-unstable vehicle on it, so the commands are a
+    warm start that stays near the reference for the whole horizon.
+    """
+    from quadjax import controllers
+
+    dt = float(p.dt)
+    ts = t0 + dt * np.arange(p.horizon + 1)
+    dtype = p.x0.dtype
+    ref = controllers.Reference(pos=jnp.asarray(poly(ts), dtype), vel=jnp.asarray(poly(ts, 1), dtype),
+                                acc=jnp.asarray(poly(ts, 2), dtype), jerk=jnp.asarray(poly(ts, 3), dtype),
+                                yaw=jnp.zeros(len(ts), dtype))
+    at = lambda t: jax.tree.map(lambda a: a[jnp.clip(jnp.round(t / dt).astype(jnp.int32), 0, len(ts) - 1)], ref)
+    gains = controllers.geometric_gains(dtype, kr=200.0, kw=25.0)  # tame enough for a 20 ms control period
+    _, us = controllers.track(model, params, controllers.geometric(model, gains), at, vec_to_state(p.x0),
+                              dt, p.horizon, substeps=4)
+    return us
+
+
 # --------------------------------------------------------------------------
 # Tasks
 # --------------------------------------------------------------------------
@@ -764,7 +786,8 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
 
     * goto: rest to rest, from hover at (0, 0, 1) to ``goal`` (default (1, 0.5, 1.5)) in ``duration`` s.
     * waypoints: a course through ``points`` at ``times`` (default a 1 m square, 4 s), ending at rest;
-      warm start: the minimum-snap path by differential flatness.
+      warm start: the commands of the geometric controller flying the minimum-snap path
+      (:func:`tracked_commands`; open-loop flatness commands diverge over seconds).
     * flip: a 360° roll from hover at (0, 0, 1), ending in hover at the same place (1.5 s, dt 0.01).
       Attitude waypoints at 0°, 90°, 180°, 270° and 360° of roll, ``flip_time`` apart around
       ``t_flip``, fix the direction and make it exactly one turn.
@@ -790,8 +813,7 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
         x0 = x0.replace(pos=jnp.asarray(pts[0], dtype))
         wps = [{"t": float(t), "pos": tuple(pt)} for t, pt in zip(times[1:-1], pts[1:-1])]
         prob = problem(params, x0, horizon=horizon, dt=dt, goal_pos=pts[-1], waypoints=wps, **kw)
-        ref = min_snap(pts, times)
-        return prob, flat_commands(model, params, prob, ref)
+        return prob, tracked_commands(model, params, prob, min_snap(pts, times))
     if name == "flip":
         dt = kw.pop("dt", 0.01)
         duration = kw.pop("duration", 1.5)

@@ -40,3 +40,12 @@ def test_sysid_demo_end_to_end(tmp_path, capsys):
     assert (tmp_path / "demo_flight.sdlog").read_bytes()[0] == 0xBC
     out = capsys.readouterr().out
     assert "true   identified" in out and "C_M itself: not identifiable separately" in out
+
+
+def test_trajectories_example(tmp_path):
+    out = load("trajectories").main(["--out", str(tmp_path), "--iterations", "60"])
+    assert out["flip"]["error_m"] < 0.05 and out["flip"]["attitude_deg"] < 5.0
+    assert abs(out["flip"]["turned_deg"] - 360.0) < 15.0
+    assert out["waypoints"]["error_m"] < 0.05
+    assert out["mismatch"]["tvlqr_m"] < out["mismatch"]["open_loop_m"]
+    assert (tmp_path / "flip.png").exists() and (tmp_path / "waypoints.png").exists()
