@@ -144,3 +144,19 @@ def test_tvlqr_tracks_the_flip_under_parameter_mismatch(flip):
     err_ol = float(jnp.linalg.norm(open_loop[-1, :3] - p.goal_pos))
     err_cl = float(jnp.linalg.norm(states.pos[-1] - p.goal_pos))
     assert err_cl < 0.5 * err_ol and angle_deg(states.quat[-1]) < 5.0
+
+
+def test_closed_loop_batch_with_per_vehicle_params():
+    """track() vmaps over vehicles with their own parameters; each equals its own single rollout."""
+    ctrl, _ = K.lqr_hover(MODEL, PARAMS, 0.01)
+    sp = control.setpoint(pos=(0.0, 0.0, 1.0), dtype=jnp.float64)
+    fleet = qj.broadcast_params(PARAMS, 3).replace(mass=PARAMS.mass * jnp.array([0.95, 1.0, 1.05]))
+    s0 = jax.vmap(lambda p: qj.initial_state(MODEL, p, pos=(0.2, 0.0, 1.0)))(fleet)
+    run = lambda p, s: K.track(MODEL, p, ctrl, lambda t: sp, s, 0.01, 200, controller_params=PARAMS)[0]
+    together = jax.jit(jax.vmap(run))(fleet, s0)
+    for i in range(3):
+        alone = run(jax.tree.map(lambda x: x[i], fleet), jax.tree.map(lambda x: x[i], s0))
+        np.testing.assert_allclose(together.pos[i], alone.pos, rtol=1e-10, atol=1e-12)
+    # LQR has no integral action: a heavier vehicle settles lower, a lighter one higher.
+    z = np.asarray(together.pos[:, -1, 2])
+    assert z[0] > z[1] > z[2] and abs(z[1] - 1.0) < 1e-3
