@@ -123,6 +123,10 @@ def step(
     Raises:
       TypeError / ValueError: at trace time, for a state of the wrong
         formulation or arrays of the wrong shape.
+
+    Linearising (``jax.vmap(jax.jacfwd(step))`` along a trajectory) is very
+    slow on CPU through the packed output state; use
+    :func:`quadjax.trajopt.flat_step`, the same step on a flat vector, for that.
     """
     _check_structure(model, params, state, command)
     command = jnp.asarray(command, dtype=state.rotor.dtype)
