@@ -56,3 +56,50 @@ def test_identify_reports_bad_input(tmp_path, capsys):
     assert "--fix 'Izz': expected NAME=VALUE" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["identify", str(bad)])  # --mass is required
+
+
+def test_optimize_writes_json_and_plot(tmp_path, capsys):
+    import json
+
+    from quadjax.cli import main
+
+    rc = main(["optimize", "--task", "goto", "--goal", "0.2,0,1", "--duration", "0.6", "--iterations", "50",
+               "--json", str(tmp_path / "sol.json"), "--plot", str(tmp_path / "sol.png"), "--quiet"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "constraint violations:" in out and "cost" in out
+    sol = json.loads((tmp_path / "sol.json").read_text())
+    assert sol["cost"] < 0.05 * sol["cost_start"] and sol["final"]["position_error_m"] < 0.02
+    assert len(sol["commands"]) == 30 and len(sol["states"]) == 31
+    assert sol["violations"]["command_above_max"] == 0.0
+    assert (tmp_path / "sol.png").stat().st_size > 10_000
+
+
+def test_identify_csv_with_column_mapping_and_units(tmp_path, capsys):
+    """A CSV with its own column names and units (deg/s, g), read through --map, identified in rpm."""
+    import json
+
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax.cli import main
+    from quadjax.synthetic import SensorNoise, excitation_flight
+
+    nominal = qj.preset("crazyflie21", dtype=jnp.float64)
+    true = nominal.replace(thrust_coef=nominal.thrust_coef * 1.05)
+    log = excitation_flight(true, duration=6.0, controller_params=nominal, seed=7,
+                            noise=SensorNoise(pos=None, quat=None))
+    cols = np.c_[log.time * 1e3, log.commands, np.degrees(log.gyro), log.accel / 9.80665]
+    header = "t_ms,m1,m2,m3,m4,gx,gy,gz,ax,ay,az"
+    np.savetxt(tmp_path / "flight.csv", cols, delimiter=",", header=header, comments="")
+    maps = ["time=t_ms"] + [f"motor.m{i}=m{i}" for i in range(1, 5)] + [f"gyro.{a}=g{a}" for a in "xyz"] \
+        + [f"acc.{a}=a{a}" for a in "xyz"]
+    argv = ["identify", str(tmp_path / "flight.csv"), "--mass", "0.027", "--motor-unit", "rpm", "--time-unit", "ms",
+            "--gyro-unit", "deg_s", "--acc-unit", "g", "--fit", "C_F,Ixx,Iyy,tau", "--fix", "Izz=2.173e-5",
+            "--json", str(tmp_path / "r.json"), "--quiet"]
+    for m in maps:
+        argv += ["--map", m]
+    assert main(argv) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["params"]["C_F"]["value"] == pytest.approx(float(true.thrust_coef), rel=0.01)
+    assert rep["logs"][0]["signals"] == ["gyro", "accel"]
