@@ -211,3 +211,14 @@ def test_drag_identified_from_pose_and_accelerometer():
         est, std = report.params[f"drag_{a}"]["value"], report.params[f"drag_{a}"]["std_robust"]
         assert est == pytest.approx(float(true.drag[i, i]), rel=0.1), a
         assert abs(est - float(true.drag[i, i])) < 4 * std + 0.02 * est
+
+
+def test_two_logs_are_identified_together():
+    a = excitation_flight(TRUE, duration=6.0, controller_params=NOMINAL, seed=8, source="a")
+    b = excitation_flight(TRUE, duration=6.0, controller_params=NOMINAL, seed=9, source="b")
+    fitted, report = I.identify([a, b], NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(TRUE.inertia[2])},
+                                progress=False, optax_steps=0)
+    assert [l["file"] for l in report.logs] == ["a", "b"]
+    assert all(l["windows_train"] > 0 and l["windows_validation"] > 0 for l in report.logs)
+    for name in ("C_F", "Ixx", "Iyy", "tau"):
+        assert abs(rel_err(fitted, name)) < 0.02, name
