@@ -222,3 +222,19 @@ def test_two_logs_are_identified_together():
     assert all(l["windows_train"] > 0 and l["windows_validation"] > 0 for l in report.logs)
     for name in ("C_F", "Ixx", "Iyy", "tau"):
         assert abs(rel_err(fitted, name)) < 0.02, name
+
+
+def test_real_flight_with_the_authors_thrust_structure(shared_data):
+    """With a constant thrust term (the authors' model has one), the constant matches theirs."""
+    log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
+    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
+    fitted, report = I.identify(log, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau_up", "tau_down", "delay",
+                                             "torque_bias"), time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
+    assert float(fitted.thrust_const) == pytest.approx(0.02127, rel=0.15)  # authors: 0.02127 N per motor
+    # Thrust per motor at a typical flight command (x = 0.6) against the authors' polynomial.
+    x = 0.6
+    ours = float(fitted.thrust_const + fitted.thrust_coef * (x * 65535.0) ** 2)
+    assert ours == pytest.approx(0.02127 - 0.01118 * x + 0.1201 * x**2, rel=0.05)
+    assert report.fit["validation"]["accel"]["r2"] > 0.7  # the constant term explains the accelerometer
+    ixx, iyy = (float(v) for v in fitted.inertia[:2])
+    assert 1.2e-5 < ixx < 1.8e-5 and 1.2e-5 < iyy < 1.8e-5
