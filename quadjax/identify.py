@@ -47,7 +47,19 @@ Fittable names (:data:`FITTABLE`): ``C_F`` (thrust_coef), ``C_M``
 (moment_coef), ``Ixx``, ``Iyy``, ``Izz``, ``tau`` (tau_up = tau_down),
 ``tau_up``, ``tau_down``, ``drag_x``, ``drag_y``, ``drag_z`` (diagonal of the
 body drag; need velocity or position in the log), ``thrust_lin``,
-``thrust_const``.
+``thrust_const``; and nuisances of the identification that real vehicles
+need (:data:`NUISANCE`, not part of :class:`~quadjax.params.Params`, reported
+in the report only): ``torque_bias`` (x, y, z: a constant body torque from a
+centre-of-mass offset or rotor imbalance), ``acc_bias`` (x, y, z) and
+``delay`` (a transport delay of the commands, in seconds).
+
+Example (real Crazyflie log, PWM commands, IMU only)::
+
+    log = quadjax.logs.load_log("log15")
+    start = quadjax.params.pwm_params(quadjax.preset("crazyflie21", dtype=jnp.float64))
+    fitted, report = identify(log, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
+                              time_ranges=[(55, 90)])
+    print(report.summary())
 """
 
 from __future__ import annotations
