@@ -28,7 +28,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 import quadjax as qj  # noqa: E402
 from _common import write_json  # noqa: E402

@@ -36,11 +36,9 @@ def main(argv=None) -> list[dict]:
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}")
     rows = []
     prob, us0 = T.task("flip", model, params)
-    solvers = {
-        "ilqr": lambda p, u: T.ilqr(model, params, p, u, iterations=100)[0],
-        "shooting": lambda p, u: T.shooting(model, params, p, u, iterations=300),
-        "multiple_shooting": lambda p, u: T.multiple_shooting(model, params, p, u, iterations=300),
-    }
+    iterations = {"ilqr": 100, "shooting": 300, "multiple_shooting": 300}
+    solvers = {name: (lambda p, u, name=name: T.solve(model, params, p, u, name, iterations[name]))
+               for name in T.SOLVERS}
     print(f"{'flip solver':<18} {'compile s':>9} {'solve s':>8} {'cost':>10} {'final cm':>9} {'final deg':>9} {'turned':>7}")
     for name, fn in solvers.items():
         r = compile_and_time(fn, (prob, us0), args.repeats)

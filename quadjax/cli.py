@@ -337,25 +337,17 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     t0 = time.perf_counter()
     prob, us = T.task(args.task, model, params, **kw)
     chunk = min(10, args.iterations)
-    if args.solver == "ilqr":
-        run = jax.jit(lambda p, u: T.ilqr(model, params, p, u, iterations=chunk)[0])
-    elif args.solver == "shooting":
-        run = jax.jit(lambda p, u: T.shooting(model, params, p, u, iterations=chunk))
-    else:
-        states0 = T.straight_line_states(prob) if args.task == "goto" else None
-        run = jax.jit(lambda p, u: T.multiple_shooting(model, params, p, u, iterations=max(chunk, 100), inner=100,
-                                                       states0=states0))
+    options = {}
+    if args.solver == "multiple_shooting":  # one augmented-Lagrangian round (100 inner steps) per chunk
         chunk = max(chunk, 100)
+        options = {"inner": 100, "states0": T.straight_line_states(prob) if args.task == "goto" else None}
+    run = jax.jit(lambda p, u: T.solve(model, params, p, u, args.solver, chunk, **options))
     start_cost = float(T.trajectory_cost(prob, T.simulate_commands(model, params, prob, us), us))
     history = [start_cost]
-    bar = None
-    if not args.quiet:
-        try:
-            from tqdm.auto import tqdm
+    from tqdm.auto import tqdm
 
-            bar = tqdm(total=args.iterations, desc=f"optimize {args.task} ({args.solver})", file=sys.stderr, leave=False)
-        except ImportError:
-            bar = None
+    bar = tqdm(total=args.iterations, desc=f"optimize {args.task} ({args.solver})", file=sys.stderr, leave=False,
+               disable=args.quiet)
     done = 0
     sol = None
     while done < args.iterations:  # in chunks, warm-starting each from the last, for the progress bar
@@ -363,14 +355,12 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         us = sol.commands
         history.extend(float(c) for c in sol.cost_history)
         done += chunk
-        if bar is not None:
-            bar.update(chunk)
-            bar.set_postfix_str(f"cost {float(sol.cost):.5g}", refresh=False)
+        bar.update(chunk)
+        bar.set_postfix_str(f"cost {float(sol.cost):.5g}", refresh=False)
         if args.solver != "multiple_shooting" and len(history) > chunk + 1 and \
                 abs(history[-chunk - 1] - history[-1]) <= 1e-7 * abs(history[-1]):
             break
-    if bar is not None:
-        bar.close()
+    bar.close()
     wall = time.perf_counter() - t0
     viol = T.violations(model, prob, sol)
     xs = np.asarray(sol.states)

@@ -22,7 +22,6 @@ from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from quadjax import control
 from quadjax import rotations as rot

@@ -266,6 +266,20 @@ def _specific_force(model: Model, p: SimpleNamespace, thrust_m: Any, vel_b: Opti
     return (-d[0], -d[1], thrust_m - d[2])
 
 
+def specific_force(model: Model, params: Params, state: State) -> Array:
+    """What an accelerometer at the centre of mass reads, in the body frame (m/s²), for (..., ) states.
+
+    The integrator's own thrust-plus-drag per unit mass (``(thrust ẑ - D v_b)/m``):
+    gravity is not felt, so a hovering vehicle reads ``+g`` along body z.
+    Quaternion formulation; any leading axes (e.g. a trajectory).
+    """
+    p = component_params(model, params)
+    u = C.unpack(state.rotor)
+    thrust_m = _poly_sum(p.thrust_m, u, [1.0] * len(u))
+    vel_b = C.matvec_t(C.quat_to_rotmat_rows(C.unpack(state.quat)), C.unpack(state.vel)) if model.drag else None
+    return jnp.stack(_specific_force(model, p, thrust_m, vel_b), axis=-1)
+
+
 def _vector_field(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None) -> Any:
     return y.replace(**_kinematics(model, y), **_rates(model, p, y, rotor, rotor_rate, ext_force, ext_torque))
 

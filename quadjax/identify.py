@@ -76,12 +76,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from tqdm.auto import tqdm
 
 from quadjax import dynamics
+from quadjax.dynamics import specific_force
 from quadjax import rotations as rot
 from quadjax.logs import FlightLog, LogError, _interp_quat
 from quadjax.model import Model, State
-from quadjax.params import Params, hover_command, validate_params
+from quadjax.params import RAD_S_PER_UNIT, Params, hover_command, validate_params
 from quadjax.simulate import rollout
 
 Array = jax.Array
@@ -285,7 +287,7 @@ def make_windows(
             grid = lo + dt * np.arange(int(math.floor((hi - lo) / dt)) + 1)
             held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
             if use_rotor_speed:
-                cmds = log.rotor_speed[held] * _rad_s_to(params.command_unit)
+                cmds = log.rotor_speed[held] / RAD_S_PER_UNIT[params.command_unit]
             else:
                 cmds = log.commands[held]
             meas = {}
@@ -340,28 +342,9 @@ def make_windows(
     return w, info
 
 
-def _rad_s_to(unit: str) -> float:
-    return {"rpm": 60.0 / (2.0 * math.pi), "rad_s": 1.0}[unit]
-
-
 # --------------------------------------------------------------------------
 # Simulation of windows and residuals (pure JAX)
 # --------------------------------------------------------------------------
-
-
-def specific_force(model: Model, params: Params, state: State) -> Array:
-    """What an accelerometer at the centre of mass reads, in the body frame (m/s²).
-
-    ``(thrust ẑ + F_drag,b) / m``: gravity is not felt, so a hovering vehicle
-    reads ``+g`` along body z.
-    """
-    thrust = jnp.sum(dynamics.rotor_forces(params, state.rotor), axis=-1)
-    f = jnp.zeros(jnp.shape(thrust) + (3,), thrust.dtype).at[..., 2].set(thrust)
-    if model.drag:
-        v_b = rot.quat_rotate_inverse(state.quat, state.vel)
-        drag = params.drag if model.drag is True else jnp.diag(jnp.diagonal(params.drag, axis1=-2, axis2=-1))
-        f = f - jnp.einsum("ij,...j->...i", drag, v_b)
-    return f / params.mass
 
 
 def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = MAX_DELAY) -> Array:
@@ -449,7 +432,6 @@ class _Problem:
     dt: float
     preroll_steps: int
     signals: tuple
-    delay0: float = DELAY_START
     fixed_delay: Optional[float] = None
     fixed_nuisance: tuple = ()
     symmetric_lag: bool = False
@@ -476,7 +458,7 @@ class _Problem:
             out[group] = (jnp.zeros(3, theta.dtype) if out[group] is None else out[group]).at[axis].set(value)
         for i, name in enumerate(self.names):
             if name == DELAY:
-                out["delay"] = jnp.minimum(self.delay0 * jnp.exp(theta[i]), MAX_DELAY)
+                out["delay"] = jnp.minimum(DELAY_START * jnp.exp(theta[i]), MAX_DELAY)
             elif name in NUISANCE:
                 group, axis, _ = NUISANCE[name]
                 if out[group] is None:
@@ -794,8 +776,7 @@ def identify(
             val_mask[-1] = True
         notes.append(f"only {windows.num} window(s): {int(val_mask.sum())} held out for validation")
     train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
-    for info in log_info:
-        li = log_info.index(info)
+    for li, info in enumerate(log_info):
         info["windows_train"] = int(((train.log_index == li)).sum())
         info["windows_validation"] = int(((val.log_index == li)).sum())
     dtype = start.mass.dtype
@@ -808,7 +789,7 @@ def identify(
     to_jax = lambda w: {"commands": jnp.asarray(w.commands, dtype),
                         "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
                         "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()}}
-    train_j, val_j = to_jax(train), to_jax(val)
+    train_j = to_jax(train)
     p = len(names)
 
     # Compiled once per problem structure and shapes; a second identify() of the same kind reuses them.
@@ -829,7 +810,8 @@ def identify(
     res0 = raw_fn(theta, train_j)
     sigma = sigma_from(res0)
     history: list[float] = []
-    bar = _Progress(progress, total=optax_steps + 2 * max_iterations)
+    bar = tqdm(total=optax_steps + 2 * max_iterations, desc="identify", file=sys.stderr, leave=False,
+               disable=not progress)
 
     def linearise(th):
         res, jac = lin_fn(th, train_j)
@@ -852,7 +834,7 @@ def identify(
             if val_ < best[0]:
                 best = (val_, theta)
             history.append(val_ * r.size)
-            bar.update(f"optax {k + 1}/{optax_steps} cost {val_ * r.size:.6g}")
+            _tick(bar, f"optax {k + 1}/{optax_steps} cost {val_ * r.size:.6g}")
             g = jnp.asarray(jac.T @ r / r.size, dtype)
             upd, state = opt.update(g, state, theta)
             theta = optax.apply_updates(theta, upd)
@@ -877,21 +859,16 @@ def identify(
     s2 = float(r @ r) / dof
     jtj = jac.T @ jac
     cov = s2 * np.linalg.pinv(jtj)
-    # Window-clustered sandwich: residual blocks per window.
+    # Window-clustered sandwich: each signal's block of r and J is (window, sample) ordered.
     nw = train.num
-    per_sig = [np.prod(train.targets[s].shape[1:]) for s in signals]
-    blocks = []
+    g_w = np.zeros((nw, p))
     off = 0
-    for s, m in zip(signals, per_sig):
-        blocks.append((off, m))
+    for s in signals:
+        m = int(np.prod(res0[s].shape[1:]))  # residual size per window (attitude: 3 per sample, not 4)
+        rs, js = r[off:off + nw * m].reshape(nw, m), jac[off:off + nw * m].reshape(nw, m, p)
+        g_w += np.einsum("wm,wmp->wp", rs, js)
         off += nw * m
-    meat = np.zeros((p, p))
-    for wi in range(nw):
-        g = np.zeros(p)
-        for o, m in blocks:
-            sl = slice(o + wi * m, o + (wi + 1) * m)
-            g += jac[sl].T @ r[sl]
-        meat += np.outer(g, g)
+    meat = g_w.T @ g_w
     bread = np.linalg.pinv(jtj)
     cov_robust = bread @ meat @ bread * nw / max(nw - 1, 1)
     std_log = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -912,7 +889,7 @@ def identify(
         if name == DELAY:
             v = float(nuis["delay"])
             out_params[name] = {"value": v, "std": v * std_log[i], "std_robust": v * std_rob_log[i], "unit": "s",
-                                "start": problem.delay0}
+                                "start": DELAY_START}
             rel = std_rob_log[i]
             if v < 0.05 * dt:
                 identifiability[name] = (f"at its lower bound: no delay seen (fitted {v:.2g} s, below 5 % of a "
@@ -1022,7 +999,7 @@ def identify(
 
 
 def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, max_iterations: int, tol: float,
-                         bar: "_Progress") -> tuple[Array, bool, int, list]:
+                         bar: tqdm) -> tuple[Array, bool, int, list]:
     """Minimise ½|r(θ)|² by Levenberg–Marquardt with Marquardt's diagonal scaling.
 
     ``linearise(θ) -> (r, J)`` as numpy arrays, ``cost_at(θ) -> ½|r|²``.
@@ -1060,7 +1037,7 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
         theta, cost = cand, c_new
         lam = max(lam / 10.0, 1e-9)
         hist.append(cost)
-        bar.update(f"LM {it} cost {cost:.6g} lambda {lam:.1e}")
+        _tick(bar, f"LM {it} cost {cost:.6g} lambda {lam:.1e}")
         if rel < tol or np.max(np.abs(delta)) < 1e-9:
             converged = True
             break
@@ -1068,31 +1045,7 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
     return theta, converged, it, hist
 
 
-class _Progress:
-    """A progress bar on stderr (tqdm when installed and stderr is a terminal-like stream)."""
-
-    def __init__(self, enabled: bool, total: int):
-        self.bar = None
-        self.enabled = enabled
-        if enabled:
-            try:
-                from tqdm.auto import tqdm
-
-                self.bar = tqdm(total=total, desc="identify", file=sys.stderr, leave=False)
-            except ImportError:
-                self.bar = None
-
-    def update(self, text: str) -> None:
-        if not self.enabled:
-            return
-        if self.bar is not None:
-            self.bar.set_postfix_str(text, refresh=False)
-            self.bar.update(1)
-        else:
-            print(f"\ridentify: {text}", end="", file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-        elif self.enabled:
-            print(file=sys.stderr)
+def _tick(bar: tqdm, text: str) -> None:
+    """Advance the progress bar by one iteration, showing ``text``."""
+    bar.set_postfix_str(text, refresh=False)
+    bar.update(1)

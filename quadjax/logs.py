@@ -57,7 +57,7 @@ from typing import Any, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
-from quadjax.params import COMMAND_UNITS
+from quadjax.params import COMMAND_UNITS, RAD_S_PER_UNIT
 
 PathLike = Union[str, Path]
 
@@ -74,7 +74,7 @@ CRAZYFLIE_NAMES: dict[str, tuple[str, float]] = {
     **{f"acc.{a}": (f"acc.{a}", STANDARD_GRAVITY) for a in "xyz"},
     **{f"gyro.{a}": (f"gyro.{a}", math.pi / 180.0) for a in "xyz"},
     **{f"motor.m{i}": (f"motor.m{i}", 1.0) for i in range(1, 9)},
-    **{f"rpm.m{i}": (f"rpm.m{i}", 2.0 * math.pi / 60.0) for i in range(1, 9)},
+    **{f"rpm.m{i}": (f"rpm.m{i}", RAD_S_PER_UNIT["rpm"]) for i in range(1, 9)},
     **{f"stateEstimate.{a}": (f"pos.{a}", 1.0) for a in "xyz"},
     **{f"stateEstimate.v{a}": (f"vel.{a}", 1.0) for a in "xyz"},
     **{f"stateEstimate.q{a}": (f"quat.{a}", 1.0) for a in "wxyz"},
@@ -558,7 +558,7 @@ def write_crazyflie_log(path: PathLike, log: FlightLog, *, version: int = 2, pos
         fast[f"motor.m{i + 1}"], codes[f"motor.m{i + 1}"] = log.commands[:, i], ("H" if pwm else "f")
     if log.rotor_speed is not None:
         for i in range(log.num_rotors):
-            fast[f"rpm.m{i + 1}"], codes[f"rpm.m{i + 1}"] = log.rotor_speed[:, i] * 60.0 / (2.0 * math.pi), "f"
+            fast[f"rpm.m{i + 1}"], codes[f"rpm.m{i + 1}"] = log.rotor_speed[:, i] / RAD_S_PER_UNIT["rpm"], "f"
     if log.vbat is not None:
         fast["pm.vbat"], codes["pm.vbat"] = log.vbat, "f"
     streams = [("fixedFrequency", log.time, fast, codes)]
@@ -582,7 +582,7 @@ def write_crazyflie_log(path: PathLike, log: FlightLog, *, version: int = 2, pos
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 GYRO_UNITS = {"rad_s": 1.0, "deg_s": math.pi / 180.0}
 ACC_UNITS = {"m_s2": 1.0, "g": STANDARD_GRAVITY}
-ROTOR_UNITS = {"rad_s": 1.0, "rpm": 2.0 * math.pi / 60.0}
+ROTOR_UNITS = RAD_S_PER_UNIT
 
 
 def read_csv(

@@ -401,7 +401,7 @@ def in_command_unit(params: Params, unit: str, **pwm_map: float) -> Params:
     k = RAD_S_PER_UNIT[unit] / RAD_S_PER_UNIT[params.command_unit]  # new units per old unit
     return params.replace(
         thrust_coef=params.thrust_coef / k**2, moment_coef=params.moment_coef / k**2, thrust_lin=params.thrust_lin / k,
-        u_min=params.u_min * k, u_max=params.u_max * k, rotor_inertia=params.rotor_inertia, command_unit=unit,
+        u_min=params.u_min * k, u_max=params.u_max * k, command_unit=unit,
     )
 
 

@@ -28,10 +28,10 @@ import numpy as np
 
 from quadjax import control
 from quadjax import rotations as rot
-from quadjax.identify import specific_force
+from quadjax.dynamics import specific_force
 from quadjax.logs import FlightLog
 from quadjax.model import Model, initial_state
-from quadjax.params import Params, hover_command
+from quadjax.params import RAD_S_PER_UNIT, Params, hover_command
 from quadjax.simulate import rollout
 
 
@@ -116,8 +116,7 @@ def excitation_flight(
     if noise.rotor_speed is not None:
         if params.command_unit == "pwm":
             raise ValueError("excitation_flight: a rotor-speed sensor needs params in rpm or rad_s")
-        to_rad_s = 2.0 * math.pi / 60.0 if params.command_unit == "rpm" else 1.0
-        fields["rotor_speed"] = noisy(truth.rotor * to_rad_s, noise.rotor_speed)
+        fields["rotor_speed"] = noisy(truth.rotor * RAD_S_PER_UNIT[params.command_unit], noise.rotor_speed)
     if noise.quat is not None:
         q = truth.quat
         if noise.quat:

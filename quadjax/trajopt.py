@@ -23,9 +23,10 @@ problems, e.g. 256 goals, and it solves them all at once):
   parallel backtracking line search.
 
 Each returns a :class:`Solution`: commands, states, cost history and
-convergence status. :func:`min_snap` and :func:`flat_commands` give a
-minimum-snap polynomial reference through waypoints and, by differential
-flatness, the commands that fly it (a warm start).
+convergence status. :func:`min_snap` gives a minimum-snap polynomial reference
+through waypoints, :func:`flat_states_and_commands` the states and commands
+that fly it by differential flatness, and :func:`tracked_commands` the
+commands of a feedback controller flying it (a warm start).
 
 Flat state ``x`` (17,) = ``pos (3), vel (3), quat (4, w x y z), omega (3),
 rotor (4)`` of the quaternion formulation.
@@ -33,7 +34,6 @@ rotor (4)`` of the quaternion formulation.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
@@ -355,7 +355,7 @@ def shooting(model: Model, params: Params, p: Problem, us0: Array, *, iterations
     """Single shooting: optimise the (reparameterised) command sequence by gradient descent on the rollout cost.
 
     Args:
-      us0: (T, n) initial guess (hover, or :func:`flat_commands`).
+      us0: (T, n) initial guess (hover, or :func:`tracked_commands`).
       optimizer: any optax transformation (default ``optax.lbfgs()``, with its line search, on z).
     """
     opt = optax.with_extra_args_support(optimizer if optimizer is not None else optax.lbfgs())
@@ -527,7 +527,7 @@ def ilqr(model: Model, params: Params, p: Problem, us0: Array, *, iterations: in
 
     def backward(xs, zs, mu):
         t = jnp.arange(T)
-        fx, fz = jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(xs[:-1], zs)
+        fx, fz = step_jacobians(model, params, p, xs, zs)
         lx, lz = jax.vmap(jax.grad(l_stage, argnums=(0, 1)))(xs[:-1], zs, t)
         hess = jax.vmap(jax.hessian(l_stage, argnums=(0, 1)))(xs[:-1], zs, t)
         lxx, lxz, lzz = hess[0][0], hess[0][1], hess[1][1]
@@ -591,6 +591,12 @@ def ilqr(model: Model, params: Params, p: Problem, us0: Array, *, iterations: in
     return sol, K, k
 
 
+def step_jacobians(model: Model, params: Params, p: Problem, xs: Array, zs: Array) -> tuple[Array, Array]:
+    """``∂x_{t+1}/∂x_t`` (T, 17, 17) and ``∂x_{t+1}/∂z_t`` (T, 17, n) along states ``xs`` (T+1, 17), inputs ``zs``."""
+    f = lambda x, z: flat_step(model, params, x, to_command(p, z), p.dt)
+    return jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(xs[:-1], zs)
+
+
 def tracking_gains(model: Model, params: Params, p: Problem, states: Array, commands: Array,
                    q: Optional[Array] = None, r: float = 1.0, terminal: float = 10.0) -> Array:
     """Time-varying LQR gains (T, n, 17) on ``z`` for tracking a trajectory: ``z = z̄ + K (x - x̄)``.
@@ -607,9 +613,7 @@ def tracking_gains(model: Model, params: Params, p: Problem, states: Array, comm
     qd = jnp.asarray([100.0] * 3 + [10.0] * 3 + [10.0] * 4 + [1.0] * 3 + [0.0] * n, dtype) if q is None \
         else jnp.asarray(q, dtype)
     qm = jnp.diag(qd)
-    zs = from_command(p, commands)
-    f = lambda x, z: flat_step(model, params, x, to_command(p, z), p.dt)
-    fx, fz = jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(states[:-1], zs)
+    fx, fz = step_jacobians(model, params, p, states, from_command(p, commands))
     rm = r * jnp.eye(n, dtype=dtype)
 
     def body(pm, ab):
@@ -741,14 +745,6 @@ def flat_states_and_commands(model: Model, params: Params, ref: Callable[[np.nda
     return states, u_cmd
 
 
-def flat_commands(model: Model, params: Params, p: Problem, ref: Callable, t0: float = 0.0) -> Array:
-    """Commands (T, n) along ``ref`` at the problem's steps: a warm start for the solvers."""
-    dt = float(p.dt)
-    times = t0 + dt * np.arange(p.horizon)
-    _, u = flat_states_and_commands(model, params, ref, times)
-    return jnp.asarray(u, p.x0.dtype)
-
-
 def tracked_commands(model: Model, params: Params, p: Problem, poly: "PiecewisePolynomial", t0: float = 0.0) -> Array:
     """Commands (T, n) of the geometric controller tracking ``poly`` from ``p.x0`` at the problem's step.
 
@@ -774,11 +770,6 @@ def tracked_commands(model: Model, params: Params, p: Problem, poly: "PiecewiseP
 # --------------------------------------------------------------------------
 # Tasks
 # --------------------------------------------------------------------------
-
-
-def axis_angle_quat(axis: Sequence[float], angle: float) -> tuple[float, float, float, float]:
-    a = np.asarray(axis, float) / np.linalg.norm(axis)
-    return (math.cos(angle / 2), *(math.sin(angle / 2) * a))
 
 
 def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, Array]:
@@ -821,7 +812,7 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
         t_mid = kw.pop("t_flip", 0.55)
         spread = kw.pop("flip_time", 0.12)
         # Level, 90°, 180°, 270°, level again, a quarter turn every `spread` seconds: exactly one turn.
-        wps = [{"t": t_mid + (i - 2) * spread, "quat": axis_angle_quat((1, 0, 0), math.pi / 2 * i), "att_w": 1.0}
+        wps = [{"t": t_mid + (i - 2) * spread, "quat": rot.quat_from_axis_angle(jnp.array([1.0, 0.0, 0.0]), math.pi / 2 * i), "att_w": 1.0}
                for i in range(5)]
         prob = problem(params, x0, horizon=horizon, dt=dt, goal_pos=np.asarray(x0.pos), waypoints=wps,
                        cost_weights=weights(goal_pos=300.0, goal_vel=30.0, goal_att=100.0, goal_omega=3.0,
@@ -876,13 +867,13 @@ def flip_warm_start(model: Model, params: Params, p: Problem, t_mid: float, spre
 SOLVERS = ("ilqr", "shooting", "multiple_shooting")
 
 
-@functools.partial(jax.jit, static_argnames=("model", "solver", "iterations"))
-def solve(model: Model, params: Params, p: Problem, us0: Array, solver: str = "ilqr", iterations: int = 100) -> Solution:
-    """Jitted front-end: one of :data:`SOLVERS` with default options. ``jax.vmap`` it over problems."""
+def solve(model: Model, params: Params, p: Problem, us0: Array, solver: str = "ilqr", iterations: int = 100,
+          **options: Any) -> Solution:
+    """One of :data:`SOLVERS` by name, with its keyword ``options``; jit it (static ``solver``) or ``vmap`` it."""
     if solver == "ilqr":
-        return ilqr(model, params, p, us0, iterations=iterations)[0]
+        return ilqr(model, params, p, us0, iterations=iterations, **options)[0]
     if solver == "shooting":
-        return shooting(model, params, p, us0, iterations=iterations)
+        return shooting(model, params, p, us0, iterations=iterations, **options)
     if solver == "multiple_shooting":
-        return multiple_shooting(model, params, p, us0, iterations=iterations)
+        return multiple_shooting(model, params, p, us0, iterations=iterations, **options)
     raise ValueError(f"solver = {solver!r}, expected one of {SOLVERS}")
