@@ -81,7 +81,7 @@ def test_crazyflie21_thrust_coefficient_matches_thrust_stand(shared_data):
     # all four motors against the four measured rotor speeds [rpm].
     path = shared_data / "bitcraze-thrust-stand-2021" / "cf2.1-stock-prop.csv"
     if not path.exists():
-        pytest.skip(f"{path} is absent")
+        pytest.skip(f"thrust-stand file {path} is absent from the real-data folder")
     data = np.genfromtxt(path, delimiter=",", names=True)
     thrust_n = data["weightg"] * 1e-3 * 9.81  # grams-force -> N
     rpm2 = sum(data[f"rpm{i}"] ** 2 for i in range(1, 5))

@@ -110,7 +110,7 @@ def test_flatness_commands_fly_the_reference_open_loop():
 def test_lqr_hover_is_stabilising():
     ctrl, info = K.lqr_hover(MODEL, PARAMS, 0.01)
     assert float(jnp.abs(info.closed_loop_eigenvalues).max()) < 1.0
-    scipy_linalg = pytest.importorskip("scipy.linalg")
+    import scipy.linalg as scipy_linalg  # a declared test dependency: missing it is an install error, not a skip
     n = MODEL.num_rotors
     qm = np.diag([100.0] * 3 + [10.0] * 3 + [10.0, 10.0, 1.0] + [0.1] * 3 + [0.0] * n)
     rm = np.eye(n) / float(qj.hover_command(PARAMS)) ** 2
