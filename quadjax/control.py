@@ -173,6 +173,36 @@ def _unit(v):
     return tuple(c * inv for c in v)
 
 
+def _rate_torque(inertia, omega, alpha):
+    """Model-based torque for an angular acceleration: ``τ = I α + ω × I ω`` (tuples)."""
+    gyro = C.cross(omega, tuple(i * w for i, w in zip(inertia, omega)))
+    return tuple(i * a + c for i, a, c in zip(inertia, alpha, gyro))
+
+
+def body_rate_command(model: Model, params: Params, thrust: Array, rate_cmd: Array, omega: Array,
+                      rate_p: Any = (25.0, 25.0, 8.0)) -> Array:
+    """The innermost loop alone: collective thrust and body rates to rotor commands.
+
+    The rate loop of :func:`cascaded_pid` (``τ = I k_p (ω_cmd - ω) + ω × I ω``)
+    followed by :func:`mix`; the input of "collective thrust and body rates"
+    (CTBR) policies and of pilots' acro mode.
+
+    Args:
+      thrust: () N, collective thrust along the body z axis.
+      rate_cmd: (3,) rad/s, desired body rates.
+      omega: (3,) rad/s, measured body rates.
+      rate_p: (3,) 1/s, proportional gains of the rate loop.
+
+    Returns:
+      (n,) rotor commands in ``params.command_unit``, saturated as :func:`mix` does.
+    """
+    w, wc = C.unpack(omega), C.unpack(rate_cmd)
+    k = C.unpack(jnp.broadcast_to(jnp.asarray(rate_p, omega.dtype), (3,)))
+    alpha = [kp * (a - b) for kp, a, b in zip(k, wc, w)]
+    torque = _rate_torque(C.unpack(params.inertia), w, alpha)
+    return mix(model, params, thrust, torque)
+
+
 def cascaded_pid(model: Model, gains: PIDGains | None = None) -> Controller:
     """Build the cascaded position/attitude/rate controller for ``model``'s layout.
 
@@ -232,14 +262,10 @@ def cascaded_pid(model: Model, gains: PIDGains | None = None) -> Controller:
         )
         att_p, max_rate = C.unpack(g.att_p), C.unpack(g.max_rate)
         omega_cmd = [jnp.clip(-k * e, -mr, mr) for k, e, mr in zip(att_p, e_r, max_rate)]
-        # Rates -> torque (model-based: τ = I α + ω × I ω).
         e_w = [a - b for a, b in zip(omega_cmd, omega)]
         rate_int = [jnp.clip(i + e * dt, -g.rate_i_limit, g.rate_i_limit) for i, e in zip(C.unpack(cs.rate_int), e_w)]
-        inertia = C.unpack(params.inertia)
         alpha = [kp * e + ki * i for kp, e, ki, i in zip(C.unpack(g.rate_p), e_w, C.unpack(g.rate_i), rate_int)]
-        i_w = tuple(i * w for i, w in zip(inertia, omega))
-        gyro = C.cross(omega, i_w)
-        torque = tuple(i * a + c for i, a, c in zip(inertia, alpha, gyro))
+        torque = _rate_torque(C.unpack(params.inertia), omega, alpha)
         vel_int, rate_int = C.pack(vel_int), C.pack(rate_int)
         u = mix(model, params, thrust, torque)
         return u, PIDState(vel_int=vel_int, rate_int=rate_int)

@@ -1,0 +1,170 @@
+"""Train a hover policy with brax PPO on the CPU, then evaluate it on 1000 episodes.
+
+    python examples/train_hover_ppo.py --out out/ppo        # (needs the rl extra: make train-hover)
+
+The task (``quadjax_hover``): start within 0.5 m and 30° of the target, at
+rest, with randomised mass, thrust and moment coefficients, inertia and motor
+lag (:data:`quadjax.envs.DEFAULT_RANDOMIZATION`); success is staying within
+5 cm of the target for the whole of seconds 2 to 3 of the episode, without
+crashing. Writes ``reward_curve.png``, ``policy.params`` (brax's
+``model.save_params`` format), ``evaluation.json`` and prints the evaluation.
+Everything follows from ``--seed``: the same seed on the same machine gives
+the same policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from brax.io import model as brax_model
+from brax.training.agents.ppo import networks as ppo_networks
+from brax.training.agents.ppo import train as ppo
+
+from quadjax import envs as qenvs
+
+#: PPO settings used by the example (brax's ``ppo.train`` keywords).
+PPO_CONFIG = dict(
+    num_timesteps=6_000_000,
+    episode_length=200,
+    num_envs=1024,
+    batch_size=512,
+    num_minibatches=16,
+    unroll_length=16,
+    num_updates_per_batch=4,
+    discounting=0.97,
+    gae_lambda=0.95,
+    learning_rate=1e-3,
+    entropy_cost=3e-3,
+    clipping_epsilon=0.2,
+    normalize_observations=True,
+    reward_scaling=1.0,
+    bootstrap_on_timeout=True,
+    max_grad_norm=1.0,
+    num_evals=11,
+    num_eval_envs=256,
+    num_resets_per_eval=1,
+)
+HIDDEN = dict(policy_hidden_layer_sizes=(64, 64), value_hidden_layer_sizes=(128, 128))
+EVAL_STEPS = 150  # 3 s at 50 Hz
+HOLD_FROM = 100  # seconds 2 to 3
+TOLERANCE = 0.05  # m
+
+
+def make_env(**kwargs):
+    return qenvs.Hover(**kwargs)
+
+
+def train(seed: int = 0, env_kwargs: dict | None = None, progress=None, **overrides):
+    """Run brax PPO on the hover env; returns ``(make_policy, params, curve, seconds)``."""
+    env = make_env(**(env_kwargs or {}))
+    config = dict(PPO_CONFIG, **overrides)
+    curve = []
+
+    def on_progress(step, metrics):
+        curve.append((int(step), float(metrics["eval/episode_reward"]), float(metrics.get("eval/episode_distance", np.nan))))
+        if progress:
+            progress(step, metrics)
+
+    t0 = time.perf_counter()
+    make_policy, params, _ = ppo.train(
+        environment=env,
+        seed=seed,
+        network_factory=functools.partial(ppo_networks.make_ppo_networks, **HIDDEN),
+        progress_fn=on_progress,
+        **config,
+    )
+    return make_policy, params, curve, time.perf_counter() - t0
+
+
+def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env_kwargs: dict | None = None) -> dict:
+    """Fly the deterministic policy from ``num_episodes`` random starts; success statistics."""
+    env = make_env(**(env_kwargs or {}))
+    policy = make_policy(params, deterministic=True)
+    reset, step = jax.vmap(env.reset), jax.vmap(env.step)
+
+    @jax.jit
+    def run(key):
+        state = reset(jax.random.split(key, num_episodes))
+
+        def body(carry, k):
+            s, alive = carry
+            a, _ = jax.vmap(policy)(s.obs, jax.random.split(k, num_episodes))
+            s = step(s, a)
+            alive = alive & (s.done == 0)
+            return (s, alive), (s.metrics["distance"], alive)
+
+        alive0 = jnp.ones(num_episodes, bool)
+        _, (dist, alive) = jax.lax.scan(body, (state, alive0), jax.random.split(key, EVAL_STEPS))
+        start = jnp.linalg.norm(state.pipeline_state.vehicle.pos, axis=-1)
+        return dist, alive, start
+
+    dist, alive, start = map(np.asarray, run(jax.random.PRNGKey(seed)))
+    hold = dist[HOLD_FROM:]
+    ok = alive[-1] & (hold.max(axis=0) <= TOLERANCE)
+    return {
+        "episodes": num_episodes,
+        "success_rate": float(ok.mean()),
+        "crashed": int((~alive[-1]).sum()),
+        "max_error_after_2s_m": {"median": float(np.median(hold.max(0))), "p95": float(np.percentile(hold.max(0), 95))},
+        "final_error_m": {"median": float(np.median(dist[-1])), "p95": float(np.percentile(dist[-1], 95))},
+        "start_distance_m": {"max": float(start.max())},
+    }
+
+
+def plot_curve(curve, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps, reward, _ = zip(*curve)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(np.asarray(steps) / 1e6, reward, marker="o")
+    ax.set_xlabel("environment steps (millions)")
+    ax.set_ylabel("evaluation episode reward")
+    ax.set_title("brax PPO on quadjax_hover")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("out/ppo"))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--timesteps", type=int, default=PPO_CONFIG["num_timesteps"])
+    ap.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def progress(step, metrics):
+        print(f"  {step:>10,d} steps   eval reward {float(metrics['eval/episode_reward']):8.2f}", flush=True)
+
+    print(f"training brax PPO on quadjax_hover, {args.timesteps:,d} steps, seed {args.seed}")
+    make_policy, params, curve, seconds = train(args.seed, progress=progress, num_timesteps=args.timesteps)
+    result = evaluate(make_policy, params, args.episodes)
+    result.update(train_seconds=round(seconds, 1), timesteps=args.timesteps, seed=args.seed,
+                  steps_per_second=round(curve[-1][0] / seconds), reward_curve=curve)
+    brax_model.save_params(str(args.out / "policy.params"), params)
+    plot_curve(curve, args.out / "reward_curve.png")
+    (args.out / "evaluation.json").write_text(json.dumps(result, indent=2))
+    print(f"trained in {seconds:.0f} s ({result['steps_per_second']:,d} env steps/s incl. training)")
+    print(f"evaluation on {args.episodes} episodes: success {100 * result['success_rate']:.1f} % "
+          f"(within {100 * TOLERANCE:.0f} cm from 2 s to 3 s), crashed {result['crashed']}, "
+          f"max error after 2 s: median {100 * result['max_error_after_2s_m']['median']:.1f} cm, "
+          f"p95 {100 * result['max_error_after_2s_m']['p95']:.1f} cm")
+    print(f"wrote {args.out}/reward_curve.png, policy.params, evaluation.json")
+    return result
+
+
+if __name__ == "__main__":
+    main()

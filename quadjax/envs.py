@@ -1,0 +1,499 @@
+"""brax environments: hover, reach a random target, track a figure-8.
+
+Importing this module registers three environments with brax's registry::
+
+    import quadjax.envs
+    import brax.envs
+    env = brax.envs.get_environment("quadjax_hover", action="ctbr")
+
+=================  ==========================================================
+``quadjax_hover``  start within ``start_radius`` (0.5 m) and ``start_tilt``
+                   (30°) of a hover point, hold it (:class:`Hover`)
+``quadjax_reach``  start level near the origin, fly to a target drawn
+                   uniformly in a ball of ``target_radius`` (1 m) (:class:`Reach`)
+``quadjax_figure8`` track :func:`quadjax.controllers.figure_eight` from a
+                   random phase (:class:`Figure8`)
+=================  ==========================================================
+
+They are plain :class:`brax.envs.base.Env` subclasses: ``reset(rng)`` and
+``step(state, action)`` for **one** vehicle; batching and episodes come from
+brax's wrappers (``VmapWrapper``, ``EpisodeWrapper``, ``AutoResetWrapper``,
+or ``brax.envs.training.wrap``), and ``brax.training.agents.ppo.train`` takes
+them as they are. :class:`MeshWrapper` shards a batched env over devices.
+
+**Physics.** The core simulator (:func:`quadjax.simulate.step` arithmetic, RK4
+by default, motor lag and linear drag on) runs ``substeps`` steps per control
+period ``control_dt`` (defaults 4 × 5 ms: a 50 Hz policy). There is no ground
+and no obstacle: positions are free.
+
+**Actions** (``action=``), each component in ``[-1, 1]``; values outside are
+saturated to that range (an actuator limit, like the rotors' own):
+
+* ``"rotor"`` (default): normalised rotor commands. ``a_i`` asks rotor *i* for
+  ``(1 + a_i)`` times the *nominal* hover thrust ``m g / n`` (so ``a = 0`` is
+  hover for the nominal vehicle and ``a = -1`` is off); the command is the
+  nominal thrust law's inverse, saturated to ``[u_min, u_max]``.
+* ``"ctbr"``: collective thrust and body rates through the core's rate loop
+  (:func:`quadjax.control.body_rate_command`, run at every physics substep):
+  thrust ``(1 + a_0) m g`` (nominal mass), rates ``a_{1:4} · max_rate``.
+
+The policy's model of the vehicle is always the nominal preset; the plant uses
+the per-episode randomised parameters.
+
+**Observations** (all in SI units): position error ``p - p_ref`` (3, world),
+velocity error ``v - v_ref`` (3, world), the rotation matrix ``W_R_B`` row by
+row (9), body rates (3, body), the previous action (4); :class:`Figure8`
+appends the reference velocity (3). Optional Gaussian noise per group
+(:class:`ObservationNoise`).
+
+**Reward** per control step, with ``d = |p - p_ref|``::
+
+    r = exp(-d / pos_scale) + precision · exp(-(d / precision_scale)²)
+        - vel · |v - v_ref|² - rate · |ω|² - smooth · |a - a_prev|² - yaw · (1 - R_xx... heading term)
+
+    (heading term: ``yaw · (1 - cos ψ_err)`` from the body x axis projected
+    on the ground plane, ``ψ_err`` its angle to the world x axis)
+
+and ``-crash`` on the step that terminates. **Termination**: ``d >
+max_distance`` (2 m), the vehicle upside down (body z axis pointing down), or
+a non-finite state. Episode length is the wrapper's (``EpisodeWrapper``).
+
+**Domain randomisation** (:class:`Randomization`): at every ``reset`` the mass,
+thrust and moment coefficients, each principal inertia and the motor time
+constants are scaled by factors drawn uniformly in ``[1 - f, 1 + f]``; a
+constant wind force (uniform direction, magnitude up to ``wind`` N) may be
+added. The sampled parameters live in ``state.pipeline_state.params``; the
+env itself is never mutated. Note that brax's ``AutoResetWrapper`` restarts an
+episode from the *first* state of that environment slot (same parameters and
+start); brax PPO's ``num_resets_per_eval`` draws fresh ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+from brax.envs import base as brax_base
+from brax import envs as brax_envs
+
+from quadjax import _components as C
+from quadjax import control, dynamics
+from quadjax._pytree import pytree_dataclass
+from quadjax.controllers import figure_eight
+from quadjax.model import Model, State, initial_state
+from quadjax.params import Params, astype, preset, thrust_to_command, validate_params
+from quadjax.simulate import _step_components
+
+Array = jax.Array
+ACTIONS = ("rotor", "ctbr")
+
+
+@dataclasses.dataclass(frozen=True)
+class Randomization:
+    """Per-episode parameter randomisation: each factor is drawn in ``[1 - f, 1 + f]``.
+
+    Attributes:
+      mass, thrust_coef, moment_coef: relative half-widths.
+      inertia: relative half-width, drawn independently for each principal axis.
+      motor_tau: relative half-width of the motor time constants (up and down together).
+      wind: N, largest magnitude of a constant world-frame force (uniform direction).
+    """
+
+    mass: float = 0.0
+    thrust_coef: float = 0.0
+    moment_coef: float = 0.0
+    inertia: float = 0.0
+    motor_tau: float = 0.0
+    wind: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"Randomization.{f.name} = {v!r}: expected a finite number >= 0")
+            if f.name != "wind" and v >= 1:
+                raise ValueError(f"Randomization.{f.name} = {v!r}: expected < 1 (a factor 1 - f must stay positive)")
+
+
+#: The default randomisation of the training example: ±5 % mass and thrust
+#: coefficient, ±10 % moment coefficient and inertia, ±20 % motor lag.
+DEFAULT_RANDOMIZATION = Randomization(mass=0.05, thrust_coef=0.05, moment_coef=0.1, inertia=0.1, motor_tau=0.2)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationNoise:
+    """Standard deviations of Gaussian observation noise (0 = none).
+
+    Attributes:
+      pos: m.  vel: m/s.  rot: per rotation-matrix entry.  omega: rad/s.
+    """
+
+    pos: float = 0.0
+    vel: float = 0.0
+    rot: float = 0.0
+    omega: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward (see the module docstring)."""
+
+    pos_scale: float = 0.5
+    precision: float = 1.0
+    precision_scale: float = 0.05
+    vel: float = 0.05
+    rate: float = 0.005
+    smooth: float = 0.02
+    yaw: float = 0.1
+    crash: float = 10.0
+
+
+@pytree_dataclass
+class QuadState:
+    """``State.pipeline_state`` of the quadjax envs (one vehicle).
+
+    Attributes:
+      vehicle: the core :class:`~quadjax.model.State` (pos, vel, quat, omega, rotor).
+      params: this episode's (randomised) physical parameters.
+      target: (3,) m, hover/reach target, or the figure-8's phase offset
+        ``(t0, 0, 0)`` in seconds.
+      wind: (3,) N, constant world-frame disturbance force.
+      time: () s since the episode started.
+      action: (4,) previous action.
+    """
+
+    vehicle: State
+    params: Params
+    target: Array
+    wind: Array
+    time: Array
+    action: Array
+
+
+class QuadEnv(brax_base.Env):
+    """Base class: one quadrotor, a reference point, rewards for staying on it.
+
+    Args:
+      preset: name of the nominal parameter preset (:func:`quadjax.preset`).
+      action: ``"rotor"`` or ``"ctbr"`` (see the module docstring).
+      control_dt: s, policy period.
+      substeps: physics steps per control period.
+      integrator: the core's integrator name.
+      randomization: :class:`Randomization` (default: :data:`DEFAULT_RANDOMIZATION`).
+      obs_noise: :class:`ObservationNoise`.
+      reward: :class:`RewardWeights`.
+      max_distance: m, the episode terminates beyond it.
+      max_rate: (3,) rad/s, body rates at ``|a| = 1`` in ``"ctbr"`` mode.
+      rate_gain: (3,) 1/s, the rate loop's proportional gains in ``"ctbr"`` mode.
+      dtype: floating point type of states and observations.
+    """
+
+    def __init__(
+        self,
+        preset_name: str = "crazyflie21",
+        *,
+        action: str = "rotor",
+        control_dt: float = 0.02,
+        substeps: int = 4,
+        integrator: str = "rk4",
+        randomization: Optional[Randomization] = None,
+        obs_noise: ObservationNoise = ObservationNoise(),
+        reward: RewardWeights = RewardWeights(),
+        max_distance: float = 2.0,
+        max_rate: tuple = (8.0, 8.0, 3.0),
+        rate_gain: tuple = (25.0, 25.0, 8.0),
+        dtype: Any = jnp.float32,
+    ):
+        if action not in ACTIONS:
+            raise ValueError(f"action = {action!r}, expected one of {ACTIONS}")
+        if not (control_dt > 0 and math.isfinite(control_dt)):
+            raise ValueError(f"control_dt = {control_dt!r}: expected a positive number of seconds")
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ValueError(f"substeps = {substeps!r}: expected an integer >= 1")
+        if not max_distance > 0:
+            raise ValueError(f"max_distance = {max_distance!r}: expected > 0 m")
+        self.model = Model(integrator=integrator, motor_lag=True, drag="diagonal")
+        if self.model.num_rotors != 4:
+            raise NotImplementedError("the envs fly quadrotors (4 rotors)")
+        self.nominal = astype(preset(preset_name), dtype)
+        validate_params(self.nominal)
+        self.action_mode = action
+        self.control_dt = float(control_dt)
+        self.substeps = substeps
+        self.randomization = DEFAULT_RANDOMIZATION if randomization is None else randomization
+        self.obs_noise = obs_noise
+        self.weights = reward
+        self.max_distance = float(max_distance)
+        self.max_rate = tuple(float(x) for x in max_rate)
+        self.rate_gain = tuple(float(x) for x in rate_gain)
+        self.dtype = dtype
+
+    # -- brax interface -----------------------------------------------------
+
+    @property
+    def observation_size(self) -> int:
+        return 22
+
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def backend(self) -> str:
+        return "quadjax"
+
+    @property
+    def dt(self) -> float:
+        return self.control_dt
+
+    def reset(self, rng: Array) -> brax_base.State:
+        k_par, k_start, k_noise, k_info = jax.random.split(rng, 4)
+        params, wind = self.sample_params(k_par)
+        vehicle, target = self._initial(k_start, params)
+        zero = jnp.zeros((), self.dtype)
+        qs = QuadState(vehicle=vehicle, params=params, target=target, wind=wind, time=zero,
+                       action=jnp.zeros(4, self.dtype))
+        metrics = {"distance": self._distance(qs), "tilt_deg": _tilt_deg(vehicle.quat)}
+        return brax_base.State(pipeline_state=qs, obs=self._obs(qs, k_noise), reward=zero, done=zero,
+                               metrics=metrics, info={"rng": k_info})
+
+    def step(self, state: brax_base.State, action: Array) -> brax_base.State:
+        qs: QuadState = state.pipeline_state
+        a = jnp.clip(jnp.asarray(action, self.dtype), -1.0, 1.0)
+        vehicle = self._physics(qs, a)
+        nqs = qs.replace(vehicle=vehicle, time=qs.time + self.control_dt, action=a)
+        rng, k_noise = jax.random.split(state.info["rng"])
+        obs = self._obs(nqs, k_noise)
+        d = self._distance(nqs)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(vehicle)]))
+        upright = _body_z_up(vehicle.quat) > 0.0
+        crashed = (d > self.max_distance) | ~upright | ~finite
+        reward = jnp.where(crashed, -self.weights.crash, self._reward(nqs, a, qs.action, d))
+        # A non-finite state ends the episode; its observation is replaced by zeros so that
+        # the learner never sees NaN (the episode is over and reset by the wrapper).
+        obs = jnp.where(finite, obs, 0.0)
+        info = dict(state.info, rng=rng)
+        metrics = {"distance": d, "tilt_deg": _tilt_deg(vehicle.quat)}
+        return state.replace(pipeline_state=nqs, obs=obs, reward=reward.astype(self.dtype),
+                             done=crashed.astype(self.dtype), metrics=metrics, info=info)
+
+    # -- pieces -------------------------------------------------------------
+
+    def sample_params(self, rng: Array) -> tuple[Params, Array]:
+        """This episode's parameters and wind force (see :class:`Randomization`)."""
+        r, p = self.randomization, self.nominal
+        ks = jax.random.split(rng, 7)
+        u = lambda k, f, shape=(): 1.0 + f * jax.random.uniform(k, shape, self.dtype, -1.0, 1.0)
+        tau = u(ks[4], r.motor_tau)
+        params = p.replace(
+            mass=p.mass * u(ks[0], r.mass),
+            thrust_coef=p.thrust_coef * u(ks[1], r.thrust_coef),
+            moment_coef=p.moment_coef * u(ks[2], r.moment_coef),
+            inertia=p.inertia * u(ks[3], r.inertia, (3,)),
+            tau_up=p.tau_up * tau,
+            tau_down=p.tau_down * tau,
+        )
+        direction = _unit_vector(ks[5], self.dtype)
+        wind = direction * r.wind * jax.random.uniform(ks[6], (), self.dtype)
+        return params, wind
+
+    def _initial(self, rng: Array, params: Params) -> tuple[State, Array]:
+        raise NotImplementedError
+
+    def reference(self, qs: QuadState) -> tuple[Array, Array]:
+        """Reference position and velocity (world frame) at ``qs.time``."""
+        return qs.target, jnp.zeros(3, self.dtype)
+
+    def _distance(self, qs: QuadState) -> Array:
+        ref, _ = self.reference(qs)
+        return jnp.linalg.norm(qs.vehicle.pos - ref)
+
+    def _command(self, a: Array, omega: Array) -> Array:
+        p, n = self.nominal, 4
+        if self.action_mode == "rotor":
+            force = (1.0 + a) * (p.mass * p.gravity / n)
+            return jnp.clip(thrust_to_command(p, force), p.u_min, p.u_max)
+        thrust = (1.0 + a[0]) * p.mass * p.gravity
+        rates = a[1:] * jnp.asarray(self.max_rate, self.dtype)
+        return control.body_rate_command(self.model, p, thrust, rates, omega, self.rate_gain)
+
+    def _physics(self, qs: QuadState, a: Array) -> State:
+        model, h = self.model, self.control_dt / self.substeps
+        pc = dynamics.component_params(model, qs.params)
+        wind = C.unpack(qs.wind)
+        held = C.unpack(self._command(a, qs.vehicle.omega)) if self.action_mode == "rotor" else None
+
+        def body(s, _):
+            u = held if held is not None else C.unpack(self._command(a, C.pack(s.omega)))
+            return _step_components(model, pc, s, u, h, ext_force=wind), None
+
+        s, _ = jax.lax.scan(body, C.unpack_tree(qs.vehicle), None, length=self.substeps)
+        s = s.replace(quat=C.normalize(s.quat))
+        return C.pack_tree(s)
+
+    def _obs(self, qs: QuadState, rng: Array) -> Array:
+        v = qs.vehicle
+        ref_pos, ref_vel = self.reference(qs)
+        rot = _rotmat(v.quat).reshape(9)
+        groups = [v.pos - ref_pos, v.vel - ref_vel, rot, v.omega]
+        stds = (self.obs_noise.pos, self.obs_noise.vel, self.obs_noise.rot, self.obs_noise.omega)
+        keys = jax.random.split(rng, 4)
+        groups = [g + s * jax.random.normal(k, g.shape, self.dtype) if s > 0 else g
+                  for g, s, k in zip(groups, stds, keys)]
+        return jnp.concatenate(groups + [qs.action] + self._extra_obs(qs))
+
+    def _extra_obs(self, qs: QuadState) -> list:
+        return []
+
+    def _reward(self, qs: QuadState, a: Array, a_prev: Array, d: Array) -> Array:
+        w, v = self.weights, qs.vehicle
+        _, ref_vel = self.reference(qs)
+        e_v = v.vel - ref_vel
+        r = jnp.exp(-d / w.pos_scale) + w.precision * jnp.exp(-((d / w.precision_scale) ** 2))
+        x_b = _rotmat(v.quat)[:, 0]
+        heading = x_b[0] * jax.lax.rsqrt(x_b[0] ** 2 + x_b[1] ** 2 + 1e-12)  # cos of the heading error
+        r = r - w.vel * jnp.sum(e_v**2) - w.rate * jnp.sum(v.omega**2) - w.smooth * jnp.sum((a - a_prev) ** 2)
+        return r - w.yaw * (1.0 - heading)
+
+    def _start(self, rng: Array, params: Params, radius: float, tilt_deg: float, centre: Array) -> State:
+        """A vehicle at rest within ``radius`` of ``centre`` and ``tilt_deg`` of level, rotors at hover."""
+        k_pos, k_axis, k_angle = jax.random.split(rng, 3)
+        pos = centre + _in_ball(k_pos, radius, self.dtype)
+        axis = _unit_vector(k_axis, self.dtype)
+        angle = jnp.deg2rad(tilt_deg) * jax.random.uniform(k_angle, (), self.dtype)
+        quat = jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
+        hover = thrust_to_command(params, params.mass * params.gravity / 4)
+        return initial_state(self.model, params, pos=pos, quat=quat, rotor=jnp.full(4, hover), dtype=self.dtype)
+
+
+class Hover(QuadEnv):
+    """Hold a point: start within ``start_radius`` m and ``start_tilt`` degrees
+    (a rotation about a uniformly random axis) of it, at rest, rotors at hover.
+    The target is the origin (positions are relative; there is no ground)."""
+
+    def __init__(self, preset_name: str = "crazyflie21", *, start_radius: float = 0.5, start_tilt: float = 30.0,
+                 **kwargs: Any):
+        super().__init__(preset_name, **kwargs)
+        self.start_radius, self.start_tilt = float(start_radius), float(start_tilt)
+
+    def _initial(self, rng, params):
+        target = jnp.zeros(3, self.dtype)
+        return self._start(rng, params, self.start_radius, self.start_tilt, target), target
+
+
+class Reach(QuadEnv):
+    """Fly to a target drawn uniformly in a ball of ``target_radius`` m around
+    the start (near the origin: within ``start_radius`` m and ``start_tilt``
+    degrees of level)."""
+
+    def __init__(self, preset_name: str = "crazyflie21", *, target_radius: float = 1.0, start_radius: float = 0.05,
+                 start_tilt: float = 5.0, **kwargs: Any):
+        super().__init__(preset_name, **kwargs)
+        self.target_radius, self.start_radius, self.start_tilt = float(target_radius), float(start_radius), float(start_tilt)
+
+    def _initial(self, rng, params):
+        k_t, k_s = jax.random.split(rng)
+        target = _in_ball(k_t, self.target_radius, self.dtype)
+        return self._start(k_s, params, self.start_radius, self.start_tilt, jnp.zeros(3, self.dtype)), target
+
+
+class Figure8(QuadEnv):
+    """Track the lemniscate :func:`quadjax.controllers.figure_eight` (``size``
+    m, ``period`` s), starting on it at a uniformly random phase, within
+    ``start_radius`` m and ``start_tilt`` degrees. The observation appends the
+    reference velocity (3)."""
+
+    def __init__(self, preset_name: str = "crazyflie21", *, size: tuple = (1.0, 0.5), period: float = 8.0,
+                 start_radius: float = 0.05, start_tilt: float = 5.0, **kwargs: Any):
+        super().__init__(preset_name, **kwargs)
+        self.size, self.period = tuple(float(s) for s in size), float(period)
+        self.start_radius, self.start_tilt = float(start_radius), float(start_tilt)
+
+    @property
+    def observation_size(self) -> int:
+        return 25
+
+    def reference(self, qs):
+        ref = figure_eight(qs.time + qs.target[0], size=self.size, period=self.period, height=0.0)
+        return ref.pos.astype(self.dtype), ref.vel.astype(self.dtype)
+
+    def _extra_obs(self, qs):
+        return [self.reference(qs)[1]]
+
+    def _initial(self, rng, params):
+        k_t, k_s = jax.random.split(rng)
+        t0 = self.period * jax.random.uniform(k_t, (), self.dtype)
+        target = jnp.stack([t0, jnp.zeros_like(t0), jnp.zeros_like(t0)])
+        ref = figure_eight(t0, size=self.size, period=self.period, height=0.0)
+        s = self._start(k_s, params, self.start_radius, self.start_tilt, ref.pos.astype(self.dtype))
+        return s.replace(vel=ref.vel.astype(self.dtype)), target
+
+
+class MeshWrapper(brax_base.Wrapper):
+    """Shard a *batched* env (after ``VmapWrapper``) over ``mesh``'s vehicle axis.
+
+    Every array with a leading batch axis in the state (and the reset keys) is
+    constrained to ``NamedSharding(mesh, P(axis))``, so under ``jit`` each
+    device steps its own share of the environments; results equal the
+    unsharded env. The batch size must be divisible by the number of devices
+    on ``axis``. Build the mesh with :func:`quadjax.vehicle_mesh`.
+    """
+
+    def __init__(self, env: brax_base.Env, mesh: jax.sharding.Mesh, axis: Optional[str] = None):
+        super().__init__(env)
+        self.mesh = mesh
+        self.axis = axis or mesh.axis_names[0]
+
+    def _constrain(self, tree: Any) -> Any:
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        size = self.mesh.shape[self.axis]
+
+        def one(x):
+            if not hasattr(x, "ndim") or x.ndim == 0:
+                return x
+            if x.shape[0] % size:
+                raise ValueError(f"MeshWrapper: batch axis {x.shape[0]} is not divisible by mesh axis "
+                                 f"{self.axis!r} of size {size}")
+            return jax.lax.with_sharding_constraint(x, NamedSharding(self.mesh, PartitionSpec(self.axis)))
+
+        return jax.tree.map(one, tree)
+
+    def reset(self, rng: Array) -> brax_base.State:
+        return self._constrain(self.env.reset(self._constrain(rng)))
+
+    def step(self, state: brax_base.State, action: Array) -> brax_base.State:
+        return self._constrain(self.env.step(state, self._constrain(action)))
+
+
+def _rotmat(q: Array) -> Array:
+    rows = C.quat_to_rotmat_rows(C.unpack(q))
+    return jnp.stack([jnp.stack(r) for r in rows])
+
+
+def _body_z_up(q: Array) -> Array:
+    w, x, y, z = C.unpack(q)
+    return w * w - x * x - y * y + z * z  # (W_R_B)_zz
+
+
+def _tilt_deg(q: Array) -> Array:
+    return jnp.rad2deg(jnp.arccos(jnp.clip(_body_z_up(q), -1.0, 1.0)))
+
+
+def _unit_vector(rng: Array, dtype: Any) -> Array:
+    v = jax.random.normal(rng, (3,), dtype)
+    return v / jnp.maximum(jnp.linalg.norm(v), 1e-12)
+
+
+def _in_ball(rng: Array, radius: float, dtype: Any) -> Array:
+    k_dir, k_r = jax.random.split(rng)
+    r = radius * jax.random.uniform(k_r, (), dtype) ** (1.0 / 3.0)
+    return r * _unit_vector(k_dir, dtype)
+
+
+ENVS = {"quadjax_hover": Hover, "quadjax_reach": Reach, "quadjax_figure8": Figure8}
+for _name, _cls in ENVS.items():
+    brax_envs.register_environment(_name, _cls)
