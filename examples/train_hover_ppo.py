@@ -46,7 +46,6 @@ PPO_CONFIG = dict(
     clipping_epsilon=0.2,
     normalize_observations=True,
     reward_scaling=1.0,
-    bootstrap_on_timeout=True,
     max_grad_norm=1.0,
     num_evals=11,
     num_eval_envs=256,

@@ -46,15 +46,16 @@ row (9), body rates (3, body), the previous action (4); :class:`Figure8`
 appends the reference velocity (3). Optional Gaussian noise per group
 (:class:`ObservationNoise`).
 
-**Reward** per control step, with ``d = |p - p_ref|``::
+**Reward** per control step, with ``d = |p - p_ref|`` and the weights of
+:class:`RewardWeights`::
 
     r = exp(-d / pos_scale) + precision · exp(-(d / precision_scale)²)
-        - vel · |v - v_ref|² - rate · |ω|² - smooth · |a - a_prev|² - yaw · (1 - R_xx... heading term)
+        - vel · |v - v_ref|² - rate · |ω|² - smooth · |a - a_prev|²
+        - yaw · (1 - cos ψ)
 
-    (heading term: ``yaw · (1 - cos ψ_err)`` from the body x axis projected
-    on the ground plane, ``ψ_err`` its angle to the world x axis)
-
-and ``-crash`` on the step that terminates. **Termination**: ``d >
+where ``ψ`` is the heading error (angle between the world x axis and the
+body x axis projected on the ground plane). A terminating step gets
+``-crash`` instead. **Termination**: ``d >
 max_distance`` (2 m), the vehicle upside down (body z axis pointing down), or
 a non-finite state. Episode length is the wrapper's (``EpisodeWrapper``).
 
@@ -262,6 +263,9 @@ class QuadEnv(brax_base.Env):
 
     def step(self, state: brax_base.State, action: Array) -> brax_base.State:
         qs: QuadState = state.pipeline_state
+        if jnp.shape(action) != (4,):
+            raise ValueError(f"action has shape {jnp.shape(action)}, expected (4,) for one vehicle "
+                             "(batch with brax's VmapWrapper)")
         a = jnp.clip(jnp.asarray(action, self.dtype), -1.0, 1.0)
         vehicle = self._physics(qs, a)
         nqs = qs.replace(vehicle=vehicle, time=qs.time + self.control_dt, action=a)
@@ -276,7 +280,7 @@ class QuadEnv(brax_base.Env):
         # the learner never sees NaN (the episode is over and reset by the wrapper).
         obs = jnp.where(finite, obs, 0.0)
         info = dict(state.info, rng=rng)
-        metrics = {"distance": d, "tilt_deg": _tilt_deg(vehicle.quat)}
+        metrics = dict(state.metrics, distance=d, tilt_deg=_tilt_deg(vehicle.quat))
         return state.replace(pipeline_state=nqs, obs=obs, reward=reward.astype(self.dtype),
                              done=crashed.astype(self.dtype), metrics=metrics, info=info)
 

@@ -1,0 +1,307 @@
+"""brax environments: physics equal the core simulator, randomisation, termination, wrappers, sharding, PPO.
+
+brax lives in the ``rl`` extra (it bounds jax below 0.10); ``make test`` runs
+this file in that environment (``.venv-rl``) and the rest of the suite in the
+default one, where these tests are skipped.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+pytest.importorskip("brax", reason="brax is in the rl extra; `make test` runs this file in .venv-rl")
+
+import brax.envs  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from brax.envs.wrappers import training as wrappers  # noqa: E402
+
+import quadjax as qj  # noqa: E402
+from quadjax import envs as qenvs  # noqa: E402
+from quadjax import rotations as rot  # noqa: E402
+
+F64 = jnp.float64
+KEY = jax.random.PRNGKey(0)
+NONE = qenvs.Randomization()
+
+
+def _env(cls=qenvs.Hover, **kw):
+    kw.setdefault("dtype", F64)
+    return cls(**kw)
+
+
+def test_registered_and_sizes():
+    for name, cls in qenvs.ENVS.items():
+        env = brax.envs.get_environment(name, action="ctbr")
+        assert isinstance(env, cls) and env.action_mode == "ctbr"
+        s = env.reset(KEY)
+        assert s.obs.shape == (env.observation_size,) and env.action_size == 4
+        assert s.obs.dtype == jnp.float32  # float32 by default
+    assert qenvs.Figure8().observation_size == 25
+
+
+@pytest.mark.parametrize("action", ["rotor", "ctbr"])
+def test_zero_action_hovers_the_nominal_vehicle(action):
+    # No randomisation, start on the target, level: a = 0 is hover, so nothing moves (float64, < 1e-9 m).
+    env = _env(action=action, randomization=NONE, start_radius=0.0, start_tilt=0.0)
+    s = env.reset(KEY)
+    step = jax.jit(env.step)
+    for _ in range(50):
+        s = step(s, jnp.zeros(4))
+    assert float(s.metrics["distance"]) < 1e-9
+    assert float(s.done) == 0.0
+    assert float(s.reward) == pytest.approx(2.0, abs=1e-9)  # both position terms at their maximum, no penalty
+
+
+def test_env_step_equals_core_rollout():
+    # One control period of the env = `substeps` core steps with the same held commands, the
+    # episode's sampled parameters and wind: an independent path through quadjax.rollout.
+    rand = qenvs.Randomization(mass=0.1, thrust_coef=0.1, moment_coef=0.1, inertia=0.2, motor_tau=0.3, wind=0.05)
+    env = _env(randomization=rand)
+    s = env.reset(jax.random.PRNGKey(3))
+    a = jnp.array([0.2, -0.1, 0.05, 0.3])
+    s1 = env.step(s, a)
+    qs = s.pipeline_state
+    p0 = env.nominal
+    u = qj.thrust_to_command(p0, (1 + a) * p0.mass * p0.gravity / 4)
+    ref = qj.rollout(env.model, qs.params, qs.vehicle, u, env.control_dt / env.substeps, num_steps=env.substeps,
+                     trajectory=False, ext_force=qs.wind)
+    for name in ("pos", "vel", "quat", "omega", "rotor"):
+        np.testing.assert_allclose(getattr(s1.pipeline_state.vehicle, name), getattr(ref, name), rtol=1e-12, atol=1e-12)
+    assert float(jnp.linalg.norm(qs.wind)) > 0
+
+
+def test_observation_layout_and_rotation():
+    env = _env(randomization=NONE)
+    s = env.step(env.reset(KEY), jnp.array([0.1, 0.0, -0.1, 0.0]))
+    v, o = s.pipeline_state.vehicle, s.obs
+    np.testing.assert_allclose(o[0:3], v.pos - s.pipeline_state.target, atol=1e-12)
+    np.testing.assert_allclose(o[3:6], v.vel, atol=1e-12)
+    np.testing.assert_allclose(o[6:15].reshape(3, 3), rot.quat_to_rotmat(v.quat), atol=1e-12)
+    np.testing.assert_allclose(o[15:18], v.omega, atol=1e-12)
+    np.testing.assert_allclose(o[18:22], [0.1, 0.0, -0.1, 0.0], atol=1e-12)
+
+
+def test_observation_noise_has_the_stated_std():
+    noise = qenvs.ObservationNoise(pos=0.01, vel=0.0, rot=0.0, omega=0.1)
+    clean, noisy = _env(randomization=NONE), _env(randomization=NONE, obs_noise=noise)
+    keys = jax.random.split(KEY, 4000)
+    d = jax.vmap(noisy.reset)(keys).obs - jax.vmap(clean.reset)(keys).obs
+    # 4000 samples x 3 components: the sample std is within 5 % of the true one.
+    assert np.std(d[:, 0:3]) == pytest.approx(0.01, rel=0.05)
+    assert np.std(d[:, 15:18]) == pytest.approx(0.1, rel=0.05)
+    assert np.abs(d[:, 3:15]).max() == 0.0
+
+
+def test_randomization_in_state_within_ranges():
+    rand = qenvs.Randomization(mass=0.1, thrust_coef=0.05, moment_coef=0.2, inertia=0.1, motor_tau=0.3, wind=0.02)
+    env = _env(randomization=rand)
+    nominal = jax.tree.map(np.asarray, env.nominal)
+    states = jax.vmap(env.reset)(jax.random.split(KEY, 2000))
+    p = states.pipeline_state.params
+    for name, f in (("mass", 0.1), ("thrust_coef", 0.05), ("moment_coef", 0.2), ("tau_up", 0.3)):
+        ratio = np.asarray(getattr(p, name)) / getattr(nominal, name)
+        assert ratio.min() >= 1 - f - 1e-12 and ratio.max() <= 1 + f + 1e-12, name
+        assert ratio.min() < 1 - 0.9 * f and ratio.max() > 1 + 0.9 * f, name  # the range is covered
+    np.testing.assert_array_equal(p.tau_up, p.tau_down)
+    ratio = np.asarray(p.inertia) / nominal.inertia
+    assert np.abs(ratio - 1).max() <= 0.1 + 1e-12
+    assert abs(np.corrcoef(ratio[:, 0], ratio[:, 1])[0, 1]) < 0.1  # axes drawn independently
+    wind = np.linalg.norm(states.pipeline_state.wind, axis=-1)
+    assert wind.max() <= 0.02 + 1e-12 and wind.max() > 0.019
+    # The env is never mutated, and resets are a pure function of the key.
+    assert jax.tree.all(jax.tree.map(lambda a, b: np.array_equal(a, b), jax.tree.map(np.asarray, env.nominal), nominal))
+    again = env.reset(jax.random.split(KEY, 2000)[7])
+    np.testing.assert_array_equal(again.pipeline_state.params.mass, p.mass[7])
+
+
+def test_hover_starts_within_radius_and_tilt():
+    env = _env()
+    qs = jax.vmap(env.reset)(jax.random.split(KEY, 3000)).pipeline_state
+    dist = np.linalg.norm(qs.vehicle.pos, axis=-1)
+    tilt = np.rad2deg(2 * np.arccos(np.clip(np.abs(qs.vehicle.quat[:, 0]), 0, 1)))  # full rotation angle
+    assert dist.max() <= 0.5 + 1e-12 and dist.max() > 0.48
+    assert tilt.max() <= 30 + 1e-9 and tilt.max() > 29
+    np.testing.assert_allclose(np.linalg.norm(qs.vehicle.quat, axis=-1), 1.0, atol=1e-12)
+    assert np.abs(qs.vehicle.vel).max() == 0.0
+
+
+def test_reach_and_figure8_references():
+    reach = _env(qenvs.Reach, target_radius=1.0)
+    qs = jax.vmap(reach.reset)(jax.random.split(KEY, 1000)).pipeline_state
+    assert np.linalg.norm(qs.target, axis=-1).max() <= 1.0 + 1e-12
+    assert np.linalg.norm(qs.vehicle.pos, axis=-1).max() <= 0.05 + 1e-12
+    f8 = _env(qenvs.Figure8, start_radius=0.0, start_tilt=0.0, randomization=NONE)
+    s = f8.reset(KEY)
+    t0 = float(s.pipeline_state.target[0])
+    ref = qj.controllers.figure_eight(t0, height=0.0)
+    np.testing.assert_allclose(s.pipeline_state.vehicle.pos, ref.pos, atol=1e-12)
+    np.testing.assert_allclose(s.pipeline_state.vehicle.vel, ref.vel, atol=1e-12)
+    np.testing.assert_allclose(s.obs[22:25], ref.vel, atol=1e-12)  # reference velocity appended
+    s = f8.step(s, jnp.zeros(4))
+    ref = qj.controllers.figure_eight(t0 + 0.02, height=0.0)
+    np.testing.assert_allclose(s.obs[0:3], s.pipeline_state.vehicle.pos - ref.pos, atol=1e-12)
+
+
+def test_ctbr_actions_follow_the_documented_signs():
+    env = _env(action="ctbr", randomization=NONE, start_radius=0.0, start_tilt=0.0)
+    s = env.reset(KEY)
+    step = jax.jit(env.step)
+    for axis in range(3):
+        # The rate loop (P, k = 25 / 25 / 8 1/s) behind a 70 ms motor lag is an underdamped
+        # second-order system with no steady-state error: after 1 s it holds the commanded rate.
+        a = jnp.zeros(4).at[1 + axis].set(0.05)
+        s1 = s
+        for _ in range(50):
+            s1 = step(s1, a)
+        w = np.asarray(s1.pipeline_state.vehicle.omega)
+        target = 0.05 * env.max_rate[axis]
+        assert w[axis] == pytest.approx(target, rel=0.03), (axis, w)
+        assert np.abs(np.delete(w, axis)).max() < 1e-3 * target
+    up = s
+    for _ in range(25):  # 0.5 s at +10 % thrust: climbs, starting from rest
+        up = step(up, jnp.array([0.1, 0.0, 0.0, 0.0]))
+    assert float(up.pipeline_state.vehicle.vel[2]) > 0.2
+
+
+def test_termination_far_upside_down_and_crash_reward():
+    env = _env(randomization=NONE, start_radius=0.0, start_tilt=0.0)
+    s = env.reset(KEY)
+    far = s.replace(pipeline_state=s.pipeline_state.replace(
+        vehicle=s.pipeline_state.vehicle.replace(pos=jnp.array([0.0, 0.0, 2.5]))))
+    out = env.step(far, jnp.zeros(4))
+    assert float(out.done) == 1.0 and float(out.reward) == -env.weights.crash
+    flipped = s.replace(pipeline_state=s.pipeline_state.replace(
+        vehicle=s.pipeline_state.vehicle.replace(quat=jnp.array([0.0, 1.0, 0.0, 0.0]))))
+    assert float(env.step(flipped, jnp.zeros(4)).done) == 1.0
+    nan = s.replace(pipeline_state=s.pipeline_state.replace(
+        vehicle=s.pipeline_state.vehicle.replace(vel=jnp.array([np.nan, 0.0, 0.0]))))
+    out = env.step(nan, jnp.zeros(4))
+    assert float(out.done) == 1.0 and np.isfinite(np.asarray(out.obs)).all()
+
+
+def test_brax_training_wrappers_episode_and_autoreset():
+    env = wrappers.wrap(_env(), episode_length=5)
+    s = jax.jit(env.reset)(jax.random.split(KEY, 8))
+    first = s.pipeline_state.vehicle.pos
+    step = jax.jit(env.step)
+    a = jnp.full((8, 4), 0.3)
+    for i in range(5):
+        s = step(s, a)
+    np.testing.assert_array_equal(s.done, 1.0)
+    np.testing.assert_array_equal(s.info["truncation"], 1.0)
+    np.testing.assert_allclose(s.pipeline_state.vehicle.pos, first)  # auto-reset to the episode's first state
+    assert s.info["episode_metrics"]["length"].tolist() == [5.0] * 8
+    s = step(s, a)
+    assert float(s.done.max()) == 0.0 and s.info["steps"].tolist() == [1.0] * 8
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="action = 'thrust'"):
+        qenvs.Hover(action="thrust")
+    with pytest.raises(ValueError, match="control_dt = 0"):
+        qenvs.Hover(control_dt=0)
+    with pytest.raises(ValueError, match="substeps = 0"):
+        qenvs.Hover(substeps=0)
+    with pytest.raises(ValueError, match=r"Randomization.mass = 1.5: expected < 1"):
+        qenvs.Randomization(mass=1.5)
+    with pytest.raises(ValueError, match=r"Randomization.wind = -1"):
+        qenvs.Randomization(wind=-1.0)
+    with pytest.raises(ValueError, match="preset = 'no_such_preset'"):
+        qenvs.Hover("no_such_preset")
+    env = qenvs.Hover()
+    with pytest.raises(ValueError, match=r"action has shape \(8, 4\), expected \(4,\)"):
+        env.step(env.reset(KEY), jnp.zeros((8, 4)))
+
+
+def test_body_rate_command_signs():
+    # The rate loop alone: no rate error and m g of thrust is hover; a positive rate error
+    # produces a positive torque about that axis (checked through the core's wrench model).
+    model, p = qj.Model(), qj.preset("crazyflie21", dtype=F64)
+    u = qj.control.body_rate_command(model, p, p.mass * p.gravity, jnp.zeros(3), jnp.zeros(3))
+    np.testing.assert_allclose(u, qj.hover_command(p) * np.ones(4), rtol=1e-9)
+    for axis in range(3):
+        cmd = jnp.zeros(3).at[axis].set(1.0)
+        u = qj.control.body_rate_command(model, p, p.mass * p.gravity, cmd, jnp.zeros(3))
+        force, torque = qj.dynamics.body_wrench(model, p, u, jnp.zeros(4), jnp.zeros(3))
+        assert float(torque[axis]) > 0 and np.abs(np.delete(np.asarray(torque), axis)).max() < 1e-9 * abs(float(torque[axis])) + 1e-15
+        expected = 25.0 if axis < 2 else 8.0
+        assert float(torque[axis]) == pytest.approx(float(p.inertia[axis]) * expected, rel=1e-6)
+
+
+def _run(script: str, devices: int = 1, timeout: int = 600) -> str:
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    if devices > 1:
+        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env, capture_output=True, text=True,
+                          timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout
+
+
+def test_mesh_wrapper_sharded_equals_unsharded():
+    out = _run(
+        """
+        import jax, jax.numpy as jnp, numpy as np
+        import quadjax as qj
+        from quadjax import envs as qenvs
+        from brax.envs.wrappers import training as W
+        assert len(jax.devices()) == 4
+        env = qenvs.Hover(randomization=qenvs.Randomization(mass=0.1, wind=0.02))
+        plain = W.wrap(env, episode_length=20)
+        mesh = qj.vehicle_mesh()
+        sharded = qenvs.MeshWrapper(W.wrap(env, episode_length=20), mesh)
+        keys = jax.random.split(jax.random.PRNGKey(0), 8)
+        a = jax.random.uniform(jax.random.PRNGKey(1), (30, 8, 4), minval=-0.3, maxval=0.3)
+
+        def run(e):
+            @jax.jit
+            def go(keys, a):
+                s = e.reset(keys)
+                s, obs = jax.lax.scan(lambda s, u: (lambda n: (n, n.obs))(e.step(s, u)), s, a)
+                return s, obs
+            return go(keys, a)
+
+        (s0, o0), (s1, o1) = run(plain), run(sharded)
+        assert len(s1.obs.sharding.device_set) == 4, s1.obs.sharding
+        np.testing.assert_allclose(np.asarray(o0), np.asarray(o1), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(s0.pipeline_state.vehicle.pos), np.asarray(s1.pipeline_state.vehicle.pos), rtol=1e-6, atol=1e-6)
+        try:
+            jax.jit(sharded.reset)(jax.random.split(jax.random.PRNGKey(0), 6))
+        except ValueError as e:
+            assert "not divisible" in str(e)
+        else:
+            raise AssertionError("expected a ValueError")
+        print("MESH-OK")
+        """,
+        devices=4,
+    )
+    assert "MESH-OK" in out
+
+
+def test_ppo_improves_hover_reward():
+    # A few brax PPO iterations (float32, fresh interpreter, fixed seed) raise the evaluation reward.
+    out = _run(
+        """
+        import functools
+        from brax.training.agents.ppo import networks, train as ppo
+        from quadjax import envs as qenvs
+        rewards = []
+        ppo.train(environment=qenvs.Hover(), num_timesteps=400_000, episode_length=100, num_envs=256,
+                  batch_size=256, num_minibatches=8, unroll_length=16, num_updates_per_batch=4,
+                  discounting=0.97, learning_rate=1e-3, entropy_cost=3e-3, normalize_observations=True,
+                  num_evals=4, num_eval_envs=128, seed=0,
+                  network_factory=functools.partial(networks.make_ppo_networks,
+                                                    policy_hidden_layer_sizes=(32, 32),
+                                                    value_hidden_layer_sizes=(64, 64)),
+                  progress_fn=lambda step, m: rewards.append(float(m["eval/episode_reward"])))
+        print("REWARDS", *rewards)
+        """
+    )
+    rewards = [float(x) for x in out.split("REWARDS")[1].split()]
+    assert len(rewards) == 4
+    assert rewards[-1] > rewards[0] + 5.0, rewards
