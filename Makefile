@@ -5,16 +5,29 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-dev
+# Reinforcement learning (brax) lives in its own environment: the rl extra bounds
+# jax below 0.10 (brax 0.14.2's PPO needs jax.device_put_replicated), the default one does not.
+RLVENV ?= .venv-rl
+RLPY := $(RLVENV)/bin/python
+RLSTAMP := $(RLVENV)/.installed-rl
 
-.PHONY: demo demo-fleet test bench venv clean
+.PHONY: demo demo-fleet test test-core test-rl train-hover bench bench-rl venv venv-rl clean
 
 venv: $(STAMP)
+
+venv-rl: $(RLSTAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
+
+$(RLSTAMP): pyproject.toml
+	test -x $(RLPY) || $(PYTHON) -m venv $(RLVENV)
+	$(RLPY) -m pip install --quiet --upgrade pip
+	$(RLPY) -m pip install --quiet -e ".[rl,test]"
+	touch $(RLSTAMP)
 
 demo: $(STAMP)
 	$(PY) examples/sysid_demo.py --out out
@@ -23,8 +36,18 @@ demo-fleet: $(STAMP)
 	$(VENV)/bin/quadjax simulate --preset crazyflie21 --num 1024 --duration 4 --controller-setpoint 0,0,1 \
 		--plot out/demo.png --out out/demo.npz
 
-test: $(STAMP)
+# The whole suite in the default environment (the brax tests skip there), then the
+# brax tests and the core paths they use in the rl environment.
+test: test-core test-rl
+
+test-core: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile tests
+
+test-rl: $(RLSTAMP)
+	$(RLPY) -m pytest -q -n 2 --dist load tests/test_envs.py tests/test_simulate.py tests/test_sharding.py
+
+train-hover: $(RLSTAMP)
+	$(RLPY) examples/train_hover_ppo.py --out out/ppo
 
 bench: $(STAMP)
 	$(PY) benchmarks/throughput.py
@@ -32,5 +55,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/identify.py
 	$(PY) benchmarks/trajopt.py
 
+bench-rl: $(RLSTAMP)
+	$(RLPY) benchmarks/env_throughput.py
+
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) $(RLVENV) out .pytest_cache

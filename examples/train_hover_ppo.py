@@ -142,6 +142,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timesteps", type=int, default=PPO_CONFIG["num_timesteps"])
     ap.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
+    ap.add_argument("--evals", type=int, default=PPO_CONFIG["num_evals"], help="evaluations during training (reward curve points)")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -149,7 +150,8 @@ def main(argv=None) -> dict:
         print(f"  {step:>10,d} steps   eval reward {float(metrics['eval/episode_reward']):8.2f}", flush=True)
 
     print(f"training brax PPO on quadjax_hover, {args.timesteps:,d} steps, seed {args.seed}")
-    make_policy, params, curve, seconds = train(args.seed, progress=progress, num_timesteps=args.timesteps)
+    make_policy, params, curve, seconds = train(args.seed, progress=progress, num_timesteps=args.timesteps,
+                                                num_evals=args.evals)
     result = evaluate(make_policy, params, args.episodes)
     result.update(train_seconds=round(seconds, 1), timesteps=args.timesteps, seed=args.seed,
                   steps_per_second=round(curve[-1][0] / seconds), reward_curve=curve)

@@ -258,7 +258,7 @@ def rollout_controlled(
     return final, last_u, cstate
 
 
-@functools.partial(jax.jit, static_argnames=("model", "num_steps", "trajectory", "checkpoint", "unroll"))
+@functools.partial(jax.jit, static_argnames=("model", "num_steps", "trajectory", "checkpoint", "unroll", "mesh"))
 def simulate(
     model: Model,
     params: Params,
@@ -270,6 +270,7 @@ def simulate(
     trajectory: bool = True,
     checkpoint: bool = False,
     unroll: int = 1,
+    mesh: Optional[jax.sharding.Mesh] = None,
 ) -> AnyState:
     """Jitted :func:`rollout` of N vehicles at once.
 
@@ -277,10 +278,38 @@ def simulate(
     parameters (shared) or a batch with leading axis N (one per vehicle).
     ``commands`` is (N, T, n), or (N, n) with ``num_steps``. Trajectories come
     back as (N, T, ...).
+
+    With ``mesh`` (one axis, e.g. :func:`vehicle_mesh`), the vehicle axis of
+    the inputs and outputs is sharded over its devices: each device simulates
+    N / devices vehicles; the result equals the unsharded run. N must be
+    divisible by the number of devices. (Inputs already placed with
+    :func:`shard_vehicles` need no ``mesh``: the compiler follows them.)
     """
     params_axis = 0 if jnp.ndim(params.mass) == 1 else None
+    if mesh is not None:
+        states, commands = _constrain_vehicles((states, commands), mesh)
+        if params_axis == 0:
+            params = _constrain_vehicles(params, mesh)
     fn = functools.partial(rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll)
-    return jax.vmap(fn, in_axes=(None, params_axis, 0, 0, None))(model, params, states, commands, dt)
+    out = jax.vmap(fn, in_axes=(None, params_axis, 0, 0, None))(model, params, states, commands, dt)
+    return out if mesh is None else _constrain_vehicles(out, mesh)
+
+
+def _constrain_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) -> Any:
+    """Inside jit: shard every leaf's leading axis over ``mesh`` (scalars replicated)."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    axis = axis or mesh.axis_names[0]
+    size = mesh.shape[axis]
+
+    def one(x):
+        if jnp.ndim(x) == 0:
+            return x
+        if x.shape[0] % size:
+            raise ValueError(f"leading (vehicle) axis {x.shape[0]} is not divisible by mesh axis {axis!r} of size {size}")
+        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, PartitionSpec(axis)))
+
+    return jax.tree.map(one, tree)
 
 
 def vehicle_mesh(devices: Any = None, axis: str = "vehicles") -> jax.sharding.Mesh:

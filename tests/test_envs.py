@@ -5,6 +5,7 @@ this file in that environment (``.venv-rl``) and the rest of the suite in the
 default one, where these tests are skipped.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -211,6 +212,8 @@ def test_bad_arguments_raise():
         qenvs.Randomization(mass=1.5)
     with pytest.raises(ValueError, match=r"Randomization.wind = -1"):
         qenvs.Randomization(wind=-1.0)
+    with pytest.raises(ValueError, match=r"ObservationNoise.pos = nan"):
+        qenvs.ObservationNoise(pos=float("nan"))
     with pytest.raises(ValueError, match="preset = 'no_such_preset'"):
         qenvs.Hover("no_such_preset")
     env = qenvs.Hover()
@@ -283,25 +286,52 @@ def test_mesh_wrapper_sharded_equals_unsharded():
     assert "MESH-OK" in out
 
 
-def test_ppo_improves_hover_reward():
-    # A few brax PPO iterations (float32, fresh interpreter, fixed seed) raise the evaluation reward.
+def test_ppo_improves_hover_reward_and_reproduces():
+    # A few brax PPO iterations (float32, fresh interpreter, fixed seed) raise the evaluation
+    # reward; a second run with the same seed gives the same rewards and policy bit for bit.
     out = _run(
         """
         import functools
+        import jax, numpy as np
         from brax.training.agents.ppo import networks, train as ppo
         from quadjax import envs as qenvs
-        rewards = []
-        ppo.train(environment=qenvs.Hover(), num_timesteps=400_000, episode_length=100, num_envs=256,
-                  batch_size=256, num_minibatches=8, unroll_length=16, num_updates_per_batch=4,
-                  discounting=0.97, learning_rate=1e-3, entropy_cost=3e-3, normalize_observations=True,
-                  num_evals=4, num_eval_envs=128, seed=0,
-                  network_factory=functools.partial(networks.make_ppo_networks,
-                                                    policy_hidden_layer_sizes=(32, 32),
-                                                    value_hidden_layer_sizes=(64, 64)),
-                  progress_fn=lambda step, m: rewards.append(float(m["eval/episode_reward"])))
-        print("REWARDS", *rewards)
+
+        def once():
+            rewards = []
+            _, params, _ = ppo.train(
+                environment=qenvs.Hover(), num_timesteps=300_000, episode_length=100, num_envs=256,
+                batch_size=256, num_minibatches=8, unroll_length=16, num_updates_per_batch=4,
+                discounting=0.97, learning_rate=1e-3, entropy_cost=3e-3, normalize_observations=True,
+                num_evals=4, num_eval_envs=128, seed=0,
+                network_factory=functools.partial(networks.make_ppo_networks,
+                                                  policy_hidden_layer_sizes=(32, 32),
+                                                  value_hidden_layer_sizes=(64, 64)),
+                progress_fn=lambda step, m: rewards.append(float(m["eval/episode_reward"])))
+            return rewards, params
+
+        r1, p1 = once()
+        r2, p2 = once()
+        same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(p1), jax.tree.leaves(p2)))
+        print("REWARDS", *r1)
+        print("SAME", r1 == r2 and same)
         """
     )
-    rewards = [float(x) for x in out.split("REWARDS")[1].split()]
+    rewards = [float(x) for x in out.split("REWARDS")[1].split("\n")[0].split()]
     assert len(rewards) == 4
     assert rewards[-1] > rewards[0] + 5.0, rewards
+    assert "SAME True" in out, out
+
+
+def test_train_hover_example_runs(tmp_path):
+    # The example end to end at a tiny budget: trains, evaluates, writes its three files.
+    example = os.path.join(os.path.dirname(__file__), "..", "examples", "train_hover_ppo.py")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, example, "--timesteps", "131072", "--evals", "2", "--episodes", "64",
+                           "--out", str(tmp_path)], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "evaluation on 64 episodes" in proc.stdout
+    result = json.loads((tmp_path / "evaluation.json").read_text())
+    assert result["episodes"] == 64 and 0.0 <= result["success_rate"] <= 1.0
+    assert len(result["reward_curve"]) >= 2
+    assert (tmp_path / "reward_curve.png").stat().st_size > 1000
+    assert (tmp_path / "policy.params").stat().st_size > 1000

@@ -27,6 +27,18 @@ SCRIPT = textwrap.dedent(
     assert len(out.pos.sharding.device_set) == 4, out.pos.sharding
     for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(out)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # The same through simulate(mesh=...), unsharded inputs, whole trajectories.
+    ref_t = qj.simulate(model, params, states, u, 0.002, num_steps=50)
+    out_t = qj.simulate(model, params, states, u, 0.002, num_steps=50, mesh=mesh)
+    assert len(out_t.pos.sharding.device_set) == 4 and out_t.pos.shape == (n, 50, 3), out_t.pos.sharding
+    for a, b in zip(jax.tree.leaves(ref_t), jax.tree.leaves(out_t)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    try:
+        qj.simulate(model, base, jax.tree.map(lambda x: x[:6], states), u[:6], 0.002, num_steps=5, mesh=mesh)
+    except ValueError as e:
+        assert "not divisible" in str(e), e
+    else:
+        raise AssertionError("expected a ValueError")
     try:
         qj.shard_vehicles(jnp.zeros((6, 3)), mesh)
     except ValueError as e:
