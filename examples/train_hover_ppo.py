@@ -32,7 +32,7 @@ from quadjax import envs as qenvs
 
 #: PPO settings used by the example (brax's ``ppo.train`` keywords).
 PPO_CONFIG = dict(
-    num_timesteps=6_000_000,
+    num_timesteps=12_000_000,
     episode_length=200,
     num_envs=1024,
     batch_size=512,

@@ -335,3 +335,30 @@ def test_train_hover_example_runs(tmp_path):
     assert len(result["reward_curve"]) >= 2
     assert (tmp_path / "reward_curve.png").stat().st_size > 1000
     assert (tmp_path / "policy.params").stat().st_size > 1000
+
+
+def test_gymnasium_vector_env_same_step_autoreset():
+    gym_vector = pytest.importorskip("quadjax.gym_vector", reason="gymnasium is in the rl extra")
+    venv = gym_vector.GymVectorEnv(qenvs.Hover(), num_envs=6, episode_length=3, seed=1)
+    assert venv.metadata["autoreset_mode"].value == "SameStep"
+    obs, info = venv.reset()
+    assert obs.shape == (6, 22) and obs.dtype == np.float32 and venv.action_space.shape == (6, 4)
+    again, _ = venv.reset(seed=1)
+    np.testing.assert_array_equal(obs, again)  # reset is a function of the seed
+    # The first step equals the brax env stepped directly from the same states.
+    state0 = venv._state
+    actions = np.full((6, 4), 0.1, np.float32)
+    obs1, reward, terminated, truncated, info = venv.step(actions)
+    ref = jax.vmap(venv.env.step)(state0, jnp.asarray(actions))
+    np.testing.assert_allclose(obs1, ref.obs, rtol=1e-6)
+    np.testing.assert_allclose(reward, ref.reward, rtol=1e-6)
+    assert not terminated.any() and not truncated.any() and not info["_final_obs"].any()
+    venv.step(actions)
+    obs3, _, terminated, truncated, info = venv.step(actions)
+    assert truncated.all() and not terminated.any() and info["_final_obs"].all()
+    assert not np.allclose(info["final_obs"], obs3)  # the returned obs starts the next episode
+    np.testing.assert_allclose(np.linalg.norm(obs3[:, 3:6], axis=1), 0.0)  # fresh starts are at rest
+    with pytest.raises(ValueError, match=r"actions has shape \(4,\), expected \(6, 4\)"):
+        venv.step(np.zeros(4))
+    with pytest.raises(ValueError, match="num_envs = 0"):
+        gym_vector.GymVectorEnv(qenvs.Hover(), num_envs=0)
