@@ -68,7 +68,7 @@ def train(seed: int = 0, env_kwargs: dict | None = None, progress=None, **overri
     curve = []
 
     def on_progress(step, metrics):
-        curve.append((int(step), float(metrics["eval/episode_reward"]), float(metrics.get("eval/episode_distance", np.nan))))
+        curve.append((int(step), float(metrics["eval/episode_reward"])))
         if progress:
             progress(step, metrics)
 
@@ -124,7 +124,7 @@ def plot_curve(curve, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps, reward, _ = zip(*curve)
+    steps, reward = zip(*curve)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(np.asarray(steps) / 1e6, reward, marker="o")
     ax.set_xlabel("environment steps (millions)")
