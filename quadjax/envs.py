@@ -165,8 +165,8 @@ class QuadState:
     Attributes:
       vehicle: the core :class:`~quadjax.model.State` (pos, vel, quat, omega, rotor).
       params: this episode's (randomised) physical parameters.
-      target: (3,) m, hover/reach target, or the figure-8's phase offset
-        ``(t0, 0, 0)`` in seconds.
+      target: (3,) m, world frame: the hover/reach target (unused by :class:`Figure8`).
+      phase: () s, where on its reference the episode started (:class:`Figure8`; 0 otherwise).
       wind: (3,) N, constant world-frame disturbance force.
       time: () s since the episode started.
       action: (4,) previous action.
@@ -175,6 +175,7 @@ class QuadState:
     vehicle: State
     params: Params
     target: Array
+    phase: Array
     wind: Array
     time: Array
     action: Array
@@ -260,10 +261,10 @@ class QuadEnv(brax_base.Env):
     def reset(self, rng: Array) -> brax_base.State:
         k_par, k_start, k_noise, k_info = jax.random.split(rng, 4)
         params, wind = self.sample_params(k_par)
-        vehicle, target = self._initial(k_start, params)
+        vehicle, target, phase = self._initial(k_start, params)
         zero = jnp.zeros((), self.dtype)
-        qs = QuadState(vehicle=vehicle, params=params, target=target, wind=wind, time=zero,
-                       action=jnp.zeros(4, self.dtype))
+        qs = QuadState(vehicle=vehicle, params=params, target=target, phase=jnp.asarray(phase, self.dtype), wind=wind,
+                       time=zero, action=jnp.zeros(4, self.dtype))
         metrics = {"distance": self._distance(qs), "tilt_deg": _tilt_deg(vehicle.quat)}
         return brax_base.State(pipeline_state=qs, obs=self._obs(qs, k_noise), reward=zero, done=zero,
                                metrics=metrics, info={"rng": k_info})
@@ -314,7 +315,8 @@ class QuadEnv(brax_base.Env):
         wind = direction * r.wind * jax.random.uniform(ks[6], (), self.dtype)
         return params, wind
 
-    def _initial(self, rng: Array, params: Params) -> tuple[State, Array]:
+    def _initial(self, rng: Array, params: Params) -> tuple[State, Array, Array]:
+        """``(vehicle state, target (3,), phase ())`` of a new episode."""
         raise NotImplementedError
 
     def reference(self, qs: QuadState) -> tuple[Array, Array]:
@@ -395,7 +397,7 @@ class Hover(QuadEnv):
 
     def _initial(self, rng, params):
         target = jnp.zeros(3, self.dtype)
-        return self._start(rng, params, self.start_radius, self.start_tilt, target), target
+        return self._start(rng, params, self.start_radius, self.start_tilt, target), target, 0.0
 
 
 class Reach(QuadEnv):
@@ -411,7 +413,7 @@ class Reach(QuadEnv):
     def _initial(self, rng, params):
         k_t, k_s = jax.random.split(rng)
         target = _in_ball(k_t, self.target_radius, self.dtype)
-        return self._start(k_s, params, self.start_radius, self.start_tilt, jnp.zeros(3, self.dtype)), target
+        return self._start(k_s, params, self.start_radius, self.start_tilt, jnp.zeros(3, self.dtype)), target, 0.0
 
 
 class Figure8(QuadEnv):
@@ -431,7 +433,7 @@ class Figure8(QuadEnv):
         return 25
 
     def reference(self, qs):
-        ref = figure_eight(qs.time + qs.target[0], size=self.size, period=self.period, height=0.0)
+        ref = figure_eight(qs.time + qs.phase, size=self.size, period=self.period, height=0.0)
         return ref.pos.astype(self.dtype), ref.vel.astype(self.dtype)
 
     def _extra_obs(self, qs):
@@ -440,10 +442,9 @@ class Figure8(QuadEnv):
     def _initial(self, rng, params):
         k_t, k_s = jax.random.split(rng)
         t0 = self.period * jax.random.uniform(k_t, (), self.dtype)
-        target = jnp.stack([t0, jnp.zeros_like(t0), jnp.zeros_like(t0)])
         ref = figure_eight(t0, size=self.size, period=self.period, height=0.0)
         s = self._start(k_s, params, self.start_radius, self.start_tilt, ref.pos.astype(self.dtype))
-        return s.replace(vel=ref.vel.astype(self.dtype)), target
+        return s.replace(vel=ref.vel.astype(self.dtype)), jnp.zeros(3, self.dtype), t0
 
 
 class MeshWrapper(brax_base.Wrapper):

@@ -138,7 +138,7 @@ def test_reach_and_figure8_references():
     assert np.linalg.norm(qs.vehicle.pos, axis=-1).max() <= 0.05 + 1e-12
     f8 = _env(qenvs.Figure8, start_radius=0.0, start_tilt=0.0, randomization=NONE)
     s = f8.reset(KEY)
-    t0 = float(s.pipeline_state.target[0])
+    t0 = float(s.pipeline_state.phase)
     ref = qj.controllers.figure_eight(t0, height=0.0)
     np.testing.assert_allclose(s.pipeline_state.vehicle.pos, ref.pos, atol=1e-12)
     np.testing.assert_allclose(s.pipeline_state.vehicle.vel, ref.vel, atol=1e-12)
