@@ -184,13 +184,17 @@ class QuadState:
 class QuadEnv(brax_base.Env):
     """Base class: one quadrotor, a reference point, rewards for staying on it.
 
+    The model is the core's quaternion formulation with motor lag and the
+    diagonal of ``params.drag`` (the presets' drag is diagonal).
+
     Args:
-      preset: name of the nominal parameter preset (:func:`quadjax.preset`).
+      preset_name: name of the nominal parameter preset (:func:`quadjax.preset`).
       action: ``"rotor"`` or ``"ctbr"`` (see the module docstring).
       control_dt: s, policy period.
       substeps: physics steps per control period.
       integrator: the core's integrator name.
-      randomization: :class:`Randomization` (default: :data:`DEFAULT_RANDOMIZATION`).
+      randomization: :class:`Randomization` (default: :data:`DEFAULT_RANDOMIZATION`); its
+        inertia range must keep every draw a physical inertia (checked).
       obs_noise: :class:`ObservationNoise`.
       reward: :class:`RewardWeights`.
       max_distance: m, the episode terminates beyond it.
@@ -228,10 +232,11 @@ class QuadEnv(brax_base.Env):
             raise NotImplementedError("the envs fly quadrotors (4 rotors)")
         self.nominal = astype(preset(preset_name), dtype)
         validate_params(self.nominal)
+        self.randomization = DEFAULT_RANDOMIZATION if randomization is None else randomization
+        self._check_inertia_range(self.randomization.inertia)
         self.action_mode = action
         self.control_dt = float(control_dt)
         self.substeps = substeps
-        self.randomization = DEFAULT_RANDOMIZATION if randomization is None else randomization
         self.obs_noise = obs_noise
         self._noisy = any(getattr(obs_noise, f.name) > 0 for f in dataclasses.fields(obs_noise))
         self.weights = reward
@@ -239,6 +244,14 @@ class QuadEnv(brax_base.Env):
         self.max_rate = tuple(float(x) for x in max_rate)
         self.rate_gain = tuple(float(x) for x in rate_gain)
         self.dtype = dtype
+
+    def _check_inertia_range(self, f: float) -> None:
+        """Every draw must stay a physical inertia: each principal moment <= the sum of the other two."""
+        i = [float(x) for x in self.nominal.inertia]
+        worst = min((i[(k + 1) % 3] + i[(k + 2) % 3] - i[k]) / (i[(k + 1) % 3] + i[(k + 2) % 3] + i[k]) for k in range(3))
+        if f > worst:
+            raise ValueError(f"Randomization.inertia = {f!r} can draw inertias that break the triangle inequality "
+                             f"(Ixx + Iyy >= Izz and permutations) for this preset's inertia {i}; expected <= {worst:.3f}")
 
     # -- brax interface -----------------------------------------------------
 

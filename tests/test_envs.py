@@ -61,7 +61,7 @@ def test_zero_action_hovers_the_nominal_vehicle(action):
 def test_env_step_equals_core_rollout():
     # One control period of the env = `substeps` core steps with the same held commands, the
     # episode's sampled parameters and wind: an independent path through quadjax.rollout.
-    rand = qenvs.Randomization(mass=0.1, thrust_coef=0.1, moment_coef=0.1, inertia=0.2, motor_tau=0.3, wind=0.05)
+    rand = qenvs.Randomization(mass=0.1, thrust_coef=0.1, moment_coef=0.1, inertia=0.12, motor_tau=0.3, wind=0.05)
     env = _env(randomization=rand)
     s = env.reset(jax.random.PRNGKey(3))
     a = jnp.array([0.2, -0.1, 0.05, 0.3])
@@ -112,6 +112,8 @@ def test_randomization_in_state_within_ranges():
     ratio = np.asarray(p.inertia) / nominal.inertia
     assert np.abs(ratio - 1).max() <= 0.1 + 1e-12
     assert abs(np.corrcoef(ratio[:, 0], ratio[:, 1])[0, 1]) < 0.1  # axes drawn independently
+    inertia = np.asarray(p.inertia)
+    assert (inertia.sum(axis=1, keepdims=True) - 2 * inertia > 0).all()  # every draw is a physical inertia
     wind = np.linalg.norm(states.pipeline_state.wind, axis=-1)
     assert wind.max() <= 0.02 + 1e-12 and wind.max() > 0.019
     # The env is never mutated, and resets are a pure function of the key.
@@ -216,6 +218,8 @@ def test_bad_arguments_raise():
         qenvs.ObservationNoise(pos=float("nan"))
     with pytest.raises(ValueError, match="preset = 'no_such_preset'"):
         qenvs.Hover("no_such_preset")
+    with pytest.raises(ValueError, match=r"Randomization.inertia = 0.2 can draw inertias that break the triangle"):
+        qenvs.Hover(randomization=qenvs.Randomization(inertia=0.2))
     env = qenvs.Hover()
     with pytest.raises(ValueError, match=r"action has shape \(8, 4\), expected \(4,\)"):
         env.step(env.reset(KEY), jnp.zeros((8, 4)))
