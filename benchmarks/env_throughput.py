@@ -63,8 +63,8 @@ def ppo_record(path: Path) -> dict | None:
     if not path.is_file():
         return None
     r = json.loads(path.read_text())
-    return {k: r[k] for k in ("timesteps", "train_seconds", "steps_per_second", "success_rate", "crashed",
-                              "max_error_after_2s_m", "episodes", "seed")}
+    return {k: r[k] for k in ("task", "timesteps", "train_seconds", "steps_per_second", "success_rate", "crashed",
+                              "max_error_in_window_m", "episodes", "seed")}
 
 
 def main(argv=None) -> list[dict]:
@@ -101,7 +101,7 @@ def main(argv=None) -> list[dict]:
     if ppo:
         print(f"\nPPO example ({args.ppo}): {ppo['timesteps']:,d} steps in {ppo['train_seconds']:.0f} s "
               f"({ppo['steps_per_second']:,d} env steps/s incl. training), success {100 * ppo['success_rate']:.1f} % "
-              f"of {ppo['episodes']} episodes, max error after 2 s p95 {100 * ppo['max_error_after_2s_m']['p95']:.1f} cm")
+              f"of {ppo['episodes']} episodes, max error in the hold window p95 {100 * ppo['max_error_in_window_m']['p95']:.1f} cm")
     else:
         print(f"\n(no PPO result at {args.ppo}; run with --train or `make train-hover`)")
     write_json(args.json, {"env": records, "ppo": ppo})

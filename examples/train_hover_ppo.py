@@ -1,12 +1,16 @@
 """Train a hover policy with brax PPO on the CPU, then evaluate it on 1000 episodes.
 
     python examples/train_hover_ppo.py --out out/ppo        # (needs the rl extra: make train-hover)
+    python examples/train_hover_ppo.py --task figure8 --out out/ppo-figure8
 
 The task (``quadjax_hover``): start within 0.5 m and 30° of the target, at
 rest, with randomised mass, thrust and moment coefficients, inertia and motor
 lag (:data:`quadjax.envs.DEFAULT_RANDOMIZATION`); success is staying within
 5 cm of the target for the whole of seconds 2 to 3 of the episode, without
-crashing. Writes ``reward_curve.png``, ``policy.params`` (brax's
+crashing. The same settings train the other two envs (``--task reach``:
+within 5 cm of a target up to 1 m away for seconds 2 to 3; ``--task
+figure8``: within 10 cm of the moving reference for seconds 1 to 8, a whole
+loop). Writes ``reward_curve.png``, ``policy.params`` (brax's
 ``model.save_params`` format), ``evaluation.json`` and prints the evaluation.
 Everything follows from ``--seed``: the same seed on the same machine gives
 the same policy.
@@ -52,18 +56,21 @@ PPO_CONFIG = dict(
     num_resets_per_eval=1,
 )
 HIDDEN = dict(policy_hidden_layer_sizes=(64, 64), value_hidden_layer_sizes=(128, 128))
-EVAL_STEPS = 150  # 3 s at 50 Hz
-HOLD_FROM = 100  # seconds 2 to 3
-TOLERANCE = 0.05  # m
+#: Per task: env class, evaluation length (50 Hz steps), first step of the hold window, tolerance (m).
+TASKS = {
+    "hover": dict(env=qenvs.Hover, steps=150, hold_from=100, tolerance=0.05),
+    "reach": dict(env=qenvs.Reach, steps=150, hold_from=100, tolerance=0.05),
+    "figure8": dict(env=qenvs.Figure8, steps=400, hold_from=50, tolerance=0.10),
+}
 
 
-def make_env(**kwargs):
-    return qenvs.Hover(**kwargs)
+def make_env(task: str = "hover", **kwargs):
+    return TASKS[task]["env"](**kwargs)
 
 
-def train(seed: int = 0, env_kwargs: dict | None = None, progress=None, **overrides):
-    """Run brax PPO on the hover env; returns ``(make_policy, params, curve, seconds)``."""
-    env = make_env(**(env_kwargs or {}))
+def train(seed: int = 0, env_kwargs: dict | None = None, progress=None, task: str = "hover", **overrides):
+    """Run brax PPO on the task's env; returns ``(make_policy, params, curve, seconds)``."""
+    env = make_env(task, **(env_kwargs or {}))
     config = dict(PPO_CONFIG, **overrides)
     curve = []
 
@@ -83,9 +90,11 @@ def train(seed: int = 0, env_kwargs: dict | None = None, progress=None, **overri
     return make_policy, params, curve, time.perf_counter() - t0
 
 
-def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env_kwargs: dict | None = None) -> dict:
+def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env_kwargs: dict | None = None,
+             task: str = "hover") -> dict:
     """Fly the deterministic policy from ``num_episodes`` random starts; success statistics."""
-    env = make_env(**(env_kwargs or {}))
+    env = make_env(task, **(env_kwargs or {}))
+    spec = TASKS[task]
     policy = make_policy(params, deterministic=True)
     reset, step = jax.vmap(env.reset), jax.vmap(env.step)
 
@@ -101,24 +110,28 @@ def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env
             return (s, alive), (s.metrics["distance"], alive)
 
         alive0 = jnp.ones(num_episodes, bool)
-        _, (dist, alive) = jax.lax.scan(body, (state, alive0), jax.random.split(key, EVAL_STEPS))
-        start = jnp.linalg.norm(state.pipeline_state.vehicle.pos, axis=-1)
+        _, (dist, alive) = jax.lax.scan(body, (state, alive0), jax.random.split(key, spec["steps"]))
+        start = state.metrics["distance"]
         return dist, alive, start
 
     dist, alive, start = map(np.asarray, run(jax.random.PRNGKey(seed)))
-    hold = dist[HOLD_FROM:]
-    ok = alive[-1] & (hold.max(axis=0) <= TOLERANCE)
+    hold = dist[spec["hold_from"]:]
+    ok = alive[-1] & (hold.max(axis=0) <= spec["tolerance"])
     return {
+        "task": task,
+        "tolerance_m": spec["tolerance"],
+        "hold_window_s": [spec["hold_from"] * env.control_dt, spec["steps"] * env.control_dt],
         "episodes": num_episodes,
         "success_rate": float(ok.mean()),
         "crashed": int((~alive[-1]).sum()),
-        "max_error_after_2s_m": {"median": float(np.median(hold.max(0))), "p95": float(np.percentile(hold.max(0), 95))},
+        "max_error_in_window_m": {"median": float(np.median(hold.max(0))), "p95": float(np.percentile(hold.max(0), 95))},
+        "rms_error_in_window_m": float(np.sqrt(np.mean(hold**2))),
         "final_error_m": {"median": float(np.median(dist[-1])), "p95": float(np.percentile(dist[-1], 95))},
         "start_distance_m": {"max": float(start.max())},
     }
 
 
-def plot_curve(curve, path: Path) -> None:
+def plot_curve(curve, path: Path, title: str = "brax PPO on quadjax_hover") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -129,7 +142,7 @@ def plot_curve(curve, path: Path) -> None:
     ax.plot(np.asarray(steps) / 1e6, reward, marker="o")
     ax.set_xlabel("environment steps (millions)")
     ax.set_ylabel("evaluation episode reward")
-    ax.set_title("brax PPO on quadjax_hover")
+    ax.set_title(title)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -140,6 +153,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/ppo"))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--task", choices=sorted(TASKS), default="hover")
     ap.add_argument("--timesteps", type=int, default=PPO_CONFIG["num_timesteps"])
     ap.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
     ap.add_argument("--evals", type=int, default=PPO_CONFIG["num_evals"], help="evaluations during training (reward curve points)")
@@ -149,20 +163,21 @@ def main(argv=None) -> dict:
     def progress(step, metrics):
         print(f"  {step:>10,d} steps   eval reward {float(metrics['eval/episode_reward']):8.2f}", flush=True)
 
-    print(f"training brax PPO on quadjax_hover, {args.timesteps:,d} steps, seed {args.seed}")
-    make_policy, params, curve, seconds = train(args.seed, progress=progress, num_timesteps=args.timesteps,
-                                                num_evals=args.evals)
-    result = evaluate(make_policy, params, args.episodes)
+    print(f"training brax PPO on quadjax_{args.task}, {args.timesteps:,d} steps, seed {args.seed}")
+    make_policy, params, curve, seconds = train(args.seed, progress=progress, task=args.task,
+                                                num_timesteps=args.timesteps, num_evals=args.evals)
+    result = evaluate(make_policy, params, args.episodes, task=args.task)
     result.update(train_seconds=round(seconds, 1), timesteps=args.timesteps, seed=args.seed,
                   steps_per_second=round(curve[-1][0] / seconds), reward_curve=curve)
     brax_model.save_params(str(args.out / "policy.params"), params)
-    plot_curve(curve, args.out / "reward_curve.png")
+    plot_curve(curve, args.out / "reward_curve.png", f"brax PPO on quadjax_{args.task}")
     (args.out / "evaluation.json").write_text(json.dumps(result, indent=2))
     print(f"trained in {seconds:.0f} s ({result['steps_per_second']:,d} env steps/s incl. training)")
+    t0, t1 = result["hold_window_s"]
     print(f"evaluation on {args.episodes} episodes: success {100 * result['success_rate']:.1f} % "
-          f"(within {100 * TOLERANCE:.0f} cm from 2 s to 3 s), crashed {result['crashed']}, "
-          f"max error after 2 s: median {100 * result['max_error_after_2s_m']['median']:.1f} cm, "
-          f"p95 {100 * result['max_error_after_2s_m']['p95']:.1f} cm")
+          f"(within {100 * result['tolerance_m']:.0f} cm from {t0:g} s to {t1:g} s), crashed {result['crashed']}, "
+          f"max error in that window: median {100 * result['max_error_in_window_m']['median']:.1f} cm, "
+          f"p95 {100 * result['max_error_in_window_m']['p95']:.1f} cm, RMS {100 * result['rms_error_in_window_m']:.1f} cm")
     print(f"wrote {args.out}/reward_curve.png, policy.params, evaluation.json")
     return result
 

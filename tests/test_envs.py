@@ -366,3 +366,17 @@ def test_gymnasium_vector_env_same_step_autoreset():
         venv.step(np.zeros(4))
     with pytest.raises(ValueError, match="num_envs = 0"):
         gym_vector.GymVectorEnv(qenvs.Hover(), num_envs=0)
+
+
+def test_example_evaluation_fails_a_policy_that_does_nothing():
+    # The success criterion of the PPO example is not trivially met: holding a = 0 from the
+    # randomised starts leaves almost every episode outside 5 cm (or crashed).
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+    import train_hover_ppo
+
+    def make_policy(params, deterministic=True):
+        return lambda obs, key: (jnp.zeros(4, obs.dtype), {})
+
+    result = train_hover_ppo.evaluate(make_policy, None, num_episodes=200)
+    assert result["episodes"] == 200 and result["success_rate"] < 0.02, result
+    assert result["start_distance_m"]["max"] <= 0.5 + 1e-6
