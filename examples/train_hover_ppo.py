@@ -154,6 +154,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", type=Path, default=Path("out/ppo"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--task", choices=sorted(TASKS), default="hover")
+    ap.add_argument("--action", choices=list(qenvs.ACTIONS), default="rotor",
+                    help="rotor commands, or collective thrust + body rates (default: %(default)s)")
     ap.add_argument("--timesteps", type=int, default=PPO_CONFIG["num_timesteps"])
     ap.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
     ap.add_argument("--evals", type=int, default=PPO_CONFIG["num_evals"], help="evaluations during training (reward curve points)")
@@ -163,11 +165,12 @@ def main(argv=None) -> dict:
     def progress(step, metrics):
         print(f"  {step:>10,d} steps   eval reward {float(metrics['eval/episode_reward']):8.2f}", flush=True)
 
-    print(f"training brax PPO on quadjax_{args.task}, {args.timesteps:,d} steps, seed {args.seed}")
-    make_policy, params, curve, seconds = train(args.seed, progress=progress, task=args.task,
+    print(f"training brax PPO on quadjax_{args.task} ({args.action} actions), {args.timesteps:,d} steps, seed {args.seed}")
+    env_kwargs = dict(action=args.action)
+    make_policy, params, curve, seconds = train(args.seed, env_kwargs, progress=progress, task=args.task,
                                                 num_timesteps=args.timesteps, num_evals=args.evals)
-    result = evaluate(make_policy, params, args.episodes, task=args.task)
-    result.update(train_seconds=round(seconds, 1), timesteps=args.timesteps, seed=args.seed,
+    result = evaluate(make_policy, params, args.episodes, env_kwargs=env_kwargs, task=args.task)
+    result.update(action=args.action, train_seconds=round(seconds, 1), timesteps=args.timesteps, seed=args.seed,
                   steps_per_second=round(curve[-1][0] / seconds), reward_curve=curve)
     brax_model.save_params(str(args.out / "policy.params"), params)
     plot_curve(curve, args.out / "reward_curve.png", f"brax PPO on quadjax_{args.task}")

@@ -92,6 +92,13 @@ Array = jax.Array
 ACTIONS = ("rotor", "ctbr")
 
 
+def _check_nonnegative(obj: Any, expected: str) -> None:
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{type(obj).__name__}.{f.name} = {v!r}: expected {expected}")
+
+
 @dataclasses.dataclass(frozen=True)
 class Randomization:
     """Per-episode parameter randomisation: each factor is drawn in ``[1 - f, 1 + f]``.
@@ -111,10 +118,9 @@ class Randomization:
     wind: float = 0.0
 
     def __post_init__(self) -> None:
+        _check_nonnegative(self, "a finite number >= 0")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"Randomization.{f.name} = {v!r}: expected a finite number >= 0")
             if f.name != "wind" and v >= 1:
                 raise ValueError(f"Randomization.{f.name} = {v!r}: expected < 1 (a factor 1 - f must stay positive)")
 
@@ -138,10 +144,7 @@ class ObservationNoise:
     omega: float = 0.0
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"ObservationNoise.{f.name} = {v!r}: expected a finite standard deviation >= 0")
+        _check_nonnegative(self, "a finite standard deviation >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
