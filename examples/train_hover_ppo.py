@@ -53,7 +53,7 @@ PPO_CONFIG = dict(
     max_grad_norm=1.0,
     num_evals=11,
     num_eval_envs=256,
-    num_resets_per_eval=1,
+    wrap_env_fn=qenvs.wrap_for_training,  # fresh parameters and start for every episode
 )
 HIDDEN = dict(policy_hidden_layer_sizes=(64, 64), value_hidden_layer_sizes=(128, 128))
 #: Per task: env class, evaluation length (50 Hz steps), first step of the hold window, tolerance (m).

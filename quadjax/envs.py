@@ -64,9 +64,11 @@ thrust and moment coefficients, each principal inertia and the motor time
 constants are scaled by factors drawn uniformly in ``[1 - f, 1 + f]``; a
 constant wind force (uniform direction, magnitude up to ``wind`` N) may be
 added. The sampled parameters live in ``state.pipeline_state.params``; the
-env itself is never mutated. Note that brax's ``AutoResetWrapper`` restarts an
-episode from the *first* state of that environment slot (same parameters and
-start); brax PPO's ``num_resets_per_eval`` draws fresh ones.
+env itself is never mutated. brax's ``AutoResetWrapper`` restarts an episode
+from the *first* state of its slot (same parameters and start);
+:class:`FreshResetWrapper` (through :func:`wrap_for_training`, e.g.
+``ppo.train(..., wrap_env_fn=quadjax.envs.wrap_for_training)``) draws fresh
+ones for every episode.
 """
 
 from __future__ import annotations
@@ -461,6 +463,55 @@ class Figure8(QuadEnv):
         ref = figure_eight(t0, size=self.size, period=self.period, height=0.0)
         s = self._start(k_s, params, self.start_radius, self.start_tilt, ref.pos.astype(self.dtype))
         return s.replace(vel=ref.vel.astype(self.dtype)), jnp.zeros(3, self.dtype), t0
+
+
+class FreshResetWrapper(brax_base.Wrapper):
+    """brax's ``AutoResetWrapper``, except that a finished episode restarts from a *fresh* reset.
+
+    brax's wrapper restarts each environment slot from its first state, so
+    without ``num_resets_per_eval`` every slot replays one start and one set
+    of sampled parameters. This one keeps a key per slot (``info["reset_key"]``)
+    and, where ``done``, swaps in the state of a new ``reset``: new parameters,
+    new start, each episode. Apply it where ``AutoResetWrapper`` goes (outside
+    ``EpisodeWrapper``); :func:`wrap_for_training` does, for ``ppo.train(wrap_env_fn=...)``.
+    """
+
+    def reset(self, rng: Array) -> brax_base.State:
+        state = self.env.reset(rng)
+        state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 1))(rng)
+        return state
+
+    def step(self, state: brax_base.State, action: Array) -> brax_base.State:
+        if "steps" in state.info:
+            state.info["steps"] = jnp.where(state.done > 0, jnp.zeros_like(state.info["steps"]), state.info["steps"])
+        state = state.replace(done=jnp.zeros_like(state.done))
+        state = self.env.step(state, action)
+        keys = jax.vmap(jax.random.split)(state.info["reset_key"])
+        fresh = jax.vmap(self.env.unwrapped.reset)(keys[:, 1])
+        done = state.done > 0
+
+        def where_done(new, old):
+            return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
+
+        pipeline_state = jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state)
+        state.info["reset_key"] = keys[:, 0]
+        return state.replace(pipeline_state=pipeline_state, obs=where_done(fresh.obs, state.obs))
+
+
+def wrap_for_training(env: brax_base.Env, episode_length: int = 1000, action_repeat: int = 1,
+                      randomization_fn: Any = None) -> brax_base.Wrapper:
+    """``VmapWrapper`` + ``EpisodeWrapper`` + :class:`FreshResetWrapper`; pass as ``ppo.train(wrap_env_fn=...)``.
+
+    brax's ``randomization_fn`` (which edits a brax ``System``) does not apply:
+    these envs randomise themselves (:class:`Randomization`).
+    """
+    from brax.envs.wrappers import training
+
+    if randomization_fn is not None:
+        raise NotImplementedError("randomization_fn: quadjax envs randomise their parameters themselves "
+                                  "(pass randomization=quadjax.envs.Randomization(...) to the env)")
+    env = training.EpisodeWrapper(training.VmapWrapper(env), episode_length, action_repeat)
+    return FreshResetWrapper(env)
 
 
 class MeshWrapper(brax_base.Wrapper):

@@ -203,6 +203,31 @@ def test_brax_training_wrappers_episode_and_autoreset():
     assert float(s.done.max()) == 0.0 and s.info["steps"].tolist() == [1.0] * 8
 
 
+def test_fresh_reset_wrapper_draws_new_episodes():
+    env = qenvs.wrap_for_training(_env(randomization=qenvs.DEFAULT_RANDOMIZATION), episode_length=3)
+    s = jax.jit(env.reset)(jax.random.split(KEY, 8))
+    first = s.pipeline_state
+    step = jax.jit(env.step)
+    a = jnp.full((8, 4), 0.3)
+    for _ in range(3):
+        s = step(s, a)
+    np.testing.assert_array_equal(s.done, 1.0)
+    np.testing.assert_array_equal(s.info["truncation"], 1.0)
+    new = s.pipeline_state
+    # Restarted (time 0, at rest, the reset's observation) but from new draws, unlike brax's AutoResetWrapper.
+    np.testing.assert_array_equal(new.time, 0.0)
+    np.testing.assert_array_equal(new.vehicle.vel, 0.0)
+    assert (np.asarray(new.params.mass) != np.asarray(first.params.mass)).all()
+    assert (np.linalg.norm(new.vehicle.pos - first.vehicle.pos, axis=-1) > 1e-6).all()
+    assert np.linalg.norm(new.vehicle.pos, axis=-1).max() <= 0.5 + 1e-12
+    np.testing.assert_allclose(s.obs[:, 0:3], new.vehicle.pos - new.target, atol=1e-12)
+    s2 = step(s, a)  # the next step counts from the new episode
+    assert s2.info["steps"].tolist() == [1.0] * 8 and float(s2.done.max()) == 0.0
+    np.testing.assert_allclose(s2.pipeline_state.time, 0.02)
+    with pytest.raises(NotImplementedError, match="randomise their parameters themselves"):
+        qenvs.wrap_for_training(_env(), randomization_fn=lambda sys, rng: (sys, None))
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="action = 'thrust'"):
         qenvs.Hover(action="thrust")
@@ -303,7 +328,8 @@ def test_ppo_improves_hover_reward_and_reproduces():
         def once():
             rewards = []
             _, params, _ = ppo.train(
-                environment=qenvs.Hover(), num_timesteps=300_000, episode_length=100, num_envs=256,
+                environment=qenvs.Hover(), wrap_env_fn=qenvs.wrap_for_training,
+                num_timesteps=300_000, episode_length=100, num_envs=256,
                 batch_size=256, num_minibatches=8, unroll_length=16, num_updates_per_batch=4,
                 discounting=0.97, learning_rate=1e-3, entropy_cost=3e-3, normalize_observations=True,
                 num_evals=4, num_eval_envs=128, seed=0,
