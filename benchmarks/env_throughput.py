@@ -3,7 +3,7 @@
 Workload: ``quadjax_hover`` (Crazyflie 2.1, default domain randomisation,
 float32, RK4, 4 physics substeps per 50 Hz control step), wrapped exactly as
 brax PPO wraps it (``VmapWrapper`` + ``EpisodeWrapper(200)`` +
-``AutoResetWrapper``), ``--steps`` control steps per call under ``lax.scan``
+``AutoResetWrapper``; ``--wrapper fresh``: ``quadjax.envs.wrap_for_training``), ``--steps`` control steps per call under ``lax.scan``
 with a held per-environment action near hover. Also reports the PPO
 example's wall time and evaluation (``examples/train_hover_ppo.py``), read
 from its ``evaluation.json`` (``--train`` runs it first).
@@ -26,7 +26,7 @@ from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, wr
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench(n: int, action: str, steps: int, repeats: int) -> dict:
+def bench(n: int, action: str, steps: int, repeats: int, wrapper: str = "brax") -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -35,7 +35,8 @@ def bench(n: int, action: str, steps: int, repeats: int) -> dict:
     import quadjax as qj
     from quadjax import envs as qenvs
 
-    env = wrappers.wrap(qenvs.Hover(action=action), episode_length=200)
+    wrap = wrappers.wrap if wrapper == "brax" else qenvs.wrap_for_training
+    env = wrap(qenvs.Hover(action=action), episode_length=200)
     devices = len(jax.devices())
     if devices > 1 and n % devices == 0:
         env = qenvs.MeshWrapper(env, qj.vehicle_mesh())
@@ -55,7 +56,7 @@ def bench(n: int, action: str, steps: int, repeats: int) -> dict:
     final, rewards = t["out"]
     assert np.isfinite(np.asarray(final.obs)).all(), "environment produced NaN"
     sps = n * steps / t["run_s"]
-    return {"action": action, "n": n, "steps": steps, "devices": devices, "env_steps_per_s": sps,
+    return {"action": action, "wrapper": wrapper, "n": n, "steps": steps, "devices": devices, "env_steps_per_s": sps,
             "physics_steps_per_s": sps * env.unwrapped.substeps, "compile_s": t["compile_s"]}
 
 
@@ -71,6 +72,8 @@ def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[256, 4096, 65536])
     ap.add_argument("--actions", nargs="+", default=["rotor", "ctbr"], choices=["rotor", "ctbr"])
+    ap.add_argument("--wrapper", choices=["brax", "fresh"], default="brax",
+                    help="brax.envs.training.wrap, or quadjax.envs.wrap_for_training (fresh resets)")
     ap.add_argument("--steps", type=int, default=200, help="control steps per timed call (default: %(default)s)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--ppo", type=Path, default=ROOT / "out" / "ppo" / "evaluation.json",
@@ -88,7 +91,7 @@ def main(argv=None) -> list[dict]:
     records = []
     for action in args.actions:
         for n in args.n:
-            r = bench(n, action, args.steps, args.repeats)
+            r = bench(n, action, args.steps, args.repeats, args.wrapper)
             records.append(r)
             print(f"{action:>6} {n:>7} {r['devices']:>7} {r['env_steps_per_s']:>13.3e} "
                   f"{r['physics_steps_per_s']:>16.3e} {r['compile_s']:>10.2f}", flush=True)
