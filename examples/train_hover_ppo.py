@@ -13,12 +13,15 @@ figure8``: within 10 cm of the moving reference for seconds 1 to 8, a whole
 loop). Writes ``reward_curve.png``, ``policy.params`` (brax's
 ``model.save_params`` format), ``evaluation.json`` and prints the evaluation.
 Everything follows from ``--seed``: the same seed on the same machine gives
-the same policy.
+the same policy. ``--evaluate out/ppo/policy.params`` loads a saved policy and
+evaluates it again, optionally under wind (``--wind N``) or observation noise
+(``--obs-noise m``) that it never saw in training.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import time
@@ -131,6 +134,24 @@ def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env
     }
 
 
+def load_policy(path: Path, task: str = "hover", action: str = "rotor"):
+    """``(make_policy, params)`` from a ``policy.params`` this script saved (same network sizes)."""
+    from brax.training.acme import running_statistics
+
+    env = make_env(task, action=action)
+    networks = ppo_networks.make_ppo_networks(env.observation_size, env.action_size,
+                                              preprocess_observations_fn=running_statistics.normalize, **HIDDEN)
+    return ppo_networks.make_inference_fn(networks), brax_model.load_params(str(path))
+
+
+def _report(result: dict) -> str:
+    t0, t1 = result["hold_window_s"]
+    return (f"evaluation on {result['episodes']} episodes: success {100 * result['success_rate']:.1f} % "
+            f"(within {100 * result['tolerance_m']:.0f} cm from {t0:g} s to {t1:g} s), crashed {result['crashed']}, "
+            f"max error in that window: median {100 * result['max_error_in_window_m']['median']:.1f} cm, "
+            f"p95 {100 * result['max_error_in_window_m']['p95']:.1f} cm, RMS {100 * result['rms_error_in_window_m']:.1f} cm")
+
+
 def plot_curve(curve, path: Path, title: str = "brax PPO on quadjax_hover") -> None:
     import matplotlib
 
@@ -159,7 +180,25 @@ def main(argv=None) -> dict:
     ap.add_argument("--timesteps", type=int, default=PPO_CONFIG["num_timesteps"])
     ap.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
     ap.add_argument("--evals", type=int, default=PPO_CONFIG["num_evals"], help="evaluations during training (reward curve points)")
+    ap.add_argument("--evaluate", type=Path, metavar="POLICY",
+                    help="no training: evaluate a saved policy.params (of this --task and --action)")
+    ap.add_argument("--wind", type=float, default=0.0, help="evaluate with a constant wind force up to this many N")
+    ap.add_argument("--obs-noise", type=float, default=0.0,
+                    help="evaluate with observation noise of this standard deviation on position (m); "
+                         "10x it on velocity (m/s) and body rates (rad/s), 4x on the rotation-matrix entries")
     args = ap.parse_args(argv)
+    eval_kwargs = dict(action=args.action)
+    if args.wind or args.obs_noise:
+        n = args.obs_noise
+        eval_kwargs.update(randomization=dataclasses.replace(qenvs.DEFAULT_RANDOMIZATION, wind=args.wind),
+                           obs_noise=qenvs.ObservationNoise(pos=n, vel=10 * n, rot=4 * n, omega=10 * n))
+    if args.evaluate:
+        make_policy, params = load_policy(args.evaluate, args.task, args.action)
+        result = evaluate(make_policy, params, args.episodes, env_kwargs=eval_kwargs, task=args.task)
+        result.update(policy=str(args.evaluate), wind=args.wind, obs_noise=args.obs_noise)
+        print(_report(result) + (f" (wind up to {args.wind} N, observation noise {args.obs_noise} m)"
+                                 if args.wind or args.obs_noise else ""))
+        return result
     args.out.mkdir(parents=True, exist_ok=True)
 
     def progress(step, metrics):
@@ -169,18 +208,14 @@ def main(argv=None) -> dict:
     env_kwargs = dict(action=args.action)
     make_policy, params, curve, seconds = train(args.seed, env_kwargs, progress=progress, task=args.task,
                                                 num_timesteps=args.timesteps, num_evals=args.evals)
-    result = evaluate(make_policy, params, args.episodes, env_kwargs=env_kwargs, task=args.task)
+    result = evaluate(make_policy, params, args.episodes, env_kwargs=eval_kwargs, task=args.task)
     result.update(action=args.action, train_seconds=round(seconds, 1), timesteps=args.timesteps, seed=args.seed,
                   steps_per_second=round(curve[-1][0] / seconds), reward_curve=curve)
     brax_model.save_params(str(args.out / "policy.params"), params)
     plot_curve(curve, args.out / "reward_curve.png", f"brax PPO on quadjax_{args.task}")
     (args.out / "evaluation.json").write_text(json.dumps(result, indent=2))
     print(f"trained in {seconds:.0f} s ({result['steps_per_second']:,d} env steps/s incl. training)")
-    t0, t1 = result["hold_window_s"]
-    print(f"evaluation on {args.episodes} episodes: success {100 * result['success_rate']:.1f} % "
-          f"(within {100 * result['tolerance_m']:.0f} cm from {t0:g} s to {t1:g} s), crashed {result['crashed']}, "
-          f"max error in that window: median {100 * result['max_error_in_window_m']['median']:.1f} cm, "
-          f"p95 {100 * result['max_error_in_window_m']['p95']:.1f} cm, RMS {100 * result['rms_error_in_window_m']:.1f} cm")
+    print(_report(result))
     print(f"wrote {args.out}/reward_curve.png, policy.params, evaluation.json")
     return result
 

@@ -365,6 +365,11 @@ def test_train_hover_example_runs(tmp_path):
     assert len(result["reward_curve"]) >= 2
     assert (tmp_path / "reward_curve.png").stat().st_size > 1000
     assert (tmp_path / "policy.params").stat().st_size > 1000
+    # The saved policy loads and evaluates again (here under wind and observation noise).
+    proc = subprocess.run([sys.executable, example, "--evaluate", str(tmp_path / "policy.params"), "--episodes", "16",
+                           "--wind", "0.01", "--obs-noise", "0.002"], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "evaluation on 16 episodes" in proc.stdout and "wind up to 0.01 N" in proc.stdout
 
 
 def test_gymnasium_vector_env_same_step_autoreset():
