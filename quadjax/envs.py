@@ -19,7 +19,9 @@ They are plain :class:`brax.envs.base.Env` subclasses: ``reset(rng)`` and
 ``step(state, action)`` for **one** vehicle; batching and episodes come from
 brax's wrappers (``VmapWrapper``, ``EpisodeWrapper``, ``AutoResetWrapper``,
 or ``brax.envs.training.wrap``), and ``brax.training.agents.ppo.train`` takes
-them as they are. :class:`MeshWrapper` shards a batched env over devices.
+them as they are. :func:`wrap_for_training` swaps brax's auto-reset for
+:class:`FreshResetWrapper` (new parameters and start every episode);
+:class:`MeshWrapper` shards a batched env over devices.
 
 **Physics.** The core simulator (:func:`quadjax.simulate.step` arithmetic, RK4
 by default, motor lag and linear drag on) runs ``substeps`` steps per control
