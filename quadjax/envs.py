@@ -77,6 +77,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import SimpleNamespace
 from typing import Any, Optional
 
 import jax
@@ -89,7 +90,7 @@ from quadjax import control, dynamics
 from quadjax._pytree import pytree_dataclass
 from quadjax.controllers import figure_eight
 from quadjax.model import Model, State, initial_state
-from quadjax.params import Params, astype, preset, thrust_to_command, validate_params
+from quadjax.params import Params, astype, hover_command, preset, thrust_to_command, validate_params
 from quadjax.simulate import _constrain_vehicles, _step_components
 
 Array = jax.Array
@@ -285,8 +286,9 @@ class QuadEnv(brax_base.Env):
         zero = jnp.zeros((), self.dtype)
         qs = QuadState(vehicle=vehicle, params=params, target=target, phase=jnp.asarray(phase, self.dtype), wind=wind,
                        time=zero, action=jnp.zeros(4, self.dtype))
-        metrics = {"distance": self._distance(qs), "tilt_deg": _tilt_deg(vehicle.quat)}
-        return brax_base.State(pipeline_state=qs, obs=self._obs(qs, k_noise), reward=zero, done=zero,
+        look = self._look(qs)
+        metrics = {"distance": look.distance, "tilt_deg": _tilt_deg(look.rot)}
+        return brax_base.State(pipeline_state=qs, obs=self._obs(qs, look, k_noise), reward=zero, done=zero,
                                metrics=metrics, info={"rng": k_info})
 
     def step(self, state: brax_base.State, action: Array) -> brax_base.State:
@@ -301,17 +303,17 @@ class QuadEnv(brax_base.Env):
             rng, k_noise = jax.random.split(state.info["rng"])
         else:  # no noise: skip the key split (about 10 % of a batched step on CPU)
             rng = k_noise = state.info["rng"]
-        obs = self._obs(nqs, k_noise)
-        d = self._distance(nqs)
+        look = self._look(nqs)
+        obs = self._obs(nqs, look, k_noise)
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(vehicle)]))
-        upright = _body_z_up(vehicle.quat) > 0.0
-        crashed = (d > self.max_distance) | ~upright | ~finite
-        reward = jnp.where(crashed, -self.weights.crash, self._reward(nqs, a, qs.action, d))
+        upright = look.rot[2, 2] > 0.0  # body z axis above the horizontal plane
+        crashed = (look.distance > self.max_distance) | ~upright | ~finite
+        reward = jnp.where(crashed, -self.weights.crash, self._reward(nqs, look, a, qs.action))
         # A non-finite state ends the episode; its observation is replaced by zeros so that
         # the learner never sees NaN (the episode is over and reset by the wrapper).
         obs = jnp.where(finite, obs, 0.0)
         info = dict(state.info, rng=rng)
-        metrics = dict(state.metrics, distance=d, tilt_deg=_tilt_deg(vehicle.quat))
+        metrics = dict(state.metrics, distance=look.distance, tilt_deg=_tilt_deg(look.rot))
         return state.replace(pipeline_state=nqs, obs=obs, reward=reward.astype(self.dtype),
                              done=crashed.astype(self.dtype), metrics=metrics, info=info)
 
@@ -343,9 +345,11 @@ class QuadEnv(brax_base.Env):
         """Reference position and velocity (world frame) at ``qs.time``."""
         return qs.target, jnp.zeros(3, self.dtype)
 
-    def _distance(self, qs: QuadState) -> Array:
-        ref, _ = self.reference(qs)
-        return jnp.linalg.norm(qs.vehicle.pos - ref)
+    def _look(self, qs: QuadState) -> SimpleNamespace:
+        """What observation, reward and termination share, computed once per step."""
+        ref_pos, ref_vel = self.reference(qs)
+        return SimpleNamespace(ref_pos=ref_pos, ref_vel=ref_vel, rot=_rotmat(qs.vehicle.quat),
+                               distance=jnp.linalg.norm(qs.vehicle.pos - ref_pos))
 
     def _command(self, a: Array, omega: Array) -> Array:
         p, n = self.nominal, 4
@@ -370,26 +374,23 @@ class QuadEnv(brax_base.Env):
         s = s.replace(quat=C.normalize(s.quat))
         return C.pack_tree(s)
 
-    def _obs(self, qs: QuadState, rng: Array) -> Array:
+    def _obs(self, qs: QuadState, look: SimpleNamespace, rng: Array) -> Array:
         v = qs.vehicle
-        ref_pos, ref_vel = self.reference(qs)
-        rot = _rotmat(v.quat).reshape(9)
-        groups = [v.pos - ref_pos, v.vel - ref_vel, rot, v.omega]
+        groups = [v.pos - look.ref_pos, v.vel - look.ref_vel, look.rot.reshape(9), v.omega]
         stds = (self.obs_noise.pos, self.obs_noise.vel, self.obs_noise.rot, self.obs_noise.omega)
         keys = jax.random.split(rng, 4)
         groups = [g + s * jax.random.normal(k, g.shape, self.dtype) if s > 0 else g
                   for g, s, k in zip(groups, stds, keys)]
-        return jnp.concatenate(groups + [qs.action] + self._extra_obs(qs))
+        return jnp.concatenate(groups + [qs.action] + self._extra_obs(look))
 
-    def _extra_obs(self, qs: QuadState) -> list:
+    def _extra_obs(self, look: SimpleNamespace) -> list:
         return []
 
-    def _reward(self, qs: QuadState, a: Array, a_prev: Array, d: Array) -> Array:
-        w, v = self.weights, qs.vehicle
-        _, ref_vel = self.reference(qs)
-        e_v = v.vel - ref_vel
+    def _reward(self, qs: QuadState, look: SimpleNamespace, a: Array, a_prev: Array) -> Array:
+        w, v, d = self.weights, qs.vehicle, look.distance
+        e_v = v.vel - look.ref_vel
         r = jnp.exp(-d / w.pos_scale) + w.precision * jnp.exp(-((d / w.precision_scale) ** 2))
-        x_b = _rotmat(v.quat)[:, 0]
+        x_b = look.rot[:, 0]
         heading = x_b[0] * jax.lax.rsqrt(x_b[0] ** 2 + x_b[1] ** 2 + 1e-12)  # cos of the heading error
         r = r - w.vel * jnp.sum(e_v**2) - w.rate * jnp.sum(v.omega**2) - w.smooth * jnp.sum((a - a_prev) ** 2)
         return r - w.yaw * (1.0 - heading)
@@ -401,8 +402,8 @@ class QuadEnv(brax_base.Env):
         axis = _unit_vector(k_axis, self.dtype)
         angle = jnp.deg2rad(tilt_deg) * jax.random.uniform(k_angle, (), self.dtype)
         quat = jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
-        hover = thrust_to_command(params, params.mass * params.gravity / 4)
-        return initial_state(self.model, params, pos=pos, quat=quat, rotor=jnp.full(4, hover), dtype=self.dtype)
+        return initial_state(self.model, params, pos=pos, quat=quat, rotor=jnp.full(4, hover_command(params)),
+                             dtype=self.dtype)
 
 
 class Hover(QuadEnv):
@@ -456,8 +457,8 @@ class Figure8(QuadEnv):
         ref = figure_eight(qs.time + qs.phase, size=self.size, period=self.period, height=0.0)
         return ref.pos.astype(self.dtype), ref.vel.astype(self.dtype)
 
-    def _extra_obs(self, qs):
-        return [self.reference(qs)[1]]
+    def _extra_obs(self, look):
+        return [look.ref_vel]
 
     def _initial(self, rng, params):
         k_t, k_s = jax.random.split(rng)
@@ -546,13 +547,9 @@ def _rotmat(q: Array) -> Array:
     return jnp.stack([jnp.stack(r) for r in rows])
 
 
-def _body_z_up(q: Array) -> Array:
-    w, x, y, z = C.unpack(q)
-    return w * w - x * x - y * y + z * z  # (W_R_B)_zz
-
-
-def _tilt_deg(q: Array) -> Array:
-    return jnp.rad2deg(jnp.arccos(jnp.clip(_body_z_up(q), -1.0, 1.0)))
+def _tilt_deg(rot: Array) -> Array:
+    """Angle between the body z axis and the world z axis, from ``W_R_B``."""
+    return jnp.rad2deg(jnp.arccos(jnp.clip(rot[2, 2], -1.0, 1.0)))
 
 
 def _unit_vector(rng: Array, dtype: Any) -> Array:

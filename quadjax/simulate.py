@@ -295,8 +295,8 @@ def simulate(
     return out if mesh is None else _constrain_vehicles(out, mesh)
 
 
-def _constrain_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) -> Any:
-    """Inside jit: shard every leaf's leading axis over ``mesh`` (scalars replicated)."""
+def _shard_leading_axis(tree: Any, mesh: jax.sharding.Mesh, axis: str | None, place: Any) -> Any:
+    """``place(x, sharding)`` every leaf: leading axis split over ``mesh``'s ``axis``, scalars replicated."""
     from jax.sharding import NamedSharding, PartitionSpec
 
     axis = axis or mesh.axis_names[0]
@@ -304,12 +304,17 @@ def _constrain_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = N
 
     def one(x):
         if jnp.ndim(x) == 0:
-            return x
+            return place(x, NamedSharding(mesh, PartitionSpec()))
         if x.shape[0] % size:
             raise ValueError(f"leading (vehicle) axis {x.shape[0]} is not divisible by mesh axis {axis!r} of size {size}")
-        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, PartitionSpec(axis)))
+        return place(x, NamedSharding(mesh, PartitionSpec(axis)))
 
     return jax.tree.map(one, tree)
+
+
+def _constrain_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) -> Any:
+    """Inside jit: shard every leaf's leading axis over ``mesh`` (scalars replicated)."""
+    return _shard_leading_axis(tree, mesh, axis, jax.lax.with_sharding_constraint)
 
 
 def vehicle_mesh(devices: Any = None, axis: str = "vehicles") -> jax.sharding.Mesh:
@@ -333,17 +338,4 @@ def shard_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) 
     ``jit(vmap(...))`` then run each device on its own share of the fleet;
     results equal the unsharded run.
     """
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    axis = axis or mesh.axis_names[0]
-    size = mesh.shape[axis]
-
-    def put(x):
-        x = jnp.asarray(x)
-        if x.ndim == 0:
-            return jax.device_put(x, NamedSharding(mesh, PartitionSpec()))
-        if x.shape[0] % size:
-            raise ValueError(f"shard_vehicles: leading axis {x.shape[0]} is not divisible by mesh axis {axis!r} of size {size}")
-        return jax.device_put(x, NamedSharding(mesh, PartitionSpec(axis)))
-
-    return jax.tree.map(put, tree)
+    return _shard_leading_axis(jax.tree.map(jnp.asarray, tree), mesh, axis, jax.device_put)
