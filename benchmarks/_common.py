@@ -26,15 +26,25 @@ def apply_xla_arguments(args: argparse.Namespace) -> None:
     elif args.devices > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         flag = f"--xla_force_host_platform_device_count={args.devices}"
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
-    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}" + ("" if args.default_xla else
+          "; quadjax's per-compilation options: quadjax.xla_cpu.compiler_options(model)"))
 
 
-def compile_and_time(fn: Callable, args: tuple, repeats: int) -> dict[str, Any]:
-    """Compile ``jax.jit(fn)`` for ``args`` (timed apart), warm up once, then take the best of ``repeats``."""
+def compiler_options(model: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """quadjax's per-compilation XLA options for ``model`` ({} with ``--default-xla``)."""
+    return {} if args.default_xla else qj.xla_cpu.compiler_options(model)
+
+
+def compile_and_time(fn: Callable, args: tuple, repeats: int, compiler_options: dict | None = None) -> dict[str, Any]:
+    """Compile ``jax.jit(fn)`` for ``args`` (timed apart), warm up once, then take the best of ``repeats``.
+
+    ``compiler_options`` go to this (top-level) compilation; a
+    :func:`quadjax.simulate` called inside ``fn`` compiles with them.
+    """
     import jax
 
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
+    compiled = jax.jit(fn).lower(*args).compile(compiler_options=compiler_options or None)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(*args))

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import quadjax as qj
-from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, write_json
+from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 
 def make_batch(n: int, seed: int = 0):
@@ -39,7 +39,8 @@ def make_batch(n: int, seed: int = 0):
     return params, states, commands
 
 
-def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool = True, drag: bool = True) -> dict:
+def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool = True, drag: bool = True,
+          options: dict | None = None) -> dict:
     model = qj.Model(integrator=integrator, motor_lag=motor_lag, drag=drag)
     params, states, commands = make_batch(n)
     devices = len(jax.devices())
@@ -49,7 +50,8 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
     else:
         devices = 1
     fn = lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False)
-    t = compile_and_time(fn, (params, states, commands), repeats)
+    options = qj.xla_cpu.compiler_options(model) if options is None else options
+    t = compile_and_time(fn, (params, states, commands), repeats, options)
     out, best, compile_s = t["out"], t["run_s"], t["compile_s"]
     assert np.isfinite(np.asarray(out.pos)).all(), "simulation produced NaN"
     return {
@@ -63,10 +65,11 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
         "motor_lag": motor_lag,
         "drag": drag,
         "devices": devices,
+        "compiler_options": options,
     }
 
 
-def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3) -> dict:
+def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3, options: dict | None = None) -> dict:
     """The public single-vehicle ``step`` inside a user's own ``lax.scan`` (as an env or MPC loop would call it)."""
     model = qj.Model(integrator=integrator)
     params, states, commands = make_batch(n)
@@ -74,7 +77,8 @@ def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3) -> di
     def loop(p, s, u):
         return jax.lax.scan(lambda s, _: (qj.step(model, p, s, u, 0.002), None), s, None, length=steps)[0]
 
-    t = compile_and_time(jax.vmap(loop), (params, states, commands), repeats)
+    options = qj.xla_cpu.compiler_options(model) if options is None else options
+    t = compile_and_time(jax.vmap(loop), (params, states, commands), repeats, options)
     best, compile_s = t["run_s"], t["compile_s"]
     return {"integrator": integrator, "n": n, "steps": steps, "steps_per_s": n * steps / best, "compile_s": compile_s,
             "run_s": best, "api": "step in user scan", "devices": 1}
@@ -98,11 +102,11 @@ def main(argv=None) -> list[dict]:
     for integrator in args.integrators:
         for n in args.n:
             steps = int(max(50, min(5000, args.work // n)))
-            r = bench(integrator, n, steps, args.repeats)
+            r = bench(integrator, n, steps, args.repeats, options=compiler_options(qj.Model(integrator=integrator), args))
             records.append(r)
             print(f"{integrator:>10} {n:>8} {steps:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} {r['devices']:>8}", flush=True)
     for integrator in args.integrators:
-        r = bench_step_loop(integrator, 4096, 500, args.repeats)
+        r = bench_step_loop(integrator, 4096, 500, args.repeats, options=compiler_options(qj.Model(integrator=integrator), args))
         records.append(r)
         print(f"{integrator:>10} {4096:>8} {500:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} "
               f"{1:>8}  (public step() in a user scan)", flush=True)

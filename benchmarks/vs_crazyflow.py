@@ -29,7 +29,7 @@ import quadjax as qj
 from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, write_json
 
 
-def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared_params=False) -> dict:
+def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared_params=False, default_xla=False) -> dict:
     model = qj.Model(integrator="euler", motor_lag=True, drag=True if drag == "full" else drag, gyroscopic=True)
     base = qj.preset("crazyflie21", dtype=jnp.float32).replace(rotor_inertia=jnp.asarray(3.893e-8, jnp.float32))
     rng = np.random.default_rng(0)
@@ -44,13 +44,15 @@ def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared
         states, commands = (qj.shard_vehicles(x, mesh) for x in (states, commands))
         if not shared_params:
             params = qj.shard_vehicles(params, mesh)
+    options = {} if default_xla else qj.xla_cpu.compiler_options(model)
     r = compile_and_time(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False),
-                         (params, states, commands), repeats)
+                         (params, states, commands), repeats, options)
     assert np.isfinite(np.asarray(r["out"].pos)).all()
     return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"]}
 
 
-def run_crazyflow(n: int, steps: int, repeats: int, mesh=None) -> dict:
+def run_crazyflow(n: int, steps: int, repeats: int, mesh=None, options=None) -> dict:
+    """crazyflow's own jitted step loop; ``options`` compiles it with the given XLA options instead of the defaults."""
     from crazyflow.control import Control
     from crazyflow.dynamics import Dynamics
     from crazyflow.sim import Sim
@@ -70,7 +72,7 @@ def run_crazyflow(n: int, steps: int, repeats: int, mesh=None) -> dict:
         cmd = jax.device_put(cmd, NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])))
     sim.rotor_vel_control(cmd)
     step = sim._step
-    r = compile_and_time(lambda d: step(d, n_steps=steps), (sim.data,), repeats)
+    r = compile_and_time(lambda d: step(d, n_steps=steps), (sim.data,), repeats, options)
     assert np.isfinite(np.asarray(r["out"].states.pos)).all()
     return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"]}
 
@@ -145,19 +147,29 @@ def main(argv=None) -> dict:
 
         cf_mesh = world_mesh(jax.devices())
         qx_mesh = qj.vehicle_mesh()
+    euler_options = {} if args.default_xla else qj.xla_cpu.compiler_options(qj.Model(integrator="euler"))
     cf = run_crazyflow(args.n, args.steps, args.repeats, cf_mesh)
-    qx = run_quadjax(args.n, args.steps, args.repeats, qx_mesh)
-    qx_diag = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal")
-    qx_shared = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal", shared_params=True)
+    # crazyflow compiled with the options quadjax uses for itself, so the ratio is not a compiler setting
+    cf_same = run_crazyflow(args.n, args.steps, args.repeats, cf_mesh, euler_options) if euler_options else cf
+    qx = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, default_xla=args.default_xla)
+    qx_diag = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal", default_xla=args.default_xla)
+    qx_shared = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal", shared_params=True,
+                            default_xla=args.default_xla)
+    cf_best = max(cf["steps_per_s"], cf_same["steps_per_s"])
     ratio = qx["steps_per_s"] / cf["steps_per_s"]
-    print(f"{'simulator':>44} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10} {'ratio':>6}")
-    rows = (("crazyflow (shared params)", cf), ("quadjax (per-vehicle params, 3x3 drag)", qx),
+    print(f"quadjax's XLA options: {euler_options}")
+    print(f"{'simulator':>50} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10} {'ratio':>6} {'vs best cf':>10}")
+    rows = (("crazyflow (shared params), its own compile", cf),
+            ("crazyflow (shared params), quadjax's XLA options", cf_same),
+            ("quadjax (per-vehicle params, 3x3 drag)", qx),
             ("quadjax (per-vehicle params, diagonal drag)", qx_diag), ("quadjax (shared params, diagonal drag)", qx_shared))
     for name, r in rows:
-        print(f"{name:>44} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
-              f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f}")
+        print(f"{name:>50} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
+              f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f} {r['steps_per_s'] / cf_best:>10.2f}")
     print(f"ratio quadjax / crazyflow: {ratio:.2f} (per-vehicle, 3x3), {qx_diag['steps_per_s'] / cf['steps_per_s']:.2f} "
-          f"(per-vehicle, diagonal), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} (shared, diagonal: crazyflow's workload)")
+          f"(per-vehicle, diagonal), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} (shared, diagonal: crazyflow's workload); "
+          f"against crazyflow's faster compile: {qx['steps_per_s'] / cf_best:.2f}, {qx_diag['steps_per_s'] / cf_best:.2f}, "
+          f"{qx_shared['steps_per_s'] / cf_best:.2f}")
     grads = {}
     if args.grad_n:
         grads = {"crazyflow": gradient_crazyflow(args.grad_n, args.grad_steps, args.repeats),
@@ -169,7 +181,8 @@ def main(argv=None) -> dict:
                   f"({r['reverse_s'] / r['forward_s']:.1f}x forward)")
         grads["ratio_reverse"] = grads["crazyflow"]["reverse_s"] / grads["quadjax"]["reverse_s"]
         print(f"quadjax reverse mode is {grads['ratio_reverse']:.1f}x faster")
-    result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "gradients": grads, "quadjax_diagonal_drag": qx_diag,
+    result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "gradients": grads, "compiler_options": euler_options,
+              "crazyflow_same_options": cf_same, "ratio_vs_best_crazyflow": qx["steps_per_s"] / cf_best, "quadjax_diagonal_drag": qx_diag,
               "ratio_diagonal_drag": qx_diag["steps_per_s"] / cf["steps_per_s"],
               "quadjax_shared_params_diagonal_drag": qx_shared,
               "ratio_shared_params_diagonal_drag": qx_shared["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from quadjax import _components as C
-from quadjax import dynamics
+from quadjax import dynamics, xla_cpu
 from quadjax.integrators import explicit_rk, get_integrator
 from quadjax.model import STATE_TYPES, AnyState, Model
 from quadjax.params import FIELD_SHAPES, Params
@@ -258,7 +258,9 @@ def rollout_controlled(
     return final, last_u, cstate
 
 
-@functools.partial(jax.jit, static_argnames=("model", "num_steps", "trajectory", "checkpoint", "unroll", "mesh"))
+_SIMULATE_STATIC = ("model", "num_steps", "trajectory", "checkpoint", "unroll", "mesh", "expand_params")
+
+
 def simulate(
     model: Model,
     params: Params,
@@ -271,6 +273,7 @@ def simulate(
     checkpoint: bool = False,
     unroll: int = 1,
     mesh: Optional[jax.sharding.Mesh] = None,
+    compiler_options: Optional[dict[str, Any]] = None,
 ) -> AnyState:
     """Jitted :func:`rollout` of N vehicles at once.
 
@@ -284,8 +287,50 @@ def simulate(
     N / devices vehicles; the result equals the unsharded run. N must be
     divisible by the number of devices. (Inputs already placed with
     :func:`shard_vehicles` need no ``mesh``: the compiler follows them.)
+
+    ``compiler_options``: XLA options for this compilation. None (the
+    default) uses :func:`quadjax.xla_cpu.compiler_options` for ``model``
+    (on CPU: the emitter that is fastest for the integrator, 512-bit vectors
+    on AVX-512; nothing elsewhere); ``{}`` compiles with XLA's defaults.
+    Inside a transformation (a user's own ``jax.jit``, ``grad``, ``vmap``)
+    the outer compilation decides and no options are passed (JAX takes them
+    at the top level only).
     """
+    if compiler_options is None:
+        platform = mesh.devices.flat[0].platform if mesh is not None else None
+        compiler_options = xla_cpu.compiler_options(model, platform)
+    # XLA's classic CPU emitters vectorise a loop that reads a scalar operand
+    # poorly (Euler with shared parameters and drag: 83 vs 110 M vehicle-steps/s
+    # at N = 4096), so for them shared parameters are broadcast to the fleet
+    # first. Decided from the options even when an outer jit compiles (with
+    # the same options, e.g. ``quadjax.xla_cpu.compiler_options(model)``).
+    expand = compiler_options.get("xla_cpu_use_fusion_emitters") is False
+    fn = _simulate_jit(tuple(sorted(compiler_options.items())) if _top_level() else ())
+    return fn(model, params, states, commands, dt, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint,
+              unroll=unroll, mesh=mesh, expand_params=expand)
+
+
+def _top_level() -> bool:
+    """True outside any JAX trace (where ``jax.jit`` accepts ``compiler_options``)."""
+    try:
+        from jax._src import core
+
+        return bool(core.trace_state_clean())
+    except Exception:  # pragma: no cover - private API moved: compile without options
+        return False
+
+
+@functools.lru_cache(maxsize=None)
+def _simulate_jit(options: tuple) -> Any:
+    return jax.jit(_simulate, static_argnames=_SIMULATE_STATIC, compiler_options=dict(options) or None)
+
+
+def _simulate(model, params, states, commands, dt, *, num_steps, trajectory, checkpoint, unroll, mesh, expand_params=False):
     params_axis = 0 if jnp.ndim(params.mass) == 1 else None
+    if params_axis is None and expand_params:
+        n = jax.tree.leaves(states)[0].shape[0]
+        params = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), params)
+        params_axis = 0
     if mesh is not None:
         states, commands = _constrain_vehicles((states, commands), mesh)
         if params_axis == 0:

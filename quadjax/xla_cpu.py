@@ -1,4 +1,22 @@
-"""Opt-in XLA code-generation settings for CPUs.
+"""XLA code-generation settings for CPUs.
+
+Two mechanisms:
+
+* :func:`compiler_options` -- per-compilation options that
+  :func:`quadjax.simulate` passes to XLA by itself (nothing global changes;
+  other programs in the process are unaffected). On CPU, for one-stage
+  integrators (Euler, semi-implicit Euler), it selects XLA's classic
+  elemental emitters (``xla_cpu_use_fusion_emitters=False``): a batched Euler
+  step is a dozen-odd small loop fusions, for which they generate faster code
+  than the newer MLIR fusion emitters (measured on a 2-core AVX-512 Xeon,
+  N = 4096, motor lag, drag and gyroscopics on: 78-92 -> 104-111 M
+  vehicle-steps/s). For multi-stage methods (RK4) the fusions are large and
+  the classic emitters are 2.5x *slower*, so they are not used there. On
+  AVX-512 CPUs it also asks for 512-bit vectors.
+* :func:`tune` -- the same vector-width preference for every computation in
+  the process, through ``XLA_FLAGS`` (opt-in, before JAX's first computation).
+
+Options are code generation only: same HLO, no fast-math, IEEE arithmetic.
 
 XLA's CPU backend vectorises for 256-bit registers by default. On CPUs with
 AVX-512, asking for 512-bit vectors speeds quadjax's batched rollouts up by
@@ -18,7 +36,9 @@ small kernel between threads: ``tune(host_devices=os.cpu_count())``.
 
 from __future__ import annotations
 
+import functools
 import os
+from typing import Any, Optional
 
 FLAG = "--xla_cpu_prefer_vector_width=512"
 
@@ -66,3 +86,53 @@ def tune(host_devices: int | None = None) -> bool:
     if extra:
         os.environ["XLA_FLAGS"] = " ".join([flags] + extra).strip()
     return FLAG in os.environ.get("XLA_FLAGS", "")
+
+
+def _one_stage(model: Any) -> bool:
+    from quadjax.integrators import get_integrator
+
+    integrator = get_integrator(model.integrator)
+    return integrator == "semi_implicit" or len(integrator.b) == 1
+
+
+@functools.lru_cache(maxsize=None)
+def supported(name: str, value: Any) -> bool:
+    """Whether this jaxlib's CPU compiler accepts the option ``name=value`` (compiles a tiny program once)."""
+    import jax
+    import jax.numpy as jnp
+
+    try:
+        x = jax.device_put(jnp.zeros(2, jnp.float32), jax.devices("cpu")[0])
+        jax.jit(lambda x: x + 1).lower(x).compile(compiler_options={name: value})
+        return True
+    except Exception:  # an option this XLA does not know: JaxRuntimeError (INVALID_ARGUMENT)
+        return False
+
+
+def compiler_options(model: Any = None, platform: Optional[str] = None) -> dict[str, Any]:
+    """The per-compilation XLA options :func:`quadjax.simulate` uses for ``model``.
+
+    Args:
+      model: a :class:`quadjax.Model` (its integrator decides the emitter);
+        None for options that do not depend on it.
+      platform: the platform the computation runs on (default: JAX's default
+        backend). Only ``"cpu"`` gets options; other platforms get ``{}``.
+
+    Returns a dict for ``jax.jit(..., compiler_options=...)``, e.g. to compile
+    your own loop around :func:`quadjax.rollout` the same way. Options the
+    user already set in ``XLA_FLAGS`` are left to the user, and options this
+    jaxlib does not know are dropped.
+    """
+    if platform is None:
+        import jax
+
+        platform = jax.default_backend()
+    if platform != "cpu":
+        return {}
+    wanted: dict[str, Any] = {}
+    if has_avx512():
+        wanted["xla_cpu_prefer_vector_width"] = 512
+    if model is not None and _one_stage(model):
+        wanted["xla_cpu_use_fusion_emitters"] = False
+    flags = os.environ.get("XLA_FLAGS", "")
+    return {k: v for k, v in wanted.items() if k not in flags and supported(k, v)}

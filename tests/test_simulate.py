@@ -240,3 +240,50 @@ def test_initial_state_checks():
         qj.initial_state(model, params, quat=(1.0, 1.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="NaN"):
         qj.initial_state(model, params, vel=(0.0, float("nan"), 0.0))
+
+
+# ---------------------------------------------------------------------------
+# Per-compilation XLA options (quadjax.xla_cpu.compiler_options) in simulate
+# ---------------------------------------------------------------------------
+
+
+def test_compiler_options_policy(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    euler = qj.xla_cpu.compiler_options(qj.Model(integrator="euler"), "cpu")
+    semi = qj.xla_cpu.compiler_options(qj.Model(integrator="semi_implicit"), "cpu")
+    rk4 = qj.xla_cpu.compiler_options(qj.Model(integrator="rk4"), "cpu")
+    if qj.xla_cpu.supported("xla_cpu_use_fusion_emitters", False):
+        assert euler["xla_cpu_use_fusion_emitters"] is False and semi["xla_cpu_use_fusion_emitters"] is False
+    assert "xla_cpu_use_fusion_emitters" not in rk4  # the classic emitters are slower for multi-stage methods
+    assert ("xla_cpu_prefer_vector_width" in rk4) == qj.xla_cpu.has_avx512()
+    assert qj.xla_cpu.compiler_options(qj.Model(integrator="euler"), "gpu") == {}
+    # an option the user set in XLA_FLAGS is the user's
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    assert "xla_cpu_use_fusion_emitters" not in qj.xla_cpu.compiler_options(qj.Model(integrator="euler"), "cpu")
+    assert not qj.xla_cpu.supported("xla_cpu_no_such_option", 1)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, F64])
+@pytest.mark.parametrize("shared", [False, True])
+def test_simulate_compiler_options_do_not_change_results(dtype, shared):
+    """quadjax's options (classic emitters, shared parameters broadcast) against XLA's defaults, same inputs."""
+    model = qj.Model(integrator="euler", drag="diagonal", gyroscopic=True)
+    params, states, commands = _random_fleet(model, 6)
+    if shared:
+        params = cf21()
+    params = params.replace(rotor_inertia=jnp.full_like(params.mass, 3.9e-8))
+    cast = lambda t: jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, t)
+    params, states, commands = cast(params), cast(states), cast(commands)
+    auto = qj.simulate(model, params, states, commands, 0.002)
+    default = qj.simulate(model, params, states, commands, 0.002, compiler_options={})
+    tol = 1e-12 if dtype == F64 else 2e-6
+    for a, b in zip(jax.tree.leaves(auto), jax.tree.leaves(default)):
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
+    # the same inside a user's jit (options decided by the outer compilation) and under grad
+    nested = jax.jit(lambda s: qj.simulate(model, params, s, commands, 0.002))(states)
+    for a, b in zip(jax.tree.leaves(auto), jax.tree.leaves(nested)):
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
+    loss = lambda u: jnp.sum(qj.simulate(model, params, states, u, 0.002, trajectory=False).pos[:, 2])
+    g_auto = jax.grad(loss)(commands)
+    g_jit = jax.jit(jax.grad(loss))(commands)
+    np.testing.assert_allclose(g_auto, g_jit, rtol=1e-5 if dtype == jnp.float32 else 1e-10)
