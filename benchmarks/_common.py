@@ -14,7 +14,8 @@ import quadjax as qj
 
 
 def add_xla_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
+    parser.add_argument("--default-xla", action="store_true",
+                        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options")
     parser.add_argument("--devices", type=int, default=1,
                         help="split the CPU into this many XLA devices and shard the vehicles over them (default: %(default)s)")
 

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import quadjax as qj
-from _common import apply_xla_arguments, compile_and_time, write_json
+from _common import apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 PARAM_NAMES = ("C_F", "C_M", "Ixx", "Iyy", "Izz")
 
@@ -36,7 +36,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--integrator", default="euler")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json")
-    parser.add_argument("--default-xla", action="store_true", help="do not apply quadjax.xla_cpu.tune()")
+    parser.add_argument("--default-xla", action="store_true",
+                        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options")
     args = parser.parse_args(argv)
     args.devices = 1
     apply_xla_arguments(args)
@@ -73,8 +74,9 @@ def main(argv=None) -> dict:
     print(f"{'case':>28} {'time s':>9} {'x forward':>10} {'compile s':>10}")
     records = {}
     fwd = None
+    options = compiler_options(model, args)
     for name, (fn, fargs) in cases.items():
-        r = compile_and_time(fn, fargs, args.repeats)
+        r = compile_and_time(fn, fargs, args.repeats, options)
         t, c, out = r["run_s"], r["compile_s"], r["out"]
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(out)), name
         fwd = t if name == "forward" else fwd
@@ -84,7 +86,8 @@ def main(argv=None) -> dict:
     g_fwd = np.asarray(jax.jit(cases["forward_params5"][0])(theta))
     print(f"  d loss / d log(theta) for {PARAM_NAMES}: reverse {np.array2string(g_rev, precision=4)}, "
           f"forward {np.array2string(g_fwd, precision=4)}")
-    result = {"n": n, "steps": steps, "integrator": args.integrator, "device": str(dev), "cases": records}
+    result = {"n": n, "steps": steps, "integrator": args.integrator, "device": str(dev), "cases": records,
+              "compiler_options": options}
     write_json(args.json, result)
     return result
 

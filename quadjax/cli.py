@@ -203,8 +203,10 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     if ndev > 1 and n % ndev == 0:
         mesh = qj.vehicle_mesh()
         params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
+    # the batched open-loop rollout is simulate's workload: compile it with simulate's options
+    options = qj.xla_cpu.compiler_options(model) if args.open_loop else {}
     t0 = time.perf_counter()
-    compiled = run.lower(params, states).compile()
+    compiled = run.lower(params, states).compile(compiler_options=options or None)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     traj, cmds = jax.block_until_ready(compiled(params, states))

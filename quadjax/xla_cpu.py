@@ -12,11 +12,14 @@ Two mechanisms:
   N = 4096, motor lag, drag and gyroscopics on: 78-92 -> 104-111 M
   vehicle-steps/s). For multi-stage methods (RK4) the fusions are large and
   the classic emitters are 2.5x *slower*, so they are not used there. On
-  AVX-512 CPUs it also asks for 512-bit vectors.
+  AVX-512 CPUs it also asks for 512-bit vectors. (With the classic emitters
+  :func:`quadjax.simulate` also broadcasts shared parameters to the fleet:
+  they vectorise a loop that reads a scalar operand poorly.)
 * :func:`tune` -- the same vector-width preference for every computation in
   the process, through ``XLA_FLAGS`` (opt-in, before JAX's first computation).
 
-Options are code generation only: same HLO, no fast-math, IEEE arithmetic.
+Options are code generation only: same HLO, no fast-math, IEEE arithmetic
+(a test checks that results equal a compilation with XLA's defaults).
 
 XLA's CPU backend vectorises for 256-bit registers by default. On CPUs with
 AVX-512, asking for 512-bit vectors speeds quadjax's batched rollouts up by
