@@ -31,9 +31,9 @@ def apply_xla_arguments(args: argparse.Namespace) -> None:
           "; quadjax's per-compilation options: quadjax.xla_cpu.compiler_options(model)"))
 
 
-def compiler_options(model: Any, args: argparse.Namespace) -> dict[str, Any]:
+def compiler_options(model: Any, default_xla: bool = False) -> dict[str, Any]:
     """quadjax's per-compilation XLA options for ``model`` ({} with ``--default-xla``)."""
-    return {} if args.default_xla else qj.xla_cpu.compiler_options(model)
+    return {} if default_xla else qj.xla_cpu.compiler_options(model)
 
 
 def compile_and_time(fn: Callable, args: tuple, repeats: int, compiler_options: dict | None = None) -> dict[str, Any]:

@@ -74,7 +74,7 @@ def main(argv=None) -> dict:
     print(f"{'case':>28} {'time s':>9} {'x forward':>10} {'compile s':>10}")
     records = {}
     fwd = None
-    options = compiler_options(model, args)
+    options = compiler_options(model, args.default_xla)
     for name, (fn, fargs) in cases.items():
         r = compile_and_time(fn, fargs, args.repeats, options)
         t, c, out = r["run_s"], r["compile_s"], r["out"]

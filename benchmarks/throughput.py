@@ -40,7 +40,7 @@ def make_batch(n: int, seed: int = 0):
 
 
 def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool = True, drag: bool = True,
-          options: dict | None = None) -> dict:
+          default_xla: bool = False) -> dict:
     model = qj.Model(integrator=integrator, motor_lag=motor_lag, drag=drag)
     params, states, commands = make_batch(n)
     devices = len(jax.devices())
@@ -50,7 +50,7 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
     else:
         devices = 1
     fn = lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False)
-    options = qj.xla_cpu.compiler_options(model) if options is None else options
+    options = compiler_options(model, default_xla)
     t = compile_and_time(fn, (params, states, commands), repeats, options)
     out, best, compile_s = t["out"], t["run_s"], t["compile_s"]
     assert np.isfinite(np.asarray(out.pos)).all(), "simulation produced NaN"
@@ -69,7 +69,7 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
     }
 
 
-def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3, options: dict | None = None) -> dict:
+def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3, default_xla: bool = False) -> dict:
     """The public single-vehicle ``step`` inside a user's own ``lax.scan`` (as an env or MPC loop would call it)."""
     model = qj.Model(integrator=integrator)
     params, states, commands = make_batch(n)
@@ -77,8 +77,7 @@ def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3, optio
     def loop(p, s, u):
         return jax.lax.scan(lambda s, _: (qj.step(model, p, s, u, 0.002), None), s, None, length=steps)[0]
 
-    options = qj.xla_cpu.compiler_options(model) if options is None else options
-    t = compile_and_time(jax.vmap(loop), (params, states, commands), repeats, options)
+    t = compile_and_time(jax.vmap(loop), (params, states, commands), repeats, compiler_options(model, default_xla))
     best, compile_s = t["run_s"], t["compile_s"]
     return {"integrator": integrator, "n": n, "steps": steps, "steps_per_s": n * steps / best, "compile_s": compile_s,
             "run_s": best, "api": "step in user scan", "devices": 1}
@@ -102,11 +101,11 @@ def main(argv=None) -> list[dict]:
     for integrator in args.integrators:
         for n in args.n:
             steps = int(max(50, min(5000, args.work // n)))
-            r = bench(integrator, n, steps, args.repeats, options=compiler_options(qj.Model(integrator=integrator), args))
+            r = bench(integrator, n, steps, args.repeats, default_xla=args.default_xla)
             records.append(r)
             print(f"{integrator:>10} {n:>8} {steps:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} {r['devices']:>8}", flush=True)
     for integrator in args.integrators:
-        r = bench_step_loop(integrator, 4096, 500, args.repeats, options=compiler_options(qj.Model(integrator=integrator), args))
+        r = bench_step_loop(integrator, 4096, 500, args.repeats, default_xla=args.default_xla)
         records.append(r)
         print(f"{integrator:>10} {4096:>8} {500:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} "
               f"{1:>8}  (public step() in a user scan)", flush=True)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import quadjax as qj
-from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, write_json
+from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 
 def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared_params=False, default_xla=False) -> dict:
@@ -44,7 +44,7 @@ def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared
         states, commands = (qj.shard_vehicles(x, mesh) for x in (states, commands))
         if not shared_params:
             params = qj.shard_vehicles(params, mesh)
-    options = {} if default_xla else qj.xla_cpu.compiler_options(model)
+    options = compiler_options(model, default_xla)
     r = compile_and_time(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False),
                          (params, states, commands), repeats, options)
     assert np.isfinite(np.asarray(r["out"].pos)).all()
@@ -147,7 +147,7 @@ def main(argv=None) -> dict:
 
         cf_mesh = world_mesh(jax.devices())
         qx_mesh = qj.vehicle_mesh()
-    euler_options = {} if args.default_xla else qj.xla_cpu.compiler_options(qj.Model(integrator="euler"))
+    euler_options = compiler_options(qj.Model(integrator="euler"), args.default_xla)
     cf = run_crazyflow(args.n, args.steps, args.repeats, cf_mesh)
     # crazyflow compiled with the options quadjax uses for itself, so the ratio is not a compiler setting
     cf_same = run_crazyflow(args.n, args.steps, args.repeats, cf_mesh, euler_options) if euler_options else cf

@@ -46,6 +46,7 @@ from typing import Any, Optional
 FLAG = "--xla_cpu_prefer_vector_width=512"
 
 
+@functools.lru_cache(maxsize=None)
 def has_avx512() -> bool:
     """True on Linux CPUs that report AVX-512F."""
     try:
