@@ -187,32 +187,31 @@ def test_termination_far_upside_down_and_crash_reward():
     assert float(out.done) == 1.0 and np.isfinite(np.asarray(out.obs)).all()
 
 
-def test_brax_training_wrappers_episode_and_autoreset():
-    env = wrappers.wrap(_env(), episode_length=5)
-    s = jax.jit(env.reset)(jax.random.split(KEY, 8))
-    first = s.pipeline_state.vehicle.pos
+def _run_to_truncation(env, episode_length):
+    """Reset 8 envs, run a constant action to the end of the episode; (first state, last state, jitted step)."""
+    first = jax.jit(env.reset)(jax.random.split(KEY, 8))
     step = jax.jit(env.step)
-    a = jnp.full((8, 4), 0.3)
-    for i in range(5):
-        s = step(s, a)
+    s = first
+    for _ in range(episode_length):
+        s = step(s, jnp.full((8, 4), 0.3))
     np.testing.assert_array_equal(s.done, 1.0)
     np.testing.assert_array_equal(s.info["truncation"], 1.0)
+    return first, s, step
+
+
+def test_brax_training_wrappers_episode_and_autoreset():
+    s0, s, step = _run_to_truncation(wrappers.wrap(_env(), episode_length=5), 5)
+    first = s0.pipeline_state.vehicle.pos
     np.testing.assert_allclose(s.pipeline_state.vehicle.pos, first)  # auto-reset to the episode's first state
     assert s.info["episode_metrics"]["length"].tolist() == [5.0] * 8
-    s = step(s, a)
+    s = step(s, jnp.full((8, 4), 0.3))
     assert float(s.done.max()) == 0.0 and s.info["steps"].tolist() == [1.0] * 8
 
 
 def test_fresh_reset_wrapper_draws_new_episodes():
     env = qenvs.wrap_for_training(_env(randomization=qenvs.DEFAULT_RANDOMIZATION), episode_length=3)
-    s = jax.jit(env.reset)(jax.random.split(KEY, 8))
-    first = s.pipeline_state
-    step = jax.jit(env.step)
-    a = jnp.full((8, 4), 0.3)
-    for _ in range(3):
-        s = step(s, a)
-    np.testing.assert_array_equal(s.done, 1.0)
-    np.testing.assert_array_equal(s.info["truncation"], 1.0)
+    s0, s, step = _run_to_truncation(env, 3)
+    first = s0.pipeline_state
     new = s.pipeline_state
     # Restarted (time 0, at rest, the reset's observation) but from new draws, unlike brax's AutoResetWrapper.
     np.testing.assert_array_equal(new.time, 0.0)
@@ -221,7 +220,7 @@ def test_fresh_reset_wrapper_draws_new_episodes():
     assert (np.linalg.norm(new.vehicle.pos - first.vehicle.pos, axis=-1) > 1e-6).all()
     assert np.linalg.norm(new.vehicle.pos, axis=-1).max() <= 0.5 + 1e-12
     np.testing.assert_allclose(s.obs[:, 0:3], new.vehicle.pos - new.target, atol=1e-12)
-    s2 = step(s, a)  # the next step counts from the new episode
+    s2 = step(s, jnp.full((8, 4), 0.3))  # the next step counts from the new episode
     assert s2.info["steps"].tolist() == [1.0] * 8 and float(s2.done.max()) == 0.0
     np.testing.assert_allclose(s2.pipeline_state.time, 0.02)
     with pytest.raises(NotImplementedError, match="randomise their parameters themselves"):
