@@ -40,9 +40,14 @@ def make_batch(n: int, seed: int = 0):
 
 
 def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool = True, drag: bool = True,
-          default_xla: bool = False) -> dict:
+          default_xla: bool = False, general: bool = False) -> dict:
     model = qj.Model(integrator=integrator, motor_lag=motor_lag, drag=drag)
     params, states, commands = make_batch(n)
+    if not general:
+        # What qj.simulate does by itself at the top level (here it runs inside
+        # a jit, so it is asked for): the presets' diagonal drag and pure
+        # quadratic thrust take the paths that read fewer arrays.
+        model = qj.specialize(model, params)
     devices = len(jax.devices())
     if devices > 1 and n % devices == 0:
         mesh = qj.vehicle_mesh()
@@ -64,6 +69,8 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
         "run_s": best,
         "motor_lag": motor_lag,
         "drag": drag,
+        "drag_path": model.drag,
+        "thrust_path": model.thrust,
         "devices": devices,
         "compiler_options": options,
     }
@@ -71,8 +78,8 @@ def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool
 
 def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3, default_xla: bool = False) -> dict:
     """The public single-vehicle ``step`` inside a user's own ``lax.scan`` (as an env or MPC loop would call it)."""
-    model = qj.Model(integrator=integrator)
     params, states, commands = make_batch(n)
+    model = qj.specialize(qj.Model(integrator=integrator), params)
 
     def loop(p, s, u):
         return jax.lax.scan(lambda s, _: (qj.step(model, p, s, u, 0.002), None), s, None, length=steps)[0]
@@ -80,7 +87,7 @@ def bench_step_loop(integrator: str, n: int, steps: int, repeats: int = 3, defau
     t = compile_and_time(jax.vmap(loop), (params, states, commands), repeats, compiler_options(model, default_xla))
     best, compile_s = t["run_s"], t["compile_s"]
     return {"integrator": integrator, "n": n, "steps": steps, "steps_per_s": n * steps / best, "compile_s": compile_s,
-            "run_s": best, "api": "step in user scan", "devices": 1}
+            "run_s": best, "api": "step in user scan", "devices": 1, "drag_path": model.drag, "thrust_path": model.thrust}
 
 
 def main(argv=None) -> list[dict]:
@@ -104,6 +111,11 @@ def main(argv=None) -> list[dict]:
             r = bench(integrator, n, steps, args.repeats, default_xla=args.default_xla)
             records.append(r)
             print(f"{integrator:>10} {n:>8} {steps:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} {r['devices']:>8}", flush=True)
+    for integrator in args.integrators:
+        r = bench(integrator, 4096, 1000, args.repeats, default_xla=args.default_xla, general=True)
+        records.append(r)
+        print(f"{integrator:>10} {4096:>8} {1000:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} {r['run_s']:>8.4f} "
+              f"{r['devices']:>8}  (general path: full drag matrix, polynomial thrust)", flush=True)
     for integrator in args.integrators:
         r = bench_step_loop(integrator, 4096, 500, args.repeats, default_xla=args.default_xla)
         records.append(r)

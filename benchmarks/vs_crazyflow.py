@@ -4,10 +4,13 @@ Workload (both simulators): first-principles quadrotor model with rotor-speed
 (rpm) commands held near hover, rotor dynamics (motor lag), linear drag and
 rotor gyroscopic/reaction torques, one drone per world, N worlds, explicit
 Euler at 500 Hz, float32, on the same JAX device. crazyflow's drag matrix is
-diagonal and its parameters are shared by all worlds; quadjax runs with
-per-vehicle parameters and its full 3x3 drag, with per-vehicle parameters and
-``Model(drag="diagonal")``, and with shared parameters and diagonal drag
-(exactly crazyflow's workload).
+diagonal, its thrust quadratic and its parameters are shared by all worlds;
+quadjax runs with per-vehicle parameters (the headline), with shared
+parameters (exactly crazyflow's workload), both on the paths
+``quadjax.specialize`` picks for these parameters (diagonal drag, quadratic
+thrust: what ``quadjax.simulate`` does by itself at the top level), and with
+per-vehicle parameters on the general path (full 3x3 drag matrix, polynomial
+thrust) for reference.
 Compile time is reported apart; the timed number is the best of repeats with
 ``block_until_ready``.
 
@@ -29,8 +32,8 @@ import quadjax as qj
 from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 
-def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared_params=False, default_xla=False) -> dict:
-    model = qj.Model(integrator="euler", motor_lag=True, drag=True if drag == "full" else drag, gyroscopic=True)
+def run_quadjax(n: int, steps: int, repeats: int, mesh=None, general=False, shared_params=False, default_xla=False) -> dict:
+    model = qj.Model(integrator="euler", motor_lag=True, drag=True, gyroscopic=True)
     base = qj.preset("crazyflie21", dtype=jnp.float32).replace(rotor_inertia=jnp.asarray(3.893e-8, jnp.float32))
     rng = np.random.default_rng(0)
     params = qj.broadcast_params(base, n)
@@ -40,6 +43,8 @@ def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared
     commands = jnp.broadcast_to(jax.vmap(qj.hover_command)(params)[:, None], (n, 4)) * jnp.float32(1.001)
     if shared_params:  # one parameter set for the whole fleet, as crazyflow has
         params = base
+    if not general:  # simulate runs inside the timed jit here, so the specialisation is asked for
+        model = qj.specialize(model, params)
     if mesh is not None:
         states, commands = (qj.shard_vehicles(x, mesh) for x in (states, commands))
         if not shared_params:
@@ -48,7 +53,8 @@ def run_quadjax(n: int, steps: int, repeats: int, mesh=None, drag="full", shared
     r = compile_and_time(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False),
                          (params, states, commands), repeats, options)
     assert np.isfinite(np.asarray(r["out"].pos)).all()
-    return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"]}
+    return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"],
+            "drag_path": model.drag, "thrust_path": model.thrust, "shared_params": shared_params}
 
 
 def run_crazyflow(n: int, steps: int, repeats: int, mesh=None, options=None) -> dict:
@@ -79,8 +85,8 @@ def run_crazyflow(n: int, steps: int, repeats: int, mesh=None, options=None) -> 
 
 def gradient_quadjax(n: int, steps: int, repeats: int) -> dict:
     """Loss on the final positions after ``steps`` held commands; gradient w.r.t. the (n, 4) commands."""
-    model = qj.Model(integrator="euler", motor_lag=True, drag="diagonal", gyroscopic=True)
     base = qj.preset("crazyflie21", dtype=jnp.float32).replace(rotor_inertia=jnp.asarray(3.893e-8, jnp.float32))
+    model = qj.specialize(qj.Model(integrator="euler", motor_lag=True, drag=True, gyroscopic=True), base)
     states = jax.vmap(lambda _: qj.initial_state(model, base, dtype=jnp.float32))(jnp.arange(n))
     u0 = jnp.full((n, 4), 1.001 * qj.hover_command(base), jnp.float32)
 
@@ -152,24 +158,23 @@ def main(argv=None) -> dict:
     # crazyflow compiled with the options quadjax uses for itself, so the ratio is not a compiler setting
     cf_same = run_crazyflow(args.n, args.steps, args.repeats, cf_mesh, euler_options) if euler_options else cf
     qx = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, default_xla=args.default_xla)
-    qx_diag = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal", default_xla=args.default_xla)
-    qx_shared = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, drag="diagonal", shared_params=True,
-                            default_xla=args.default_xla)
+    qx_shared = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, shared_params=True, default_xla=args.default_xla)
+    qx_general = run_quadjax(args.n, args.steps, args.repeats, qx_mesh, general=True, default_xla=args.default_xla)
     cf_best = max(cf["steps_per_s"], cf_same["steps_per_s"])
     ratio = qx["steps_per_s"] / cf["steps_per_s"]
     print(f"quadjax's XLA options: {euler_options}")
     print(f"{'simulator':>50} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10} {'ratio':>6} {'vs best cf':>10}")
     rows = (("crazyflow (shared params), its own compile", cf),
             ("crazyflow (shared params), quadjax's XLA options", cf_same),
-            ("quadjax (per-vehicle params, 3x3 drag)", qx),
-            ("quadjax (per-vehicle params, diagonal drag)", qx_diag), ("quadjax (shared params, diagonal drag)", qx_shared))
+            ("quadjax (per-vehicle params)", qx), ("quadjax (shared params: crazyflow's workload)", qx_shared),
+            ("quadjax (per-vehicle, general path: 3x3 drag)", qx_general))
     for name, r in rows:
         print(f"{name:>50} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
               f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f} {r['steps_per_s'] / cf_best:>10.2f}")
-    print(f"ratio quadjax / crazyflow: {ratio:.2f} (per-vehicle, 3x3), {qx_diag['steps_per_s'] / cf['steps_per_s']:.2f} "
-          f"(per-vehicle, diagonal), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} (shared, diagonal: crazyflow's workload); "
-          f"against crazyflow's faster compile: {qx['steps_per_s'] / cf_best:.2f}, {qx_diag['steps_per_s'] / cf_best:.2f}, "
-          f"{qx_shared['steps_per_s'] / cf_best:.2f}")
+    print(f"ratio quadjax / crazyflow: {ratio:.2f} (per-vehicle), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} "
+          f"(shared: crazyflow's workload), {qx_general['steps_per_s'] / cf['steps_per_s']:.2f} (general path); "
+          f"against crazyflow's faster compile: {qx['steps_per_s'] / cf_best:.2f}, {qx_shared['steps_per_s'] / cf_best:.2f}, "
+          f"{qx_general['steps_per_s'] / cf_best:.2f}")
     grads = {}
     if args.grad_n:
         grads = {"crazyflow": gradient_crazyflow(args.grad_n, args.grad_steps, args.repeats),
@@ -182,10 +187,9 @@ def main(argv=None) -> dict:
         grads["ratio_reverse"] = grads["crazyflow"]["reverse_s"] / grads["quadjax"]["reverse_s"]
         print(f"quadjax reverse mode is {grads['ratio_reverse']:.1f}x faster")
     result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "gradients": grads, "compiler_options": euler_options,
-              "crazyflow_same_options": cf_same, "ratio_vs_best_crazyflow": qx["steps_per_s"] / cf_best, "quadjax_diagonal_drag": qx_diag,
-              "ratio_diagonal_drag": qx_diag["steps_per_s"] / cf["steps_per_s"],
-              "quadjax_shared_params_diagonal_drag": qx_shared,
-              "ratio_shared_params_diagonal_drag": qx_shared["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
+              "crazyflow_same_options": cf_same, "ratio_vs_best_crazyflow": qx["steps_per_s"] / cf_best,
+              "quadjax_shared_params": qx_shared, "ratio_shared_params": qx_shared["steps_per_s"] / cf["steps_per_s"],
+              "quadjax_general_path": qx_general, "ratio_general_path": qx_general["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
     write_json(args.json, result)
     return result
 

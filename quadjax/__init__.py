@@ -30,7 +30,7 @@ from quadjax.params import (
     thrust_to_command,
     validate_params,
 )
-from quadjax.simulate import rollout, rollout_controlled, shard_vehicles, simulate, step, vehicle_mesh
+from quadjax.simulate import rollout, rollout_controlled, shard_vehicles, simulate, specialize, step, vehicle_mesh
 
 __version__ = "0.1.0"
 
@@ -38,6 +38,6 @@ __all__ = [
     "BodyState", "Controller", "EulerState", "Layout", "Model", "PIDGains", "PRESETS", "Params",
     "QUAD_PLUS", "QUAD_X", "Setpoint", "State", "Tableau", "attitude_quat", "broadcast_params",
     "cascaded_pid", "control", "controllers", "dynamics", "identify", "logs", "synthetic", "trajopt", "hover_command", "initial_state", "integrators", "layouts",
-    "make_params", "preset", "rollout", "rollout_controlled", "rotations", "setpoint", "shard_vehicles", "simulate",
+    "make_params", "preset", "rollout", "rollout_controlled", "rotations", "setpoint", "shard_vehicles", "simulate", "specialize",
     "step", "thrust_to_command", "vehicle_mesh", "to_quaternion_state", "validate_params", "world_velocity", "xla_cpu",
 ]

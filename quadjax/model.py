@@ -43,6 +43,13 @@ class Model:
         matrix), ``"diagonal"`` (only its diagonal is used: about 25 % faster
         batched Euler steps on CPU, for vehicles whose drag matrix is
         diagonal, as the presets' is) or ``False`` (no drag).
+      thrust: ``"polynomial"`` (``F = thrust_const + thrust_lin·u +
+        thrust_coef·u²``, the default) or ``"quadratic"`` (``F =
+        thrust_coef·u²``: two arrays fewer per step, for vehicles whose
+        ``thrust_const`` and ``thrust_lin`` are zero, as the presets' are).
+        :func:`quadjax.simulate` picks ``"quadratic"`` and ``"diagonal"``
+        drag by itself when the parameters allow, and raises when they
+        contradict the model.
       gyroscopic: rotor gyroscopic torque ``-ω × h_rotors`` and reaction torque
         of rotor acceleration (needs rpm or rad/s commands and ``rotor_inertia``).
       gimbal_tol: the Euler formulation raises when ``|cos θ| < gimbal_tol``
@@ -54,6 +61,7 @@ class Model:
     integrator: Union[str, Tableau] = "rk4"
     motor_lag: bool = True
     drag: Union[bool, str] = True
+    thrust: str = "polynomial"
     gyroscopic: bool = False
     gimbal_tol: float = 1e-2
 
@@ -64,6 +72,8 @@ class Model:
         get_integrator(self.integrator)  # raises on unknown names
         if self.drag not in (True, False, "diagonal"):
             raise ValueError(f"Model.drag = {self.drag!r}, expected True (full 3x3 matrix), 'diagonal' or False")
+        if self.thrust not in ("polynomial", "quadratic"):
+            raise ValueError(f"Model.thrust = {self.thrust!r}, expected 'polynomial' or 'quadratic'")
         if not 0.0 < float(self.gimbal_tol) < 1.0:
             raise ValueError(f"Model.gimbal_tol = {self.gimbal_tol!r}, expected a number in (0, 1)")
 

@@ -287,3 +287,71 @@ def test_simulate_compiler_options_do_not_change_results(dtype, shared):
     g_auto = jax.grad(loss)(commands)
     g_jit = jax.jit(jax.grad(loss))(commands)
     np.testing.assert_allclose(g_auto, g_jit, rtol=1e-5 if dtype == jnp.float32 else 1e-10)
+
+
+# ---------------------------------------------------------------------------
+# Exact zeros in the parameters: Model.thrust = "quadratic", drag = "diagonal"
+# ---------------------------------------------------------------------------
+
+
+def _off_diagonal_drag(params):
+    return params.replace(drag=params.drag.at[..., 0, 1].set(1e-4))
+
+
+def test_specialize_picks_the_paths_the_parameters_allow():
+    params = cf21()
+    special = qj.specialize(qj.Model(), params)
+    assert (special.thrust, special.drag) == ("quadratic", "diagonal")
+    assert qj.specialize(qj.Model(drag=False), params).drag is False
+    assert qj.specialize(qj.Model(), params.replace(thrust_lin=jnp.asarray(1e-6, F64))).thrust == "polynomial"
+    assert qj.specialize(qj.Model(), _off_diagonal_drag(params)).drag is True
+    # one vehicle of a batch with a thrust offset keeps the whole batch on the general path
+    batch = qj.broadcast_params(params, 3)
+    batch = batch.replace(thrust_const=batch.thrust_const.at[1].set(0.01))
+    assert qj.specialize(qj.Model(), batch) == qj.Model(drag="diagonal")
+
+
+def test_specialized_models_that_contradict_the_parameters_are_reported():
+    params = cf21()
+    offset = params.replace(thrust_const=jnp.asarray(0.02, F64))
+    with pytest.raises(ValueError, match=r"Model.thrust = 'cubic'"):
+        qj.Model(thrust="cubic")
+    with pytest.raises(ValueError, match=r"params.thrust_const is non-zero \(up to 0.02\)"):
+        qj.specialize(qj.Model(thrust="quadratic"), offset)
+    with pytest.raises(ValueError, match=r"off-diagonal entries up to 0.0001"):
+        qj.specialize(qj.Model(drag="diagonal"), _off_diagonal_drag(params))
+    # simulate (at the top level) and eager step / rollout check the same
+    model = qj.Model(thrust="quadratic")
+    s = qj.initial_state(model, params)
+    with pytest.raises(ValueError, match="params.thrust_const is non-zero"):
+        qj.simulate(model, offset, jax.tree.map(lambda x: x[None], s), s.rotor[None], 0.01, num_steps=2)
+    with pytest.raises(ValueError, match="params.thrust_const is non-zero"):
+        qj.step(model, offset, s, s.rotor, 0.01)
+    with pytest.raises(ValueError, match="off-diagonal"):
+        qj.rollout(qj.Model(drag="diagonal"), _off_diagonal_drag(params), s, s.rotor, 0.01, num_steps=2)
+    with pytest.raises(TypeError, match="concrete parameters"):
+        jax.jit(lambda p: p.mass if qj.specialize(qj.Model(), p) else None)(params)
+
+
+@pytest.mark.parametrize("formulation", ["quaternion", "euler", "body"])
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_specialized_paths_equal_the_general_path(formulation, integrator):
+    """Quadratic thrust and diagonal drag (for quaternions in its two-axis world form) are the same function
+    as the general path, off the unit sphere too (RK4's stages): float64, 1e-12."""
+    model = qj.Model(formulation=formulation, integrator=integrator)
+    params, states, commands = _random_fleet(model, 4)
+    params = params.replace(drag=params.drag * jnp.diag(jnp.asarray([1.0, 1.7, 2.5])))  # anisotropic
+    rng = np.random.default_rng(1)
+    vel = "vel_b" if formulation == "body" else "vel"
+    states = states.replace(**{vel: jnp.asarray(2.0 * rng.normal(size=(4, 3)))})
+    special = qj.specialize(model, params)
+    assert (special.thrust, special.drag) == ("quadratic", "diagonal")
+    run = lambda m: jax.jit(jax.vmap(functools.partial(qj.rollout, m), in_axes=(0, 0, 0, None)))(params, states, commands, 0.005)
+    general, fast = run(model), run(special)
+    drag_effect = np.abs(np.asarray(getattr(general, vel)) - np.asarray(getattr(run(model.replace(drag=False)), vel))).max()
+    assert drag_effect > 0.05  # the drag term matters in this comparison
+    for a, b in zip(jax.tree.leaves(general), jax.tree.leaves(fast)):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    # and simulate, which picks the special paths by itself, returns the same
+    for a, b in zip(jax.tree.leaves(general), jax.tree.leaves(qj.simulate(model, params, states, commands, 0.005))):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
