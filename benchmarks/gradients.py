@@ -42,8 +42,11 @@ def main(argv=None) -> dict:
     args.devices = 1
     apply_xla_arguments(args)
 
-    model = qj.Model(integrator=args.integrator)
     params = qj.preset("crazyflie21", dtype=jnp.float32)
+    # The paths the preset allows (diagonal drag, quadratic thrust), as simulate picks at the top level;
+    # under grad it cannot look at the values, so they are asked for here. None of the five
+    # differentiated parameters is among the terms this leaves out.
+    model = qj.specialize(qj.Model(integrator=args.integrator), params)
     n, steps, dt = args.n, args.steps, 0.002
     rng = np.random.default_rng(0)
     states = jax.vmap(lambda e: qj.initial_state(model, params, euler=e, dtype=jnp.float32))(

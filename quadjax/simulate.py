@@ -335,6 +335,10 @@ def specialize(model: Model, params: Params) -> Model:
     level; call it yourself when you ``jax.jit`` a :func:`rollout` or
     :func:`simulate`, whose traced parameters hide their values.
 
+    The terms a specialised model leaves out get no gradient: keep
+    ``Model(thrust="polynomial")`` / ``drag=True`` to differentiate or fit
+    ``thrust_const``, ``thrust_lin`` or off-diagonal drag starting from zero.
+
     Raises:
       ValueError: where ``params`` contradict ``model``: non-zero
         ``thrust_const``/``thrust_lin`` with ``Model(thrust="quadratic")``,
