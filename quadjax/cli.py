@@ -168,6 +168,7 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     params = params.replace(mass=jitter(params.mass[0]), thrust_coef=jitter(params.thrust_coef[0]),
                             moment_coef=jitter(params.moment_coef[0]), inertia=jnp.asarray(jitter(np.asarray(nominal.inertia), (3,))))
     qj.validate_params(params)
+    model = qj.specialize(model, params)  # the presets' zero thrust terms / off-diagonal drag: cheaper paths
 
     sp = np.asarray(setpoint)
     pos0 = sp + args.spread * rng.uniform(-1, 1, (n, 3))
