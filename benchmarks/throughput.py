@@ -4,7 +4,11 @@ Workload: N Crazyflie 2.1 vehicles, each with its own parameters (mass, C_F,
 inertia jittered by ±10 %), its own initial tilt and body rates, and its own
 held rotor command near hover, float32,
 motor lag and drag on, quaternion formulation, dt = 2 ms. Only the final state
-is kept (no trajectory stored), so the number measures the dynamics.
+is kept (no trajectory stored), so the number measures the dynamics. The
+model is ``quadjax.specialize``d to the preset's parameters (diagonal drag,
+quadratic thrust), as ``quadjax.simulate`` does at the top level; a second
+table times the general path (full 3x3 drag matrix, polynomial thrust) at
+N = 4096.
 
     python benchmarks/throughput.py [--n 1 256 4096 65536] [--integrators euler rk4] [--devices 2] [--json out.json]
 """
