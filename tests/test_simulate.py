@@ -340,7 +340,7 @@ def test_specialized_paths_equal_the_general_path(formulation, integrator):
     as the general path, off the unit sphere too (RK4's stages): float64, 1e-12."""
     model = qj.Model(formulation=formulation, integrator=integrator)
     params, states, commands = _random_fleet(model, 4)
-    params = params.replace(drag=params.drag * jnp.diag(jnp.asarray([1.0, 1.7, 2.5])))  # anisotropic
+    params = params.replace(drag=params.drag * jnp.diag(jnp.asarray([1.0, 1.7, 2.5]))[None])  # anisotropic
     rng = np.random.default_rng(1)
     vel = "vel_b" if formulation == "body" else "vel"
     states = states.replace(**{vel: jnp.asarray(2.0 * rng.normal(size=(4, 3)))})
