@@ -133,13 +133,3 @@ def quat_to_rotmat_rows(q: Vec) -> tuple[Vec, Vec, Vec]:
         (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z),
     )
 
-
-def quat_body_axes(q: Vec, axes: Sequence[int] = (0, 1, 2)) -> tuple[Vec, ...]:
-    """The body axes ``axes`` (0 = x, 1 = y, 2 = z) in the world frame: columns of ``W_R_B``."""
-    w, x, y, z = q
-    cols = (
-        lambda: (w * w + x * x - y * y - z * z, 2 * (x * y + w * z), 2 * (x * z - w * y)),
-        lambda: (2 * (x * y - w * z), w * w - x * x + y * y - z * z, 2 * (y * z + w * x)),
-        lambda: (2 * (x * z + w * y), 2 * (y * z - w * x), w * w - x * x - y * y + z * z),
-    )
-    return tuple(cols[k]() for k in axes)

@@ -156,7 +156,7 @@ def rotor_forces(params: Params, rotor: Array) -> Array:
 def _poly_sum(coef: tuple, u: tuple, ws) -> Any:
     """``Σ w_i (c0 + c1 u_i + c2 u_i²)`` with static weights; the c0 term vanishes when ``Σ w = 0``.
 
-    ``None`` coefficients (see ``component_params(quadratic_thrust=True)``) are left out.
+    ``None`` coefficients (``Model(thrust="quadratic")``) are left out.
     """
     c0, c1, c2 = coef
     total = c2 * C.weighted_sum([ui * ui for ui in u], ws)
@@ -250,12 +250,13 @@ def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: t
         # Diagonal body drag seen from the world: R diag(d) Rᵀ v = dx v +
         # (dy - dx)(b_y·v) b_y + (dz - dx)(b_z·v) b_z, with b_y, b_z the
         # body axes in the world frame (Σ b_k b_kᵀ = I). Two columns of R
-        # instead of all of R plus two transforms: RK4 is ~5 % faster. The
+        # instead of all of R plus two transforms: RK4 is ~8 % faster. The
         # integrator's stages see quaternions slightly off the unit sphere,
         # where the quadratic form of R is |q|² times a rotation; the dx
         # term carries the same |q|⁴ as R diag(d) Rᵀ, so both forms are one
         # function (equal to rounding), not merely equal on unit quaternions.
-        b_y, b_z = C.quat_body_axes(y.quat, (1, 2))
+        rows = C.quat_to_rotmat_rows(y.quat)  # only the two columns used are computed (XLA drops the rest)
+        b_y, b_z = (tuple(r[k] for r in rows) for k in (1, 2))
         v = y.vel
         dx, dyx, dzx = p.drag_axes
         n2 = sum(c * c for c in y.quat)

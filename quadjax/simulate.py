@@ -17,6 +17,7 @@ from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from quadjax import _components as C
 from quadjax import dynamics, xla_cpu
@@ -51,10 +52,8 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
                 f"params.{name} has shape {jnp.shape(getattr(params, name))}, expected {shape} for one vehicle "
                 "(vmap over a batch of params, or use quadjax.simulate)"
             )
-    if model.thrust == "quadratic" or model.drag == "diagonal":
-        leaves = (params.thrust_const, params.thrust_lin, params.drag)
-        if not any(isinstance(x, jax.core.Tracer) for x in leaves):
-            specialize(model, params)  # raises where params contradict the model
+    if (model.thrust == "quadratic" or model.drag == "diagonal") and _specializable(params):
+        specialize(model, params)  # raises where params contradict the model
 
 
 def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, ext_force=None, ext_torque=None,
@@ -330,8 +329,8 @@ def specialize(model: Model, params: Params) -> Model:
 
     ``thrust="quadratic"`` where every ``thrust_const`` and ``thrust_lin`` is
     exactly zero, ``drag="diagonal"`` where ``drag`` has no off-diagonal
-    entry: the same results from fewer arrays per step (Euler ~15 %, RK4
-    ~20 % faster at N = 4096 on CPU). :func:`simulate` applies it at the top
+    entry: the same results from fewer arrays per step (Euler and RK4 about
+    15 % faster at N = 4096 on CPU). :func:`simulate` applies it at the top
     level; call it yourself when you ``jax.jit`` a :func:`rollout` or
     :func:`simulate`, whose traced parameters hide their values.
 
@@ -344,12 +343,9 @@ def specialize(model: Model, params: Params) -> Model:
         ``thrust_const``/``thrust_lin`` with ``Model(thrust="quadratic")``,
         off-diagonal drag with ``Model(drag="diagonal")``.
     """
-    import numpy as np
-
-    leaves = (params.thrust_const, params.thrust_lin, params.drag)
-    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+    if not _specializable(params):
         raise TypeError("specialize needs concrete parameters (call it outside jit/grad/vmap)")
-    const, lin, drag = (np.asarray(x) for x in leaves)
+    const, lin, drag = (np.asarray(x) for x in (params.thrust_const, params.thrust_lin, params.drag))
     quadratic = not const.any() and not lin.any()
     if model.thrust == "quadratic" and not quadratic:
         name, vals = ("thrust_const", const) if const.any() else ("thrust_lin", lin)
@@ -369,6 +365,11 @@ def specialize(model: Model, params: Params) -> Model:
         if model.drag is True and not off.any():
             model = model.replace(drag="diagonal")
     return model
+
+
+def _specializable(params: Params) -> bool:
+    """Whether the fields :func:`specialize` reads are concrete (not traced)."""
+    return not any(isinstance(x, jax.core.Tracer) for x in (params.thrust_const, params.thrust_lin, params.drag))
 
 
 def _top_level() -> bool:
