@@ -264,7 +264,7 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
 
     import quadjax as qj
     from quadjax import identify as ident
-    from quadjax.logs import LogError, load_log
+    from quadjax.logs import LogError, describe_variables, load_log
     from quadjax.params import in_command_unit
 
     fix = _pairs(parser, args.fix, "--fix", number=True)
@@ -302,6 +302,8 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         print(f"quadjax identify: error: {e}", file=sys.stderr)
         return 2
     total = sum(l.duration for l in logs)
+    for log in logs:
+        print(f"signals: {describe_variables(log)}")
     print(f"quadjax identify: {len(logs)} log(s), {total:.1f} s, signals {report.settings['signals']}, "
           f"{report.settings['windows_train']} training + {report.settings['windows_validation']} held-out windows "
           f"of {args.window} s; {report.optimizer['wall_time_s']:.1f} s")

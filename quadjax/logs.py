@@ -29,9 +29,25 @@ Crazyflie's SD-card deck::
     records: uint16 event id | timestamp (v1: uint32 ms, v2: uint64 µs) | values, little-endian
     uint32 CRC32 of everything before it (absent when the file was cut mid-flight)
 
-Crazyflie variable names are mapped to the canonical ones by
-:data:`CRAZYFLIE_NAMES` (``acc.x`` in g, ``gyro.x`` in deg/s, ``motor.m1`` in
-PWM counts, ``rpm.m1`` in rpm, ``stateEstimate.x`` / ``locSrv.qw`` ...). When
+Crazyflie variable names (the firmware's own log names) are mapped to the
+canonical ones by :data:`CRAZYFLIE_SOURCES`, in order of precedence:
+
+=============  ==============================================  ==============
+signal         Crazyflie variables, first found wins           unit in file
+=============  ==============================================  ==============
+commands       ``pwm.m1_pwm``..., then ``motor.m1``...         PWM counts
+rotor speed    ``rpm.m1``...                                   rpm
+position       ``locSrv.x/y/z``, then ``stateEstimate.x/y/z``  m
+velocity       ``stateEstimate.vx/vy/vz``                      m/s
+attitude       ``locSrv.qw..qz``, then ``stateEstimate.qw..``  quaternion
+gyro           ``gyro.x/y/z``                                  deg/s
+accelerometer  ``acc.x/y/z``                                   g
+battery        ``pm.vbat``, then ``pm.vbatMV``                 V, mV
+=============  ==============================================  ==============
+
+A vector signal comes whole from one family. ``mapping=`` (``--map``)
+overrides any of them. Which variable became which signal is recorded in
+``FlightLog.meta["variables"]`` (:func:`describe_variables` prints it). When
 signals live in several event streams at different rates, the stream holding
 the motor commands is the time base: commands are used as logged, the other
 signals are interpolated linearly onto its timestamps (quaternions by
@@ -69,21 +85,30 @@ SDLOG_VERSIONS = (1, 2)
 VECTOR_SIGNALS = {"pos": "xyz", "vel": "xyz", "quat": "wxyz", "gyro": "xyz", "acc": "xyz"}
 FIELD_OF = {"pos": "pos", "vel": "vel", "quat": "quat", "gyro": "gyro", "acc": "accel"}
 
-#: Crazyflie log variable -> (canonical name, factor to SI).
-CRAZYFLIE_NAMES: dict[str, tuple[str, float]] = {
-    **{f"acc.{a}": (f"acc.{a}", STANDARD_GRAVITY) for a in "xyz"},
-    **{f"gyro.{a}": (f"gyro.{a}", math.pi / 180.0) for a in "xyz"},
-    **{f"motor.m{i}": (f"motor.m{i}", 1.0) for i in range(1, 9)},
-    **{f"rpm.m{i}": (f"rpm.m{i}", RAD_S_PER_UNIT["rpm"]) for i in range(1, 9)},
-    **{f"stateEstimate.{a}": (f"pos.{a}", 1.0) for a in "xyz"},
-    **{f"stateEstimate.v{a}": (f"vel.{a}", 1.0) for a in "xyz"},
-    **{f"stateEstimate.q{a}": (f"quat.{a}", 1.0) for a in "wxyz"},
-    **{f"locSrv.{a}": (f"pos.{a}", 1.0) for a in "xyz"},
-    **{f"locSrv.q{a}": (f"quat.{a}", 1.0) for a in "wxyz"},
-    "pm.vbat": ("vbat", 1.0),
+#: Crazyflie log variables that give each signal, in order of precedence (the first family whose
+#: variables are all in the log wins), with the factor that turns their values into SI units. ``{}``
+#: stands for the axis (or the motor number). Commands: the PWM each motor receives
+#: (``pwm.m1_pwm``, after the firmware's battery compensation) before the controller's motor power
+#: (``motor.m1``); pose: motion capture (``locSrv``) before the on-board estimate (``stateEstimate``);
+#: battery: ``pm.vbat`` (V) before ``pm.vbatMV`` (mV).
+CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
+    "motor.m{}": (("pwm.m{}_pwm", 1.0), ("motor.m{}", 1.0)),
+    "rpm.m{}": (("rpm.m{}", RAD_S_PER_UNIT["rpm"]),),
+    "pos.{}": (("locSrv.{}", 1.0), ("stateEstimate.{}", 1.0)),
+    "vel.{}": (("stateEstimate.v{}", 1.0),),
+    "quat.{}": (("locSrv.q{}", 1.0), ("stateEstimate.q{}", 1.0)),
+    "gyro.{}": (("gyro.{}", math.pi / 180.0),),
+    "acc.{}": (("acc.{}", STANDARD_GRAVITY),),
+    "vbat": (("pm.vbat", 1.0), ("pm.vbatMV", 1e-3)),
 }
-#: Preference when two Crazyflie variables give the same signal: the motion-capture one wins.
-_PRIORITY = ("locSrv.", "stateEstimate.")
+_SOURCE_KEYS = {"motor.m{}": [str(i) for i in range(1, 9)], "rpm.m{}": [str(i) for i in range(1, 9)],
+                "pos.{}": list("xyz"), "vel.{}": list("xyz"), "quat.{}": list("wxyz"), "gyro.{}": list("xyz"),
+                "acc.{}": list("xyz"), "vbat": [""]}
+#: Crazyflie log variable -> (canonical name, factor to SI), every variable of :data:`CRAZYFLIE_SOURCES`.
+CRAZYFLIE_NAMES: dict[str, tuple[str, float]] = {
+    var.format(k): (canon.format(k), factor)
+    for canon, families in CRAZYFLIE_SOURCES.items() for var, factor in families for k in _SOURCE_KEYS[canon]
+}
 
 
 class LogError(ValueError):
@@ -426,15 +451,7 @@ def read_sdlog(path: PathLike, *, command_unit: str = "pwm", mapping: Optional[M
     """
     src = str(path)
     streams, meta = read_sdlog_streams(path)
-    # canonical name -> (stream, variable, factor)
-    where: dict[str, tuple[str, str, float]] = {}
-    for s in streams.values():
-        for var in s.values:
-            if var in CRAZYFLIE_NAMES:
-                canon, factor = CRAZYFLIE_NAMES[var]
-                prev = where.get(canon)
-                if prev is None or _rank(var) < _rank(prev[1]):
-                    where[canon] = (s.name, var, factor)
+    where = select_variables(streams)
     for canon, var in (mapping or {}).items():
         found = [s.name for s in streams.values() if var in s.values]
         if not found:
@@ -442,7 +459,8 @@ def read_sdlog(path: PathLike, *, command_unit: str = "pwm", mapping: Optional[M
                            f"(variables: {sorted(v for s in streams.values() for v in s.values)})")
         where[canon] = (found[0], var, 1.0)
     if "motor.m1" not in where:
-        raise LogError(f"{src}: missing required signals: rotor commands (motor.m1, motor.m2, ...); "
+        raise LogError(f"{src}: missing required signals: rotor commands (pwm.m1_pwm, pwm.m2_pwm, ... or "
+                       f"motor.m1, motor.m2, ...; --map motor.m1=VARIABLE for other names); "
                        f"variables found: {sorted(v for s in streams.values() for v in s.values)}")
     base = streams[where["motor.m1"][0]]
     src_t = {n: s.time for n, s in streams.items()}
@@ -477,14 +495,55 @@ def read_sdlog(path: PathLike, *, command_unit: str = "pwm", mapping: Optional[M
         q = np.stack([s.values[where[f"quat.{a}"][1]] for a in "wxyz"], axis=-1)
         channels.update({f"quat.{a}": c for a, c in zip("wxyz", _interp_quat(t, s.time, q).T)})
     meta["time_base"] = base.name
+    meta["variables"] = {canon: f"{sname}/{var}" if len(streams) > 1 else var
+                         for canon, (sname, var, _) in sorted(where.items(), key=lambda kv: _canon_order(kv[0]))}
     return from_channels(channels, command_unit=command_unit, source=src, meta=meta)
 
 
-def _rank(var: str) -> int:
-    for i, p in enumerate(_PRIORITY):
-        if var.startswith(p):
-            return i
-    return len(_PRIORITY)
+def select_variables(streams: Mapping[str, "EventStream"]) -> dict[str, tuple[str, str, float]]:
+    """Which log variable gives each canonical signal: ``{canonical: (stream, variable, factor to SI)}``.
+
+    For each signal of :data:`CRAZYFLIE_SOURCES` the first family, in order of
+    precedence, is taken; a vector signal comes whole from one family (all of
+    ``locSrv.x/y/z`` or all of ``stateEstimate.x/y/z``), motors from one
+    family for every motor the log has (``pwm.m1_pwm`` ... or ``motor.m1`` ...).
+    """
+    have = {var: s.name for s in streams.values() for var in s.values}
+    where: dict[str, tuple[str, str, float]] = {}
+    for canon, families in CRAZYFLIE_SOURCES.items():
+        keys = _SOURCE_KEYS[canon]
+        numbered = canon.endswith("m{}")
+        for var, factor in families:
+            present = [k for k in keys if var.format(k) in have]
+            if numbered:
+                present = keys[:next((i for i, k in enumerate(keys) if k not in present), len(keys))]
+                complete = bool(present)
+            else:
+                complete = len(present) == len(keys)
+            if complete:
+                for k in present:
+                    where[canon.format(k)] = (have[var.format(k)], var.format(k), factor)
+                break
+    return where
+
+
+def describe_variables(log: "FlightLog") -> str:
+    """One line per signal: which log variables became which signal of ``log`` (from ``meta["variables"]``)."""
+    used = log.meta.get("variables")
+    if not used:
+        return f"{log.source}: signals {['commands', *log.signals]} (named as in the file)"
+    groups: dict[str, list[str]] = {}
+    for canon, var in used.items():
+        sig = "commands" if canon.startswith("motor.m") else "rotor_speed" if canon.startswith("rpm.m") else \
+            FIELD_OF.get(canon.partition(".")[0], canon)
+        groups.setdefault(sig, []).append(var)
+    parts = [f"{sig} <- {vs[0] if len(vs) == 1 else vs[0] + '..' + vs[-1].split('.')[-1]}" for sig, vs in groups.items()]
+    return f"{log.source}: " + "; ".join(parts)
+
+
+def _canon_order(canon: str) -> tuple[int, str]:
+    order = ("motor.m", "rpm.m", "pos.", "vel.", "quat.", "gyro.", "acc.", "vbat")
+    return next((i for i, p in enumerate(order) if canon.startswith(p)), len(order)), canon
 
 
 def _interp_quat(t: np.ndarray, ts: np.ndarray, q: np.ndarray) -> np.ndarray:

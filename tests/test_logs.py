@@ -145,7 +145,7 @@ def test_missing_commands_and_nan(tmp_path):
     t, v, c = _fast_stream(n=20)
     no_motor = {k: x for k, x in v.items() if not k.startswith("motor")}
     L.write_sdlog(tmp_path / "m.bin", [("imu", t, no_motor, c)])
-    with pytest.raises(L.LogError, match=r"m.bin: missing required signals: rotor commands \(motor.m1"):
+    with pytest.raises(L.LogError, match=r"m.bin: missing required signals: rotor commands \(pwm.m1_pwm, .* or motor.m1"):
         L.read_sdlog(tmp_path / "m.bin")
     v2 = dict(v)
     v2["gyro.y"] = v["gyro.y"].copy()
@@ -261,3 +261,35 @@ def test_flightlog_checks_shapes():
         L.FlightLog(time=t, commands=np.ones((5, 4)), quat=np.full((5, 4), 1.0))
     with pytest.raises(L.LogError, match=r"time has shape \(1,\), expected \(N,\) with N >= 2"):
         L.FlightLog(time=t[:1], commands=np.ones((1, 4)))
+
+
+def test_firmware_log_names_need_no_mapping_and_are_reported(tmp_path):
+    """A Crazyflie µSD log with the firmware's names: pwm.mI_pwm wins over motor.mI, mV become V."""
+    rng = np.random.default_rng(3)
+    n = 50
+    t = 1.0 + np.arange(n) / 500.0
+    pwm = {f"pwm.m{i}_pwm": rng.integers(30000, 50000, n).astype(float) for i in range(1, 5)}
+    power = {f"motor.m{i}": rng.integers(20000, 30000, n).astype(float) for i in range(1, 5)}
+    rpm = {f"rpm.m{i}": rng.uniform(15000, 18000, n) for i in range(1, 5)}
+    gyro = {f"gyro.{a}": rng.normal(0, 20, n) for a in "xyz"}
+    vbat = {"pm.vbatMV": np.linspace(4100, 3700, n)}
+    est = {f"stateEstimate.{a}": rng.normal(0, 1, n) for a in ("x", "y", "z", "vx", "vy", "vz")}
+    values = {**power, **pwm, **rpm, **gyro, **vbat, **est}
+    codes = {k: ("H" if k.startswith(("pwm", "motor", "pm")) else "f") for k in values}
+    path = tmp_path / "cf21_usd.bin"
+    L.write_sdlog(path, [("fixedFrequency", t, values, codes)])
+    log = L.read_sdlog(path)
+    np.testing.assert_array_equal(log.commands, np.stack([pwm[f"pwm.m{i}_pwm"] for i in range(1, 5)], -1))
+    np.testing.assert_allclose(log.rotor_speed[:, 2], rpm["rpm.m3"] * 2 * math.pi / 60, rtol=1e-6)
+    np.testing.assert_allclose(log.vbat, np.round(vbat["pm.vbatMV"]) * 1e-3, rtol=1e-12)
+    np.testing.assert_allclose(log.pos[:, 1], est["stateEstimate.y"], rtol=1e-6)
+    assert log.meta["variables"]["motor.m1"] == "pwm.m1_pwm" and log.meta["variables"]["vbat"] == "pm.vbatMV"
+    text = L.describe_variables(log)
+    assert "commands <- pwm.m1_pwm..m4_pwm" in text and "vbat <- pm.vbatMV" in text
+    assert "rotor_speed <- rpm.m1..m4" in text and "pos <- stateEstimate.x..z" in text
+    # Without the PWM variables the controller's motor power is the command; --map still overrides.
+    L.write_sdlog(path, [("fixedFrequency", t, {**power, **gyro}, codes)])
+    np.testing.assert_array_equal(L.read_sdlog(path).commands[:, 0], power["motor.m1"])
+    L.write_sdlog(path, [("fixedFrequency", t, values, codes)])
+    mapped = L.read_sdlog(path, mapping={f"motor.m{i}": f"motor.m{i}" for i in range(1, 5)})
+    np.testing.assert_array_equal(mapped.commands[:, 3], power["motor.m4"])
