@@ -271,32 +271,50 @@ def astype(params: Params, dtype: Any) -> Params:
 # --------------------------------------------------------------------------
 
 
+#: J. Förster's identification of the Crazyflie 2.0 (BSc thesis, ETH Zürich, 2015): thrust per motor
+#: against PWM, ``F = a·pwm² + b·pwm + c`` (N), rotor speed ``rpm = RPM_PER_PWM_2_0·pwm + RPM_OFFSET_2_0``
+#: and yaw moment ``M = FORSTER_TORQUE_PER_THRUST · F`` (plus a small constant not modelled).
+FORSTER_THRUST_PWM = (2.130295e-11, 1.032633e-6, 5.484560e-4)
+RPM_PER_PWM_2_0 = 0.2685
+RPM_OFFSET_2_0 = 4070.3
+FORSTER_TORQUE_PER_THRUST = 0.005964552
+FORSTER_INERTIA = (16.571710e-6, 16.655602e-6, 29.261652e-6)
+
+
 def crazyflie20(dtype: Any = None) -> Params:
-    """Crazyflie 2.0, after J. Förster, "System Identification of the Crazyflie
-    2.0 Nano Quadrocopter", BSc thesis, ETH Zürich, 2015.
+    """Crazyflie 2.0 after J. Förster, "System Identification of the Crazyflie
+    2.0 Nano Quadrocopter", BSc thesis, ETH Zürich, 2015. Commands in rpm.
 
-    Commands are rotor speeds in rpm. Values and where they come from:
-
-    * mass 0.027 kg, inertia (1.395, 1.436, 2.173)e-5 kg m² -- measured by
-      Förster (diagonal of his identified tensor);
-    * C_F = 3.1582e-10 N/rpm², C_M = 7.9379e-12 N m/rpm² -- measured by
-      Förster on a thrust/torque stand;
-    * arm length 0.046 m -- Bitcraze's geometry (92 mm motor-to-motor
-      diagonal), the value in the Crazyflie firmware;
+    * mass 0.027 kg -- measured (without decks);
+    * inertia (16.57, 16.66, 29.26)e-6 kg m² -- measured (pendulum), the
+      diagonal of Förster's tensor (the off-diagonal terms, below 2e-6, are
+      left out), the values the Crazyflie firmware's controllers use;
+    * thrust -- measured on a load cell against PWM (:data:`FORSTER_THRUST_PWM`),
+      written in rpm through his rpm = 0.2685·PWM + 4070.3: a polynomial
+      ``F = 2.955e-10 u² + 1.440e-6 u - 0.0102`` N (u in rpm, exact over the
+      measured range, not meant below it);
+    * C_M -- from Förster's measured torque per thrust, 0.005964552 m (the
+      firmware's thrust-to-torque ratio): the yaw moment C_M u² equals that
+      ratio times the thrust at hover;
+    * arm length 0.046 m -- Bitcraze's geometry (92 mm motor-to-motor diagonal);
     * drag diag(5.6, 5.6, 6.3)e-3 N s/m -- Förster's rotor-speed-proportional
       drag (about 9.2e-7 and 10.3e-7 kg/rad times the sum of rotor speeds)
       evaluated at hover, an approximation;
-    * motor time constants 0.05 s -- assumed (not part of Förster's
-      identification);
-    * command range 0 to 21666 rpm -- Förster's rpm = 0.2685·PWM + 4070.3 at
-      full PWM.
+    * motor time constants 0.05 s -- assumed (not part of Förster's work);
+    * command range 0 to 21666 rpm -- full PWM through the rpm map.
     """
+    a, b, c = FORSTER_THRUST_PWM
+    k, r0 = RPM_PER_PWM_2_0, RPM_OFFSET_2_0  # pwm = (u - r0) / k
+    quad, lin, const = a / k**2, b / k - 2.0 * a * r0 / k**2, a * r0**2 / k**2 - b * r0 / k + c
+    mass = 0.027
     return make_params(
-        mass=0.027,
-        inertia=(1.395e-5, 1.436e-5, 2.173e-5),
+        mass=mass,
+        inertia=FORSTER_INERTIA,
         arm_length=0.046,
-        thrust_coef=3.1582e-10,
-        moment_coef=7.9379e-12,
+        thrust_coef=quad,
+        thrust_lin=lin,
+        thrust_const=const,
+        moment_coef=_moment_at_hover(mass, 9.81, quad, lin, const),
         drag=(5.6e-3, 5.6e-3, 6.3e-3),
         tau_up=0.05,
         tau_down=0.05,
@@ -304,6 +322,83 @@ def crazyflie20(dtype: Any = None) -> Params:
         u_min=0.0,
         u_max=21666.0,
         command_unit="rpm",
+        dtype=dtype,
+    )
+
+
+def _moment_at_hover(mass: float, gravity: float, quad: float, lin: float, const: float) -> float:
+    """C_M such that C_M u_h² = FORSTER_TORQUE_PER_THRUST × the hover thrust per rotor, for a thrust polynomial."""
+    f_h = mass * gravity / 4.0
+    u_h = (-lin + math.sqrt(lin * lin - 4.0 * quad * (const - f_h))) / (2.0 * quad)
+    return FORSTER_TORQUE_PER_THRUST * f_h / u_h**2
+
+
+def luis2016(dtype: Any = None) -> Params:
+    """Crazyflie 2.0 as modelled by C. Luis and J. Le Ny, "Design of a Trajectory
+    Tracking Controller for a Nanoquadcopter", Polytechnique Montréal, 2016
+    (arXiv 1608.05786). Commands in rpm.
+
+    * C_T = 3.1582e-10 N/rpm², C_D = 7.9379e-12 N m/rpm² -- as published (from
+      static thrust and torque tests);
+    * inertia diag(1.395, 1.436, 2.173)e-5 kg m² -- as published;
+    * mass 0.027 kg, arm 0.03973 m (centre to rotor) -- as published;
+    * motor time constants 0.05 s, no drag, 0 to 21702 rpm -- assumed.
+
+    Until 2026 quadjax's ``crazyflie20`` preset carried these values under
+    Förster's name; Förster's own measurement is :func:`crazyflie20`.
+    """
+    return make_params(
+        mass=0.027,
+        inertia=(1.395e-5, 1.436e-5, 2.173e-5),
+        arm_length=0.03973,
+        thrust_coef=3.1582e-10,
+        moment_coef=7.9379e-12,
+        tau_up=0.05,
+        tau_down=0.05,
+        gravity=9.81,
+        u_min=0.0,
+        u_max=21702.0,
+        command_unit="rpm",
+        dtype=dtype,
+    )
+
+
+def eschmann2024(dtype: Any = None) -> Params:
+    """Crazyflie 2.1 after J. Eschmann, D. Albani and G. Loianno, "Data-Driven
+    System Identification of Quadrotors Subject to Motor Delays", 2024 (arXiv
+    2404.07837), identified from the flights of ``arpl-cf21-imu-pwm``.
+    Commands in PWM counts (0-65535).
+
+    * thrust per motor ``0.02127 - 0.01118 x + 0.1201 x²`` N with x = PWM/65535
+      -- identified (from flight);
+    * Ixx 1.029e-5, Iyy 1.105e-5 kg m² -- identified with the rotors at
+      ±0.028 m from both body axes (arm 0.0396 m, kept here: inertia estimates
+      scale with the lever arm);
+    * Izz = 1.83 × the mean of Ixx and Iyy = 1.953e-5 kg m² -- assumed by the
+      authors (not identified from motion);
+    * motor time constant 0.07 s -- identified (order of magnitude);
+    * mass 0.027 kg -- as used by the authors;
+    * C_M -- assumed: 0.005964552 m (the firmware's thrust-to-torque ratio)
+      times the hover thrust, over the hover PWM squared; no drag -- assumed.
+    """
+    x = PWM_MAX
+    quad, lin, const = 0.1201 / x**2, -0.01118 / x, 0.02127
+    mass, g = 0.027, 9.81
+    ixy = (1.029e-5, 1.105e-5)
+    return make_params(
+        mass=mass,
+        inertia=(*ixy, 1.83 * 0.5 * sum(ixy)),
+        arm_length=0.0396,
+        thrust_coef=quad,
+        thrust_lin=lin,
+        thrust_const=const,
+        moment_coef=_moment_at_hover(mass, g, quad, lin, const),
+        tau_up=0.07,
+        tau_down=0.07,
+        gravity=g,
+        u_min=0.0,
+        u_max=x,
+        command_unit="pwm",
         dtype=dtype,
     )
 
@@ -320,8 +415,9 @@ def crazyflie21(dtype: Any = None) -> Params:
       Crazyflie 2.1 flights;
     * motor time constants 0.07 s -- the order of magnitude identified by
       Eschmann et al. (2024) from flight data;
-    * inertia (1.395, 1.436, 2.173)e-5 kg m² -- assumed equal to Förster's
-      Crazyflie 2.0 measurement (same frame);
+    * inertia (1.395, 1.436, 2.173)e-5 kg m² -- assumed: Luis & Le Ny's
+      Crazyflie 2.0 values (:func:`luis2016`; same frame). Förster's pendulum
+      measurement of the 2.0 is larger, (1.66, 1.67, 2.93)e-5;
     * C_M = 0.005964552 m × C_F -- assumed: the thrust-to-torque ratio of the
       Crazyflie firmware;
     * arm length 0.046 m -- Bitcraze's geometry;
@@ -410,11 +506,22 @@ def rotor_thrust_at(params: Params, u: Any) -> jax.Array:
     return params.thrust_const + u * (params.thrust_lin + params.thrust_coef * u)
 
 
-PRESETS: dict[str, Callable[..., Params]] = {"crazyflie20": crazyflie20, "crazyflie21": crazyflie21}
+#: Named parameter sets. Provenance (each function's docstring has the details):
+#:
+#: ==============  ===============  =======  ====  ==========================================  ================================
+#: preset          vehicle          mass kg  unit  source                                      measured / identified vs assumed
+#: ==============  ===============  =======  ====  ==========================================  ================================
+#: crazyflie20     Crazyflie 2.0    0.027    rpm   Förster 2015 (ETH BSc thesis)               thrust, torque ratio, inertia measured; lag assumed
+#: luis2016        Crazyflie 2.0    0.027    rpm   Luis & Le Ny 2016 (arXiv 1608.05786)        C_T, C_D, inertia as published; lag assumed
+#: crazyflie21     Crazyflie 2.1    0.027    rpm   Bitcraze 2021 thrust stand; Eschmann 2024   C_F measured; inertia, C_M assumed
+#: eschmann2024    Crazyflie 2.1    0.027    pwm   Eschmann, Albani & Loianno 2024             thrust polynomial, Ixx, Iyy, lag identified; Izz, C_M assumed
+#: ==============  ===============  =======  ====  ==========================================  ================================
+PRESETS: dict[str, Callable[..., Params]] = {"crazyflie20": crazyflie20, "crazyflie21": crazyflie21,
+                                             "luis2016": luis2016, "eschmann2024": eschmann2024}
 
 
 def preset(name: str, dtype: Any = None) -> Params:
-    """Parameters of a named vehicle: ``"crazyflie20"`` or ``"crazyflie21"``."""
+    """Parameters of a named vehicle (see :data:`PRESETS` for their sources)."""
     try:
         factory = PRESETS[name]
     except KeyError:

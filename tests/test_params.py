@@ -15,19 +15,42 @@ def test_presets_are_valid_and_hover_in_range(name):
     params = qj.preset(name)
     qj.validate_params(params)
     hover = float(qj.hover_command(params))
-    assert params.command_unit == "rpm"
+    assert params.command_unit == ("pwm" if name == "eschmann2024" else "rpm")
     assert 0.4 * float(params.u_max) < hover < 0.9 * float(params.u_max)
 
 
 def test_presets_are_pytrees_of_arrays():
-    params = qj.preset("crazyflie20")
+    params = qj.preset("luis2016")
     leaves = jax.tree.leaves(params)
     assert len(leaves) == 14 and all(isinstance(x, jax.Array) for x in leaves)
     assert float(params.thrust_coef) == pytest.approx(3.1582e-10)
 
 
+def test_literature_presets_reproduce_their_sources():
+    """Each preset against the numbers its source publishes, in the source's own units."""
+    f20 = qj.preset("crazyflie20", dtype=jnp.float64)
+    for pwm in (20000.0, 40000.0, 60000.0):  # Förster's PWM polynomial through his rpm map
+        rpm = 0.2685 * pwm + 4070.3
+        expect = 2.130295e-11 * pwm**2 + 1.032633e-6 * pwm + 5.484560e-4
+        assert float(qj.params.rotor_thrust_at(f20, rpm)) == pytest.approx(expect, rel=1e-12)
+    np.testing.assert_allclose(f20.inertia, [16.571710e-6, 16.655602e-6, 29.261652e-6], rtol=1e-12)
+    for name in ("crazyflie20", "eschmann2024"):  # yaw moment = the measured torque/thrust ratio at hover
+        p = qj.preset(name, dtype=jnp.float64)
+        u_h = qj.hover_command(p)
+        ratio = float(p.moment_coef * u_h**2 / qj.params.rotor_thrust_at(p, u_h))
+        assert ratio == pytest.approx(0.005964552, rel=1e-10)
+    e = qj.preset("eschmann2024", dtype=jnp.float64)
+    for x in (0.3, 0.6, 0.9):
+        assert float(qj.params.rotor_thrust_at(e, 65535 * x)) == pytest.approx(0.02127 - 0.01118 * x + 0.1201 * x * x,
+                                                                             rel=1e-12)
+    assert float(e.inertia[2]) == pytest.approx(1.83 * (1.029e-5 + 1.105e-5) / 2, rel=1e-12)
+    lu = qj.preset("luis2016", dtype=jnp.float64)
+    assert (float(lu.thrust_coef), float(lu.moment_coef)) == (3.1582e-10, 7.9379e-12)
+    np.testing.assert_allclose(lu.inertia, [1.395e-5, 1.436e-5, 2.173e-5], rtol=0)
+
+
 def test_unknown_preset():
-    with pytest.raises(ValueError, match=r"preset = 'crazyflie3', expected one of \['crazyflie20', 'crazyflie21'\]"):
+    with pytest.raises(ValueError, match=r"preset = 'crazyflie3', expected one of \['crazyflie20', 'crazyflie21', 'eschmann2024', 'luis2016'\]"):
         qj.preset("crazyflie3")
 
 
