@@ -107,6 +107,26 @@ def build_parser() -> argparse.ArgumentParser:
     ide.add_argument("--plot", type=Path, help="save measured-vs-simulated traces of held-out windows to this image")
     ide.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    ev = sub.add_parser(
+        "evaluate", help="which parameter set predicts a flight best (open-loop prediction over a horizon)",
+        description="Simulate every flight open loop from the measured state at regularly spaced starts, with "
+                    "each parameter set, and report the RMSE of body rates, attitude, velocity and position over "
+                    "the horizon, against the persistence baseline (rates and velocity held).")
+    ev.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="log files (.csv, .npz, or Crazyflie micro-SD binary)")
+    ev.add_argument("--mass", type=_positive(float), required=True, help="vehicle mass in kg (overrides every set's)")
+    ev.add_argument("--params", action="append", required=True, metavar="P",
+                    help=f"a preset ({', '.join(sorted(PRESETS))}) or a JSON from quadjax identify --json (repeatable)")
+    ev.add_argument("--motor-unit", default="pwm", choices=("pwm", "rpm", "rad_s"),
+                    help="unit of the logged commands (default: %(default)s)")
+    ev.add_argument("--command-unit", choices=("pwm", "rpm", "rad_s"),
+                    help="unit to simulate in (default: --motor-unit); rpm with PWM logs uses the measured rotor speeds")
+    ev.add_argument("--horizon", type=_positive(float), default=0.2, help="prediction horizon in s (default: %(default)s)")
+    ev.add_argument("--preroll", type=float, default=0.5, help="motor-model pre-roll before each start in s (default: %(default)s)")
+    ev.add_argument("--time", action="append", default=[], metavar="START:STOP", help="use only this range of log time (repeatable)")
+    ev.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN", help="as for identify (repeatable)")
+    ev.add_argument("--json", type=Path, help="write the results to this JSON file")
+    ev.add_argument("--plot", type=Path, help="save the error against horizon length to this image")
+
     opt = sub.add_parser("optimize", help="optimise a trajectory: rest-to-rest goto, a waypoint course, or a 360° flip")
     opt.add_argument("--task", default="goto", choices=("goto", "waypoints", "flip"), help="(default: %(default)s)")
     opt.add_argument("--solver", default="ilqr", choices=("ilqr", "shooting", "multiple_shooting"),
@@ -134,6 +154,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return identify_command(parser, args)
     if args.command == "optimize":
         return optimize_command(parser, args)
+    if args.command == "evaluate":
+        return evaluate_command(parser, args)
     parser.error(f"unknown command {args.command!r}")
     return 2
 
@@ -256,6 +278,52 @@ def _pairs(parser: argparse.ArgumentParser, items: Sequence[str], flag: str, num
     return out
 
 
+def _time_ranges(parser: argparse.ArgumentParser, items: Sequence[str]) -> list:
+    ranges = []
+    for item in items:
+        try:
+            a, b = (float(v) for v in item.split(":"))
+        except ValueError:
+            parser.error(f"--time {item!r}: expected START:STOP in seconds")
+        if not b > a:
+            parser.error(f"--time {item!r}: STOP must be after START")
+        ranges.append((a, b))
+    return ranges
+
+
+def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from quadjax import evaluate as ev
+    from quadjax.logs import LogError, describe_variables, load_log
+
+    mapping = _pairs(parser, args.map, "--map", number=False)
+    ranges = _time_ranges(parser, args.time)
+    unit = args.command_unit or args.motor_unit
+    try:
+        logs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.logs]
+        sets = [ev.load_param_set(p, mass=args.mass, command_unit=unit) for p in args.params]
+        report = ev.evaluate(logs, sets, horizon=args.horizon, preroll=args.preroll, time_ranges=ranges or None)
+    except (LogError, ValueError) as e:
+        print(f"quadjax evaluate: error: {e}", file=sys.stderr)
+        return 2
+    for log in logs:
+        print(f"signals: {describe_variables(log)}")
+    print(f"quadjax evaluate: {len(logs)} log(s), {len(sets)} parameter set(s) + persistence, horizon {args.horizon} s")
+    print(report.summary())
+    if args.json:
+        import json
+
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report.to_dict(), indent=1))
+        print(f"wrote {args.json}")
+    if args.plot:
+        ev.plot_evaluation(args.plot, report)
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     import jax
 
@@ -269,15 +337,7 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
 
     fix = _pairs(parser, args.fix, "--fix", number=True)
     mapping = _pairs(parser, args.map, "--map", number=False)
-    ranges = []
-    for item in args.time:
-        try:
-            a, b = (float(v) for v in item.split(":"))
-        except ValueError:
-            parser.error(f"--time {item!r}: expected START:STOP in seconds")
-        if not b > a:
-            parser.error(f"--time {item!r}: STOP must be after START")
-        ranges.append((a, b))
+    ranges = _time_ranges(parser, args.time)
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
     unit = args.command_unit or args.motor_unit
     try:

@@ -83,7 +83,7 @@ from quadjax.dynamics import specific_force
 from quadjax import rotations as rot
 from quadjax.logs import FlightLog, LogError, _interp_quat
 from quadjax.model import Model, State
-from quadjax.params import RAD_S_PER_UNIT, Params, hover_command, validate_params
+from quadjax.params import RAD_S_PER_UNIT, Params, hover_command, params_to_dict, validate_params
 from quadjax.simulate import rollout
 
 Array = jax.Array
@@ -519,6 +519,9 @@ class IdentificationReport:
       settings: dt, window, signals, model.
       traces: a few held-out windows: ``time`` (k, L), and per signal
         ``measured``, ``fitted``, ``start`` (k, L, 3) -- for plots.
+      vehicle: every field of the fitted :class:`Params`
+        (:func:`quadjax.params.params_to_dict`): what ``quadjax evaluate
+        --params FILE.json`` simulates.
     """
 
     params: dict
@@ -531,6 +534,7 @@ class IdentificationReport:
     optimizer: dict
     settings: dict
     traces: dict = dataclasses.field(default_factory=dict, repr=False)
+    vehicle: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """Everything but ``traces`` (the plotted held-out windows), as JSON-ready values."""
@@ -808,14 +812,22 @@ def identify(
 
     theta = jnp.zeros(p, dtype)
     res0 = raw_fn(theta, train_j)
+    _check_finite_start(res0, train, logs)
     sigma = sigma_from(res0)
     history: list[float] = []
     bar = tqdm(total=optax_steps + 2 * max_iterations, desc="identify", file=sys.stderr, leave=False,
                disable=not progress)
 
+    nonfinite: set[str] = set()
+
     def linearise(th):
         res, jac = lin_fn(th, train_j)
-        return flat(res, sigma), flat_jac(jac, sigma)
+        r, j = flat(res, sigma), flat_jac(jac, sigma)
+        bad = ~np.isfinite(j).all(axis=0)
+        if bad.any():  # a sensitivity that overflowed: no step along it, reported below
+            nonfinite.update(names[i] for i in np.flatnonzero(bad))
+            j = np.where(np.isfinite(j), j, 0.0)
+        return r, j
 
     def cost_at(th):
         r = flat(raw_fn(th, train_j), sigma)
@@ -858,7 +870,8 @@ def identify(
     dof = max(r.size - p, 1)
     s2 = float(r @ r) / dof
     jtj = jac.T @ jac
-    cov = s2 * np.linalg.pinv(jtj)
+    bread = _pseudo_inverse(jtj, names, notes)
+    cov = s2 * bread
     # Window-clustered sandwich: each signal's block of r and J is (window, sample) ordered.
     nw = train.num
     g_w = np.zeros((nw, p))
@@ -869,12 +882,11 @@ def identify(
         g_w += np.einsum("wm,wmp->wp", rs, js)
         off += nw * m
     meat = g_w.T @ g_w
-    bread = np.linalg.pinv(jtj)
     cov_robust = bread @ meat @ bread * nw / max(nw - 1, 1)
     std_log = np.sqrt(np.clip(np.diag(cov), 0, None))
     std_rob_log = np.sqrt(np.clip(np.diag(cov_robust), 0, None))
     d = np.where(std_log > 1e-12, std_log, np.inf)  # a parameter the data do not move has no correlation
-    corr = np.clip(cov / np.outer(d, d), -1.0, 1.0)
+    corr = np.nan_to_num(np.clip(cov / np.outer(d, d), -1.0, 1.0), nan=0.0)
     np.fill_diagonal(corr, 1.0)
     theta_np = np.asarray(theta, float)
     # A scaled coordinate far from 0 means a positive parameter that ran off by orders of magnitude
@@ -930,9 +942,12 @@ def identify(
         if both and name == "Izz":
             identifiability[name] = ("seen only through the gyroscopic coupling of roll and pitch, not through yaw "
                                      "(C_M/Izz is the identified combination); " + identifiability[name])
-    eig = np.linalg.eigvalsh(jtj)
+    for name in sorted(nonfinite):
+        identifiability[name] = ("not identified: the simulation's sensitivity to it overflowed (NaN or inf) during "
+                                 "the fit; fix it (--fix) or start closer to a physical value")
+    eig, vecs = _eigh(jtj)
     if eig[0] <= 1e-10 * max(eig[-1], 1e-300):
-        vec = np.linalg.eigh(jtj)[1][:, 0]
+        vec = vecs[:, 0]
         involved = [names[i] for i in np.argsort(-np.abs(vec)) if abs(vec[i]) > 0.3]
         notes.append(f"the information matrix is (nearly) singular (eigenvalues {eig[0]:.3g} ... {eig[-1]:.3g}): "
                      f"the data do not see a combination of {', '.join(involved)}")
@@ -994,6 +1009,7 @@ def identify(
                             "motor_lag": model.motor_lag, "drag": model.drag, "layout": model.layout.name},
                   "command_unit": params.command_unit, "uses_measured_rotor_speed": use_rotor_speed},
         traces=traces,
+        vehicle=params_to_dict(fitted),
     )
     return fitted, report
 
@@ -1022,8 +1038,12 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
             a = jtj + lam * np.diag(diag)
             try:
                 delta = -np.linalg.solve(a, g)
-            except np.linalg.LinAlgError:
-                delta = -np.linalg.lstsq(a, g, rcond=None)[0]
+            except np.linalg.LinAlgError:  # singular even with damping: the least-norm step, else more damping
+                try:
+                    delta = -np.linalg.lstsq(a, g, rcond=None)[0]
+                except np.linalg.LinAlgError:
+                    lam *= 10.0
+                    continue
             cand = theta + jnp.asarray(delta, theta.dtype)
             c_new = cost_at(cand)
             if math.isfinite(c_new) and c_new < cost:
@@ -1043,6 +1063,51 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
             break
         r, jac = linearise(theta)
     return theta, converged, it, hist
+
+
+def _check_finite_start(res: dict, windows: "Windows", logs: Sequence[FlightLog]) -> None:
+    """Raise a clear error when the starting parameters already simulate to NaN or inf."""
+    for sig, r in res.items():
+        r = np.asarray(r)
+        bad = ~np.isfinite(r).reshape(r.shape[0], -1).all(axis=1)
+        if bad.any():
+            w = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"identify: the simulation with the starting parameters is not finite ({sig}) in {int(bad.sum())} of "
+                f"{r.shape[0]} windows, first at t = {windows.t0[w]:.3f} s of {logs[windows.log_index[w]].source}; "
+                f"start from values closer to the vehicle (--preset, --fix), check --command-unit, or shorten --window")
+
+
+def _pseudo_inverse(a: np.ndarray, names: Sequence[str], notes: list) -> np.ndarray:
+    """Moore–Penrose inverse of a symmetric information matrix; never a bare LinAlgError.
+
+    Falls back from the SVD to a symmetric eigendecomposition; where both fail
+    (non-finite entries), the parameters involved get infinite variance and a note.
+    """
+    bad = ~np.isfinite(a).all(axis=0)
+    if bad.any():
+        notes.append(f"the information matrix is not finite for {[names[i] for i in np.flatnonzero(bad)]}: "
+                     f"their standard errors are unknown (reported as infinite)")
+        out = np.full_like(a, np.inf)
+        good = np.flatnonzero(~bad)
+        out[np.ix_(good, good)] = _pseudo_inverse(a[np.ix_(good, good)], [names[i] for i in good], notes)
+        return out
+    try:
+        return np.linalg.pinv(a)
+    except np.linalg.LinAlgError:
+        w, v = _eigh(a)
+        keep = w > 1e-12 * max(float(w[-1]), 1e-300)
+        notes.append("the SVD of the information matrix did not converge; standard errors from its eigendecomposition")
+        return (v[:, keep] / w[keep]) @ v[:, keep].T
+
+
+def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and vectors of a symmetric matrix; NaN-free input assumed, failures give zeros."""
+    a = np.where(np.isfinite(a), a, 0.0)
+    try:
+        return np.linalg.eigh(a)
+    except np.linalg.LinAlgError:
+        return np.zeros(a.shape[0]), np.eye(a.shape[0])
 
 
 def _tick(bar: tqdm, text: str) -> None:

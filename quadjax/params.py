@@ -13,7 +13,7 @@ Rotor model, per rotor with rotor speed (or command) ``u`` in ``command_unit``::
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -254,6 +254,35 @@ def _where(bad: np.ndarray, name: str) -> str:
 
 def _show(a: np.ndarray) -> str:
     return np.array2string(np.asarray(a), precision=6, threshold=12)
+
+
+def params_to_dict(params: Params) -> dict:
+    """Every field of one vehicle's :class:`Params` as JSON-ready values (lists of floats, the unit)."""
+    out: dict[str, Any] = {f: np.asarray(getattr(params, f), float).tolist() for f in FIELD_SHAPES}
+    out["command_unit"] = params.command_unit
+    return out
+
+
+def params_from_dict(data: Mapping[str, Any], *, source: str = "params", dtype: Any = None) -> Params:
+    """The inverse of :func:`params_to_dict`, validated; errors name ``source`` and the field."""
+    missing = [f for f in (*FIELD_SHAPES, "command_unit") if f not in data]
+    if missing:
+        raise ValueError(f"{source}: missing fields {missing}")
+    fields = {}
+    for f, shape in FIELD_SHAPES.items():
+        try:
+            a = np.asarray(data[f], dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{source}.{f} = {data[f]!r}: expected a number or an array of numbers") from None
+        if a.shape != shape:
+            raise ValueError(f"{source}.{f} has shape {a.shape}, expected {shape}")
+        fields[f] = a
+    unit = data["command_unit"]
+    if unit not in COMMAND_UNITS:
+        raise ValueError(f"{source}.command_unit = {unit!r}, expected one of {COMMAND_UNITS}")
+    validate_params(fields)
+    dtype = dtype or jnp.zeros(()).dtype
+    return Params(**{k: jnp.asarray(v, dtype) for k, v in fields.items()}, command_unit=unit)
 
 
 def broadcast_params(params: Params, n: int) -> Params:

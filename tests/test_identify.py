@@ -238,3 +238,28 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
     assert report.fit["validation"]["accel"]["r2"] > 0.7  # the constant term explains the accelerometer
     ixx, iyy = (float(v) for v in fitted.inertia[:2])
     assert 1.2e-5 < ixx < 1.8e-5 and 1.2e-5 < iyy < 1.8e-5
+
+
+def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
+    """An SVD that does not converge falls back and says so; a non-finite start is a clear error."""
+    def no_svd(*a, **k):
+        raise np.linalg.LinAlgError("SVD did not converge")
+
+    monkeypatch.setattr(I.np.linalg, "pinv", no_svd)
+    fitted, report = I.identify(flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, optax_steps=0,
+                                max_iterations=10)
+    assert any("did not converge; standard errors from its eigendecomposition" in n
+               for n in report.identifiability["notes"])
+    assert abs(rel_err(fitted, "C_F")) < 0.02 and 0 < report.params["Ixx"]["std"] < 1e-6
+    monkeypatch.undo()
+    notes = []
+    inv = I._pseudo_inverse(np.array([[4.0, np.nan], [np.nan, 1.0]]), ["C_F", "Ixx"], notes)
+    assert np.isinf(inv).all() and "not finite for ['C_F', 'Ixx']" in notes[0]
+    inv = I._pseudo_inverse(np.array([[4.0, 0.0, np.inf], [0.0, 2.0, 0.0], [np.inf, 0.0, 1.0]]), ["a", "b", "c"], notes)
+    assert inv[1, 1] == pytest.approx(0.5) and np.isinf(inv[0, 0]) and "['a', 'c']" in notes[1]
+    # Starting parameters that simulate to NaN: the error says where and what to change.
+    windows, _ = I.make_windows([flight], NOMINAL, dt=0.002, window=0.1, preroll=0.5, signals=["gyro"],
+                                use_rotor_speed=False)
+    res = {"gyro": np.where(np.arange(windows.num)[:, None, None] == 3, np.nan, np.zeros((windows.num, 50, 3)))}
+    with pytest.raises(ValueError, match=r"not finite \(gyro\) in 1 of .* windows, first at t = 0.800 s of <synthetic>; start from values closer to the vehicle \(--preset, --fix\)"):
+        I._check_finite_start(res, windows, [flight])

@@ -1,0 +1,369 @@
+"""Which parameter set predicts a flight best: open-loop multi-step prediction from the measured state.
+
+Method (the error-over-a-fixed-horizon protocol of nano-drone system
+identification benchmarks, e.g. Busetto et al. 2025):
+
+1. Each log is put on a uniform grid and cut into back-to-back windows of
+   ``horizon`` seconds (:func:`quadjax.identify.make_windows`: commands held,
+   measurements interpolated, windows on the ground dropped).
+2. Every window starts from the *measured* state at its first sample
+   (position, velocity, attitude, body rates; rotor speeds from the motor model
+   run over the ``preroll`` seconds of commands before it) and is simulated
+   open loop with the logged commands, once per parameter set. Nothing is
+   fitted to the evaluated flight: no per-flight bias, no re-estimated state.
+3. The prediction is compared with what was measured over the horizon. Errors
+   are vector norms: body rates ``|ω_pred - ω_meas|`` (rad/s), attitude the
+   angle of ``q_measᵀ q_pred`` (deg), velocity and position the Euclidean
+   error (m/s, m), accelerometer the specific-force error (m/s²). Where the log
+   has no attitude, the reference attitude is the measured gyro integrated
+   from the window's start (accurate over a fraction of a second); velocity and
+   position are reported only where the log has them (``None`` otherwise).
+4. The **persistence baseline** holds the measured body rates and velocity
+   (and the specific force) over the horizon: attitude turns at the held rate,
+   position moves at the held velocity. A model that does not beat it
+   predicts nothing the last sample did not already say.
+
+``RMSE`` is ``sqrt(mean |e|²)`` over every window and step of the horizon;
+``curve`` gives the same at each step (error against horizon length).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from quadjax import rotations as rot
+from quadjax.identify import DELAY, make_windows, simulate_windows
+from quadjax.logs import FlightLog, LogError
+from quadjax.model import Model
+from quadjax.params import (PRESETS, Params, hover_command, in_command_unit, params_from_dict, preset,
+                            validate_params)
+
+PERSISTENCE = "persistence"
+#: Reported metrics: JSON key, unit, the log signal it needs.
+METRICS = {"gyro_rmse": ("rad/s", "gyro"), "attitude_rmse_deg": ("deg", "gyro|quat"),
+           "velocity_rmse": ("m/s", "vel"), "position_rmse": ("m", "pos"), "accel_rmse": ("m/s^2", "accel")}
+#: The metric that ranks the sets, first available in this order.
+RANKING = ("gyro_rmse", "attitude_rmse_deg", "velocity_rmse", "position_rmse", "accel_rmse")
+
+
+@dataclasses.dataclass
+class ParamSet:
+    """A labelled parameter set to evaluate, with the transport delay of its commands (s)."""
+
+    label: str
+    params: Params
+    delay: float = 0.0
+    source: str = ""
+
+
+def load_param_set(spec: str, *, mass: float, command_unit: str, dtype: Any = jnp.float64) -> ParamSet:
+    """A preset name or a JSON written by ``quadjax identify --json``, in ``command_unit``, with this mass.
+
+    A JSON set keeps its fitted delay (a property of the vehicle's command
+    path); per-flight nuisances (torque and accelerometer biases) are not
+    carried over to other flights.
+
+    Raises:
+      ValueError: neither a preset nor a readable identification JSON, a JSON
+        without its ``vehicle`` block, or a set that cannot be written in
+        ``command_unit`` (PWM parameters against rotor-speed commands).
+    """
+    if not mass > 0:
+        raise ValueError(f"mass = {mass!r} kg: expected > 0")
+    path = Path(spec)
+    delay = 0.0
+    if spec in PRESETS:
+        params, label, source = preset(spec, dtype=dtype), spec, f"preset {spec}"
+    elif path.suffix.lower() == ".json" or path.exists():
+        if not path.exists():
+            raise ValueError(f"--params {spec!r}: no such file, and not a preset (presets: {sorted(PRESETS)})")
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"--params {spec}: not a readable JSON file: {e}") from None
+        params = params_from_json(data, source=spec, dtype=dtype)
+        label, source = path.stem, str(path)
+        fitted = data.get("params", {}) if isinstance(data, dict) else {}
+        fixed = data.get("fixed", {}) if isinstance(data, dict) else {}
+        d = (fitted.get(DELAY) or fixed.get(DELAY) or {}).get("value")
+        delay = float(d) if d is not None else 0.0
+    else:
+        raise ValueError(f"--params {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
+                         f"nor a JSON file written by quadjax identify --json")
+    params = params.replace(mass=jnp.asarray(mass, params.mass.dtype))
+    try:
+        params = in_command_unit(params, command_unit)
+    except ValueError as e:
+        raise ValueError(f"--params {spec}: cannot be evaluated with commands in {command_unit}: {e}") from None
+    validate_params(params)
+    return ParamSet(label, params, delay, source)
+
+
+def params_from_json(data: Any, *, source: str = "<json>", dtype: Any = jnp.float64) -> Params:
+    """The vehicle of an identification JSON (its ``vehicle`` block, see :func:`quadjax.params.params_from_dict`)."""
+    veh = data.get("vehicle") if isinstance(data, dict) else None
+    if not isinstance(veh, dict):
+        raise ValueError(f"{source}: no 'vehicle' block (every parameter of the identified vehicle); "
+                         f"write it with quadjax identify --json")
+    return params_from_dict(veh, source=f"{source}: vehicle", dtype=dtype)
+
+
+@dataclasses.dataclass
+class EvaluationReport:
+    """Prediction errors per parameter set. ``to_dict()`` is the JSON of ``quadjax evaluate --json``.
+
+    Attributes:
+      sets: label -> {metric: RMSE or None, "windows", "horizon_s", "source"}.
+      best: the label with the lowest ranking metric (``ranked_by``).
+      ranked_by: the metric that ranks (gyro RMSE where the log has a gyro).
+      curve: {"time": (L,) s, label: {metric: (L,)}}: RMSE at each step of the horizon.
+      logs: per log: file, windows.
+      notes: sentences on what was and was not compared.
+    """
+
+    sets: dict
+    best: str
+    ranked_by: str
+    curve: dict
+    logs: list
+    notes: list
+
+    def to_dict(self) -> dict:
+        return _jsonable({"sets": self.sets, "best": self.best, "ranked_by": self.ranked_by, "logs": self.logs,
+                          "notes": self.notes, "curve": self.curve})
+
+    def summary(self) -> str:
+        keys = [k for k in METRICS if any(s.get(k) is not None for s in self.sets.values())]
+        head = f"{'set':<22}" + "".join(f"{k.replace('_rmse', '').replace('_deg', '') + ' [' + METRICS[k][0] + ']':>18}"
+                                      for k in keys)
+        lines = [head]
+        order = sorted(self.sets, key=lambda s: _rank_value(self.sets[s], self.ranked_by))
+        for label in order:
+            row = self.sets[label]
+            mark = "  <- best" if label == self.best else ""
+            lines.append(f"{label:<22}" + "".join(f"{row[k]:>18.4g}" if row[k] is not None else f"{'-':>18}"
+                                                  for k in keys) + mark)
+        any_set = next(iter(self.sets.values()))
+        lines.append(f"RMSE over {any_set['windows']} windows of {any_set['horizon_s']:.3g} s (vector norms); "
+                     f"ranked by {self.ranked_by}")
+        lines.extend(f"note: {n}" for n in self.notes)
+        return "\n".join(lines)
+
+
+def _rank_value(row: dict, key: str) -> float:
+    v = row.get(key)
+    return math.inf if v is None or not math.isfinite(v) else v
+
+
+def evaluate(
+    logs: FlightLog | Sequence[FlightLog],
+    sets: Sequence[ParamSet],
+    *,
+    horizon: float = 0.2,
+    dt: Optional[float] = None,
+    preroll: float = 0.5,
+    time_ranges: Optional[Sequence[tuple[float, float]]] = None,
+    model: Optional[Model] = None,
+    min_command: Optional[float] = None,
+) -> EvaluationReport:
+    """Predict every flight with every parameter set over ``horizon`` seconds from the measured state.
+
+    All sets must share one command unit. For logs whose commands are PWM,
+    sets in rpm or rad/s measure their commands in rotor speed: with
+    ``command_unit`` rpm the logs' measured rotor speeds are the inputs (and
+    the motor lag is not modelled); convert a set with
+    :func:`quadjax.params.pwm_params` to drive it with PWM instead.
+
+    Raises:
+      ValueError: no sets, mixed command units, labels used twice.
+      LogError: a log without gyro, attitude, velocity or position (nothing
+        to compare), or no window where the vehicle flies.
+    """
+    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    if not logs:
+        raise ValueError("evaluate: no logs given")
+    if not sets:
+        raise ValueError("evaluate: no parameter sets given")
+    labels = [s.label for s in sets]
+    dup = sorted({l for l in labels if labels.count(l) > 1} | ({PERSISTENCE} & set(labels)))
+    if dup:
+        raise ValueError(f"evaluate: labels {dup} used twice (or reserved: {PERSISTENCE!r}); rename the JSON files")
+    units = {s.params.command_unit for s in sets}
+    if len(units) > 1:
+        raise ValueError(f"evaluate: parameter sets in different command units {sorted(units)}; convert them to one")
+    unit = units.pop()
+    if not horizon > 0:
+        raise ValueError(f"horizon = {horizon!r} s: expected > 0")
+    notes: list[str] = []
+    model = Model() if model is None else model
+    use_rotor_speed = False
+    for log in logs:
+        if log.num_rotors != model.num_rotors:
+            raise ValueError(f"{log.source}: {log.num_rotors} rotor commands, but the model has {model.num_rotors}")
+        if log.command_unit != unit:
+            if unit in ("rpm", "rad_s") and log.rotor_speed is not None:
+                use_rotor_speed = True
+            else:
+                raise ValueError(
+                    f"{log.source}: commands in {log.command_unit} and no measured rotor speed, but the parameter "
+                    f"sets are in {unit}; use --command-unit {log.command_unit}")
+    if use_rotor_speed:
+        model = model.replace(motor_lag=False)
+        notes.append(f"inputs are the measured rotor speeds (in {unit}); motor lag not modelled")
+    have = [set(log.signals) for log in logs]
+    signals = [s for s in ("gyro", "accel", "pos", "vel", "quat") if all(s in h for h in have)]
+    if "quat" not in signals:
+        for s in ("pos", "vel"):
+            if s in signals:
+                signals.remove(s)
+                notes.append(f"{s} not compared: the logs have no attitude to start the prediction from")
+    if not {"gyro", "quat", "pos", "vel"} & set(signals):
+        raise LogError(f"{', '.join(l.source for l in logs)}: missing required signals for evaluate: need gyro, "
+                       f"attitude, velocity or position to compare with (found {sorted(set().union(*have))})")
+    if "quat" not in signals:
+        notes.append("attitude reference: the measured gyro integrated from each window's start (no attitude logged)")
+    if model.drag and not {"pos", "vel"} & set(signals):
+        model = model.replace(drag=False)
+        notes.append("drag not modelled: no velocity in the logs")
+    if dt is None:
+        dt = float(np.median(np.diff(logs[0].time)))
+        dt = float(np.round(dt, 6)) or dt
+    ref = sets[0].params
+    if min_command is None and use_rotor_speed:
+        min_command = 0.25 * float(np.max(np.asarray(hover_command(ref, model.num_rotors))))
+    windows, info = make_windows(logs, ref, dt=dt, window=horizon, preroll=preroll, signals=signals,
+                                 use_rotor_speed=use_rotor_speed, time_ranges=time_ranges, min_command=min_command)
+    steps = windows.targets[signals[0]].shape[1]
+    dtype = ref.mass.dtype
+    cmds = jnp.asarray(windows.commands, dtype)
+    start = {k: jnp.asarray(v, dtype) for k, v in windows.start.items()}
+    pre = 0 if use_rotor_speed else int(round(preroll / dt))
+    meas = {s: np.asarray(v, float) for s, v in windows.targets.items()}
+    q_ref = meas["quat"] if "quat" in meas else _integrate_gyro(windows.start["quat"], windows.start["omega"],
+                                                                meas["gyro"], dt)
+    predictions: dict[str, dict] = {}
+    for s in sets:
+        out = _simulate(model, s.params, cmds, start, dt, pre, jnp.asarray(s.delay, dtype) if s.delay else None)
+        predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
+    predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)
+    out_sets: dict[str, dict] = {}
+    curve: dict[str, Any] = {"time": dt * np.arange(1, steps + 1)}
+    for label, pred in predictions.items():
+        errs = {}
+        if "gyro" in meas:
+            errs["gyro_rmse"] = np.linalg.norm(pred["gyro"] - meas["gyro"], axis=-1)
+        errs["attitude_rmse_deg"] = np.degrees(_angle(q_ref, pred["quat"]))
+        if "vel" in meas:
+            errs["velocity_rmse"] = np.linalg.norm(pred["vel"] - meas["vel"], axis=-1)
+        if "pos" in meas:
+            errs["position_rmse"] = np.linalg.norm(pred["pos"] - meas["pos"], axis=-1)
+        if "accel" in meas:
+            errs["accel_rmse"] = np.linalg.norm(pred["accel"] - meas["accel"], axis=-1)
+        row: dict[str, Any] = {k: (float(np.sqrt(np.mean(errs[k] ** 2))) if k in errs else None) for k in METRICS}
+        row.update(windows=windows.num, horizon_s=steps * dt,
+                   source=next((s.source for s in sets if s.label == label), "baseline: rates and velocity held"))
+        out_sets[label] = row
+        curve[label] = {k: np.sqrt(np.mean(e**2, axis=0)) for k, e in errs.items()}
+    ranked_by = next(k for k in RANKING if out_sets[PERSISTENCE][k] is not None)
+    best = min(out_sets, key=lambda l: _rank_value(out_sets[l], ranked_by))
+    for label, row in out_sets.items():
+        if label != PERSISTENCE and not math.isfinite(_rank_value(row, ranked_by)):
+            notes.append(f"{label}: the prediction diverged (NaN or inf) in some window")
+    log_info = [{"file": i["file"], "windows": i["windows"]} for i in info]
+    return EvaluationReport(out_sets, best, ranked_by, curve, log_info, notes)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4, 5))
+def _simulate(model: Model, params: Params, commands, start, dt: float, preroll_steps: int, delay):
+    return simulate_windows(model, params, commands, start, dt, preroll_steps, delay=delay,
+                            symmetric_lag=False)
+
+
+def _persistence(windows, meas: dict, signals: Sequence[str], dt: float, steps: int) -> dict:
+    """Body rates, velocity and specific force held at their start values; attitude and position follow them."""
+    k = dt * np.arange(1, steps + 1)[None, :, None]
+    w0 = windows.start["omega"][:, None, :]
+    v0 = windows.start["vel"][:, None, :]
+    out = {"gyro": np.broadcast_to(w0, (windows.num, steps, 3)),
+           "vel": np.broadcast_to(v0, (windows.num, steps, 3)),
+           "pos": windows.start["pos"][:, None, :] + v0 * k}
+    half = 0.5 * w0 * k
+    ang = np.linalg.norm(half, axis=-1, keepdims=True)
+    dq = np.concatenate([np.cos(ang), np.sinc(ang / np.pi) * half], axis=-1)  # exp of the held rate
+    out["quat"] = np.asarray(rot.quat_mul(windows.start["quat"][:, None, :], dq))
+    if "accel" in meas:
+        out["accel"] = np.broadcast_to(meas["accel"][:, :1, :], meas["accel"].shape)  # first sample after the start
+    return out
+
+
+def _integrate_gyro(q0: np.ndarray, w0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
+    """Attitude from the measured body rates (trapezoidal rate per step, exact rotation per step)."""
+    q = np.asarray(q0, float)
+    prev = np.asarray(w0, float)
+    out = []
+    for k in range(gyro.shape[1]):
+        w = 0.5 * (prev + gyro[:, k])
+        half = 0.5 * dt * w
+        ang = np.linalg.norm(half, axis=-1, keepdims=True)
+        dq = np.concatenate([np.cos(ang), np.sinc(ang / np.pi) * half], axis=-1)
+        q = np.asarray(rot.quat_mul(q, dq))
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        out.append(q)
+        prev = gyro[:, k]
+    return np.stack(out, axis=1)
+
+
+def _angle(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) between two attitudes."""
+    qb = q_b / np.linalg.norm(q_b, axis=-1, keepdims=True)
+    c = np.abs(np.sum(q_a * qb, axis=-1))
+    return 2.0 * np.arccos(np.clip(c, 0.0, 1.0))
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.ndarray, jax.Array)):
+        return _jsonable(np.asarray(x).tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def plot_evaluation(path: Path, report: EvaluationReport) -> None:
+    """RMSE against horizon length, one panel per metric, one line per set (persistence dashed)."""
+    from quadjax.cli import _pyplot
+
+    plt = _pyplot()
+    keys = [k for k in METRICS if report.sets[PERSISTENCE][k] is not None]
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.8 * len(keys), 3.4), squeeze=False)
+    t = np.asarray(report.curve["time"])
+    for ax, k in zip(axes[0], keys):
+        for label in report.sets:
+            y = np.asarray(report.curve[label][k])
+            style = dict(color="k", ls="--", lw=1.5) if label == PERSISTENCE else dict(lw=1.2)
+            ax.plot(t, y, label=label + (" (best)" if label == report.best else ""), **style)
+        ax.set_xlabel("horizon [s]")
+        ax.set_ylabel(f"{k} [{METRICS[k][0]}]")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("open-loop prediction error from the measured state", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,139 @@
+"""quadjax evaluate: open-loop prediction over a horizon, the persistence baseline, ranking, errors."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import evaluate as E
+from quadjax import identify as I
+from quadjax import logs as L
+from quadjax.synthetic import SensorNoise, excitation_flight
+
+NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
+TRUE = NOMINAL.replace(thrust_coef=NOMINAL.thrust_coef * 1.08, moment_coef=NOMINAL.moment_coef * 0.9,
+                       inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]))
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return excitation_flight(TRUE, duration=6.0, rate=250.0, controller_params=NOMINAL, seed=4,
+                             noise=SensorNoise(gyro=0.02, accel=0.2, pos=5e-4, quat=5e-3))
+
+
+def test_true_parameters_rank_first_and_beat_persistence(flight):
+    sets = [E.ParamSet("nominal", NOMINAL), E.ParamSet("truth", TRUE),
+            E.ParamSet("heavy_inertia", TRUE.replace(inertia=TRUE.inertia * 3.0))]
+    rep = E.evaluate(flight, sets, horizon=0.2)
+    assert rep.best == "truth" and rep.ranked_by == "gyro_rmse"
+    rows = rep.sets
+    assert set(rows) == {"nominal", "truth", "heavy_inertia", "persistence"}
+    # The true model predicts 0.2 s ahead to about the gyro noise (0.02 rad/s per axis, 0.035 as a norm);
+    # every other set is worse, and persistence (rates held) much worse on this excited flight.
+    assert rows["truth"]["gyro_rmse"] < 0.06
+    assert rows["truth"]["gyro_rmse"] < 0.5 * rows["nominal"]["gyro_rmse"] < rows["heavy_inertia"]["gyro_rmse"]
+    assert rows["truth"]["gyro_rmse"] < 0.2 * rows["persistence"]["gyro_rmse"]
+    for k in ("attitude_rmse_deg", "position_rmse"):
+        assert rows["truth"][k] < 0.5 * rows["persistence"][k], k
+    assert rows["truth"]["velocity_rmse"] is None  # the log has position, not velocity
+    assert rows["truth"]["windows"] == 27  # starts every 0.2 s after the 0.5 s pre-roll, each with 0.2 s of log after it
+    assert rows["truth"]["horizon_s"] == pytest.approx(0.2)
+    # Error grows with the horizon for persistence, and the curve ends at the RMSE of the last step.
+    c = np.asarray(rep.curve["persistence"]["gyro_rmse"])
+    assert c.shape == (50,) and c[-1] > 3 * c[0]
+    d = rep.to_dict()
+    assert json.loads(json.dumps(d))["best"] == "truth"
+
+
+def test_persistence_is_exact_for_constant_rates():
+    """Constant body rates, no attitude logged: the gyro-integrated reference equals the held rates exactly."""
+    n = 400
+    t = np.arange(n) / 200.0
+    w = np.array([0.3, -0.2, 0.5])
+    u_h = float(qj.hover_command(NOMINAL))
+    log = L.FlightLog(time=t, commands=np.full((n, 4), u_h), command_unit="rpm", gyro=np.tile(w, (n, 1)),
+                      accel=np.tile([0.0, 0.0, 9.81], (n, 1)))
+    rep = E.evaluate(log, [E.ParamSet("nominal", NOMINAL)], horizon=0.1, preroll=0.1)
+    assert rep.sets["persistence"]["gyro_rmse"] < 1e-12
+    assert rep.sets["persistence"]["attitude_rmse_deg"] < 1e-9
+    assert rep.sets["persistence"]["velocity_rmse"] is None and rep.sets["persistence"]["position_rmse"] is None
+    assert any("gyro integrated" in n for n in rep.notes)
+
+
+def test_identified_json_round_trips_into_evaluate(tmp_path, flight):
+    fitted, report = I.identify(flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, max_iterations=5,
+                                optax_steps=0)
+    path = tmp_path / "my_fit.json"
+    path.write_text(report.to_json())
+    ps = E.load_param_set(str(path), mass=float(TRUE.mass), command_unit="rpm")
+    assert ps.label == "my_fit"
+    for f in qj.params.FIELD_SHAPES:
+        np.testing.assert_allclose(getattr(ps.params, f), getattr(fitted, f), rtol=1e-12, err_msg=f)
+    p = E.load_param_set("crazyflie21", mass=0.0347, command_unit="pwm")
+    assert p.params.command_unit == "pwm" and float(p.params.mass) == 0.0347
+
+
+def test_bad_input_is_a_clear_error(tmp_path, flight):
+    with pytest.raises(ValueError, match=r"--params 'crazyflie99': not a preset \(expected one of \['crazyflie20'"):
+        E.load_param_set("crazyflie99", mass=0.03, command_unit="rpm")
+    with pytest.raises(ValueError, match=r"no such file, and not a preset"):
+        E.load_param_set(str(tmp_path / "missing.json"), mass=0.03, command_unit="rpm")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match=r"bad.json: not a readable JSON file"):
+        E.load_param_set(str(bad), mass=0.03, command_unit="rpm")
+    bad.write_text(json.dumps({"params": {}}))
+    with pytest.raises(ValueError, match=r"bad.json: no 'vehicle' block"):
+        E.load_param_set(str(bad), mass=0.03, command_unit="rpm")
+    bad.write_text(json.dumps({"vehicle": {**qj.params.params_to_dict(NOMINAL), "inertia": [1e-5, 1e-5]}}))
+    with pytest.raises(ValueError, match=r"vehicle.inertia has shape \(2,\), expected \(3,\)"):
+        E.load_param_set(str(bad), mass=0.03, command_unit="rpm")
+    with pytest.raises(ValueError, match=r"mass = 0.0 kg: expected > 0"):
+        E.load_param_set("crazyflie21", mass=0.0, command_unit="rpm")
+    with pytest.raises(ValueError, match=r"eschmann2024: cannot be evaluated with commands in rpm"):
+        E.load_param_set("eschmann2024", mass=0.03, command_unit="rpm")
+    accel_only = flight.replace(gyro=None, quat=None, pos=None, vel=None)
+    with pytest.raises(L.LogError, match=r"missing required signals for evaluate: need gyro, attitude"):
+        E.evaluate(accel_only, [E.ParamSet("n", NOMINAL)])
+    with pytest.raises(ValueError, match=r"labels \['persistence'\] used twice \(or reserved"):
+        E.evaluate(flight, [E.ParamSet("persistence", NOMINAL)])
+
+
+def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
+    from quadjax.cli import main
+
+    path = tmp_path / "flight.bin"
+    L.write_crazyflie_log(path, flight)
+    out = tmp_path / "eval.json"
+    argv = ["evaluate", str(path), "--mass", str(float(TRUE.mass)), "--motor-unit", "rpm", "--params", "crazyflie21",
+            "--params", "luis2016", "--horizon", "0.1", "--json", str(out), "--plot", str(tmp_path / "eval.png")]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "commands <- fixedFrequency/motor.m1..m4" in text and "pos <- pose/locSrv.x..z" in text and "persistence" in text
+    data = json.loads(out.read_text())
+    assert set(data["sets"]) == {"crazyflie21", "luis2016", "persistence"}
+    for row in data["sets"].values():
+        assert {"gyro_rmse", "attitude_rmse_deg", "velocity_rmse", "position_rmse", "windows", "horizon_s"} <= set(row)
+    assert data["best"] in data["sets"] and (tmp_path / "eval.png").stat().st_size > 1000
+    assert main(["evaluate", str(path), "--mass", "0.03", "--params", "nope"]) == 2
+    assert "'nope': not a preset" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", str(path), "--mass", "-1", "--params", "crazyflie21"])
+    assert "expected a positive number" in capsys.readouterr().err
+
+
+def test_real_flights_identified_set_beats_every_preset(shared_data):
+    """ARPL logs: parameters identified from log15 predict log10 and log16 better than every literature set."""
+    folder = shared_data / "arpl-cf21-imu-pwm"
+    start = qj.params.pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.0396))
+    log15 = L.load_log(folder / "log15")
+    fitted, report = I.identify(log15, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
+                                time_ranges=[(55, 90)], progress=False)
+    sets = [E.ParamSet("id15", fitted, delay=report.params["delay"]["value"])]
+    sets += [E.load_param_set(p, mass=0.027, command_unit="pwm") for p in sorted(qj.PRESETS)]
+    for name in ("log10", "log16"):
+        rep = E.evaluate(L.load_log(folder / name), sets, horizon=0.2)
+        others = [rep.sets[p]["gyro_rmse"] for p in qj.PRESETS]
+        assert rep.sets["id15"]["gyro_rmse"] < min(others), name
