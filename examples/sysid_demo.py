@@ -11,6 +11,9 @@
    the motor time constant and a torque bias, starting from the preset.
 4. True and identified values are printed side by side with standard errors;
    the report goes to JSON and held-out windows to a plot.
+5. ``quadjax evaluate`` predicts a second flight (not used for the fit) 0.2 s
+   ahead from its measured state with the identified set and two presets, next
+   to the persistence baseline (rates and velocity held).
 
     python examples/sysid_demo.py --out out
 """
@@ -82,6 +85,19 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{name:<10} {true:>12.5g} {p['value']:>12.5g} {max(p['std'], p['std_robust']):>10.2g} "
               f"{err * 100:>7.2f}%  {p['start']:>14.5g}")
     print(f"(C_M itself: {report['identifiability']['C_M']})")
+
+    # A second flight of the same vehicle, not seen by the fit: which set predicts it best?
+    other = excitation_flight(truth, duration=min(args.duration, 10.0), controller_params=nominal, seed=args.seed + 1)
+    other_path = args.out / "demo_flight_2.sdlog"
+    write_crazyflie_log(other_path, other, pose_every=5)
+    argv_ev = ["evaluate", str(other_path), "--mass", "0.027", "--params", str(report_path), "--params", "crazyflie21",
+               "--params", "eschmann2024", "--json", str(args.out / "evaluate.json"),
+               "--plot", str(args.out / "evaluate.png")]
+    print("\n$ quadjax " + " ".join(argv_ev))
+    rc = cli.main(argv_ev)
+    if rc:
+        sys.exit(rc)
+    report["evaluation"] = json.loads((args.out / "evaluate.json").read_text())
     return report
 
 

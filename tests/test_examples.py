@@ -40,6 +40,10 @@ def test_sysid_demo_end_to_end(tmp_path, capsys):
     assert (tmp_path / "demo_flight.sdlog").read_bytes()[0] == 0xBC
     out = capsys.readouterr().out
     assert "true   identified" in out and "C_M itself: not identifiable separately" in out
+    ev = report["evaluation"]  # the identified set predicts an unseen flight best, far better than persistence
+    assert ev["best"] == "identify"
+    assert ev["sets"]["identify"]["gyro_rmse"] < 0.3 * ev["sets"]["persistence"]["gyro_rmse"]
+    assert ev["sets"]["identify"]["gyro_rmse"] < ev["sets"]["crazyflie21"]["gyro_rmse"]
 
 
 def test_trajectories_example(tmp_path):
