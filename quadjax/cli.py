@@ -103,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="hold out every k-th window for validation (default: %(default)s)")
     ide.add_argument("--optax-steps", type=int, default=20, help="Adam steps before Levenberg-Marquardt (default: %(default)s)")
     ide.add_argument("--max-iterations", type=_positive(int), default=50, help="Levenberg-Marquardt iterations (default: %(default)s)")
+    ide.add_argument("--shared-nuisance", action="store_true",
+                     help="one torque/accelerometer bias for all logs (default: each flight its own, NAME[K] for log K)")
     ide.add_argument("--json", type=Path, help="write the report to this JSON file")
     ide.add_argument("--plot", type=Path, help="save measured-vs-simulated traces of held-out windows to this image")
     ide.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -357,7 +359,7 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         fitted, report = ident.identify(
             logs, start, fit, fix=fix, model=model, dt=args.dt, window=args.window, preroll=args.preroll,
             time_ranges=ranges or None, validation_every=args.validation_every, optax_steps=args.optax_steps,
-            max_iterations=args.max_iterations, progress=not args.quiet)
+            max_iterations=args.max_iterations, per_log_nuisance=not args.shared_nuisance, progress=not args.quiet)
     except (LogError, ValueError) as e:
         print(f"quadjax identify: error: {e}", file=sys.stderr)
         return 2

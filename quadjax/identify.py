@@ -139,6 +139,19 @@ FIXABLE_ONLY = {"mass": ("mass", "kg"), "arm_length": ("arm_length", "m"), "grav
                 "rotor_inertia": ("rotor_inertia", "kg m^2")}
 
 
+def nuisance_of(name: str) -> Optional[tuple[str, int, Optional[int]]]:
+    """``(group, axis, log)`` of a nuisance name (``torque_bias_x``, or ``torque_bias_x[2]`` for the second log's
+    own bias; ``log`` is 0-based, None for one shared by every log), or None for other names."""
+    base, sep, rest = name.partition("[")
+    if base not in NUISANCE:
+        return None
+    if not sep:
+        return NUISANCE[base][0], NUISANCE[base][1], None
+    if not (rest.endswith("]") and rest[:-1].isdigit() and int(rest[:-1]) >= 1):
+        raise ValueError(f"parameter {name!r}: expected {base}[K] with K = 1, 2, ... the log's number")
+    return NUISANCE[base][0], NUISANCE[base][1], int(rest[:-1]) - 1
+
+
 def get_value(params: Params, name: str) -> Array:
     """A named scalar parameter (see :data:`FITTABLE`, plus ``mass``, ``arm_length``, ``C_M/Izz``...)."""
     if name == RATIO:
@@ -170,8 +183,8 @@ def set_value(params: Params, name: str, value: Any) -> Params:
 def unit_of(name: str, command_unit: str) -> str:
     if name == DELAY:
         return "s"
-    if name in NUISANCE:
-        return NUISANCE[name][2]
+    if nuisance_of(name):
+        return NUISANCE[name.partition("[")[0]][2]
     if name == RATIO:
         return f"N m/{command_unit}^2/(kg m^2)"
     if name in FIXABLE_ONLY:
@@ -374,14 +387,18 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
     ``r ← a r + (1 - a) u`` with ``a = exp(-dt/tau)`` is linear and its result
     is computed in closed form as one weighted sum; otherwise it is scanned.
 
-    ``torque_bias`` (3,) N m acts on the body throughout; ``acc_bias`` (3,)
-    m/s² is added to the predicted accelerometer; ``delay`` (s) shifts the
-    commands later in time (see :func:`delay_commands`).
+    ``torque_bias`` (3,) or per window (W, 3), N m, acts on the body
+    throughout; ``acc_bias`` (3,) or (W, 3), m/s², is added to the predicted
+    accelerometer; ``delay`` (s) shifts the commands later in time (see
+    :func:`delay_commands`).
     """
     if delay is not None:
         commands = delay_commands(commands, delay, dt)
+    num = commands.shape[0]
+    tb = None if torque_bias is None else jnp.broadcast_to(torque_bias, (num, 3))
+    ab = None if acc_bias is None else jnp.broadcast_to(acc_bias, (num, 3))
 
-    def one(cmds, s0):
+    def one(cmds, s0, torque_bias, acc_bias):
         if "rotor" in s0:
             rotor = s0["rotor"]
         elif model.motor_lag and preroll_steps and symmetric_lag:
@@ -401,7 +418,7 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
         return {"gyro": traj.omega, "accel": acc, "pos": traj.pos,
                 "vel": traj.vel, "quat": traj.quat}
 
-    return jax.vmap(one)(commands, start)
+    return jax.vmap(one)(commands, start, tb, ab)
 
 
 def quat_error(q_meas: Array, q_sim: Array) -> Array:
@@ -435,11 +452,12 @@ class _Problem:
     fixed_delay: Optional[float] = None
     fixed_nuisance: tuple = ()
     symmetric_lag: bool = False
+    num_logs: int = 1
 
     def to_params(self, theta: Array, start: Params) -> Params:
         p = start
         for i, name in enumerate(self.names):
-            if name in NUISANCE or name == DELAY:
+            if name == DELAY or nuisance_of(name):
                 continue
             s0 = get_value(start, name)
             if name == RATIO or FITTABLE[name].positive:
@@ -449,26 +467,32 @@ class _Problem:
         return p
 
     def nuisance(self, theta: Array, start: Params) -> dict:
-        """``torque_bias`` and ``acc_bias`` (3,) vectors (None when not fitted)."""
+        """``torque_bias`` and ``acc_bias`` as (num_logs, 3) arrays, one row per log (None when not fitted)."""
         out: dict[str, Any] = {"torque_bias": None, "acc_bias": None, "delay": None}
         if self.fixed_delay is not None:
             out["delay"] = jnp.asarray(self.fixed_delay, theta.dtype)
+        zeros = jnp.zeros((self.num_logs, 3), theta.dtype)
         for name, value in self.fixed_nuisance:
-            group, axis, _ = NUISANCE[name]
-            out[group] = (jnp.zeros(3, theta.dtype) if out[group] is None else out[group]).at[axis].set(value)
+            group, axis, _ = nuisance_of(name)
+            out[group] = (zeros if out[group] is None else out[group]).at[:, axis].set(value)
         for i, name in enumerate(self.names):
             if name == DELAY:
                 out["delay"] = jnp.minimum(DELAY_START * jnp.exp(theta[i]), MAX_DELAY)
-            elif name in NUISANCE:
-                group, axis, _ = NUISANCE[name]
+            elif nuisance_of(name):
+                group, axis, log = nuisance_of(name)
                 if out[group] is None:
-                    out[group] = jnp.zeros(3, theta.dtype)
-                out[group] = out[group].at[axis].add(_nuisance_scale(start, name) * theta[i])
+                    out[group] = zeros
+                rows = slice(None) if log is None else log
+                out[group] = out[group].at[rows, axis].add(_nuisance_scale(start, name) * theta[i])
         return out
 
     def residuals(self, theta: Array, start: Params, win: dict) -> dict:
+        nuis = self.nuisance(theta, start)
+        for group in ("torque_bias", "acc_bias"):  # each window gets its own log's bias
+            if nuis[group] is not None:
+                nuis[group] = nuis[group][win["log_index"]]
         pred = simulate_windows(self.model, self.to_params(theta, start), win["commands"], win["start"], self.dt,
-                                self.preroll_steps, symmetric_lag=self.symmetric_lag, **self.nuisance(theta, start))
+                                self.preroll_steps, symmetric_lag=self.symmetric_lag, **nuis)
         return residuals(pred, win["targets"])
 
 
@@ -486,7 +510,7 @@ def _linearise_jit(problem: _Problem, theta: Array, start: Params, win: dict) ->
 
 
 def _nuisance_scale(params: Params, name: str) -> Array:
-    if NUISANCE[name][0] == "torque_bias":
+    if nuisance_of(name)[0] == "torque_bias":
         return 0.01 * params.mass * params.gravity * params.arm_length  # 1 % of the weight at the arm
     return 0.1 * jnp.ones_like(params.mass)  # m/s²
 
@@ -607,6 +631,7 @@ def identify(
     tol: float = 1e-9,
     poor_std: float = 0.1,
     poor_correlation: float = 0.99,
+    per_log_nuisance: bool = True,
     progress: bool = True,
 ) -> tuple[Params, IdentificationReport]:
     """Fit named parameters of ``params`` to flight logs.
@@ -635,6 +660,10 @@ def identify(
         ``optax.adam(0.02)``); ``optax_steps`` steps of it (0 to skip).
       max_iterations, tol: Levenberg–Marquardt limits (relative cost change).
       poor_std, poor_correlation: thresholds of the identifiability verdict.
+      per_log_nuisance: with several logs, fit the torque and accelerometer
+        biases of each flight on their own (``torque_bias_x[2]``: the second
+        log's), since trim, battery and deck placement change between flights;
+        False fits one bias shared by every log.
       progress: print a progress bar to stderr.
 
     Returns:
@@ -706,6 +735,10 @@ def identify(
         fixed[name] = {"value": float(value), "unit": unit_of(name, params.command_unit), "why": "fixed by the user"}
     validate_params(start)
     fit = [f for f in expand_names(fit) if f not in fix]
+    if per_log_nuisance and len(logs) > 1:
+        fit = [g for f in fit for g in ([f"{f}[{k + 1}]" for k in range(len(logs))] if nuisance_of(f) else [f])]
+        if any(nuisance_of(f) for f in fit):
+            notes.append(f"biases are fitted per flight: NAME[K] belongs to log K of {len(logs)} (per_log_nuisance)")
     if use_rotor_speed:
         for name in ("tau", "tau_up", "tau_down"):
             if name in fit:
@@ -789,8 +822,9 @@ def identify(
                        fixed_delay=fixed_delay,
                        symmetric_lag=("tau_up" not in names and "tau_down" not in names
                                       and float(start.tau_up) == float(start.tau_down)),
-                       fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE))
-    to_jax = lambda w: {"commands": jnp.asarray(w.commands, dtype),
+                       fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE),
+                       num_logs=len(logs))
+    to_jax = lambda w: {"commands": jnp.asarray(w.commands, dtype), "log_index": jnp.asarray(w.log_index),
                         "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
                         "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()}}
     train_j = to_jax(train)
@@ -911,12 +945,12 @@ def identify(
             else:
                 identifiability[name] = "identified"
             continue
-        if name in NUISANCE:
-            group, axis, _ = NUISANCE[name]
-            v = float(nuis[group][axis])
+        if nuisance_of(name):
+            group, axis, log = nuisance_of(name)
+            v = float(nuis[group][0 if log is None else log, axis])
             scale = float(_nuisance_scale(start, name))
             sd, sdr = scale * std_log[i], scale * std_rob_log[i]
-            out_params[name] = {"value": v, "std": sd, "std_robust": sdr, "unit": NUISANCE[name][2], "start": 0.0}
+            out_params[name] = {"value": v, "std": sd, "std_robust": sdr, "unit": unit_of(name, ""), "start": 0.0}
             identifiability[name] = "nuisance (not a vehicle parameter)"
             continue
         v = float(get_value(fitted, name))

@@ -63,6 +63,7 @@ def excitation_flight(
     box: float = 0.5,
     max_yaw: float = 1.0,
     noise: SensorNoise = SensorNoise(),
+    torque_bias: Any = None,
     seed: int = 0,
     source: str = "<synthetic>",
 ) -> FlightLog:
@@ -77,6 +78,9 @@ def excitation_flight(
       setpoint_every, box, max_yaw: a new random set-point every so many
         seconds, within ±box m of (0, 0, 1) and ±max_yaw rad of heading.
       noise: sensor noise levels.
+      torque_bias: (3,) N m, a constant body torque the vehicle flies with
+        (a centre-of-mass offset, a bent motor mount: the trim a real flight
+        has and the controller's integral terms absorb); None for none.
       seed: everything random derives from it.
     """
     model = Model() if model is None else model
@@ -98,8 +102,9 @@ def excitation_flight(
     sp_idx = np.arange(num) // hold
     dtype = params.mass.dtype
     s0 = initial_state(model, params, pos=(0.0, 0.0, 1.0))
+    tb = jnp.zeros(3, dtype) if torque_bias is None else jnp.asarray(torque_bias, dtype)
     states, commands = _fly(model, params, cparams, s0, jnp.asarray(exc, dtype), jnp.asarray(sp_pos[sp_idx], dtype),
-                            jnp.asarray(sp_yaw[sp_idx], dtype), dt)
+                            jnp.asarray(sp_yaw[sp_idx], dtype), dt, tb)
     truth = jax.tree.map(np.asarray, states)
     accel = np.asarray(specific_force(model, params, states))
     fields: dict[str, Any] = {"time": t, "commands": np.asarray(commands, float)}
@@ -133,7 +138,7 @@ def excitation_flight(
 
 @functools.partial(jax.jit, static_argnames=("model",))
 def _fly(model: Model, params: Params, cparams: Params, s0: Any, exc: jax.Array, sp_pos: jax.Array,
-         sp_yaw: jax.Array, dt: float):
+         sp_yaw: jax.Array, dt: float, torque_bias: jax.Array):
     ctrl = control.cascaded_pid(model)
     substeps = 4
 
@@ -142,7 +147,8 @@ def _fly(model: Model, params: Params, cparams: Params, s0: Any, exc: jax.Array,
         e, p, y = xs
         u, cs = ctrl.update(cs, s, control.Setpoint(pos=p, vel=jnp.zeros_like(p), yaw=y), cparams, dt)
         u = jnp.clip(u + e, params.u_min, params.u_max)
-        s_next = rollout(model, params, s, u, dt / substeps, num_steps=substeps, trajectory=False)
+        s_next = rollout(model, params, s, u, dt / substeps, num_steps=substeps, trajectory=False,
+                         ext_torque=torque_bias)
         return (s_next, cs), (s, u)
 
     (_, _), (states, commands) = jax.lax.scan(one, (s0, ctrl.init(cparams)), (exc, sp_pos, sp_yaw))

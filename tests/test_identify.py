@@ -263,3 +263,25 @@ def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
     res = {"gyro": np.where(np.arange(windows.num)[:, None, None] == 3, np.nan, np.zeros((windows.num, 50, 3)))}
     with pytest.raises(ValueError, match=r"not finite \(gyro\) in 1 of .* windows, first at t = 0.800 s of <synthetic>; start from values closer to the vehicle \(--preset, --fix\)"):
         I._check_finite_start(res, windows, [flight])
+
+
+def test_torque_bias_is_fitted_per_flight():
+    """Two flights of one vehicle with different trims: each flight's bias is its own, the vehicle is shared."""
+    biases = (np.array([3e-5, -2e-5, 0.0]), np.array([-2e-5, 4e-5, 1e-5]))
+    flights = [excitation_flight(TRUE, duration=10.0, controller_params=NOMINAL, seed=10 + k, torque_bias=b,
+                                 source=f"flight{k + 1}") for k, b in enumerate(biases)]
+    fit = ("C_F", "Ixx", "Iyy", "tau", "torque_bias")
+    fitted, report = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    for k, b in enumerate(biases):
+        for i, a in enumerate("xyz"):
+            est = report.params[f"torque_bias_{a}[{k + 1}]"]
+            assert abs(est["value"] - b[i]) < 3e-6, (k, a)  # 3e-6 N m: 1 % of the weight at the lever arm is 2.6e-5
+    for name in ("C_F", "Ixx", "Iyy", "tau"):
+        assert abs(rel_err(fitted, name)) < 0.02, name
+    assert any("per flight" in n for n in report.identifiability["notes"])
+    # One bias for both flights (the old behaviour) cannot fit either: the shared value lies between them.
+    _, shared = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False,
+                           progress=False)
+    assert "torque_bias_x[1]" not in shared.params
+    assert min(biases[0][1], biases[1][1]) < shared.params["torque_bias_y"]["value"] < max(biases[0][1], biases[1][1])
+    assert shared.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
