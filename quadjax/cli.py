@@ -321,7 +321,7 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         args.json.write_text(json.dumps(report.to_dict(), indent=1))
         print(f"wrote {args.json}")
     if args.plot:
-        ev.plot_evaluation(args.plot, report)
+        plot_evaluation(args.plot, report)
         print(f"wrote {args.plot}")
     return 0
 
@@ -523,6 +523,31 @@ def plot_identification(path: Path, report: Any) -> None:
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle("dots: measured (x red, y green, z blue); solid: identified; dashed: starting parameters", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_evaluation(path: Path, report: Any) -> None:
+    """RMSE against horizon length, one panel per metric, one line per set (persistence dashed)."""
+    from quadjax.evaluate import METRICS, PERSISTENCE
+
+    plt = _pyplot()
+    keys = [k for k in METRICS if report.sets[PERSISTENCE][k] is not None]
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.8 * len(keys), 3.4), squeeze=False)
+    t = np.asarray(report.curve["time"])
+    for ax, k in zip(axes[0], keys):
+        for label in report.sets:
+            y = np.asarray(report.curve[label][k])
+            style = dict(color="k", ls="--", lw=1.5) if label == PERSISTENCE else dict(lw=1.2)
+            ax.plot(t, y, label=label + (" (best)" if label == report.best else ""), **style)
+        ax.set_xlabel("horizon [s]")
+        ax.set_ylabel(f"{k} [{METRICS[k][0]}]")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("open-loop prediction error from the measured state", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

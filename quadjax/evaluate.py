@@ -34,7 +34,7 @@ import functools
 import json
 import math
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -342,28 +342,3 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, np.integer):
         return int(x)
     return x
-
-
-def plot_evaluation(path: Path, report: EvaluationReport) -> None:
-    """RMSE against horizon length, one panel per metric, one line per set (persistence dashed)."""
-    from quadjax.cli import _pyplot
-
-    plt = _pyplot()
-    keys = [k for k in METRICS if report.sets[PERSISTENCE][k] is not None]
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.8 * len(keys), 3.4), squeeze=False)
-    t = np.asarray(report.curve["time"])
-    for ax, k in zip(axes[0], keys):
-        for label in report.sets:
-            y = np.asarray(report.curve[label][k])
-            style = dict(color="k", ls="--", lw=1.5) if label == PERSISTENCE else dict(lw=1.2)
-            ax.plot(t, y, label=label + (" (best)" if label == report.best else ""), **style)
-        ax.set_xlabel("horizon [s]")
-        ax.set_ylabel(f"{k} [{METRICS[k][0]}]")
-        ax.set_yscale("log")
-        ax.grid(alpha=0.3, which="both")
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("open-loop prediction error from the measured state", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
