@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import rotations as rot
-from quadjax.identify import DELAY, make_windows, simulate_windows
+from quadjax.identify import DELAY, jsonable, make_windows, simulate_windows
 from quadjax.logs import FlightLog, LogError
 from quadjax.model import Model
 from quadjax.params import (PRESETS, Params, hover_command, in_command_unit, params_from_dict, preset,
@@ -138,7 +138,7 @@ class EvaluationReport:
     notes: list
 
     def to_dict(self) -> dict:
-        return _jsonable({"sets": self.sets, "best": self.best, "ranked_by": self.ranked_by, "logs": self.logs,
+        return jsonable({"sets": self.sets, "best": self.best, "ranked_by": self.ranked_by, "logs": self.logs,
                           "notes": self.notes, "curve": self.curve})
 
     def summary(self) -> str:
@@ -327,18 +327,3 @@ def _angle(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
     qb = q_b / np.linalg.norm(q_b, axis=-1, keepdims=True)
     c = np.abs(np.sum(q_a * qb, axis=-1))
     return 2.0 * np.arccos(np.clip(c, 0.0, 1.0))
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.ndarray, jax.Array)):
-        return _jsonable(np.asarray(x).tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x

@@ -563,7 +563,7 @@ class IdentificationReport:
     def to_dict(self) -> dict:
         """Everything but ``traces`` (the plotted held-out windows), as JSON-ready values."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "traces"}
-        return _jsonable(d)
+        return jsonable(d)
 
     def to_json(self, **kwargs: Any) -> str:
         return json.dumps(self.to_dict(), **kwargs)
@@ -591,13 +591,14 @@ class IdentificationReport:
         return "\n".join(lines)
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
+    """``x`` with arrays as lists, numpy scalars as Python numbers and non-finite floats as None (JSON null)."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (np.ndarray, jax.Array)):
-        return _jsonable(np.asarray(x).tolist())
+        return jsonable(np.asarray(x).tolist())
     if isinstance(x, (np.floating, float)):
         v = float(x)
         return v if math.isfinite(v) else None
