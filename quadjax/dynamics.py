@@ -80,6 +80,7 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
         inv_tau_up=1.0 / params.tau_up, inv_tau_down=1.0 / params.tau_down,
         g=params.gravity,
         gyro=None,
+        aero=None,
     )
     if model.thrust == "quadratic":
         p.thrust_poly = (None, None, params.thrust_coef)
@@ -87,6 +88,10 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
     if model.drag == "diagonal":
         dx, dy, dz = (p.drag_m[i][i] for i in range(3))
         p.drag_axes = (dx, dy - dx, dz - dx)
+    if model.aero_moments:  # per unit inertia, row by row
+        damp = C.unpack(params.rate_damping)
+        rows = [C.unpack(params.velocity_moment[..., i, :]) for i in range(3)]
+        p.aero = (tuple(d * k for d, k in zip(damp, inv_i)), tuple(tuple(m * k for m in row) for row, k in zip(rows, inv_i)))
     if model.gyroscopic:
         k = RAD_S_PER_UNIT.get(params.command_unit)
         if k is None:
@@ -245,6 +250,8 @@ def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: t
     thrust_m, alpha = _specific_wrench(model, p, rotor, rotor_rate, y.omega)
     if ext_torque is not None:
         alpha = tuple(a + t * k for a, t, k in zip(alpha, ext_torque, p.inv_i))
+    if p.aero is not None:
+        alpha = _aero_moments(p, alpha, y)
     omega_dot = _euler_equations(p, y.omega, alpha)
     if isinstance(y, State) and model.drag == "diagonal":
         # Diagonal body drag seen from the world: R diag(d) Rᵀ v = dx v +
@@ -289,6 +296,19 @@ def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: t
         wxv = C.cross(y.omega, y.vel_b)
         return {"vel_b": tuple(a_b[i] - p.g * zb[i] - wxv[i] for i in range(3)), "omega": omega_dot}
     raise TypeError(f"unsupported state type {type(y).__name__}")
+
+
+def _aero_moments(p: SimpleNamespace, alpha: tuple, y: Any) -> tuple:
+    """``alpha`` plus ``I⁻¹ (velocity_moment · v_b - diag(rate_damping) ω)``."""
+    damp, vm = p.aero
+    if isinstance(y, State):
+        v_b = C.rotate_inverse(y.quat, y.vel)
+    elif isinstance(y, EulerState):
+        v_b = C.matvec_t(C.euler_rotmat(y.euler), y.vel)
+    else:
+        v_b = y.vel_b
+    return tuple(a - d * w + row[0] * v_b[0] + row[1] * v_b[1] + row[2] * v_b[2]
+                 for a, d, w, row in zip(alpha, damp, y.omega, vm))
 
 
 def _specific_force(model: Model, p: SimpleNamespace, thrust_m: Any, vel_b: Optional[tuple]) -> tuple:

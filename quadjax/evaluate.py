@@ -252,7 +252,9 @@ def evaluate(
                                                                 meas["gyro"], dt)
     predictions: dict[str, dict] = {}
     for s in sets:
-        out = _simulate(model, s.params, cmds, start, dt, pre, jnp.asarray(s.delay, dtype) if s.delay else None)
+        aero = any(np.asarray(getattr(s.params, f)).any() for f in ("rate_damping", "velocity_moment"))
+        m = model.replace(aero_moments=True) if aero else model
+        out = _simulate(m, s.params, cmds, start, dt, pre, jnp.asarray(s.delay, dtype) if s.delay else None)
         predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
     predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)
     out_sets: dict[str, dict] = {}

@@ -118,7 +118,13 @@ FITTABLE: dict[str, _Spec] = {
     "drag_z": _Spec("drag", (2, 2), True, "N s/m"),
     "thrust_lin": _Spec("thrust_lin", None, False, "N/{u}"),
     "thrust_const": _Spec("thrust_const", None, False, "N"),
+    # Aerodynamic moments (Model(aero_moments=True), switched on when one is fitted): start from 0, additive.
+    **{f"rate_damping_{a}": _Spec("rate_damping", (i,), False, "N m s/rad") for i, a in enumerate("xyz")},
+    "velocity_moment_xy": _Spec("velocity_moment", (0, 1), False, "N s"),
+    "velocity_moment_yx": _Spec("velocity_moment", (1, 0), False, "N s"),
 }
+#: Fittable names that need Model(aero_moments=True).
+AERO = tuple(n for n in FITTABLE if n.startswith(("rate_damping", "velocity_moment")))
 #: Nuisance parameters of the identification (not part of :class:`Params`): a
 #: constant body torque (centre-of-mass offset, rotor imbalance: the trim a real
 #: vehicle's integral control absorbs) and an accelerometer bias.
@@ -133,7 +139,9 @@ DELAY_START = 0.01
 MAX_DELAY = 0.1
 #: Names that stand for several.
 GROUPS = {"torque_bias": ("torque_bias_x", "torque_bias_y", "torque_bias_z"),
-          "acc_bias": ("acc_bias_x", "acc_bias_y", "acc_bias_z")}
+          "acc_bias": ("acc_bias_x", "acc_bias_y", "acc_bias_z"),
+          "rate_damping": ("rate_damping_x", "rate_damping_y", "rate_damping_z"),
+          "velocity_moment": ("velocity_moment_xy", "velocity_moment_yx")}
 #: Scalar parameters that can be fixed but not fitted.
 FIXABLE_ONLY = {"mass": ("mass", "kg"), "arm_length": ("arm_length", "m"), "gravity": ("gravity", "m/s^2"),
                 "rotor_inertia": ("rotor_inertia", "kg m^2")}
@@ -516,7 +524,15 @@ def _nuisance_scale(params: Params, name: str) -> Array:
 
 
 def _additive_scale(params: Params, name: str) -> Array:
-    """Scale of a signed parameter: its hover-level magnitude (thrust per rotor, or that over the command)."""
+    """Scale of a signed parameter: its hover-level magnitude (thrust per rotor, or that over the command).
+
+    Aerodynamic moments: rate damping that halves a body rate in 0.1 s
+    (I / 0.1 s), and a velocity moment of 1 % of the weight at the arm per m/s.
+    """
+    if name.startswith("rate_damping"):
+        return params.inertia["xyz".index(name[-1])] / 0.1
+    if name.startswith("velocity_moment"):
+        return 0.01 * params.mass * params.gravity * params.arm_length
     u_h = hover_command(params)
     f_h = params.mass * params.gravity / 4.0
     return f_h if name == "thrust_const" else f_h / u_h
@@ -736,6 +752,11 @@ def identify(
         fixed[name] = {"value": float(value), "unit": unit_of(name, params.command_unit), "why": "fixed by the user"}
     validate_params(start)
     fit = [f for f in expand_names(fit) if f not in fix]
+    if any(f in AERO for f in fit) or any(np.asarray(getattr(start, f)).any() for f in ("rate_damping", "velocity_moment")):
+        model = model.replace(aero_moments=True)
+    if any(f.startswith("velocity_moment") for f in fit) and not sees_velocity:
+        raise ValueError("fit: velocity_moment_* needs velocity or pose in the logs (the moment is linear in the "
+                         "body-frame velocity, which an IMU-only log does not give)")
     if per_log_nuisance and len(logs) > 1:
         fit = [g for f in fit for g in ([f"{f}[{k + 1}]" for k in range(len(logs))] if nuisance_of(f) else [f])]
         if any(nuisance_of(f) for f in fit):
@@ -790,6 +811,8 @@ def identify(
         if name not in names and name not in fixed and not (name in ("tau_up", "tau_down") and "tau" in names) \
                 and not (name == "tau" and ("tau_up" in names or "tau_down" in names)):
             if name.startswith("drag") and not model.drag:
+                continue
+            if name in AERO and not model.aero_moments:
                 continue
             if name.startswith("tau") and not model.motor_lag:
                 continue
@@ -1041,7 +1064,8 @@ def identify(
         settings={"dt": dt, "window": window, "preroll": preroll, "signals": list(signals),
                   "windows_train": train.num, "windows_validation": val.num,
                   "model": {"formulation": model.formulation, "integrator": str(model.integrator),
-                            "motor_lag": model.motor_lag, "drag": model.drag, "layout": model.layout.name},
+                            "motor_lag": model.motor_lag, "drag": model.drag, "layout": model.layout.name,
+                            "aero_moments": model.aero_moments},
                   "command_unit": params.command_unit, "uses_measured_rotor_speed": use_rotor_speed},
         traces=traces,
         vehicle=params_to_dict(fitted),

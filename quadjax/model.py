@@ -52,6 +52,11 @@ class Model:
         contradict the model.
       gyroscopic: rotor gyroscopic torque ``-ω × h_rotors`` and reaction torque
         of rotor acceleration (needs rpm or rad/s commands and ``rotor_inertia``).
+      aero_moments: aerodynamic moments on the body (rotor drag / blade
+        flapping and rate damping): ``τ += velocity_moment · v_b -
+        diag(rate_damping) · ω``, with ``v_b`` the body-frame velocity
+        (``params.velocity_moment`` (3, 3) N s, ``params.rate_damping`` (3,)
+        N m s/rad). Off by default: zero cost, and the presets have none.
       gimbal_tol: the Euler formulation raises when ``|cos θ| < gimbal_tol``
         (pitch within about 0.6° of ±90° for the default 1e-2).
     """
@@ -63,6 +68,7 @@ class Model:
     drag: Union[bool, str] = True
     thrust: str = "polynomial"
     gyroscopic: bool = False
+    aero_moments: bool = False
     gimbal_tol: float = 1e-2
 
     def __post_init__(self) -> None:
@@ -74,6 +80,8 @@ class Model:
             raise ValueError(f"Model.drag = {self.drag!r}, expected True (full 3x3 matrix), 'diagonal' or False")
         if self.thrust not in ("polynomial", "quadratic"):
             raise ValueError(f"Model.thrust = {self.thrust!r}, expected 'polynomial' or 'quadratic'")
+        if not isinstance(self.aero_moments, bool):
+            raise ValueError(f"Model.aero_moments = {self.aero_moments!r}, expected True or False")
         if not 0.0 < float(self.gimbal_tol) < 1.0:
             raise ValueError(f"Model.gimbal_tol = {self.gimbal_tol!r}, expected a number in (0, 1)")
 

@@ -43,6 +43,11 @@ class Params:
       tau_up: () s, motor time constant while the rotor speeds up.
       tau_down: () s, motor time constant while it slows down.
       rotor_inertia: () kg m², moment of inertia of one rotor about its axis.
+      rate_damping: (3,) N m s/rad, aerodynamic damping of the body rates,
+        ``τ = -diag(rate_damping) ω`` (used with ``Model(aero_moments=True)``).
+      velocity_moment: (3, 3) N s, moment linear in the body-frame velocity,
+        ``τ = velocity_moment · v_b`` (rotor drag / blade flapping: a lateral
+        velocity tilts the rotor discs; used with ``Model(aero_moments=True)``).
       gravity: () m/s², acting along world -z.
       u_min: () unit, lowest rotor command (used by controllers to saturate).
       u_max: () unit, highest rotor command.
@@ -60,6 +65,8 @@ class Params:
     tau_up: jax.Array
     tau_down: jax.Array
     rotor_inertia: jax.Array
+    rate_damping: jax.Array
+    velocity_moment: jax.Array
     gravity: jax.Array
     u_min: jax.Array
     u_max: jax.Array
@@ -79,6 +86,8 @@ FIELD_SHAPES: dict[str, tuple[int, ...]] = {
     "tau_up": (),
     "tau_down": (),
     "rotor_inertia": (),
+    "rate_damping": (3,),
+    "velocity_moment": (3, 3),
     "gravity": (),
     "u_min": (),
     "u_max": (),
@@ -96,6 +105,8 @@ FIELD_UNITS = {
     "tau_up": "s",
     "tau_down": "s",
     "rotor_inertia": "kg m^2",
+    "rate_damping": "N m s/rad",
+    "velocity_moment": "N s",
     "gravity": "m/s^2",
     "u_min": "unit",
     "u_max": "unit",
@@ -136,6 +147,8 @@ def make_params(
     tau_up: float = 0.05,
     tau_down: float | None = None,
     rotor_inertia: float = 0.0,
+    rate_damping: Any = 0.0,
+    velocity_moment: Any = 0.0,
     gravity: float = 9.81,
     u_min: float = 0.0,
     u_max: float = math.inf,
@@ -145,7 +158,8 @@ def make_params(
 ) -> Params:
     """Build (and by default validate) a :class:`Params`.
 
-    ``drag`` may be a scalar (isotropic), a (3,) diagonal or a (3, 3) matrix.
+    ``drag`` may be a scalar (isotropic), a (3,) diagonal or a (3, 3) matrix;
+    ``rate_damping`` a scalar or (3,); ``velocity_moment`` 0 or a (3, 3) matrix.
     ``tau_down`` defaults to ``tau_up``. ``dtype`` defaults to JAX's default
     float (float32 unless ``jax_enable_x64``).
     """
@@ -167,6 +181,8 @@ def make_params(
         tau_up=tau_up,
         tau_down=tau_up if tau_down is None else tau_down,
         rotor_inertia=rotor_inertia,
+        rate_damping=np.broadcast_to(np.asarray(rate_damping, dtype=float), (3,)),
+        velocity_moment=np.broadcast_to(np.asarray(velocity_moment, dtype=float), (3, 3)),
         gravity=gravity,
         u_min=u_min,
         u_max=u_max,
@@ -227,7 +243,7 @@ def validate_params(params: Params | dict) -> None:
 
     for name in ("mass", "inertia", "arm_length", "thrust_coef", "tau_up", "tau_down"):
         positive(name)
-    for name in ("moment_coef", "rotor_inertia", "gravity"):
+    for name in ("moment_coef", "rotor_inertia", "gravity", "rate_damping"):
         nonnegative(name)
     i = arrs["inertia"]
     ixx, iyy, izz = i[..., 0], i[..., 1], i[..., 2]
@@ -265,6 +281,8 @@ def params_to_dict(params: Params) -> dict:
 
 def params_from_dict(data: Mapping[str, Any], *, source: str = "params", dtype: Any = None) -> Params:
     """The inverse of :func:`params_to_dict`, validated; errors name ``source`` and the field."""
+    optional = {"rate_damping": np.zeros(3), "velocity_moment": np.zeros((3, 3))}  # absent in older files
+    data = {**optional, **data}
     missing = [f for f in (*FIELD_SHAPES, "command_unit") if f not in data]
     if missing:
         raise ValueError(f"{source}: missing fields {missing}")

@@ -52,7 +52,7 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
                 f"params.{name} has shape {jnp.shape(getattr(params, name))}, expected {shape} for one vehicle "
                 "(vmap over a batch of params, or use quadjax.simulate)"
             )
-    if (model.thrust == "quadratic" or model.drag == "diagonal") and _specializable(params):
+    if (model.thrust == "quadratic" or model.drag == "diagonal" or not model.aero_moments) and _specializable(params):
         specialize(model, params)  # raises where params contradict the model
 
 
@@ -463,10 +463,17 @@ def specialize(model: Model, params: Params) -> Model:
     Raises:
       ValueError: where ``params`` contradict ``model``: non-zero
         ``thrust_const``/``thrust_lin`` with ``Model(thrust="quadratic")``,
-        off-diagonal drag with ``Model(drag="diagonal")``.
+        off-diagonal drag with ``Model(drag="diagonal")``, non-zero
+        ``rate_damping``/``velocity_moment`` without ``Model(aero_moments=True)``.
     """
     if not _specializable(params):
         raise TypeError("specialize needs concrete parameters (call it outside jit/grad/vmap)")
+    if not model.aero_moments:
+        for name in ("rate_damping", "velocity_moment"):
+            vals = np.asarray(getattr(params, name))
+            if vals.any():
+                raise ValueError(f"params.{name} is non-zero (up to {np.abs(vals).max():.3g}) but Model(aero_moments=False) "
+                                 f"leaves the aerodynamic moments out; use Model(aero_moments=True)")
     const, lin, drag = (np.asarray(x) for x in (params.thrust_const, params.thrust_lin, params.drag))
     quadratic = not const.any() and not lin.any()
     if model.thrust == "quadratic" and not quadratic:
@@ -509,7 +516,8 @@ def _vehicles_per_device(states: Any, mesh: Optional[jax.sharding.Mesh]) -> int:
 
 def _specializable(params: Params) -> bool:
     """Whether the fields :func:`specialize` reads are concrete (not traced)."""
-    return not any(isinstance(x, jax.core.Tracer) for x in (params.thrust_const, params.thrust_lin, params.drag))
+    return not any(isinstance(x, jax.core.Tracer) for x in (params.thrust_const, params.thrust_lin, params.drag,
+                                                            params.rate_damping, params.velocity_moment))
 
 
 def _top_level() -> bool:

@@ -317,3 +317,36 @@ def test_diagonal_drag_option_equals_full_matrix_for_diagonal_drag():
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14)
     with pytest.raises(ValueError, match="Model.drag = 'quadratic'"):
         qj.Model(drag="quadratic")
+
+
+@pytest.mark.parametrize("formulation", ["quaternion", "euler", "body"])
+def test_aerodynamic_moments_against_newton_euler(formulation):
+    """Model(aero_moments=True): ω̇ = I⁻¹(τ_rotors + M v_b − D ω − ω × Iω), recomputed with numpy."""
+    model = qj.Model(formulation=formulation, aero_moments=True)
+    vm = np.array([[0.0, 4.6e-4, 0.0], [-6.3e-4, 0.0, 0.0], [1e-5, 2e-5, 0.0]])
+    damp = np.array([2e-5, 3e-5, 1e-5])
+    params = cf21().replace(velocity_moment=jnp.asarray(vm, F64), rate_damping=jnp.asarray(damp, F64))
+    s = qj.initial_state(model, params, vel=(0.5, -0.3, 0.2), euler=(0.3, -0.2, 1.0), omega=(1.0, -2.0, 0.7))
+    rotor = jnp.asarray([15000.0, 16000.0, 17000.0, 18000.0], F64)
+    got = qj.dynamics.rates(model, params, s, rotor, jnp.zeros(4, F64))
+    _, torque = qj.dynamics.body_wrench(model, params, rotor, jnp.zeros(4, F64), s.omega)
+    r = np.asarray(rot.quat_to_rotmat(np.asarray(qj.attitude_quat(s))))
+    v_b = r.T @ np.asarray(qj.world_velocity(s))
+    aero = vm @ v_b - damp * np.asarray(s.omega)
+    want = qj.dynamics.euler_equations(params, s.omega, torque + aero)
+    np.testing.assert_allclose(got["omega"], want, rtol=1e-12)
+    # Off (the default), the same parameters are a contradiction, not silently ignored.
+    with pytest.raises(ValueError, match=r"params.rate_damping is non-zero .* use Model\(aero_moments=True\)"):
+        qj.step(qj.Model(formulation=formulation), params, s, rotor, 0.001)
+
+
+def test_rate_damping_decays_a_single_axis_spin_exponentially():
+    """Hover thrust, spin about x only (no gyroscopic coupling): p(t) = p0 exp(−d t / Ixx), RK4 float64."""
+    model = qj.Model(aero_moments=True, drag=False)
+    d = 3e-5
+    params = cf21().replace(rate_damping=jnp.asarray([d, 0.0, 0.0], F64))
+    s0 = qj.initial_state(model, params, omega=(2.0, 0.0, 0.0))
+    traj = jitted_rollout(model, num_steps=500)(params, s0, s0.rotor, 0.001)
+    t = 0.001 * np.arange(1, 501)
+    np.testing.assert_allclose(traj.omega[:, 0], 2.0 * np.exp(-d * t / float(params.inertia[0])), rtol=1e-9)
+    np.testing.assert_allclose(traj.omega[:, 1:], 0.0, atol=1e-12)

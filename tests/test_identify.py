@@ -285,3 +285,26 @@ def test_torque_bias_is_fitted_per_flight():
     assert "torque_bias_x[1]" not in shared.params
     assert min(biases[0][1], biases[1][1]) < shared.params["torque_bias_y"]["value"] < max(biases[0][1], biases[1][1])
     assert shared.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
+
+
+def test_aerodynamic_moments_are_identified_with_the_inertia():
+    """A vehicle with rate damping and a rotor-drag moment linear in velocity: both recovered, inertia unbiased."""
+    vm = np.zeros((3, 3))
+    vm[0, 1], vm[1, 0] = 4.6e-4, -6.3e-4  # roll from lateral, pitch from forward velocity (N m per m/s)
+    true = TRUE.replace(rate_damping=jnp.asarray([3e-5, 4e-5, 0.0]), velocity_moment=jnp.asarray(vm))
+    model = qj.Model(aero_moments=True)
+    log = excitation_flight(true, model=model, duration=20.0, controller_params=NOMINAL, seed=21, box=1.0)
+    fit = ("C_F", "Ixx", "Iyy", "tau", "rate_damping_x", "rate_damping_y", "velocity_moment")
+    fitted, report = I.identify(log, NOMINAL, fit, fix={"Izz": float(true.inertia[2])}, progress=False)
+    for name in ("C_F", "Ixx", "Iyy", "tau"):
+        assert abs(float(I.get_value(fitted, name)) / float(I.get_value(true, name)) - 1) < 0.02, name
+    for name, want in (("rate_damping_x", 3e-5), ("rate_damping_y", 4e-5), ("velocity_moment_xy", 4.6e-4),
+                       ("velocity_moment_yx", -6.3e-4)):
+        assert abs(report.params[name]["value"] / want - 1) < 0.1, name
+    assert report.settings["model"]["aero_moments"] is True
+    # Without the terms, the same fit is biased and explains the gyro worse.
+    plain, rep0 = I.identify(log, NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(true.inertia[2])},
+                             progress=False)
+    assert rep0.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
+    with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
+        I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), progress=False)
