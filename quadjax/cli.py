@@ -91,8 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     ide.add_argument("--window", type=_positive(float), default=0.1, help="multiple-shooting window in s (default: %(default)s)")
     ide.add_argument("--preroll", type=float, default=0.5, help="motor-model pre-roll before each window in s (default: %(default)s)")
     ide.add_argument("--dt", type=_positive(float), help="simulation step in s (default: the log's median sample interval)")
-    ide.add_argument("--time", action="append", default=[], metavar="START:STOP",
-                     help="use only this range of log time in s (repeatable; default: the whole log)")
+    ide.add_argument("--time", action="append", default=[], metavar="[K@]START:STOP",
+                     help="use only this range of log time in s, of every log or of log K (1-based) "
+                          "(repeatable; default: the whole log)")
     ide.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN",
                      help="read a signal from a differently named column/variable, e.g. gyro.x=gyro_x (repeatable)")
     ide.add_argument("--time-unit", default="s", choices=("s", "ms", "us"), help="CSV time unit (default: %(default)s)")
@@ -103,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="hold out every k-th window for validation (default: %(default)s)")
     ide.add_argument("--optax-steps", type=int, default=20, help="Adam steps before Levenberg-Marquardt (default: %(default)s)")
     ide.add_argument("--max-iterations", type=_positive(int), default=50, help="Levenberg-Marquardt iterations (default: %(default)s)")
+    ide.add_argument("--each", action="store_true",
+                     help="also fit every log alone and print the spread across logs (the honest uncertainty)")
     ide.add_argument("--shared-nuisance", action="store_true",
                      help="one torque/accelerometer bias for all logs (default: each flight its own, NAME[K] for log K)")
     ide.add_argument("--json", type=Path, help="write the report to this JSON file")
@@ -124,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="unit to simulate in (default: --motor-unit); rpm with PWM logs uses the measured rotor speeds")
     ev.add_argument("--horizon", type=_positive(float), default=0.2, help="prediction horizon in s (default: %(default)s)")
     ev.add_argument("--preroll", type=float, default=0.5, help="motor-model pre-roll before each start in s (default: %(default)s)")
-    ev.add_argument("--time", action="append", default=[], metavar="START:STOP", help="use only this range of log time (repeatable)")
+    ev.add_argument("--time", action="append", default=[], metavar="[K@]START:STOP",
+                    help="use only this range of log time, of every log or of log K (repeatable)")
     ev.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN", help="as for identify (repeatable)")
     ev.add_argument("--json", type=Path, help="write the results to this JSON file")
     ev.add_argument("--plot", type=Path, help="save the error against horizon length to this image")
@@ -280,16 +284,21 @@ def _pairs(parser: argparse.ArgumentParser, items: Sequence[str], flag: str, num
     return out
 
 
-def _time_ranges(parser: argparse.ArgumentParser, items: Sequence[str]) -> list:
+def _time_ranges(parser: argparse.ArgumentParser, items: Sequence[str], num_logs: int) -> list:
+    """``START:STOP`` (every log) or ``K@START:STOP`` (log K alone, 1-based) -> identify's time_ranges."""
     ranges = []
     for item in items:
+        log, sep, span = item.rpartition("@")
         try:
-            a, b = (float(v) for v in item.split(":"))
+            a, b = (float(v) for v in span.split(":"))
+            k = int(log) if sep else None
         except ValueError:
-            parser.error(f"--time {item!r}: expected START:STOP in seconds")
+            parser.error(f"--time {item!r}: expected START:STOP or K@START:STOP (K: the log's number, from 1)")
         if not b > a:
             parser.error(f"--time {item!r}: STOP must be after START")
-        ranges.append((a, b))
+        if k is not None and not 1 <= k <= num_logs:
+            parser.error(f"--time {item!r}: log {k} does not exist ({num_logs} log(s) given)")
+        ranges.append((a, b) if k is None else (k - 1, a, b))
     return ranges
 
 
@@ -301,7 +310,7 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     from quadjax.logs import LogError, describe_variables, load_log
 
     mapping = _pairs(parser, args.map, "--map", number=False)
-    ranges = _time_ranges(parser, args.time)
+    ranges = _time_ranges(parser, args.time, len(args.logs))
     unit = args.command_unit or args.motor_unit
     try:
         logs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.logs]
@@ -339,7 +348,7 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
 
     fix = _pairs(parser, args.fix, "--fix", number=True)
     mapping = _pairs(parser, args.map, "--map", number=False)
-    ranges = _time_ranges(parser, args.time)
+    ranges = _time_ranges(parser, args.time, len(args.logs))
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
     unit = args.command_unit or args.motor_unit
     try:
@@ -356,10 +365,18 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
         start = in_command_unit(start, unit)
         model = qj.Model(layout=args.layout)
-        fitted, report = ident.identify(
-            logs, start, fit, fix=fix, model=model, dt=args.dt, window=args.window, preroll=args.preroll,
-            time_ranges=ranges or None, validation_every=args.validation_every, optax_steps=args.optax_steps,
-            max_iterations=args.max_iterations, per_log_nuisance=not args.shared_nuisance, progress=not args.quiet)
+        kw = dict(fix=fix, model=model, dt=args.dt, window=args.window, preroll=args.preroll,
+                  time_ranges=ranges or None, validation_every=args.validation_every, optax_steps=args.optax_steps,
+                  max_iterations=args.max_iterations, per_log_nuisance=not args.shared_nuisance,
+                  progress=not args.quiet)
+        consistency = None
+        if args.each and len(logs) > 1:
+            from quadjax.consistency import identify_each
+
+            fitted, consistency = identify_each(logs, start, fit, **kw)
+            report = consistency.joint
+        else:
+            fitted, report = ident.identify(logs, start, fit, **kw)
     except (LogError, ValueError) as e:
         print(f"quadjax identify: error: {e}", file=sys.stderr)
         return 2
@@ -370,9 +387,16 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
           f"{report.settings['windows_train']} training + {report.settings['windows_validation']} held-out windows "
           f"of {args.window} s; {report.optimizer['wall_time_s']:.1f} s")
     print(report.summary())
+    if consistency is not None:
+        print(consistency.summary())
     if args.json:
+        import json
+
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(report.to_json(indent=2))
+        data = report.to_dict()
+        if consistency is not None:
+            data["consistency"] = consistency.to_dict()
+        args.json.write_text(json.dumps(data, indent=2))
         print(f"wrote {args.json}")
     if args.plot:
         plot_identification(args.plot, report)

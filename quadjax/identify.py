@@ -299,7 +299,7 @@ def make_windows(
     targets: dict[str, list] = {s: [] for s in signals}
     info = []
     for li, log in enumerate(logs):
-        ranges = time_ranges or [(log.time[0], log.time[-1])]
+        ranges = ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]
         kept = dropped = 0
         for lo, hi in ranges:
             lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
@@ -366,6 +366,17 @@ def make_windows(
 # --------------------------------------------------------------------------
 # Simulation of windows and residuals (pure JAX)
 # --------------------------------------------------------------------------
+
+
+def ranges_of(time_ranges: Optional[Sequence[tuple]], index: int) -> list[tuple[float, float]]:
+    """The (start, stop) ranges that apply to log ``index`` (see ``time_ranges`` of :func:`identify`)."""
+    if not time_ranges:
+        return []
+    own = [(float(r[1]), float(r[2])) for r in time_ranges if len(r) == 3 and int(r[0]) == index]
+    for r in time_ranges:
+        if len(r) not in (2, 3):
+            raise ValueError(f"time_ranges entry {r!r}: expected (start, stop) or (log_index, start, stop)")
+    return own or [(float(r[0]), float(r[1])) for r in time_ranges if len(r) == 2]
 
 
 def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = MAX_DELAY) -> Array:
@@ -668,7 +679,9 @@ def identify(
       dt: simulation and comparison step (default: the first log's median
         sample interval).
       window, preroll: window and motor pre-roll lengths in seconds.
-      time_ranges: (start, stop) pairs in log time to use (default: all).
+      time_ranges: (start, stop) pairs in log time to use in every log, and/or
+        (k, start, stop) triples for log k alone (0-based; a log with triples
+        uses only those); default: all of every log.
       validation_every: every k-th window is held out for validation.
       min_command: windows with a lower mean command are dropped (ground).
       noise: signal -> noise level to use as a fixed weight instead of the
@@ -889,7 +902,8 @@ def identify(
 
     def cost_at(th):
         r = flat(raw_fn(th, train_j), sigma)
-        return 0.5 * float(r @ r)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging trial step: infinite cost, rejected
+            return 0.5 * float(r @ r)
 
     # Stage 1: optax on the mean squared weighted residual (gradient Jᵀr / N from the forward-mode Jacobian).
     opt = optimizer if optimizer is not None else optax.adam(0.02)
@@ -997,12 +1011,15 @@ def identify(
                                      f"{', '.join(partners)}")
         else:
             identifiability[name] = "identified"
+        if identifiability[name] != "identified" and what_to_fly(name):
+            identifiability[name] += f"; to determine it, {what_to_fly(name)}"
         if both and name == "Izz":
             identifiability[name] = ("seen only through the gyroscopic coupling of roll and pitch, not through yaw "
                                      "(C_M/Izz is the identified combination); " + identifiability[name])
     for name in sorted(nonfinite):
         identifiability[name] = ("not identified: the simulation's sensitivity to it overflowed (NaN or inf) during "
-                                 "the fit; fix it (--fix) or start closer to a physical value")
+                                 "the fit; fix it (--fix) or start closer to a physical value"
+                                 + (f"; to determine it, {what_to_fly(name)}" if what_to_fly(name) else ""))
     eig, vecs = _eigh(jtj)
     if eig[0] <= 1e-10 * max(eig[-1], 1e-300):
         vec = vecs[:, 0]
@@ -1122,6 +1139,22 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
             break
         r, jac = linearise(theta)
     return theta, converged, it, hist
+
+
+def what_to_fly(name: str) -> str:
+    """The manoeuvre that excites a parameter (for the verdict of one that the data do not determine)."""
+    if name in ("Ixx", "Iyy") or name.startswith("rate_damping_x") or name.startswith("rate_damping_y"):
+        return ("fly roll and pitch excitation: attitude or rate set-point doublets / chirps of 10-30 deg at "
+                "1-8 Hz, away from hover trim")
+    if name in ("Izz", "C_M", RATIO) or name == "rate_damping_z":
+        return "fly yaw excitation: yaw-rate set-point steps or chirps of 1-3 rad/s with the vehicle level"
+    if name in ("C_F", "thrust_const", "thrust_lin"):
+        return "fly vertical excitation over a wide thrust range (climbs, descents, thrust steps) with an accelerometer"
+    if name in ("tau", "tau_up", "tau_down", DELAY):
+        return "fly fast command changes (rate or thrust steps) logged at 500 Hz or more"
+    if name.startswith(("drag_", "velocity_moment")):
+        return "fly fast translations (1-2 m/s) in each direction with motion capture"
+    return ""
 
 
 def _check_finite_start(res: dict, windows: "Windows", logs: Sequence[FlightLog]) -> None:

@@ -103,3 +103,36 @@ def test_identify_csv_with_column_mapping_and_units(tmp_path, capsys):
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["params"]["C_F"]["value"] == pytest.approx(float(true.thrust_coef), rel=0.01)
     assert rep["logs"][0]["signals"] == ["gyro", "accel"]
+
+
+def test_identify_each_with_per_log_time_ranges(tmp_path, capsys):
+    """--each fits every log alone too; K@START:STOP restricts log K; the JSON gains a consistency block."""
+    import json
+
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax.cli import main
+    from quadjax.logs import save_npz
+    from quadjax.synthetic import SensorNoise, excitation_flight
+
+    nominal = qj.preset("crazyflie21", dtype=jnp.float64)
+    true = nominal.replace(thrust_coef=nominal.thrust_coef * 1.05)
+    paths = []
+    for k in range(2):
+        log = excitation_flight(true, duration=4.0, controller_params=nominal, seed=50 + k,
+                                noise=SensorNoise(pos=None, quat=None))
+        paths.append(tmp_path / f"f{k + 1}.npz")
+        save_npz(paths[-1], log)
+    argv = ["identify", *map(str, paths), "--mass", "0.027", "--motor-unit", "rpm", "--fit", "C_F", "--each",
+            "--time", "2@1:4", "--json", str(tmp_path / "r.json"), "--quiet"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "consistency across logs" in out and "f1.npz" in out
+    rep = json.loads((tmp_path / "r.json").read_text())
+    row = rep["consistency"]["spread"]["C_F"]
+    assert row["relative_spread"] < 0.01 and abs(row["mean"] / float(true.thrust_coef) - 1) < 0.01
+    assert rep["logs"][1]["windows"] < rep["logs"][0]["windows"]  # log 2 cut to 1-4 s
+    with pytest.raises(SystemExit):
+        main(["identify", *map(str, paths), "--mass", "0.027", "--time", "3@1:4"])
+    assert "--time '3@1:4': log 3 does not exist (2 log(s) given)" in capsys.readouterr().err

@@ -308,3 +308,46 @@ def test_aerodynamic_moments_are_identified_with_the_inertia():
     assert rep0.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
     with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
         I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), progress=False)
+
+
+def test_each_log_alone_and_together_reports_the_spread():
+    """Two excited flights agree; a hover with no excitation is said not to determine the inertia."""
+    from quadjax.consistency import identify_each
+
+    excited = [excitation_flight(TRUE, duration=8.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}")
+               for k in range(2)]
+    hover = excitation_flight(TRUE, duration=8.0, controller_params=NOMINAL, seed=40, excitation=0.0, box=0.0,
+                              max_yaw=0.0, setpoint_every=100.0, source="hover")
+    fit = ("C_F", "Ixx", "Iyy", "tau")
+    fitted, rep = identify_each(excited + [hover], NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    ixx = rep.spread["Ixx"]
+    assert ixx["identified_by"] == ["excited1", "excited2"] and "hover" in ixx["not_identified_by"]
+    assert "roll and pitch excitation" in ixx["not_identified_by"]["hover"]
+    assert ixx["relative_spread"] < 0.02 and abs(ixx["mean"] / float(TRUE.inertia[0]) - 1) < 0.02
+    assert ixx["values"][2] is None and rep.per_log[2]["params"]["Ixx"]["verdict"] != "identified"
+    assert abs(ixx["joint"] / float(TRUE.inertia[0]) - 1) < 0.02 and rep.joint is not None
+    assert abs(rel_err(fitted, "Ixx")) < 0.02
+    text = rep.summary()
+    assert "consistency across logs" in text and "hover does not determine it" in text
+    assert json.loads(json.dumps(rep.to_dict()))["spread"]["Ixx"]["identified_by"] == ["excited1", "excited2"]
+
+
+def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):
+    """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly."""
+    from quadjax.consistency import identify_each
+
+    folder = shared_data / "arpl-cf21-imu-pwm"
+    logs = [L.load_log(folder / n) for n in ("log10", "log15", "log16")]
+    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.0396))
+    ranges = [(0, 35, 65), (1, 55, 90), (2, 32, 38), (2, 45, 49)]  # the authors' windows, per log
+    fit = ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias")
+    _, rep = identify_each(logs, start, fit, time_ranges=ranges, progress=False)
+    for name in ("Ixx", "Iyy"):
+        row = rep.spread[name]
+        assert row["identified_by"] == [str(folder / "log15")], name
+        assert str(folder / "log10") in row["not_identified_by"]
+        assert "roll and pitch excitation" in row["not_identified_by"][str(folder / "log10")]
+        assert 1.2e-5 < row["mean"] < 1.8e-5, name  # log15 alone: 1.46e-5 / 1.58e-5 at the 0.028 m lever
+    c_f = rep.spread["C_F"]  # thrust: every log agrees within 15 %
+    assert len(c_f["identified_by"]) == 3 and c_f["relative_spread"] < 0.15
+    assert any("only log15 determines it" in n for n in rep.notes)

@@ -1,0 +1,171 @@
+"""Consistency across flights: identify each log alone and all together, and report the spread.
+
+On real data the formal standard errors of one fit are too small (the
+residuals are not white, the model is not the vehicle); what one vehicle's
+parameters do from one flight to the next is the honest uncertainty.
+:func:`identify_each` fits every log on its own, then all logs together (with
+per-flight biases), and reports per parameter the value each log gives, its
+verdict there, the joint value, and the spread over the logs that determine
+it. A log whose fit calls a parameter not (or poorly) identified is listed
+with that verdict and left out of the spread.
+
+    fitted, report = identify_each([log10, log15, log16], start, fit)
+    print(report.summary())
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from quadjax.identify import DEFAULT_FIT, DELAY, IdentificationReport, identify, jsonable, nuisance_of, ranges_of
+from quadjax.logs import FlightLog, LogError
+from quadjax.params import Params
+
+
+@dataclasses.dataclass
+class ConsistencyReport:
+    """What :func:`identify_each` found (``to_dict()`` is the ``consistency`` block of ``identify --each --json``).
+
+    Attributes:
+      per_log: one entry per log: ``file``, and either ``params`` (name ->
+        {"value", "std_robust", "verdict"}) and ``gyro_rmse_validation``, or
+        ``error`` (why that log could not be fitted alone).
+      joint: the report of the fit of all logs together (None with one log).
+      spread: vehicle parameter -> {"values" (per log, None where not
+        identified), "mean", "std", "min", "max", "relative_spread" (std / |mean|),
+        "identified_by" (files), "not_identified_by" ({file: verdict}), "joint", "unit"}.
+      notes: sentences.
+    """
+
+    per_log: list
+    joint: Optional[IdentificationReport]
+    spread: dict
+    notes: list
+
+    def to_dict(self) -> dict:
+        return jsonable({"per_log": self.per_log, "spread": self.spread, "notes": self.notes})
+
+    def summary(self) -> str:
+        files = [p["file"].rsplit("/", 1)[-1] for p in self.per_log]
+        head = f"{'parameter':<14}" + "".join(f"{f[:14]:>15}" for f in files) + f"{'joint':>15}{'spread':>10}"
+        lines = ["consistency across logs (each alone; * = not identified by that log, left out of the spread)", head]
+        for name, row in self.spread.items():
+            cells = []
+            for p, v in zip(self.per_log, row["values"]):
+                got = p.get("params", {}).get(name)
+                cells.append(f"{'-':>15}" if got is None else f"{got['value']:>14.4g}{' ' if v is not None else '*'}")
+            joint = f"{row['joint']:>15.4g}" if row["joint"] is not None else f"{'-':>15}"
+            rel = row["relative_spread"]
+            spread = f"{rel * 100:>9.1f}%" if rel is not None else f"{'-':>10}"
+            lines.append(f"{name:<14}" + "".join(cells) + joint + spread)
+        for p in self.per_log:
+            if "error" in p:
+                lines.append(f"note: {p['file']}: not fitted alone: {p['error']}")
+        lines.extend(f"note: {n}" for n in self.notes)
+        return "\n".join(lines)
+
+
+def identify_each(
+    logs: Sequence[FlightLog],
+    params: Params,
+    fit: Sequence[str] = DEFAULT_FIT,
+    *,
+    joint: bool = True,
+    **kwargs: Any,
+) -> tuple[Params, ConsistencyReport]:
+    """Fit ``fit`` to each log alone and (``joint``) to all together; report the spread across logs.
+
+    ``kwargs`` go to :func:`quadjax.identify.identify` for every fit
+    (``time_ranges`` apply to every log). Returns the jointly fitted
+    parameters (or, with one log or ``joint=False``, those of the first log
+    that could be fitted) and the report.
+
+    Raises:
+      ValueError / LogError: as :func:`~quadjax.identify.identify`, when no
+        log at all can be fitted.
+    """
+    logs = list(logs)
+    if not logs:
+        raise ValueError("identify_each: no logs given")
+    per_log: list[dict] = []
+    reports: list[Optional[IdentificationReport]] = []
+    first: Optional[Params] = None
+    errors = []
+    ranges = kwargs.pop("time_ranges", None)
+    for k, log in enumerate(logs):
+        try:
+            fitted, rep = identify(log, params, fit, time_ranges=ranges_of(ranges, k) or None, **kwargs)
+        except (LogError, ValueError) as e:
+            per_log.append({"file": log.source, "error": str(e)})
+            reports.append(None)
+            errors.append(e)
+            continue
+        first = first if first is not None else fitted
+        per_log.append({"file": log.source,
+                        "params": {n: {"value": p["value"], "std_robust": p["std_robust"],
+                                       "verdict": rep.identifiability.get(n, "")}
+                                   for n, p in rep.params.items()},
+                        "gyro_rmse_validation": rep.fit["validation"].get("gyro", {}).get("rmse")})
+        reports.append(rep)
+    if first is None:
+        raise errors[0]
+    joint_rep = None
+    result = first
+    if joint and len(logs) > 1:
+        result, joint_rep = identify(logs, params, fit, time_ranges=ranges, **kwargs)
+    names = []
+    for rep in reports:
+        for n in (rep.params if rep is not None else {}):
+            if not nuisance_of(n) and n not in names:
+                names.append(n)
+    spread: dict[str, dict] = {}
+    for n in names:
+        values, ok_files, bad = [], [], {}
+        for p, rep in zip(per_log, reports):
+            got = None if rep is None else rep.params.get(n)
+            verdict = "" if rep is None else rep.identifiability.get(n, "")
+            if got is not None and verdict == "identified" and math.isfinite(got["value"]):
+                values.append(got["value"])
+                ok_files.append(p["file"])
+            else:
+                values.append(None)
+                if got is not None:
+                    bad[p["file"]] = verdict
+        vals = np.asarray([v for v in values if v is not None], float)
+        mean = float(vals.mean()) if vals.size else None
+        std = float(vals.std(ddof=1)) if vals.size > 1 else None
+        unit = next(rep.params[n]["unit"] for rep in reports if rep is not None and n in rep.params)
+        spread[n] = {"values": values, "mean": mean, "std": std,
+                     "min": float(vals.min()) if vals.size else None, "max": float(vals.max()) if vals.size else None,
+                     "relative_spread": (std / abs(mean)) if std is not None and mean else None,
+                     "identified_by": ok_files, "not_identified_by": bad,
+                     "joint": joint_rep.params[n]["value"] if joint_rep is not None and n in joint_rep.params else None,
+                     "unit": unit}
+    notes = []
+    for n, row in spread.items():
+        if row["not_identified_by"]:
+            for f, v in row["not_identified_by"].items():
+                notes.append(f"{n}: {f.rsplit('/', 1)[-1]} does not determine it ({v})")
+        rel = row["relative_spread"]
+        if len(row["identified_by"]) == 1 and len(logs) > 1:
+            notes.append(f"{n}: only {row['identified_by'][0].rsplit('/', 1)[-1]} determines it, so there is no spread "
+                         f"across logs to judge it by; fly another flight that excites it")
+        elif not row["identified_by"]:
+            notes.append(f"{n}: no log determines it on its own")
+        if rel is not None and n != DELAY:
+            notes.append(f"{n}: {row['mean']:.4g} {row['unit']} ± {rel * 100:.1f} % across "
+                         f"{len(row['identified_by'])} logs (sample standard deviation; the honest uncertainty "
+                         f"on real data, against a formal robust standard error of "
+                         f"{_median_rel_std(per_log, n) * 100:.2g} % of one fit)")
+    return result, ConsistencyReport(per_log, joint_rep, spread, notes)
+
+
+def _median_rel_std(per_log: list, name: str) -> float:
+    rel = [p["params"][name]["std_robust"] / abs(p["params"][name]["value"]) for p in per_log
+           if "params" in p and name in p["params"] and p["params"][name]["value"]]
+    return float(np.median(rel)) if rel else float("nan")
+
