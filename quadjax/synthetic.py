@@ -13,6 +13,12 @@ Sensor models (each optional, Gaussian, independent per sample):
 gyro (rad/s), accelerometer (m/s², body-frame specific force), position (m)
 and attitude (small rotation of σ rad about a random axis) as from a
 motion-capture system, and optionally measured rotor speeds (rad/s).
+
+:class:`Imperfections` makes the flight a replica of a real vehicle's: per-motor
+thrust differences, a centre-of-mass offset, battery sag, gyro vibration noise
+that is not white, a rotor-speed sensor with quantisation, lag and a faulty
+channel, and (``torque_bias``) a trim torque that differs between flights. The
+model that identification fits has none of them, as a real vehicle's would not.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import numpy as np
 
 from quadjax import control
 from quadjax import rotations as rot
+from quadjax.controllers import figure_eight
 from quadjax.dynamics import specific_force
 from quadjax.logs import FlightLog
 from quadjax.model import Model, initial_state
@@ -51,6 +58,55 @@ class SensorNoise:
     rotor_speed: Optional[float] = None  # rad/s; None: no rotor-speed sensor
 
 
+@dataclasses.dataclass(frozen=True)
+class Imperfections:
+    """What a real vehicle has and the identified model does not (all off by default).
+
+    Attributes:
+      motor_scale: (n,) thrust and yaw moment of each rotor relative to the
+        model's at the same rotor speed (props and motors differ by several
+        per cent; a chipped prop gives less).
+      com_offset: (x, y) m, centre of mass from the rotors' centre in the body
+        frame: a torque ``r × T ẑ`` that grows with thrust (held over each
+        control step).
+      battery_sag: fractional loss of thrust per command² from the start to the
+        end of the flight (linear in time), as a battery empties under PWM
+        commands; ``vbat`` the logged battery voltage at start and end.
+      gyro_vibration: rad/s, standard deviation of coloured gyro noise (first
+        order, correlation time ``vibration_time`` s) on top of the white noise:
+        propeller vibration that a low-pass in the sensor leaves correlated.
+      rpm_quantum: rad/s, resolution of the rotor-speed sensor; ``rpm_lag``
+        its delay in samples; ``rpm_fault`` ``(rotor, lo, hi, factor)``: that
+        channel reads ``factor`` times the true speed between ``lo`` and ``hi``
+        rad/s (a deck that misreads a range, as some do).
+
+    Per-motor scales and battery sag act on the plant through its commands
+    (``u·sqrt(scale)``), which is exact for the pure quadratic thrust and moment
+    laws; they need ``thrust_const = thrust_lin = 0``.
+    """
+
+    motor_scale: Optional[tuple] = None
+    com_offset: tuple = (0.0, 0.0)
+    battery_sag: float = 0.0
+    vbat: tuple = (4.15, 3.75)
+    gyro_vibration: float = 0.0
+    vibration_time: float = 0.02
+    rpm_quantum: float = 0.0
+    rpm_lag: int = 0
+    rpm_fault: Optional[tuple] = None
+
+
+def replica(seed: int = 0, num_rotors: int = 4) -> Imperfections:
+    """Imperfections of the size a real Crazyflie shows: motors ±5 %, CoM 1-2 mm off, 6 % sag, vibration."""
+    rng = np.random.default_rng(seed)
+    scale = 1.0 + rng.uniform(-0.05, 0.05, num_rotors)
+    ang = rng.uniform(0, 2 * np.pi)
+    r = rng.uniform(1e-3, 2e-3)
+    return Imperfections(motor_scale=tuple(float(s) for s in scale / scale.mean()),
+                         com_offset=(r * math.cos(ang), r * math.sin(ang)), battery_sag=0.06, gyro_vibration=0.05,
+                         rpm_quantum=10.0 * RAD_S_PER_UNIT["rpm"], rpm_lag=2)
+
+
 def excitation_flight(
     params: Params,
     *,
@@ -64,6 +120,8 @@ def excitation_flight(
     max_yaw: float = 1.0,
     noise: SensorNoise = SensorNoise(),
     torque_bias: Any = None,
+    imperfections: Optional[Imperfections] = None,
+    path: str = "setpoints",
     seed: int = 0,
     source: str = "<synthetic>",
 ) -> FlightLog:
@@ -81,6 +139,11 @@ def excitation_flight(
       torque_bias: (3,) N m, a constant body torque the vehicle flies with
         (a centre-of-mass offset, a bent motor mount: the trim a real flight
         has and the controller's integral terms absorb); None for none.
+      imperfections: see :class:`Imperfections` (None: an ideal vehicle).
+      path: ``"setpoints"`` (a new random set-point every ``setpoint_every``
+        s) or ``"figure8"`` (a 2 m x 1 m lemniscate every 8 s with its velocity
+        as feed-forward, heading swinging ±``max_yaw`` over 6 s: the
+        closed-loop figure-8s and slow yaw of a real identification flight).
       seed: everything random derives from it.
     """
     model = Model() if model is None else model
@@ -101,10 +164,30 @@ def excitation_flight(
     sp_yaw = rng.uniform(-max_yaw, max_yaw, num_sp)
     sp_idx = np.arange(num) // hold
     dtype = params.mass.dtype
-    s0 = initial_state(model, params, pos=(0.0, 0.0, 1.0))
+    imp = imperfections or Imperfections()
+    if path == "figure8":
+        ref = figure_eight(jnp.asarray(t), size=(1.0, 0.5), period=8.0, height=1.0)
+        sp_p, sp_v = np.asarray(ref.pos), np.asarray(ref.vel)
+        sp_y = max_yaw * np.sin(2 * np.pi * t / 6.0)
+        s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
+    elif path == "setpoints":
+        sp_p, sp_v, sp_y = sp_pos[sp_idx], np.zeros((num, 3)), sp_yaw[sp_idx]
+        s0 = initial_state(model, params, pos=(0.0, 0.0, 1.0))
+    else:
+        raise ValueError(f"path = {path!r}, expected 'setpoints' or 'figure8'")
+    scale = np.ones(n) if imp.motor_scale is None else np.asarray(imp.motor_scale, float)
+    if scale.shape != (n,) or not (scale > 0).all():
+        raise ValueError(f"imperfections.motor_scale = {imp.motor_scale!r}: expected {n} positive factors")
+    gain = 1.0 - imp.battery_sag * t / max(t[-1], dt)
+    plant_scale = np.sqrt(scale[None, :] * gain[:, None])  # (num, n): commands the ideal plant needs
+    if (imp.motor_scale is not None or imp.battery_sag) and (np.any(np.asarray(params.thrust_const)) or
+                                                             np.any(np.asarray(params.thrust_lin))):
+        raise ValueError("imperfections.motor_scale / battery_sag need the pure quadratic thrust law "
+                         "(thrust_const = thrust_lin = 0)")
     tb = jnp.zeros(3, dtype) if torque_bias is None else jnp.asarray(torque_bias, dtype)
-    states, commands = _fly(model, params, cparams, s0, jnp.asarray(exc, dtype), jnp.asarray(sp_pos[sp_idx], dtype),
-                            jnp.asarray(sp_yaw[sp_idx], dtype), dt, tb)
+    states, commands = _fly(model, params, cparams, s0, jnp.asarray(exc, dtype), jnp.asarray(sp_p, dtype),
+                            jnp.asarray(sp_v, dtype), jnp.asarray(sp_y, dtype), dt, tb,
+                            jnp.asarray(plant_scale, dtype), jnp.asarray(imp.com_offset, dtype))
     truth = jax.tree.map(np.asarray, states)
     accel = np.asarray(specific_force(model, params, states))
     fields: dict[str, Any] = {"time": t, "commands": np.asarray(commands, float)}
@@ -114,6 +197,14 @@ def excitation_flight(
 
     if noise.gyro is not None:
         fields["gyro"] = noisy(truth.omega, noise.gyro)
+        if imp.gyro_vibration:  # first-order coloured noise with the stated standard deviation
+            a = math.exp(-dt / imp.vibration_time)
+            w = rng.standard_normal((num, 3)) * imp.gyro_vibration * math.sqrt(1 - a * a)
+            c = np.zeros((num, 3))
+            c[0] = imp.gyro_vibration * rng.standard_normal(3)
+            for k in range(1, num):
+                c[k] = a * c[k - 1] + w[k]
+            fields["gyro"] = fields["gyro"] + c
     if noise.accel is not None:
         fields["accel"] = noisy(accel, noise.accel)
     if noise.pos is not None:
@@ -121,7 +212,17 @@ def excitation_flight(
     if noise.rotor_speed is not None:
         if params.command_unit == "pwm":
             raise ValueError("excitation_flight: a rotor-speed sensor needs params in rpm or rad_s")
-        fields["rotor_speed"] = noisy(truth.rotor * RAD_S_PER_UNIT[params.command_unit], noise.rotor_speed)
+        speed = truth.rotor / plant_scale * RAD_S_PER_UNIT[params.command_unit]  # the physical rotor speed
+        if imp.rpm_lag:
+            speed = np.concatenate([np.repeat(speed[:1], imp.rpm_lag, axis=0), speed[:-imp.rpm_lag]])
+        meas = noisy(speed, noise.rotor_speed)
+        if imp.rpm_fault is not None:
+            i, lo, hi, factor = imp.rpm_fault
+            bad = (speed[:, i] >= lo) & (speed[:, i] <= hi)
+            meas[bad, i] *= factor
+        if imp.rpm_quantum:
+            meas = np.round(meas / imp.rpm_quantum) * imp.rpm_quantum
+        fields["rotor_speed"] = meas
     if noise.quat is not None:
         q = truth.quat
         if noise.quat:
@@ -130,26 +231,34 @@ def excitation_flight(
             dq = np.asarray(rot.quat_from_axis_angle(axis, noise.quat * rng.standard_normal(num)))
             q = np.asarray(rot.quat_mul(q, dq))
         fields["quat"] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    if imperfections is not None:
+        fields["vbat"] = np.linspace(imp.vbat[0], imp.vbat[1], num)
     if not np.all(np.isfinite(truth.pos)) or np.abs(truth.pos - np.array([0, 0, 1.0])).max() > 5.0:
         raise RuntimeError("excitation_flight: the simulated vehicle left the flight volume; lower the excitation")
-    return FlightLog(command_unit=params.command_unit, source=source,
-                     meta={"format": "synthetic", "seed": seed, "excitation": excitation}, **fields)
+    meta = {"format": "synthetic", "seed": seed, "excitation": excitation, "path": path}
+    if imperfections is not None:
+        meta["imperfections"] = dataclasses.asdict(imperfections)
+    return FlightLog(command_unit=params.command_unit, source=source, meta=meta, **fields)
 
 
 @functools.partial(jax.jit, static_argnames=("model",))
 def _fly(model: Model, params: Params, cparams: Params, s0: Any, exc: jax.Array, sp_pos: jax.Array,
-         sp_yaw: jax.Array, dt: float, torque_bias: jax.Array):
+         sp_vel: jax.Array, sp_yaw: jax.Array, dt: float, torque_bias: jax.Array, plant_scale: jax.Array,
+         com_offset: jax.Array):
     ctrl = control.cascaded_pid(model)
     substeps = 4
 
     def one(carry, xs):
         s, cs = carry
-        e, p, y = xs
-        u, cs = ctrl.update(cs, s, control.Setpoint(pos=p, vel=jnp.zeros_like(p), yaw=y), cparams, dt)
+        e, p, v, y, k = xs
+        u, cs = ctrl.update(cs, s, control.Setpoint(pos=p, vel=v, yaw=y), cparams, dt)
         u = jnp.clip(u + e, params.u_min, params.u_max)
-        s_next = rollout(model, params, s, u, dt / substeps, num_steps=substeps, trajectory=False,
-                         ext_torque=torque_bias)
+        thrust = jnp.sum(params.thrust_const + s.rotor * (params.thrust_lin + params.thrust_coef * s.rotor))
+        tau = torque_bias + jnp.stack([com_offset[1] * thrust, -com_offset[0] * thrust, jnp.zeros_like(thrust)])
+        s_next = rollout(model, params, s, u * k, dt / substeps, num_steps=substeps, trajectory=False,
+                         ext_torque=tau)
         return (s_next, cs), (s, u)
 
-    (_, _), (states, commands) = jax.lax.scan(one, (s0, ctrl.init(cparams)), (exc, sp_pos, sp_yaw))
+    (_, _), (states, commands) = jax.lax.scan(one, (s0, ctrl.init(cparams)), (exc, sp_pos, sp_vel, sp_yaw,
+                                                                                plant_scale))
     return states, commands

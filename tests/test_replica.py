@@ -1,0 +1,104 @@
+"""Identification on synthetic replicas of real vehicles' imperfections, which the fitted model does not have.
+
+Per-motor thrust ±5 %, a 1-2 mm centre-of-mass offset, 6 % battery sag, coloured gyro vibration,
+a different trim torque per flight, closed-loop figure-8s with slow yaw. The demands are those a
+user needs from a real log: Ixx, Iyy within 5 %, C_M/Izz within 10 %, each flight alone within
+10 %, and the honest verdict where a flight cannot determine a parameter.
+"""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import evaluate as E
+from quadjax import identify as I
+from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight, replica
+
+NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
+TRUE = NOMINAL.replace(thrust_coef=NOMINAL.thrust_coef * 1.08, moment_coef=NOMINAL.moment_coef * 0.9,
+                       inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]), tau_up=jnp.asarray(0.05),
+                       tau_down=jnp.asarray(0.05))
+TRIMS = (np.array([2e-5, -1e-5, 5e-6]), np.array([-2e-5, 1e-5, -5e-6]))
+
+
+def err(fitted, name):
+    return float(I.get_value(fitted, name)) / float(I.get_value(TRUE, name)) - 1.0
+
+
+def flights(excitation):
+    return [excitation_flight(TRUE, duration=20.0, controller_params=NOMINAL, seed=60 + k, imperfections=replica(k),
+                              path="figure8", excitation=excitation, torque_bias=TRIMS[k], source=f"replica{k + 1}")
+            for k in range(2)]
+
+
+@pytest.fixture(scope="module")
+def excited():
+    return flights(0.05)
+
+
+def test_replica_figure8_with_yaw_meets_the_accuracy_demands(excited):
+    joint, rep = I.identify(excited, NOMINAL, progress=False)
+    assert abs(err(joint, "Ixx")) < 0.05 and abs(err(joint, "Iyy")) < 0.05
+    assert abs(err(joint, "C_M/Izz")) < 0.10
+    for k, log in enumerate(excited):  # each flight alone
+        alone, _ = I.identify(log, NOMINAL, progress=False)
+        for name in ("Ixx", "Iyy", "C_M/Izz"):
+            assert abs(err(alone, name)) < 0.10, (k, name)
+    # Each flight's fitted torque bias is what the model lacks there in hover: that flight's trim, plus the
+    # torque of its centre-of-mass offset and of its rotors' thrust differences (within 15 % + 5e-6 N m).
+    model = qj.Model()
+    u_h = qj.hover_command(TRUE)
+    for k in range(2):
+        imp = replica(k)
+        weight = float(TRUE.mass * TRUE.gravity)
+        _, tau_scaled = qj.dynamics.body_wrench(model, TRUE, u_h * jnp.sqrt(jnp.asarray(imp.motor_scale)),
+                                                jnp.zeros(4), jnp.zeros(3))
+        _, tau_plain = qj.dynamics.body_wrench(model, TRUE, jnp.full(4, u_h), jnp.zeros(4), jnp.zeros(3))
+        com = np.array([imp.com_offset[1] * weight, -imp.com_offset[0] * weight, 0.0])
+        expect = TRIMS[k] + com + np.asarray(tau_scaled - tau_plain)
+        got = np.array([rep.params[f"torque_bias_{a}[{k + 1}]"]["value"] for a in "xyz"])
+        np.testing.assert_allclose(got[:2], expect[:2], rtol=0.15, atol=5e-6, err_msg=f"flight {k + 1}")
+
+
+def test_evaluate_ranks_the_true_parameters_first_on_the_replica(excited):
+    sets = [E.ParamSet("truth", TRUE)] + [E.load_param_set(p, mass=float(TRUE.mass), command_unit="rpm")
+                                          for p in ("crazyflie21", "crazyflie20", "luis2016")]
+    rep = E.evaluate(excited[1], sets, horizon=0.2)
+    assert rep.best == "truth"
+    # Only just ahead of persistence: the replica's trim (CoM offset, motor spread, its own bias, ~5e-4 N m)
+    # is not in any parameter set, and over 0.2 s it dominates, as on real flights.
+    assert rep.sets["truth"]["gyro_rmse"] < 0.9 * rep.sets["persistence"]["gyro_rmse"]
+
+
+def test_replica_pure_figure8_cannot_determine_the_inertia_and_says_what_to_fly():
+    """The real-flight failure mode, reproduced: closed-loop figure-8s without excitation leave Ixx/Iyy open."""
+    logs = flights(0.0)
+    _, rep = I.identify(logs, NOMINAL, progress=False)
+    for name in ("Ixx", "Iyy"):
+        verdict = rep.identifiability[name]
+        assert verdict != "identified" and "roll and pitch excitation" in verdict, name
+
+
+def test_replica_sensors_and_plant():
+    """The imperfections act as stated: rpm sensor quantised, lagged, one channel misreading; vbat logged."""
+    imp = Imperfections(motor_scale=(1.1, 1.0, 0.9, 1.0), rpm_quantum=2.0, rpm_lag=2,
+                        rpm_fault=(2, 1400.0, 2000.0, 1.3), gyro_vibration=0.05)
+    noise = SensorNoise(gyro=0.0, accel=0.0, pos=None, quat=None, rotor_speed=0.0)
+    log = excitation_flight(TRUE, duration=2.0, controller_params=NOMINAL, seed=3, imperfections=imp, noise=noise)
+    ideal = excitation_flight(TRUE, duration=2.0, controller_params=NOMINAL, seed=3, noise=noise,
+                              imperfections=Imperfections(motor_scale=(1.1, 1.0, 0.9, 1.0)))
+    meas, true_speed = log.rotor_speed, ideal.rotor_speed  # same flight (same seed and plant), ideal sensor
+    assert np.all(np.abs(meas / 2.0 - np.round(meas / 2.0)) < 1e-9)  # quantised to 2 rad/s
+    ok = np.ones(len(meas), bool)
+    ok[2:] = ~((true_speed[:-2, 2] >= 1400.0) & (true_speed[:-2, 2] <= 2000.0))
+    np.testing.assert_allclose(meas[2:, 0], true_speed[:-2, 0], atol=1.0 + 1e-9)  # lagged 2 samples
+    faulty = ~ok[2:]
+    assert faulty.any()
+    np.testing.assert_allclose(meas[2:, 2][faulty] / true_speed[:-2, 2][faulty], 1.3, rtol=2e-3)
+    # Coloured gyro noise has (about) its stated standard deviation and is correlated sample to sample.
+    vib = log.gyro - ideal.gyro
+    assert 0.03 < vib.std() < 0.07 and np.corrcoef(vib[1:, 0], vib[:-1, 0])[0, 1] > 0.8
+    assert log.vbat[0] == pytest.approx(4.15) and log.vbat[-1] == pytest.approx(3.75)
+    with pytest.raises(ValueError, match=r"motor_scale = \(1.0, 1.0\): expected 4 positive factors"):
+        excitation_flight(TRUE, duration=1.0, imperfections=Imperfections(motor_scale=(1.0, 1.0)))
