@@ -570,6 +570,9 @@ class IdentificationReport:
       settings: dt, window, signals, model.
       traces: a few held-out windows: ``time`` (k, L), and per signal
         ``measured``, ``fitted``, ``start`` (k, L, 3) -- for plots.
+      equation_error: the equation-error cross-check
+        (:func:`quadjax.equation_error.estimate` with the fitted thrust law,
+        lag and delay): name -> {"value", "bracket", "correlation", "samples", "unit"}.
       vehicle: every field of the fitted :class:`Params`
         (:func:`quadjax.params.params_to_dict`): what ``quadjax evaluate
         --params FILE.json`` simulates.
@@ -586,6 +589,7 @@ class IdentificationReport:
     settings: dict
     traces: dict = dataclasses.field(default_factory=dict, repr=False)
     vehicle: dict = dataclasses.field(default_factory=dict)
+    equation_error: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """Everything but ``traces`` (the plotted held-out windows), as JSON-ready values."""
@@ -610,6 +614,11 @@ class IdentificationReport:
             lines.append(f"correlation {a} / {b}: {c:+.2f}")
         for note in self.identifiability.get("notes", []):
             lines.append(f"note: {note}")
+        for name, e in self.equation_error.items():
+            fitted = self.params.get(name, self.fixed.get(name, {})).get("value")
+            vs = f" (output error: {fitted:.4g})" if fitted is not None else ""
+            lines.append(f"equation error {name}: {e['value']:.4g} {e['unit']}, the two regression directions "
+                         f"{e['bracket'][0]:.4g} .. {e['bracket'][1]:.4g}, correlation {e['correlation']:.2f}{vs}")
         lines.append(f"{'fit':<12} {'signal':<7} {'RMSE':>11} {'R^2':>8}   {'RMSE start':>11} {'R^2 start':>9}")
         for split in ("train", "validation"):
             for s, q in self.fit[split].items():
@@ -1068,6 +1077,21 @@ def identify(
         validate_params(fitted)
     except ValueError as e:
         notes.append(f"the fitted parameters are not physical: {e}")
+    eq_err: dict = {}
+    if "gyro" in signals:
+        from quadjax.equation_error import estimate
+
+        try:
+            eq_err = estimate(logs, fitted, model=model, dt=dt, delay=float(nuis["delay"] or 0.0),
+                              time_ranges=time_ranges, min_command=min_command, use_rotor_speed=use_rotor_speed)
+        except ValueError as e:
+            notes.append(f"no equation-error cross-check: {e}")
+        for name, e in eq_err.items():
+            lo, hi = e["bracket"]
+            if name in out_params and math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi > 2 * lo:
+                notes.append(f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
+                             f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
+                             f"measured angular acceleration")
     report = IdentificationReport(
         params=out_params,
         fixed=fixed,
@@ -1086,6 +1110,7 @@ def identify(
                   "command_unit": params.command_unit, "uses_measured_rotor_speed": use_rotor_speed},
         traces=traces,
         vehicle=params_to_dict(fitted),
+        equation_error=eq_err,
     )
     return fitted, report
 

@@ -138,41 +138,6 @@ def test_bad_requests_raise_clear_errors(flight):
 # --------------------------------------------------------------------------
 
 # Eschmann, Albani & Loianno (2024), as listed in ../shared/data/README.md.
-AUTHORS_THRUST_X2 = 0.150  # N per motor at x = PWM/65535 = 1 (pure quadratic fit)
-AUTHORS_IXX, AUTHORS_IYY = 1.029e-5, 1.105e-5  # kg m^2 with rotors at +-0.028 m
-
-
-def thrust_stand_cf_pwm(folder):
-    """C_F in N/PWM² fitted to Bitcraze's 2021 thrust stand: total thrust = 4 C_F pwm² (grams-force -> N)."""
-    import csv
-
-    thrust, pwm = [], []
-    with open(folder / "cf21_stock2.csv") as f:
-        for row in csv.DictReader(f):
-            thrust.append(float(row["weight[g]"]) * 1e-3 * 9.80665)
-            pwm.append(float(row["pwm"]))
-    thrust, pwm = np.array(thrust), np.array(pwm)
-    sel = pwm > 15000  # the part of the curve a flying vehicle uses
-    x = 4.0 * pwm[sel] ** 2
-    return float(x @ thrust[sel] / (x @ x))
-
-
-def test_real_roll_pitch_flight_thrust_and_inertia(shared_data):
-    log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
-    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
-    fitted, report = I.identify(log, start, ("C_F", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
-                                time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
-    c_f = float(fitted.thrust_coef)
-    assert c_f * 65535.0**2 == pytest.approx(AUTHORS_THRUST_X2, rel=0.10)
-    assert c_f == pytest.approx(thrust_stand_cf_pwm(shared_data / "bitcraze-thrust-stand-2021"), rel=0.15)
-    ixx, iyy = (float(x) for x in fitted.inertia[:2])
-    # Physically plausible for a 27 g Crazyflie (Förster's pendulum measurement: 1.4e-5); see the README for
-    # how these compare with the authors' values (about twice theirs).
-    assert 1.0e-5 < ixx < 3.0e-5 and 1.0e-5 < iyy < 3.0e-5
-    assert 0.7 < iyy / ixx < 1.5
-    val = report.fit["validation"]
-    assert val["gyro"]["r2"] > 0.8 and val["gyro"]["r2"] > val["gyro"]["r2_start"] + 0.05
-    assert 0.0 < report.params["delay"]["value"] < 0.05 and 0.01 < report.params["tau"]["value"] < 0.15
 
 
 def test_measured_rotor_speeds_are_used_as_commands():
@@ -224,22 +189,6 @@ def test_two_logs_are_identified_together():
         assert abs(rel_err(fitted, name)) < 0.02, name
 
 
-def test_real_flight_with_the_authors_thrust_structure(shared_data):
-    """With a constant thrust term (the authors' model has one), the constant matches theirs."""
-    log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
-    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
-    fitted, report = I.identify(log, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau_up", "tau_down", "delay",
-                                             "torque_bias"), time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
-    assert float(fitted.thrust_const) == pytest.approx(0.02127, rel=0.15)  # authors: 0.02127 N per motor
-    # Thrust per motor at a typical flight command (x = 0.6) against the authors' polynomial.
-    x = 0.6
-    ours = float(fitted.thrust_const + fitted.thrust_coef * (x * 65535.0) ** 2)
-    assert ours == pytest.approx(0.02127 - 0.01118 * x + 0.1201 * x**2, rel=0.05)
-    assert report.fit["validation"]["accel"]["r2"] > 0.7  # the constant term explains the accelerometer
-    ixx, iyy = (float(v) for v in fitted.inertia[:2])
-    assert 1.2e-5 < ixx < 1.8e-5 and 1.2e-5 < iyy < 1.8e-5
-
-
 def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
     """An SVD that does not converge falls back and says so; a non-finite start is a clear error."""
     def no_svd(*a, **k):
@@ -263,91 +212,3 @@ def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
     res = {"gyro": np.where(np.arange(windows.num)[:, None, None] == 3, np.nan, np.zeros((windows.num, 50, 3)))}
     with pytest.raises(ValueError, match=r"not finite \(gyro\) in 1 of .* windows, first at t = 0.800 s of <synthetic>; start from values closer to the vehicle \(--preset, --fix\)"):
         I._check_finite_start(res, windows, [flight])
-
-
-def test_torque_bias_is_fitted_per_flight():
-    """Two flights of one vehicle with different trims: each flight's bias is its own, the vehicle is shared."""
-    biases = (np.array([3e-5, -2e-5, 0.0]), np.array([-2e-5, 4e-5, 1e-5]))
-    flights = [excitation_flight(TRUE, duration=10.0, controller_params=NOMINAL, seed=10 + k, torque_bias=b,
-                                 source=f"flight{k + 1}") for k, b in enumerate(biases)]
-    fit = ("C_F", "Ixx", "Iyy", "tau", "torque_bias")
-    fitted, report = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
-    for k, b in enumerate(biases):
-        for i, a in enumerate("xyz"):
-            est = report.params[f"torque_bias_{a}[{k + 1}]"]
-            assert abs(est["value"] - b[i]) < 3e-6, (k, a)  # 3e-6 N m: 1 % of the weight at the lever arm is 2.6e-5
-    for name in ("C_F", "Ixx", "Iyy", "tau"):
-        assert abs(rel_err(fitted, name)) < 0.02, name
-    assert any("per flight" in n for n in report.identifiability["notes"])
-    # One bias for both flights (the old behaviour) cannot fit either: the shared value lies between them.
-    _, shared = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False,
-                           progress=False)
-    assert "torque_bias_x[1]" not in shared.params
-    assert min(biases[0][1], biases[1][1]) < shared.params["torque_bias_y"]["value"] < max(biases[0][1], biases[1][1])
-    assert shared.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
-
-
-def test_aerodynamic_moments_are_identified_with_the_inertia():
-    """A vehicle with rate damping and a rotor-drag moment linear in velocity: both recovered, inertia unbiased."""
-    vm = np.zeros((3, 3))
-    vm[0, 1], vm[1, 0] = 4.6e-4, -6.3e-4  # roll from lateral, pitch from forward velocity (N m per m/s)
-    true = TRUE.replace(rate_damping=jnp.asarray([3e-5, 4e-5, 0.0]), velocity_moment=jnp.asarray(vm))
-    model = qj.Model(aero_moments=True)
-    log = excitation_flight(true, model=model, duration=20.0, controller_params=NOMINAL, seed=21, box=1.0)
-    fit = ("C_F", "Ixx", "Iyy", "tau", "rate_damping_x", "rate_damping_y", "velocity_moment")
-    fitted, report = I.identify(log, NOMINAL, fit, fix={"Izz": float(true.inertia[2])}, progress=False)
-    for name in ("C_F", "Ixx", "Iyy", "tau"):
-        assert abs(float(I.get_value(fitted, name)) / float(I.get_value(true, name)) - 1) < 0.02, name
-    for name, want in (("rate_damping_x", 3e-5), ("rate_damping_y", 4e-5), ("velocity_moment_xy", 4.6e-4),
-                       ("velocity_moment_yx", -6.3e-4)):
-        assert abs(report.params[name]["value"] / want - 1) < 0.1, name
-    assert report.settings["model"]["aero_moments"] is True
-    # Without the terms, the same fit is biased and explains the gyro worse.
-    plain, rep0 = I.identify(log, NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(true.inertia[2])},
-                             progress=False)
-    assert rep0.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
-    with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
-        I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), progress=False)
-
-
-def test_each_log_alone_and_together_reports_the_spread():
-    """Two excited flights agree; a hover with no excitation is said not to determine the inertia."""
-    from quadjax.consistency import identify_each
-
-    excited = [excitation_flight(TRUE, duration=8.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}")
-               for k in range(2)]
-    hover = excitation_flight(TRUE, duration=8.0, controller_params=NOMINAL, seed=40, excitation=0.0, box=0.0,
-                              max_yaw=0.0, setpoint_every=100.0, source="hover")
-    fit = ("C_F", "Ixx", "Iyy", "tau")
-    fitted, rep = identify_each(excited + [hover], NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
-    ixx = rep.spread["Ixx"]
-    assert ixx["identified_by"] == ["excited1", "excited2"] and "hover" in ixx["not_identified_by"]
-    assert "roll and pitch excitation" in ixx["not_identified_by"]["hover"]
-    assert ixx["relative_spread"] < 0.02 and abs(ixx["mean"] / float(TRUE.inertia[0]) - 1) < 0.02
-    assert ixx["values"][2] is None and rep.per_log[2]["params"]["Ixx"]["verdict"] != "identified"
-    assert abs(ixx["joint"] / float(TRUE.inertia[0]) - 1) < 0.02 and rep.joint is not None
-    assert abs(rel_err(fitted, "Ixx")) < 0.02
-    text = rep.summary()
-    assert "consistency across logs" in text and "hover does not determine it" in text
-    assert json.loads(json.dumps(rep.to_dict()))["spread"]["Ixx"]["identified_by"] == ["excited1", "excited2"]
-
-
-def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):
-    """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly."""
-    from quadjax.consistency import identify_each
-
-    folder = shared_data / "arpl-cf21-imu-pwm"
-    logs = [L.load_log(folder / n) for n in ("log10", "log15", "log16")]
-    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.0396))
-    ranges = [(0, 35, 65), (1, 55, 90), (2, 32, 38), (2, 45, 49)]  # the authors' windows, per log
-    fit = ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias")
-    _, rep = identify_each(logs, start, fit, time_ranges=ranges, progress=False)
-    for name in ("Ixx", "Iyy"):
-        row = rep.spread[name]
-        assert row["identified_by"] == [str(folder / "log15")], name
-        assert str(folder / "log10") in row["not_identified_by"]
-        assert "roll and pitch excitation" in row["not_identified_by"][str(folder / "log10")]
-        assert 1.2e-5 < row["mean"] < 1.8e-5, name  # log15 alone: 1.46e-5 / 1.58e-5 at the 0.028 m lever
-    c_f = rep.spread["C_F"]  # thrust: every log agrees within 15 %
-    assert len(c_f["identified_by"]) == 3 and c_f["relative_spread"] < 0.15
-    assert any("only log15 determines it" in n for n in rep.notes)

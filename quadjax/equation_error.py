@@ -1,0 +1,173 @@
+"""Equation-error estimates of the inertia and the yaw-moment ratio: linear least squares on filtered derivatives.
+
+The classical first step of aircraft system identification, and a cross-check
+of the output-error fit of :func:`quadjax.identify.identify` that involves no
+simulation: Euler's equations per body axis,
+
+    Ixx ṗ − (Iyy − Izz) q r = τx + bx,     ṙ = (C_M/Izz) Σ spin_i u_i² + (Ixx − Iyy) p q / Izz + bz,
+
+are linear in the unknowns once the body rates are differentiated and the
+rotor torques computed from the commands through the motor model (the given
+thrust law, lag and delay). Both sides are filtered with the same zero-phase
+Savitzky–Golay window (quadratic, ``smooth`` seconds) and the acceleration is
+the central difference of the smoothed rates, so the filter's lag and
+attenuation are the same on both sides and do not bias the ratio.
+
+With noise on both sides (the rotor torque from commands is not the torque the
+body feels; the gyro derivative is noisy) ordinary least squares is biased
+towards zero in the direction it regresses; regressing the other way is biased
+the other way. Both directions are reported: where they are far apart the
+data do not determine the parameter by this method (their correlation says
+how far), and where they agree the estimate is solid. A constant torque per
+log (trim) is fitted alongside.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from quadjax import dynamics
+from quadjax.identify import ranges_of
+from quadjax.logs import FlightLog
+from quadjax.model import Model
+from quadjax.params import RAD_S_PER_UNIT, Params, hover_command
+
+
+def savgol_kernel(half: int) -> np.ndarray:
+    """Zero-phase quadratic Savitzky–Golay smoothing kernel over 2·half+1 samples."""
+    if half < 1:
+        raise ValueError(f"half = {half}: the window needs at least 3 samples")
+    k = np.arange(-half, half + 1, dtype=float)
+    return (3.0 * (3 * half * half + 3 * half - 1) - 15.0 * k * k) / ((2 * half + 1) * (4 * half * half + 4 * half - 3))
+
+
+def _filter(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Each column of ``x`` convolved with a symmetric ``kernel`` ('valid' part, same length for all)."""
+    return np.stack([np.convolve(x[:, i], kernel[::-1], mode="valid") for i in range(x.shape[1])], axis=-1)
+
+
+def rotor_speeds(model: Model, params: Params, commands: np.ndarray, dt: float, delay: float = 0.0) -> np.ndarray:
+    """Rotor speeds (command unit) from held commands on a ``dt`` grid: delay (linear interpolation), first-order lag."""
+    u = np.asarray(commands, float)
+    if delay:
+        shift = delay / dt
+        j = int(math.floor(shift))
+        f = shift - j
+        pad = np.concatenate([np.repeat(u[:1], j + 1, axis=0), u])
+        u = (1 - f) * pad[1:len(u) + 1] + f * pad[:len(u)]
+    if not model.motor_lag:
+        return u
+    up, down = float(params.tau_up), float(params.tau_down)
+    a_up, a_down = math.exp(-dt / up), math.exp(-dt / down)
+    r = np.empty_like(u)
+    r[0] = u[0]
+    for k in range(1, len(u)):  # the rotor at sample k after the command held since sample k - 1
+        a = np.where(u[k - 1] >= r[k - 1], a_up, a_down)
+        r[k] = a * r[k - 1] + (1 - a) * u[k - 1]
+    return r
+
+
+def estimate(
+    logs: FlightLog | Sequence[FlightLog],
+    params: Params,
+    *,
+    model: Optional[Model] = None,
+    dt: Optional[float] = None,
+    delay: float = 0.0,
+    smooth: float = 0.05,
+    time_ranges: Optional[Sequence[tuple]] = None,
+    min_command: Optional[float] = None,
+    use_rotor_speed: bool = False,
+) -> dict:
+    """Equation-error estimates of ``Ixx``, ``Iyy`` and ``C_M/Izz`` from logs with a gyro.
+
+    Returns ``{name: {"value", "bracket": (low, high), "correlation", "samples", "unit"}}``:
+    ``value`` regresses torque on angular acceleration (the inertia as the
+    slope), ``bracket`` the two regression directions. Samples where any
+    command is below ``min_command`` (default a quarter of the hover command)
+    are left out, with ``smooth`` seconds on either side.
+
+    Raises:
+      ValueError: no log with a gyro, or too few flying samples.
+    """
+    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    model = Model() if model is None else model
+    if use_rotor_speed:
+        model = model.replace(motor_lag=False)
+    layout = model.layout
+    rows: dict[str, list] = {"Ixx": [], "Iyy": [], "C_M/Izz": []}
+    hover = float(np.max(np.asarray(hover_command(params, layout.num_rotors))))
+    thr = 0.25 * hover if min_command is None else min_command
+    used = 0
+    for li, log in enumerate(logs):
+        if log.gyro is None:
+            continue
+        step = dt or float(np.median(np.diff(log.time)))
+        half = max(1, int(round(smooth / step)))
+        ks = savgol_kernel(half)
+        for lo, hi in ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]:
+            lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
+            grid = lo + step * np.arange(int((hi - lo) / step))
+            if len(grid) < 4 * half + 3:
+                continue
+            held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
+            if use_rotor_speed:
+                cmds = log.rotor_speed[held] / RAD_S_PER_UNIT[params.command_unit]
+            else:
+                cmds = log.commands[held]
+            w = np.stack([np.interp(grid, log.time, log.gyro[:, i]) for i in range(3)], axis=-1)
+            rotor = rotor_speeds(model, params, cmds, step, delay)
+            _, tau = dynamics.body_wrench(model, params, jnp.asarray(rotor), jnp.zeros_like(jnp.asarray(rotor)),
+                                          jnp.asarray(w))
+            tau = np.asarray(tau, float)
+            spin = np.asarray(rotor, float) ** 2 @ np.asarray(layout.spin, float)  # Σ spin_i u_i²
+            # One smoothing for both sides; the acceleration is the central difference of the smoothed rates
+            # (a matched pair: a separate derivative kernel attenuates differently and biases the slope).
+            wf = _filter(w, ks)
+            wd = (wf[2:] - wf[:-2]) / (2.0 * step)
+            wf, tf = wf[1:-1], _filter(tau, ks)[1:-1]
+            sf = np.convolve(spin, ks[::-1], mode="valid")[1:-1]
+            ok = (np.convolve((cmds.min(axis=1) >= thr).astype(float), np.ones(2 * half + 1), mode="valid")
+                  >= 2 * half + 1 - 1e-9)[1:-1]
+            if ok.sum() < 10:
+                continue
+            used += int(ok.sum())
+            ixx, iyy, izz = (float(v) for v in np.asarray(params.inertia))
+            p, q, r = wf[ok].T
+            one_hot = np.zeros((int(ok.sum()), len(logs)))
+            one_hot[:, li] = 1.0
+            # Ixx ṗ − (Iyy − Izz) q r = τx + bx  ->  τx + (Iyy − Izz) q r (known side) against ṗ, with a trim per log
+            rows["Ixx"].append((wd[ok, 0], tf[ok, 0] + (iyy - izz) * q * r, one_hot))
+            rows["Iyy"].append((wd[ok, 1], tf[ok, 1] + (izz - ixx) * p * r, one_hot))
+            rows["C_M/Izz"].append((wd[ok, 2] - (ixx - iyy) * p * q / izz, -sf[ok], one_hot))
+    if not used:
+        raise ValueError("equation error: no log with a gyro and enough flying samples")
+    out = {}
+    units = {"Ixx": "kg m^2", "Iyy": "kg m^2", "C_M/Izz": f"N m/{params.command_unit}^2/(kg m^2)"}
+    for name, parts in rows.items():
+        if not parts:
+            continue
+        x = np.concatenate([p[0] for p in parts])  # measured side (ṗ, or ṙ for yaw)
+        y = np.concatenate([p[1] for p in parts])  # modelled side (torque, or Σ spin u²)
+        trims = np.concatenate([p[2] for p in parts])
+        trims = trims[:, trims.any(axis=0)]
+        # Remove each log's mean from both sides: the per-log constant (trim) is then out of the slope.
+        xc, yc = x.copy(), y.copy()
+        for j in range(trims.shape[1]):
+            sel = trims[:, j] > 0
+            xc[sel] -= xc[sel].mean()
+            yc[sel] -= yc[sel].mean()
+        sxx, syy, sxy = float(xc @ xc), float(yc @ yc), float(xc @ yc)
+        corr = sxy / math.sqrt(sxx * syy) if sxx > 0 and syy > 0 else float("nan")
+        if name == "C_M/Izz":  # ṙ = ratio · (−Σ spin u²): the ratio is x over y
+            a, b = (sxy / syy if syy else float("nan")), (sxx / sxy if sxy else float("nan"))
+        else:  # τ = I · ṗ: the inertia is y over x
+            a, b = (sxy / sxx if sxx else float("nan")), (syy / sxy if sxy else float("nan"))
+        lo, hi = sorted((a, b)) if math.isfinite(a) and math.isfinite(b) else (a, b)
+        out[name] = {"value": b if name == "C_M/Izz" else a, "bracket": (lo, hi), "correlation": corr,
+                     "samples": int(x.size), "unit": units[name]}
+    return out

@@ -1,0 +1,92 @@
+"""Identification on the real Crazyflie logs in ../shared/data (each test skips where they are absent)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import identify as I
+from quadjax import logs as L
+from quadjax.params import pwm_params
+
+NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
+
+AUTHORS_THRUST_X2 = 0.150  # N per motor at x = PWM/65535 = 1 (pure quadratic fit)
+AUTHORS_IXX, AUTHORS_IYY = 1.029e-5, 1.105e-5  # kg m^2 with rotors at +-0.028 m
+
+
+def thrust_stand_cf_pwm(folder):
+    """C_F in N/PWM² fitted to Bitcraze's 2021 thrust stand: total thrust = 4 C_F pwm² (grams-force -> N)."""
+    import csv
+
+    thrust, pwm = [], []
+    with open(folder / "cf21_stock2.csv") as f:
+        for row in csv.DictReader(f):
+            thrust.append(float(row["weight[g]"]) * 1e-3 * 9.80665)
+            pwm.append(float(row["pwm"]))
+    thrust, pwm = np.array(thrust), np.array(pwm)
+    sel = pwm > 15000  # the part of the curve a flying vehicle uses
+    x = 4.0 * pwm[sel] ** 2
+    return float(x @ thrust[sel] / (x @ x))
+
+
+def test_real_roll_pitch_flight_thrust_and_inertia(shared_data):
+    log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
+    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
+    fitted, report = I.identify(log, start, ("C_F", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
+                                time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
+    c_f = float(fitted.thrust_coef)
+    assert c_f * 65535.0**2 == pytest.approx(AUTHORS_THRUST_X2, rel=0.10)
+    assert c_f == pytest.approx(thrust_stand_cf_pwm(shared_data / "bitcraze-thrust-stand-2021"), rel=0.15)
+    ixx, iyy = (float(x) for x in fitted.inertia[:2])
+    # Physically plausible for a 27 g Crazyflie (Förster's pendulum measurement: 1.4e-5); see the README for
+    # how these compare with the authors' values (about twice theirs).
+    assert 1.0e-5 < ixx < 3.0e-5 and 1.0e-5 < iyy < 3.0e-5
+    assert 0.7 < iyy / ixx < 1.5
+    val = report.fit["validation"]
+    assert val["gyro"]["r2"] > 0.8 and val["gyro"]["r2"] > val["gyro"]["r2_start"] + 0.05
+    assert 0.0 < report.params["delay"]["value"] < 0.05 and 0.01 < report.params["tau"]["value"] < 0.15
+    # The equation-error cross-check (no simulation) brackets the same inertia: on this roll/pitch flight the
+    # two regression directions agree within 25 % and the output-error value lies between them (5 % slack).
+    for name in ("Ixx", "Iyy"):
+        e = report.equation_error[name]
+        lo, hi = e["bracket"]
+        assert hi < 1.25 * lo and e["correlation"] > 0.9, name
+        assert 0.95 * lo < report.params[name]["value"] < 1.05 * hi, name
+
+
+def test_real_flight_with_the_authors_thrust_structure(shared_data):
+    """With a constant thrust term (the authors' model has one), the constant matches theirs."""
+    log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
+    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
+    fitted, report = I.identify(log, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau_up", "tau_down", "delay",
+                                             "torque_bias"), time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
+    assert float(fitted.thrust_const) == pytest.approx(0.02127, rel=0.15)  # authors: 0.02127 N per motor
+    # Thrust per motor at a typical flight command (x = 0.6) against the authors' polynomial.
+    x = 0.6
+    ours = float(fitted.thrust_const + fitted.thrust_coef * (x * 65535.0) ** 2)
+    assert ours == pytest.approx(0.02127 - 0.01118 * x + 0.1201 * x**2, rel=0.05)
+    assert report.fit["validation"]["accel"]["r2"] > 0.7  # the constant term explains the accelerometer
+    ixx, iyy = (float(v) for v in fitted.inertia[:2])
+    assert 1.2e-5 < ixx < 1.8e-5 and 1.2e-5 < iyy < 1.8e-5
+
+
+def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):
+    """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly."""
+    from quadjax.consistency import identify_each
+
+    folder = shared_data / "arpl-cf21-imu-pwm"
+    logs = [L.load_log(folder / n) for n in ("log10", "log15", "log16")]
+    start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.0396))
+    ranges = [(0, 35, 65), (1, 55, 90), (2, 32, 38), (2, 45, 49)]  # the authors' windows, per log
+    fit = ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias")
+    _, rep = identify_each(logs, start, fit, time_ranges=ranges, joint=False, progress=False)
+    for name in ("Ixx", "Iyy"):
+        row = rep.spread[name]
+        assert row["identified_by"] == [str(folder / "log15")], name
+        assert str(folder / "log10") in row["not_identified_by"]
+        assert "roll and pitch excitation" in row["not_identified_by"][str(folder / "log10")]
+        assert 1.2e-5 < row["mean"] < 1.8e-5, name  # log15 alone: 1.46e-5 / 1.58e-5 at the 0.028 m lever
+    c_f = rep.spread["C_F"]  # thrust: every log agrees within 15 %
+    assert len(c_f["identified_by"]) == 3 and c_f["relative_spread"] < 0.15
+    assert any("only log15 determines it" in n for n in rep.notes)

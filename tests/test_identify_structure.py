@@ -1,0 +1,93 @@
+"""Identification with more structure: per-flight biases, aerodynamic moments, each log alone."""
+
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import identify as I
+from quadjax.synthetic import excitation_flight
+
+NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
+# "True" vehicle: every identified quantity differs from the preset the fit starts from.
+TRUE = NOMINAL.replace(
+    thrust_coef=NOMINAL.thrust_coef * 1.08,
+    moment_coef=NOMINAL.moment_coef * 0.9,
+    inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]),
+    tau_up=jnp.asarray(0.05),
+    tau_down=jnp.asarray(0.05),
+)
+
+
+def test_each_log_alone_and_together_reports_the_spread():
+    """Two excited flights agree; a hover with no excitation is said not to determine the inertia."""
+    from quadjax.consistency import identify_each
+
+    excited = [excitation_flight(TRUE, duration=5.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}")
+               for k in range(2)]
+    hover = excitation_flight(TRUE, duration=5.0, controller_params=NOMINAL, seed=40, excitation=0.0, box=0.0,
+                              max_yaw=0.0, setpoint_every=100.0, source="hover")
+    fit = ("C_F", "Ixx", "Iyy", "tau")
+    fitted, rep = identify_each(excited + [hover], NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    ixx = rep.spread["Ixx"]
+    assert ixx["identified_by"] == ["excited1", "excited2"] and "hover" in ixx["not_identified_by"]
+    assert "roll and pitch excitation" in ixx["not_identified_by"]["hover"]
+    assert ixx["relative_spread"] < 0.02 and abs(ixx["mean"] / float(TRUE.inertia[0]) - 1) < 0.02
+    assert ixx["values"][2] is None and rep.per_log[2]["params"]["Ixx"]["verdict"] != "identified"
+    assert abs(ixx["joint"] / float(TRUE.inertia[0]) - 1) < 0.02 and rep.joint is not None
+    assert abs(rel_err(fitted, "Ixx")) < 0.02
+    text = rep.summary()
+    assert "consistency across logs" in text and "hover does not determine it" in text
+    assert json.loads(json.dumps(rep.to_dict()))["spread"]["Ixx"]["identified_by"] == ["excited1", "excited2"]
+
+
+def rel_err(fitted, name):
+    return float(I.get_value(fitted, name)) / float(I.get_value(TRUE, name)) - 1.0
+
+
+def test_torque_bias_is_fitted_per_flight():
+    """Two flights of one vehicle with different trims: each flight's bias is its own, the vehicle is shared."""
+    biases = (np.array([3e-5, -2e-5, 0.0]), np.array([-2e-5, 4e-5, 1e-5]))
+    flights = [excitation_flight(TRUE, duration=6.0, controller_params=NOMINAL, seed=10 + k, torque_bias=b,
+                                 source=f"flight{k + 1}") for k, b in enumerate(biases)]
+    fit = ("C_F", "Ixx", "Iyy", "tau", "torque_bias")
+    fitted, report = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    for k, b in enumerate(biases):
+        for i, a in enumerate("xyz"):
+            est = report.params[f"torque_bias_{a}[{k + 1}]"]
+            assert abs(est["value"] - b[i]) < 3e-6, (k, a)  # 3e-6 N m: 1 % of the weight at the lever arm is 2.6e-5
+    for name in ("C_F", "Ixx", "Iyy", "tau"):
+        assert abs(rel_err(fitted, name)) < 0.02, name
+    assert any("per flight" in n for n in report.identifiability["notes"])
+    # One bias for both flights (the old behaviour) cannot fit either: the shared value lies between them.
+    _, shared = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False,
+                           progress=False)
+    assert "torque_bias_x[1]" not in shared.params
+    assert min(biases[0][1], biases[1][1]) < shared.params["torque_bias_y"]["value"] < max(biases[0][1], biases[1][1])
+    assert shared.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
+
+
+def test_aerodynamic_moments_are_identified_with_the_inertia():
+    """A vehicle with rate damping and a rotor-drag moment linear in velocity: both recovered, inertia unbiased."""
+    vm = np.zeros((3, 3))
+    vm[0, 1], vm[1, 0] = 4.6e-4, -6.3e-4  # roll from lateral, pitch from forward velocity (N m per m/s)
+    true = TRUE.replace(rate_damping=jnp.asarray([3e-5, 4e-5, 0.0]), velocity_moment=jnp.asarray(vm))
+    model = qj.Model(aero_moments=True)
+    log = excitation_flight(true, model=model, duration=12.0, controller_params=NOMINAL, seed=21, box=1.0)
+    fit = ("C_F", "Ixx", "Iyy", "tau", "rate_damping_x", "rate_damping_y", "velocity_moment")
+    fitted, report = I.identify(log, NOMINAL, fit, fix={"Izz": float(true.inertia[2])}, progress=False)
+    for name in ("C_F", "Ixx", "Iyy", "tau"):
+        assert abs(float(I.get_value(fitted, name)) / float(I.get_value(true, name)) - 1) < 0.02, name
+    for name, want in (("rate_damping_x", 3e-5), ("rate_damping_y", 4e-5), ("velocity_moment_xy", 4.6e-4),
+                       ("velocity_moment_yx", -6.3e-4)):
+        assert abs(report.params[name]["value"] / want - 1) < 0.1, name
+    assert report.settings["model"]["aero_moments"] is True
+    # Without the terms, the same fit is biased and explains the gyro worse.
+    plain, rep0 = I.identify(log, NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(true.inertia[2])},
+                             progress=False)
+    assert rep0.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
+    with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
+        I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), progress=False)
