@@ -73,8 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     ide = sub.add_parser(
         "identify", help="fit C_F, C_M, inertia, motor lag... to flight logs (Crazyflie micro-SD, CSV or NPZ)",
         description="Identify physical parameters from flight logs by multiple shooting through the simulator. "
-                    f"Fittable: {', '.join(sorted(FITTABLE))}; nuisance: {', '.join(sorted(NUISANCE))} "
-                    f"(groups {', '.join(sorted(GROUPS))}).")
+                    f"Fittable: {', '.join(sorted(FITTABLE))}, motor_scale (per-rotor thrust scales, mean 1); "
+                    f"nuisance: {', '.join(sorted(NUISANCE))} (groups {', '.join(sorted(GROUPS))}).")
     ide.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="log files (.csv, .npz, or Crazyflie micro-SD binary)")
     ide.add_argument("--mass", type=_positive(float), required=True, help="vehicle mass in kg (an input, not fitted)")
     ide.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS),

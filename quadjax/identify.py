@@ -208,12 +208,32 @@ def _spec(name: str) -> _Spec:
                          f"{sorted(FITTABLE) + sorted(NUISANCE) + sorted(GROUPS)}") from None
 
 
-def expand_names(names: Sequence[str]) -> list[str]:
-    """Expand group names (``torque_bias``, ``acc_bias``) and check every name."""
+#: Per-rotor thrust scale factors (thrust and yaw moment of rotor k relative to the others at the same
+#: command), normalised to mean 1 so that C_F carries the common factor: ``motor_scale`` fits all of them.
+MOTOR_SCALE = "motor_scale"
+
+
+def motor_index(name: str) -> Optional[int]:
+    """0-based rotor of ``motor_scale_K`` (K from 1), None for other names."""
+    base, _, k = name.rpartition("_")
+    return int(k) - 1 if base == MOTOR_SCALE and k.isdigit() and int(k) >= 1 else None
+
+
+def expand_names(names: Sequence[str], num_rotors: int = 4) -> list[str]:
+    """Expand group names (``torque_bias``, ``acc_bias``, ``motor_scale``...) and check every name.
+
+    ``motor_scale`` becomes ``motor_scale_1`` ... ``motor_scale_{n-1}``: with their
+    mean fixed at 1 the last one follows from the others (it is reported too).
+    """
     out: list[str] = []
     for name in names:
-        for n in GROUPS.get(name, (name,)):
-            if n not in NUISANCE and n != DELAY:
+        group = [f"{MOTOR_SCALE}_{k + 1}" for k in range(num_rotors - 1)] if name == MOTOR_SCALE else GROUPS.get(name, (name,))
+        for n in group:
+            if motor_index(n) is not None:
+                if motor_index(n) >= num_rotors - 1:
+                    raise ValueError(f"parameter {n!r}: fit the group 'motor_scale' (the last scale follows from the "
+                                     f"others, their mean being 1)")
+            elif n not in NUISANCE and n != DELAY:
                 _spec(n)
             if n not in out:
                 out.append(n)
@@ -476,7 +496,7 @@ class _Problem:
     def to_params(self, theta: Array, start: Params) -> Params:
         p = start
         for i, name in enumerate(self.names):
-            if name == DELAY or nuisance_of(name):
+            if name == DELAY or nuisance_of(name) or motor_index(name) is not None:
                 continue
             s0 = get_value(start, name)
             if name == RATIO or FITTABLE[name].positive:
@@ -505,12 +525,30 @@ class _Problem:
                 out[group] = out[group].at[rows, axis].add(_nuisance_scale(start, name) * theta[i])
         return out
 
+    def motor_scales(self, theta: Array) -> Optional[Array]:
+        """(n,) per-rotor thrust scales with mean 1 (None when not fitted)."""
+        idx = [(i, motor_index(n)) for i, n in enumerate(self.names) if motor_index(n) is not None]
+        if not idx:
+            return None
+        logs = jnp.zeros(self.model.num_rotors, theta.dtype)
+        for i, k in idx:
+            logs = logs.at[k].set(theta[i])
+        e = jnp.exp(logs)
+        return e / jnp.mean(e)
+
     def residuals(self, theta: Array, start: Params, win: dict) -> dict:
         nuis = self.nuisance(theta, start)
         for group in ("torque_bias", "acc_bias"):  # each window gets its own log's bias
             if nuis[group] is not None:
                 nuis[group] = nuis[group][win["log_index"]]
-        pred = simulate_windows(self.model, self.to_params(theta, start), win["commands"], win["start"], self.dt,
+        commands, s0 = win["commands"], win["start"]
+        scales = self.motor_scales(theta)
+        if scales is not None:  # thrust and moment s_k C u²: the quadratic laws with sqrt(s_k) u (exact, lag linear)
+            root = jnp.sqrt(scales)
+            commands = commands * root[None, None, :]
+            if "rotor" in s0:
+                s0 = {**s0, "rotor": s0["rotor"] * root[None, :]}
+        pred = simulate_windows(self.model, self.to_params(theta, start), commands, s0, self.dt,
                                 self.preroll_steps, symmetric_lag=self.symmetric_lag, **nuis)
         return residuals(pred, win["targets"])
 
@@ -773,7 +811,12 @@ def identify(
         start = set_value(start, name, float(value))
         fixed[name] = {"value": float(value), "unit": unit_of(name, params.command_unit), "why": "fixed by the user"}
     validate_params(start)
-    fit = [f for f in expand_names(fit) if f not in fix]
+    fit = [f for f in expand_names(fit, n) if f not in fix]
+    if any(motor_index(f) is not None for f in fit):
+        poly = [f for f in ("thrust_const", "thrust_lin") if f in fit or float(get_value(start, f)) != 0.0]
+        if poly:
+            raise ValueError(f"fit: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but {poly} "
+                             f"{'is' if len(poly) == 1 else 'are'} fitted or non-zero; fit one or the other")
     if any(f in AERO for f in fit) or any(np.asarray(getattr(start, f)).any() for f in ("rate_damping", "velocity_moment")):
         model = model.replace(aero_moments=True)
     if any(f.startswith("velocity_moment") for f in fit) and not sees_velocity:
@@ -979,6 +1022,8 @@ def identify(
     out_params = {}
     nuis = problem.nuisance(jnp.asarray(theta, dtype), start)
     for i, name in enumerate(names):
+        if motor_index(name) is not None:
+            continue  # reported below, all n of them
         if name == DELAY:
             v = float(nuis["delay"])
             out_params[name] = {"value": v, "std": v * std_log[i], "std_robust": v * std_rob_log[i], "unit": "s",
@@ -1025,6 +1070,7 @@ def identify(
         if both and name == "Izz":
             identifiability[name] = ("seen only through the gyroscopic coupling of roll and pitch, not through yaw "
                                      "(C_M/Izz is the identified combination); " + identifiability[name])
+    out_params.update(_motor_scale_report(names, theta_np, cov, cov_robust, n, poor_std, identifiability))
     for name in sorted(nonfinite):
         identifiability[name] = ("not identified: the simulation's sensitivity to it overflowed (NaN or inf) during "
                                  "the fit; fix it (--fix) or start closer to a physical value"
@@ -1164,6 +1210,36 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
             break
         r, jac = linearise(theta)
     return theta, converged, it, hist
+
+
+def _motor_scale_report(names: Sequence[str], theta: np.ndarray, cov: np.ndarray, cov_robust: np.ndarray, n: int,
+                        poor_std: float, identifiability: dict) -> dict:
+    """All n per-rotor scales (mean 1) with delta-method standard errors from the n - 1 fitted log-scales."""
+    free = [i for i, name in enumerate(names) if motor_index(name) is not None]
+    if not free:
+        return {}
+    logs = np.zeros(n)
+    for i in free:
+        logs[motor_index(names[i])] = theta[i]
+    e = np.exp(logs)
+    s = e / e.mean()
+    jac = np.zeros((n, len(free)))  # d s_k / d theta_j = s_k (delta_kj - e_j / sum(e))
+    for c, i in enumerate(free):
+        j = motor_index(names[i])
+        jac[:, c] = s * ((np.arange(n) == j) - e[j] / e.sum())
+    sub = np.ix_(free, free)
+    var = np.diag(jac @ cov[sub] @ jac.T)
+    var_r = np.diag(jac @ cov_robust[sub] @ jac.T)
+    out = {}
+    for k in range(n):
+        name = f"{MOTOR_SCALE}_{k + 1}"
+        sd, sdr = float(np.sqrt(max(var[k], 0.0))), float(np.sqrt(max(var_r[k], 0.0)))
+        out[name] = {"value": float(s[k]), "std": sd, "std_robust": sdr, "unit": "1", "start": 1.0}
+        identifiability[name] = ("identified" if max(sd, sdr) <= 0.2 * poor_std else
+                                 f"poorly identified by these data: standard error {max(sd, sdr):.2g} of a scale "
+                                 f"of 1; to determine it, fly changes of collective thrust as well as roll and "
+                                 f"pitch manoeuvres")
+    return out
 
 
 def what_to_fly(name: str) -> str:

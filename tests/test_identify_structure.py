@@ -91,3 +91,25 @@ def test_aerodynamic_moments_are_identified_with_the_inertia():
     assert rep0.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
     with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
         I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), progress=False)
+
+
+def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
+    """A rotor 10 % weaker than the others (mean-1 scales 1.026, 1.026, 0.923, 1.026), with a trim torque fitted too."""
+    from quadjax.synthetic import Imperfections
+
+    scales = np.array([1.0, 1.0, 0.9, 1.0]) / 0.975
+    log = excitation_flight(TRUE, duration=10.0, controller_params=NOMINAL, seed=5,
+                            imperfections=Imperfections(motor_scale=tuple(scales)))
+    fit = ("C_F", "Ixx", "Iyy", "tau", "motor_scale", "torque_bias")
+    fitted, rep = I.identify(log, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    got = np.array([rep.params[f"motor_scale_{k}"]["value"] for k in range(1, 5)])
+    np.testing.assert_allclose(got, scales, rtol=2e-3)
+    assert got.mean() == pytest.approx(1.0, abs=1e-12)
+    for k in range(1, 5):
+        p = rep.params[f"motor_scale_{k}"]
+        assert abs(p["value"] - scales[k - 1]) < 4 * p["std_robust"] + 5e-4 and rep.identifiability[f"motor_scale_{k}"] == "identified"
+    assert abs(rel_err(fitted, "C_F")) < 0.01 and abs(rel_err(fitted, "Ixx")) < 0.01
+    with pytest.raises(ValueError, match=r"motor_scale needs the pure quadratic thrust law .* \['thrust_const'\]"):
+        I.identify(log, NOMINAL, ("C_F", "thrust_const", "motor_scale"), progress=False)
+    with pytest.raises(ValueError, match=r"fit the group 'motor_scale'"):
+        I.expand_names(["motor_scale_4"])
