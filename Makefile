@@ -37,14 +37,15 @@ demo-fleet: $(STAMP)
 		--plot out/demo.png --out out/demo.npz
 
 # The whole suite in the default environment (the brax tests skip there), then the
-# brax tests and the core paths they use in the rl environment.
+# brax tests (each env step checked against quadjax.rollout there) and the sharded paths in the
+# rl environment; simulate's own tests run once, in the default environment.
 test: test-core test-rl
 
 test-core: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile tests
 
 test-rl: $(RLSTAMP)
-	$(RLPY) -m pytest -q -n 2 --dist load tests/test_envs.py tests/test_simulate.py tests/test_sharding.py
+	$(RLPY) -m pytest -q -n 2 --dist load tests/test_envs.py tests/test_sharding.py
 
 train-hover: $(RLSTAMP)
 	$(RLPY) examples/train_hover_ppo.py --out out/ppo

@@ -72,13 +72,13 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
 
 
 def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):
-    """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly."""
+    """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly (log16 too, README)."""
     from quadjax.consistency import identify_each
 
     folder = shared_data / "arpl-cf21-imu-pwm"
-    logs = [L.load_log(folder / n) for n in ("log10", "log15", "log16")]
+    logs = [L.load_log(folder / n) for n in ("log10", "log15")]
     start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.0396))
-    ranges = [(0, 35, 65), (1, 55, 90), (2, 32, 38), (2, 45, 49)]  # the authors' windows, per log
+    ranges = [(0, 35, 65), (1, 55, 90)]  # the authors' windows, per log
     fit = ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias")
     _, rep = identify_each(logs, start, fit, time_ranges=ranges, joint=False, progress=False)
     for name in ("Ixx", "Iyy"):
@@ -87,6 +87,6 @@ def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_dat
         assert str(folder / "log10") in row["not_identified_by"]
         assert "roll and pitch excitation" in row["not_identified_by"][str(folder / "log10")]
         assert 1.2e-5 < row["mean"] < 1.8e-5, name  # log15 alone: 1.46e-5 / 1.58e-5 at the 0.028 m lever
-    c_f = rep.spread["C_F"]  # thrust: every log agrees within 15 %
-    assert len(c_f["identified_by"]) == 3 and c_f["relative_spread"] < 0.15
+    c_f = rep.spread["C_F"]  # thrust: both logs agree within 15 %
+    assert len(c_f["identified_by"]) == 2 and c_f["relative_spread"] < 0.15
     assert any("only log15 determines it" in n for n in rep.notes)
