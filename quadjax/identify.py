@@ -538,9 +538,9 @@ class _Problem:
 
     def residuals(self, theta: Array, start: Params, win: dict) -> dict:
         nuis = self.nuisance(theta, start)
-        for group in ("torque_bias", "acc_bias"):  # each window gets its own log's bias
+        for group in ("torque_bias", "acc_bias"):  # each window gets its own log's bias (one log: one vector)
             if nuis[group] is not None:
-                nuis[group] = nuis[group][win["log_index"]]
+                nuis[group] = nuis[group][0] if self.num_logs == 1 else nuis[group][win["log_index"]]
         commands, s0 = win["commands"], win["start"]
         scales = self.motor_scales(theta)
         if scales is not None:  # thrust and moment s_k C u²: the quadratic laws with sqrt(s_k) u (exact, lag linear)
