@@ -21,8 +21,8 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from quadjax.identify import DEFAULT_FIT, DELAY, IdentificationReport, identify, jsonable, nuisance_of, ranges_of
-from quadjax.logs import FlightLog, LogError
+from quadjax.identify import DEFAULT_FIT, DELAY, IdentificationReport, identify, jsonable, nuisance_of
+from quadjax.logs import FlightLog, LogError, ranges_of
 from quadjax.params import Params
 
 

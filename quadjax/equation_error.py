@@ -31,8 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import dynamics
-from quadjax.identify import ranges_of
-from quadjax.logs import FlightLog
+from quadjax.logs import FlightLog, ranges_of
 from quadjax.model import Model
 from quadjax.params import RAD_S_PER_UNIT, Params, hover_command
 

@@ -81,7 +81,7 @@ from tqdm.auto import tqdm
 from quadjax import dynamics
 from quadjax.dynamics import specific_force
 from quadjax import rotations as rot
-from quadjax.logs import FlightLog, LogError, _interp_quat
+from quadjax.logs import FlightLog, LogError, _interp_quat, ranges_of
 from quadjax.model import Model, State
 from quadjax.params import RAD_S_PER_UNIT, Params, hover_command, params_to_dict, validate_params
 from quadjax.simulate import rollout
@@ -386,17 +386,6 @@ def make_windows(
 # --------------------------------------------------------------------------
 # Simulation of windows and residuals (pure JAX)
 # --------------------------------------------------------------------------
-
-
-def ranges_of(time_ranges: Optional[Sequence[tuple]], index: int) -> list[tuple[float, float]]:
-    """The (start, stop) ranges that apply to log ``index`` (see ``time_ranges`` of :func:`identify`)."""
-    if not time_ranges:
-        return []
-    own = [(float(r[1]), float(r[2])) for r in time_ranges if len(r) == 3 and int(r[0]) == index]
-    for r in time_ranges:
-        if len(r) not in (2, 3):
-            raise ValueError(f"time_ranges entry {r!r}: expected (start, stop) or (log_index, start, stop)")
-    return own or [(float(r[0]), float(r[1])) for r in time_ranges if len(r) == 2]
 
 
 def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = MAX_DELAY) -> Array:

@@ -763,6 +763,21 @@ def read_npz(path: PathLike) -> FlightLog:
     return FlightLog(command_unit=unit, source=src, meta={"format": "npz"}, **fields)
 
 
+def ranges_of(time_ranges: Optional[Sequence[tuple]], index: int) -> list[tuple[float, float]]:
+    """The (start, stop) ranges that apply to log ``index`` of several.
+
+    ``time_ranges`` holds (start, stop) pairs for every log and/or (k, start, stop) triples for log k alone
+    (0-based); a log with triples uses only those. Empty: the whole log.
+    """
+    if not time_ranges:
+        return []
+    own = [(float(r[1]), float(r[2])) for r in time_ranges if len(r) == 3 and int(r[0]) == index]
+    for r in time_ranges:
+        if len(r) not in (2, 3):
+            raise ValueError(f"time_ranges entry {r!r}: expected (start, stop) or (log_index, start, stop)")
+    return own or [(float(r[0]), float(r[1])) for r in time_ranges if len(r) == 2]
+
+
 def load_log(path: PathLike, *, format: Optional[str] = None, **kwargs: Any) -> FlightLog:
     """Read a log, choosing the reader from ``format`` (``"sdlog"``, ``"csv"``, ``"npz"``) or the file.
 

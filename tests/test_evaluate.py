@@ -123,17 +123,3 @@ def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
         main(["evaluate", str(path), "--mass", "-1", "--params", "crazyflie21"])
     assert "expected a positive number" in capsys.readouterr().err
 
-
-def test_real_flights_identified_set_beats_every_preset(shared_data):
-    """ARPL logs: parameters identified from log15 predict log10 and log16 better than every literature set."""
-    folder = shared_data / "arpl-cf21-imu-pwm"
-    start = qj.params.pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.0396))
-    log15 = L.load_log(folder / "log15")
-    fitted, report = I.identify(log15, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
-                                time_ranges=[(55, 90)], progress=False)
-    sets = [E.ParamSet("id15", fitted, delay=report.params["delay"]["value"])]
-    sets += [E.load_param_set(p, mass=0.027, command_unit="pwm") for p in sorted(qj.PRESETS)]
-    for name in ("log10", "log16"):
-        rep = E.evaluate(L.load_log(folder / name), sets, horizon=0.2)
-        others = [rep.sets[p]["gyro_rmse"] for p in qj.PRESETS]
-        assert rep.sets["id15"]["gyro_rmse"] < min(others), name

@@ -69,6 +69,15 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
     assert report.fit["validation"]["accel"]["r2"] > 0.7  # the constant term explains the accelerometer
     ixx, iyy = (float(v) for v in fitted.inertia[:2])
     assert 1.2e-5 < ixx < 1.8e-5 and 1.2e-5 < iyy < 1.8e-5
+    # quadjax evaluate: this set predicts the two other flights 0.2 s ahead better than every literature set
+    # (not better than persistence: see the README).
+    from quadjax import evaluate as E
+
+    sets = [E.ParamSet("id15", fitted, delay=report.params["delay"]["value"])]
+    sets += [E.load_param_set(p, mass=0.027, command_unit="pwm") for p in sorted(qj.PRESETS)]
+    for name in ("log10", "log16"):
+        rep = E.evaluate(L.load_log(shared_data / "arpl-cf21-imu-pwm" / name), sets, horizon=0.2)
+        assert rep.sets["id15"]["gyro_rmse"] < min(rep.sets[p]["gyro_rmse"] for p in qj.PRESETS), name
 
 
 def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):

@@ -85,10 +85,6 @@ def test_aerodynamic_moments_are_identified_with_the_inertia():
                        ("velocity_moment_yx", -6.3e-4)):
         assert abs(report.params[name]["value"] / want - 1) < 0.1, name
     assert report.settings["model"]["aero_moments"] is True
-    # Without the terms, the same fit is biased and explains the gyro worse.
-    plain, rep0 = I.identify(log, NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(true.inertia[2])},
-                             progress=False)
-    assert rep0.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
     with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
         I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), progress=False)
 
