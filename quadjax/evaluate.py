@@ -177,6 +177,11 @@ def evaluate(
 ) -> EvaluationReport:
     """Predict every flight with every parameter set over ``horizon`` seconds from the measured state.
 
+    Windows whose mean command is below ``min_command`` (default: a quarter of
+    the *first* set's hover command) are dropped as on the ground; every set is
+    judged on the same windows, but which windows those are depends on the
+    first set (list the set you care about first, or pass ``min_command``).
+
     All sets must share one command unit. For logs whose commands are PWM,
     sets in rpm or rad/s measure their commands in rotor speed: with
     ``command_unit`` rpm the logs' measured rotor speeds are the inputs (and
