@@ -32,6 +32,7 @@ times: stable for any ``dt/τ`` and without lowering the method's order.
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 from typing import Any, Callable, Optional
 
@@ -146,6 +147,26 @@ def motor_profile(model: Model, params: Params, rotor0: Array, command: Array) -
 def motor_step(model: Model, params: Params, rotor: Array, command: Array, dt: Any) -> Array:
     """Rotor speeds after holding ``command`` for ``dt`` (exact)."""
     return motor_profile(model, params, rotor, command)(1.0, dt)[0]
+
+
+#: Longest transport delay of the commands that :func:`delay_commands` represents (s).
+MAX_DELAY = 0.1
+
+
+def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = MAX_DELAY) -> Array:
+    """``commands`` (..., T, n) delayed by ``delay`` seconds, by linear interpolation between samples.
+
+    Differentiable in ``delay`` (piecewise linear); samples before the start
+    repeat the first one. ``delay`` must lie in ``[0, max_delay]``.
+    """
+    steps = int(math.ceil(max_delay / dt))
+    shift = delay / dt
+    j = jnp.arange(steps + 1, dtype=commands.dtype)
+    w = jnp.maximum(0.0, 1.0 - jnp.abs(j - shift))
+    t = commands.shape[-2]
+    first = jnp.repeat(commands[..., :1, :], steps, axis=-2)
+    padded = jnp.concatenate([first, commands], axis=-2)
+    return sum(w[i] * padded[..., steps - i:steps - i + t, :] for i in range(steps + 1))
 
 
 # --------------------------------------------------------------------------

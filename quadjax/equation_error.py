@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from typing import Optional, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -50,24 +51,16 @@ def _filter(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 
 
 def rotor_speeds(model: Model, params: Params, commands: np.ndarray, dt: float, delay: float = 0.0) -> np.ndarray:
-    """Rotor speeds (command unit) from held commands on a ``dt`` grid: delay (linear interpolation), first-order lag."""
-    u = np.asarray(commands, float)
+    """Rotor speeds (command unit) on a ``dt`` grid of held commands: the identification's delay
+    (:func:`~quadjax.dynamics.delay_commands`) and the simulator's motor model; sample k is the rotor after
+    the command held since sample k - 1."""
+    u = jnp.asarray(commands, params.mass.dtype)
     if delay:
-        shift = delay / dt
-        j = int(math.floor(shift))
-        f = shift - j
-        pad = np.concatenate([np.repeat(u[:1], j + 1, axis=0), u])
-        u = (1 - f) * pad[1:len(u) + 1] + f * pad[:len(u)]
+        u = dynamics.delay_commands(u, jnp.asarray(delay, u.dtype), dt)
     if not model.motor_lag:
-        return u
-    up, down = float(params.tau_up), float(params.tau_down)
-    a_up, a_down = math.exp(-dt / up), math.exp(-dt / down)
-    r = np.empty_like(u)
-    r[0] = u[0]
-    for k in range(1, len(u)):  # the rotor at sample k after the command held since sample k - 1
-        a = np.where(u[k - 1] >= r[k - 1], a_up, a_down)
-        r[k] = a * r[k - 1] + (1 - a) * u[k - 1]
-    return r
+        return np.asarray(u)
+    _, r = jax.lax.scan(lambda r, c: (dynamics.motor_step(model, params, r, c, dt), r), u[0], u)
+    return np.asarray(r)
 
 
 def estimate(

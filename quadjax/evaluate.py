@@ -44,8 +44,8 @@ from quadjax import rotations as rot
 from quadjax.identify import DELAY, jsonable, make_windows, simulate_windows
 from quadjax.logs import FlightLog, LogError
 from quadjax.model import Model
-from quadjax.params import (PRESETS, Params, hover_command, in_command_unit, params_from_dict, preset,
-                            validate_params)
+from quadjax.params import (PRESETS, Params, has_aero_moments, hover_command, in_command_unit, params_from_dict,
+                            preset, validate_params)
 
 PERSISTENCE = "persistence"
 #: Reported metrics: JSON key, unit, the log signal it needs.
@@ -257,8 +257,7 @@ def evaluate(
                                                                 meas["gyro"], dt)
     predictions: dict[str, dict] = {}
     for s in sets:
-        aero = any(np.asarray(getattr(s.params, f)).any() for f in ("rate_damping", "velocity_moment"))
-        m = model.replace(aero_moments=True) if aero else model
+        m = model.replace(aero_moments=True) if has_aero_moments(s.params) else model
         out = _simulate(m, s.params, cmds, start, dt, pre, jnp.asarray(s.delay, dtype) if s.delay else None)
         predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
     predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)

@@ -79,11 +79,11 @@ import optax
 from tqdm.auto import tqdm
 
 from quadjax import dynamics
-from quadjax.dynamics import specific_force
+from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
 from quadjax import rotations as rot
 from quadjax.logs import FlightLog, LogError, _interp_quat, ranges_of
 from quadjax.model import Model, State
-from quadjax.params import RAD_S_PER_UNIT, Params, hover_command, params_to_dict, validate_params
+from quadjax.params import RAD_S_PER_UNIT, Params, has_aero_moments, hover_command, params_to_dict, validate_params
 from quadjax.simulate import rollout
 
 Array = jax.Array
@@ -135,8 +135,6 @@ NUISANCE: dict[str, tuple[str, int, str]] = {
 #: A pure transport delay of the commands (s), fitted with a positive start value.
 DELAY = "delay"
 DELAY_START = 0.01
-#: Longest delay the identification represents (s).
-MAX_DELAY = 0.1
 #: Names that stand for several.
 GROUPS = {"torque_bias": ("torque_bias_x", "torque_bias_y", "torque_bias_z"),
           "acc_bias": ("acc_bias_x", "acc_bias_y", "acc_bias_z"),
@@ -388,22 +386,6 @@ def make_windows(
 # --------------------------------------------------------------------------
 
 
-def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = MAX_DELAY) -> Array:
-    """``commands`` (..., T, n) delayed by ``delay`` seconds, by linear interpolation between samples.
-
-    Differentiable in ``delay`` (piecewise linear); samples before the start
-    repeat the first one. ``delay`` must lie in ``[0, max_delay]``.
-    """
-    steps = int(math.ceil(max_delay / dt))
-    shift = delay / dt
-    j = jnp.arange(steps + 1, dtype=commands.dtype)
-    w = jnp.maximum(0.0, 1.0 - jnp.abs(j - shift))
-    t = commands.shape[-2]
-    first = jnp.repeat(commands[..., :1, :], steps, axis=-2)
-    padded = jnp.concatenate([first, commands], axis=-2)
-    return sum(w[i] * padded[..., steps - i:steps - i + t, :] for i in range(steps + 1))
-
-
 def simulate_windows(model: Model, params: Params, commands: Array, start: dict, dt: float, preroll_steps: int,
                      torque_bias: Optional[Array] = None, acc_bias: Optional[Array] = None,
                      delay: Optional[Array] = None, symmetric_lag: bool = False) -> dict:
@@ -422,9 +404,6 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
     """
     if delay is not None:
         commands = delay_commands(commands, delay, dt)
-    num = commands.shape[0]
-    tb = None if torque_bias is None else jnp.broadcast_to(torque_bias, (num, 3))
-    ab = None if acc_bias is None else jnp.broadcast_to(acc_bias, (num, 3))
 
     def one(cmds, s0, torque_bias, acc_bias):
         if "rotor" in s0:
@@ -446,7 +425,8 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
         return {"gyro": traj.omega, "accel": acc, "pos": traj.pos,
                 "vel": traj.vel, "quat": traj.quat}
 
-    return jax.vmap(one)(commands, start, tb, ab)
+    axis = lambda b: 0 if b is not None and jnp.ndim(b) == 2 else None  # per window, or one for all
+    return jax.vmap(one, in_axes=(0, 0, axis(torque_bias), axis(acc_bias)))(commands, start, torque_bias, acc_bias)
 
 
 def quat_error(q_meas: Array, q_sim: Array) -> Array:
@@ -806,7 +786,7 @@ def identify(
         if poly:
             raise ValueError(f"fit: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but {poly} "
                              f"{'is' if len(poly) == 1 else 'are'} fitted or non-zero; fit one or the other")
-    if any(f in AERO for f in fit) or any(np.asarray(getattr(start, f)).any() for f in ("rate_damping", "velocity_moment")):
+    if any(f in AERO for f in fit) or has_aero_moments(start):
         model = model.replace(aero_moments=True)
     if any(f.startswith("velocity_moment") for f in fit) and not sees_velocity:
         raise ValueError("fit: velocity_moment_* needs velocity or pose in the logs (the moment is linear in the "

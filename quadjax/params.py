@@ -272,6 +272,11 @@ def _show(a: np.ndarray) -> str:
     return np.array2string(np.asarray(a), precision=6, threshold=12)
 
 
+def has_aero_moments(params: Params) -> bool:
+    """Whether concrete ``params`` have a non-zero ``rate_damping`` or ``velocity_moment`` (Model(aero_moments=True))."""
+    return any(np.asarray(getattr(params, f)).any() for f in ("rate_damping", "velocity_moment"))
+
+
 def params_to_dict(params: Params) -> dict:
     """Every field of one vehicle's :class:`Params` as JSON-ready values (lists of floats, the unit)."""
     out: dict[str, Any] = {f: np.asarray(getattr(params, f), float).tolist() for f in FIELD_SHAPES}

@@ -23,7 +23,7 @@ from quadjax import _components as C
 from quadjax import dynamics, xla_cpu
 from quadjax.integrators import explicit_rk, get_integrator
 from quadjax.model import STATE_TYPES, AnyState, Model
-from quadjax.params import FIELD_SHAPES, Params
+from quadjax.params import FIELD_SHAPES, Params, has_aero_moments
 
 Array = jax.Array
 
@@ -468,12 +468,11 @@ def specialize(model: Model, params: Params) -> Model:
     """
     if not _specializable(params):
         raise TypeError("specialize needs concrete parameters (call it outside jit/grad/vmap)")
-    if not model.aero_moments:
-        for name in ("rate_damping", "velocity_moment"):
-            vals = np.asarray(getattr(params, name))
-            if vals.any():
-                raise ValueError(f"params.{name} is non-zero (up to {np.abs(vals).max():.3g}) but Model(aero_moments=False) "
-                                 f"leaves the aerodynamic moments out; use Model(aero_moments=True)")
+    if not model.aero_moments and has_aero_moments(params):
+        name = "rate_damping" if np.asarray(params.rate_damping).any() else "velocity_moment"
+        vals = np.asarray(getattr(params, name))
+        raise ValueError(f"params.{name} is non-zero (up to {np.abs(vals).max():.3g}) but Model(aero_moments=False) "
+                         f"leaves the aerodynamic moments out; use Model(aero_moments=True)")
     const, lin, drag = (np.asarray(x) for x in (params.thrust_const, params.thrust_lin, params.drag))
     quadratic = not const.any() and not lin.any()
     if model.thrust == "quadratic" and not quadratic:

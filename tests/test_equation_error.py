@@ -1,6 +1,5 @@
 """Equation-error estimates: exact on an ideal flight, honest (wide bracket) where the data say little."""
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -9,10 +8,8 @@ from quadjax import equation_error as EE
 from quadjax import identify as I
 from quadjax.synthetic import excitation_flight, replica
 
-NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
-TRUE = NOMINAL.replace(thrust_coef=NOMINAL.thrust_coef * 1.08, moment_coef=NOMINAL.moment_coef * 0.9,
-                       inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]), tau_up=jnp.asarray(0.05),
-                       tau_down=jnp.asarray(0.05))
+from _vehicles import NOMINAL, TRUE
+
 
 
 def test_exact_on_an_ideal_excited_flight():

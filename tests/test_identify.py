@@ -12,15 +12,8 @@ from quadjax import logs as L
 from quadjax.params import pwm_params
 from quadjax.synthetic import SensorNoise, excitation_flight
 
-NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
-# "True" vehicle: every identified quantity differs from the preset the fit starts from.
-TRUE = NOMINAL.replace(
-    thrust_coef=NOMINAL.thrust_coef * 1.08,
-    moment_coef=NOMINAL.moment_coef * 0.9,
-    inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]),
-    tau_up=jnp.asarray(0.05),
-    tau_down=jnp.asarray(0.05),
-)
+from _vehicles import NOMINAL, TRUE
+
 
 
 def rel_err(fitted, name):

@@ -11,15 +11,8 @@ import quadjax as qj
 from quadjax import identify as I
 from quadjax.synthetic import excitation_flight
 
-NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
-# "True" vehicle: every identified quantity differs from the preset the fit starts from.
-TRUE = NOMINAL.replace(
-    thrust_coef=NOMINAL.thrust_coef * 1.08,
-    moment_coef=NOMINAL.moment_coef * 0.9,
-    inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]),
-    tau_up=jnp.asarray(0.05),
-    tau_down=jnp.asarray(0.05),
-)
+from _vehicles import NOMINAL, TRUE
+
 
 
 def test_each_log_alone_and_together_reports_the_spread():

@@ -15,10 +15,8 @@ from quadjax import evaluate as E
 from quadjax import identify as I
 from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight, replica
 
-NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
-TRUE = NOMINAL.replace(thrust_coef=NOMINAL.thrust_coef * 1.08, moment_coef=NOMINAL.moment_coef * 0.9,
-                       inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]), tau_up=jnp.asarray(0.05),
-                       tau_down=jnp.asarray(0.05))
+from _vehicles import NOMINAL, TRUE
+
 TRIMS = (np.array([2e-5, -1e-5, 5e-6]), np.array([-2e-5, 1e-5, -5e-6]))
 
 
