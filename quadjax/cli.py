@@ -133,6 +133,43 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", type=Path, help="write the results to this JSON file")
     ev.add_argument("--plot", type=Path, help="save the error against horizon length to this image")
 
+    from quadjax.design import DEFAULT_FIT as DESIGN_FIT, DEFAULT_INTEREST, Limits
+
+    lim = Limits()
+    des = sub.add_parser(
+        "design", help="design a flyable manoeuvre that pins chosen parameters (experiment design by autodiff)",
+        description="Search a position-and-yaw trajectory, flown by the cascaded PID, that maximises the Fisher "
+                    "information of the identification about the chosen parameters (D_s-optimal: the other fitted "
+                    "parameters free), within limits on space, speed, tilt, body rates and rotor commands; write it "
+                    "as a CSV to fly and print the standard errors it predicts.")
+    des.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS),
+                     help="the nominal vehicle (default: %(default)s)")
+    des.add_argument("--mass", type=_positive(float), help="vehicle mass in kg (default: the preset's)")
+    des.add_argument("--arm-length", type=_positive(float), help="centre to rotor axis in m (default: the preset's)")
+    des.add_argument("--duration", type=_positive(float), default=20.0, help="flight length in s (default: %(default)s)")
+    des.add_argument("--for", dest="interest", default=",".join(DEFAULT_INTEREST),
+                     help="parameters the design is for (default: %(default)s)")
+    des.add_argument("--fit", default=",".join(DESIGN_FIT),
+                     help="parameters the identification will fit; the others than --for are nuisances "
+                          "(default: %(default)s)")
+    des.add_argument("--rate", type=_positive(float), default=500.0,
+                     help="log rate in Hz, also the CSV's sample rate (default: %(default)s)")
+    des.add_argument("--box", default=",".join(f"{b:g}" for b in lim.box), metavar="X,Y,Z",
+                     help="half-extent of the flight volume in m (default: %(default)s)")
+    des.add_argument("--centre", default="0,0,1", metavar="X,Y,Z",
+                     help="where the flight starts and ends in hover, m (default: %(default)s)")
+    des.add_argument("--speed", type=_positive(float), default=lim.speed, help="max speed in m/s (default: %(default)s)")
+    des.add_argument("--tilt", type=_positive(float), default=lim.tilt_deg, help="max tilt in deg (default: %(default)s)")
+    des.add_argument("--max-rate", type=_positive(float), default=lim.rate,
+                     help="max roll/pitch rate in rad/s (default: %(default)s)")
+    des.add_argument("--max-yaw-rate", type=_positive(float), default=lim.yaw_rate,
+                     help="max yaw rate in rad/s (default: %(default)s)")
+    des.add_argument("--steps", type=_positive(int), default=150, help="Adam steps (default: %(default)s)")
+    des.add_argument("--seed", type=int, default=0, help="random start (default: %(default)s)")
+    des.add_argument("--out", type=Path, default=Path("design.csv"), help="CSV to write (default: %(default)s)")
+    des.add_argument("--json", type=Path, help="write the predicted standard errors, peaks and limits to JSON")
+    des.add_argument("--plot", type=Path, help="save the designed path and its yaw to this image")
+
     opt = sub.add_parser("optimize", help="optimise a trajectory: rest-to-rest goto, a waypoint course, or a 360° flip")
     opt.add_argument("--task", default="goto", choices=("goto", "waypoints", "flip"), help="(default: %(default)s)")
     opt.add_argument("--solver", default="ilqr", choices=("ilqr", "shooting", "multiple_shooting"),
@@ -162,6 +199,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return optimize_command(parser, args)
     if args.command == "evaluate":
         return evaluate_command(parser, args)
+    if args.command == "design":
+        return design_command(parser, args)
     parser.error(f"unknown command {args.command!r}")
     return 2
 
@@ -300,6 +339,77 @@ def _time_ranges(parser: argparse.ArgumentParser, items: Sequence[str], num_logs
             parser.error(f"--time {item!r}: log {k} does not exist ({num_logs} log(s) given)")
         ranges.append((a, b) if k is None else (k - 1, a, b))
     return ranges
+
+
+def design_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax import design as D
+
+    try:
+        box = _floats(args.box, 3, "--box")
+        centre = _floats(args.centre, 3, "--centre")
+    except argparse.ArgumentTypeError as e:
+        parser.error(str(e))
+    try:
+        params = qj.preset(args.preset, dtype=jnp.float64)
+        if args.mass is not None:
+            params = params.replace(mass=jnp.asarray(args.mass, jnp.float64))
+        if args.arm_length is not None:
+            params = params.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
+        limits = D.Limits(box=box, speed=args.speed, tilt_deg=args.tilt, rate=args.max_rate,
+                          yaw_rate=args.max_yaw_rate)
+        fit = [n for n in args.fit.split(",") if n]
+        interest = [n for n in args.interest.split(",") if n]
+        print(f"quadjax design: {args.duration:g} s for {', '.join(interest)} ({args.preset}, mass "
+              f"{float(params.mass):g} kg); compiling and ascending ({args.steps} steps)...", flush=True)
+        result = D.design(params, duration=args.duration, fit=fit, interest=interest, limits=limits,
+                          rate=args.rate, centre=centre, steps=args.steps, seed=args.seed)
+    except (ValueError, RuntimeError, FloatingPointError) as e:
+        print(f"quadjax design: error: {e}", file=sys.stderr)
+        return 2
+    print(result.summary())
+    path = result.to_csv(args.out)
+    print(f"wrote {path} ({len(result.t)} rows: {', '.join(D.CSV_COLUMNS)})")
+    fit_arg = ",".join(n for n in args.fit.split(",") if n)
+    print(f"after flying it: quadjax identify FLIGHT --mass {float(params.mass):g} --fit {fit_arg}")
+    if args.json:
+        import json
+
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result.to_dict(), indent=1))
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_design(args.plot, result)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def plot_design(path: Path, result: Any) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    axes[0].plot(result.pos[:, 0], result.pos[:, 1], lw=0.8)
+    axes[0].set(xlabel="x [m]", ylabel="y [m]", title="designed path (top view)", aspect="equal")
+    for i, c in enumerate("xyz"):
+        axes[1].plot(result.t, result.pos[:, i], lw=0.8, label=c)
+    axes[1].set(xlabel="t [s]", ylabel="position [m]", title="position")
+    axes[1].legend()
+    axes[2].plot(result.t, result.yaw, lw=0.8, label="yaw [rad]")
+    axes[2].plot(result.t, result.yaw_rate, lw=0.8, label="yaw rate [rad/s]")
+    axes[2].set(xlabel="t [s]", title="heading")
+    axes[2].legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:

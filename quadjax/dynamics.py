@@ -82,6 +82,7 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
         g=params.gravity,
         gyro=None,
         aero=None,
+        com=None,
     )
     if model.thrust == "quadratic":
         p.thrust_poly = (None, None, params.thrust_coef)
@@ -93,6 +94,9 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
         damp = C.unpack(params.rate_damping)
         rows = [C.unpack(params.velocity_moment[..., i, :]) for i in range(3)]
         p.aero = (tuple(d * k for d, k in zip(damp, inv_i)), tuple(tuple(m * k for m in row) for row, k in zip(rows, inv_i)))
+    if model.com_offset:  # torque per unit inertia per specific thrust: (-c_y m / Ixx, c_x m / Iyy)
+        cx, cy = C.unpack(params.com_offset)
+        p.com = (-cy * params.mass * inv_i[0], cx * params.mass * inv_i[1])
     if model.gyroscopic:
         k = RAD_S_PER_UNIT.get(params.command_unit)
         if k is None:
@@ -201,6 +205,9 @@ def _specific_wrench(model: Model, p: SimpleNamespace, u: tuple, rate: tuple, om
     ax = p.lever_x * _poly_sum(p.thrust_poly, u, ys)
     ay = -p.lever_y * _poly_sum(p.thrust_poly, u, xs)
     az = -p.moment_z * C.weighted_sum([ui * ui for ui in u], layout.spin)
+    if p.com is not None:  # the thrust acts about a centre of mass off the rotors' centre
+        ax = ax + p.com[0] * thrust_m
+        ay = ay + p.com[1] * thrust_m
     if p.gyro is not None:
         h = p.gyro * C.weighted_sum(list(u), layout.spin)
         hdot = p.gyro * C.weighted_sum(list(rate), layout.spin)

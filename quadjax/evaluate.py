@@ -44,7 +44,7 @@ from quadjax import rotations as rot
 from quadjax.identify import DELAY, jsonable, make_windows, simulate_windows
 from quadjax.logs import FlightLog, LogError
 from quadjax.model import Model
-from quadjax.params import (PRESETS, Params, has_aero_moments, hover_command, in_command_unit, params_from_dict,
+from quadjax.params import (PRESETS, Params, has_aero_moments, has_com_offset, hover_command, in_command_unit, params_from_dict,
                             preset, validate_params)
 
 PERSISTENCE = "persistence"
@@ -257,7 +257,8 @@ def evaluate(
                                                                 meas["gyro"], dt)
     predictions: dict[str, dict] = {}
     for s in sets:
-        m = model.replace(aero_moments=True) if has_aero_moments(s.params) else model
+        m = model.replace(aero_moments=has_aero_moments(s.params) or model.aero_moments,
+                          com_offset=has_com_offset(s.params) or model.com_offset)
         out = _simulate(m, s.params, cmds, start, dt, pre, jnp.asarray(s.delay, dtype) if s.delay else None)
         predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
     predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)

@@ -83,7 +83,8 @@ from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
 from quadjax import rotations as rot
 from quadjax.logs import FlightLog, LogError, _interp_quat, ranges_of
 from quadjax.model import Model, State
-from quadjax.params import RAD_S_PER_UNIT, Params, has_aero_moments, hover_command, params_to_dict, validate_params
+from quadjax.params import (RAD_S_PER_UNIT, Params, has_aero_moments, has_com_offset, hover_command, params_to_dict,
+                            validate_params)
 from quadjax.simulate import rollout
 
 Array = jax.Array
@@ -122,6 +123,9 @@ FITTABLE: dict[str, _Spec] = {
     **{f"rate_damping_{a}": _Spec("rate_damping", (i,), False, "N m s/rad") for i, a in enumerate("xyz")},
     "velocity_moment_xy": _Spec("velocity_moment", (0, 1), False, "N s"),
     "velocity_moment_yx": _Spec("velocity_moment", (1, 0), False, "N s"),
+    # Centre-of-mass offset from the rotors' centre (Model(com_offset=True), switched on when fitted): additive.
+    "com_x": _Spec("com_offset", (0,), False, "m"),
+    "com_y": _Spec("com_offset", (1,), False, "m"),
 }
 #: Fittable names that need Model(aero_moments=True).
 AERO = tuple(n for n in FITTABLE if n.startswith(("rate_damping", "velocity_moment")))
@@ -139,7 +143,10 @@ DELAY_START = 0.01
 GROUPS = {"torque_bias": ("torque_bias_x", "torque_bias_y", "torque_bias_z"),
           "acc_bias": ("acc_bias_x", "acc_bias_y", "acc_bias_z"),
           "rate_damping": ("rate_damping_x", "rate_damping_y", "rate_damping_z"),
-          "velocity_moment": ("velocity_moment_xy", "velocity_moment_yx")}
+          "velocity_moment": ("velocity_moment_xy", "velocity_moment_yx"),
+          "com": ("com_x", "com_y")}
+#: Fittable names that need Model(com_offset=True).
+COM = ("com_x", "com_y")
 #: Scalar parameters that can be fixed but not fitted.
 FIXABLE_ONLY = {"mass": ("mass", "kg"), "arm_length": ("arm_length", "m"), "gravity": ("gravity", "m/s^2"),
                 "rotor_inertia": ("rotor_inertia", "kg m^2")}
@@ -545,12 +552,15 @@ def _additive_scale(params: Params, name: str) -> Array:
     """Scale of a signed parameter: its hover-level magnitude (thrust per rotor, or that over the command).
 
     Aerodynamic moments: rate damping that halves a body rate in 0.1 s
-    (I / 0.1 s), and a velocity moment of 1 % of the weight at the arm per m/s.
+    (I / 0.1 s), and a velocity moment of 1 % of the weight at the arm per m/s;
+    a centre-of-mass offset: 1 mm.
     """
     if name.startswith("rate_damping"):
         return params.inertia["xyz".index(name[-1])] / 0.1
     if name.startswith("velocity_moment"):
         return 0.01 * params.mass * params.gravity * params.arm_length
+    if name in COM:
+        return 1e-3 * jnp.ones_like(params.mass)  # 1 mm
     u_h = hover_command(params)
     f_h = params.mass * params.gravity / 4.0
     return f_h if name == "thrust_const" else f_h / u_h
@@ -788,6 +798,8 @@ def identify(
                              f"{'is' if len(poly) == 1 else 'are'} fitted or non-zero; fit one or the other")
     if any(f in AERO for f in fit) or has_aero_moments(start):
         model = model.replace(aero_moments=True)
+    if any(f in COM for f in fit) or has_com_offset(start):
+        model = model.replace(com_offset=True)
     if any(f.startswith("velocity_moment") for f in fit) and not sees_velocity:
         raise ValueError("fit: velocity_moment_* needs velocity or pose in the logs (the moment is linear in the "
                          "body-frame velocity, which an IMU-only log does not give)")
@@ -847,6 +859,8 @@ def identify(
             if name.startswith("drag") and not model.drag:
                 continue
             if name in AERO and not model.aero_moments:
+                continue
+            if name in COM and not model.com_offset:
                 continue
             if name.startswith("tau") and not model.motor_lag:
                 continue
@@ -1121,7 +1135,7 @@ def identify(
                   "windows_train": train.num, "windows_validation": val.num,
                   "model": {"formulation": model.formulation, "integrator": str(model.integrator),
                             "motor_lag": model.motor_lag, "drag": model.drag, "layout": model.layout.name,
-                            "aero_moments": model.aero_moments},
+                            "aero_moments": model.aero_moments, "com_offset": model.com_offset},
                   "command_unit": params.command_unit, "uses_measured_rotor_speed": use_rotor_speed},
         traces=traces,
         vehicle=params_to_dict(fitted),
@@ -1213,15 +1227,20 @@ def _motor_scale_report(names: Sequence[str], theta: np.ndarray, cov: np.ndarray
 
 def what_to_fly(name: str) -> str:
     """The manoeuvre that excites a parameter (for the verdict of one that the data do not determine)."""
+    design = f"; or let `quadjax design --for {name}` compute a position trajectory that does"
     if name in ("Ixx", "Iyy") or name.startswith("rate_damping_x") or name.startswith("rate_damping_y"):
         return ("fly roll and pitch excitation: attitude or rate set-point doublets / chirps of 10-30 deg at "
-                "1-8 Hz, away from hover trim")
+                "1-8 Hz, away from hover trim" + (design if name in ("Ixx", "Iyy") else ""))
     if name in ("Izz", "C_M", RATIO) or name == "rate_damping_z":
-        return "fly yaw excitation: yaw-rate set-point steps or chirps of 1-3 rad/s with the vehicle level"
+        return ("fly yaw excitation: yaw-rate set-point steps or chirps of 1-3 rad/s with the vehicle level"
+                + (design if name in ("Izz", "C_M") else ""))
     if name in ("C_F", "thrust_const", "thrust_lin"):
         return "fly vertical excitation over a wide thrust range (climbs, descents, thrust steps) with an accelerometer"
     if name in ("tau", "tau_up", "tau_down", DELAY):
         return "fly fast command changes (rate or thrust steps) logged at 500 Hz or more"
+    if name in COM:
+        return ("fly changes of collective thrust (climbs and descents) as well as roll and pitch manoeuvres: in "
+                "hover a centre-of-mass offset and per-motor thrust differences look alike")
     if name.startswith(("drag_", "velocity_moment")):
         return "fly fast translations (1-2 m/s) in each direction with motion capture"
     return ""

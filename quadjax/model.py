@@ -57,6 +57,10 @@ class Model:
         diag(rate_damping) · ω``, with ``v_b`` the body-frame velocity
         (``params.velocity_moment`` (3, 3) N s, ``params.rate_damping`` (3,)
         N m s/rad). Off by default: zero cost, and the presets have none.
+      com_offset: the centre of mass sits at ``params.com_offset`` (x, y) m
+        from the rotors' centre, so the collective thrust ``T`` adds the torque
+        ``(-c_y T, c_x T, 0)`` (a battery or deck off centre, a taped weight).
+        Off by default: zero cost.
       gimbal_tol: the Euler formulation raises when ``|cos θ| < gimbal_tol``
         (pitch within about 0.6° of ±90° for the default 1e-2).
     """
@@ -69,6 +73,7 @@ class Model:
     thrust: str = "polynomial"
     gyroscopic: bool = False
     aero_moments: bool = False
+    com_offset: bool = False
     gimbal_tol: float = 1e-2
 
     def __post_init__(self) -> None:
@@ -82,6 +87,8 @@ class Model:
             raise ValueError(f"Model.thrust = {self.thrust!r}, expected 'polynomial' or 'quadratic'")
         if not isinstance(self.aero_moments, bool):
             raise ValueError(f"Model.aero_moments = {self.aero_moments!r}, expected True or False")
+        if not isinstance(self.com_offset, bool):
+            raise ValueError(f"Model.com_offset = {self.com_offset!r}, expected True or False")
         if not 0.0 < float(self.gimbal_tol) < 1.0:
             raise ValueError(f"Model.gimbal_tol = {self.gimbal_tol!r}, expected a number in (0, 1)")
 

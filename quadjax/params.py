@@ -48,6 +48,10 @@ class Params:
       velocity_moment: (3, 3) N s, moment linear in the body-frame velocity,
         ``τ = velocity_moment · v_b`` (rotor drag / blade flapping: a lateral
         velocity tilts the rotor discs; used with ``Model(aero_moments=True)``).
+      com_offset: (2,) m, centre of mass in the body xy-plane, measured from
+        the rotors' centre (the origin of the layout's rotor positions): the
+        thrust then acts about it, ``τ_x += -c_y T``, ``τ_y += c_x T`` with
+        ``T`` the collective thrust (used with ``Model(com_offset=True)``).
       gravity: () m/s², acting along world -z.
       u_min: () unit, lowest rotor command (used by controllers to saturate).
       u_max: () unit, highest rotor command.
@@ -67,6 +71,7 @@ class Params:
     rotor_inertia: jax.Array
     rate_damping: jax.Array
     velocity_moment: jax.Array
+    com_offset: jax.Array
     gravity: jax.Array
     u_min: jax.Array
     u_max: jax.Array
@@ -88,6 +93,7 @@ FIELD_SHAPES: dict[str, tuple[int, ...]] = {
     "rotor_inertia": (),
     "rate_damping": (3,),
     "velocity_moment": (3, 3),
+    "com_offset": (2,),
     "gravity": (),
     "u_min": (),
     "u_max": (),
@@ -107,6 +113,7 @@ FIELD_UNITS = {
     "rotor_inertia": "kg m^2",
     "rate_damping": "N m s/rad",
     "velocity_moment": "N s",
+    "com_offset": "m",
     "gravity": "m/s^2",
     "u_min": "unit",
     "u_max": "unit",
@@ -149,6 +156,7 @@ def make_params(
     rotor_inertia: float = 0.0,
     rate_damping: Any = 0.0,
     velocity_moment: Any = 0.0,
+    com_offset: Any = 0.0,
     gravity: float = 9.81,
     u_min: float = 0.0,
     u_max: float = math.inf,
@@ -159,7 +167,8 @@ def make_params(
     """Build (and by default validate) a :class:`Params`.
 
     ``drag`` may be a scalar (isotropic), a (3,) diagonal or a (3, 3) matrix;
-    ``rate_damping`` a scalar or (3,); ``velocity_moment`` 0 or a (3, 3) matrix.
+    ``rate_damping`` a scalar or (3,); ``velocity_moment`` 0 or a (3, 3) matrix;
+    ``com_offset`` 0 or (x, y) m.
     ``tau_down`` defaults to ``tau_up``. ``dtype`` defaults to JAX's default
     float (float32 unless ``jax_enable_x64``).
     """
@@ -183,6 +192,7 @@ def make_params(
         rotor_inertia=rotor_inertia,
         rate_damping=np.broadcast_to(np.asarray(rate_damping, dtype=float), (3,)),
         velocity_moment=np.broadcast_to(np.asarray(velocity_moment, dtype=float), (3, 3)),
+        com_offset=np.broadcast_to(np.asarray(com_offset, dtype=float), (2,)),
         gravity=gravity,
         u_min=u_min,
         u_max=u_max,
@@ -277,6 +287,11 @@ def has_aero_moments(params: Params) -> bool:
     return any(np.asarray(getattr(params, f)).any() for f in ("rate_damping", "velocity_moment"))
 
 
+def has_com_offset(params: Params) -> bool:
+    """Whether concrete ``params`` have a non-zero ``com_offset`` (Model(com_offset=True))."""
+    return bool(np.asarray(params.com_offset).any())
+
+
 def params_to_dict(params: Params) -> dict:
     """Every field of one vehicle's :class:`Params` as JSON-ready values (lists of floats, the unit)."""
     out: dict[str, Any] = {f: np.asarray(getattr(params, f), float).tolist() for f in FIELD_SHAPES}
@@ -286,7 +301,8 @@ def params_to_dict(params: Params) -> dict:
 
 def params_from_dict(data: Mapping[str, Any], *, source: str = "params", dtype: Any = None) -> Params:
     """The inverse of :func:`params_to_dict`, validated; errors name ``source`` and the field."""
-    optional = {"rate_damping": np.zeros(3), "velocity_moment": np.zeros((3, 3))}  # absent in older files
+    optional = {"rate_damping": np.zeros(3), "velocity_moment": np.zeros((3, 3)),  # absent in older files
+                "com_offset": np.zeros(2)}
     data = {**optional, **data}
     missing = [f for f in (*FIELD_SHAPES, "command_unit") if f not in data]
     if missing:

@@ -23,7 +23,7 @@ from quadjax import _components as C
 from quadjax import dynamics, xla_cpu
 from quadjax.integrators import explicit_rk, get_integrator
 from quadjax.model import STATE_TYPES, AnyState, Model
-from quadjax.params import FIELD_SHAPES, Params, has_aero_moments
+from quadjax.params import FIELD_SHAPES, Params, has_aero_moments, has_com_offset
 
 Array = jax.Array
 
@@ -52,7 +52,8 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
                 f"params.{name} has shape {jnp.shape(getattr(params, name))}, expected {shape} for one vehicle "
                 "(vmap over a batch of params, or use quadjax.simulate)"
             )
-    if (model.thrust == "quadratic" or model.drag == "diagonal" or not model.aero_moments) and _specializable(params):
+    if ((model.thrust == "quadratic" or model.drag == "diagonal" or not model.aero_moments or not model.com_offset)
+            and _specializable(params)):
         specialize(model, params)  # raises where params contradict the model
 
 
@@ -446,6 +447,10 @@ def simulate(
               unroll=unroll, mesh=mesh, expand_params=expand, paired=paired)
 
 
+def _show(a: Any) -> str:
+    return np.array2string(np.asarray(a), precision=4)
+
+
 def specialize(model: Model, params: Params) -> Model:
     """``model`` with the cheaper thrust and drag paths that concrete ``params`` allow.
 
@@ -464,7 +469,8 @@ def specialize(model: Model, params: Params) -> Model:
       ValueError: where ``params`` contradict ``model``: non-zero
         ``thrust_const``/``thrust_lin`` with ``Model(thrust="quadratic")``,
         off-diagonal drag with ``Model(drag="diagonal")``, non-zero
-        ``rate_damping``/``velocity_moment`` without ``Model(aero_moments=True)``.
+        ``rate_damping``/``velocity_moment`` without ``Model(aero_moments=True)``,
+        a non-zero ``com_offset`` without ``Model(com_offset=True)``.
     """
     if not _specializable(params):
         raise TypeError("specialize needs concrete parameters (call it outside jit/grad/vmap)")
@@ -473,6 +479,9 @@ def specialize(model: Model, params: Params) -> Model:
         vals = np.asarray(getattr(params, name))
         raise ValueError(f"params.{name} is non-zero (up to {np.abs(vals).max():.3g}) but Model(aero_moments=False) "
                          f"leaves the aerodynamic moments out; use Model(aero_moments=True)")
+    if not model.com_offset and has_com_offset(params):
+        raise ValueError(f"params.com_offset = {_show(params.com_offset)} m is non-zero but Model(com_offset=False) "
+                         f"leaves it out; use Model(com_offset=True)")
     const, lin, drag = (np.asarray(x) for x in (params.thrust_const, params.thrust_lin, params.drag))
     quadratic = not const.any() and not lin.any()
     if model.thrust == "quadratic" and not quadratic:
@@ -516,7 +525,8 @@ def _vehicles_per_device(states: Any, mesh: Optional[jax.sharding.Mesh]) -> int:
 def _specializable(params: Params) -> bool:
     """Whether the fields :func:`specialize` reads are concrete (not traced)."""
     return not any(isinstance(x, jax.core.Tracer) for x in (params.thrust_const, params.thrust_lin, params.drag,
-                                                            params.rate_damping, params.velocity_moment))
+                                                            params.rate_damping, params.velocity_moment,
+                                                            params.com_offset))
 
 
 def _top_level() -> bool:

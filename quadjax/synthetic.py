@@ -38,7 +38,7 @@ from quadjax.controllers import figure_eight
 from quadjax.dynamics import specific_force
 from quadjax.logs import FlightLog
 from quadjax.model import Model, initial_state
-from quadjax.params import RAD_S_PER_UNIT, Params, hover_command
+from quadjax.params import RAD_S_PER_UNIT, Params, has_com_offset, hover_command
 from quadjax.simulate import rollout
 
 
@@ -67,8 +67,9 @@ class Imperfections:
         model's at the same rotor speed (props and motors differ by several
         per cent; a chipped prop gives less).
       com_offset: (x, y) m, centre of mass from the rotors' centre in the body
-        frame: a torque ``r × T ẑ`` that grows with thrust (held over each
-        control step).
+        frame, added to the plant's ``params.com_offset`` (``Model(com_offset=True)``:
+        the thrust acts about it, a torque ``(-c_y T, c_x T, 0)`` that grows
+        with the collective thrust ``T``).
       battery_sag: fractional loss of thrust per command² from the start to the
         end of the flight (linear in time), as a battery empties under PWM
         commands; ``vbat`` the logged battery voltage at start and end.
@@ -121,7 +122,7 @@ def excitation_flight(
     noise: SensorNoise = SensorNoise(),
     torque_bias: Any = None,
     imperfections: Optional[Imperfections] = None,
-    path: str = "setpoints",
+    path: Any = "setpoints",
     seed: int = 0,
     source: str = "<synthetic>",
 ) -> FlightLog:
@@ -143,7 +144,11 @@ def excitation_flight(
       path: ``"setpoints"`` (a new random set-point every ``setpoint_every``
         s) or ``"figure8"`` (a 2 m x 1 m lemniscate every 8 s with its velocity
         as feed-forward, heading swinging ±``max_yaw`` over 6 s: the
-        closed-loop figure-8s and slow yaw of a real identification flight).
+        closed-loop figure-8s and slow yaw of a real identification flight), or
+        a function of the log's times returning a
+        :class:`quadjax.controllers.Reference` to track (its position,
+        velocity as feed-forward, and yaw), such as
+        :meth:`quadjax.design.Design.reference`.
       seed: everything random derives from it.
     """
     model = Model() if model is None else model
@@ -170,11 +175,19 @@ def excitation_flight(
         sp_p, sp_v = np.asarray(ref.pos), np.asarray(ref.vel)
         sp_y = max_yaw * np.sin(2 * np.pi * t / 6.0)
         s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
+    elif callable(path):
+        ref = path(t)
+        sp_p, sp_v, sp_y = (np.asarray(x, float) for x in (ref.pos, ref.vel, ref.yaw))
+        if sp_p.shape != (num, 3) or sp_v.shape != (num, 3) or sp_y.shape != (num,):
+            raise ValueError(f"path: the reference at the log's {num} times has positions {sp_p.shape}, velocities "
+                             f"{sp_v.shape}, yaw {sp_y.shape}; expected ({num}, 3), ({num}, 3), ({num},)")
+        s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
     elif path == "setpoints":
         sp_p, sp_v, sp_y = sp_pos[sp_idx], np.zeros((num, 3)), sp_yaw[sp_idx]
         s0 = initial_state(model, params, pos=(0.0, 0.0, 1.0))
     else:
-        raise ValueError(f"path = {path!r}, expected 'setpoints' or 'figure8'")
+        raise ValueError(f"path = {path!r}, expected 'setpoints', 'figure8' or a function of time returning a "
+                         f"Reference")
     scale = np.ones(n) if imp.motor_scale is None else np.asarray(imp.motor_scale, float)
     if scale.shape != (n,) or not (scale > 0).all():
         raise ValueError(f"imperfections.motor_scale = {imp.motor_scale!r}: expected {n} positive factors")
@@ -185,9 +198,11 @@ def excitation_flight(
         raise ValueError("imperfections.motor_scale / battery_sag need the pure quadratic thrust law "
                          "(thrust_const = thrust_lin = 0)")
     tb = jnp.zeros(3, dtype) if torque_bias is None else jnp.asarray(torque_bias, dtype)
-    states, commands = _fly(model, params, cparams, s0, jnp.asarray(exc, dtype), jnp.asarray(sp_p, dtype),
+    plant = params.replace(com_offset=params.com_offset + jnp.asarray(imp.com_offset, dtype))
+    plant_model = model.replace(com_offset=True) if has_com_offset(plant) else model
+    states, commands = _fly(plant_model, plant, cparams, s0, jnp.asarray(exc, dtype), jnp.asarray(sp_p, dtype),
                             jnp.asarray(sp_v, dtype), jnp.asarray(sp_y, dtype), dt, tb,
-                            jnp.asarray(plant_scale, dtype), jnp.asarray(imp.com_offset, dtype))
+                            jnp.asarray(plant_scale, dtype))
     truth = jax.tree.map(np.asarray, states)
     accel = np.asarray(specific_force(model, params, states))
     fields: dict[str, Any] = {"time": t, "commands": np.asarray(commands, float)}
@@ -235,7 +250,8 @@ def excitation_flight(
         fields["vbat"] = np.linspace(imp.vbat[0], imp.vbat[1], num)
     if not np.all(np.isfinite(truth.pos)) or np.abs(truth.pos - np.array([0, 0, 1.0])).max() > 5.0:
         raise RuntimeError("excitation_flight: the simulated vehicle left the flight volume; lower the excitation")
-    meta = {"format": "synthetic", "seed": seed, "excitation": excitation, "path": path}
+    meta = {"format": "synthetic", "seed": seed, "excitation": excitation,
+            "path": path if isinstance(path, str) else "reference"}
     if imperfections is not None:
         meta["imperfections"] = dataclasses.asdict(imperfections)
     return FlightLog(command_unit=params.command_unit, source=source, meta=meta, **fields)
@@ -243,8 +259,7 @@ def excitation_flight(
 
 @functools.partial(jax.jit, static_argnames=("model",))
 def _fly(model: Model, params: Params, cparams: Params, s0: Any, exc: jax.Array, sp_pos: jax.Array,
-         sp_vel: jax.Array, sp_yaw: jax.Array, dt: float, torque_bias: jax.Array, plant_scale: jax.Array,
-         com_offset: jax.Array):
+         sp_vel: jax.Array, sp_yaw: jax.Array, dt: float, torque_bias: jax.Array, plant_scale: jax.Array):
     ctrl = control.cascaded_pid(model)
     substeps = 4
 
@@ -253,10 +268,8 @@ def _fly(model: Model, params: Params, cparams: Params, s0: Any, exc: jax.Array,
         e, p, v, y, k = xs
         u, cs = ctrl.update(cs, s, control.Setpoint(pos=p, vel=v, yaw=y), cparams, dt)
         u = jnp.clip(u + e, params.u_min, params.u_max)
-        thrust = jnp.sum(params.thrust_const + s.rotor * (params.thrust_lin + params.thrust_coef * s.rotor))
-        tau = torque_bias + jnp.stack([com_offset[1] * thrust, -com_offset[0] * thrust, jnp.zeros_like(thrust)])
         s_next = rollout(model, params, s, u * k, dt / substeps, num_steps=substeps, trajectory=False,
-                         ext_torque=tau)
+                         ext_torque=torque_bias)
         return (s_next, cs), (s, u)
 
     (_, _), (states, commands) = jax.lax.scan(one, (s0, ctrl.init(cparams)), (exc, sp_pos, sp_vel, sp_yaw,

@@ -350,3 +350,23 @@ def test_rate_damping_decays_a_single_axis_spin_exponentially():
     t = 0.001 * np.arange(1, 501)
     np.testing.assert_allclose(traj.omega[:, 0], 2.0 * np.exp(-d * t / float(params.inertia[0])), rtol=1e-9)
     np.testing.assert_allclose(traj.omega[:, 1:], 0.0, atol=1e-12)
+
+
+def test_centre_of_mass_offset_moves_the_thrust_torque():
+    """Model(com_offset=True): τ = Σ (r_i − c) × T_i ẑ + yaw moments, from the rotor positions with numpy."""
+    model = qj.Model(com_offset=True)
+    c = np.array([1.5e-3, -2.5e-3])
+    params = cf21().replace(com_offset=jnp.asarray(c, F64))
+    rotor = jnp.asarray([15000.0, 16000.0, 17000.0, 18000.0], F64)
+    thrust, torque = qj.dynamics.body_wrench(model, params, rotor, jnp.zeros(4, F64), jnp.zeros(3, F64))
+    _, plain = qj.dynamics.body_wrench(qj.Model(), params, rotor, jnp.zeros(4, F64), jnp.zeros(3, F64))
+    t_i = float(params.thrust_coef) * np.asarray(rotor) ** 2
+    pos = float(params.arm_length) * np.asarray(model.layout.xy)  # (n, 2) rotor positions from the rotors' centre
+    want_xy = np.array([np.sum((pos[:, 1] - c[1]) * t_i), -np.sum((pos[:, 0] - c[0]) * t_i)])
+    np.testing.assert_allclose(np.asarray(torque)[:2], want_xy, rtol=1e-12)
+    assert float(torque[2]) == pytest.approx(float(plain[2]), rel=1e-12)  # yaw unchanged
+    assert float(thrust) == pytest.approx(t_i.sum(), rel=1e-12)
+    # A heavy side goes down: CoM towards -y (right of a forward-facing vehicle) makes a positive roll torque.
+    assert float(torque[0] - plain[0]) == pytest.approx(2.5e-3 * t_i.sum(), rel=1e-12)
+    with pytest.raises(ValueError, match=r"params.com_offset = .* m is non-zero but Model\(com_offset=False\)"):
+        qj.step(qj.Model(), params, qj.initial_state(model, params), rotor, 0.001)

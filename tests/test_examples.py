@@ -53,3 +53,11 @@ def test_trajectories_example(tmp_path):
     assert out["waypoints"]["error_m"] < 0.05
     assert out["mismatch"]["tvlqr_m"] < out["mismatch"]["open_loop_m"]
     assert (tmp_path / "flip.png").exists() and (tmp_path / "waypoints.png").exists()
+
+
+def test_design_experiment(tmp_path):
+    """The shortest design (one period between the fades) still beats the figure-8 of the same length."""
+    out = load("design_experiment").main(["--out", str(tmp_path), "--duration", "8", "--steps", "30"])
+    assert out["csv"].exists()
+    assert out["worst_designed"] < 0.05 < out["worst_figure8"]
+    assert out["peaks"]["tilt_deg"] <= 30.0

@@ -22,7 +22,7 @@ def test_presets_are_valid_and_hover_in_range(name):
 def test_presets_are_pytrees_of_arrays():
     params = qj.preset("luis2016")
     leaves = jax.tree.leaves(params)
-    assert len(leaves) == 16 and all(isinstance(x, jax.Array) for x in leaves)
+    assert len(leaves) == 17 and all(isinstance(x, jax.Array) for x in leaves)
     assert float(params.thrust_coef) == pytest.approx(3.1582e-10)
 
 

@@ -53,7 +53,7 @@ def test_replica_figure8_with_yaw_meets_the_accuracy_demands(excited):
         _, tau_scaled = qj.dynamics.body_wrench(model, TRUE, u_h * jnp.sqrt(jnp.asarray(imp.motor_scale)),
                                                 jnp.zeros(4), jnp.zeros(3))
         _, tau_plain = qj.dynamics.body_wrench(model, TRUE, jnp.full(4, u_h), jnp.zeros(4), jnp.zeros(3))
-        com = np.array([imp.com_offset[1] * weight, -imp.com_offset[0] * weight, 0.0])
+        com = np.array([-imp.com_offset[1] * weight, imp.com_offset[0] * weight, 0.0])  # the thrust about the CoM
         expect = TRIMS[k] + com + np.asarray(tau_scaled - tau_plain)
         got = np.array([rep.params[f"torque_bias_{a}[{k + 1}]"]["value"] for a in "xyz"])
         np.testing.assert_allclose(got[:2], expect[:2], rtol=0.15, atol=5e-6, err_msg=f"flight {k + 1}")

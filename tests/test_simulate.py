@@ -439,3 +439,22 @@ def test_two_steps_per_loop_iteration_equal_one(integrator, num_steps):
     _, t_plain = jax.jvp(lambda u: loss_plain(params, u), (held,), (tangent,))
     _, t_paired = jax.jvp(lambda u: loss(params, u), (held,), (tangent,))
     np.testing.assert_allclose(t_paired, t_plain, rtol=1e-12)
+
+
+def test_closed_loop_gradient_is_finite_from_rest_at_the_setpoint():
+    """Started exactly at its set-point (zero position and velocity errors), the cascaded PID's loop still has
+    finite reverse-mode gradients (its norms are floored inside the square root), equal to central differences."""
+    model = qj.Model(integrator="euler")
+    params = cf21()
+    ctrl = qj.cascaded_pid(model)
+    s0 = qj.initial_state(model, params, pos=(0.0, 0.0, 1.0))
+
+    def final_x(a):
+        sp = qj.setpoint(pos=(a, 0.0, 1.0), dtype=F64)
+        return qj.rollout_controlled(model, params, s0, ctrl, sp, 0.002, 50, trajectory=False)[0].pos[0]
+
+    g = float(jax.jit(jax.grad(final_x))(0.0))
+    assert np.isfinite(g) and g > 0
+    h = 1e-6
+    fd = (float(final_x(h)) - float(final_x(-h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-5)
