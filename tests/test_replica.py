@@ -60,12 +60,15 @@ def test_replica_figure8_with_yaw_meets_the_accuracy_demands(excited):
 
 
 def test_evaluate_ranks_the_true_parameters_first_on_the_replica(excited):
-    sets = [E.ParamSet("truth", TRUE)] + [E.load_param_set(p, mass=float(TRUE.mass), command_unit="rpm")
-                                          for p in ("crazyflie21", "crazyflie20", "luis2016")]
+    # The true vehicle with the replica's centre of mass (the model has one): what it lacks is the flight's
+    # trim and its motors' spread.
+    truth = TRUE.replace(com_offset=jnp.asarray(replica(1).com_offset, TRUE.mass.dtype))
+    sets = [E.ParamSet("truth", truth)] + [E.load_param_set(p, mass=float(TRUE.mass), command_unit="rpm")
+                                           for p in ("crazyflie21", "crazyflie20", "luis2016")]
     rep = E.evaluate(excited[1], sets, horizon=0.2)
     assert rep.best == "truth"
-    # Only just ahead of persistence: the replica's trim (CoM offset, motor spread, its own bias, ~5e-4 N m)
-    # is not in any parameter set, and over 0.2 s it dominates, as on real flights.
+    # Only ahead of persistence by a margin: the replica's trim (its own bias and the motor spread) is not in
+    # any parameter set, and over 0.2 s it dominates, as on real flights.
     assert rep.sets["truth"]["gyro_rmse"] < 0.9 * rep.sets["persistence"]["gyro_rmse"]
 
 
