@@ -170,6 +170,27 @@ def build_parser() -> argparse.ArgumentParser:
     des.add_argument("--json", type=Path, help="write the predicted standard errors, peaks and limits to JSON")
     des.add_argument("--plot", type=Path, help="save the designed path and its yaw to this image")
 
+    dia = sub.add_parser(
+        "diagnose", help="find a damaged propeller or a moved centre of mass: hover trim against reference flights",
+        description="Compare the hover trim of a flight with reference flights of the same vehicle: per rotor the "
+                    "change of thrust per command² (with the healthy spread between the references), and the "
+                    "centre-of-mass shift that would explain the same trim with the motors unchanged.")
+    dia.add_argument("log", type=Path, metavar="LOG", help="the flight to diagnose")
+    dia.add_argument("--reference", action="append", required=True, type=Path, metavar="REF_LOG",
+                     help="a flight of the same vehicle in health (repeatable; two or more give the healthy spread)")
+    dia.add_argument("--mass", type=_positive(float), required=True,
+                     help="vehicle mass in kg (to state each change in grams of thrust at the hover command)")
+    dia.add_argument("--layout", default="x", choices=sorted(LAYOUTS), help="rotor layout (default: %(default)s)")
+    dia.add_argument("--arm-length", type=_positive(float), default=0.046,
+                     help="centre to rotor axis in m (default: %(default)s, the Crazyflie's)")
+    dia.add_argument("--threshold", type=_positive(float), default=3.0,
+                     help="a change is significant beyond this many standard deviations (default: %(default)s)")
+    dia.add_argument("--motor-unit", default="pwm", choices=("pwm", "rpm", "rad_s"),
+                     help="unit of the logged commands (default: %(default)s)")
+    dia.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN", help="as for identify (repeatable)")
+    dia.add_argument("--json", type=Path, help="write the diagnosis to this JSON file")
+    dia.add_argument("--plot", type=Path, help="save the per-rotor changes and the centre-of-mass shift to this image")
+
     opt = sub.add_parser("optimize", help="optimise a trajectory: rest-to-rest goto, a waypoint course, or a 360° flip")
     opt.add_argument("--task", default="goto", choices=("goto", "waypoints", "flip"), help="(default: %(default)s)")
     opt.add_argument("--solver", default="ilqr", choices=("ilqr", "shooting", "multiple_shooting"),
@@ -201,6 +222,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return evaluate_command(parser, args)
     if args.command == "design":
         return design_command(parser, args)
+    if args.command == "diagnose":
+        return diagnose_command(parser, args)
     parser.error(f"unknown command {args.command!r}")
     return 2
 
@@ -339,6 +362,65 @@ def _time_ranges(parser: argparse.ArgumentParser, items: Sequence[str], num_logs
             parser.error(f"--time {item!r}: log {k} does not exist ({num_logs} log(s) given)")
         ranges.append((a, b) if k is None else (k - 1, a, b))
     return ranges
+
+
+def diagnose_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    from quadjax import diagnose as dg
+    from quadjax.logs import LogError, describe_variables, load_log
+
+    mapping = _pairs(parser, args.map, "--map", number=False)
+    try:
+        flight = load_log(args.log, command_unit=args.motor_unit, mapping=mapping or None)
+        refs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.reference]
+        result = dg.diagnose(flight, refs, layout=args.layout, arm_length=args.arm_length, threshold=args.threshold)
+    except (LogError, ValueError) as e:
+        print(f"quadjax diagnose: error: {e}", file=sys.stderr)
+        return 2
+    for log in [flight, *refs]:
+        print(f"signals: {describe_variables(log)}")
+    print(result.summary())
+    quarter = 1000.0 * args.mass / 4.0  # grams each rotor carries in hover
+    print(f"thrust at the hover command (mass {args.mass:g} kg, {quarter:.2f} g per rotor): "
+          + ", ".join(f"M{r['motor']} {quarter * r['change']:+.2f} g" for r in result.motors))
+    if args.json:
+        import json
+
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result.to_dict(), indent=1))
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_diagnosis(args.plot, result, args.arm_length)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def plot_diagnosis(path: Path, result: Any, arm_length: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    m = result.motors
+    x = np.arange(len(m))
+    change = np.array([r["change"] for r in m]) * 100
+    a.bar(x, change, yerr=3 * np.array([r["std"] for r in m]) * 100, capsize=4,
+          color=["tab:red" if r["significant"] and r["change"] < 0 else "tab:blue" for r in m])
+    a.axhline(0, color="k", lw=0.8)
+    a.set_xticks(x, [f"M{r['motor']}\n{r['position']}" for r in m])
+    a.set(ylabel="change of thrust per command² [%]", title="per rotor, against the reference (bars: 3 sigma)")
+    c = result.com_shift
+    b.scatter([0], [0], c="k", marker="+")
+    b.annotate("", xy=(1000 * c["x"], 1000 * c["y"]), xytext=(0, 0), arrowprops=dict(arrowstyle="->", color="tab:red"))
+    circle = plt.Circle((1000 * c["x"], 1000 * c["y"]), 3000 * c["std"], fill=False, ls="--", color="tab:red")
+    b.add_patch(circle)
+    lim = max(3.0, 1.5 * 1000 * (c["distance"] + 3 * c["std"]))
+    b.set(xlim=(-lim, lim), ylim=(-lim, lim), aspect="equal", xlabel="x [mm] (forward)", ylabel="y [mm] (left)",
+          title="centre-of-mass shift if the motors are unchanged")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def design_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:

@@ -61,3 +61,11 @@ def test_design_experiment(tmp_path):
     assert out["csv"].exists()
     assert out["worst_designed"] < 0.05 < out["worst_figure8"]
     assert out["peaks"]["tilt_deg"] <= 30.0
+
+
+def test_diagnose_propeller_synthetic(tmp_path):
+    out = load("diagnose_propeller").main(["--out", str(tmp_path), "--synthetic"])
+    weak = out["M3 10 % weaker"]
+    assert min(weak.motors, key=lambda m: m["change"])["motor"] == 3 and weak.motors[2]["significant"]
+    assert out["CoM 3 mm towards M3"].com_shift["towards"] == "towards M3 (back-left)"
+    assert len(list(tmp_path.glob("diagnose_*.png"))) == 2

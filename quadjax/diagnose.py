@@ -1,0 +1,259 @@
+"""Find the damaged propeller: per-motor thrust and centre of mass from hover trim, against reference flights.
+
+Method (steady-state trim, the first estimate of aircraft identification):
+
+1. **Hover samples** of each flight: the vehicle airborne (``z`` above
+   ``min_height`` over the flight's lowest point, where the log takes off or
+   lands), slow (``|v| < max_speed``), the mean command above a quarter of the
+   largest. Velocity comes from the log,
+   or from its positions by central differences.
+2. In steady hover the thrusts ``T_i = k_i u_i²`` (thrust per command² ``k_i``)
+   balance the weight and the three torques: with the centre of mass at
+   ``c`` and the yaw moment following each rotor's thrust (``M_i = κ T_i``,
+   the same ``κ = C_M/C_F`` for every rotor: the documented assumption),
+   ``Σ T_i = W``, ``Σ l y_i T_i = c_y W``, ``Σ l x_i T_i = c_x W``,
+   ``Σ spin_i T_i = 0``. The commands pass a first-order motor lag of
+   ``motor_tau`` s before they are squared: the rotors do not follow the
+   controller's fast jitter, and its variance in ``mean(u²)`` would dilute
+   every difference between rotors. Four equations, six unknowns (four ``k_i``, two
+   ``c``): hover alone cannot tell a centre-of-mass shift from per-motor
+   changes. A comparison with a reference flight of the same vehicle can,
+   under one assumption at a time:
+   - **motors changed, centre of mass not** (a chipped or cut propeller, a
+     worn motor): the thrusts are what they were, so ``k_i ∝ 1/mean(u_i²)``
+     up to a common factor, and the change of each rotor's thrust per
+     command² is ``r_i / median(r) - 1`` with ``r_i = mean(u_i²)_ref /
+     mean(u_i²)_flight``. The common factor (battery, mass, C_F) is not
+     observable; the median rotor is the yardstick, so with one rotor
+     changed the others read 0.
+   - **centre of mass moved, motors not** (a battery or deck shifted, a taped
+     weight): the thrust shares become ``w_i ∝ 1/r_i`` and the centre of mass
+     moved by ``l Σ (x_i, y_i) w_i`` (the reference's own offset cancels to
+     first order). Its yaw balance ``Σ spin_i w_i`` should then stay 0; the
+     report gives it as a check.
+3. **Uncertainty**: each flight's hover samples are cut into ``blocks``
+   contiguous blocks; the spread of the per-block estimates gives the standard
+   error of the flight. The **healthy spread** is the standard deviation of
+   the rotors' changes between the reference flights (each against the
+   others), pooled over the rotors (two or more references; with one, only
+   the flight's own noise is known, and the report says so). A change is
+   significant where it exceeds ``threshold`` times the combined standard
+   deviation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+from quadjax.layouts import get_layout
+from quadjax.logs import FlightLog, LogError
+
+#: Rotor positions in words, firmware numbering (Crazyflie X layout).
+POSITIONS_X = {1: "front-right", 2: "back-right", 3: "back-left", 4: "front-left"}
+
+
+@dataclasses.dataclass
+class Trim:
+    """Hover trim of one flight: per-rotor mean command², its relative scale and standard errors."""
+
+    source: str
+    samples: int
+    mean_u2: np.ndarray  # (n,)
+    block_u2: np.ndarray  # (blocks, n)
+    scale: np.ndarray  # (n,) 1/mean(u²), normalised to mean 1
+    scale_std: np.ndarray  # (n,)
+
+
+def hover_trim(log: FlightLog, *, min_height: float = 0.15, max_speed: float = 0.1, blocks: int = 8,
+               motor_tau: float = 0.05, time_range: Optional[tuple] = None) -> Trim:
+    """The hover trim of ``log`` (see the module docstring).
+
+    Raises:
+      LogError: the log has no position or velocity to find hover by, or fewer
+        than ``20 * blocks`` hover samples.
+    """
+    t = log.time
+    keep = np.ones(len(t), bool)
+    if time_range is not None:
+        keep &= (t >= time_range[0]) & (t <= time_range[1])
+    if log.vel is not None:
+        vel = log.vel
+    elif log.pos is not None:
+        vel = np.gradient(log.pos, t, axis=0)
+    else:
+        raise LogError(f"{log.source}: no position or velocity: hover cannot be found (diagnose needs "
+                       f"stateEstimate.x..z or .vx..vz, or motion capture)")
+    u = _motor_lag(np.asarray(log.commands, float), t, motor_tau)
+    ok = keep & (np.linalg.norm(vel, axis=1) < max_speed) & (u.mean(axis=1) > 0.25 * u.mean(axis=1).max())
+    if log.pos is not None and np.ptp(log.pos[:, 2]) > 2 * min_height:  # the log takes off or lands
+        ok &= log.pos[:, 2] > log.pos[:, 2].min() + min_height
+    if ok.sum() < 20 * blocks:
+        raise LogError(f"{log.source}: only {int(ok.sum())} hover samples (|v| < {max_speed} m/s, at least "
+                       f"{min_height} m up); need {20 * blocks}: fly 10 s or more of steady hover")
+    u2 = u[ok] ** 2
+    parts = np.array([p.mean(axis=0) for p in np.array_split(u2, blocks)])
+    mean = u2.mean(axis=0)
+    if not np.all(mean > 0) or not np.all(np.isfinite(mean)):
+        raise LogError(f"{log.source}: a rotor's hover command is zero or not finite ({mean}); check the commands")
+    scale = (1.0 / mean) / np.mean(1.0 / mean)
+    part_scale = (1.0 / parts) / np.mean(1.0 / parts, axis=1, keepdims=True)
+    return Trim(log.source, int(ok.sum()), mean, parts, scale, part_scale.std(axis=0, ddof=1) / math.sqrt(blocks))
+
+
+@dataclasses.dataclass
+class Diagnosis:
+    """What :func:`diagnose` found. ``to_dict()`` is the JSON of ``quadjax diagnose --json``."""
+
+    motors: list  # [{"motor", "position", "change", "std", "healthy_spread", "significant", "verdict"}]
+    com_shift: dict  # {"x", "y", "std", "distance", "towards", "yaw_balance", "yaw_balance_healthy", "note"}
+    reference: list  # [{"file", "samples", "scale"}]
+    flight: dict  # {"file", "samples", "scale"}
+    notes: list
+
+    def to_dict(self) -> dict:
+        from quadjax.identify import jsonable
+
+        return jsonable(dataclasses.asdict(self))
+
+    def summary(self) -> str:
+        lines = [f"flight {self.flight['file']} ({self.flight['samples']} hover samples) against "
+                 f"{len(self.reference)} reference flight(s)",
+                 "thrust per command² of each rotor, change against the reference (median rotor = 0):"]
+        for m in self.motors:
+            lines.append(f"  M{m['motor']} ({m['position']}): {100 * m['change']:+.1f} % ± {100 * m['std']:.1f} % "
+                         f"-- {m['verdict']}")
+        ranked = sorted(self.motors, key=lambda m: m["change"])
+        lines.append("weakest first: " + ", ".join(f"M{m['motor']} {100 * m['change']:+.1f} %" for m in ranked))
+        c = self.com_shift
+        lines.append(f"centre of mass, if the motors are unchanged: moved {1000 * c['distance']:.2f} mm "
+                     f"{c['towards']} (x {1000 * c['x']:+.2f} mm, y {1000 * c['y']:+.2f} mm, ± "
+                     f"{1000 * c['std']:.2f} mm); yaw balance {100 * c['yaw_balance']:+.1f} % "
+                     f"(healthy ±{100 * c['yaw_balance_healthy']:.1f} %)")
+        lines.append(f"  {c['note']}")
+        lines += [f"note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+
+def diagnose(flight: FlightLog, references: Sequence[FlightLog], *, layout: str = "x", arm_length: float = 0.046,
+             threshold: float = 3.0, min_height: float = 0.15, max_speed: float = 0.1, blocks: int = 8,
+             motor_tau: float = 0.05) -> Diagnosis:
+    """Compare the hover trim of ``flight`` with reference flights of the same vehicle (module docstring).
+
+    Raises:
+      ValueError: no reference, logs with different rotor counts, a bad threshold.
+      LogError: a log without enough hover (see :func:`hover_trim`).
+    """
+    references = list(references)
+    if not references:
+        raise ValueError("diagnose: no reference flight (give one or more flights of the same vehicle in health)")
+    if not threshold > 0:
+        raise ValueError(f"threshold = {threshold!r}: expected > 0")
+    lay = get_layout(layout)
+    n = lay.num_rotors
+    for log in [flight, *references]:
+        if log.num_rotors != n:
+            raise ValueError(f"{log.source}: {log.num_rotors} rotor commands, layout {lay.name!r} has {n}")
+    kw = dict(min_height=min_height, max_speed=max_speed, blocks=blocks, motor_tau=motor_tau)
+    tf = hover_trim(flight, **kw)
+    tr = [hover_trim(r, **kw) for r in references]
+    notes: list[str] = []
+    ref_u2 = np.mean([t.mean_u2 / np.mean(t.mean_u2) for t in tr], axis=0)  # each reference's level normalised
+    # Change of thrust per command²: r_i / median(r) - 1, with its block standard error.
+    ratio = ref_u2 / (tf.mean_u2 / np.mean(tf.mean_u2))
+    change = ratio / np.median(ratio) - 1.0
+    block_ratio = ref_u2[None] / (tf.block_u2 / tf.block_u2.mean(axis=1, keepdims=True))
+    block_change = block_ratio / np.median(block_ratio, axis=1, keepdims=True) - 1.0
+    std_flight = block_change.std(axis=0, ddof=1) / math.sqrt(blocks)
+    # Healthy spread: each reference against the others' mean, the same statistic.
+    if len(tr) >= 2:
+        ref_changes = []
+        for k, t in enumerate(tr):
+            others = np.mean([o.mean_u2 / np.mean(o.mean_u2) for j, o in enumerate(tr) if j != k], axis=0)
+            r = others / (t.mean_u2 / np.mean(t.mean_u2))
+            ref_changes.append(r / np.median(r) - 1.0)
+        # A reference against the mean of the other K - 1 varies by sigma^2 K / (K - 1): undo the factor. Pooled
+        # over the rotors: from two or three flights one rotor's own spread is too uncertain to judge by.
+        spread = np.full(n, math.sqrt(np.mean(np.square(ref_changes)) * (len(tr) - 1) / len(tr)))
+    else:
+        spread = np.zeros(n)
+        notes.append("one reference flight: the healthy spread between flights is unknown, only this flight's own "
+                     "noise is; give two or more references")
+    sigma = np.sqrt(std_flight**2 + spread**2)
+    names = POSITIONS_X if lay.name == "x" and n == 4 else {}
+    motors = []
+    order = np.argsort(change)
+    for i in range(n):
+        sig = abs(change[i]) > threshold * sigma[i]
+        if not sig:
+            verdict = "within the healthy spread" if len(tr) >= 2 else "no change beyond this flight's noise"
+        elif change[i] < 0:
+            verdict = "weaker, outside the healthy spread: damaged propeller or motor?"
+        else:
+            verdict = ("stronger than the median rotor, outside the healthy spread (the scales are relative: "
+                       "others may have weakened)")
+        if sig and i == order[0] and change[i] < 0:
+            verdict += " (the weakest)"
+        motors.append({"motor": i + 1, "position": names.get(i + 1, f"rotor {i + 1}"), "change": float(change[i]),
+                       "std": float(sigma[i]), "std_flight": float(std_flight[i]),
+                       "healthy_spread": float(spread[i]), "significant": bool(sig), "verdict": verdict})
+    # Centre-of-mass shift if the motors are unchanged: thrust shares w_i ∝ 1/r_i.
+    xy = np.asarray(lay.xy, float) * arm_length
+    spin = np.asarray(lay.spin, float)
+
+    def com_of(r):
+        w = (1.0 / r) / np.sum(1.0 / r)
+        return w @ xy, float(spin @ w)
+
+    (cx, cy), yaw_bal = com_of(ratio)
+    blocks_c = np.array([com_of(b)[0] for b in block_ratio])
+    std_c = float(np.sqrt(np.sum(blocks_c.std(axis=0, ddof=1) ** 2) / blocks))
+    if len(tr) >= 2:
+        ref_c, ref_yaw = [], []
+        for k, t in enumerate(tr):
+            others = np.mean([o.mean_u2 / np.mean(o.mean_u2) for j, o in enumerate(tr) if j != k], axis=0)
+            c, y = com_of(others / (t.mean_u2 / np.mean(t.mean_u2)))
+            ref_c.append(c)
+            ref_yaw.append(y)
+        scale = (len(tr) - 1) / len(tr)
+        std_c = float(math.sqrt(std_c**2 + np.mean(np.sum(np.square(ref_c), axis=1)) * scale))
+        yaw_healthy = float(math.sqrt(np.mean(np.square(ref_yaw)) * scale))
+    else:
+        yaw_healthy = 0.0
+    dist = float(math.hypot(cx, cy))
+    towards = _direction(cx, cy, xy, names) if dist > 0 else "nowhere"
+    if abs(yaw_bal) > threshold * max(yaw_healthy, 1e-12) and len(tr) >= 2:
+        note = ("hover alone cannot tell a centre-of-mass shift from per-motor changes; here the yaw balance is "
+                "off beyond the healthy spread, so a shift alone does not explain the trim: the motors (or their "
+                "yaw moments) changed too")
+    else:
+        note = ("hover alone cannot tell a centre-of-mass shift from per-motor changes: both explain this trim "
+                "(fly climbs and descents and roll/pitch manoeuvres, then quadjax identify --fit motor_scale,com)")
+    com = {"x": float(cx), "y": float(cy), "std": std_c, "distance": dist, "towards": towards,
+           "significant": bool(dist > threshold * std_c), "yaw_balance": yaw_bal,
+           "yaw_balance_healthy": yaw_healthy, "note": note}
+    return Diagnosis(motors, com,
+                     [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist()} for t in tr],
+                     {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist()}, notes)
+
+
+def _motor_lag(u: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
+    """The commands through a first-order lag of ``tau`` s (exact for held commands): what the rotors follow."""
+    if not tau > 0:
+        return u
+    out = np.empty_like(u)
+    out[0] = u[0]
+    a = np.exp(-np.diff(t, prepend=t[0]) / tau)
+    for k in range(1, len(u)):
+        out[k] = a[k] * out[k - 1] + (1.0 - a[k]) * u[k - 1]
+    return out
+
+
+def _direction(cx: float, cy: float, xy: np.ndarray, names: dict) -> str:
+    """``towards M3 (back-left)``: the rotor whose direction is nearest to the shift."""
+    d = np.array([cx, cy]) / math.hypot(cx, cy)
+    k = int(np.argmax(xy @ d / np.linalg.norm(xy, axis=1)))
+    return f"towards M{k + 1}" + (f" ({names[k + 1]})" if k + 1 in names else "")

@@ -1,0 +1,117 @@
+"""quadjax diagnose: per-rotor thrust changes and the centre-of-mass shift from hover trim.
+
+Synthetic flights with a known weak rotor or a known centre-of-mass offset (recovered within 2 % /
+0.5 mm), and the real CrazyPAD flights (skipped where ../shared is absent): E8 with M3's propeller
+cut by 3 mm and by 1 mm, E9 with M1 and M2 cut, E9 with a weight near M3.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from quadjax import diagnose as G
+from quadjax.cli import main
+from quadjax.logs import LogError, load_log
+from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight
+
+from _vehicles import NOMINAL
+
+NOISE = SensorNoise(gyro=0.02, accel=0.2, pos=5e-4, quat=5e-3)
+
+
+def hover(seed, **imp):
+    """20 s at 100 Hz, set-points within ±5 cm held 5 s, no excitation: a hover flight."""
+    return excitation_flight(NOMINAL, duration=20.0, rate=100.0, excitation=0.0, box=0.05, setpoint_every=5.0,
+                             max_yaw=0.1, noise=NOISE, imperfections=Imperfections(**imp), seed=seed,
+                             source=f"hover{seed}")
+
+
+@pytest.fixture(scope="module")
+def healthy():
+    return [hover(k) for k in range(3)]
+
+
+def test_a_rotor_ten_percent_weaker_is_found(healthy):
+    weak = hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0))
+    d = G.diagnose(weak, healthy)
+    change = [m["change"] for m in d.motors]
+    assert change[2] == pytest.approx(-0.10, abs=0.02)
+    np.testing.assert_allclose(np.delete(change, 2), 0.0, atol=0.02)
+    assert d.motors[2]["significant"] and "the weakest" in d.motors[2]["verdict"]
+    assert not any(m["significant"] for k, m in enumerate(d.motors) if k != 2)
+    # A healthy flight against the others: nothing to report.
+    d0 = G.diagnose(healthy[0], healthy[1:])
+    assert not any(m["significant"] for m in d0.motors)
+
+
+def test_a_centre_of_mass_offset_is_found(healthy):
+    c = np.array([-2.0e-3, 2.2e-3])  # 3 mm towards the back-left rotor (M3)
+    moved = hover(11, com_offset=tuple(c))
+    d = G.diagnose(moved, healthy, arm_length=float(NOMINAL.arm_length))
+    got = np.array([d.com_shift["x"], d.com_shift["y"]])
+    np.testing.assert_allclose(got, c, atol=5e-4)
+    assert d.com_shift["towards"] == "towards M3 (back-left)" and d.com_shift["significant"]
+    # The yaw balance of a pure centre-of-mass shift stays within the healthy spread; the report says hover
+    # alone cannot separate it from per-motor changes.
+    assert abs(d.com_shift["yaw_balance"]) < 3 * max(d.com_shift["yaw_balance_healthy"], 1e-3)
+    assert "cannot tell" in d.com_shift["note"]
+
+
+def real(shared_data, name):
+    return load_log(shared_data / "crazypad-cf21-defects" / name)
+
+
+def test_crazypad_e8_cut_propeller(shared_data):
+    refs = [real(shared_data, f"normal/E8_log0{k}") for k in range(3)]
+    d3 = G.diagnose(real(shared_data, "cut_M3_3mm/E8_log01"), refs)
+    change = [m["change"] for m in d3.motors]
+    assert int(np.argmin(change)) == 2 and d3.motors[2]["significant"]  # M3 the weakest, beyond the spread
+    assert -0.16 < change[2] < -0.08
+    d1 = G.diagnose(real(shared_data, "cut_M3_1mm/E8_log01"), refs)
+    assert not any(m["significant"] for m in d1.motors)  # a 1 mm cut: within the healthy spread
+    assert abs(d1.motors[2]["change"]) < 0.02
+
+
+def test_crazypad_e9_two_cut_propellers_and_a_weight(shared_data):
+    refs = [real(shared_data, f"normal/E9_log0{k}") for k in range(2)]
+    d = G.diagnose(real(shared_data, "cut_M1_M2_3mm_each_blade/E9_log04"), refs)
+    change = np.array([m["change"] for m in d.motors])
+    assert set(np.argsort(change)[:2]) == {0, 1}  # M1 and M2 the two weakest
+    assert d.motors[0]["significant"] and "weakest first: M1" in d.summary()
+    w = G.diagnose(real(shared_data, "weight_W1_near_M3/E9_log04"), refs)
+    assert w.com_shift["towards"] == "towards M3 (back-left)" and w.com_shift["significant"]
+    assert "cannot tell" in w.com_shift["note"]  # hover alone: confounded with per-motor changes, and said so
+
+
+def test_cli_json_plot_and_errors(tmp_path, healthy, capsys):
+    paths = []
+    for k, log in enumerate([hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0))] + healthy):
+        p = tmp_path / f"f{k}.csv"
+        cols = {"time": log.time, **{f"motor.m{i + 1}": log.commands[:, i] for i in range(4)},
+                **{f"pos.{a}": log.pos[:, i] for i, a in enumerate("xyz")}}
+        np.savetxt(p, np.column_stack(list(cols.values())), delimiter=",", header=",".join(cols), comments="")
+        paths.append(str(p))
+    rc = main(["diagnose", paths[0], *sum((["--reference", p] for p in paths[1:]), []), "--mass", "0.027",
+               "--motor-unit", "rpm", "--json", str(tmp_path / "d.json"), "--plot", str(tmp_path / "d.png")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "M3 (back-left): -" in out and "damaged propeller or motor? (the weakest)" in out
+    assert "g per rotor" in out
+    data = json.loads((tmp_path / "d.json").read_text())
+    assert {"motors", "com_shift", "reference", "flight"} <= set(data)
+    assert {"motor", "change", "std", "verdict"} <= set(data["motors"][2]) and data["motors"][2]["motor"] == 3
+    assert {"x", "y", "std"} <= set(data["com_shift"]) and len(data["reference"]) == 3
+    assert (tmp_path / "d.png").stat().st_size > 0
+    # Bad input: a log without position or velocity, a log with too little hover, no reference.
+    bare = tmp_path / "bare.csv"
+    np.savetxt(bare, np.column_stack([healthy[0].time, healthy[0].commands]), delimiter=",",
+               header="time,motor.m1,motor.m2,motor.m3,motor.m4", comments="")
+    assert main(["diagnose", str(bare), "--reference", paths[1], "--mass", "0.027", "--motor-unit", "rpm"]) == 2
+    assert "no position or velocity" in capsys.readouterr().err
+    short = healthy[0]
+    with pytest.raises(LogError, match=r"only \d+ hover samples"):
+        G.hover_trim(short, max_speed=1e-4)
+    with pytest.raises(ValueError, match=r"no reference flight"):
+        G.diagnose(short, [])
+    with pytest.raises(SystemExit):
+        main(["diagnose", paths[0], "--mass", "0.027"])
