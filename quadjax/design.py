@@ -332,8 +332,8 @@ def _theta_to_params(names: Sequence[str], params: Params, theta: Array, num_rot
     return p, bias, jnp.sqrt(e / jnp.mean(e))
 
 
-def information(model: Model, params: Params, states: State, commands: Array, dt: float, names: Sequence[str],
-                window: float, noise: SensorNoise, scale: float = 1.0) -> Array:
+def information(model: Model, params: Params, states: State, commands: Array, dt: Any, names: Sequence[str],
+                window: float, noise: SensorNoise, scale: Any = 1.0, window_steps: Optional[int] = None) -> Array:
     """Fisher information of ``names`` from a flight (states before each command), in the identification's windows.
 
     Each window of ``window`` seconds starts from the true state (rotor speeds
@@ -341,9 +341,10 @@ def information(model: Model, params: Params, states: State, commands: Array, dt
     :func:`quadjax.identify.identify` does; the sensitivities of its gyro and
     accelerometer samples to ``names`` (relative for positive parameters) are
     weighted by the sensor noise. ``scale`` multiplies the result (e.g. the
-    number of times the flight is repeated).
+    number of times the flight is repeated). ``window_steps`` gives the window
+    in steps where ``dt`` is traced.
     """
-    L = int(round(window / dt))
+    L = int(round(window / dt)) if window_steps is None else window_steps
     W = (commands.shape[0] - 1) // L
     idx = jnp.arange(W) * L
     start = jax.tree.map(lambda x: x[idx], states)
@@ -483,52 +484,29 @@ def design(
     dtype = params.mass.dtype
     dt = 1.0 / design_rate
     centre_a = jnp.asarray(centre, dtype)
-    grav = float(params.gravity)
-    a_max = grav * math.tan(math.radians(limits.tilt_deg))
+    a_max = float(params.gravity) * math.tan(math.radians(limits.tilt_deg))
     freqs = np.arange(1, K + 1) / period
     # Coefficient scales: a unit coefficient on every harmonic reaches about the limits.
     amp_pos = np.minimum(np.asarray(limits.box)[:, None], a_max / (2 * np.pi * freqs[None]) ** 2) / math.sqrt(K)
     amp_yaw = np.minimum(math.pi, limits.yaw_rate / (2 * np.pi * freqs)) / math.sqrt(K)
     amp = jnp.asarray(np.vstack([amp_pos, amp_yaw[None]])[..., None] * np.ones(2), dtype)  # (4, K, 2)
-    flight_t = ramp + period  # fade-in and one period: the part whose information is counted
-    t_sim = jnp.asarray(dt * np.arange(int(round(flight_t / dt)) + 1), dtype)
+    # The ascent flies the fade-in and one period; the information of the period counts, scaled to the flight.
+    t_sim = jnp.asarray(dt * np.arange(int(round((ramp + period) / dt)) + 1), dtype)
     skip = int(round(ramp / dt))
     repeats = (duration - 2 * ramp) / period * rate / design_rate
-    u_lo = params.u_min + limits.command[0] * (params.u_max - params.u_min)
-    u_hi = params.u_min + limits.command[1] * (params.u_max - params.u_min)
-    u_range = params.u_max - params.u_min
-    box = jnp.asarray(limits.box, dtype)
-    interest_list = list(interest)
-
-    surrogate = model.replace(integrator="euler")
-
-    def run(coef):
-        ref = _reference(coef, t_sim, period, ramp, duration, centre_a)
-        states, cmds = fly(surrogate, params, ref, dt)
-        return ref, states, cmds
-
-    def objective(coef_raw):
-        coef = coef_raw * amp
-        ref, states, cmds = run(coef)
-        info = information(surrogate, params, jax.tree.map(lambda x: x[skip:], states), cmds[skip:], dt, names,
-                           window, noise, scale=repeats)
-        m = marginal_information(info, names, interest_list)
-        sign, logdet = jnp.linalg.slogdet(m + 1e-12 * jnp.trace(m) * jnp.eye(m.shape[0], dtype=m.dtype))
-        pen = sum(jnp.mean(jax.nn.relu(v) ** 2) + jnp.max(jax.nn.relu(v)) ** 2
-                  for v in _whole_violations(ref, states, cmds, coef, t_sim, period, ramp, duration, centre_a, box,
-                                             limits, grav, u_lo, u_hi, u_range).values())
-        return -logdet + 1e3 * pen, logdet
-
-    grad_fn = jax.jit(jax.value_and_grad(objective, has_aux=True))
+    plan = _Plan(model=model.replace(integrator="euler"), names=tuple(names), interest=interest,
+                 window_steps=int(round(window / dt)), noise=noise, limits=limits, skip=skip)
+    shape = dict(period=jnp.asarray(period, dtype), ramp=jnp.asarray(ramp, dtype),
+                 duration=jnp.asarray(duration, dtype), dt=jnp.asarray(dt, dtype), repeats=jnp.asarray(repeats, dtype))
     rng = np.random.default_rng(seed)
     coef_raw = jnp.asarray(0.1 * rng.standard_normal((4, K, 2)), dtype)
     opt = optax.adam(learning_rate)
     state = opt.init(coef_raw)
     best = (math.inf, coef_raw)
-    for _ in range(steps):
-        (val, ld), g = grad_fn(coef_raw)
+    for k in range(steps):
+        (val, ld), g = _ascent_step(plan, coef_raw, params, amp, t_sim, centre_a, **shape)
         if debug:
-            print(f"step {_}: objective {float(val):.4g}, log det {float(ld):.4g}, |g| {float(jnp.linalg.norm(g)):.3g}")
+            print(f"step {k}: objective {float(val):.4g}, log det {float(ld):.4g}, |g| {float(jnp.linalg.norm(g)):.3g}")
         if not np.isfinite(float(val)):
             break
         if float(val) < best[0]:
@@ -541,21 +519,14 @@ def design(
                                  "(the nominal flight does not simulate)")
     coef = np.asarray(best[1] * amp)
 
-    # The whole flight, checked against the limits; scaled down where it exceeds one.
-    t_all = dt * np.arange(int(round(duration / dt)) + 1)
-
-    @jax.jit
-    def whole(c):
-        ref = _reference(c, jnp.asarray(t_all, dtype), period, ramp, duration, centre_a)
-        states, cmds = fly(model, params, ref, dt)
-        return ref, states, cmds
-
+    # The whole flight with the model itself, checked against the limits; scaled down where it exceeds one.
+    t_all = jnp.asarray(dt * np.arange(int(round(duration / dt)) + 1), dtype)
+    check = plan.replace(model=model)
     factor = 1.0
     for _ in range(30):
-        ref, states, cmds = whole(jnp.asarray(coef * factor, dtype))
-        worst = {k: float(jnp.max(v)) for k, v in _whole_violations(ref, states, cmds, coef * factor, t_all, period,
-                                                                       ramp, duration, centre_a, box, limits, grav,
-                                                                       u_lo, u_hi, u_range).items()}
+        ref, states, cmds, worst = _whole_flight(check, jnp.asarray(coef * factor, dtype), params, t_all, centre_a,
+                                                 **shape)
+        worst = {k: float(v) for k, v in worst.items()}
         if max(worst.values()) <= 0.0:
             break
         factor *= 0.93
@@ -566,10 +537,11 @@ def design(
         notes.append(f"amplitudes scaled by {factor:.2f} after the ascent to keep within the limits on the whole "
                      f"flight ({', '.join(k for k, v in worst.items())} checked)")
     coef = coef * factor
-    info = np.asarray(information(model, params, jax.tree.map(lambda x: x[skip:skip + len(t_sim)], states),
-                                  cmds[skip:skip + len(t_sim)], dt, names, window, noise, scale=repeats))
+    period_part = jax.tree.map(lambda x: x[skip:skip + len(t_sim)], (states, cmds))
+    info = np.asarray(_information_jit(model, tuple(names), plan.window_steps, noise, params, *period_part,
+                                       shape["dt"], shape["repeats"]))
     std = standard_errors(info, names)
-    m = np.asarray(marginal_information(jnp.asarray(info), names, interest_list))
+    m = np.asarray(marginal_information(jnp.asarray(info), names, list(interest)))
     logdet = float(np.linalg.slogdet(m)[1])
     std8 = figure8_standard_errors(params, duration=duration, fit=fit, model=model, rate=rate, window=window,
                                    noise=noise, centre=centre, design_rate=design_rate)
@@ -584,7 +556,65 @@ def design(
                   interest=interest, limits=limits, notes=notes, elapsed_s=time.perf_counter() - t_start)
 
 
-def _whole_violations(ref, states, cmds, coef, t, period, ramp, duration, centre, box, limits, grav, u_lo, u_hi,
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """The static part of a design (hashable: the jitted ascent is compiled once per plan and shapes)."""
+
+    model: Model
+    names: tuple
+    interest: tuple
+    window_steps: int
+    noise: SensorNoise
+    limits: Limits
+    skip: int
+
+    def replace(self, **changes: Any) -> "_Plan":
+        return dataclasses.replace(self, **changes)
+
+
+def _command_band(params: Params, limits: Limits) -> tuple:
+    span = params.u_max - params.u_min
+    return params.u_min + limits.command[0] * span, params.u_min + limits.command[1] * span, span
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _ascent_step(plan: _Plan, coef_raw, params, amp, t_sim, centre, *, period, ramp, duration, dt, repeats):
+    """Value (minus log det plus penalties), log det, and the gradient with respect to the raw coefficients."""
+
+    def objective(c_raw):
+        coef = c_raw * amp
+        ref = _reference(coef, t_sim, period, ramp, duration, centre)
+        states, cmds = fly(plan.model, params, ref, dt)
+        s = plan.skip
+        info = information(plan.model, params, jax.tree.map(lambda x: x[s:], states), cmds[s:], dt, plan.names,
+                           plan.window_steps * dt, plan.noise, scale=repeats, window_steps=plan.window_steps)
+        m = marginal_information(info, plan.names, plan.interest)
+        _, logdet = jnp.linalg.slogdet(m + 1e-12 * jnp.trace(m) * jnp.eye(m.shape[0], dtype=m.dtype))
+        viol = _whole_violations(ref, states, cmds, coef, t_sim, period, ramp, duration, centre, plan.limits,
+                                 params.gravity, *_command_band(params, plan.limits))
+        pen = sum(jnp.mean(jax.nn.relu(v) ** 2) + jnp.max(jax.nn.relu(v)) ** 2 for v in viol.values())
+        return -logdet + 1e3 * pen, logdet
+
+    return jax.value_and_grad(objective, has_aux=True)(coef_raw)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _whole_flight(plan: _Plan, coef, params, t, centre, *, period, ramp, duration, dt, repeats):
+    """The whole flight flown by the cascaded PID, and each limit's worst relative excess."""
+    ref = _reference(coef, t, period, ramp, duration, centre)
+    states, cmds = fly(plan.model, params, ref, dt)
+    viol = _whole_violations(ref, states, cmds, coef, t, period, ramp, duration, centre, plan.limits,
+                             params.gravity, *_command_band(params, plan.limits))
+    return ref, states, cmds, {k: jnp.max(v) for k, v in viol.items()}
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _information_jit(model, names, window_steps, noise, params, states, commands, dt, scale):
+    return information(model, params, states, commands, dt, names, window_steps * dt, noise, scale=scale,
+                       window_steps=window_steps)
+
+
+def _whole_violations(ref, states, cmds, coef, t, period, ramp, duration, centre, limits, grav, u_lo, u_hi,
                       u_range) -> dict:
     """Each limit's relative excess over time (> 0 where exceeded), in forms smooth everywhere (squares, not
     norms: their derivatives exist at rest)."""
@@ -594,6 +624,7 @@ def _whole_violations(ref, states, cmds, coef, t, period, ramp, duration, centre
     cos_lim = math.cos(math.radians(limits.tilt_deg))
     z_b = 1.0 - 2.0 * (states.quat[:, 1] ** 2 + states.quat[:, 2] ** 2)  # cos(tilt) of the simulated flight
     sq = lambda v: jnp.sum(v * v, axis=-1)
+    box = jnp.asarray(limits.box, states.pos.dtype)
     return {
         "box": jnp.abs(states.pos - centre[None, :]) / box[None, :] - 1.0,
         "speed": sq(ref.vel) / limits.speed**2 - 1.0,
@@ -641,8 +672,8 @@ def figure8_standard_errors(params: Params, *, duration: float = 20.0, fit: Sequ
     states, cmds = _fly_jit(model, params, ref, dt)
     # The vehicle starts on the lemniscate at rest: skip the first second of catching up.
     skip = int(round(1.0 / dt))
-    info = information(model, params, jax.tree.map(lambda x: x[skip:], states), cmds[skip:], dt, names, window,
-                       noise, scale=rate / design_rate)
+    info = _information_jit(model, tuple(names), int(round(window / dt)), noise, params,
+                            jax.tree.map(lambda x: x[skip:], states), cmds[skip:], dt, rate / design_rate)
     return standard_errors(np.asarray(info), names)
 
 

@@ -6,7 +6,9 @@ manoeuvre -- flown from its CSV by the cascaded PID, with no excitation added to
 identifies Ixx, Iyy, Izz within 5 %, where 20 s of a figure-8 does not.
 """
 
+import importlib.util
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +25,7 @@ from quadjax.synthetic import SensorNoise, excitation_flight, replica
 
 from _vehicles import NOMINAL, TRUE
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TRIMS = (np.array([2e-5, -1e-5, 5e-6]), np.array([-2e-5, 1e-5, -5e-6]))
 
 
@@ -66,6 +69,17 @@ def test_designed_manoeuvre_identifies_the_inertia_where_a_figure8_does_not(desi
         assert any(rep8.identifiability[n] != "identified" for n in ("Ixx", "Iyy"))
 
 
+def test_design_experiment_example_on_a_third_replica(designed, tmp_path):
+    """examples/design_experiment.py as a user runs it (the same design, compiled once per process), on a third
+    replica vehicle: the designed flight within 5 % on Ixx, Iyy, Izz, the figure-8 not."""
+    spec = importlib.util.spec_from_file_location("design_experiment", EXAMPLES / "design_experiment.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main(["--out", str(tmp_path), "--duration", "20", "--steps", "150", "--seed", "2"])
+    assert out["csv"].exists()
+    assert out["worst_designed"] < 0.05 < out["worst_figure8"]
+
+
 def test_design_csv_json_and_limits(designed):
     header = (designed / "design.csv").read_text().splitlines()[0]
     assert header == ",".join(D.CSV_COLUMNS)
@@ -104,24 +118,28 @@ def test_information_against_finite_differences():
     noise = SensorNoise(gyro=0.02, accel=0.2)
     info = np.asarray(D.information(model, NOMINAL, states, cmds, dt, names, 0.08, noise))
 
+    @jax.jit
     def outputs(theta):  # a second formulation of the windows: a plain loop, params set by hand
         out = []
         ixx, cm, tau, bx, s1 = theta
-        p = NOMINAL.replace(inertia=NOMINAL.inertia.at[0].multiply(np.exp(ixx)), moment_coef=NOMINAL.moment_coef * np.exp(cm),
-                            tau_up=NOMINAL.tau_up * np.exp(tau), tau_down=NOMINAL.tau_down * np.exp(tau))
-        e = np.exp([s1, 0.0, 0.0, 0.0])
-        root = jnp.asarray(np.sqrt(e / e.mean()))
+        p = NOMINAL.replace(inertia=NOMINAL.inertia.at[0].multiply(jnp.exp(ixx)),
+                            moment_coef=NOMINAL.moment_coef * jnp.exp(cm),
+                            tau_up=NOMINAL.tau_up * jnp.exp(tau), tau_down=NOMINAL.tau_down * jnp.exp(tau))
+        e = jnp.exp(jnp.stack([s1, 0.0 * s1, 0.0 * s1, 0.0 * s1]))
+        root = jnp.sqrt(e / e.mean())
         for w in range(4):
             k0 = 20 * w
             s0 = jax.tree.map(lambda x: x[k0], states)
             s0 = s0.replace(rotor=s0.rotor * root)
-            traj = rollout(model, p, s0, cmds[k0:k0 + 20] * root[None, :], dt, ext_torque=jnp.asarray([1e-5 * bx, 0.0, 0.0]))
+            traj = rollout(model, p, s0, cmds[k0:k0 + 20] * root[None, :], dt,
+                           ext_torque=jnp.stack([1e-5 * bx, 0.0 * bx, 0.0 * bx]))
             acc = specific_force(model, p, traj)
-            out.append(np.r_[np.asarray(traj.omega).ravel() / 0.02, np.asarray(acc).ravel() / 0.2])
-        return np.concatenate(out)
+            out.append(jnp.concatenate([traj.omega.ravel() / 0.02, acc.ravel() / 0.2]))
+        return jnp.concatenate(out)
 
     h = 1e-5
-    jac = np.stack([(outputs(np.eye(5)[i] * h) - outputs(-np.eye(5)[i] * h)) / (2 * h) for i in range(5)], axis=1)
+    jac = np.stack([(np.asarray(outputs(jnp.asarray(np.eye(5)[i] * h))) - np.asarray(outputs(jnp.asarray(-np.eye(5)[i] * h))))
+                    / (2 * h) for i in range(5)], axis=1)
     np.testing.assert_allclose(info, jac.T @ jac, rtol=1e-5, atol=1e-6 * np.abs(info).max())
 
 

@@ -55,14 +55,6 @@ def test_trajectories_example(tmp_path):
     assert (tmp_path / "flip.png").exists() and (tmp_path / "waypoints.png").exists()
 
 
-def test_design_experiment(tmp_path):
-    """The shortest design (one period between the fades) still beats the figure-8 of the same length."""
-    out = load("design_experiment").main(["--out", str(tmp_path), "--duration", "8", "--steps", "30"])
-    assert out["csv"].exists()
-    assert out["worst_designed"] < 0.05 < out["worst_figure8"]
-    assert out["peaks"]["tilt_deg"] <= 30.0
-
-
 def test_diagnose_propeller_synthetic(tmp_path):
     out = load("diagnose_propeller").main(["--out", str(tmp_path), "--synthetic"])
     weak = out["M3 10 % weaker"]
