@@ -394,6 +394,15 @@ def diagnose_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     return 0
 
 
+def _save_figure(fig: Any, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_diagnosis(path: Path, result: Any, arm_length: float) -> None:
     import matplotlib
 
@@ -417,10 +426,7 @@ def plot_diagnosis(path: Path, result: Any, arm_length: float) -> None:
     lim = max(3.0, 1.5 * 1000 * (c["distance"] + 3 * c["std"]))
     b.set(xlim=(-lim, lim), ylim=(-lim, lim), aspect="equal", xlabel="x [mm] (forward)", ylabel="y [mm] (left)",
           title="centre-of-mass shift if the motors are unchanged")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save_figure(fig, path)
 
 
 def design_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
@@ -488,10 +494,7 @@ def plot_design(path: Path, result: Any) -> None:
     axes[2].plot(result.t, result.yaw_rate, lw=0.8, label="yaw rate [rad/s]")
     axes[2].set(xlabel="t [s]", title="heading")
     axes[2].legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save_figure(fig, path)
 
 
 def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:

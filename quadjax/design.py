@@ -467,6 +467,9 @@ def design(
             I.get_value(params, n)  # raises a clear error for an unknown name
     if any(n in I.COM for n in names):
         model = model.replace(com_offset=True)
+    if any(I.motor_index(n) is not None for n in names) and (float(params.thrust_const) or float(params.thrust_lin)):
+        raise ValueError("design: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but the vehicle has "
+                         "thrust_const/thrust_lin; leave motor_scale out of --fit or start from a quadratic preset")
     interest = tuple(interest)
     for n in interest:
         if n not in names:

@@ -174,6 +174,8 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
         D.design(NOMINAL, duration=5.0)
     with pytest.raises(ValueError, match=r"fit name 'delay' is not supported"):
         D.design(NOMINAL, fit=["Ixx", "delay"], interest=["Ixx"])
+    with pytest.raises(ValueError, match=r"motor_scale needs the pure quadratic thrust law"):
+        D.design(NOMINAL.replace(thrust_const=NOMINAL.thrust_coef * 1e6))
     assert main(["design", "--duration", "5", "--out", str(tmp_path / "d.csv")]) == 2
     assert "duration = 5.0 s" in capsys.readouterr().err
     with pytest.raises(SystemExit):
