@@ -526,10 +526,12 @@ def design(
     t_all = jnp.asarray(dt * np.arange(int(round(duration / dt)) + 1), dtype)
     check = plan.replace(model=model)
     factor = 1.0
+    binding: list[str] = []
     for _ in range(30):
         ref, states, cmds, worst = _whole_flight(check, jnp.asarray(coef * factor, dtype), params, t_all, centre_a,
                                                  **shape)
         worst = {k: float(v) for k, v in worst.items()}
+        binding = binding or [k for k, v in worst.items() if v > 0.0]
         if max(worst.values()) <= 0.0:
             break
         factor *= 0.93
@@ -537,8 +539,8 @@ def design(
         raise RuntimeError(f"design: no scaling of the manoeuvre keeps within the limits ({worst}); "
                            f"relax the limits or check the vehicle parameters")
     if factor < 1.0:
-        notes.append(f"amplitudes scaled by {factor:.2f} after the ascent to keep within the limits on the whole "
-                     f"flight ({', '.join(k for k, v in worst.items())} checked)")
+        notes.append(f"amplitudes scaled by {factor:.2f} after the ascent: at full amplitude the whole flight "
+                     f"exceeded the {', '.join(binding)} limit{'s' if len(binding) > 1 else ''}")
     coef = coef * factor
     period_part = jax.tree.map(lambda x: x[skip:skip + len(t_sim)], (states, cmds))
     info = np.asarray(_information_jit(model, tuple(names), plan.window_steps, noise, params, *period_part,
