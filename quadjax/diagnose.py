@@ -50,7 +50,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from quadjax.layouts import get_layout
-from quadjax.logs import FlightLog, LogError
+from quadjax.logs import FlightLog, LogError, lagged
 
 #: Rotor positions in words, firmware numbering (Crazyflie X layout).
 POSITIONS_X = {1: "front-right", 2: "back-right", 3: "back-left", 4: "front-left"}
@@ -87,7 +87,7 @@ def hover_trim(log: FlightLog, *, min_height: float = 0.15, max_speed: float = 0
     else:
         raise LogError(f"{log.source}: no position or velocity: hover cannot be found (diagnose needs "
                        f"stateEstimate.x..z or .vx..vz, or motion capture)")
-    u = _motor_lag(np.asarray(log.commands, float), t, motor_tau)
+    u = lagged(log.commands, t, motor_tau)
     ok = keep & (np.linalg.norm(vel, axis=1) < max_speed) & (u.mean(axis=1) > 0.25 * u.mean(axis=1).max())
     if log.pos is not None and np.ptp(log.pos[:, 2]) > 2 * min_height:  # the log takes off or lands
         ok &= log.pos[:, 2] > log.pos[:, 2].min() + min_height
@@ -238,18 +238,6 @@ def diagnose(flight: FlightLog, references: Sequence[FlightLog], *, layout: str 
     return Diagnosis(motors, com,
                      [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist()} for t in tr],
                      {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist()}, notes)
-
-
-def _motor_lag(u: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
-    """The commands through a first-order lag of ``tau`` s (exact for held commands): what the rotors follow."""
-    if not tau > 0:
-        return u
-    out = np.empty_like(u)
-    out[0] = u[0]
-    a = np.exp(-np.diff(t, prepend=t[0]) / tau)
-    for k in range(1, len(u)):
-        out[k] = a[k] * out[k - 1] + (1.0 - a[k]) * u[k - 1]
-    return out
 
 
 def _direction(cx: float, cy: float, xy: np.ndarray, names: dict) -> str:

@@ -81,7 +81,7 @@ from tqdm.auto import tqdm
 from quadjax import dynamics
 from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
 from quadjax import rotations as rot
-from quadjax.logs import FlightLog, LogError, _interp_quat, ranges_of
+from quadjax.logs import FlightLog, LogError, _interp_quat, ranges_of, rotor_speed_outliers
 from quadjax.model import Model, State
 from quadjax.params import (RAD_S_PER_UNIT, Params, has_aero_moments, has_com_offset, hover_command, params_to_dict,
                             validate_params)
@@ -301,13 +301,16 @@ def make_windows(
     time_ranges: Optional[Sequence[tuple[float, float]]] = None,
     min_command: Optional[float] = None,
     smooth: float = 0.01,
+    valid: Optional[Sequence[np.ndarray]] = None,
 ) -> tuple[Windows, list[dict]]:
     """Resample every log onto a ``dt`` grid and cut it into windows (see the module docstring).
 
     Windows whose mean command (over rotors and the window with its pre-roll)
     is below ``min_command`` are dropped: the vehicle is on the ground or
     landing there, where contact forces the model does not have act on it.
-    The default is a quarter of the hover command of ``params``.
+    The default is a quarter of the hover command of ``params``. ``valid``:
+    per log, an (N,) or (N, n) mask of usable samples (e.g. rotor speeds
+    that are not outliers); windows touching an unusable one are dropped.
     """
     num_steps = int(round(window / dt))
     pre = int(round(preroll / dt)) if not use_rotor_speed else 0
@@ -325,7 +328,8 @@ def make_windows(
     info = []
     for li, log in enumerate(logs):
         ranges = ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]
-        kept = dropped = 0
+        kept = dropped = dropped_invalid = 0
+        bad = None if valid is None else ~np.asarray(valid[li], bool).reshape(log.num_samples, -1).all(axis=1)
         for lo, hi in ranges:
             lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
             if hi - lo < (num_steps + pre + 1) * dt:
@@ -347,6 +351,9 @@ def make_windows(
                 c = cmds[k0 - pre:k0 + num_steps]
                 if c.mean() < min_command:
                     dropped += 1
+                    continue
+                if bad is not None and bad[held[k0 - pre]:held[min(k0 + num_steps, len(grid) - 1)] + 1].any():
+                    dropped_invalid += 1
                     continue
                 kept += 1
                 rows["commands"].append(c)
@@ -373,7 +380,8 @@ def make_windows(
                     targets[s].append(meas[s][k0 + 1:k0 + 1 + num_steps])
         info.append({"file": log.source, "duration_s": round(log.duration, 6), "samples": log.num_samples,
                      "signals": log.signals, "command_unit": log.command_unit,
-                     "windows": kept, "windows_dropped_on_ground": dropped})
+                     "windows": kept, "windows_dropped_on_ground": dropped,
+                     **({"windows_dropped_invalid": dropped_invalid} if valid is not None else {})})
     if not rows["commands"]:
         raise LogError(
             f"{', '.join(l.source for l in logs)}: no window of {window} s (+ {preroll} s pre-roll) with mean command "
@@ -873,9 +881,18 @@ def identify(
         dt = float(np.round(dt, 6)) or dt
     if not dt > 0:
         raise ValueError(f"dt = {dt!r}: expected a positive step in seconds")
+    valid = None
+    if use_rotor_speed:  # a misread rotor speed would drive the simulation: drop the windows that touch one
+        valid = []
+        for log in logs:
+            bad = rotor_speed_outliers(log)
+            valid.append(~bad)
+            for i in np.flatnonzero(bad.any(axis=0)):
+                notes.append(f"{log.source}: rpm.m{i + 1} disagrees with its command in {bad[:, i].mean():.1%} of "
+                             f"the samples (an RPM deck misreading); windows touching them are dropped")
     windows, log_info = make_windows(logs, start, dt=dt, window=window, preroll=preroll, signals=signals,
                                      use_rotor_speed=use_rotor_speed, time_ranges=time_ranges,
-                                     min_command=min_command)
+                                     min_command=min_command, valid=valid)
     idx = np.arange(windows.num)
     if windows.num >= 2 * validation_every and validation_every > 1:
         val_mask = (idx % validation_every) == validation_every // 2

@@ -812,3 +812,60 @@ def load_log(path: PathLike, *, format: Optional[str] = None, **kwargs: Any) -> 
     if format == "sdlog":
         kwargs = {k: v for k, v in kwargs.items() if k in ("command_unit", "mapping")}
     return readers[format](p, **kwargs)
+
+
+# --------------------------------------------------------------------------
+# Checks of what was read
+# --------------------------------------------------------------------------
+
+
+def lagged(u: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
+    """Commands ``u`` (N, ...) held between samples ``t`` through a first-order lag of ``tau`` s (exact): what a
+    rotor with that time constant follows. ``tau <= 0`` returns ``u``."""
+    u = np.asarray(u, float)
+    if not tau > 0:
+        return u
+    out = np.empty_like(u)
+    out[0] = u[0]
+    a = np.exp(-np.diff(np.asarray(t, float), prepend=t[0]) / tau)
+    for k in range(1, len(u)):
+        out[k] = a[k] * out[k - 1] + (1.0 - a[k]) * u[k - 1]
+    return out
+
+
+def rotor_speed_outliers(log: FlightLog, *, tau: float = 0.05, threshold: float = 6.0,
+                         min_error: float = 0.1) -> np.ndarray:
+    """(N, n) mask of measured rotor speeds that disagree with their own channel's command.
+
+    Per channel, the measured speed is fitted (robustly: least squares, then
+    again without the samples beyond 3 median absolute deviations) as affine in
+    the command passed through a first-order motor lag of ``tau`` s (the
+    rotor speed of a Crazyflie motor is close to affine in its PWM), over the
+    samples where the rotor turns. A sample is an outlier where its relative
+    error exceeds both ``threshold`` robust standard deviations and
+    ``min_error`` (10 %): an RPM deck that misreads a speed range by 20-40 %,
+    a dropped or doubled pulse count. A fault over more than about a third of
+    a channel's samples cannot be told from the channel's own law. Raises ``ValueError`` for a log without
+    measured rotor speeds.
+    """
+    if log.rotor_speed is None:
+        raise ValueError(f"{log.source}: no measured rotor speeds (rpm.m1..) to check")
+    cmd = lagged(log.commands, log.time, tau)
+    out = np.zeros(log.rotor_speed.shape, bool)
+    for i in range(log.num_rotors):
+        w, c = log.rotor_speed[:, i], cmd[:, i]
+        spin = (w > 0.05 * np.max(w)) & np.isfinite(w)
+        out[:, i] = ~np.isfinite(w)
+        if spin.sum() < 10:
+            continue
+        x = c / max(float(np.max(np.abs(c[spin]))), 1e-12)
+        basis = np.column_stack([np.ones_like(x), x])
+        use = spin.copy()
+        for _ in range(3):
+            coef, *_ = np.linalg.lstsq(basis[use], w[use], rcond=None)
+            fit = basis @ coef
+            rel = (w - fit) / np.maximum(np.abs(fit), 1e-9)
+            mad = float(np.median(np.abs(rel[use] - np.median(rel[use])))) * 1.4826
+            use = spin & (np.abs(rel) <= max(3.0 * mad, 0.5 * min_error))
+        out[:, i] |= spin & (np.abs(rel) > max(threshold * mad, min_error))
+    return out

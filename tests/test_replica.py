@@ -103,3 +103,29 @@ def test_replica_sensors_and_plant():
     assert log.vbat[0] == pytest.approx(4.15) and log.vbat[-1] == pytest.approx(3.75)
     with pytest.raises(ValueError, match=r"motor_scale = \(1.0, 1.0\): expected 4 positive factors"):
         excitation_flight(TRUE, duration=1.0, imperfections=Imperfections(motor_scale=(1.0, 1.0)))
+
+
+def test_a_misreading_rpm_channel_is_found_and_its_windows_dropped():
+    """An RPM deck reading one channel 30 % high over the top of its range (as some do): the per-channel check
+    finds those samples (and hardly any healthy one), and identify from measured rotor speeds says so."""
+    import dataclasses
+
+    from quadjax.logs import rotor_speed_outliers
+
+    imp = dataclasses.replace(replica(0), rpm_fault=(2, 2150.0, 2400.0, 1.3))
+    noise = SensorNoise(rotor_speed=5.0)
+    kw = dict(duration=20.0, controller_params=NOMINAL, seed=5, noise=noise, excitation=0.1)
+    log = excitation_flight(TRUE, imperfections=imp, **kw)
+    ideal = excitation_flight(TRUE, imperfections=dataclasses.replace(imp, rpm_fault=None), **kw)
+    faulty = np.abs(log.rotor_speed - ideal.rotor_speed) > 1e-9
+    assert faulty[:, 2].sum() > 300 and not faulty[:, [0, 1, 3]].any()
+    bad = rotor_speed_outliers(log)
+    assert (bad & faulty).sum() >= 0.95 * faulty.sum()
+    assert (bad & ~faulty).sum() < 0.01 * (~faulty).sum()
+    # The same flight with PWM-named commands: identify takes the measured rotor speeds as its input.
+    fitted, rep = I.identify(dataclasses.replace(log, command_unit="pwm"), NOMINAL, ["C_F", "Ixx", "Iyy", "torque_bias"],
+                             progress=False)
+    note = " ".join(rep.identifiability["notes"])
+    assert "rpm.m3 disagrees with its command" in note and "windows touching them are dropped" in note
+    assert rep.logs[0]["windows_dropped_invalid"] > 0
+    assert abs(err(fitted, "Ixx")) < 0.05 and abs(err(fitted, "Iyy")) < 0.05
