@@ -464,7 +464,9 @@ def design_command(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     path = result.to_csv(args.out)
     print(f"wrote {path} ({len(result.t)} rows: {', '.join(D.CSV_COLUMNS)})")
     fit_arg = ",".join(n for n in args.fit.split(",") if n)
-    print(f"after flying it: quadjax identify FLIGHT --mass {float(params.mass):g} --fit {fit_arg}")
+    extra = "" if args.preset == "crazyflie21" else f" --preset {args.preset}"
+    extra += "" if args.arm_length is None else f" --arm-length {args.arm_length:g}"
+    print(f"after flying it: quadjax identify FLIGHT --mass {float(params.mass):g}{extra} --fit {fit_arg}")
     if args.json:
         import json
 
