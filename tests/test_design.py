@@ -60,13 +60,14 @@ def test_designed_manoeuvre_identifies_the_inertia_where_a_figure8_does_not(desi
         # The centre of mass the replica flies with, recovered within 0.2 mm.
         com = np.array([rep.params["com_x"]["value"], rep.params["com_y"]["value"]])
         np.testing.assert_allclose(com, replica(k).com_offset, atol=2e-4)
-        # The same vehicle, the same 20 s, a closed-loop figure-8 with slow yaw: the roll/pitch inertia is not
-        # determined to 5 % (and the report says it is not identified).
-        log8 = excitation_flight(TRUE, path="figure8", **common)
-        fitted8, rep8 = I.identify(log8, NOMINAL, fit, progress=False)
-        worst = max(abs(err(fitted8, n)) for n in ("Ixx", "Iyy"))
-        assert worst > 0.05, (k, worst)
-        assert any(rep8.identifiability[n] != "identified" for n in ("Ixx", "Iyy"))
+        if k == 0:  # (the example's test compares a figure-8 on a third replica too)
+            # The same vehicle, the same 20 s, a closed-loop figure-8 with slow yaw: the roll/pitch inertia is not
+            # determined to 5 % (and the report says it is not identified).
+            log8 = excitation_flight(TRUE, path="figure8", **common)
+            fitted8, rep8 = I.identify(log8, NOMINAL, fit, progress=False)
+            worst = max(abs(err(fitted8, n)) for n in ("Ixx", "Iyy"))
+            assert worst > 0.05, worst
+            assert any(rep8.identifiability[n] != "identified" for n in ("Ixx", "Iyy"))
 
 
 def test_design_experiment_example_on_a_third_replica(designed, tmp_path):
@@ -107,8 +108,9 @@ def test_design_csv_json_and_limits(designed):
 
 
 def test_information_against_finite_differences():
-    """The Fisher information's sensitivities (forward-mode autodiff) against central differences (float64)."""
-    model = Model()
+    """The Fisher information's sensitivities (forward-mode autodiff) against central differences (float64;
+    explicit Euler: the check is of the derivatives, not of the integrator)."""
+    model = Model(integrator="euler")
     dt = 1.0 / 250.0
     t = jnp.arange(100) * dt
     coef = jnp.zeros((4, 2, 2)).at[0, 0, 0].set(0.05).at[1, 1, 1].set(0.04).at[3, 0, 0].set(0.3)

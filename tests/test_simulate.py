@@ -453,8 +453,9 @@ def test_closed_loop_gradient_is_finite_from_rest_at_the_setpoint():
         sp = qj.setpoint(pos=(a, 0.0, 1.0), dtype=F64)
         return qj.rollout_controlled(model, params, s0, ctrl, sp, 0.002, 50, trajectory=False)[0].pos[0]
 
-    g = float(jax.jit(jax.grad(final_x))(0.0))
+    value_and_grad = jax.jit(jax.value_and_grad(final_x))
+    g = float(value_and_grad(0.0)[1])
     assert np.isfinite(g) and g > 0
     h = 1e-6
-    fd = (float(final_x(h)) - float(final_x(-h))) / (2 * h)
+    fd = (float(value_and_grad(h)[0]) - float(value_and_grad(-h)[0])) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-5)
