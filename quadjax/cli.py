@@ -382,16 +382,21 @@ def diagnose_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     quarter = 1000.0 * args.mass / 4.0  # grams each rotor carries in hover
     print(f"thrust at the hover command (mass {args.mass:g} kg, {quarter:.2f} g per rotor): "
           + ", ".join(f"M{r['motor']} {quarter * r['change']:+.2f} g" for r in result.motors))
+    _write_outputs(args, result.to_dict(), lambda path: plot_diagnosis(path, result, args.arm_length))
+    return 0
+
+
+def _write_outputs(args: argparse.Namespace, data: dict, plot: Any) -> None:
+    """``--json`` (``data``) and ``--plot`` (``plot(path)``) where asked for, each said."""
     if args.json:
         import json
 
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result.to_dict(), indent=1))
+        args.json.write_text(json.dumps(data, indent=1))
         print(f"wrote {args.json}")
     if args.plot:
-        plot_diagnosis(args.plot, result, args.arm_length)
+        plot(args.plot)
         print(f"wrote {args.plot}")
-    return 0
 
 
 def _save_figure(fig: Any, path: Path) -> None:
@@ -467,15 +472,7 @@ def design_command(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     extra = "" if args.preset == "crazyflie21" else f" --preset {args.preset}"
     extra += "" if args.arm_length is None else f" --arm-length {args.arm_length:g}"
     print(f"after flying it: quadjax identify FLIGHT --mass {float(params.mass):g}{extra} --fit {fit_arg}")
-    if args.json:
-        import json
-
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result.to_dict(), indent=1))
-        print(f"wrote {args.json}")
-    if args.plot:
-        plot_design(args.plot, result)
-        print(f"wrote {args.plot}")
+    _write_outputs(args, result.to_dict(), lambda path: plot_design(path, result))
     return 0
 
 
@@ -520,15 +517,7 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         print(f"signals: {describe_variables(log)}")
     print(f"quadjax evaluate: {len(logs)} log(s), {len(sets)} parameter set(s) + persistence, horizon {args.horizon} s")
     print(report.summary())
-    if args.json:
-        import json
-
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report.to_dict(), indent=1))
-        print(f"wrote {args.json}")
-    if args.plot:
-        plot_evaluation(args.plot, report)
-        print(f"wrote {args.plot}")
+    _write_outputs(args, report.to_dict(), lambda path: plot_evaluation(path, report))
     return 0
 
 
