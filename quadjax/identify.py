@@ -81,7 +81,7 @@ from tqdm.auto import tqdm
 from quadjax import dynamics
 from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
 from quadjax import rotations as rot
-from quadjax.logs import FlightLog, LogError, _interp_quat, ranges_of, rotor_speed_outliers
+from quadjax.logs import FlightLog, LogError, _interp_quat, euler_estimate, ranges_of, rotor_speed_outliers
 from quadjax.model import Model, State
 from quadjax.params import (RAD_S_PER_UNIT, Params, has_aero_moments, has_com_offset, hover_command, params_to_dict,
                             validate_params)
@@ -92,8 +92,11 @@ Array = jax.Array
 #: Fitted by default. The motor time constant is fitted with the inertia
 #: because the two are strongly coupled in real data (see the module docstring).
 DEFAULT_FIT = ("C_F", "C_M", "Ixx", "Iyy", "Izz", "tau", "torque_bias")
-SIGNALS = ("gyro", "accel", "pos", "vel", "quat")
-SIGNAL_UNITS = {"gyro": "rad/s", "accel": "m/s^2", "pos": "m", "vel": "m/s", "quat": "rad"}
+SIGNALS = ("gyro", "accel", "pos", "vel", "quat", "roll", "pitch", "yaw", "acc_world")
+SIGNAL_UNITS = {"gyro": "rad/s", "accel": "m/s^2", "pos": "m", "vel": "m/s", "quat": "rad", "roll": "rad",
+                "pitch": "rad", "yaw": "rad", "acc_world": "m/s^2"}
+#: Euler angles, compared (wrapped to (-π, π]) only in logs without quaternions.
+ANGLES = ("roll", "pitch", "yaw")
 RATIO = "C_M/Izz"
 
 
@@ -330,6 +333,11 @@ def make_windows(
         ranges = ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]
         kept = dropped = dropped_invalid = 0
         bad = None if valid is None else ~np.asarray(valid[li], bool).reshape(log.num_samples, -1).all(axis=1)
+        euler = None
+        if log.quat is None and (log.acc_world is not None or (log.roll is not None and log.pitch is not None)):
+            euler, how = euler_estimate(log)
+            # an angle taken from the (noisy) acceleration direction is smoothed over 0.05 s or more
+            h_angle = np.array([h_fast if how[k] == "logged" else max(h_pos, int(round(0.05 / dt))) for k in ANGLES])
         for lo, hi in ranges:
             lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
             if hi - lo < (num_steps + pre + 1) * dt:
@@ -341,12 +349,17 @@ def make_windows(
             else:
                 cmds = log.commands[held]
             meas = {}
-            for s in ("gyro", "accel", "pos", "vel"):
+            for s in ("gyro", "accel", "pos", "vel", "acc_world"):
                 if getattr(log, s) is not None:
                     a = getattr(log, s)
                     meas[s] = np.stack([np.interp(grid, log.time, a[:, i]) for i in range(a.shape[1])], axis=-1)
             if log.quat is not None:
                 meas["quat"] = _interp_quat(grid, log.time, log.quat)
+            elif euler is not None:
+                meas["euler"] = np.stack([np.interp(grid, log.time, euler[:, i]) for i in range(3)], axis=-1)
+                for i, s in enumerate(ANGLES):
+                    if getattr(log, s) is not None:
+                        meas[s] = np.interp(grid, log.time, euler[:, i])[:, None]
             for k0 in range(pre, len(grid) - num_steps, num_steps):
                 c = cmds[k0 - pre:k0 + num_steps]
                 if c.mean() < min_command:
@@ -359,8 +372,15 @@ def make_windows(
                 rows["commands"].append(c)
                 rows["log_index"].append(li)
                 rows["t0"].append(grid[k0])
+                if "euler" in meas:  # start attitude and body rates from the angles and their slopes
+                    fits = [_local_fit(grid, meas["euler"][:, i], k0, int(h_angle[i])) for i in range(3)]
+                    e0, de = np.array([f[0] for f in fits]), np.array([f[1] for f in fits])
+                    q0 = np.asarray(rot.euler_to_quat(e0), float)
+                    w_euler = np.asarray(rot.body_rates_matrix(e0), float) @ de
                 if "gyro" in meas:
                     w0, _ = _local_fit(grid, meas["gyro"], k0, h_fast)
+                elif "euler" in meas:
+                    w0 = w_euler
                 else:
                     w0 = np.zeros(3)
                 start["omega"].append(w0)
@@ -373,7 +393,8 @@ def make_windows(
                     start["vel"].append(_local_fit(grid, meas["vel"], k0, h_fast)[0])
                 else:
                     start["vel"].append(v_fit)
-                start["quat"].append(meas["quat"][k0] if "quat" in meas else np.array([1.0, 0.0, 0.0, 0.0]))
+                start["quat"].append(meas["quat"][k0] if "quat" in meas else q0 if "euler" in meas
+                                     else np.array([1.0, 0.0, 0.0, 0.0]))
                 if use_rotor_speed:
                     start["rotor"].append(cmds[k0])
                 for s in signals:
@@ -435,10 +456,12 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
         state = State(pos=s0["pos"], vel=s0["vel"], quat=s0["quat"], omega=s0["omega"], rotor=rotor)
         traj = rollout(model, params, state, cmds[preroll_steps:], dt, ext_torque=torque_bias)
         acc = specific_force(model, params, traj)
+        acc_world = rot.quat_rotate(traj.quat, acc) - params.gravity * jnp.array([0.0, 0.0, 1.0], acc.dtype)[None, :]
         if acc_bias is not None:
             acc = acc + acc_bias
-        return {"gyro": traj.omega, "accel": acc, "pos": traj.pos,
-                "vel": traj.vel, "quat": traj.quat}
+        euler = rot.quat_to_euler(traj.quat)
+        return {"gyro": traj.omega, "accel": acc, "pos": traj.pos, "vel": traj.vel, "quat": traj.quat,
+                "roll": euler[:, :1], "pitch": euler[:, 1:2], "yaw": euler[:, 2:], "acc_world": acc_world}
 
     axis = lambda b: 0 if b is not None and jnp.ndim(b) == 2 else None  # per window, or one for all
     return jax.vmap(one, in_axes=(0, 0, axis(torque_bias), axis(acc_bias)))(commands, start, torque_bias, acc_bias)
@@ -451,10 +474,16 @@ def quat_error(q_meas: Array, q_sim: Array) -> Array:
 
 
 def residuals(pred: dict, targets: dict) -> dict:
-    """Unweighted residuals (simulated - measured) per signal, (W, L, 3)."""
+    """Unweighted residuals (simulated - measured) per signal, (W, L, c); angles wrapped to (-π, π]."""
     out = {}
     for s, meas in targets.items():
-        out[s] = quat_error(meas, pred[s]) if s == "quat" else pred[s] - meas
+        if s == "quat":
+            out[s] = quat_error(meas, pred[s])
+        elif s in ANGLES:
+            d = pred[s] - meas
+            out[s] = jnp.arctan2(jnp.sin(d), jnp.cos(d))
+        else:
+            out[s] = pred[s] - meas
     return out
 
 
@@ -712,7 +741,8 @@ def identify(
         or position, since it could not be seen).
       dt: simulation and comparison step (default: the first log's median
         sample interval).
-      window, preroll: window and motor pre-roll lengths in seconds.
+      window: window length in seconds.
+      preroll: motor pre-roll length in seconds.
       time_ranges: (start, stop) pairs in log time to use in every log, and/or
         (k, start, stop) triples for log k alone (0-based; a log with triples
         uses only those); default: all of every log.
@@ -722,8 +752,10 @@ def identify(
         residual-based estimate.
       optimizer: optax transformation for the first stage (default
         ``optax.adam(0.02)``); ``optax_steps`` steps of it (0 to skip).
-      max_iterations, tol: Levenberg–Marquardt limits (relative cost change).
-      poor_std, poor_correlation: thresholds of the identifiability verdict.
+      max_iterations: Levenberg–Marquardt iteration limit.
+      tol: Levenberg–Marquardt stopping tolerance (relative cost change).
+      poor_std: relative standard error above which a parameter is poorly identified.
+      poor_correlation: correlation above which a parameter is poorly identified.
       per_log_nuisance: with several logs, fit the torque and accelerometer
         biases of each flight on their own (``torque_bias_x[2]``: the second
         log's), since trim, battery and deck placement change between flights;
@@ -766,11 +798,21 @@ def identify(
     # Signals common to all logs.
     have = [set(log.signals) for log in logs]
     signals = [s for s in SIGNALS if all(s in h for h in have)]
-    if "quat" not in signals:
-        for s in ("pos", "vel"):
-            if s in signals:
-                signals.remove(s)
-                notes.append(f"{s} not compared: the logs have no attitude to start the windows from")
+    if "quat" in signals:
+        signals = [s for s in signals if s not in ANGLES]
+    else:
+        for log in logs:
+            if log.quat is None and (log.acc_world is not None or (log.roll is not None and log.pitch is not None)):
+                how = euler_estimate(log)[1]
+                notes.append(f"{log.source}: no quaternion: windows start from the logged angles ("
+                             + ", ".join(f"{k} {v}" for k, v in how.items())
+                             + "), body rates from their slopes" + ("" if log.gyro is None else " (gyro: measured)"))
+        if not all(l.quat is not None or l.acc_world is not None or (l.roll is not None and l.pitch is not None)
+                   for l in logs):
+            for s in ("pos", "vel", "acc_world", *ANGLES):
+                if s in signals:
+                    signals.remove(s)
+                    notes.append(f"{s} not compared: the logs have no attitude to start the windows from")
     if not ({"gyro", "accel"} & set(signals)) and not signals:
         raise LogError(f"{', '.join(l.source for l in logs)}: missing required signals: need gyro, accelerometer "
                        f"or pose to compare with (found {sorted(set().union(*have))})")
@@ -834,7 +876,7 @@ def identify(
     for name in fit:
         if name.startswith("acc_bias") and "accel" not in signals:
             raise ValueError(f"fit: {name!r} needs an accelerometer in the logs")
-        if name.startswith("torque_bias") and not ({"gyro", "quat"} & set(signals)):
+        if name.startswith("torque_bias") and not ({"gyro", "quat", *ANGLES} & set(signals)):
             raise ValueError(f"fit: {name!r} needs gyro or attitude in the logs")
     if not fit:
         raise ValueError("fit: nothing left to fit")
@@ -1012,6 +1054,17 @@ def identify(
     d = np.where(std_log > 1e-12, std_log, np.inf)  # a parameter the data do not move has no correlation
     corr = np.nan_to_num(np.clip(cov / np.outer(d, d), -1.0, 1.0), nan=0.0)
     np.fill_diagonal(corr, 1.0)
+    # Near-collinear groups: a direction of the correlation matrix with eigenvalue below 1 - r (r the
+    # threshold; for two parameters exactly |correlation| > r) is a combination the data barely see; the parameters with weight in it are poorly
+    # identified together even when no single pairwise correlation passes r (a centre-of-mass offset and
+    # the roll/pitch pattern of the motor scales, in hover).
+    collinear: dict[int, list[int]] = {}
+    c_eig, c_vec = _eigh(corr)
+    for k in np.flatnonzero(c_eig < 1.0 - poor_correlation):
+        group = [int(i) for i in np.flatnonzero(np.abs(c_vec[:, k]) > 0.3)]
+        if len(group) > 1:
+            for i in group:
+                collinear.setdefault(i, sorted(set(collinear.get(i, [])) | set(group) - {i}))
     theta_np = np.asarray(theta, float)
     # A scaled coordinate far from 0 means a positive parameter that ran off by orders of magnitude
     # (towards 0 or infinity): the data do not pin it down, whatever its formal standard error.
@@ -1019,6 +1072,33 @@ def identify(
                                              (names[i] in FITTABLE and FITTABLE[names[i]].positive))
                and abs(theta_np[i]) > math.log(1e3)}
     fitted = problem.to_params(jnp.asarray(theta, dtype), start)
+    # Per-motor parameters beyond what a vehicle holding a trimmed flight could have: a rotor with less than
+    # half or more than twice the mean thrust per command², a centre of mass further out than a quarter of
+    # the arm. The fit has traded them against each other (or against model error); the parameters that
+    # moved with them are not determined either.
+    implausible: dict[str, str] = {}
+    scales = problem.motor_scales(jnp.asarray(theta, dtype))
+    if scales is not None and not np.all((np.asarray(scales) > 0.5) & (np.asarray(scales) < 2.0)):
+        for name in names:
+            if motor_index(name) is not None:
+                implausible[name] = (f"not identified by these data: the motor scales ran off to "
+                                     f"{np.array2string(np.asarray(scales, float), precision=3)}, a rotor with "
+                                     f"less than half or more than twice the mean thrust per command²")
+    arm = float(start.arm_length)
+    com_off = np.asarray(fitted.com_offset, float) if model.com_offset else np.zeros(2)
+    if any(c in names for c in COM) and np.hypot(*com_off) > 0.25 * arm:
+        for c in COM:
+            if c in names:
+                implausible[c] = (f"not identified by these data: the centre of mass ran off to "
+                                  f"({1e3 * com_off[0]:.3g}, {1e3 * com_off[1]:.3g}) mm, further out than a "
+                                  f"quarter of the arm ({1e3 * arm:.3g} mm)")
+    for i, name in enumerate(names):
+        if name in implausible or nuisance_of(name):
+            continue
+        with_ = [x for x in _group_names(names, [j for j in range(p) if names[j] in implausible
+                                                 and abs(corr[i, j]) > 0.5])]
+        if with_:
+            implausible[name] = f"not identified by these data: it moved with {', '.join(with_)}, which ran off"
     out_params = {}
     nuis = problem.nuisance(jnp.asarray(theta, dtype), start)
     for i, name in enumerate(names):
@@ -1055,7 +1135,9 @@ def identify(
                             "start": float(get_value(start, name))}
         rel = max(sd, sdr) / abs(v) if v else float("inf")
         partners = [names[j] for j in range(p) if j != i and abs(corr[i, j]) > poor_correlation]
-        if name in runaway:
+        if name in implausible:
+            identifiability[name] = implausible[name]
+        elif name in runaway:
             identifiability[name] = (f"not identified by these data: moved by a factor {math.exp(abs(theta_np[i])):.3g} "
                                      f"from its start towards {'infinity' if theta_np[i] > 0 else 'zero'}")
         elif not np.isfinite(rel) or rel > poor_std:
@@ -1063,6 +1145,10 @@ def identify(
         elif partners:
             identifiability[name] = (f"poorly identified by these data: correlation > {poor_correlation} with "
                                      f"{', '.join(partners)}")
+        elif i in collinear:
+            identifiability[name] = (f"poorly identified by these data: the data see only a combination of it "
+                                     f"with {', '.join(_group_names(names, collinear[i]))} (a direction of the "
+                                     f"correlation matrix with eigenvalue < {1.0 - poor_correlation:.3g})")
         else:
             identifiability[name] = "identified"
         if identifiability[name] != "identified" and what_to_fly(name):
@@ -1070,7 +1156,12 @@ def identify(
         if both and name == "Izz":
             identifiability[name] = ("seen only through the gyroscopic coupling of roll and pitch, not through yaw "
                                      "(C_M/Izz is the identified combination); " + identifiability[name])
-    out_params.update(_motor_scale_report(names, theta_np, cov, cov_robust, n, poor_std, identifiability))
+    out_params.update(_motor_scale_report(names, theta_np, cov, cov_robust, n, poor_std, identifiability,
+                                          implausible=implausible))
+    if any(motor_index(x) is not None for x in names) and not ({"gyro", "quat", "yaw"} & set(signals)) and n == 4:
+        notes.append("the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
+                     "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
+                     "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it")
     for name in sorted(nonfinite):
         identifiability[name] = ("not identified: the simulation's sensitivity to it overflowed (NaN or inf) during "
                                  "the fit; fix it (--fix) or start closer to a physical value"
@@ -1213,8 +1304,13 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
 
 
 def _motor_scale_report(names: Sequence[str], theta: np.ndarray, cov: np.ndarray, cov_robust: np.ndarray, n: int,
-                        poor_std: float, identifiability: dict) -> dict:
-    """All n per-rotor scales (mean 1) with delta-method standard errors from the n - 1 fitted log-scales."""
+                        poor_std: float, identifiability: dict, *,
+                        implausible: Optional[Mapping[str, str]] = None) -> dict:
+    """All n per-rotor scales (mean 1) with delta-method standard errors from the n - 1 fitted log-scales.
+
+    ``implausible``: fitted name -> verdict, for scales that ran off.
+    """
+    ran_off = next((v for k, v in (implausible or {}).items() if motor_index(k) is not None), None)
     free = [i for i, name in enumerate(names) if motor_index(name) is not None]
     if not free:
         return {}
@@ -1235,10 +1331,24 @@ def _motor_scale_report(names: Sequence[str], theta: np.ndarray, cov: np.ndarray
         name = f"{MOTOR_SCALE}_{k + 1}"
         sd, sdr = float(np.sqrt(max(var[k], 0.0))), float(np.sqrt(max(var_r[k], 0.0)))
         out[name] = {"value": float(s[k]), "std": sd, "std_robust": sdr, "unit": "1", "start": 1.0}
-        identifiability[name] = ("identified" if max(sd, sdr) <= 0.2 * poor_std else
-                                 f"poorly identified by these data: standard error {max(sd, sdr):.2g} of a scale "
-                                 f"of 1; to determine it, fly changes of collective thrust as well as roll and "
-                                 f"pitch manoeuvres")
+        how = ("; to determine it, fly changes of collective thrust as well as roll and pitch manoeuvres")
+        if ran_off:
+            identifiability[name] = ran_off + how
+        elif max(sd, sdr) > 0.2 * poor_std:
+            identifiability[name] = (f"poorly identified by these data: standard error {max(sd, sdr):.2g} of a scale "
+                                     f"of 1" + how)
+        else:
+            identifiability[name] = "identified"
+    return out
+
+
+def _group_names(names: Sequence[str], idx: Sequence[int]) -> list[str]:
+    """Names of fitted indices, the motor-scale coordinates as one "motor_scale" entry."""
+    out = []
+    for i in idx:
+        label = MOTOR_SCALE if motor_index(names[i]) is not None else names[i]
+        if label not in out:
+            out.append(label)
     return out
 
 

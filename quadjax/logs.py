@@ -18,8 +18,18 @@ name               FlightLog field             unit once loaded
 ``quat.w/x/y/z``   ``quat``                    unit quaternion, body to world
 ``gyro.x/y/z``     ``gyro``                    rad/s, body frame
 ``acc.x/y/z``      ``accel``                   m/s², body-frame specific force
+``roll``           ``roll``                    rad, ZYX Euler angle φ (body to world)
+``pitch``          ``pitch``                   rad, ZYX Euler angle θ
+``yaw``            ``yaw``                     rad, ZYX Euler angle ψ
+``acc_world.x/y/z`` ``acc_world``              m/s², world-frame acceleration (gravity not included)
 ``vbat``           ``vbat``                    V
 =================  ==========================  =====================================
+
+``roll``, ``pitch`` and ``yaw`` are for logs without a quaternion, which
+often hold only some of the three (the on-board estimate's angles);
+``acc_world`` is the estimator's world-frame acceleration, the vehicle's
+kinematic acceleration ``dv/dt`` (zero in hover). Together they fix the
+direction of the thrust, ``acc_world + g ẑ`` (see :func:`euler_estimate`).
 
 Crazyflie micro-SD binary log (versions 1 and 2), as written by the
 Crazyflie's SD-card deck::
@@ -40,12 +50,17 @@ rotor speed    ``rpm.m1``...                                   rpm
 position       ``locSrv.x/y/z``, then ``stateEstimate.x/y/z``  m
 velocity       ``stateEstimate.vx/vy/vz``                      m/s
 attitude       ``locSrv.qw..qz``, then ``stateEstimate.qw..``  quaternion
+angles         ``stateEstimate.roll``, ``.pitch``, ``.yaw``    deg (pitch negated)
+world accel.   ``stateEstimate.ax/ay/az``                      g, gravity removed
 gyro           ``gyro.x/y/z``                                  deg/s
 accelerometer  ``acc.x/y/z``                                   g
 battery        ``pm.vbat``, then ``pm.vbatMV``                 V, mV
 =============  ==============================================  ==============
 
-A vector signal comes whole from one family. ``mapping=`` (``--map``)
+The firmware logs ``stateEstimate.pitch`` with the sign of the Crazyflie 1's
+body axes (nose up is negative), so the reader negates it; roll and yaw are
+right-handed about body x and world z, as here. A vector signal comes whole
+from one family. ``mapping=`` (``--map``)
 overrides any of them. Which variable became which signal is recorded in
 ``FlightLog.meta["variables"]`` (:func:`describe_variables` prints it). When
 signals live in several event streams at different rates, the stream holding
@@ -82,8 +97,10 @@ STANDARD_GRAVITY = 9.80665
 MAGIC = 0xBC
 SDLOG_VERSIONS = (1, 2)
 
-VECTOR_SIGNALS = {"pos": "xyz", "vel": "xyz", "quat": "wxyz", "gyro": "xyz", "acc": "xyz"}
-FIELD_OF = {"pos": "pos", "vel": "vel", "quat": "quat", "gyro": "gyro", "acc": "accel"}
+VECTOR_SIGNALS = {"pos": "xyz", "vel": "xyz", "quat": "wxyz", "gyro": "xyz", "acc": "xyz", "acc_world": "xyz"}
+FIELD_OF = {"pos": "pos", "vel": "vel", "quat": "quat", "gyro": "gyro", "acc": "accel", "acc_world": "acc_world"}
+#: Scalar signals other than time, each its own canonical name and FlightLog field.
+SCALAR_SIGNALS = ("vbat", "roll", "pitch", "yaw")
 
 #: Crazyflie log variables that give each signal, in order of precedence (the first family whose
 #: variables are all in the log wins), with the factor that turns their values into SI units. ``{}``
@@ -99,11 +116,16 @@ CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
     "quat.{}": (("locSrv.q{}", 1.0), ("stateEstimate.q{}", 1.0)),
     "gyro.{}": (("gyro.{}", math.pi / 180.0),),
     "acc.{}": (("acc.{}", STANDARD_GRAVITY),),
+    "roll": (("stateEstimate.roll", math.pi / 180.0),),
+    "pitch": (("stateEstimate.pitch", -math.pi / 180.0),),
+    "yaw": (("stateEstimate.yaw", math.pi / 180.0),),
+    "acc_world.{}": (("stateEstimate.a{}", STANDARD_GRAVITY),),
     "vbat": (("pm.vbat", 1.0), ("pm.vbatMV", 1e-3)),
 }
 _SOURCE_KEYS = {"motor.m{}": [str(i) for i in range(1, 9)], "rpm.m{}": [str(i) for i in range(1, 9)],
                 "pos.{}": list("xyz"), "vel.{}": list("xyz"), "quat.{}": list("wxyz"), "gyro.{}": list("xyz"),
-                "acc.{}": list("xyz"), "vbat": [""]}
+                "acc.{}": list("xyz"), "roll": [""], "pitch": [""], "yaw": [""], "acc_world.{}": list("xyz"),
+                "vbat": [""]}
 #: Crazyflie log variable -> (canonical name, factor to SI), every variable of :data:`CRAZYFLIE_SOURCES`.
 CRAZYFLIE_NAMES: dict[str, tuple[str, float]] = {
     var.format(k): (canon.format(k), factor)
@@ -135,6 +157,10 @@ class FlightLog:
       accel: (N, 3) m/s², specific force in the body frame (what an
         accelerometer at the centre of mass reads: +g along z in hover), or None.
       vbat: (N,) V, battery voltage, or None.
+      roll, pitch, yaw: (N,) rad, ZYX Euler angles where a log has them
+        but no quaternion (any subset), or None.
+      acc_world: (N, 3) m/s², world-frame acceleration (``dv/dt``, zero in
+        hover), as the on-board estimator reports it, or None.
       source: where it came from (a path, or a description).
       meta: anything else the reader found (format version, truncation, ...).
     """
@@ -149,6 +175,10 @@ class FlightLog:
     gyro: Optional[np.ndarray] = None
     accel: Optional[np.ndarray] = None
     vbat: Optional[np.ndarray] = None
+    roll: Optional[np.ndarray] = None
+    pitch: Optional[np.ndarray] = None
+    yaw: Optional[np.ndarray] = None
+    acc_world: Optional[np.ndarray] = None
     source: str = "<memory>"
     meta: dict = dataclasses.field(default_factory=dict)
 
@@ -185,8 +215,9 @@ class FlightLog:
                                for f in ("time", "commands") + OPTIONAL_FIELDS})
 
 
-OPTIONAL_FIELDS = ("rotor_speed", "pos", "vel", "quat", "gyro", "accel", "vbat")
-_TRAILING = {"pos": 3, "vel": 3, "quat": 4, "gyro": 3, "accel": 3, "vbat": None}
+OPTIONAL_FIELDS = ("rotor_speed", "pos", "vel", "quat", "gyro", "accel", "vbat", "roll", "pitch", "yaw", "acc_world")
+_TRAILING = {"pos": 3, "vel": 3, "quat": 4, "gyro": 3, "accel": 3, "vbat": None, "roll": None, "pitch": None,
+             "yaw": None, "acc_world": 3}
 
 
 def check_log(log: FlightLog) -> None:
@@ -275,8 +306,9 @@ def from_channels(
             missing = sorted(set(names) - set(have))
             raise LogError(f"{source}: signal {sig!r} is incomplete: missing {missing}")
         fields[FIELD_OF[sig]] = np.stack([np.asarray(channels[n], dtype=float) for n in names], axis=-1)
-    if "vbat" in channels:
-        fields["vbat"] = np.asarray(channels["vbat"], dtype=float)
+    for name in SCALAR_SIGNALS:
+        if name in channels:
+            fields[name] = np.asarray(channels[name], dtype=float)
     if "quat" in fields:
         q = fields["quat"]
         _check_finite(source, "quat", q)
@@ -542,7 +574,8 @@ def describe_variables(log: "FlightLog") -> str:
 
 
 def _canon_order(canon: str) -> tuple[int, str]:
-    order = ("motor.m", "rpm.m", "pos.", "vel.", "quat.", "gyro.", "acc.", "vbat")
+    order = ("motor.m", "rpm.m", "pos.", "vel.", "quat.", "roll", "pitch", "yaw", "gyro.", "acc.", "acc_world.",
+             "vbat")
     return next((i for i, p in enumerate(order) if canon.startswith(p)), len(order)), canon
 
 
@@ -600,8 +633,9 @@ def write_crazyflie_log(path: PathLike, log: FlightLog, *, version: int = 2, pos
 
     The fast stream ``fixedFrequency`` holds ``acc`` (g), ``gyro`` (deg/s),
     ``motor.m*`` (uint16 for PWM, float otherwise) and ``rpm.m*``; pose and
-    velocity go to a second stream ``pose`` (``locSrv.*``, ``stateEstimate.v*``)
-    holding every ``pose_every``-th sample, as a motion-capture system at a
+    velocity go to a second stream ``pose`` (``locSrv.*``, ``stateEstimate.v*``,
+    and the estimator's ``stateEstimate.roll/pitch/yaw`` and ``.ax/ay/az``
+    where the log has Euler angles or a world-frame acceleration) holding every ``pose_every``-th sample, as a motion-capture system at a
     lower rate would.
     """
     fast: dict[str, np.ndarray] = {}
@@ -629,6 +663,11 @@ def write_crazyflie_log(path: PathLike, log: FlightLog, *, version: int = 2, pos
         slow.update({f"locSrv.q{a}": log.quat[sl, i] for i, a in enumerate("wxyz")})
     if log.vel is not None:
         slow.update({f"stateEstimate.v{a}": log.vel[sl, i] for i, a in enumerate("xyz")})
+    for name, sign in (("roll", 1.0), ("pitch", -1.0), ("yaw", 1.0)):
+        if getattr(log, name) is not None:
+            slow[f"stateEstimate.{name}"] = sign * np.degrees(getattr(log, name)[sl])
+    if log.acc_world is not None:
+        slow.update({f"stateEstimate.a{a}": log.acc_world[sl, i] / STANDARD_GRAVITY for i, a in enumerate("xyz")})
     if slow:
         streams.append(("pose", log.time[sl], slow, {k: "f" for k in slow}))
     write_sdlog(path, streams, version=version)
@@ -661,10 +700,11 @@ def read_csv(
     ``motor.m1``, ``gyro.x``, ``quat.w``, ...) unless ``mapping`` renames
     them: ``{"gyro.x": "gyro_x", "time": "timestamp"}``. Units of the file are
     declared by ``time_unit`` (s, ms, us), ``gyro_unit`` (rad_s, deg_s),
-    ``acc_unit`` (m_s2, g), ``rotor_unit`` (rpm, rad_s) and ``quat_order``
+    ``acc_unit`` (m_s2, g; for ``acc`` and ``acc_world``), ``rotor_unit`` (rpm, rad_s) and ``quat_order``
     (``"wxyz"``, or ``"xyzw"`` when the columns named ``quat.w/x/y/z`` hold a
     scalar-last quaternion in that column order: ``quat.w`` is then read as x).
-    Columns not mentioned are ignored.
+    Euler angles (``roll``, ``pitch``, ``yaw``) are in radians. Columns not
+    mentioned are ignored.
 
     Raises:
       LogError: no header, a mapped column missing, a value that is not a
@@ -715,8 +755,9 @@ def read_csv(
     for a in "xyz":
         if f"gyro.{a}" in channels:
             channels[f"gyro.{a}"] = channels[f"gyro.{a}"] * GYRO_UNITS[gyro_unit]
-        if f"acc.{a}" in channels:
-            channels[f"acc.{a}"] = channels[f"acc.{a}"] * ACC_UNITS[acc_unit]
+        for sig in ("acc", "acc_world"):
+            if f"{sig}.{a}" in channels:
+                channels[f"{sig}.{a}"] = channels[f"{sig}.{a}"] * ACC_UNITS[acc_unit]
     for k in [k for k in channels if k.startswith("rpm.m")]:
         channels[k] = channels[k] * ROTOR_UNITS[rotor_unit]
     if quat_order == "xyzw" and "quat.w" in channels:
@@ -726,7 +767,7 @@ def read_csv(
 
 
 def _is_canonical(name: str) -> bool:
-    if name in ("time", "vbat"):
+    if name == "time" or name in SCALAR_SIGNALS:
         return True
     for prefix in ("motor.m", "rpm.m"):
         if name.startswith(prefix) and name[len(prefix):].isdigit():
@@ -869,3 +910,45 @@ def rotor_speed_outliers(log: FlightLog, *, tau: float = 0.05, threshold: float 
             use = spin & (np.abs(rel) <= max(3.0 * mad, 0.5 * min_error))
         out[:, i] |= spin & (np.abs(rel) > max(threshold * mad, min_error))
     return out
+
+
+def euler_estimate(log: FlightLog, *, gravity: float = STANDARD_GRAVITY) -> tuple[np.ndarray, dict[str, str]]:
+    """ZYX Euler angles (N, 3) of a log without quaternions, from whatever it holds, and where each came from.
+
+    Each of roll, pitch and yaw as logged where it is; a missing roll or pitch
+    from the direction of the thrust, which the world-frame acceleration
+    gives (body z is along ``acc_world + g ẑ`` when drag is small: with the
+    logged yaw ψ and ``n = R_z(-ψ)(acc_world + g ẑ)``,
+    ``φ = atan2(-n_y, √(n_x² + n_z²))``, ``θ = atan2(n_x, n_z)``); a missing
+    yaw is taken as 0 (the usual position-hold set-point), which only rotates
+    world-frame signals about z. Yaw is unwrapped (continuous).
+
+    Returns:
+      ``(euler, how)``: ``how`` maps ``"roll"``, ``"pitch"``, ``"yaw"`` to
+      ``"logged"``, ``"from acc_world"`` or ``"taken as 0"``.
+
+    Raises:
+      LogError: the log has quaternions (use them), or roll or pitch is
+        missing with no world-frame acceleration to take it from.
+    """
+    if log.quat is not None:
+        raise LogError(f"{log.source}: the log has attitude quaternions; Euler angles are not estimated")
+    n = log.num_samples
+    how = {"yaw": "logged" if log.yaw is not None else "taken as 0"}
+    yaw = np.unwrap(log.yaw) if log.yaw is not None else np.zeros(n)
+    angles = {"roll": log.roll, "pitch": log.pitch}
+    missing = [k for k, a in angles.items() if a is None]
+    if missing and log.acc_world is None:
+        raise LogError(f"{log.source}: no attitude: the log has no quaternion and no {' or '.join(missing)} angle, "
+                       f"and no world-frame acceleration (stateEstimate.ax/ay/az) to take "
+                       f"{'it' if len(missing) == 1 else 'them'} from")
+    if missing:
+        f = log.acc_world + np.array([0.0, 0.0, gravity])
+        c, s = np.cos(yaw), np.sin(yaw)
+        nx, ny, nz = c * f[:, 0] + s * f[:, 1], -s * f[:, 0] + c * f[:, 1], f[:, 2]
+        derived = {"roll": np.arctan2(-ny, np.hypot(nx, nz)), "pitch": np.arctan2(nx, nz)}
+    for k in ("roll", "pitch"):
+        how[k] = "logged" if angles[k] is not None else "from acc_world"
+        if angles[k] is None:
+            angles[k] = derived[k]
+    return np.stack([angles["roll"], angles["pitch"], yaw], axis=-1), {k: how[k] for k in ("roll", "pitch", "yaw")}

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from quadjax import diagnose as G
+from quadjax import identify as I
+from quadjax import rotations as rot
 from quadjax.cli import main
 from quadjax.logs import LogError, load_log
 from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight
@@ -58,6 +60,27 @@ def test_a_centre_of_mass_offset_is_found(healthy):
     assert "cannot tell" in d.com_shift["note"]
 
 
+def without_imu(log, yaw=True):
+    """What a CrazyPAD-style log holds: position, the estimator's roll (and yaw) and world-frame acceleration."""
+    e = np.asarray(rot.quat_to_euler(log.quat))
+    acc_world = np.asarray(rot.quat_rotate(log.quat, log.accel)) - np.array([0.0, 0.0, float(NOMINAL.gravity)])
+    return log.replace(quat=None, gyro=None, accel=None, roll=e[:, 0], yaw=e[:, 2] if yaw else None,
+                       acc_world=acc_world)
+
+
+def test_identify_motor_scales_from_a_log_without_imu():
+    """identify --fit motor_scale on a hover log with no gyro, accelerometer or quaternion: windows start from
+    the logged roll/yaw and the pitch the world-frame acceleration implies; the weak rotor within 2 %."""
+    log = without_imu(hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0)))
+    _, rep = I.identify(log, NOMINAL, ["motor_scale"], progress=False)
+    s = np.array([rep.params[f"motor_scale_{k}"]["value"] for k in range(1, 5)])
+    assert s[2] / np.delete(s, 2).mean() == pytest.approx(0.9, abs=0.02)
+    assert all(rep.identifiability[f"motor_scale_{k}"] == "identified" for k in range(1, 5))
+    assert rep.settings["signals"] == ["pos", "roll", "yaw", "acc_world"]
+    assert any("windows start from the logged angles (roll logged, pitch from acc_world, yaw logged)" in n
+               for n in rep.identifiability["notes"])
+
+
 def real(shared_data, name):
     return load_log(shared_data / "crazypad-cf21-defects" / name)
 
@@ -82,6 +105,29 @@ def test_crazypad_e9_two_cut_propellers_and_a_weight(shared_data):
     w = G.diagnose(real(shared_data, "weight_W1_near_M3/E9_log04"), refs)
     assert w.com_shift["towards"] == "towards M3 (back-left)" and w.com_shift["significant"]
     assert "cannot tell" in w.com_shift["note"]  # hover alone: confounded with per-motor changes, and said so
+
+
+def test_identify_without_imu_on_crazypad(shared_data, capsys):
+    """The per-motor scales that identify fits from a real IMU-less hover flight agree with its hover trim
+    within 2 %; with the centre of mass fitted too, and no yaw in the log, it says the data do not determine
+    them (in hover the two trade against each other; here they run off to values no trimmed vehicle has)."""
+    import jax.numpy as jnp
+
+    from quadjax import preset
+    from quadjax.params import pwm_params
+
+    log = real(shared_data, "normal/E8_log00")
+    start = pwm_params(preset("crazyflie21", dtype=jnp.float64)).replace(mass=jnp.float64(0.033))
+    _, rep = I.identify(log, start, ["C_F", "motor_scale"], progress=False)
+    s = np.array([rep.params[f"motor_scale_{k}"]["value"] for k in range(1, 5)])
+    np.testing.assert_allclose(s, G.hover_trim(log).scale, atol=0.02)
+    path = shared_data / "crazypad-cf21-defects" / "cut_M3_3mm" / "E8_log01"
+    assert main(["identify", str(path), "--mass", "0.033", "--fit", "motor_scale,com", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: line for line in out.splitlines() if line.startswith(("com_", "motor_scale_"))}
+    assert len(rows) == 6 and all(("poorly identified" in r or "not identified" in r) for r in rows.values())
+    assert "stateEstimate.roll" in out and "yaw taken as 0" in out
+    assert "acts only on yaw, so that part of the motor scales is not seen" in out
 
 
 def test_cli_json_plot_and_errors(tmp_path, healthy, capsys):

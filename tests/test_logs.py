@@ -293,3 +293,54 @@ def test_firmware_log_names_need_no_mapping_and_are_reported(tmp_path):
     L.write_sdlog(path, [("fixedFrequency", t, values, codes)])
     mapped = L.read_sdlog(path, mapping={f"motor.m{i}": f"motor.m{i}" for i in range(1, 5)})
     np.testing.assert_array_equal(mapped.commands[:, 3], power["motor.m4"])
+
+
+def test_estimator_angles_and_world_acceleration_in_firmware_units(tmp_path):
+    """stateEstimate.roll/pitch/yaw (deg, pitch with the firmware's inverted sign) and .ax/ay/az (g, world frame,
+    gravity removed) become roll/pitch/yaw in rad and acc_world in m/s²; the writer inverts the reader."""
+    n = 60
+    t = np.arange(n) * 0.01
+    roll, pitch, yaw = 0.1 * np.sin(t), -0.05 + 0 * t, np.linspace(3.0, 3.3, n)  # yaw crosses +180 deg
+    wrapped = np.angle(np.exp(1j * yaw))
+    values = {"motor.m1": np.full(n, 4e4), "motor.m2": np.full(n, 4e4), "motor.m3": np.full(n, 4e4),
+              "motor.m4": np.full(n, 4e4), "stateEstimate.roll": np.degrees(roll),
+              "stateEstimate.pitch": -np.degrees(pitch), "stateEstimate.yaw": np.degrees(wrapped),
+              "stateEstimate.ax": 0.1 + 0 * t, "stateEstimate.ay": 0 * t, "stateEstimate.az": -0.02 + 0 * t}
+    codes = {k: ("H" if k.startswith("motor") else "f") for k in values}
+    L.write_sdlog(tmp_path / "pad.bin", [("fixedFrequency", t, values, codes)], version=2)
+    log = L.read_sdlog(tmp_path / "pad.bin")
+    assert log.signals == ["roll", "pitch", "yaw", "acc_world"]
+    np.testing.assert_allclose(log.roll, roll, atol=1e-6)
+    np.testing.assert_allclose(log.pitch, pitch, atol=1e-6)  # nose up is positive here, negative in the file
+    np.testing.assert_allclose(log.acc_world, np.c_[0.1 + 0 * t, 0 * t, -0.02 + 0 * t] * L.STANDARD_GRAVITY, rtol=1e-6)
+    assert "roll <- stateEstimate.roll" in L.describe_variables(log)
+    euler, how = L.euler_estimate(log)
+    assert how == {"roll": "logged", "pitch": "logged", "yaw": "logged"}
+    np.testing.assert_allclose(euler[:, 2], yaw, atol=1e-6)  # unwrapped across ±180 deg
+    L.write_crazyflie_log(tmp_path / "back.bin", log)
+    back = L.read_sdlog(tmp_path / "back.bin")
+    for name in ("roll", "pitch", "yaw", "acc_world"):
+        np.testing.assert_allclose(getattr(back, name), getattr(log, name)[: back.num_samples], atol=1e-5)
+
+
+def test_missing_tilt_angles_come_from_the_thrust_direction():
+    """Body z of a known attitude, scaled to a specific force and minus gravity, is what the estimator logs as
+    world acceleration; roll and pitch recovered from it to 1e-9 rad with the yaw logged."""
+    from quadjax import rotations as rot
+
+    rng = np.random.default_rng(0)
+    n = 40
+    euler = np.c_[rng.uniform(-0.6, 0.6, n), rng.uniform(-0.6, 0.6, n), rng.uniform(-3, 3, n)]
+    R = np.asarray(rot.euler_to_rotmat(euler), float)
+    f = 11.0 * R[:, :, 2]  # thrust along body z, any magnitude
+    acc_world = f - np.array([0.0, 0.0, 9.80665])
+    log = L.FlightLog(time=np.arange(n) * 0.01, commands=np.ones((n, 4)), yaw=np.unwrap(euler[:, 2]),
+                      acc_world=acc_world)
+    got, how = L.euler_estimate(log)
+    assert how == {"roll": "from acc_world", "pitch": "from acc_world", "yaw": "logged"}
+    np.testing.assert_allclose(got[:, :2], euler[:, :2], atol=1e-9)
+    got, how = L.euler_estimate(log.replace(yaw=None))
+    assert how["yaw"] == "taken as 0" and np.all(got[:, 2] == 0.0)
+    with pytest.raises(L.LogError, match=r"no attitude: the log has no quaternion and no roll or pitch angle, and "
+                                         r"no world-frame acceleration"):
+        L.euler_estimate(log.replace(acc_world=None))
