@@ -11,7 +11,7 @@ RLVENV ?= .venv-rl
 RLPY := $(RLVENV)/bin/python
 RLSTAMP := $(RLVENV)/.installed-rl
 
-.PHONY: demo demo-fleet test test-core test-rl train-hover bench bench-rl venv venv-rl clean
+.PHONY: demo demo-fleet test test-core test-rl train-hover bench bench-rl venv venv-rl docs docs-serve clean
 
 venv: $(STAMP)
 
@@ -56,8 +56,15 @@ bench: $(STAMP)
 	$(PY) benchmarks/identify.py
 	$(PY) benchmarks/trajopt.py
 
+# The documentation site (mkdocs-material + mkdocstrings) into site/; the tests build it with --strict.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict
+
+docs-serve: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs serve
+
 bench-rl: $(RLSTAMP)
 	$(RLPY) benchmarks/env_throughput.py
 
 clean:
-	rm -rf $(VENV) $(RLVENV) out .pytest_cache
+	rm -rf $(VENV) $(RLVENV) out site .pytest_cache

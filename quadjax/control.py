@@ -1,6 +1,6 @@
 """Feedback control: a cascaded PID that flies a vehicle to a set-point.
 
-The cascade follows the Crazyflie firmware's structure (seed 000 §IX asks for
+The cascade follows the Crazyflie firmware's structure (Dorsey's notes §IX asks for
 feedback that guides the vehicle to desired positions)::
 
     position --P--> velocity --PI--> acceleration --> thrust vector

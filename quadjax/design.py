@@ -443,11 +443,14 @@ def design(
       rate: the log rate (Hz) the flight will be recorded at (the information
         grows with the number of samples).
       window: the identification's window (s).
-      period, ramp, max_frequency: the multisine's period (s), fade (s) and
-        highest harmonic (Hz).
+      period: the multisine's period (s).
+      ramp: its fade in and out (s).
+      max_frequency: its highest harmonic (Hz).
       noise: sensor noise of the information (gyro and accelerometer).
       centre: (x, y, z) m, where the flight starts and ends in hover.
-      steps, learning_rate, seed: the Adam ascent and its random start.
+      steps: steps of the Adam ascent.
+      learning_rate: its learning rate.
+      seed: its random start.
       design_rate: the rate (Hz) at which the design's flight is simulated
         (lower than ``rate`` for speed; the information is rescaled).
 

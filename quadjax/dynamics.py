@@ -9,13 +9,13 @@ One wrench model feeds all three kinematic formulations:
   ``τx = Σ y_i F_i``, ``τy = -Σ x_i F_i``; ``τz = -Σ spin_i M_i``;
 * with ``Model.gyroscopic``: the rotors' angular momentum
   ``h = I_r Σ spin_i Ω_i`` (Ω in rad/s) adds ``-ω × (0, 0, h)`` and their
-  acceleration adds ``-I_r Σ spin_i Ω̇_i`` about z (seed 000 §VII.B.2: Γ and
+  acceleration adds ``-I_r Σ spin_i Ω̇_i`` about z (Dorsey's notes §VII.B.2: Γ and
   ``I_M ω̇``);
-* drag ``F_b = -D v_b`` in the body frame (seed 000 §VII.A.3 is the isotropic
+* drag ``F_b = -D v_b`` in the body frame (Dorsey's notes §VII.A.3 is the isotropic
   case ``D = k_d·I``, for which body and world forms coincide);
 * gravity ``(0, 0, -m g)`` in the world frame.
 
-Rigid body (Newton–Euler, seed 000 §V, diagonal inertia ``I``)::
+Rigid body (Newton–Euler, Dorsey's notes §V, diagonal inertia ``I``)::
 
     quaternion:  ṗ = v,        v̇ = g + R(q) F_b / m,             q̇ = ½ q ⊗ (0, ω)
     euler:       ṗ = v,        v̇ = g + R(φ,θ,ψ) F_b / m,         (φ̇, θ̇, ψ̇) = T(φ, θ) ω
@@ -239,7 +239,7 @@ def _euler_equations(p: SimpleNamespace, omega: tuple, alpha: tuple) -> tuple:
 
 
 def euler_equations(params: Params, omega: Array, torque: Array) -> Array:
-    """``ω̇ = I⁻¹ (τ - ω × I ω)`` for a diagonal inertia (seed 001 eq. 3.26)."""
+    """``ω̇ = I⁻¹ (τ - ω × I ω)`` for a diagonal inertia (the Crazyflie modelling chapter, eq. 3.26)."""
     p = component_params(Model(gyroscopic=False), params)
     alpha = tuple(t * k for t, k in zip(C.unpack(torque), p.inv_i))
     return C.pack(_euler_equations(p, C.unpack(omega), alpha))
@@ -261,7 +261,7 @@ def _kinematics(model: Model, y: Any) -> dict[str, tuple]:
         cf, sf, ct, tt = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.tan(theta)
         p, q, r = y.omega
         qs = q * sf + r * cf
-        return {"pos": y.vel, "euler": (p + tt * qs, q * cf - r * sf, qs / ct)}  # T(φ, θ) ω, seed 001 eq. 3.6
+        return {"pos": y.vel, "euler": (p + tt * qs, q * cf - r * sf, qs / ct)}  # T(φ, θ) ω, the Crazyflie modelling chapter, eq. 3.6
     raise TypeError(f"unsupported state type {type(y).__name__}")
 
 

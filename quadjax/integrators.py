@@ -1,4 +1,4 @@
-"""Explicit Runge–Kutta integrators (seed 000 §F) on pytrees.
+"""Explicit Runge–Kutta integrators (Dorsey's notes §F) on pytrees.
 
 An explicit method is a Butcher tableau ``(a, b, c)``; stage ``i`` evaluates
 the vector field at ``t + c_i·dt`` and ``y + dt·Σ_j a_ij k_j``. Zero

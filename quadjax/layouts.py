@@ -10,7 +10,7 @@ directions ``spin[i] = +1`` for a rotor turning counter-clockwise seen from
 above (angular momentum along +z), ``-1`` for clockwise. A rotor's drag moment
 ``M_i`` acts on the body as ``-spin[i] · M_i`` about +z.
 
-Crazyflie X layout (firmware numbering, seed 001 eq. 3.21 matrix form)::
+Crazyflie X layout (firmware numbering, the Crazyflie modelling chapter, eq. 3.21 matrix form)::
 
               x (front)
               ^
@@ -32,7 +32,7 @@ form above is the one consistent with the geometry) and u4 as
 ``M1 - M2 + M3 - M4`` (opposite sign to its matrix). The Crazyflie firmware's
 force mixer agrees with the matrix form.
 
-Plus layout (seed 000 §VII.B): M1 left (0,+1), M2 back (-1,0), M3 right
+Plus layout (Dorsey's notes §VII.B): M1 left (0,+1), M2 back (-1,0), M3 right
 (0,-1), M4 front (+1,0); M1 and M3 turn clockwise, M2 and M4
 counter-clockwise, giving ``τx = L(F1 - F3)``, ``τy = L(F2 - F4)``,
 ``τz = C_M(u1² - u2² + u3² - u4²)`` exactly as in the seed::

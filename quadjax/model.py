@@ -126,7 +126,7 @@ class State:
 
 @pytree_dataclass
 class EulerState:
-    """Euler-angle formulation, the 12-state model of seed 001 eq. 3.22 plus rotors.
+    """Euler-angle formulation, the 12-state model of the Crazyflie modelling chapter, eq. 3.22 plus rotors.
 
     Attributes:
       pos: (3,) m, world frame.
@@ -145,7 +145,7 @@ class EulerState:
 
 @pytree_dataclass
 class BodyState:
-    """Body-velocity formulation, seed 000 §IX: Q = [u, v, w, p, q, r, q̄, x, y, z].
+    """Body-velocity formulation, Dorsey's notes §IX: Q = [u, v, w, p, q, r, q̄, x, y, z].
 
     Attributes:
       pos: (3,) m, world frame.

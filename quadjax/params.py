@@ -6,7 +6,7 @@ of the rotor command, which fixes the units of ``thrust_coef`` and friends.
 
 Rotor model, per rotor with rotor speed (or command) ``u`` in ``command_unit``::
 
-    F_i = thrust_const + thrust_lin · u + thrust_coef · u²     [N]  (seed 001 eq. 3.20: C_F)
+    F_i = thrust_const + thrust_lin · u + thrust_coef · u²     [N]  (the Crazyflie modelling chapter, eq. 3.20: C_F)
     M_i = moment_coef · u²                                     [N m] (C_M)
 """
 

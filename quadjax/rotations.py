@@ -16,7 +16,7 @@ All functions act on the trailing axis and broadcast over leading axes. The
 formulas live once, in :mod:`quadjax._components` (the hot loop's scalar
 form); these are their array front-ends.
 
-Notes on the reference documents: seed 000 §II.B.1 prints ``R_y`` with a
+Notes on the reference documents: Dorsey's notes §II.B.1 prints ``R_y`` with a
 missing cosine and its composed ``R_zyx`` has ``s(θ)`` where ``s(φ)`` belongs
 in entries (1,3) and (2,3); its quaternion matrix in §D has wrong signs in
 entries (1,3) and (3,1). Seed 001 eqs. 3.15–3.18 are correct for the
@@ -47,7 +47,7 @@ def cross(a: Array, b: Array) -> Array:
 
 
 def quat_mul(p: Array, q: Array) -> Array:
-    """Hamilton product ``p ⊗ q`` of scalar-first quaternions (seed 001 eq. 3.10)."""
+    """Hamilton product ``p ⊗ q`` of scalar-first quaternions (the Crazyflie modelling chapter, eq. 3.10)."""
     pw, px, py, pz = _split(p, 4)
     qw, qx, qy, qz = _split(q, 4)
     return jnp.stack(
@@ -67,7 +67,7 @@ def quat_conj(q: Array) -> Array:
 
 
 def quat_normalize(q: Array) -> Array:
-    """``q / ‖q‖`` (seed 000 §G)."""
+    """``q / ‖q‖`` (Dorsey's notes §G)."""
     return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
 
 
@@ -112,7 +112,7 @@ def rotmat_to_quat(m: Array) -> Array:
 
 
 def euler_to_quat(euler: Array) -> Array:
-    """Quaternion of ZYX Euler angles ``(φ, θ, ψ)`` (seed 001 eq. 3.18).
+    """Quaternion of ZYX Euler angles ``(φ, θ, ψ)`` (the Crazyflie modelling chapter, eq. 3.18).
 
     ``q = q_z(ψ) ⊗ q_y(θ) ⊗ q_x(φ)``.
     """
@@ -132,7 +132,7 @@ def euler_to_quat(euler: Array) -> Array:
 
 
 def quat_to_euler(q: Array) -> Array:
-    """ZYX Euler angles ``(φ, θ, ψ)`` of a unit quaternion (seed 001 eq. 3.17).
+    """ZYX Euler angles ``(φ, θ, ψ)`` of a unit quaternion (the Crazyflie modelling chapter, eq. 3.17).
 
     ``θ ∈ [-π/2, π/2]``; ``φ, ψ ∈ (-π, π]``. At ``θ = ±π/2`` (gimbal lock) only
     ``ψ ∓ φ`` is defined; the split returned there is arbitrary.
@@ -146,12 +146,12 @@ def quat_to_euler(q: Array) -> Array:
 
 
 def euler_to_rotmat(euler: Array) -> Array:
-    """``W_R_B = R_z(ψ) R_y(θ) R_x(φ)`` (the transpose of seed 001 eq. 3.2)."""
+    """``W_R_B = R_z(ψ) R_y(θ) R_x(φ)`` (the transpose of the Crazyflie modelling chapter, eq. 3.2)."""
     return _matrix(C.euler_rotmat(C.unpack(euler)))
 
 
 def euler_rates_matrix(euler: Array) -> Array:
-    """``T(φ, θ)`` with ``(φ̇, θ̇, ψ̇) = T ω_b`` (seed 001 eq. 3.6). Singular at θ = ±π/2."""
+    """``T(φ, θ)`` with ``(φ̇, θ̇, ψ̇) = T ω_b`` (the Crazyflie modelling chapter, eq. 3.6). Singular at θ = ±π/2."""
     phi, theta = euler[..., 0], euler[..., 1]
     cf, sf = jnp.cos(phi), jnp.sin(phi)
     ct, tt = jnp.cos(theta), jnp.tan(theta)
@@ -161,7 +161,7 @@ def euler_rates_matrix(euler: Array) -> Array:
 
 
 def body_rates_matrix(euler: Array) -> Array:
-    """``T⁻¹(φ, θ)`` with ``ω_b = T⁻¹ (φ̇, θ̇, ψ̇)`` (seed 001 eq. 3.5). Never singular."""
+    """``T⁻¹(φ, θ)`` with ``ω_b = T⁻¹ (φ̇, θ̇, ψ̇)`` (the Crazyflie modelling chapter, eq. 3.5). Never singular."""
     phi, theta = euler[..., 0], euler[..., 1]
     cf, sf = jnp.cos(phi), jnp.sin(phi)
     ct, st = jnp.cos(theta), jnp.sin(theta)
@@ -171,7 +171,7 @@ def body_rates_matrix(euler: Array) -> Array:
 
 
 def quat_derivative(q: Array, omega_b: Array) -> Array:
-    """``q̇ = ½ q ⊗ (0, ω_b)`` for body-frame rates (seed 001 eq. 3.19)."""
+    """``q̇ = ½ q ⊗ (0, ω_b)`` for body-frame rates (the Crazyflie modelling chapter, eq. 3.19)."""
     return C.pack(C.quat_derivative(C.unpack(q), C.unpack(omega_b)))
 
 

@@ -61,7 +61,7 @@ def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, 
                      normalize_input: bool = True) -> Any:
     """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`).
 
-    The quaternion is renormalised on the way *in* (seed 000 §G), so every step
+    The quaternion is renormalised on the way *in* (Dorsey's notes §G), so every step
     integrates from a unit quaternion while the loop carry may hold the
     unnormalised result of the previous step: the same arithmetic as
     normalising after each step, without a separate pass over memory.
@@ -122,7 +122,7 @@ def step(
 
     Returns:
       The state after ``dt``. Quaternions are renormalised after each step
-      (seed 000 §G).
+      (Dorsey's notes §G).
 
     Raises:
       TypeError / ValueError: at trace time, for a state of the wrong

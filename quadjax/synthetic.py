@@ -130,12 +130,14 @@ def excitation_flight(
 
     Args:
       params: the true parameters of the simulated vehicle.
-      duration, rate: log length (s) and rate (Hz); the controller runs at ``rate``.
+      duration: log length (s).
+      rate: log rate (Hz); the controller runs at ``rate``.
       model: plant structure (default ``Model()``).
       controller_params: what the controller believes (default ``params``).
       excitation: amplitude of each rotor's multisine, as a fraction of the hover command.
-      setpoint_every, box, max_yaw: a new random set-point every so many
-        seconds, within ±box m of (0, 0, 1) and ±max_yaw rad of heading.
+      setpoint_every: a new random set-point every so many seconds,
+      box: within ±box m of (0, 0, 1)
+      max_yaw: and ±max_yaw rad of heading.
       noise: sensor noise levels.
       torque_bias: (3,) N m, a constant body torque the vehicle flies with
         (a centre-of-mass offset, a bent motor mount: the trim a real flight

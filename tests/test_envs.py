@@ -412,10 +412,10 @@ def test_example_evaluation_fails_a_policy_that_does_nothing():
     assert result["start_distance_m"]["max"] <= 0.5 + 1e-6
 
 
-def test_readme_ppo_block_runs():
-    # The README's brax block as written, at a small training budget, in a fresh float32 interpreter.
-    readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md")).read()
-    code = readme.split("## Reinforcement learning (brax)", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+def test_docs_ppo_block_runs():
+    # The RL page's brax block as written, at a small training budget, in a fresh float32 interpreter.
+    page = open(os.path.join(os.path.dirname(__file__), "..", "docs", "rl.md")).read()
+    code = page.split("```python", 1)[1].split("```", 1)[0]
     assert "num_timesteps=12_000_000" in code
     code = code.replace("num_timesteps=12_000_000", "num_timesteps=100_000")
     check = "\nimport jax\nprint('ACTION', policy(env.reset(jax.random.PRNGKey(0)).obs, jax.random.PRNGKey(1))[0].shape)\n"

@@ -39,7 +39,7 @@ def test_real_roll_pitch_flight_thrust_and_inertia(shared_data):
     assert c_f * 65535.0**2 == pytest.approx(AUTHORS_THRUST_X2, rel=0.10)
     assert c_f == pytest.approx(thrust_stand_cf_pwm(shared_data / "bitcraze-thrust-stand-2021"), rel=0.15)
     ixx, iyy = (float(x) for x in fitted.inertia[:2])
-    # Physically plausible for a 27 g Crazyflie (Förster's pendulum measurement: 1.4e-5); see the README for
+    # Physically plausible for a 27 g Crazyflie (Förster's pendulum measurement: 1.4e-5); see docs/sysid.md for
     # how these compare with the authors' values (about twice theirs).
     assert 1.0e-5 < ixx < 3.0e-5 and 1.0e-5 < iyy < 3.0e-5
     assert 0.7 < iyy / ixx < 1.5
@@ -70,7 +70,7 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
     ixx, iyy = (float(v) for v in fitted.inertia[:2])
     assert 1.2e-5 < ixx < 1.8e-5 and 1.2e-5 < iyy < 1.8e-5
     # quadjax evaluate: this set predicts the two other flights 0.2 s ahead better than every literature set
-    # (not better than persistence: see the README).
+    # (not better than persistence: see docs/evaluate.md).
     from quadjax import evaluate as E
 
     sets = [E.ParamSet("id15", fitted, delay=report.params["delay"]["value"])]
@@ -81,7 +81,7 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
 
 
 def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):
-    """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly (log16 too, README)."""
+    """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly (log16 too, docs/sysid.md)."""
     from quadjax.consistency import identify_each
 
     folder = shared_data / "arpl-cf21-imu-pwm"
