@@ -11,7 +11,7 @@ RLVENV ?= .venv-rl
 RLPY := $(RLVENV)/bin/python
 RLSTAMP := $(RLVENV)/.installed-rl
 
-.PHONY: demo demo-fleet test test-core test-rl train-hover bench bench-rl venv venv-rl docs docs-serve clean
+.PHONY: demo demo-fleet lint test test-core test-rl train-hover bench bench-rl venv venv-rl docs docs-serve clean
 
 venv: $(STAMP)
 
@@ -39,10 +39,15 @@ demo-fleet: $(STAMP)
 # The whole suite in the default environment (the brax tests skip there), then the
 # brax tests (each env step checked against quadjax.rollout there) and the sharded paths in the
 # rl environment; simulate's own tests run once, in the default environment.
-test: test-core test-rl
+test: lint test-core test-rl
+
+# ruff (configured in pyproject.toml): the code is formatted and passes the linter.
+lint: $(STAMP)
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check .
 
 test-core: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile tests
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 tests
 
 test-rl: $(RLSTAMP)
 	$(RLPY) -m pytest -q -n 2 --dist load tests/test_envs.py tests/test_sharding.py

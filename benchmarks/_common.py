@@ -14,10 +14,17 @@ import quadjax as qj
 
 
 def add_xla_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--default-xla", action="store_true",
-                        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options")
-    parser.add_argument("--devices", type=int, default=1,
-                        help="split the CPU into this many XLA devices and shard the vehicles over them (default: %(default)s)")
+    parser.add_argument(
+        "--default-xla",
+        action="store_true",
+        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options",
+    )
+    parser.add_argument(
+        "--devices",
+        type=int,
+        default=1,
+        help="split the CPU into this many XLA devices and shard the vehicles over them (default: %(default)s)",
+    )
 
 
 def apply_xla_arguments(args: argparse.Namespace) -> None:
@@ -27,8 +34,10 @@ def apply_xla_arguments(args: argparse.Namespace) -> None:
     elif args.devices > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         flag = f"--xla_force_host_platform_device_count={args.devices}"
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
-    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}" + ("" if args.default_xla else
-          "; quadjax's per-compilation options: quadjax.xla_cpu.compiler_options(model)"))
+    print(
+        f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"
+        + ("" if args.default_xla else "; quadjax's per-compilation options: quadjax.xla_cpu.compiler_options(model)")
+    )
 
 
 def compiler_options(model: Any, default_xla: bool = False) -> dict[str, Any]:

@@ -56,28 +56,56 @@ def bench(n: int, action: str, steps: int, repeats: int, wrapper: str = "brax") 
     final, rewards = t["out"]
     assert np.isfinite(np.asarray(final.obs)).all(), "environment produced NaN"
     sps = n * steps / t["run_s"]
-    return {"action": action, "wrapper": wrapper, "n": n, "steps": steps, "devices": devices, "env_steps_per_s": sps,
-            "physics_steps_per_s": sps * env.unwrapped.substeps, "compile_s": t["compile_s"]}
+    return {
+        "action": action,
+        "wrapper": wrapper,
+        "n": n,
+        "steps": steps,
+        "devices": devices,
+        "env_steps_per_s": sps,
+        "physics_steps_per_s": sps * env.unwrapped.substeps,
+        "compile_s": t["compile_s"],
+    }
 
 
 def ppo_record(path: Path) -> dict | None:
     if not path.is_file():
         return None
     r = json.loads(path.read_text())
-    return {k: r[k] for k in ("task", "timesteps", "train_seconds", "steps_per_second", "success_rate", "crashed",
-                              "max_error_in_window_m", "episodes", "seed")}
+    return {
+        k: r[k]
+        for k in (
+            "task",
+            "timesteps",
+            "train_seconds",
+            "steps_per_second",
+            "success_rate",
+            "crashed",
+            "max_error_in_window_m",
+            "episodes",
+            "seed",
+        )
+    }
 
 
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[256, 4096, 65536])
     ap.add_argument("--actions", nargs="+", default=["rotor", "ctbr"], choices=["rotor", "ctbr"])
-    ap.add_argument("--wrapper", choices=["brax", "fresh"], default="brax",
-                    help="brax.envs.training.wrap, or quadjax.envs.wrap_for_training (fresh resets)")
+    ap.add_argument(
+        "--wrapper",
+        choices=["brax", "fresh"],
+        default="brax",
+        help="brax.envs.training.wrap, or quadjax.envs.wrap_for_training (fresh resets)",
+    )
     ap.add_argument("--steps", type=int, default=200, help="control steps per timed call (default: %(default)s)")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--ppo", type=Path, default=ROOT / "out" / "ppo" / "evaluation.json",
-                    help="the PPO example's evaluation.json (default: %(default)s)")
+    ap.add_argument(
+        "--ppo",
+        type=Path,
+        default=ROOT / "out" / "ppo" / "evaluation.json",
+        help="the PPO example's evaluation.json (default: %(default)s)",
+    )
     ap.add_argument("--train", action="store_true", help="run examples/train_hover_ppo.py first (about 5 minutes)")
     ap.add_argument("--json", help="write the records here")
     add_xla_arguments(ap)
@@ -85,16 +113,21 @@ def main(argv=None) -> list[dict]:
     apply_xla_arguments(args)
     import jax
 
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform} ({platform.processor() or platform.machine()}), "
-          f"{len(jax.devices())} device(s)")
+    print(
+        f"jax {jax.__version__} on {jax.devices()[0].platform} ({platform.processor() or platform.machine()}), "
+        f"{len(jax.devices())} device(s)"
+    )
     print(f"{'action':>6} {'N':>7} {'devices':>7} {'env steps/s':>13} {'physics steps/s':>16} {'compile s':>10}")
     records = []
     for action in args.actions:
         for n in args.n:
             r = bench(n, action, args.steps, args.repeats, args.wrapper)
             records.append(r)
-            print(f"{action:>6} {n:>7} {r['devices']:>7} {r['env_steps_per_s']:>13.3e} "
-                  f"{r['physics_steps_per_s']:>16.3e} {r['compile_s']:>10.2f}", flush=True)
+            print(
+                f"{action:>6} {n:>7} {r['devices']:>7} {r['env_steps_per_s']:>13.3e} "
+                f"{r['physics_steps_per_s']:>16.3e} {r['compile_s']:>10.2f}",
+                flush=True,
+            )
     if args.train:
         sys.path.insert(0, str(ROOT / "examples"))
         import train_hover_ppo
@@ -102,9 +135,11 @@ def main(argv=None) -> list[dict]:
         train_hover_ppo.main(["--out", str(args.ppo.parent)])
     ppo = ppo_record(args.ppo)
     if ppo:
-        print(f"\nPPO example ({args.ppo}): {ppo['timesteps']:,d} steps in {ppo['train_seconds']:.0f} s "
-              f"({ppo['steps_per_second']:,d} env steps/s incl. training), success {100 * ppo['success_rate']:.1f} % "
-              f"of {ppo['episodes']} episodes, max error in the hold window p95 {100 * ppo['max_error_in_window_m']['p95']:.1f} cm")
+        print(
+            f"\nPPO example ({args.ppo}): {ppo['timesteps']:,d} steps in {ppo['train_seconds']:.0f} s "
+            f"({ppo['steps_per_second']:,d} env steps/s incl. training), success {100 * ppo['success_rate']:.1f} % "
+            f"of {ppo['episodes']} episodes, max error in the hold window p95 {100 * ppo['max_error_in_window_m']['p95']:.1f} cm"
+        )
     else:
         print(f"\n(no PPO result at {args.ppo}; run with --train or `make train-hover`)")
     write_json(args.json, {"env": records, "ppo": ppo})

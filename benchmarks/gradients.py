@@ -22,9 +22,9 @@ import argparse
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 import quadjax as qj
-from _common import apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 PARAM_NAMES = ("C_F", "C_M", "Ixx", "Iyy", "Izz")
 
@@ -36,8 +36,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--integrator", default="euler")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json")
-    parser.add_argument("--default-xla", action="store_true",
-                        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options")
+    parser.add_argument(
+        "--default-xla",
+        action="store_true",
+        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options",
+    )
     args = parser.parse_args(argv)
     args.devices = 1
     apply_xla_arguments(args)
@@ -50,7 +53,8 @@ def main(argv=None) -> dict:
     n, steps, dt = args.n, args.steps, 0.002
     rng = np.random.default_rng(0)
     states = jax.vmap(lambda e: qj.initial_state(model, params, euler=e, dtype=jnp.float32))(
-        jnp.asarray(np.radians(5) * rng.uniform(-1, 1, (n, 3)), jnp.float32))
+        jnp.asarray(np.radians(5) * rng.uniform(-1, 1, (n, 3)), jnp.float32)
+    )
     hover = float(qj.hover_command(params))
     commands = jnp.asarray(hover * (1 + 0.01 * rng.normal(size=(n, steps, 4))), jnp.float32)
     target = jnp.asarray([0.0, 0.0, 0.1], jnp.float32)
@@ -60,8 +64,11 @@ def main(argv=None) -> dict:
         return jnp.mean(jnp.sum((traj.pos - target[None, None]) ** 2, -1)) + 1e-3 * jnp.mean(jnp.sum(traj.omega**2, -1))
 
     def scaled(theta):
-        return params.replace(thrust_coef=params.thrust_coef * theta[0], moment_coef=params.moment_coef * theta[1],
-                              inertia=params.inertia * theta[2:5])
+        return params.replace(
+            thrust_coef=params.thrust_coef * theta[0],
+            moment_coef=params.moment_coef * theta[1],
+            inertia=params.inertia * theta[2:5],
+        )
 
     theta = jnp.ones(5, jnp.float32)
     cases = {
@@ -72,8 +79,10 @@ def main(argv=None) -> dict:
         "forward_params5": (jax.jacfwd(lambda th: loss_from(scaled(th), commands)), (theta,)),
     }
     dev = jax.devices()[0]
-    print(f"quadjax gradients: {n} vehicles x {steps} steps, {args.integrator}, float32, motor lag + drag, "
-          f"jax {jax.__version__} on {dev.platform}")
+    print(
+        f"quadjax gradients: {n} vehicles x {steps} steps, {args.integrator}, float32, motor lag + drag, "
+        f"jax {jax.__version__} on {dev.platform}"
+    )
     print(f"{'case':>28} {'time s':>9} {'x forward':>10} {'compile s':>10}")
     records = {}
     fwd = None
@@ -87,10 +96,18 @@ def main(argv=None) -> dict:
         print(f"{name:>28} {t:>9.4f} {t / fwd:>10.1f} {c:>10.2f}", flush=True)
     g_rev = np.asarray(jax.jit(cases["reverse_params5"][0])(theta))
     g_fwd = np.asarray(jax.jit(cases["forward_params5"][0])(theta))
-    print(f"  d loss / d log(theta) for {PARAM_NAMES}: reverse {np.array2string(g_rev, precision=4)}, "
-          f"forward {np.array2string(g_fwd, precision=4)}")
-    result = {"n": n, "steps": steps, "integrator": args.integrator, "device": str(dev), "cases": records,
-              "compiler_options": options}
+    print(
+        f"  d loss / d log(theta) for {PARAM_NAMES}: reverse {np.array2string(g_rev, precision=4)}, "
+        f"forward {np.array2string(g_fwd, precision=4)}"
+    )
+    result = {
+        "n": n,
+        "steps": steps,
+        "integrator": args.integrator,
+        "device": str(dev),
+        "cases": records,
+        "compiler_options": options,
+    }
     write_json(args.json, result)
     return result
 

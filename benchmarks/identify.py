@@ -28,9 +28,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
+from _common import write_json  # noqa: E402
 
 import quadjax as qj  # noqa: E402
-from _common import write_json  # noqa: E402
 from quadjax import identify as ident  # noqa: E402
 from quadjax.synthetic import excitation_flight  # noqa: E402
 
@@ -43,23 +43,35 @@ def main(argv=None) -> list[dict]:
     args = parser.parse_args(argv)
 
     nominal = qj.preset("crazyflie21", dtype=jnp.float64)
-    truth = nominal.replace(thrust_coef=nominal.thrust_coef * 1.08, moment_coef=nominal.moment_coef * 0.9,
-                            inertia=nominal.inertia * jnp.array([1.15, 0.9, 1.2]),
-                            tau_up=jnp.asarray(0.05), tau_down=jnp.asarray(0.05))
+    truth = nominal.replace(
+        thrust_coef=nominal.thrust_coef * 1.08,
+        moment_coef=nominal.moment_coef * 0.9,
+        inertia=nominal.inertia * jnp.array([1.15, 0.9, 1.2]),
+        tau_up=jnp.asarray(0.05),
+        tau_down=jnp.asarray(0.05),
+    )
     t0 = time.perf_counter()
     log = excitation_flight(truth, duration=args.duration, rate=args.rate, controller_params=nominal, seed=3)
-    print(f"log: {log.duration:.1f} s at {args.rate:g} Hz, {log.num_samples} samples, signals {log.signals} "
-          f"(simulated in {time.perf_counter() - t0:.1f} s)")
+    print(
+        f"log: {log.duration:.1f} s at {args.rate:g} Hz, {log.num_samples} samples, signals {log.signals} "
+        f"(simulated in {time.perf_counter() - t0:.1f} s)"
+    )
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, {jax.device_count()} device(s)")
     configs = [
         ("five", log, ("C_F", "C_M", "Ixx", "Iyy", "Izz"), {"tau": 0.05}),
         ("default", log, ident.DEFAULT_FIT, {}),
-        ("imu-only", log.replace(pos=None, quat=None), ("C_F", "C_M", "Ixx", "Iyy", "tau", "torque_bias"),
-         {"Izz": float(truth.inertia[2])}),
+        (
+            "imu-only",
+            log.replace(pos=None, quat=None),
+            ("C_F", "C_M", "Ixx", "Iyy", "tau", "torque_bias"),
+            {"Izz": float(truth.inertia[2])},
+        ),
     ]
     rows = []
-    header = (f"{'config':<9} {'params':>6} {'windows':>7} {'residuals':>10} {'compile s':>10} {'identify s':>11} "
-              f"{'LM iters':>8}  worst error vs truth")
+    header = (
+        f"{'config':<9} {'params':>6} {'windows':>7} {'residuals':>10} {'compile s':>10} {'identify s':>11} "
+        f"{'LM iters':>8}  worst error vs truth"
+    )
     print(header)
     print("-" * len(header))
     for name, lg, fit, fix in configs:
@@ -77,12 +89,21 @@ def main(argv=None) -> list[dict]:
         worst = max(errs, key=lambda k: abs(errs[k]))
         steps = int(round(report.settings["window"] / report.settings["dt"]))
         n_res = report.settings["windows_train"] * steps * 3 * len(report.settings["signals"])
-        row = {"config": name, "num_params": len(report.params), "windows": report.settings["windows_train"],
-               "residuals": int(n_res), "compile_s": first - second, "identify_s": second,
-               "lm_iterations": report.optimizer["iterations_lm"], "errors": errs}
+        row = {
+            "config": name,
+            "num_params": len(report.params),
+            "windows": report.settings["windows_train"],
+            "residuals": int(n_res),
+            "compile_s": first - second,
+            "identify_s": second,
+            "lm_iterations": report.optimizer["iterations_lm"],
+            "errors": errs,
+        }
         rows.append(row)
-        print(f"{name:<9} {row['num_params']:>6} {row['windows']:>7} {row['residuals']:>10} {row['compile_s']:>10.1f} "
-              f"{second:>11.2f} {row['lm_iterations']:>8}  {worst} {errs[worst] * 100:+.2f}%")
+        print(
+            f"{name:<9} {row['num_params']:>6} {row['windows']:>7} {row['residuals']:>10} {row['compile_s']:>10.1f} "
+            f"{second:>11.2f} {row['lm_iterations']:>8}  {worst} {errs[worst] * 100:+.2f}%"
+        )
     write_json(args.json, rows)
     return rows
 

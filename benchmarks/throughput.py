@@ -22,9 +22,9 @@ import platform
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 import quadjax as qj
-from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, compiler_options, write_json
 
 
 def make_batch(n: int, seed: int = 0):
@@ -32,20 +32,34 @@ def make_batch(n: int, seed: int = 0):
     base = qj.preset("crazyflie21", dtype=jnp.float32)
     params = qj.broadcast_params(base, n)
     j = lambda shape=(): jnp.asarray(1.0 + 0.1 * rng.uniform(-1, 1, (n,) + shape), jnp.float32)
-    params = params.replace(mass=params.mass * j(), thrust_coef=params.thrust_coef * j(), inertia=params.inertia * j((3,)))
+    params = params.replace(
+        mass=params.mass * j(), thrust_coef=params.thrust_coef * j(), inertia=params.inertia * j((3,))
+    )
     model = qj.Model()
     euler = jnp.asarray(np.radians(5.0) * rng.uniform(-1, 1, (n, 3)), jnp.float32)
     omega = jnp.asarray(0.1 * rng.uniform(-1, 1, (n, 3)), jnp.float32)
-    states = jax.vmap(lambda p, e, w: qj.initial_state(model, p, euler=e, omega=w, dtype=jnp.float32))(params, euler, omega)
+    states = jax.vmap(lambda p, e, w: qj.initial_state(model, p, euler=e, omega=w, dtype=jnp.float32))(
+        params, euler, omega
+    )
     # Balanced rotors, each vehicle 2 % above or below its hover command: every
     # vehicle climbs or sinks while tumbling slowly (bounded for any horizon).
     hover = jax.vmap(qj.hover_command)(params)
-    commands = (hover * jnp.asarray(1.0 + 0.02 * rng.uniform(-1, 1, n), jnp.float32))[:, None] * jnp.ones((1, 4), jnp.float32)
+    commands = (hover * jnp.asarray(1.0 + 0.02 * rng.uniform(-1, 1, n), jnp.float32))[:, None] * jnp.ones(
+        (1, 4), jnp.float32
+    )
     return params, states, commands
 
 
-def bench(integrator: str, n: int, steps: int, repeats: int = 3, motor_lag: bool = True, drag: bool = True,
-          default_xla: bool = False, general: bool = False) -> dict:
+def bench(
+    integrator: str,
+    n: int,
+    steps: int,
+    repeats: int = 3,
+    motor_lag: bool = True,
+    drag: bool = True,
+    default_xla: bool = False,
+    general: bool = False,
+) -> dict:
     model = qj.Model(integrator=integrator, motor_lag=motor_lag, drag=drag)
     params, states, commands = make_batch(n)
     if not general:
@@ -92,7 +106,9 @@ def bench_loop(api: str, integrator: str, n: int, steps: int, repeats: int = 3, 
     params, states, commands = make_batch(n)
     model = qj.specialize(qj.Model(integrator=integrator), params)
     if api == "step":
-        loop = lambda p, s, u: jax.lax.scan(lambda s, _: (qj.step(model, p, s, u, 0.002), None), s, None, length=steps)[0]
+        loop = lambda p, s, u: jax.lax.scan(lambda s, _: (qj.step(model, p, s, u, 0.002), None), s, None, length=steps)[
+            0
+        ]
         args = (params, states, commands)
     else:
         ctrl = qj.cascaded_pid(model)
@@ -102,8 +118,18 @@ def bench_loop(api: str, integrator: str, n: int, steps: int, repeats: int = 3, 
     t = compile_and_time(jax.vmap(loop), args, repeats, compiler_options(model, default_xla))
     assert np.isfinite(np.asarray(t["out"].pos)).all(), f"{api} loop produced NaN"
     best, compile_s = t["run_s"], t["compile_s"]
-    return {"integrator": integrator, "n": n, "steps": steps, "steps_per_s": n * steps / best, "compile_s": compile_s,
-            "run_s": best, "api": api, "devices": 1, "drag_path": model.drag, "thrust_path": model.thrust}
+    return {
+        "integrator": integrator,
+        "n": n,
+        "steps": steps,
+        "steps_per_s": n * steps / best,
+        "compile_s": compile_s,
+        "run_s": best,
+        "api": api,
+        "devices": 1,
+        "drag_path": model.drag,
+        "thrust_path": model.thrust,
+    }
 
 
 def main(argv=None) -> list[dict]:
@@ -117,24 +143,36 @@ def main(argv=None) -> list[dict]:
     args = parser.parse_args(argv)
     apply_xla_arguments(args)
     dev = jax.devices()[0]
-    print(f"quadjax throughput: jax {jax.__version__}, {dev.platform} ({getattr(dev, 'device_kind', '')}), "
-          f"{platform.processor() or platform.machine()}, float32, motor lag + drag on, dt = 2 ms")
-    print(f"{'integrator':>10} {'N':>8} {'steps':>7} {'M veh-steps/s':>14} {'compile s':>10} {'run s':>8} {'devices':>8}")
+    print(
+        f"quadjax throughput: jax {jax.__version__}, {dev.platform} ({getattr(dev, 'device_kind', '')}), "
+        f"{platform.processor() or platform.machine()}, float32, motor lag + drag on, dt = 2 ms"
+    )
+    print(
+        f"{'integrator':>10} {'N':>8} {'steps':>7} {'M veh-steps/s':>14} {'compile s':>10} {'run s':>8} {'devices':>8}"
+    )
     records = []
 
     def row(r: dict, note: str = "") -> None:
         records.append(r)
-        print(f"{r['integrator']:>10} {r['n']:>8} {r['steps']:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} "
-              f"{r['run_s']:>8.4f} {r['devices']:>8}{note}", flush=True)
+        print(
+            f"{r['integrator']:>10} {r['n']:>8} {r['steps']:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} "
+            f"{r['run_s']:>8.4f} {r['devices']:>8}{note}",
+            flush=True,
+        )
 
     for integrator in args.integrators:
         for n in args.n:
             steps = int(max(50, min(5000, args.work // n)))
             row(bench(integrator, n, steps, args.repeats, default_xla=args.default_xla))
     for integrator in args.integrators:
-        row(bench(integrator, 4096, 1000, args.repeats, default_xla=args.default_xla, general=True),
-            "  (general path: full drag matrix, polynomial thrust)")
-    for api, note in (("step", "public step() in a user scan"), ("closed_loop", "closed loop: rollout_controlled, cascaded PID")):
+        row(
+            bench(integrator, 4096, 1000, args.repeats, default_xla=args.default_xla, general=True),
+            "  (general path: full drag matrix, polynomial thrust)",
+        )
+    for api, note in (
+        ("step", "public step() in a user scan"),
+        ("closed_loop", "closed loop: rollout_controlled, cascaded PID"),
+    ):
         for integrator in args.integrators:
             row(bench_loop(api, integrator, 4096, 500, args.repeats, default_xla=args.default_xla), f"  ({note})")
     write_json(args.json, {"device": str(dev), "jax": jax.__version__, "records": records})

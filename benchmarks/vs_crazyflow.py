@@ -27,18 +27,22 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-import quadjax as qj
 from _common import add_xla_arguments, apply_xla_arguments, compile_and_time, compiler_options, write_json
 
+import quadjax as qj
 
-def run_quadjax(n: int, steps: int, repeats: int, mesh=None, general=False, shared_params=False, default_xla=False) -> dict:
+
+def run_quadjax(
+    n: int, steps: int, repeats: int, mesh=None, general=False, shared_params=False, default_xla=False
+) -> dict:
     model = qj.Model(integrator="euler", motor_lag=True, drag=True, gyroscopic=True)
     base = qj.preset("crazyflie21", dtype=jnp.float32).replace(rotor_inertia=jnp.asarray(3.893e-8, jnp.float32))
     rng = np.random.default_rng(0)
     params = qj.broadcast_params(base, n)
     j = lambda shape=(): jnp.asarray(1 + 0.05 * rng.uniform(-1, 1, (n,) + shape), jnp.float32)
-    params = params.replace(mass=params.mass * j(), thrust_coef=params.thrust_coef * j(), inertia=params.inertia * j((3,)))
+    params = params.replace(
+        mass=params.mass * j(), thrust_coef=params.thrust_coef * j(), inertia=params.inertia * j((3,))
+    )
     states = jax.vmap(lambda p: qj.initial_state(model, p, dtype=jnp.float32))(params)
     commands = jnp.broadcast_to(jax.vmap(qj.hover_command)(params)[:, None], (n, 4)) * jnp.float32(1.001)
     if shared_params:  # one parameter set for the whole fleet, as crazyflow has
@@ -50,11 +54,21 @@ def run_quadjax(n: int, steps: int, repeats: int, mesh=None, general=False, shar
         if not shared_params:
             params = qj.shard_vehicles(params, mesh)
     options = compiler_options(model, default_xla)
-    r = compile_and_time(lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False),
-                         (params, states, commands), repeats, options)
+    r = compile_and_time(
+        lambda p, s, u: qj.simulate(model, p, s, u, 0.002, num_steps=steps, trajectory=False),
+        (params, states, commands),
+        repeats,
+        options,
+    )
     assert np.isfinite(np.asarray(r["out"].pos)).all()
-    return {"steps_per_s": n * steps / r["run_s"], "run_s": r["run_s"], "compile_s": r["compile_s"],
-            "drag_path": model.drag, "thrust_path": model.thrust, "shared_params": shared_params}
+    return {
+        "steps_per_s": n * steps / r["run_s"],
+        "run_s": r["run_s"],
+        "compile_s": r["compile_s"],
+        "drag_path": model.drag,
+        "thrust_path": model.thrust,
+        "shared_params": shared_params,
+    }
 
 
 def run_crazyflow(n: int, steps: int, repeats: int, mesh=None, options=None) -> dict:
@@ -64,8 +78,16 @@ def run_crazyflow(n: int, steps: int, repeats: int, mesh=None, options=None) -> 
     from crazyflow.sim import Sim
     from crazyflow.sim.integration import Integrator
 
-    sim = Sim(n_worlds=n, n_drones=1, dynamics=Dynamics.first_principles, control=Control.rotor_vel,
-              integrator=Integrator.euler, freq=500, device=jax.devices()[0].platform, mesh=mesh)
+    sim = Sim(
+        n_worlds=n,
+        n_drones=1,
+        dynamics=Dynamics.first_principles,
+        control=Control.rotor_vel,
+        integrator=Integrator.euler,
+        freq=500,
+        device=jax.devices()[0].platform,
+        mesh=mesh,
+    )
     sim.reset()
     p = sim.data.params
     mass, g = float(np.asarray(p.mass).ravel()[0]), 9.81
@@ -107,8 +129,15 @@ def gradient_crazyflow(n: int, steps: int, repeats: int) -> dict:
     from crazyflow.sim.functional import rotor_vel_control
     from crazyflow.sim.integration import Integrator
 
-    sim = Sim(n_worlds=n, n_drones=1, dynamics=Dynamics.first_principles, control=Control.rotor_vel,
-              integrator=Integrator.euler, freq=500, device=jax.devices()[0].platform)
+    sim = Sim(
+        n_worlds=n,
+        n_drones=1,
+        dynamics=Dynamics.first_principles,
+        control=Control.rotor_vel,
+        integrator=Integrator.euler,
+        freq=500,
+        device=jax.devices()[0].platform,
+    )
     sim.reset()
     p = sim.data.params
     mass = float(np.asarray(p.mass).ravel()[0])
@@ -141,12 +170,17 @@ def main(argv=None) -> dict:
     try:
         import crazyflow  # noqa: F401
     except ImportError:
-        print("vs_crazyflow: crazyflow is not installed; install the peers extra: pip install -e '.[peers]'", file=sys.stderr)
-        raise SystemExit(2)
+        print(
+            "vs_crazyflow: crazyflow is not installed; install the peers extra: pip install -e '.[peers]'",
+            file=sys.stderr,
+        )
+        raise SystemExit(2) from None
     dev = jax.devices()[0]
     ndev = len(jax.devices())
-    print(f"quadjax vs crazyflow: N = {args.n}, {args.steps} Euler steps at 500 Hz, float32, jax {jax.__version__} "
-          f"on {ndev} {dev.platform} device(s)")
+    print(
+        f"quadjax vs crazyflow: N = {args.n}, {args.steps} Euler steps at 500 Hz, float32, jax {jax.__version__} "
+        f"on {ndev} {dev.platform} device(s)"
+    )
     cf_mesh = qx_mesh = None
     if ndev > 1:
         from crazyflow.sim.sharding import world_mesh
@@ -164,32 +198,59 @@ def main(argv=None) -> dict:
     ratio = qx["steps_per_s"] / cf["steps_per_s"]
     print(f"quadjax's XLA options: {euler_options}")
     print(f"{'simulator':>50} {'M veh-steps/s':>14} {'run s':>8} {'compile s':>10} {'ratio':>6} {'vs best cf':>10}")
-    rows = (("crazyflow (shared params), its own compile", cf),
-            ("crazyflow (shared params), quadjax's XLA options", cf_same),
-            ("quadjax (per-vehicle params)", qx), ("quadjax (shared params: crazyflow's workload)", qx_shared),
-            ("quadjax (per-vehicle, general path: 3x3 drag)", qx_general))
+    rows = (
+        ("crazyflow (shared params), its own compile", cf),
+        ("crazyflow (shared params), quadjax's XLA options", cf_same),
+        ("quadjax (per-vehicle params)", qx),
+        ("quadjax (shared params: crazyflow's workload)", qx_shared),
+        ("quadjax (per-vehicle, general path: 3x3 drag)", qx_general),
+    )
     for name, r in rows:
-        print(f"{name:>50} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
-              f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f} {r['steps_per_s'] / cf_best:>10.2f}")
-    print(f"ratio quadjax / crazyflow: {ratio:.2f} (per-vehicle), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} "
-          f"(shared: crazyflow's workload), {qx_general['steps_per_s'] / cf['steps_per_s']:.2f} (general path); "
-          f"against crazyflow's faster compile: {qx['steps_per_s'] / cf_best:.2f}, {qx_shared['steps_per_s'] / cf_best:.2f}, "
-          f"{qx_general['steps_per_s'] / cf_best:.2f}")
+        print(
+            f"{name:>50} {r['steps_per_s'] / 1e6:>14.2f} {r['run_s']:>8.4f} {r['compile_s']:>10.2f} "
+            f"{r['steps_per_s'] / cf['steps_per_s']:>6.2f} {r['steps_per_s'] / cf_best:>10.2f}"
+        )
+    print(
+        f"ratio quadjax / crazyflow: {ratio:.2f} (per-vehicle), {qx_shared['steps_per_s'] / cf['steps_per_s']:.2f} "
+        f"(shared: crazyflow's workload), {qx_general['steps_per_s'] / cf['steps_per_s']:.2f} (general path); "
+        f"against crazyflow's faster compile: {qx['steps_per_s'] / cf_best:.2f}, {qx_shared['steps_per_s'] / cf_best:.2f}, "
+        f"{qx_general['steps_per_s'] / cf_best:.2f}"
+    )
     grads = {}
     if args.grad_n:
-        grads = {"crazyflow": gradient_crazyflow(args.grad_n, args.grad_steps, args.repeats),
-                 "quadjax": gradient_quadjax(args.grad_n, args.grad_steps, args.repeats)}
-        print(f"reverse-mode gradient of a final-position loss w.r.t. the held commands, {args.grad_n} worlds x "
-              f"{args.grad_steps} steps:")
+        grads = {
+            "crazyflow": gradient_crazyflow(args.grad_n, args.grad_steps, args.repeats),
+            "quadjax": gradient_quadjax(args.grad_n, args.grad_steps, args.repeats),
+        }
+        print(
+            f"reverse-mode gradient of a final-position loss w.r.t. the held commands, {args.grad_n} worlds x "
+            f"{args.grad_steps} steps:"
+        )
         for name, r in grads.items():
-            print(f"{name:>10}: forward {r['forward_s']:.4f} s, reverse {r['reverse_s']:.4f} s "
-                  f"({r['reverse_s'] / r['forward_s']:.1f}x forward)")
+            print(
+                f"{name:>10}: forward {r['forward_s']:.4f} s, reverse {r['reverse_s']:.4f} s "
+                f"({r['reverse_s'] / r['forward_s']:.1f}x forward)"
+            )
         grads["ratio_reverse"] = grads["crazyflow"]["reverse_s"] / grads["quadjax"]["reverse_s"]
         print(f"quadjax reverse mode is {grads['ratio_reverse']:.1f}x faster")
-    result = {"quadjax": qx, "crazyflow": cf, "ratio": ratio, "gradients": grads, "compiler_options": euler_options,
-              "crazyflow_same_options": cf_same, "ratio_vs_best_crazyflow": qx["steps_per_s"] / cf_best,
-              "quadjax_shared_params": qx_shared, "ratio_shared_params": qx_shared["steps_per_s"] / cf["steps_per_s"],
-              "quadjax_general_path": qx_general, "ratio_general_path": qx_general["steps_per_s"] / cf["steps_per_s"], "n": args.n, "steps": args.steps, "devices": ndev, "device": str(dev), "jax": jax.__version__}
+    result = {
+        "quadjax": qx,
+        "crazyflow": cf,
+        "ratio": ratio,
+        "gradients": grads,
+        "compiler_options": euler_options,
+        "crazyflow_same_options": cf_same,
+        "ratio_vs_best_crazyflow": qx["steps_per_s"] / cf_best,
+        "quadjax_shared_params": qx_shared,
+        "ratio_shared_params": qx_shared["steps_per_s"] / cf["steps_per_s"],
+        "quadjax_general_path": qx_general,
+        "ratio_general_path": qx_general["steps_per_s"] / cf["steps_per_s"],
+        "n": args.n,
+        "steps": args.steps,
+        "devices": ndev,
+        "device": str(dev),
+        "jax": jax.__version__,
+    }
     write_json(args.json, result)
     return result
 

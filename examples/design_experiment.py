@@ -34,9 +34,13 @@ from quadjax.synthetic import excitation_flight, replica  # noqa: E402
 
 
 def true_vehicle(nominal: qj.Params) -> qj.Params:
-    return nominal.replace(thrust_coef=nominal.thrust_coef * 1.08, moment_coef=nominal.moment_coef * 0.9,
-                           inertia=nominal.inertia * jnp.array([1.15, 0.9, 1.2]),
-                           tau_up=jnp.asarray(0.05), tau_down=jnp.asarray(0.05))
+    return nominal.replace(
+        thrust_coef=nominal.thrust_coef * 1.08,
+        moment_coef=nominal.moment_coef * 0.9,
+        inertia=nominal.inertia * jnp.array([1.15, 0.9, 1.2]),
+        tau_up=jnp.asarray(0.05),
+        tau_down=jnp.asarray(0.05),
+    )
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -56,23 +60,37 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"wrote {csv}; designed in {design.elapsed_s:.0f} s")
 
     flights = {}
-    common = dict(duration=args.duration, controller_params=nominal, seed=60 + args.seed,
-                  imperfections=replica(args.seed), excitation=0.0, torque_bias=(2e-5, -1e-5, 5e-6))
+    common = dict(
+        duration=args.duration,
+        controller_params=nominal,
+        seed=60 + args.seed,
+        imperfections=replica(args.seed),
+        excitation=0.0,
+        torque_bias=(2e-5, -1e-5, 5e-6),
+    )
     for label, path in (("designed", D.read_csv(csv)), ("figure-8", "figure8")):
         log = excitation_flight(truth, path=path, source=label, **common)
         fitted, report = I.identify(log, nominal, design.fit, progress=False)
-        flights[label] = {n: float(I.get_value(fitted, n)) / float(I.get_value(truth, n)) - 1.0
-                          for n in ("Ixx", "Iyy", "Izz", "C_M/Izz")}
+        flights[label] = {
+            n: float(I.get_value(fitted, n)) / float(I.get_value(truth, n)) - 1.0
+            for n in ("Ixx", "Iyy", "Izz", "C_M/Izz")
+        }
         flights[label]["verdict_Ixx"] = report.identifiability["Ixx"]
     print(f"\nidentified from {args.duration:g} s of each flight (error against the truth):")
     print(f"  {'parameter':<9} {'designed':>10} {'figure-8':>10}")
     for n in ("Ixx", "Iyy", "Izz", "C_M/Izz"):
         print(f"  {n:<9} {flights['designed'][n]:>+10.2%} {flights['figure-8'][n]:>+10.2%}")
     print(f"  Ixx verdict, figure-8: {flights['figure-8']['verdict_Ixx']}")
-    return {"design": design, "errors": flights,
-            "worst_designed": max(abs(flights["designed"][n]) for n in ("Ixx", "Iyy", "Izz")),
-            "worst_figure8": max(abs(flights["figure-8"][n]) for n in ("Ixx", "Iyy")),
-            "csv": csv, "peaks": design.peaks, "std": design.std, "mean_pos": np.mean(design.pos, axis=0)}
+    return {
+        "design": design,
+        "errors": flights,
+        "worst_designed": max(abs(flights["designed"][n]) for n in ("Ixx", "Iyy", "Izz")),
+        "worst_figure8": max(abs(flights["figure-8"][n]) for n in ("Ixx", "Iyy")),
+        "csv": csv,
+        "peaks": design.peaks,
+        "std": design.std,
+        "mean_pos": np.mean(design.pos, axis=0),
+    }
 
 
 if __name__ == "__main__":

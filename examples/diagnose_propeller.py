@@ -40,12 +40,24 @@ def synthetic_cases() -> dict:
     params = qj.preset("crazyflie21", dtype=jnp.float64)
 
     def hover(seed, **imp):
-        return excitation_flight(params, duration=20.0, rate=100.0, excitation=0.0, box=0.05, setpoint_every=5.0,
-                                 max_yaw=0.1, imperfections=Imperfections(**imp), seed=seed, source=f"hover{seed}")
+        return excitation_flight(
+            params,
+            duration=20.0,
+            rate=100.0,
+            excitation=0.0,
+            box=0.05,
+            setpoint_every=5.0,
+            max_yaw=0.1,
+            imperfections=Imperfections(**imp),
+            seed=seed,
+            source=f"hover{seed}",
+        )
 
     healthy = [hover(k) for k in range(3)]
-    return {"M3 10 % weaker": (hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0)), healthy),
-            "CoM 3 mm towards M3": (hover(11, com_offset=(-2.0e-3, 2.2e-3)), healthy)}, float(params.arm_length)
+    return {
+        "M3 10 % weaker": (hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0)), healthy),
+        "CoM 3 mm towards M3": (hover(11, com_offset=(-2.0e-3, 2.2e-3)), healthy),
+    }, float(params.arm_length)
 
 
 def main(argv: list[str] | None = None) -> dict:

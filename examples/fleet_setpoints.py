@@ -33,25 +33,43 @@ def main(num: int = 512, duration: float = 6.0, dt: float = 0.002, plot: str | N
     start = np.stack([2 * np.cos(a), 2 * np.sin(a), np.full(num, 0.5)], -1)
     goal = np.stack([np.cos(a + np.pi / 2), np.sin(a + np.pi / 2), np.full(num, 1.5)], -1)
     states = jax.vmap(lambda p, x: qj.initial_state(model, p, pos=x))(fleet, jnp.asarray(start, jnp.float32))
-    setpoints = qj.Setpoint(pos=jnp.asarray(goal, jnp.float32), vel=jnp.zeros((num, 3)), yaw=jnp.asarray(a, jnp.float32))
+    setpoints = qj.Setpoint(
+        pos=jnp.asarray(goal, jnp.float32), vel=jnp.zeros((num, 3)), yaw=jnp.asarray(a, jnp.float32)
+    )
     controller = qj.cascaded_pid(model)
     steps = int(round(duration / dt))
 
     @jax.jit
     def fly(fleet, states, setpoints):
-        one = functools.partial(qj.rollout_controlled, model, controller=controller, dt=dt, num_steps=steps,
-                                controller_params=nominal, record_every=10)
+        one = functools.partial(
+            qj.rollout_controlled,
+            model,
+            controller=controller,
+            dt=dt,
+            num_steps=steps,
+            controller_params=nominal,
+            record_every=10,
+        )
         return jax.vmap(lambda p, s, sp: one(p, s, setpoint=sp))(fleet, states, setpoints)
 
     traj, commands, _ = fly(fleet, states, setpoints)
     err = np.linalg.norm(np.asarray(traj.pos) - goal[:, None], axis=-1)
-    print(f"{num} vehicles, {duration} s: final distance to set-point mean {err[:, -1].mean():.4f} m, max {err[:, -1].max():.4f} m; "
-          f"within 5 cm: {100 * np.mean(err[:, -1] < 0.05):.1f} %")
+    print(
+        f"{num} vehicles, {duration} s: final distance to set-point mean {err[:, -1].mean():.4f} m, max {err[:, -1].max():.4f} m; "
+        f"within 5 cm: {100 * np.mean(err[:, -1] < 0.05):.1f} %"
+    )
     if plot:
         from quadjax.cli import plot_fleet
 
         t = dt * 10 * np.arange(1, err.shape[1] + 1)
-        plot_fleet(__import__("pathlib").Path(plot), t, np.asarray(traj.pos), err, goal.mean(0), title="fleet to individual set-points")
+        plot_fleet(
+            __import__("pathlib").Path(plot),
+            t,
+            np.asarray(traj.pos),
+            err,
+            goal.mean(0),
+            title="fleet to individual set-points",
+        )
         print(f"wrote {plot}")
     return {"final_error": err[:, -1]}
 

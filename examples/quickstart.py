@@ -1,6 +1,6 @@
 """Quickstart: one vehicle, then a batch of 1024 with their own parameters, then a gradient.
 
-    python examples/quickstart.py
+python examples/quickstart.py
 """
 
 import jax
@@ -34,7 +34,9 @@ def main(num_vehicles: int = 1024, num_steps: int = 500) -> dict:
         return qj.rollout(model, p, state, u, 0.002, num_steps=num_steps, trajectory=False).pos[2]
 
     dz_dcf = jax.grad(height)(params.thrust_coef)
-    print(f"d(height)/d(C_F) = {float(dz_dcf):.4g} m per N/rpm^2 (relative: {float(dz_dcf * params.thrust_coef):.3f} m)")
+    print(
+        f"d(height)/d(C_F) = {float(dz_dcf):.4g} m per N/rpm^2 (relative: {float(dz_dcf * params.thrust_coef):.3f} m)"
+    )
     return {"climb": float(traj.pos[-1, 2] - 1.0), "heights": np.asarray(final.pos[:, 2]), "dz_dcf": float(dz_dcf)}
 
 

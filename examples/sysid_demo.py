@@ -66,8 +66,20 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"flew {log.duration:.1f} s at 500 Hz (mocap at 100 Hz), wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
     report_path = args.out / "identify.json"
-    argv_id = ["identify", str(path), "--mass", "0.027", "--preset", "crazyflie21", "--motor-unit", "pwm",
-               "--json", str(report_path), "--plot", str(args.out / "identify.png")]
+    argv_id = [
+        "identify",
+        str(path),
+        "--mass",
+        "0.027",
+        "--preset",
+        "crazyflie21",
+        "--motor-unit",
+        "pwm",
+        "--json",
+        str(report_path),
+        "--plot",
+        str(args.out / "identify.png"),
+    ]
     if args.quiet:
         argv_id.append("--quiet")
     print("$ quadjax " + " ".join(argv_id))
@@ -82,17 +94,32 @@ def main(argv: list[str] | None = None) -> dict:
             continue
         true = float(ident.get_value(truth, name))
         err = p["value"] / true - 1.0
-        print(f"{name:<10} {true:>12.5g} {p['value']:>12.5g} {max(p['std'], p['std_robust']):>10.2g} "
-              f"{err * 100:>7.2f}%  {p['start']:>14.5g}")
+        print(
+            f"{name:<10} {true:>12.5g} {p['value']:>12.5g} {max(p['std'], p['std_robust']):>10.2g} "
+            f"{err * 100:>7.2f}%  {p['start']:>14.5g}"
+        )
     print(f"(C_M itself: {report['identifiability']['C_M']})")
 
     # A second flight of the same vehicle, not seen by the fit: which set predicts it best?
     other = excitation_flight(truth, duration=min(args.duration, 10.0), controller_params=nominal, seed=args.seed + 1)
     other_path = args.out / "demo_flight_2.sdlog"
     write_crazyflie_log(other_path, other, pose_every=5)
-    argv_ev = ["evaluate", str(other_path), "--mass", "0.027", "--params", str(report_path), "--params", "crazyflie21",
-               "--params", "eschmann2024", "--json", str(args.out / "evaluate.json"),
-               "--plot", str(args.out / "evaluate.png")]
+    argv_ev = [
+        "evaluate",
+        str(other_path),
+        "--mass",
+        "0.027",
+        "--params",
+        str(report_path),
+        "--params",
+        "crazyflie21",
+        "--params",
+        "eschmann2024",
+        "--json",
+        str(args.out / "evaluate.json"),
+        "--plot",
+        str(args.out / "evaluate.png"),
+    ]
     print("\n$ quadjax " + " ".join(argv_ev))
     rc = cli.main(argv_ev)
     if rc:

@@ -30,7 +30,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from brax.io import model as brax_model
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo
@@ -93,8 +92,9 @@ def train(seed: int = 0, env_kwargs: dict | None = None, progress=None, task: st
     return make_policy, params, curve, time.perf_counter() - t0
 
 
-def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env_kwargs: dict | None = None,
-             task: str = "hover") -> dict:
+def evaluate(
+    make_policy, params, num_episodes: int = 1000, seed: int = 123, env_kwargs: dict | None = None, task: str = "hover"
+) -> dict:
     """Fly the deterministic policy from ``num_episodes`` random starts; success statistics."""
     env = make_env(task, **(env_kwargs or {}))
     spec = TASKS[task]
@@ -118,7 +118,7 @@ def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env
         return dist, alive, start
 
     dist, alive, start = map(np.asarray, run(jax.random.PRNGKey(seed)))
-    hold = dist[spec["hold_from"]:]
+    hold = dist[spec["hold_from"] :]
     ok = alive[-1] & (hold.max(axis=0) <= spec["tolerance"])
     return {
         "task": task,
@@ -127,7 +127,10 @@ def evaluate(make_policy, params, num_episodes: int = 1000, seed: int = 123, env
         "episodes": num_episodes,
         "success_rate": float(ok.mean()),
         "crashed": int((~alive[-1]).sum()),
-        "max_error_in_window_m": {"median": float(np.median(hold.max(0))), "p95": float(np.percentile(hold.max(0), 95))},
+        "max_error_in_window_m": {
+            "median": float(np.median(hold.max(0))),
+            "p95": float(np.percentile(hold.max(0), 95)),
+        },
         "rms_error_in_window_m": float(np.sqrt(np.mean(hold**2))),
         "final_error_m": {"median": float(np.median(dist[-1])), "p95": float(np.percentile(dist[-1], 95))},
         "start_distance_m": {"max": float(start.max())},
@@ -139,17 +142,20 @@ def load_policy(path: Path, task: str = "hover", action: str = "rotor"):
     from brax.training.acme import running_statistics
 
     env = make_env(task, action=action)
-    networks = ppo_networks.make_ppo_networks(env.observation_size, env.action_size,
-                                              preprocess_observations_fn=running_statistics.normalize, **HIDDEN)
+    networks = ppo_networks.make_ppo_networks(
+        env.observation_size, env.action_size, preprocess_observations_fn=running_statistics.normalize, **HIDDEN
+    )
     return ppo_networks.make_inference_fn(networks), brax_model.load_params(str(path))
 
 
 def _report(result: dict) -> str:
     t0, t1 = result["hold_window_s"]
-    return (f"evaluation on {result['episodes']} episodes: success {100 * result['success_rate']:.1f} % "
-            f"(within {100 * result['tolerance_m']:.0f} cm from {t0:g} s to {t1:g} s), crashed {result['crashed']}, "
-            f"max error in that window: median {100 * result['max_error_in_window_m']['median']:.1f} cm, "
-            f"p95 {100 * result['max_error_in_window_m']['p95']:.1f} cm, RMS {100 * result['rms_error_in_window_m']:.1f} cm")
+    return (
+        f"evaluation on {result['episodes']} episodes: success {100 * result['success_rate']:.1f} % "
+        f"(within {100 * result['tolerance_m']:.0f} cm from {t0:g} s to {t1:g} s), crashed {result['crashed']}, "
+        f"max error in that window: median {100 * result['max_error_in_window_m']['median']:.1f} cm, "
+        f"p95 {100 * result['max_error_in_window_m']['p95']:.1f} cm, RMS {100 * result['rms_error_in_window_m']:.1f} cm"
+    )
 
 
 def plot_curve(curve, path: Path, title: str = "brax PPO on quadjax_hover") -> None:
@@ -175,42 +181,73 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", type=Path, default=Path("out/ppo"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--task", choices=sorted(TASKS), default="hover")
-    ap.add_argument("--action", choices=list(qenvs.ACTIONS), default="rotor",
-                    help="rotor commands, or collective thrust + body rates (default: %(default)s)")
+    ap.add_argument(
+        "--action",
+        choices=list(qenvs.ACTIONS),
+        default="rotor",
+        help="rotor commands, or collective thrust + body rates (default: %(default)s)",
+    )
     ap.add_argument("--timesteps", type=int, default=PPO_CONFIG["num_timesteps"])
     ap.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
-    ap.add_argument("--evals", type=int, default=PPO_CONFIG["num_evals"], help="evaluations during training (reward curve points)")
-    ap.add_argument("--evaluate", type=Path, metavar="POLICY",
-                    help="no training: evaluate a saved policy.params (of this --task and --action)")
+    ap.add_argument(
+        "--evals", type=int, default=PPO_CONFIG["num_evals"], help="evaluations during training (reward curve points)"
+    )
+    ap.add_argument(
+        "--evaluate",
+        type=Path,
+        metavar="POLICY",
+        help="no training: evaluate a saved policy.params (of this --task and --action)",
+    )
     ap.add_argument("--wind", type=float, default=0.0, help="evaluate with a constant wind force up to this many N")
-    ap.add_argument("--obs-noise", type=float, default=0.0,
-                    help="evaluate with observation noise of this standard deviation on position (m); "
-                         "10x it on velocity (m/s) and body rates (rad/s), 4x on the rotation-matrix entries")
+    ap.add_argument(
+        "--obs-noise",
+        type=float,
+        default=0.0,
+        help="evaluate with observation noise of this standard deviation on position (m); "
+        "10x it on velocity (m/s) and body rates (rad/s), 4x on the rotation-matrix entries",
+    )
     args = ap.parse_args(argv)
     eval_kwargs = dict(action=args.action)
     if args.wind or args.obs_noise:
         n = args.obs_noise
-        eval_kwargs.update(randomization=dataclasses.replace(qenvs.DEFAULT_RANDOMIZATION, wind=args.wind),
-                           obs_noise=qenvs.ObservationNoise(pos=n, vel=10 * n, rot=4 * n, omega=10 * n))
+        eval_kwargs.update(
+            randomization=dataclasses.replace(qenvs.DEFAULT_RANDOMIZATION, wind=args.wind),
+            obs_noise=qenvs.ObservationNoise(pos=n, vel=10 * n, rot=4 * n, omega=10 * n),
+        )
     if args.evaluate:
         make_policy, params = load_policy(args.evaluate, args.task, args.action)
         result = evaluate(make_policy, params, args.episodes, env_kwargs=eval_kwargs, task=args.task)
         result.update(policy=str(args.evaluate), wind=args.wind, obs_noise=args.obs_noise)
-        print(_report(result) + (f" (wind up to {args.wind} N, observation noise {args.obs_noise} m)"
-                                 if args.wind or args.obs_noise else ""))
+        print(
+            _report(result)
+            + (
+                f" (wind up to {args.wind} N, observation noise {args.obs_noise} m)"
+                if args.wind or args.obs_noise
+                else ""
+            )
+        )
         return result
     args.out.mkdir(parents=True, exist_ok=True)
 
     def progress(step, metrics):
         print(f"  {step:>10,d} steps   eval reward {float(metrics['eval/episode_reward']):8.2f}", flush=True)
 
-    print(f"training brax PPO on quadjax_{args.task} ({args.action} actions), {args.timesteps:,d} steps, seed {args.seed}")
+    print(
+        f"training brax PPO on quadjax_{args.task} ({args.action} actions), {args.timesteps:,d} steps, seed {args.seed}"
+    )
     env_kwargs = dict(action=args.action)
-    make_policy, params, curve, seconds = train(args.seed, env_kwargs, progress=progress, task=args.task,
-                                                num_timesteps=args.timesteps, num_evals=args.evals)
+    make_policy, params, curve, seconds = train(
+        args.seed, env_kwargs, progress=progress, task=args.task, num_timesteps=args.timesteps, num_evals=args.evals
+    )
     result = evaluate(make_policy, params, args.episodes, env_kwargs=eval_kwargs, task=args.task)
-    result.update(action=args.action, train_seconds=round(seconds, 1), timesteps=args.timesteps, seed=args.seed,
-                  steps_per_second=round(curve[-1][0] / seconds), reward_curve=curve)
+    result.update(
+        action=args.action,
+        train_seconds=round(seconds, 1),
+        timesteps=args.timesteps,
+        seed=args.seed,
+        steps_per_second=round(curve[-1][0] / seconds),
+        reward_curve=curve,
+    )
     brax_model.save_params(str(args.out / "policy.params"), params)
     plot_curve(curve, args.out / "reward_curve.png", f"brax PPO on quadjax_{args.task}")
     (args.out / "evaluation.json").write_text(json.dumps(result, indent=2))

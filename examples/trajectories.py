@@ -42,19 +42,34 @@ def main(argv: list[str] | None = None) -> dict:
         err = float(np.linalg.norm(xs[-1, :3] - np.asarray(prob.goal_pos)))
         att = 2 * math.degrees(math.acos(min(1.0, abs(float(xs[-1, 6])))))
         turned = math.degrees(float(np.sum(xs[:-1, 10]) * float(prob.dt)))
-        print(f"{name:<9} cost {float(sol.cost):.4g}, final error {err * 100:.2f} cm / {att:.2f} deg, "
-              f"roll turned {turned:.0f} deg, {wall:.1f} s")
-        plot_trajectory(args.out / f"{name}.png", xs, np.asarray(sol.commands), float(prob.dt),
-                        title=f"{name} (iLQR): cost {float(sol.cost):.4g}",
-                        waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0])
+        print(
+            f"{name:<9} cost {float(sol.cost):.4g}, final error {err * 100:.2f} cm / {att:.2f} deg, "
+            f"roll turned {turned:.0f} deg, {wall:.1f} s"
+        )
+        plot_trajectory(
+            args.out / f"{name}.png",
+            xs,
+            np.asarray(sol.commands),
+            float(prob.dt),
+            title=f"{name} (iLQR): cost {float(sol.cost):.4g}",
+            waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0],
+        )
         results[name] = {"problem": prob, "solution": sol, "error_m": err, "attitude_deg": att, "turned_deg": turned}
     # The flip flown by a vehicle 3 % heavier than planned: open loop vs time-varying LQR.
     prob, sol = results["flip"]["problem"], results["flip"]["solution"]
     heavy = params.replace(mass=params.mass * 1.03)
     open_loop = T.simulate_commands(model, heavy, prob, sol.commands)
     gains = T.tracking_gains(model, params, prob, sol.states, sol.commands)
-    flown, _ = K.track(model, heavy, K.tvlqr(prob, sol.states, sol.commands, gains), lambda t: None,
-                       T.vec_to_state(prob.x0), float(prob.dt), prob.horizon, controller_params=params)
+    flown, _ = K.track(
+        model,
+        heavy,
+        K.tvlqr(prob, sol.states, sol.commands, gains),
+        lambda t: None,
+        T.vec_to_state(prob.x0),
+        float(prob.dt),
+        prob.horizon,
+        controller_params=params,
+    )
     e_ol = float(jnp.linalg.norm(open_loop[-1, :3] - prob.goal_pos))
     e_cl = float(jnp.linalg.norm(flown.pos[-1] - prob.goal_pos))
     print(f"flip with +3 % mass: open loop ends {e_ol * 100:.1f} cm off, TVLQR {e_cl * 100:.1f} cm")

@@ -5,8 +5,19 @@ y left, z up; quaternions scalar first (w, x, y, z), body to world; SI units
 except rotor commands, whose unit is ``params.command_unit``.
 """
 
-from quadjax import control, dynamics, integrators, layouts, rotations, xla_cpu
-from quadjax import controllers, identify, logs, synthetic, trajopt
+from quadjax import (
+    control,
+    controllers,
+    dynamics,
+    identify,
+    integrators,
+    layouts,
+    logs,
+    rotations,
+    synthetic,
+    trajopt,
+    xla_cpu,
+)
 from quadjax.control import Controller, PIDGains, Setpoint, cascaded_pid, setpoint
 from quadjax.integrators import Tableau
 from quadjax.layouts import QUAD_PLUS, QUAD_X, Layout
@@ -35,9 +46,47 @@ from quadjax.simulate import rollout, rollout_controlled, shard_vehicles, simula
 __version__ = "0.1.0"
 
 __all__ = [
-    "BodyState", "Controller", "EulerState", "Layout", "Model", "PIDGains", "PRESETS", "Params",
-    "QUAD_PLUS", "QUAD_X", "Setpoint", "State", "Tableau", "attitude_quat", "broadcast_params",
-    "cascaded_pid", "control", "controllers", "dynamics", "identify", "logs", "synthetic", "trajopt", "hover_command", "initial_state", "integrators", "layouts",
-    "make_params", "preset", "rollout", "rollout_controlled", "rotations", "setpoint", "shard_vehicles", "simulate", "specialize",
-    "step", "thrust_to_command", "vehicle_mesh", "to_quaternion_state", "validate_params", "world_velocity", "xla_cpu",
+    "BodyState",
+    "Controller",
+    "EulerState",
+    "Layout",
+    "Model",
+    "PIDGains",
+    "PRESETS",
+    "Params",
+    "QUAD_PLUS",
+    "QUAD_X",
+    "Setpoint",
+    "State",
+    "Tableau",
+    "attitude_quat",
+    "broadcast_params",
+    "cascaded_pid",
+    "control",
+    "controllers",
+    "dynamics",
+    "identify",
+    "logs",
+    "synthetic",
+    "trajopt",
+    "hover_command",
+    "initial_state",
+    "integrators",
+    "layouts",
+    "make_params",
+    "preset",
+    "rollout",
+    "rollout_controlled",
+    "rotations",
+    "setpoint",
+    "shard_vehicles",
+    "simulate",
+    "specialize",
+    "step",
+    "thrust_to_command",
+    "vehicle_mesh",
+    "to_quaternion_state",
+    "validate_params",
+    "world_velocity",
+    "xla_cpu",
 ]

@@ -132,4 +132,3 @@ def quat_to_rotmat_rows(q: Vec) -> tuple[Vec, Vec, Vec]:
         (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
         (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z),
     )
-

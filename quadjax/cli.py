@@ -1,6 +1,6 @@
 """The ``quadjax`` command line.
 
-    quadjax simulate --preset crazyflie21 --num 1024 --duration 4 --plot out/fleet.png --out out/fleet.npz
+quadjax simulate --preset crazyflie21 --num 1024 --duration 4 --plot out/fleet.png --out out/fleet.npz
 """
 
 from __future__ import annotations
@@ -40,130 +40,277 @@ def build_parser() -> argparse.ArgumentParser:
     from quadjax.model import FORMULATIONS
     from quadjax.params import PRESETS
 
-    parser = argparse.ArgumentParser(prog="quadjax", description="A differentiable, batched quadrotor simulator in JAX.")
+    parser = argparse.ArgumentParser(
+        prog="quadjax", description="A differentiable, batched quadrotor simulator in JAX."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("simulate", help="fly a batch of vehicles to a set-point with the cascaded PID (or open loop)")
-    sim.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS), help="vehicle parameters (default: %(default)s)")
+    sim.add_argument(
+        "--preset", default="crazyflie21", choices=sorted(PRESETS), help="vehicle parameters (default: %(default)s)"
+    )
     sim.add_argument("--num", "-n", type=_positive(int), default=256, help="number of vehicles (default: %(default)s)")
-    sim.add_argument("--duration", type=_positive(float), default=4.0, help="seconds to simulate (default: %(default)s)")
+    sim.add_argument(
+        "--duration", type=_positive(float), default=4.0, help="seconds to simulate (default: %(default)s)"
+    )
     sim.add_argument("--dt", type=_positive(float), default=0.002, help="time step in seconds (default: %(default)s)")
     sim.add_argument("--integrator", default="rk4", choices=INTEGRATORS, help="(default: %(default)s)")
     sim.add_argument("--formulation", default="quaternion", choices=FORMULATIONS, help="(default: %(default)s)")
     sim.add_argument("--layout", default="x", choices=sorted(LAYOUTS), help="rotor layout (default: %(default)s)")
-    sim.add_argument("--controller-setpoint", default="0,0,1", metavar="X,Y,Z",
-                     help="set-point in metres, world frame, z up (default: %(default)s)")
-    sim.add_argument("--open-loop", action="store_true", help="hold the hover command instead of running the controller")
-    sim.add_argument("--spread", type=float, default=0.5, help="initial position spread around the set-point, m (default: %(default)s)")
+    sim.add_argument(
+        "--controller-setpoint",
+        default="0,0,1",
+        metavar="X,Y,Z",
+        help="set-point in metres, world frame, z up (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--open-loop", action="store_true", help="hold the hover command instead of running the controller"
+    )
+    sim.add_argument(
+        "--spread",
+        type=float,
+        default=0.5,
+        help="initial position spread around the set-point, m (default: %(default)s)",
+    )
     sim.add_argument("--tilt", type=float, default=20.0, help="initial attitude spread, degrees (default: %(default)s)")
-    sim.add_argument("--param-spread", type=float, default=0.1,
-                     help="relative per-vehicle spread of mass, C_F, C_M, inertia (default: %(default)s)")
+    sim.add_argument(
+        "--param-spread",
+        type=float,
+        default=0.1,
+        help="relative per-vehicle spread of mass, C_F, C_M, inertia (default: %(default)s)",
+    )
     sim.add_argument("--no-motor-lag", action="store_true", help="rotors follow commands instantly")
     sim.add_argument("--no-drag", action="store_true", help="no linear drag")
     sim.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    sim.add_argument("--devices", type=_positive(int), default=1,
-                     help="split the CPU into this many XLA devices and shard the vehicles over them; "
-                          "on a multi-core CPU, one per core is fastest (default: %(default)s)")
-    sim.add_argument("--record-every", type=_positive(int), default=10, help="keep every k-th step in the output (default: %(default)s)")
+    sim.add_argument(
+        "--devices",
+        type=_positive(int),
+        default=1,
+        help="split the CPU into this many XLA devices and shard the vehicles over them; "
+        "on a multi-core CPU, one per core is fastest (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--record-every",
+        type=_positive(int),
+        default=10,
+        help="keep every k-th step in the output (default: %(default)s)",
+    )
     sim.add_argument("--out", type=Path, help="write the trajectories to this NPZ file")
     sim.add_argument("--plot", type=Path, help="save a plot of the trajectories to this image file")
 
     from quadjax.identify import DEFAULT_FIT, FITTABLE, GROUPS, NUISANCE
 
     ide = sub.add_parser(
-        "identify", help="fit C_F, C_M, inertia, motor lag... to flight logs (Crazyflie micro-SD, CSV or NPZ)",
+        "identify",
+        help="fit C_F, C_M, inertia, motor lag... to flight logs (Crazyflie micro-SD, CSV or NPZ)",
         description="Identify physical parameters from flight logs by multiple shooting through the simulator. "
-                    f"Fittable: {', '.join(sorted(FITTABLE))}, motor_scale (per-rotor thrust scales, mean 1); "
-                    f"nuisance: {', '.join(sorted(NUISANCE))} (groups {', '.join(sorted(GROUPS))}).")
-    ide.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="log files (.csv, .npz, or Crazyflie micro-SD binary)")
+        f"Fittable: {', '.join(sorted(FITTABLE))}, motor_scale (per-rotor thrust scales, mean 1); "
+        f"nuisance: {', '.join(sorted(NUISANCE))} (groups {', '.join(sorted(GROUPS))}).",
+    )
+    ide.add_argument(
+        "logs", nargs="+", type=Path, metavar="LOG", help="log files (.csv, .npz, or Crazyflie micro-SD binary)"
+    )
     ide.add_argument("--mass", type=_positive(float), required=True, help="vehicle mass in kg (an input, not fitted)")
-    ide.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS),
-                     help="starting values and fixed parameters (default: %(default)s)")
+    ide.add_argument(
+        "--preset",
+        default="crazyflie21",
+        choices=sorted(PRESETS),
+        help="starting values and fixed parameters (default: %(default)s)",
+    )
     ide.add_argument("--layout", default="x", choices=sorted(LAYOUTS), help="rotor layout (default: %(default)s)")
     ide.add_argument("--arm-length", type=_positive(float), help="centre to rotor axis in m (default: the preset's)")
-    ide.add_argument("--motor-unit", default="pwm", choices=("pwm", "rpm", "rad_s"),
-                     help="unit of the motor.m* commands in the files (default: %(default)s, as the Crazyflie logs them)")
-    ide.add_argument("--command-unit", choices=("pwm", "rpm", "rad_s"),
-                     help="unit to identify in (default: --motor-unit); rpm or rad_s with PWM logs uses the "
-                          "measured rotor speeds (rpm.m*) as the commands")
+    ide.add_argument(
+        "--motor-unit",
+        default="pwm",
+        choices=("pwm", "rpm", "rad_s"),
+        help="unit of the motor.m* commands in the files (default: %(default)s, as the Crazyflie logs them)",
+    )
+    ide.add_argument(
+        "--command-unit",
+        choices=("pwm", "rpm", "rad_s"),
+        help="unit to identify in (default: --motor-unit); rpm or rad_s with PWM logs uses the "
+        "measured rotor speeds (rpm.m*) as the commands",
+    )
     ide.add_argument("--fit", default=",".join(DEFAULT_FIT), help="comma-separated names to fit (default: %(default)s)")
-    ide.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="hold a parameter at a value (repeatable)")
-    ide.add_argument("--window", type=_positive(float), default=0.1, help="multiple-shooting window in s (default: %(default)s)")
-    ide.add_argument("--preroll", type=float, default=0.5, help="motor-model pre-roll before each window in s (default: %(default)s)")
-    ide.add_argument("--dt", type=_positive(float), help="simulation step in s (default: the log's median sample interval)")
-    ide.add_argument("--time", action="append", default=[], metavar="[K@]START:STOP",
-                     help="use only this range of log time in s, of every log or of log K (1-based) "
-                          "(repeatable; default: the whole log)")
-    ide.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN",
-                     help="read a signal from a differently named column/variable, e.g. gyro.x=gyro_x (repeatable)")
+    ide.add_argument(
+        "--fix", action="append", default=[], metavar="NAME=VALUE", help="hold a parameter at a value (repeatable)"
+    )
+    ide.add_argument(
+        "--window", type=_positive(float), default=0.1, help="multiple-shooting window in s (default: %(default)s)"
+    )
+    ide.add_argument(
+        "--preroll", type=float, default=0.5, help="motor-model pre-roll before each window in s (default: %(default)s)"
+    )
+    ide.add_argument(
+        "--dt", type=_positive(float), help="simulation step in s (default: the log's median sample interval)"
+    )
+    ide.add_argument(
+        "--time",
+        action="append",
+        default=[],
+        metavar="[K@]START:STOP",
+        help="use only this range of log time in s, of every log or of log K (1-based) "
+        "(repeatable; default: the whole log)",
+    )
+    ide.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        metavar="SIGNAL=COLUMN",
+        help="read a signal from a differently named column/variable, e.g. gyro.x=gyro_x (repeatable)",
+    )
     ide.add_argument("--time-unit", default="s", choices=("s", "ms", "us"), help="CSV time unit (default: %(default)s)")
-    ide.add_argument("--gyro-unit", default="rad_s", choices=("rad_s", "deg_s"), help="CSV gyro unit (default: %(default)s)")
-    ide.add_argument("--acc-unit", default="m_s2", choices=("m_s2", "g"), help="CSV accelerometer unit (default: %(default)s)")
-    ide.add_argument("--quat-order", default="wxyz", choices=("wxyz", "xyzw"), help="CSV quaternion order (default: %(default)s)")
-    ide.add_argument("--validation-every", type=_positive(int), default=5,
-                     help="hold out every k-th window for validation (default: %(default)s)")
-    ide.add_argument("--optax-steps", type=int, default=20, help="Adam steps before Levenberg-Marquardt (default: %(default)s)")
-    ide.add_argument("--max-iterations", type=_positive(int), default=50, help="Levenberg-Marquardt iterations (default: %(default)s)")
-    ide.add_argument("--each", action="store_true",
-                     help="also fit every log alone and print the spread across logs (the honest uncertainty)")
-    ide.add_argument("--shared-nuisance", action="store_true",
-                     help="one torque/accelerometer bias for all logs (default: each flight its own, NAME[K] for log K)")
+    ide.add_argument(
+        "--gyro-unit", default="rad_s", choices=("rad_s", "deg_s"), help="CSV gyro unit (default: %(default)s)"
+    )
+    ide.add_argument(
+        "--acc-unit", default="m_s2", choices=("m_s2", "g"), help="CSV accelerometer unit (default: %(default)s)"
+    )
+    ide.add_argument(
+        "--quat-order", default="wxyz", choices=("wxyz", "xyzw"), help="CSV quaternion order (default: %(default)s)"
+    )
+    ide.add_argument(
+        "--validation-every",
+        type=_positive(int),
+        default=5,
+        help="hold out every k-th window for validation (default: %(default)s)",
+    )
+    ide.add_argument(
+        "--optax-steps", type=int, default=20, help="Adam steps before Levenberg-Marquardt (default: %(default)s)"
+    )
+    ide.add_argument(
+        "--max-iterations",
+        type=_positive(int),
+        default=50,
+        help="Levenberg-Marquardt iterations (default: %(default)s)",
+    )
+    ide.add_argument(
+        "--each",
+        action="store_true",
+        help="also fit every log alone and print the spread across logs (the honest uncertainty)",
+    )
+    ide.add_argument(
+        "--shared-nuisance",
+        action="store_true",
+        help="one torque/accelerometer bias for all logs (default: each flight its own, NAME[K] for log K)",
+    )
     ide.add_argument("--json", type=Path, help="write the report to this JSON file")
     ide.add_argument("--plot", type=Path, help="save measured-vs-simulated traces of held-out windows to this image")
     ide.add_argument("--quiet", action="store_true", help="no progress bar")
 
     ev = sub.add_parser(
-        "evaluate", help="which parameter set predicts a flight best (open-loop prediction over a horizon)",
+        "evaluate",
+        help="which parameter set predicts a flight best (open-loop prediction over a horizon)",
         description="Simulate every flight open loop from the measured state at regularly spaced starts, with "
-                    "each parameter set, and report the RMSE of body rates, attitude, velocity and position over "
-                    "the horizon, against the persistence baseline (rates and velocity held).")
-    ev.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="log files (.csv, .npz, or Crazyflie micro-SD binary)")
+        "each parameter set, and report the RMSE of body rates, attitude, velocity and position over "
+        "the horizon, against the persistence baseline (rates and velocity held).",
+    )
+    ev.add_argument(
+        "logs", nargs="+", type=Path, metavar="LOG", help="log files (.csv, .npz, or Crazyflie micro-SD binary)"
+    )
     ev.add_argument("--mass", type=_positive(float), required=True, help="vehicle mass in kg (overrides every set's)")
-    ev.add_argument("--params", action="append", required=True, metavar="P",
-                    help=f"a preset ({', '.join(sorted(PRESETS))}) or a JSON from quadjax identify --json (repeatable)")
-    ev.add_argument("--motor-unit", default="pwm", choices=("pwm", "rpm", "rad_s"),
-                    help="unit of the logged commands (default: %(default)s)")
-    ev.add_argument("--command-unit", choices=("pwm", "rpm", "rad_s"),
-                    help="unit to simulate in (default: --motor-unit); rpm with PWM logs uses the measured rotor speeds")
-    ev.add_argument("--horizon", type=_positive(float), default=0.2, help="prediction horizon in s (default: %(default)s)")
-    ev.add_argument("--preroll", type=float, default=0.5, help="motor-model pre-roll before each start in s (default: %(default)s)")
-    ev.add_argument("--time", action="append", default=[], metavar="[K@]START:STOP",
-                    help="use only this range of log time, of every log or of log K (repeatable)")
+    ev.add_argument(
+        "--params",
+        action="append",
+        required=True,
+        metavar="P",
+        help=f"a preset ({', '.join(sorted(PRESETS))}) or a JSON from quadjax identify --json (repeatable)",
+    )
+    ev.add_argument(
+        "--motor-unit",
+        default="pwm",
+        choices=("pwm", "rpm", "rad_s"),
+        help="unit of the logged commands (default: %(default)s)",
+    )
+    ev.add_argument(
+        "--command-unit",
+        choices=("pwm", "rpm", "rad_s"),
+        help="unit to simulate in (default: --motor-unit); rpm with PWM logs uses the measured rotor speeds",
+    )
+    ev.add_argument(
+        "--horizon", type=_positive(float), default=0.2, help="prediction horizon in s (default: %(default)s)"
+    )
+    ev.add_argument(
+        "--preroll", type=float, default=0.5, help="motor-model pre-roll before each start in s (default: %(default)s)"
+    )
+    ev.add_argument(
+        "--time",
+        action="append",
+        default=[],
+        metavar="[K@]START:STOP",
+        help="use only this range of log time, of every log or of log K (repeatable)",
+    )
     ev.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN", help="as for identify (repeatable)")
     ev.add_argument("--json", type=Path, help="write the results to this JSON file")
     ev.add_argument("--plot", type=Path, help="save the error against horizon length to this image")
 
-    from quadjax.design import DEFAULT_FIT as DESIGN_FIT, DEFAULT_INTEREST, Limits
+    from quadjax.design import DEFAULT_FIT as DESIGN_FIT
+    from quadjax.design import DEFAULT_INTEREST, Limits
 
     lim = Limits()
     des = sub.add_parser(
-        "design", help="design a flyable manoeuvre that pins chosen parameters (experiment design by autodiff)",
+        "design",
+        help="design a flyable manoeuvre that pins chosen parameters (experiment design by autodiff)",
         description="Search a position-and-yaw trajectory, flown by the cascaded PID, that maximises the Fisher "
-                    "information of the identification about the chosen parameters (D_s-optimal: the other fitted "
-                    "parameters free), within limits on space, speed, tilt, body rates and rotor commands; write it "
-                    "as a CSV to fly and print the standard errors it predicts.")
-    des.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS),
-                     help="the nominal vehicle (default: %(default)s)")
+        "information of the identification about the chosen parameters (D_s-optimal: the other fitted "
+        "parameters free), within limits on space, speed, tilt, body rates and rotor commands; write it "
+        "as a CSV to fly and print the standard errors it predicts.",
+    )
+    des.add_argument(
+        "--preset", default="crazyflie21", choices=sorted(PRESETS), help="the nominal vehicle (default: %(default)s)"
+    )
     des.add_argument("--mass", type=_positive(float), help="vehicle mass in kg (default: the preset's)")
     des.add_argument("--arm-length", type=_positive(float), help="centre to rotor axis in m (default: the preset's)")
-    des.add_argument("--duration", type=_positive(float), default=20.0, help="flight length in s (default: %(default)s)")
-    des.add_argument("--for", dest="interest", default=",".join(DEFAULT_INTEREST),
-                     help="parameters the design is for (default: %(default)s)")
-    des.add_argument("--fit", default=",".join(DESIGN_FIT),
-                     help="parameters the identification will fit; the others than --for are nuisances "
-                          "(default: %(default)s)")
-    des.add_argument("--rate", type=_positive(float), default=500.0,
-                     help="log rate in Hz, also the CSV's sample rate (default: %(default)s)")
-    des.add_argument("--box", default=",".join(f"{b:g}" for b in lim.box), metavar="X,Y,Z",
-                     help="half-extent of the flight volume in m (default: %(default)s)")
-    des.add_argument("--centre", default="0,0,1", metavar="X,Y,Z",
-                     help="where the flight starts and ends in hover, m (default: %(default)s)")
-    des.add_argument("--speed", type=_positive(float), default=lim.speed, help="max speed in m/s (default: %(default)s)")
-    des.add_argument("--tilt", type=_positive(float), default=lim.tilt_deg, help="max tilt in deg (default: %(default)s)")
-    des.add_argument("--max-rate", type=_positive(float), default=lim.rate,
-                     help="max roll/pitch rate in rad/s (default: %(default)s)")
-    des.add_argument("--max-yaw-rate", type=_positive(float), default=lim.yaw_rate,
-                     help="max yaw rate in rad/s (default: %(default)s)")
+    des.add_argument(
+        "--duration", type=_positive(float), default=20.0, help="flight length in s (default: %(default)s)"
+    )
+    des.add_argument(
+        "--for",
+        dest="interest",
+        default=",".join(DEFAULT_INTEREST),
+        help="parameters the design is for (default: %(default)s)",
+    )
+    des.add_argument(
+        "--fit",
+        default=",".join(DESIGN_FIT),
+        help="parameters the identification will fit; the others than --for are nuisances (default: %(default)s)",
+    )
+    des.add_argument(
+        "--rate",
+        type=_positive(float),
+        default=500.0,
+        help="log rate in Hz, also the CSV's sample rate (default: %(default)s)",
+    )
+    des.add_argument(
+        "--box",
+        default=",".join(f"{b:g}" for b in lim.box),
+        metavar="X,Y,Z",
+        help="half-extent of the flight volume in m (default: %(default)s)",
+    )
+    des.add_argument(
+        "--centre",
+        default="0,0,1",
+        metavar="X,Y,Z",
+        help="where the flight starts and ends in hover, m (default: %(default)s)",
+    )
+    des.add_argument(
+        "--speed", type=_positive(float), default=lim.speed, help="max speed in m/s (default: %(default)s)"
+    )
+    des.add_argument(
+        "--tilt", type=_positive(float), default=lim.tilt_deg, help="max tilt in deg (default: %(default)s)"
+    )
+    des.add_argument(
+        "--max-rate",
+        type=_positive(float),
+        default=lim.rate,
+        help="max roll/pitch rate in rad/s (default: %(default)s)",
+    )
+    des.add_argument(
+        "--max-yaw-rate",
+        type=_positive(float),
+        default=lim.yaw_rate,
+        help="max yaw rate in rad/s (default: %(default)s)",
+    )
     des.add_argument("--steps", type=_positive(int), default=150, help="Adam steps (default: %(default)s)")
     des.add_argument("--seed", type=int, default=0, help="random start (default: %(default)s)")
     des.add_argument("--out", type=Path, default=Path("design.csv"), help="CSV to write (default: %(default)s)")
@@ -171,33 +318,60 @@ def build_parser() -> argparse.ArgumentParser:
     des.add_argument("--plot", type=Path, help="save the designed path and its yaw to this image")
 
     dia = sub.add_parser(
-        "diagnose", help="find a damaged propeller or a moved centre of mass: hover trim against reference flights",
+        "diagnose",
+        help="find a damaged propeller or a moved centre of mass: hover trim against reference flights",
         description="Compare the hover trim of a flight with reference flights of the same vehicle: per rotor the "
-                    "change of thrust per command² (with the healthy spread between the references), and the "
-                    "centre-of-mass shift that would explain the same trim with the motors unchanged.")
+        "change of thrust per command² (with the healthy spread between the references), and the "
+        "centre-of-mass shift that would explain the same trim with the motors unchanged.",
+    )
     dia.add_argument("log", type=Path, metavar="LOG", help="the flight to diagnose")
-    dia.add_argument("--reference", action="append", required=True, type=Path, metavar="REF_LOG",
-                     help="a flight of the same vehicle in health (repeatable; two or more give the healthy spread)")
-    dia.add_argument("--mass", type=_positive(float), required=True,
-                     help="vehicle mass in kg (to state each change in grams of thrust at the hover command)")
+    dia.add_argument(
+        "--reference",
+        action="append",
+        required=True,
+        type=Path,
+        metavar="REF_LOG",
+        help="a flight of the same vehicle in health (repeatable; two or more give the healthy spread)",
+    )
+    dia.add_argument(
+        "--mass",
+        type=_positive(float),
+        required=True,
+        help="vehicle mass in kg (to state each change in grams of thrust at the hover command)",
+    )
     dia.add_argument("--layout", default="x", choices=sorted(LAYOUTS), help="rotor layout (default: %(default)s)")
-    dia.add_argument("--arm-length", type=_positive(float), default=0.046,
-                     help="centre to rotor axis in m (default: %(default)s, the Crazyflie's)")
-    dia.add_argument("--threshold", type=_positive(float), default=3.0,
-                     help="a change is significant beyond this many standard deviations (default: %(default)s)")
-    dia.add_argument("--motor-unit", default="pwm", choices=("pwm", "rpm", "rad_s"),
-                     help="unit of the logged commands (default: %(default)s)")
+    dia.add_argument(
+        "--arm-length",
+        type=_positive(float),
+        default=0.046,
+        help="centre to rotor axis in m (default: %(default)s, the Crazyflie's)",
+    )
+    dia.add_argument(
+        "--threshold",
+        type=_positive(float),
+        default=3.0,
+        help="a change is significant beyond this many standard deviations (default: %(default)s)",
+    )
+    dia.add_argument(
+        "--motor-unit",
+        default="pwm",
+        choices=("pwm", "rpm", "rad_s"),
+        help="unit of the logged commands (default: %(default)s)",
+    )
     dia.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN", help="as for identify (repeatable)")
     dia.add_argument("--json", type=Path, help="write the diagnosis to this JSON file")
     dia.add_argument("--plot", type=Path, help="save the per-rotor changes and the centre-of-mass shift to this image")
 
     opt = sub.add_parser("optimize", help="optimise a trajectory: rest-to-rest goto, a waypoint course, or a 360° flip")
     opt.add_argument("--task", default="goto", choices=("goto", "waypoints", "flip"), help="(default: %(default)s)")
-    opt.add_argument("--solver", default="ilqr", choices=("ilqr", "shooting", "multiple_shooting"),
-                     help="(default: %(default)s)")
+    opt.add_argument(
+        "--solver", default="ilqr", choices=("ilqr", "shooting", "multiple_shooting"), help="(default: %(default)s)"
+    )
     opt.add_argument("--preset", default="crazyflie21", choices=sorted(PRESETS), help="(default: %(default)s)")
     opt.add_argument("--iterations", type=_positive(int), default=100, help="solver iterations (default: %(default)s)")
-    opt.add_argument("--goal", default="1,0.5,1.5", metavar="X,Y,Z", help="goto: goal position in m (default: %(default)s)")
+    opt.add_argument(
+        "--goal", default="1,0.5,1.5", metavar="X,Y,Z", help="goto: goal position in m (default: %(default)s)"
+    )
     opt.add_argument("--duration", type=_positive(float), help="goto/flip: horizon in s (task default if omitted)")
     opt.add_argument("--json", type=Path, help="write the solution (commands, states, costs, violations) to JSON")
     opt.add_argument("--plot", type=Path, help="save the 3-D path, attitude and commands to this image")
@@ -245,8 +419,13 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     if num_steps < args.record_every:
         raise SystemExit(f"quadjax simulate: --duration {args.duration} s is shorter than one recorded step")
     dtype = jnp.float64 if args.x64 else jnp.float32
-    model = qj.Model(layout=args.layout, formulation=args.formulation, integrator=args.integrator,
-                     motor_lag=not args.no_motor_lag, drag=not args.no_drag)
+    model = qj.Model(
+        layout=args.layout,
+        formulation=args.formulation,
+        integrator=args.integrator,
+        motor_lag=not args.no_motor_lag,
+        drag=not args.no_drag,
+    )
     nominal = qj.preset(args.preset, dtype=dtype)
     n = args.num
     rng = np.random.default_rng(args.seed)
@@ -255,8 +434,12 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         return x * (1.0 + args.param_spread * rng.uniform(-1.0, 1.0, (n,) + shape)).astype(np.asarray(x).dtype)
 
     params = qj.broadcast_params(nominal, n)
-    params = params.replace(mass=jitter(params.mass[0]), thrust_coef=jitter(params.thrust_coef[0]),
-                            moment_coef=jitter(params.moment_coef[0]), inertia=jnp.asarray(jitter(np.asarray(nominal.inertia), (3,))))
+    params = params.replace(
+        mass=jitter(params.mass[0]),
+        thrust_coef=jitter(params.thrust_coef[0]),
+        moment_coef=jitter(params.moment_coef[0]),
+        inertia=jnp.asarray(jitter(np.asarray(nominal.inertia), (3,))),
+    )
     qj.validate_params(params)
     model = qj.specialize(model, params)  # the presets' zero thrust terms / off-diagonal drag: cheaper paths
 
@@ -264,7 +447,8 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     pos0 = sp + args.spread * rng.uniform(-1, 1, (n, 3))
     euler0 = np.radians(args.tilt) * rng.uniform(-1, 1, (n, 3))
     states = jax.vmap(lambda p, e, prm: qj.initial_state(model, prm, pos=p, euler=e, dtype=dtype))(
-        jnp.asarray(pos0, dtype), jnp.asarray(euler0, dtype), params)
+        jnp.asarray(pos0, dtype), jnp.asarray(euler0, dtype), params
+    )
     target = qj.setpoint(pos=setpoint, dtype=dtype)
 
     if args.open_loop:
@@ -276,17 +460,29 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
                 def chunk(s, _):
                     s = qj.rollout(model, p, s, u, args.dt, num_steps=args.record_every, trajectory=False)
                     return s, s
+
                 _, traj = jax.lax.scan(chunk, s, None, length=num_steps // args.record_every)
                 return traj, jnp.broadcast_to(u, (num_steps // args.record_every, model.num_rotors))
+
             return jax.vmap(one)(params, states, commands)
     else:
         controller = qj.cascaded_pid(model)
 
         def run(params, states):
             def one(p, s):
-                traj, u, _ = qj.rollout_controlled(model, p, s, controller, target, args.dt, num_steps,
-                                                   controller_params=nominal, record_every=args.record_every)
+                traj, u, _ = qj.rollout_controlled(
+                    model,
+                    p,
+                    s,
+                    controller,
+                    target,
+                    args.dt,
+                    num_steps,
+                    controller_params=nominal,
+                    record_every=args.record_every,
+                )
                 return traj, u
+
             return jax.vmap(one)(params, states)
 
     run = jax.jit(run)
@@ -308,21 +504,38 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     err = np.linalg.norm(pos - sp, axis=-1)
     t = args.dt * args.record_every * np.arange(1, pos.shape[1] + 1)
     final = err[:, -1]
-    print(f"quadjax simulate: {n} x {args.preset} ({model.layout.name} layout, {model.formulation}, {args.integrator}, "
-          f"dt={args.dt:g} s, {num_steps} steps, {'open loop' if args.open_loop else 'cascaded PID'})")
-    print(f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s "
-          f"on {len(states.pos.sharding.device_set)} device(s)")
-    print(f"  distance to set-point {tuple(setpoint)} m: start mean {np.linalg.norm(pos0 - sp, axis=-1).mean():.3f}, "
-          f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}")
+    print(
+        f"quadjax simulate: {n} x {args.preset} ({model.layout.name} layout, {model.formulation}, {args.integrator}, "
+        f"dt={args.dt:g} s, {num_steps} steps, {'open loop' if args.open_loop else 'cascaded PID'})"
+    )
+    print(
+        f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s "
+        f"on {len(states.pos.sharding.device_set)} device(s)"
+    )
+    print(
+        f"  distance to set-point {tuple(setpoint)} m: start mean {np.linalg.norm(pos0 - sp, axis=-1).mean():.3f}, "
+        f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}"
+    )
     print(f"  within 5 cm at the end: {np.mean(final < 0.05) * 100:.1f} %; any NaN: {bool(np.isnan(pos).any())}")
-    print(f"  rotor commands: min {np.asarray(cmds).min():.0f}, max {np.asarray(cmds).max():.0f} {nominal.command_unit} "
-          f"(limits {float(nominal.u_min):.0f}..{float(nominal.u_max):.0f})")
+    print(
+        f"  rotor commands: min {np.asarray(cmds).min():.0f}, max {np.asarray(cmds).max():.0f} {nominal.command_unit} "
+        f"(limits {float(nominal.u_min):.0f}..{float(nominal.u_max):.0f})"
+    )
 
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(args.out, t=t, pos=pos, vel=np.asarray(traj.vel), quat=np.asarray(traj.quat),
-                            omega=np.asarray(traj.omega), rotor=np.asarray(traj.rotor), commands=np.asarray(cmds),
-                            setpoint=sp, **{f"params_{k}": np.asarray(getattr(params, k)) for k in qj.params.FIELD_SHAPES})
+        np.savez_compressed(
+            args.out,
+            t=t,
+            pos=pos,
+            vel=np.asarray(traj.vel),
+            quat=np.asarray(traj.quat),
+            omega=np.asarray(traj.omega),
+            rotor=np.asarray(traj.rotor),
+            commands=np.asarray(cmds),
+            setpoint=sp,
+            **{f"params_{k}": np.asarray(getattr(params, k)) for k in qj.params.FIELD_SHAPES},
+        )
         print(f"  wrote {args.out}")
     if args.plot:
         plot_fleet(args.plot, t, pos, err, sp, title=f"{n} x {args.preset}, {model.formulation}/{args.integrator}")
@@ -380,8 +593,10 @@ def diagnose_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         print(f"signals: {describe_variables(log)}")
     print(result.summary())
     quarter = 1000.0 * args.mass / 4.0  # grams each rotor carries in hover
-    print(f"thrust at the hover command (mass {args.mass:g} kg, {quarter:.2f} g per rotor): "
-          + ", ".join(f"M{r['motor']} {quarter * r['change']:+.2f} g" for r in result.motors))
+    print(
+        f"thrust at the hover command (mass {args.mass:g} kg, {quarter:.2f} g per rotor): "
+        + ", ".join(f"M{r['motor']} {quarter * r['change']:+.2f} g" for r in result.motors)
+    )
     _write_outputs(args, result.to_dict(), lambda path: plot_diagnosis(path, result, args.arm_length))
     return 0
 
@@ -418,8 +633,13 @@ def plot_diagnosis(path: Path, result: Any, arm_length: float) -> None:
     m = result.motors
     x = np.arange(len(m))
     change = np.array([r["change"] for r in m]) * 100
-    a.bar(x, change, yerr=3 * np.array([r["std"] for r in m]) * 100, capsize=4,
-          color=["tab:red" if r["significant"] and r["change"] < 0 else "tab:blue" for r in m])
+    a.bar(
+        x,
+        change,
+        yerr=3 * np.array([r["std"] for r in m]) * 100,
+        capsize=4,
+        color=["tab:red" if r["significant"] and r["change"] < 0 else "tab:blue" for r in m],
+    )
     a.axhline(0, color="k", lw=0.8)
     a.set_xticks(x, [f"M{r['motor']}\n{r['position']}" for r in m])
     a.set(ylabel="change of thrust per command² [%]", title="per rotor, against the reference (bars: 3 sigma)")
@@ -429,8 +649,14 @@ def plot_diagnosis(path: Path, result: Any, arm_length: float) -> None:
     circle = plt.Circle((1000 * c["x"], 1000 * c["y"]), 3000 * c["std"], fill=False, ls="--", color="tab:red")
     b.add_patch(circle)
     lim = max(3.0, 1.5 * 1000 * (c["distance"] + 3 * c["std"]))
-    b.set(xlim=(-lim, lim), ylim=(-lim, lim), aspect="equal", xlabel="x [mm] (forward)", ylabel="y [mm] (left)",
-          title="centre-of-mass shift if the motors are unchanged")
+    b.set(
+        xlim=(-lim, lim),
+        ylim=(-lim, lim),
+        aspect="equal",
+        xlabel="x [mm] (forward)",
+        ylabel="y [mm] (left)",
+        title="centre-of-mass shift if the motors are unchanged",
+    )
     _save_figure(fig, path)
 
 
@@ -454,14 +680,25 @@ def design_command(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
             params = params.replace(mass=jnp.asarray(args.mass, jnp.float64))
         if args.arm_length is not None:
             params = params.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
-        limits = D.Limits(box=box, speed=args.speed, tilt_deg=args.tilt, rate=args.max_rate,
-                          yaw_rate=args.max_yaw_rate)
+        limits = D.Limits(box=box, speed=args.speed, tilt_deg=args.tilt, rate=args.max_rate, yaw_rate=args.max_yaw_rate)
         fit = [n for n in args.fit.split(",") if n]
         interest = [n for n in args.interest.split(",") if n]
-        print(f"quadjax design: {args.duration:g} s for {', '.join(interest)} ({args.preset}, mass "
-              f"{float(params.mass):g} kg); compiling and ascending ({args.steps} steps)...", flush=True)
-        result = D.design(params, duration=args.duration, fit=fit, interest=interest, limits=limits,
-                          rate=args.rate, centre=centre, steps=args.steps, seed=args.seed)
+        print(
+            f"quadjax design: {args.duration:g} s for {', '.join(interest)} ({args.preset}, mass "
+            f"{float(params.mass):g} kg); compiling and ascending ({args.steps} steps)...",
+            flush=True,
+        )
+        result = D.design(
+            params,
+            duration=args.duration,
+            fit=fit,
+            interest=interest,
+            limits=limits,
+            rate=args.rate,
+            centre=centre,
+            steps=args.steps,
+            seed=args.seed,
+        )
     except (ValueError, RuntimeError, FloatingPointError) as e:
         print(f"quadjax design: error: {e}", file=sys.stderr)
         return 2
@@ -542,8 +779,12 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         for path in args.logs:
             kw = dict(command_unit=args.motor_unit, mapping=mapping or None)
             if path.suffix.lower() == ".csv":
-                kw.update(time_unit=args.time_unit, gyro_unit=args.gyro_unit, acc_unit=args.acc_unit,
-                          quat_order=args.quat_order)
+                kw.update(
+                    time_unit=args.time_unit,
+                    gyro_unit=args.gyro_unit,
+                    acc_unit=args.acc_unit,
+                    quat_order=args.quat_order,
+                )
             logs.append(load_log(path, **kw))
         start = qj.preset(args.preset, dtype=jnp.float64)
         start = start.replace(mass=jnp.asarray(args.mass, jnp.float64))
@@ -551,10 +792,19 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
         start = in_command_unit(start, unit)
         model = qj.Model(layout=args.layout)
-        kw = dict(fix=fix, model=model, dt=args.dt, window=args.window, preroll=args.preroll,
-                  time_ranges=ranges or None, validation_every=args.validation_every, optax_steps=args.optax_steps,
-                  max_iterations=args.max_iterations, per_log_nuisance=not args.shared_nuisance,
-                  progress=not args.quiet)
+        kw = dict(
+            fix=fix,
+            model=model,
+            dt=args.dt,
+            window=args.window,
+            preroll=args.preroll,
+            time_ranges=ranges or None,
+            validation_every=args.validation_every,
+            optax_steps=args.optax_steps,
+            max_iterations=args.max_iterations,
+            per_log_nuisance=not args.shared_nuisance,
+            progress=not args.quiet,
+        )
         consistency = None
         if args.each and len(logs) > 1:
             from quadjax.consistency import identify_each
@@ -569,9 +819,11 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     total = sum(l.duration for l in logs)
     for log in logs:
         print(f"signals: {describe_variables(log)}")
-    print(f"quadjax identify: {len(logs)} log(s), {total:.1f} s, signals {report.settings['signals']}, "
-          f"{report.settings['windows_train']} training + {report.settings['windows_validation']} held-out windows "
-          f"of {args.window} s; {report.optimizer['wall_time_s']:.1f} s")
+    print(
+        f"quadjax identify: {len(logs)} log(s), {total:.1f} s, signals {report.settings['signals']}, "
+        f"{report.settings['windows_train']} training + {report.settings['windows_validation']} held-out windows "
+        f"of {args.window} s; {report.optimizer['wall_time_s']:.1f} s"
+    )
     print(report.summary())
     if consistency is not None:
         print(consistency.summary())
@@ -623,8 +875,13 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     history = [start_cost]
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=args.iterations, desc=f"optimize {args.task} ({args.solver})", file=sys.stderr, leave=False,
-               disable=args.quiet)
+    bar = tqdm(
+        total=args.iterations,
+        desc=f"optimize {args.task} ({args.solver})",
+        file=sys.stderr,
+        leave=False,
+        disable=args.quiet,
+    )
     done = 0
     sol = None
     while done < args.iterations:  # in chunks, warm-starting each from the last, for the progress bar
@@ -634,44 +891,78 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         done += chunk
         bar.update(chunk)
         bar.set_postfix_str(f"cost {float(sol.cost):.5g}", refresh=False)
-        if args.solver != "multiple_shooting" and len(history) > chunk + 1 and \
-                abs(history[-chunk - 1] - history[-1]) <= 1e-7 * abs(history[-1]):
+        if (
+            args.solver != "multiple_shooting"
+            and len(history) > chunk + 1
+            and abs(history[-chunk - 1] - history[-1]) <= 1e-7 * abs(history[-1])
+        ):
             break
     bar.close()
     wall = time.perf_counter() - t0
     viol = T.violations(model, prob, sol)
     xs = np.asarray(sol.states)
     final_att = 2.0 * np.degrees(np.arccos(min(1.0, abs(float(np.dot(xs[-1, 6:10], np.asarray(prob.goal_quat)))))))
-    final = {"position_error_m": float(np.linalg.norm(xs[-1, :3] - np.asarray(prob.goal_pos))),
-             "attitude_error_deg": final_att, "speed_m_s": float(np.linalg.norm(xs[-1, 3:6])),
-             "roll_turned_deg": float(np.degrees(np.sum(xs[:-1, 10]) * float(prob.dt)))}
-    print(f"quadjax optimize: task {args.task}, solver {args.solver}, {prob.horizon} steps of {float(prob.dt):g} s, "
-          f"{done} iterations in {wall:.1f} s (compilation included)")
-    print(f"  cost {start_cost:.6g} -> {float(sol.cost):.6g}" + (f", defect {float(sol.defect):.3g}" if
-                                                                args.solver == "multiple_shooting" else ""))
-    print(f"  final: position error {final['position_error_m'] * 100:.2f} cm, attitude error "
-          f"{final['attitude_error_deg']:.2f} deg, speed {final['speed_m_s']:.3f} m/s, roll turned "
-          f"{final['roll_turned_deg']:.0f} deg")
+    final = {
+        "position_error_m": float(np.linalg.norm(xs[-1, :3] - np.asarray(prob.goal_pos))),
+        "attitude_error_deg": final_att,
+        "speed_m_s": float(np.linalg.norm(xs[-1, 3:6])),
+        "roll_turned_deg": float(np.degrees(np.sum(xs[:-1, 10]) * float(prob.dt))),
+    }
+    print(
+        f"quadjax optimize: task {args.task}, solver {args.solver}, {prob.horizon} steps of {float(prob.dt):g} s, "
+        f"{done} iterations in {wall:.1f} s (compilation included)"
+    )
+    print(
+        f"  cost {start_cost:.6g} -> {float(sol.cost):.6g}"
+        + (f", defect {float(sol.defect):.3g}" if args.solver == "multiple_shooting" else "")
+    )
+    print(
+        f"  final: position error {final['position_error_m'] * 100:.2f} cm, attitude error "
+        f"{final['attitude_error_deg']:.2f} deg, speed {final['speed_m_s']:.3f} m/s, roll turned "
+        f"{final['roll_turned_deg']:.0f} deg"
+    )
     print("  constraint violations: " + ", ".join(f"{k} {v:.3g}" for k, v in viol.items()))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({
-            "task": args.task, "solver": args.solver, "dt": float(prob.dt), "horizon": prob.horizon,
-            "cost_start": start_cost, "cost": float(sol.cost), "cost_history": history, "iterations": done,
-            "wall_time_s": wall, "violations": viol, "final": final, "defect": float(sol.defect),
-            "commands": np.asarray(sol.commands).tolist(), "states": xs.tolist(),
-            "state_layout": "pos(3) vel(3) quat wxyz(4) omega(3) rotor(4)"}, indent=1))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "task": args.task,
+                    "solver": args.solver,
+                    "dt": float(prob.dt),
+                    "horizon": prob.horizon,
+                    "cost_start": start_cost,
+                    "cost": float(sol.cost),
+                    "cost_history": history,
+                    "iterations": done,
+                    "wall_time_s": wall,
+                    "violations": viol,
+                    "final": final,
+                    "defect": float(sol.defect),
+                    "commands": np.asarray(sol.commands).tolist(),
+                    "states": xs.tolist(),
+                    "state_layout": "pos(3) vel(3) quat wxyz(4) omega(3) rotor(4)",
+                },
+                indent=1,
+            )
+        )
         print(f"wrote {args.json}")
     if args.plot:
-        plot_trajectory(args.plot, xs, np.asarray(sol.commands), float(prob.dt),
-                        title=f"{args.task} ({args.solver}): cost {float(sol.cost):.4g}",
-                        waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0])
+        plot_trajectory(
+            args.plot,
+            xs,
+            np.asarray(sol.commands),
+            float(prob.dt),
+            title=f"{args.task} ({args.solver}): cost {float(sol.cost):.4g}",
+            waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0],
+        )
         print(f"wrote {args.plot}")
     return 0
 
 
-def plot_trajectory(path: Path, xs: np.ndarray, us: np.ndarray, dt: float, title: str = "",
-                    waypoints: Any = None) -> None:
+def plot_trajectory(
+    path: Path, xs: np.ndarray, us: np.ndarray, dt: float, title: str = "", waypoints: Any = None
+) -> None:
     """3-D path, attitude (unwrapped roll/pitch/yaw) and rotor commands over time."""
     import quadjax.rotations as rot
 
@@ -713,7 +1004,12 @@ def plot_identification(path: Path, report: Any) -> None:
     sigs = [s for s in ("gyro", "accel", "pos", "vel") if s in tr]
     k = tr["time"].shape[0]
     fig, axes = plt.subplots(len(sigs), k, figsize=(3.6 * k, 2.6 * len(sigs)), squeeze=False)
-    labels = {"gyro": "body rate [rad/s]", "accel": "specific force [m/s²]", "pos": "position [m]", "vel": "velocity [m/s]"}
+    labels = {
+        "gyro": "body rate [rad/s]",
+        "accel": "specific force [m/s²]",
+        "pos": "position [m]",
+        "vel": "velocity [m/s]",
+    }
     colors = ("tab:red", "tab:green", "tab:blue")
     for i, s in enumerate(sigs):
         for j in range(k):
@@ -721,9 +1017,23 @@ def plot_identification(path: Path, report: Any) -> None:
             t = tr["time"][j]
             for c in range(3):
                 ax.plot(t, tr[s]["measured"][j, :, c], ".", ms=2, color=colors[c], alpha=0.5)
-                ax.plot(t, tr[s]["fitted"][j, :, c], "-", lw=1.2, color=colors[c], label=f"{'xyz'[c]} fitted" if c == 0 else None)
-                ax.plot(t, tr[s]["start"][j, :, c], "--", lw=0.8, color=colors[c], alpha=0.7,
-                        label="start" if c == 0 else None)
+                ax.plot(
+                    t,
+                    tr[s]["fitted"][j, :, c],
+                    "-",
+                    lw=1.2,
+                    color=colors[c],
+                    label=f"{'xyz'[c]} fitted" if c == 0 else None,
+                )
+                ax.plot(
+                    t,
+                    tr[s]["start"][j, :, c],
+                    "--",
+                    lw=0.8,
+                    color=colors[c],
+                    alpha=0.7,
+                    label="start" if c == 0 else None,
+                )
             if j == 0:
                 ax.set_ylabel(labels[s])
             if i == 0:
@@ -775,7 +1085,9 @@ def _pyplot():
     return plt
 
 
-def plot_fleet(path: Path, t: np.ndarray, pos: np.ndarray, err: np.ndarray, setpoint: np.ndarray, title: str = "") -> None:
+def plot_fleet(
+    path: Path, t: np.ndarray, pos: np.ndarray, err: np.ndarray, setpoint: np.ndarray, title: str = ""
+) -> None:
     """3-D paths of up to 48 vehicles and the distance to the set-point over time."""
     plt = _pyplot()
     fig = plt.figure(figsize=(12, 5))
@@ -789,7 +1101,9 @@ def plot_fleet(path: Path, t: np.ndarray, pos: np.ndarray, err: np.ndarray, setp
     ax.legend(loc="upper left")
     ax2 = fig.add_subplot(1, 2, 2)
     for q, style in [(50, "-"), (95, "--"), (100, ":")]:
-        ax2.semilogy(t, np.maximum(np.percentile(err, q, axis=0), 1e-6), style, label=f"{q}th percentile" if q < 100 else "max")
+        ax2.semilogy(
+            t, np.maximum(np.percentile(err, q, axis=0), 1e-6), style, label=f"{q}th percentile" if q < 100 else "max"
+        )
     ax2.axhline(0.05, color="gray", lw=0.8)
     ax2.set_xlabel("time [s]"), ax2.set_ylabel("distance to set-point [m]")
     ax2.set_title(f"{pos.shape[0]} vehicles")

@@ -105,11 +105,16 @@ def identify_each(
             errors.append(e)
             continue
         first = first if first is not None else fitted
-        per_log.append({"file": log.source,
-                        "params": {n: {"value": p["value"], "std_robust": p["std_robust"],
-                                       "verdict": rep.identifiability.get(n, "")}
-                                   for n, p in rep.params.items()},
-                        "gyro_rmse_validation": rep.fit["validation"].get("gyro", {}).get("rmse")})
+        per_log.append(
+            {
+                "file": log.source,
+                "params": {
+                    n: {"value": p["value"], "std_robust": p["std_robust"], "verdict": rep.identifiability.get(n, "")}
+                    for n, p in rep.params.items()
+                },
+                "gyro_rmse_validation": rep.fit["validation"].get("gyro", {}).get("rmse"),
+            }
+        )
         reports.append(rep)
     if first is None:
         raise errors[0]
@@ -119,7 +124,7 @@ def identify_each(
         result, joint_rep = identify(logs, params, fit, time_ranges=ranges, **kwargs)
     names = []
     for rep in reports:
-        for n in (rep.params if rep is not None else {}):
+        for n in rep.params if rep is not None else {}:
             if not nuisance_of(n) and n not in names:
                 names.append(n)
     spread: dict[str, dict] = {}
@@ -139,12 +144,18 @@ def identify_each(
         mean = float(vals.mean()) if vals.size else None
         std = float(vals.std(ddof=1)) if vals.size > 1 else None
         unit = next(rep.params[n]["unit"] for rep in reports if rep is not None and n in rep.params)
-        spread[n] = {"values": values, "mean": mean, "std": std,
-                     "min": float(vals.min()) if vals.size else None, "max": float(vals.max()) if vals.size else None,
-                     "relative_spread": (std / abs(mean)) if std is not None and mean else None,
-                     "identified_by": ok_files, "not_identified_by": bad,
-                     "joint": joint_rep.params[n]["value"] if joint_rep is not None and n in joint_rep.params else None,
-                     "unit": unit}
+        spread[n] = {
+            "values": values,
+            "mean": mean,
+            "std": std,
+            "min": float(vals.min()) if vals.size else None,
+            "max": float(vals.max()) if vals.size else None,
+            "relative_spread": (std / abs(mean)) if std is not None and mean else None,
+            "identified_by": ok_files,
+            "not_identified_by": bad,
+            "joint": joint_rep.params[n]["value"] if joint_rep is not None and n in joint_rep.params else None,
+            "unit": unit,
+        }
     notes = []
     for n, row in spread.items():
         if row["not_identified_by"]:
@@ -152,20 +163,26 @@ def identify_each(
                 notes.append(f"{n}: {f.rsplit('/', 1)[-1]} does not determine it ({v})")
         rel = row["relative_spread"]
         if len(row["identified_by"]) == 1 and len(logs) > 1:
-            notes.append(f"{n}: only {row['identified_by'][0].rsplit('/', 1)[-1]} determines it, so there is no spread "
-                         f"across logs to judge it by; fly another flight that excites it")
+            notes.append(
+                f"{n}: only {row['identified_by'][0].rsplit('/', 1)[-1]} determines it, so there is no spread "
+                f"across logs to judge it by; fly another flight that excites it"
+            )
         elif not row["identified_by"]:
             notes.append(f"{n}: no log determines it on its own")
         if rel is not None and n != DELAY:
-            notes.append(f"{n}: {row['mean']:.4g} {row['unit']} ± {rel * 100:.1f} % across "
-                         f"{len(row['identified_by'])} logs (sample standard deviation; the honest uncertainty "
-                         f"on real data, against a formal robust standard error of "
-                         f"{_median_rel_std(per_log, n) * 100:.2g} % of one fit)")
+            notes.append(
+                f"{n}: {row['mean']:.4g} {row['unit']} ± {rel * 100:.1f} % across "
+                f"{len(row['identified_by'])} logs (sample standard deviation; the honest uncertainty "
+                f"on real data, against a formal robust standard error of "
+                f"{_median_rel_std(per_log, n) * 100:.2g} % of one fit)"
+            )
     return result, ConsistencyReport(per_log, joint_rep, spread, notes)
 
 
 def _median_rel_std(per_log: list, name: str) -> float:
-    rel = [p["params"][name]["std_robust"] / abs(p["params"][name]["value"]) for p in per_log
-           if "params" in p and name in p["params"] and p["params"][name]["value"]]
+    rel = [
+        p["params"][name]["std_robust"] / abs(p["params"][name]["value"])
+        for p in per_log
+        if "params" in p and name in p["params"] and p["params"][name]["value"]
+    ]
     return float(np.median(rel)) if rel else float("nan")
-

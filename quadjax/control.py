@@ -179,8 +179,9 @@ def _rate_torque(inertia, omega, alpha):
     return tuple(i * a + c for i, a, c in zip(inertia, alpha, gyro))
 
 
-def body_rate_command(model: Model, params: Params, thrust: Array, rate_cmd: Array, omega: Array,
-                      rate_p: Any = (25.0, 25.0, 8.0)) -> Array:
+def body_rate_command(
+    model: Model, params: Params, thrust: Array, rate_cmd: Array, omega: Array, rate_p: Any = (25.0, 25.0, 8.0)
+) -> Array:
     """The innermost loop alone: collective thrust and body rates to rotor commands.
 
     The rate loop of :func:`cascaded_pid` (``τ = I k_p (ω_cmd - ω) + ω × I ω``)

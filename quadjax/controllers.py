@@ -91,8 +91,9 @@ def hover_linearisation(model: Model, params: Params, dt: float) -> tuple[Array,
     return a, b
 
 
-def lqr_hover(model: Model, params: Params, dt: float, q: Optional[Any] = None,
-              r: Optional[Any] = None) -> tuple[Controller, LQRInfo]:
+def lqr_hover(
+    model: Model, params: Params, dt: float, q: Optional[Any] = None, r: Optional[Any] = None
+) -> tuple[Controller, LQRInfo]:
     """Discrete LQR about hover for ``params`` (the controller's belief) at control period ``dt``.
 
     State error (16,) = position (m), velocity (m/s), attitude (rad, rotation
@@ -109,8 +110,11 @@ def lqr_hover(model: Model, params: Params, dt: float, q: Optional[Any] = None,
     dtype = params.mass.dtype
     u_h = hover_command(params, n)
     a, b = hover_linearisation(model, params, dt)
-    qm = jnp.diag(jnp.asarray([100.0] * 3 + [10.0] * 3 + [10.0, 10.0, 1.0] + [0.1] * 3 + [0.0] * n, dtype)) \
-        if q is None else jnp.asarray(q, dtype)
+    qm = (
+        jnp.diag(jnp.asarray([100.0] * 3 + [10.0] * 3 + [10.0, 10.0, 1.0] + [0.1] * 3 + [0.0] * n, dtype))
+        if q is None
+        else jnp.asarray(q, dtype)
+    )
     rm = jnp.eye(n, dtype=dtype) / u_h**2 if r is None else jnp.asarray(r, dtype)
     p = dare(a, b, qm, rm)
     k = jnp.linalg.solve(rm + b.T @ p @ b, b.T @ p @ a)
@@ -204,8 +208,9 @@ class GeometricGains:
     kw: Array
 
 
-def geometric_gains(dtype: Any = None, kx: float = 16.0, kv: float = 5.6, kr: float = 1500.0,
-                    kw: float = 80.0) -> GeometricGains:
+def geometric_gains(
+    dtype: Any = None, kx: float = 16.0, kv: float = 5.6, kr: float = 1500.0, kw: float = 80.0
+) -> GeometricGains:
     """Gains per unit mass (kx, kv: 1/s², 1/s) and per unit inertia (kr, kw: 1/s², 1/s)."""
     dtype = dtype or jnp.zeros(()).dtype
     return GeometricGains(*(jnp.asarray(v, dtype) for v in (kx, kv, kr, kw)))
@@ -258,8 +263,11 @@ def geometric(model: Model, gains: Optional[GeometricGains] = None, lag_feedforw
         e_r = 0.5 * _vee(rd.T @ rmat - rmat.T @ rd)
         e_w = state.omega - rt_rd @ omega_d
         jw = inertia * state.omega
-        moment = (inertia * (-g_.kr * e_r - g_.kw * e_w) + jnp.cross(state.omega, jw)
-                  - inertia * (jnp.cross(state.omega, rt_rd @ omega_d) - rt_rd @ omega_d_dot))
+        moment = (
+            inertia * (-g_.kr * e_r - g_.kw * e_w)
+            + jnp.cross(state.omega, jw)
+            - inertia * (jnp.cross(state.omega, rt_rd @ omega_d) - rt_rd @ omega_d_dot)
+        )
         u_des = control.mix(model, params, thrust, moment)
         u = u_des
         if lag_feedforward and model.motor_lag:
@@ -279,9 +287,18 @@ def _vee(m: Array) -> Array:
 # --------------------------------------------------------------------------
 
 
-def track(model: Model, params: Params, controller: Controller, reference: Callable[[Array], Any], state: State,
-          dt: float, num_steps: int, *, controller_params: Optional[Params] = None,
-          substeps: int = 1) -> tuple[State, Array]:
+def track(
+    model: Model,
+    params: Params,
+    controller: Controller,
+    reference: Callable[[Array], Any],
+    state: State,
+    dt: float,
+    num_steps: int,
+    *,
+    controller_params: Optional[Params] = None,
+    substeps: int = 1,
+) -> tuple[State, Array]:
     """Fly ``controller`` against ``reference(t)`` for ``num_steps`` control periods of ``dt``.
 
     The plant uses ``params``; the controller believes ``controller_params``

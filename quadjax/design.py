@@ -168,8 +168,14 @@ class Design:
     def reference(self, t: Any = None) -> Reference:
         """The reference at times ``t`` (default: the design's samples), as :class:`quadjax.controllers.Reference`."""
         t = self.t if t is None else np.asarray(t, float)
-        r = _reference(jnp.asarray(self.coefficients), jnp.asarray(t), self.period, self.ramp, self.duration,
-                       jnp.asarray(self.centre))
+        r = _reference(
+            jnp.asarray(self.coefficients),
+            jnp.asarray(t),
+            self.period,
+            self.ramp,
+            self.duration,
+            jnp.asarray(self.centre),
+        )
         return jax.tree.map(np.asarray, r)
 
     def to_csv(self, path: str | Path) -> Path:
@@ -181,27 +187,44 @@ class Design:
         return path
 
     def summary(self) -> str:
-        lines = [f"designed manoeuvre: {self.duration:.1f} s (period {self.period:g} s, fade {self.ramp:g} s), "
-                 f"{self.coefficients.shape[1]} harmonics up to {self.coefficients.shape[1] / self.period:.2f} Hz",
-                 "predicted standard errors (Cramér–Rao bounds, white sensor noise; real flights do worse):",
-                 f"  {'parameter':<14} {'designed':>12} {'figure-8':>12}   (* the design's interest)"]
+        lines = [
+            f"designed manoeuvre: {self.duration:.1f} s (period {self.period:g} s, fade {self.ramp:g} s), "
+            f"{self.coefficients.shape[1]} harmonics up to {self.coefficients.shape[1] / self.period:.2f} Hz",
+            "predicted standard errors (Cramér–Rao bounds, white sensor noise; real flights do worse):",
+            f"  {'parameter':<14} {'designed':>12} {'figure-8':>12}   (* the design's interest)",
+        ]
         for name, s in self.std.items():
             mark = " *" if name in self.interest or name == I.RATIO else ""
             show = functools.partial(_show, unit=(_additive_unit(name) or (None, None))[1])
             lines.append(f"  {name:<14} {show(s):>12} {show(self.std_figure8.get(name)):>12}{mark}")
         p = self.peaks
-        lines.append(f"peaks: tilt {p['tilt_deg']:.1f} deg, roll/pitch rate {p['rate']:.2f} rad/s, yaw rate "
-                     f"{p['yaw_rate']:.2f} rad/s, speed {p['speed']:.2f} m/s, commands {p['command'][0]:.0%}-"
-                     f"{p['command'][1]:.0%} of range, excursion ±({', '.join(f'{b:.2f}' for b in p['box'])}) m")
+        lines.append(
+            f"peaks: tilt {p['tilt_deg']:.1f} deg, roll/pitch rate {p['rate']:.2f} rad/s, yaw rate "
+            f"{p['yaw_rate']:.2f} rad/s, speed {p['speed']:.2f} m/s, commands {p['command'][0]:.0%}-"
+            f"{p['command'][1]:.0%} of range, excursion ±({', '.join(f'{b:.2f}' for b in p['box'])}) m"
+        )
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        return I.jsonable({"duration_s": self.duration, "period_s": self.period, "ramp_s": self.ramp,
-                           "rate_hz": self.rate, "centre": self.centre, "fit": self.fit, "interest": self.interest,
-                           "std": self.std, "std_figure8": self.std_figure8, "peaks": self.peaks,
-                           "info_log_det": self.info_log_det, "limits": dataclasses.asdict(self.limits),
-                           "csv_columns": CSV_COLUMNS, "notes": self.notes})
+        return I.jsonable(
+            {
+                "duration_s": self.duration,
+                "period_s": self.period,
+                "ramp_s": self.ramp,
+                "rate_hz": self.rate,
+                "centre": self.centre,
+                "fit": self.fit,
+                "interest": self.interest,
+                "std": self.std,
+                "std_figure8": self.std_figure8,
+                "peaks": self.peaks,
+                "info_log_det": self.info_log_det,
+                "limits": dataclasses.asdict(self.limits),
+                "csv_columns": CSV_COLUMNS,
+                "notes": self.notes,
+            }
+        )
 
 
 def read_csv(path: str | Path) -> "Any":
@@ -230,8 +253,13 @@ def read_csv(path: str | Path) -> "Any":
     def at(tt: Any) -> Reference:
         tt = np.asarray(tt, float)
         f = lambda *cs: np.stack([np.interp(tt, t, col[c]) for c in cs], -1)
-        return Reference(pos=f("x", "y", "z"), vel=f("vx", "vy", "vz"), acc=f("ax", "ay", "az"),
-                         jerk=np.zeros(tt.shape + (3,)), yaw=np.interp(tt, t, col["yaw"]))
+        return Reference(
+            pos=f("x", "y", "z"),
+            vel=f("vx", "vy", "vz"),
+            acc=f("ax", "ay", "az"),
+            jerk=np.zeros(tt.shape + (3,)),
+            yaw=np.interp(tt, t, col["yaw"]),
+        )
 
     return at
 
@@ -254,9 +282,11 @@ def _show(s: Optional[float], unit: Optional[str] = None) -> str:
 
 def _fade(t: Array, ramp: float, duration: float) -> Array:
     """0 -> 1 over ``ramp`` s at the start, 1 -> 0 over the last ``ramp`` s (C² smoothstep)."""
+
     def s(x):
         x = jnp.clip(x, 0.0, 1.0)
         return x**3 * (10 - 15 * x + 6 * x * x)
+
     return s(t / ramp) * s((duration - t) / ramp)
 
 
@@ -280,8 +310,9 @@ def _reference(coef: Array, t: Array, period: float, ramp: float, duration: floa
         return x, v, a
 
     x, v, a = jax.vmap(derivs)(t)
-    return Reference(pos=centre[None, :] + x[:, :3], vel=v[:, :3], acc=a[:, :3], jerk=jnp.zeros_like(a[:, :3]),
-                     yaw=x[:, 3])
+    return Reference(
+        pos=centre[None, :] + x[:, :3], vel=v[:, :3], acc=a[:, :3], jerk=jnp.zeros_like(a[:, :3]), yaw=x[:, 3]
+    )
 
 
 def _yaw_rate(coef: Array, t: Array, period: float, ramp: float, duration: float) -> Array:
@@ -311,8 +342,9 @@ def fly(model: Model, params: Params, ref: Reference, dt: float) -> tuple[State,
     return states, commands
 
 
-def _theta_to_params(names: Sequence[str], params: Params, theta: Array, num_rotors: int
-                     ) -> tuple[Params, Array, Array]:
+def _theta_to_params(
+    names: Sequence[str], params: Params, theta: Array, num_rotors: int
+) -> tuple[Params, Array, Array]:
     """Params at ``theta`` (relative for positive parameters, 1e-5 N m units for the torque bias), the bias, and
     the square roots of the per-rotor thrust scales (mean-1 scales, applied to the commands as identify does)."""
     bias = jnp.zeros(3, params.mass.dtype)
@@ -332,8 +364,18 @@ def _theta_to_params(names: Sequence[str], params: Params, theta: Array, num_rot
     return p, bias, jnp.sqrt(e / jnp.mean(e))
 
 
-def information(model: Model, params: Params, states: State, commands: Array, dt: Any, names: Sequence[str],
-                window: float, noise: SensorNoise, scale: Any = 1.0, window_steps: Optional[int] = None) -> Array:
+def information(
+    model: Model,
+    params: Params,
+    states: State,
+    commands: Array,
+    dt: Any,
+    names: Sequence[str],
+    window: float,
+    noise: SensorNoise,
+    scale: Any = 1.0,
+    window_steps: Optional[int] = None,
+) -> Array:
     """Fisher information of ``names`` from a flight (states before each command), in the identification's windows.
 
     Each window of ``window`` seconds starts from the true state (rotor speeds
@@ -464,24 +506,35 @@ def design(
     names = I.expand_names(list(fit), model.num_rotors)
     for n in names:
         if n in (I.DELAY,) or n.startswith("acc_bias") or n in I.AERO or "[" in n:
-            raise ValueError(f"design: fit name {n!r} is not supported (supported: inertia, C_F, C_M, thrust terms, "
-                             f"tau, drag, torque_bias, motor_scale)")
+            raise ValueError(
+                f"design: fit name {n!r} is not supported (supported: inertia, C_F, C_M, thrust terms, "
+                f"tau, drag, torque_bias, motor_scale)"
+            )
         if I.nuisance_of(n) is None and I.motor_index(n) is None:
             I.get_value(params, n)  # raises a clear error for an unknown name
     if any(n in I.COM for n in names):
         model = model.replace(com_offset=True)
     if any(I.motor_index(n) is not None for n in names) and (float(params.thrust_const) or float(params.thrust_lin)):
-        raise ValueError("design: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but the vehicle has "
-                         "thrust_const/thrust_lin; leave motor_scale out of --fit or start from a quadratic preset")
+        raise ValueError(
+            "design: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but the vehicle has "
+            "thrust_const/thrust_lin; leave motor_scale out of --fit or start from a quadratic preset"
+        )
     interest = tuple(interest)
     for n in interest:
         if n not in names:
             raise ValueError(f"design: interest {n!r} is not among the fitted parameters {names}")
     if not duration >= period + 2 * ramp:
-        raise ValueError(f"duration = {duration!r} s: expected at least one period ({period} s) plus two fades "
-                         f"({ramp} s each)")
-    for name, v in (("rate", rate), ("design_rate", design_rate), ("window", window), ("period", period),
-                    ("ramp", ramp), ("max_frequency", max_frequency)):
+        raise ValueError(
+            f"duration = {duration!r} s: expected at least one period ({period} s) plus two fades ({ramp} s each)"
+        )
+    for name, v in (
+        ("rate", rate),
+        ("design_rate", design_rate),
+        ("window", window),
+        ("period", period),
+        ("ramp", ramp),
+        ("max_frequency", max_frequency),
+    ):
         if not v > 0:
             raise ValueError(f"{name} = {v!r}: expected > 0")
     K = int(math.floor(max_frequency * period + 1e-9))
@@ -500,10 +553,22 @@ def design(
     t_sim = jnp.asarray(dt * np.arange(int(round((ramp + period) / dt)) + 1), dtype)
     skip = int(round(ramp / dt))
     repeats = (duration - 2 * ramp) / period * rate / design_rate
-    plan = _Plan(model=model.replace(integrator="euler"), names=tuple(names), interest=interest,
-                 window_steps=int(round(window / dt)), noise=noise, limits=limits, skip=skip)
-    shape = dict(period=jnp.asarray(period, dtype), ramp=jnp.asarray(ramp, dtype),
-                 duration=jnp.asarray(duration, dtype), dt=jnp.asarray(dt, dtype), repeats=jnp.asarray(repeats, dtype))
+    plan = _Plan(
+        model=model.replace(integrator="euler"),
+        names=tuple(names),
+        interest=interest,
+        window_steps=int(round(window / dt)),
+        noise=noise,
+        limits=limits,
+        skip=skip,
+    )
+    shape = dict(
+        period=jnp.asarray(period, dtype),
+        ramp=jnp.asarray(ramp, dtype),
+        duration=jnp.asarray(duration, dtype),
+        dt=jnp.asarray(dt, dtype),
+        repeats=jnp.asarray(repeats, dtype),
+    )
     rng = np.random.default_rng(seed)
     coef_raw = jnp.asarray(0.1 * rng.standard_normal((4, K, 2)), dtype)
     opt = optax.adam(learning_rate)
@@ -521,8 +586,10 @@ def design(
         coef_raw = optax.apply_updates(coef_raw, upd)
     notes: list[str] = []
     if not math.isfinite(best[0]):
-        raise FloatingPointError("design: the criterion is not finite at the start; check the vehicle parameters "
-                                 "(the nominal flight does not simulate)")
+        raise FloatingPointError(
+            "design: the criterion is not finite at the start; check the vehicle parameters "
+            "(the nominal flight does not simulate)"
+        )
     coef = np.asarray(best[1] * amp)
 
     # The whole flight with the model itself, checked against the limits; scaled down where it exceeds one.
@@ -531,37 +598,72 @@ def design(
     factor = 1.0
     binding: list[str] = []
     for _ in range(30):
-        ref, states, cmds, worst = _whole_flight(check, jnp.asarray(coef * factor, dtype), params, t_all, centre_a,
-                                                 **shape)
+        ref, states, cmds, worst = _whole_flight(
+            check, jnp.asarray(coef * factor, dtype), params, t_all, centre_a, **shape
+        )
         worst = {k: float(v) for k, v in worst.items()}
         binding = binding or [k for k, v in worst.items() if v > 0.0]
         if max(worst.values()) <= 0.0:
             break
         factor *= 0.93
     else:
-        raise RuntimeError(f"design: no scaling of the manoeuvre keeps within the limits ({worst}); "
-                           f"relax the limits or check the vehicle parameters")
+        raise RuntimeError(
+            f"design: no scaling of the manoeuvre keeps within the limits ({worst}); "
+            f"relax the limits or check the vehicle parameters"
+        )
     if factor < 1.0:
-        notes.append(f"amplitudes scaled by {factor:.2f} after the ascent: at full amplitude the whole flight "
-                     f"exceeded the {', '.join(binding)} limit{'s' if len(binding) > 1 else ''}")
+        notes.append(
+            f"amplitudes scaled by {factor:.2f} after the ascent: at full amplitude the whole flight "
+            f"exceeded the {', '.join(binding)} limit{'s' if len(binding) > 1 else ''}"
+        )
     coef = coef * factor
-    period_part = jax.tree.map(lambda x: x[skip:skip + len(t_sim)], (states, cmds))
-    info = np.asarray(_information_jit(model, tuple(names), plan.window_steps, noise, params, *period_part,
-                                       shape["dt"], shape["repeats"]))
+    period_part = jax.tree.map(lambda x: x[skip : skip + len(t_sim)], (states, cmds))
+    info = np.asarray(
+        _information_jit(
+            model, tuple(names), plan.window_steps, noise, params, *period_part, shape["dt"], shape["repeats"]
+        )
+    )
     std = standard_errors(info, names)
     m = np.asarray(marginal_information(jnp.asarray(info), names, list(interest)))
     logdet = float(np.linalg.slogdet(m)[1])
-    std8 = figure8_standard_errors(params, duration=duration, fit=fit, model=model, rate=rate, window=window,
-                                   noise=noise, centre=centre, design_rate=design_rate)
+    std8 = figure8_standard_errors(
+        params,
+        duration=duration,
+        fit=fit,
+        model=model,
+        rate=rate,
+        window=window,
+        noise=noise,
+        centre=centre,
+        design_rate=design_rate,
+    )
     peaks = _peaks(ref, states, cmds, coef, t_all, period, ramp, duration, centre_a, params)
     # Sample the reference at the log rate for the CSV.
     t_out = np.arange(int(round(duration * rate)) + 1) / rate
     r = _reference(jnp.asarray(coef), jnp.asarray(t_out), period, ramp, duration, centre_a)
     yr = np.asarray(_yaw_rate(jnp.asarray(coef), jnp.asarray(t_out), period, ramp, duration))
-    return Design(t=t_out, pos=np.asarray(r.pos), vel=np.asarray(r.vel), acc=np.asarray(r.acc), yaw=np.asarray(r.yaw),
-                  yaw_rate=yr, std=std, std_figure8=std8, peaks=peaks, info_log_det=logdet, coefficients=coef,
-                  period=period, ramp=ramp, rate=rate, centre=tuple(float(c) for c in centre), fit=tuple(names),
-                  interest=interest, limits=limits, notes=notes, elapsed_s=time.perf_counter() - t_start)
+    return Design(
+        t=t_out,
+        pos=np.asarray(r.pos),
+        vel=np.asarray(r.vel),
+        acc=np.asarray(r.acc),
+        yaw=np.asarray(r.yaw),
+        yaw_rate=yr,
+        std=std,
+        std_figure8=std8,
+        peaks=peaks,
+        info_log_det=logdet,
+        coefficients=coef,
+        period=period,
+        ramp=ramp,
+        rate=rate,
+        centre=tuple(float(c) for c in centre),
+        fit=tuple(names),
+        interest=interest,
+        limits=limits,
+        notes=notes,
+        elapsed_s=time.perf_counter() - t_start,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -594,12 +696,34 @@ def _ascent_step(plan: _Plan, coef_raw, params, amp, t_sim, centre, *, period, r
         ref = _reference(coef, t_sim, period, ramp, duration, centre)
         states, cmds = fly(plan.model, params, ref, dt)
         s = plan.skip
-        info = information(plan.model, params, jax.tree.map(lambda x: x[s:], states), cmds[s:], dt, plan.names,
-                           plan.window_steps * dt, plan.noise, scale=repeats, window_steps=plan.window_steps)
+        info = information(
+            plan.model,
+            params,
+            jax.tree.map(lambda x: x[s:], states),
+            cmds[s:],
+            dt,
+            plan.names,
+            plan.window_steps * dt,
+            plan.noise,
+            scale=repeats,
+            window_steps=plan.window_steps,
+        )
         m = marginal_information(info, plan.names, plan.interest)
         _, logdet = jnp.linalg.slogdet(m + 1e-12 * jnp.trace(m) * jnp.eye(m.shape[0], dtype=m.dtype))
-        viol = _whole_violations(ref, states, cmds, coef, t_sim, period, ramp, duration, centre, plan.limits,
-                                 params.gravity, *_command_band(params, plan.limits))
+        viol = _whole_violations(
+            ref,
+            states,
+            cmds,
+            coef,
+            t_sim,
+            period,
+            ramp,
+            duration,
+            centre,
+            plan.limits,
+            params.gravity,
+            *_command_band(params, plan.limits),
+        )
         pen = sum(jnp.mean(jax.nn.relu(v) ** 2) + jnp.max(jax.nn.relu(v)) ** 2 for v in viol.values())
         return -logdet + 1e3 * pen, logdet
 
@@ -611,19 +735,33 @@ def _whole_flight(plan: _Plan, coef, params, t, centre, *, period, ramp, duratio
     """The whole flight flown by the cascaded PID, and each limit's worst relative excess."""
     ref = _reference(coef, t, period, ramp, duration, centre)
     states, cmds = fly(plan.model, params, ref, dt)
-    viol = _whole_violations(ref, states, cmds, coef, t, period, ramp, duration, centre, plan.limits,
-                             params.gravity, *_command_band(params, plan.limits))
+    viol = _whole_violations(
+        ref,
+        states,
+        cmds,
+        coef,
+        t,
+        period,
+        ramp,
+        duration,
+        centre,
+        plan.limits,
+        params.gravity,
+        *_command_band(params, plan.limits),
+    )
     return ref, states, cmds, {k: jnp.max(v) for k, v in viol.items()}
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
 def _information_jit(model, names, window_steps, noise, params, states, commands, dt, scale):
-    return information(model, params, states, commands, dt, names, window_steps * dt, noise, scale=scale,
-                       window_steps=window_steps)
+    return information(
+        model, params, states, commands, dt, names, window_steps * dt, noise, scale=scale, window_steps=window_steps
+    )
 
 
-def _whole_violations(ref, states, cmds, coef, t, period, ramp, duration, centre, limits, grav, u_lo, u_hi,
-                      u_range) -> dict:
+def _whole_violations(
+    ref, states, cmds, coef, t, period, ramp, duration, centre, limits, grav, u_lo, u_hi, u_range
+) -> dict:
     """Each limit's relative excess over time (> 0 where exceeded), in forms smooth everywhere (squares, not
     norms: their derivatives exist at rest)."""
     yr = _yaw_rate(jnp.asarray(coef), jnp.asarray(t), period, ramp, duration)
@@ -646,19 +784,32 @@ def _whole_violations(ref, states, cmds, coef, t, period, ramp, duration, centre
 def _peaks(ref, states, cmds, coef, t, period, ramp, duration, centre, params) -> dict:
     z_b = 1.0 - 2.0 * (states.quat[:, 1] ** 2 + states.quat[:, 2] ** 2)
     frac = (np.asarray(cmds) - float(params.u_min)) / float(params.u_max - params.u_min)
-    return {"tilt_deg": float(np.degrees(np.arccos(np.clip(np.asarray(z_b), -1, 1)).max())),
-            "rate": float(np.linalg.norm(np.asarray(states.omega)[:, :2], axis=-1).max()),
-            "yaw_rate": float(np.abs(np.asarray(states.omega)[:, 2]).max()),
-            "speed": float(np.linalg.norm(np.asarray(ref.vel), axis=-1).max()),
-            "command": [float(frac.min()), float(frac.max())],
-            "box": [float(b) for b in np.abs(np.asarray(states.pos) - np.asarray(centre)).max(axis=0)]}
+    return {
+        "tilt_deg": float(np.degrees(np.arccos(np.clip(np.asarray(z_b), -1, 1)).max())),
+        "rate": float(np.linalg.norm(np.asarray(states.omega)[:, :2], axis=-1).max()),
+        "yaw_rate": float(np.abs(np.asarray(states.omega)[:, 2]).max()),
+        "speed": float(np.linalg.norm(np.asarray(ref.vel), axis=-1).max()),
+        "command": [float(frac.min()), float(frac.max())],
+        "box": [float(b) for b in np.abs(np.asarray(states.pos) - np.asarray(centre)).max(axis=0)],
+    }
 
 
-def figure8_standard_errors(params: Params, *, duration: float = 20.0, fit: Sequence[str] = DEFAULT_FIT,
-                            model: Optional[Model] = None, rate: float = 500.0, window: float = 0.1,
-                            noise: SensorNoise = SensorNoise(), centre: Sequence[float] = (0.0, 0.0, 1.0),
-                            design_rate: float = 250.0, size: tuple = (1.0, 0.5), period: float = 8.0,
-                            max_yaw: float = 1.0, yaw_period: float = 6.0) -> dict:
+def figure8_standard_errors(
+    params: Params,
+    *,
+    duration: float = 20.0,
+    fit: Sequence[str] = DEFAULT_FIT,
+    model: Optional[Model] = None,
+    rate: float = 500.0,
+    window: float = 0.1,
+    noise: SensorNoise = SensorNoise(),
+    centre: Sequence[float] = (0.0, 0.0, 1.0),
+    design_rate: float = 250.0,
+    size: tuple = (1.0, 0.5),
+    period: float = 8.0,
+    max_yaw: float = 1.0,
+    yaw_period: float = 6.0,
+) -> dict:
     """Predicted relative standard errors from a closed-loop figure-8 (with slow yaw) of ``duration`` s.
 
     The yardstick for :func:`design`: the lemniscate of
@@ -675,13 +826,24 @@ def figure8_standard_errors(params: Params, *, duration: float = 20.0, fit: Sequ
     dt = 1.0 / design_rate
     t = jnp.asarray(dt * np.arange(int(round(duration / dt)) + 1), params.mass.dtype)
     ref = figure_eight(t, size=size, period=period, height=float(centre[2]))
-    ref = ref.replace(pos=ref.pos + jnp.asarray([centre[0], centre[1], 0.0], ref.pos.dtype)[None, :],
-                      yaw=max_yaw * jnp.sin(2 * jnp.pi * t / yaw_period))
+    ref = ref.replace(
+        pos=ref.pos + jnp.asarray([centre[0], centre[1], 0.0], ref.pos.dtype)[None, :],
+        yaw=max_yaw * jnp.sin(2 * jnp.pi * t / yaw_period),
+    )
     states, cmds = _fly_jit(model, params, ref, dt)
     # The vehicle starts on the lemniscate at rest: skip the first second of catching up.
     skip = int(round(1.0 / dt))
-    info = _information_jit(model, tuple(names), int(round(window / dt)), noise, params,
-                            jax.tree.map(lambda x: x[skip:], states), cmds[skip:], dt, rate / design_rate)
+    info = _information_jit(
+        model,
+        tuple(names),
+        int(round(window / dt)),
+        noise,
+        params,
+        jax.tree.map(lambda x: x[skip:], states),
+        cmds[skip:],
+        dt,
+        rate / design_rate,
+    )
     return standard_errors(np.asarray(info), names)
 
 

@@ -68,8 +68,15 @@ class Trim:
     scale_std: np.ndarray  # (n,)
 
 
-def hover_trim(log: FlightLog, *, min_height: float = 0.15, max_speed: float = 0.1, blocks: int = 8,
-               motor_tau: float = 0.05, time_range: Optional[tuple] = None) -> Trim:
+def hover_trim(
+    log: FlightLog,
+    *,
+    min_height: float = 0.15,
+    max_speed: float = 0.1,
+    blocks: int = 8,
+    motor_tau: float = 0.05,
+    time_range: Optional[tuple] = None,
+) -> Trim:
     """The hover trim of ``log`` (see the module docstring).
 
     Raises:
@@ -85,15 +92,19 @@ def hover_trim(log: FlightLog, *, min_height: float = 0.15, max_speed: float = 0
     elif log.pos is not None:
         vel = np.gradient(log.pos, t, axis=0)
     else:
-        raise LogError(f"{log.source}: no position or velocity: hover cannot be found (diagnose needs "
-                       f"stateEstimate.x..z or .vx..vz, or motion capture)")
+        raise LogError(
+            f"{log.source}: no position or velocity: hover cannot be found (diagnose needs "
+            f"stateEstimate.x..z or .vx..vz, or motion capture)"
+        )
     u = lagged(log.commands, t, motor_tau)
     ok = keep & (np.linalg.norm(vel, axis=1) < max_speed) & (u.mean(axis=1) > 0.25 * u.mean(axis=1).max())
     if log.pos is not None and np.ptp(log.pos[:, 2]) > 2 * min_height:  # the log takes off or lands
         ok &= log.pos[:, 2] > log.pos[:, 2].min() + min_height
     if ok.sum() < 20 * blocks:
-        raise LogError(f"{log.source}: only {int(ok.sum())} hover samples (|v| < {max_speed} m/s, at least "
-                       f"{min_height} m up); need {20 * blocks}: fly 10 s or more of steady hover")
+        raise LogError(
+            f"{log.source}: only {int(ok.sum())} hover samples (|v| < {max_speed} m/s, at least "
+            f"{min_height} m up); need {20 * blocks}: fly 10 s or more of steady hover"
+        )
     u2 = u[ok] ** 2
     parts = np.array([p.mean(axis=0) for p in np.array_split(u2, blocks)])
     mean = u2.mean(axis=0)
@@ -120,27 +131,42 @@ class Diagnosis:
         return jsonable(dataclasses.asdict(self))
 
     def summary(self) -> str:
-        lines = [f"flight {self.flight['file']} ({self.flight['samples']} hover samples) against "
-                 f"{len(self.reference)} reference flight(s)",
-                 "thrust per command² of each rotor, change against the reference (median rotor = 0):"]
+        lines = [
+            f"flight {self.flight['file']} ({self.flight['samples']} hover samples) against "
+            f"{len(self.reference)} reference flight(s)",
+            "thrust per command² of each rotor, change against the reference (median rotor = 0):",
+        ]
         for m in self.motors:
-            lines.append(f"  M{m['motor']} ({m['position']}): {100 * m['change']:+.1f} % ± {100 * m['std']:.1f} % "
-                         f"-- {m['verdict']}")
+            lines.append(
+                f"  M{m['motor']} ({m['position']}): {100 * m['change']:+.1f} % ± {100 * m['std']:.1f} % "
+                f"-- {m['verdict']}"
+            )
         ranked = sorted(self.motors, key=lambda m: m["change"])
         lines.append("weakest first: " + ", ".join(f"M{m['motor']} {100 * m['change']:+.1f} %" for m in ranked))
         c = self.com_shift
-        lines.append(f"centre of mass, if the motors are unchanged: moved {1000 * c['distance']:.2f} mm "
-                     f"{c['towards']} (x {1000 * c['x']:+.2f} mm, y {1000 * c['y']:+.2f} mm, ± "
-                     f"{1000 * c['std']:.2f} mm); yaw balance {100 * c['yaw_balance']:+.1f} % "
-                     f"(healthy ±{100 * c['yaw_balance_healthy']:.1f} %)")
+        lines.append(
+            f"centre of mass, if the motors are unchanged: moved {1000 * c['distance']:.2f} mm "
+            f"{c['towards']} (x {1000 * c['x']:+.2f} mm, y {1000 * c['y']:+.2f} mm, ± "
+            f"{1000 * c['std']:.2f} mm); yaw balance {100 * c['yaw_balance']:+.1f} % "
+            f"(healthy ±{100 * c['yaw_balance_healthy']:.1f} %)"
+        )
         lines.append(f"  {c['note']}")
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
 
-def diagnose(flight: FlightLog, references: Sequence[FlightLog], *, layout: str = "x", arm_length: float = 0.046,
-             threshold: float = 3.0, min_height: float = 0.15, max_speed: float = 0.1, blocks: int = 8,
-             motor_tau: float = 0.05) -> Diagnosis:
+def diagnose(
+    flight: FlightLog,
+    references: Sequence[FlightLog],
+    *,
+    layout: str = "x",
+    arm_length: float = 0.046,
+    threshold: float = 3.0,
+    min_height: float = 0.15,
+    max_speed: float = 0.1,
+    blocks: int = 8,
+    motor_tau: float = 0.05,
+) -> Diagnosis:
     """Compare the hover trim of ``flight`` with reference flights of the same vehicle (module docstring).
 
     Raises:
@@ -180,8 +206,10 @@ def diagnose(flight: FlightLog, references: Sequence[FlightLog], *, layout: str 
         spread = np.full(n, math.sqrt(np.mean(np.square(ref_changes)) * (len(tr) - 1) / len(tr)))
     else:
         spread = np.zeros(n)
-        notes.append("one reference flight: the healthy spread between flights is unknown, only this flight's own "
-                     "noise is; give two or more references")
+        notes.append(
+            "one reference flight: the healthy spread between flights is unknown, only this flight's own "
+            "noise is; give two or more references"
+        )
     sigma = np.sqrt(std_flight**2 + spread**2)
     names = POSITIONS_X if lay.name == "x" and n == 4 else {}
     motors = []
@@ -193,13 +221,24 @@ def diagnose(flight: FlightLog, references: Sequence[FlightLog], *, layout: str 
         elif change[i] < 0:
             verdict = "weaker, outside the healthy spread: damaged propeller or motor?"
         else:
-            verdict = ("stronger than the median rotor, outside the healthy spread (the scales are relative: "
-                       "others may have weakened)")
+            verdict = (
+                "stronger than the median rotor, outside the healthy spread (the scales are relative: "
+                "others may have weakened)"
+            )
         if sig and i == order[0] and change[i] < 0:
             verdict += " (the weakest)"
-        motors.append({"motor": i + 1, "position": names.get(i + 1, f"rotor {i + 1}"), "change": float(change[i]),
-                       "std": float(sigma[i]), "std_flight": float(std_flight[i]),
-                       "healthy_spread": float(spread[i]), "significant": bool(sig), "verdict": verdict})
+        motors.append(
+            {
+                "motor": i + 1,
+                "position": names.get(i + 1, f"rotor {i + 1}"),
+                "change": float(change[i]),
+                "std": float(sigma[i]),
+                "std_flight": float(std_flight[i]),
+                "healthy_spread": float(spread[i]),
+                "significant": bool(sig),
+                "verdict": verdict,
+            }
+        )
     # Centre-of-mass shift if the motors are unchanged: thrust shares w_i ∝ 1/r_i.
     xy = np.asarray(lay.xy, float) * arm_length
     spin = np.asarray(lay.spin, float)
@@ -226,18 +265,34 @@ def diagnose(flight: FlightLog, references: Sequence[FlightLog], *, layout: str 
     dist = float(math.hypot(cx, cy))
     towards = _direction(cx, cy, xy, names) if dist > 0 else "nowhere"
     if abs(yaw_bal) > threshold * max(yaw_healthy, 1e-12) and len(tr) >= 2:
-        note = ("hover alone cannot tell a centre-of-mass shift from per-motor changes; here the yaw balance is "
-                "off beyond the healthy spread, so a shift alone does not explain the trim: the motors (or their "
-                "yaw moments) changed too")
+        note = (
+            "hover alone cannot tell a centre-of-mass shift from per-motor changes; here the yaw balance is "
+            "off beyond the healthy spread, so a shift alone does not explain the trim: the motors (or their "
+            "yaw moments) changed too"
+        )
     else:
-        note = ("hover alone cannot tell a centre-of-mass shift from per-motor changes: both explain this trim "
-                "(fly climbs and descents and roll/pitch manoeuvres, then quadjax identify --fit motor_scale,com)")
-    com = {"x": float(cx), "y": float(cy), "std": std_c, "distance": dist, "towards": towards,
-           "significant": bool(dist > threshold * std_c), "yaw_balance": yaw_bal,
-           "yaw_balance_healthy": yaw_healthy, "note": note}
-    return Diagnosis(motors, com,
-                     [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist()} for t in tr],
-                     {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist()}, notes)
+        note = (
+            "hover alone cannot tell a centre-of-mass shift from per-motor changes: both explain this trim "
+            "(fly climbs and descents and roll/pitch manoeuvres, then quadjax identify --fit motor_scale,com)"
+        )
+    com = {
+        "x": float(cx),
+        "y": float(cy),
+        "std": std_c,
+        "distance": dist,
+        "towards": towards,
+        "significant": bool(dist > threshold * std_c),
+        "yaw_balance": yaw_bal,
+        "yaw_balance_healthy": yaw_healthy,
+        "note": note,
+    }
+    return Diagnosis(
+        motors,
+        com,
+        [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist()} for t in tr],
+        {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist()},
+        notes,
+    )
 
 
 def _direction(cx: float, cy: float, xy: np.ndarray, names: dict) -> str:

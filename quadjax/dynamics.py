@@ -69,7 +69,11 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
     inv_m = 1.0 / params.mass
     inv_i = (1.0 / ixx, 1.0 / iyy, 1.0 / izz)
     p = SimpleNamespace(
-        ixx=ixx, iyy=iyy, izz=izz, inv_i=inv_i, inv_m=inv_m,
+        ixx=ixx,
+        iyy=iyy,
+        izz=izz,
+        inv_i=inv_i,
+        inv_m=inv_m,
         thrust_poly=(params.thrust_const, params.thrust_lin, params.thrust_coef),  # N per rotor
         thrust_m=(params.thrust_const * inv_m, params.thrust_lin * inv_m, params.thrust_coef * inv_m),
         drag_axes=None,
@@ -78,7 +82,8 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
         moment_z=params.moment_coef * inv_i[2],
         coupling=((izz - iyy) * inv_i[0], (ixx - izz) * inv_i[1], (iyy - ixx) * inv_i[2]),
         drag_m=_drag_per_mass(model, params.drag, inv_m),
-        inv_tau_up=1.0 / params.tau_up, inv_tau_down=1.0 / params.tau_down,
+        inv_tau_up=1.0 / params.tau_up,
+        inv_tau_down=1.0 / params.tau_down,
         g=params.gravity,
         gyro=None,
         aero=None,
@@ -93,7 +98,10 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
     if model.aero_moments:  # per unit inertia, row by row
         damp = C.unpack(params.rate_damping)
         rows = [C.unpack(params.velocity_moment[..., i, :]) for i in range(3)]
-        p.aero = (tuple(d * k for d, k in zip(damp, inv_i)), tuple(tuple(m * k for m in row) for row, k in zip(rows, inv_i)))
+        p.aero = (
+            tuple(d * k for d, k in zip(damp, inv_i)),
+            tuple(tuple(m * k for m in row) for row, k in zip(rows, inv_i)),
+        )
     if model.com_offset:  # torque per unit inertia per specific thrust: (-c_y m / Ixx, c_x m / Iyy)
         cx, cy = C.unpack(params.com_offset)
         p.com = (-cy * params.mass * inv_i[0], cx * params.mass * inv_i[1])
@@ -119,7 +127,9 @@ def _drag_per_mass(model: Model, drag: Array, inv_m: Array) -> tuple:
     return tuple(tuple(d * inv_m for d in row) for row in rows)
 
 
-def _motor_profile(model: Model, p: SimpleNamespace, rotor0: tuple, command: tuple) -> Callable[[float, Any], tuple[tuple, tuple]]:
+def _motor_profile(
+    model: Model, p: SimpleNamespace, rotor0: tuple, command: tuple
+) -> Callable[[float, Any], tuple[tuple, tuple]]:
     if not model.motor_lag:
         zero = tuple(jnp.zeros_like(c) for c in command)
         return lambda c, dt: (command, zero)
@@ -139,7 +149,9 @@ def _motor_profile(model: Model, p: SimpleNamespace, rotor0: tuple, command: tup
     return profile
 
 
-def motor_profile(model: Model, params: Params, rotor0: Array, command: Array) -> Callable[[float, Any], tuple[Array, Array]]:
+def motor_profile(
+    model: Model, params: Params, rotor0: Array, command: Array
+) -> Callable[[float, Any], tuple[Array, Array]]:
     """Rotor speed and its rate at fraction ``c`` of a step of length ``dt``.
 
     Returns ``profile(c, dt) -> (u(c·dt), u̇(c·dt))`` as (n,) arrays.
@@ -170,7 +182,7 @@ def delay_commands(commands: Array, delay: Array, dt: float, max_delay: float = 
     t = commands.shape[-2]
     first = jnp.repeat(commands[..., :1, :], steps, axis=-2)
     padded = jnp.concatenate([first, commands], axis=-2)
-    return sum(w[i] * padded[..., steps - i:steps - i + t, :] for i in range(steps + 1))
+    return sum(w[i] * padded[..., steps - i : steps - i + t, :] for i in range(steps + 1))
 
 
 # --------------------------------------------------------------------------
@@ -221,7 +233,9 @@ def body_wrench(model: Model, params: Params, rotor: Array, rotor_rate: Array, o
     """Collective thrust (N, along body +z) and body torque (3,) N m from the rotors."""
     n = model.layout.num_rotors
     if jnp.shape(rotor)[-1:] != (n,):
-        raise ValueError(f"rotor speeds have shape {jnp.shape(rotor)}, expected ({n},) for layout {model.layout.name!r}")
+        raise ValueError(
+            f"rotor speeds have shape {jnp.shape(rotor)}, expected ({n},) for layout {model.layout.name!r}"
+        )
     # The integrator's own (mass- and inertia-scaled) wrench, scaled back to N and N m.
     p = component_params(model, params)
     thrust_m, alpha = _specific_wrench(model, p, C.unpack(rotor), C.unpack(rotor_rate), C.unpack(omega))
@@ -261,7 +275,10 @@ def _kinematics(model: Model, y: Any) -> dict[str, tuple]:
         cf, sf, ct, tt = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.tan(theta)
         p, q, r = y.omega
         qs = q * sf + r * cf
-        return {"pos": y.vel, "euler": (p + tt * qs, q * cf - r * sf, qs / ct)}  # T(φ, θ) ω, the Crazyflie modelling chapter, eq. 3.6
+        return {
+            "pos": y.vel,
+            "euler": (p + tt * qs, q * cf - r * sf, qs / ct),
+        }  # T(φ, θ) ω, the Crazyflie modelling chapter, eq. 3.6
     raise TypeError(f"unsupported state type {type(y).__name__}")
 
 
@@ -274,7 +291,9 @@ def _check_gimbal(model: Model, euler: tuple) -> tuple:
     )
 
 
-def _rates(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None) -> dict[str, tuple]:
+def _rates(
+    model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
+) -> dict[str, tuple]:
     thrust_m, alpha = _specific_wrench(model, p, rotor, rotor_rate, y.omega)
     if ext_torque is not None:
         alpha = tuple(a + t * k for a, t, k in zip(alpha, ext_torque, p.inv_i))
@@ -335,8 +354,10 @@ def _aero_moments(p: SimpleNamespace, alpha: tuple, y: Any) -> tuple:
         v_b = C.matvec_t(C.euler_rotmat(y.euler), y.vel)
     else:
         v_b = y.vel_b
-    return tuple(a - d * w + row[0] * v_b[0] + row[1] * v_b[1] + row[2] * v_b[2]
-                 for a, d, w, row in zip(alpha, damp, y.omega, vm))
+    return tuple(
+        a - d * w + row[0] * v_b[0] + row[1] * v_b[1] + row[2] * v_b[2]
+        for a, d, w, row in zip(alpha, damp, y.omega, vm)
+    )
 
 
 def _specific_force(model: Model, p: SimpleNamespace, thrust_m: Any, vel_b: Optional[tuple]) -> tuple:
@@ -365,7 +386,9 @@ def specific_force(model: Model, params: Params, state: State) -> Array:
     return jnp.stack(_specific_force(model, p, thrust_m, vel_b), axis=-1)
 
 
-def _vector_field(model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None) -> Any:
+def _vector_field(
+    model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
+) -> Any:
     return y.replace(**_kinematics(model, y), **_rates(model, p, y, rotor, rotor_rate, ext_force, ext_torque))
 
 
@@ -381,8 +404,15 @@ def kinematics(model: Model, y: Any) -> dict[str, Array]:
     return {k: C.pack(v) for k, v in _kinematics(model, _unpack_y(y)).items()}
 
 
-def rates(model: Model, params: Params, y: Any, rotor: Array, rotor_rate: Array, ext_force: Optional[Array] = None,
-          ext_torque: Optional[Array] = None) -> dict[str, Array]:
+def rates(
+    model: Model,
+    params: Params,
+    y: Any,
+    rotor: Array,
+    rotor_rate: Array,
+    ext_force: Optional[Array] = None,
+    ext_torque: Optional[Array] = None,
+) -> dict[str, Array]:
     """Derivatives of the velocities (linear and angular) of state ``y``."""
     p = component_params(model, params)
     ef = None if ext_force is None else C.unpack(ext_force)
@@ -391,7 +421,9 @@ def rates(model: Model, params: Params, y: Any, rotor: Array, rotor_rate: Array,
     return {k: C.pack(v) for k, v in out.items()}
 
 
-def vector_field(model: Model, params: Params, y: Any, rotor: Array, rotor_rate: Array, ext_force=None, ext_torque=None) -> Any:
+def vector_field(
+    model: Model, params: Params, y: Any, rotor: Array, rotor_rate: Array, ext_force=None, ext_torque=None
+) -> Any:
     """Full time derivative of the rigid-body part of state ``y`` (its ``rotor`` field becomes None)."""
     d = {**kinematics(model, y), **rates(model, params, y, rotor, rotor_rate, ext_force, ext_torque)}
     return y.replace(rotor=None, **d)

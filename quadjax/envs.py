@@ -82,8 +82,8 @@ from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
-from brax.envs import base as brax_base
 from brax import envs as brax_envs
+from brax.envs import base as brax_base
 
 from quadjax import _components as C
 from quadjax import control, dynamics
@@ -256,10 +256,14 @@ class QuadEnv(brax_base.Env):
     def _check_inertia_range(self, f: float) -> None:
         """Every draw must stay a physical inertia: each principal moment <= the sum of the other two."""
         i = [float(x) for x in self.nominal.inertia]
-        worst = min((i[(k + 1) % 3] + i[(k + 2) % 3] - i[k]) / (i[(k + 1) % 3] + i[(k + 2) % 3] + i[k]) for k in range(3))
+        worst = min(
+            (i[(k + 1) % 3] + i[(k + 2) % 3] - i[k]) / (i[(k + 1) % 3] + i[(k + 2) % 3] + i[k]) for k in range(3)
+        )
         if f > worst:
-            raise ValueError(f"Randomization.inertia = {f!r} can draw inertias that break the triangle inequality "
-                             f"(Ixx + Iyy >= Izz and permutations) for this preset's inertia {i}; expected <= {worst:.3f}")
+            raise ValueError(
+                f"Randomization.inertia = {f!r} can draw inertias that break the triangle inequality "
+                f"(Ixx + Iyy >= Izz and permutations) for this preset's inertia {i}; expected <= {worst:.3f}"
+            )
 
     # -- brax interface -----------------------------------------------------
 
@@ -284,18 +288,32 @@ class QuadEnv(brax_base.Env):
         params, wind = self.sample_params(k_par)
         vehicle, target, phase = self._initial(k_start, params)
         zero = jnp.zeros((), self.dtype)
-        qs = QuadState(vehicle=vehicle, params=params, target=target, phase=jnp.asarray(phase, self.dtype), wind=wind,
-                       time=zero, action=jnp.zeros(4, self.dtype))
+        qs = QuadState(
+            vehicle=vehicle,
+            params=params,
+            target=target,
+            phase=jnp.asarray(phase, self.dtype),
+            wind=wind,
+            time=zero,
+            action=jnp.zeros(4, self.dtype),
+        )
         look = self._look(qs)
         metrics = {"distance": look.distance, "tilt_deg": _tilt_deg(look.rot)}
-        return brax_base.State(pipeline_state=qs, obs=self._obs(qs, look, k_noise), reward=zero, done=zero,
-                               metrics=metrics, info={"rng": k_info})
+        return brax_base.State(
+            pipeline_state=qs,
+            obs=self._obs(qs, look, k_noise),
+            reward=zero,
+            done=zero,
+            metrics=metrics,
+            info={"rng": k_info},
+        )
 
     def step(self, state: brax_base.State, action: Array) -> brax_base.State:
         qs: QuadState = state.pipeline_state
         if jnp.shape(action) != (4,):
-            raise ValueError(f"action has shape {jnp.shape(action)}, expected (4,) for one vehicle "
-                             "(batch with brax's VmapWrapper)")
+            raise ValueError(
+                f"action has shape {jnp.shape(action)}, expected (4,) for one vehicle (batch with brax's VmapWrapper)"
+            )
         a = jnp.clip(jnp.asarray(action, self.dtype), -1.0, 1.0)
         vehicle = self._physics(qs, a)
         nqs = qs.replace(vehicle=vehicle, time=qs.time + self.control_dt, action=a)
@@ -314,8 +332,14 @@ class QuadEnv(brax_base.Env):
         obs = jnp.where(finite, obs, 0.0)
         info = dict(state.info, rng=rng)
         metrics = dict(state.metrics, distance=look.distance, tilt_deg=_tilt_deg(look.rot))
-        return state.replace(pipeline_state=nqs, obs=obs, reward=reward.astype(self.dtype),
-                             done=crashed.astype(self.dtype), metrics=metrics, info=info)
+        return state.replace(
+            pipeline_state=nqs,
+            obs=obs,
+            reward=reward.astype(self.dtype),
+            done=crashed.astype(self.dtype),
+            metrics=metrics,
+            info=info,
+        )
 
     # -- pieces -------------------------------------------------------------
 
@@ -348,8 +372,12 @@ class QuadEnv(brax_base.Env):
     def _look(self, qs: QuadState) -> SimpleNamespace:
         """What observation, reward and termination share, computed once per step."""
         ref_pos, ref_vel = self.reference(qs)
-        return SimpleNamespace(ref_pos=ref_pos, ref_vel=ref_vel, rot=_rotmat(qs.vehicle.quat),
-                               distance=jnp.linalg.norm(qs.vehicle.pos - ref_pos))
+        return SimpleNamespace(
+            ref_pos=ref_pos,
+            ref_vel=ref_vel,
+            rot=_rotmat(qs.vehicle.quat),
+            distance=jnp.linalg.norm(qs.vehicle.pos - ref_pos),
+        )
 
     def _command(self, a: Array, omega: Array) -> Array:
         p, n = self.nominal, 4
@@ -379,8 +407,9 @@ class QuadEnv(brax_base.Env):
         groups = [v.pos - look.ref_pos, v.vel - look.ref_vel, look.rot.reshape(9), v.omega]
         stds = (self.obs_noise.pos, self.obs_noise.vel, self.obs_noise.rot, self.obs_noise.omega)
         keys = jax.random.split(rng, 4)
-        groups = [g + s * jax.random.normal(k, g.shape, self.dtype) if s > 0 else g
-                  for g, s, k in zip(groups, stds, keys)]
+        groups = [
+            g + s * jax.random.normal(k, g.shape, self.dtype) if s > 0 else g for g, s, k in zip(groups, stds, keys)
+        ]
         return jnp.concatenate(groups + [qs.action] + self._extra_obs(look))
 
     def _extra_obs(self, look: SimpleNamespace) -> list:
@@ -402,8 +431,9 @@ class QuadEnv(brax_base.Env):
         axis = _unit_vector(k_axis, self.dtype)
         angle = jnp.deg2rad(tilt_deg) * jax.random.uniform(k_angle, (), self.dtype)
         quat = jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
-        return initial_state(self.model, params, pos=pos, quat=quat, rotor=jnp.full(4, hover_command(params)),
-                             dtype=self.dtype)
+        return initial_state(
+            self.model, params, pos=pos, quat=quat, rotor=jnp.full(4, hover_command(params)), dtype=self.dtype
+        )
 
 
 class Hover(QuadEnv):
@@ -411,8 +441,9 @@ class Hover(QuadEnv):
     (a rotation about a uniformly random axis) of it, at rest, rotors at hover.
     The target is the origin (positions are relative; there is no ground)."""
 
-    def __init__(self, preset_name: str = "crazyflie21", *, start_radius: float = 0.5, start_tilt: float = 30.0,
-                 **kwargs: Any):
+    def __init__(
+        self, preset_name: str = "crazyflie21", *, start_radius: float = 0.5, start_tilt: float = 30.0, **kwargs: Any
+    ):
         super().__init__(preset_name, **kwargs)
         self.start_radius, self.start_tilt = float(start_radius), float(start_tilt)
 
@@ -426,10 +457,21 @@ class Reach(QuadEnv):
     the start (near the origin: within ``start_radius`` m and ``start_tilt``
     degrees of level)."""
 
-    def __init__(self, preset_name: str = "crazyflie21", *, target_radius: float = 1.0, start_radius: float = 0.05,
-                 start_tilt: float = 5.0, **kwargs: Any):
+    def __init__(
+        self,
+        preset_name: str = "crazyflie21",
+        *,
+        target_radius: float = 1.0,
+        start_radius: float = 0.05,
+        start_tilt: float = 5.0,
+        **kwargs: Any,
+    ):
         super().__init__(preset_name, **kwargs)
-        self.target_radius, self.start_radius, self.start_tilt = float(target_radius), float(start_radius), float(start_tilt)
+        self.target_radius, self.start_radius, self.start_tilt = (
+            float(target_radius),
+            float(start_radius),
+            float(start_tilt),
+        )
 
     def _initial(self, rng, params):
         k_t, k_s = jax.random.split(rng)
@@ -443,8 +485,16 @@ class Figure8(QuadEnv):
     ``start_radius`` m and ``start_tilt`` degrees. The observation appends the
     reference velocity (3)."""
 
-    def __init__(self, preset_name: str = "crazyflie21", *, size: tuple = (1.0, 0.5), period: float = 8.0,
-                 start_radius: float = 0.05, start_tilt: float = 5.0, **kwargs: Any):
+    def __init__(
+        self,
+        preset_name: str = "crazyflie21",
+        *,
+        size: tuple = (1.0, 0.5),
+        period: float = 8.0,
+        start_radius: float = 0.05,
+        start_tilt: float = 5.0,
+        **kwargs: Any,
+    ):
         super().__init__(preset_name, **kwargs)
         self.size, self.period = tuple(float(s) for s in size), float(period)
         self.start_radius, self.start_tilt = float(start_radius), float(start_tilt)
@@ -501,8 +551,9 @@ class FreshResetWrapper(brax_base.Wrapper):
         return state.replace(pipeline_state=pipeline_state, obs=where_done(fresh.obs, state.obs))
 
 
-def wrap_for_training(env: brax_base.Env, episode_length: int = 1000, action_repeat: int = 1,
-                      randomization_fn: Any = None) -> brax_base.Wrapper:
+def wrap_for_training(
+    env: brax_base.Env, episode_length: int = 1000, action_repeat: int = 1, randomization_fn: Any = None
+) -> brax_base.Wrapper:
     """``VmapWrapper`` + ``EpisodeWrapper`` + :class:`FreshResetWrapper`; pass as ``ppo.train(wrap_env_fn=...)``.
 
     brax's ``randomization_fn`` (which edits a brax ``System``) does not apply:
@@ -511,8 +562,10 @@ def wrap_for_training(env: brax_base.Env, episode_length: int = 1000, action_rep
     from brax.envs.wrappers import training
 
     if randomization_fn is not None:
-        raise NotImplementedError("randomization_fn: quadjax envs randomise their parameters themselves "
-                                  "(pass randomization=quadjax.envs.Randomization(...) to the env)")
+        raise NotImplementedError(
+            "randomization_fn: quadjax envs randomise their parameters themselves "
+            "(pass randomization=quadjax.envs.Randomization(...) to the env)"
+        )
     env = training.EpisodeWrapper(training.VmapWrapper(env), episode_length, action_repeat)
     return FreshResetWrapper(env)
 

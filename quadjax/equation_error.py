@@ -113,8 +113,9 @@ def estimate(
                 cmds = log.commands[held]
             w = np.stack([np.interp(grid, log.time, log.gyro[:, i]) for i in range(3)], axis=-1)
             rotor = rotor_speeds(model, params, cmds, step, delay)
-            _, tau = dynamics.body_wrench(model, params, jnp.asarray(rotor), jnp.zeros_like(jnp.asarray(rotor)),
-                                          jnp.asarray(w))
+            _, tau = dynamics.body_wrench(
+                model, params, jnp.asarray(rotor), jnp.zeros_like(jnp.asarray(rotor)), jnp.asarray(w)
+            )
             tau = np.asarray(tau, float)
             spin = np.asarray(rotor, float) ** 2 @ np.asarray(layout.spin, float)  # Σ spin_i u_i²
             # One smoothing for both sides; the acceleration is the central difference of the smoothed rates
@@ -123,8 +124,10 @@ def estimate(
             wd = (wf[2:] - wf[:-2]) / (2.0 * step)
             wf, tf = wf[1:-1], _filter(tau, ks)[1:-1]
             sf = np.convolve(spin, ks[::-1], mode="valid")[1:-1]
-            ok = (np.convolve((cmds.min(axis=1) >= thr).astype(float), np.ones(2 * half + 1), mode="valid")
-                  >= 2 * half + 1 - 1e-9)[1:-1]
+            ok = (
+                np.convolve((cmds.min(axis=1) >= thr).astype(float), np.ones(2 * half + 1), mode="valid")
+                >= 2 * half + 1 - 1e-9
+            )[1:-1]
             if ok.sum() < 10:
                 continue
             used += int(ok.sum())
@@ -160,6 +163,11 @@ def estimate(
         else:  # τ = I · ṗ: the inertia is y over x
             a, b = (sxy / sxx if sxx else float("nan")), (syy / sxy if sxy else float("nan"))
         lo, hi = sorted((a, b)) if math.isfinite(a) and math.isfinite(b) else (a, b)
-        out[name] = {"value": b if name == "C_M/Izz" else a, "bracket": (lo, hi), "correlation": corr,
-                     "samples": int(x.size), "unit": units[name]}
+        out[name] = {
+            "value": b if name == "C_M/Izz" else a,
+            "bracket": (lo, hi),
+            "correlation": corr,
+            "samples": int(x.size),
+            "unit": units[name],
+        }
     return out

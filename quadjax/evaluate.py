@@ -44,13 +44,27 @@ from quadjax import rotations as rot
 from quadjax.identify import DELAY, jsonable, make_windows, simulate_windows
 from quadjax.logs import FlightLog, LogError
 from quadjax.model import Model
-from quadjax.params import (PRESETS, Params, has_aero_moments, has_com_offset, hover_command, in_command_unit, params_from_dict,
-                            preset, validate_params)
+from quadjax.params import (
+    PRESETS,
+    Params,
+    has_aero_moments,
+    has_com_offset,
+    hover_command,
+    in_command_unit,
+    params_from_dict,
+    preset,
+    validate_params,
+)
 
 PERSISTENCE = "persistence"
 #: Reported metrics: JSON key, unit, the log signal it needs.
-METRICS = {"gyro_rmse": ("rad/s", "gyro"), "attitude_rmse_deg": ("deg", "gyro|quat"),
-           "velocity_rmse": ("m/s", "vel"), "position_rmse": ("m", "pos"), "accel_rmse": ("m/s^2", "accel")}
+METRICS = {
+    "gyro_rmse": ("rad/s", "gyro"),
+    "attitude_rmse_deg": ("deg", "gyro|quat"),
+    "velocity_rmse": ("m/s", "vel"),
+    "position_rmse": ("m", "pos"),
+    "accel_rmse": ("m/s^2", "accel"),
+}
 #: The metric that ranks the sets, first available in this order.
 RANKING = ("gyro_rmse", "attitude_rmse_deg", "velocity_rmse", "position_rmse", "accel_rmse")
 
@@ -97,8 +111,10 @@ def load_param_set(spec: str, *, mass: float, command_unit: str, dtype: Any = jn
         d = (fitted.get(DELAY) or fixed.get(DELAY) or {}).get("value")
         delay = float(d) if d is not None else 0.0
     else:
-        raise ValueError(f"--params {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
-                         f"nor a JSON file written by quadjax identify --json")
+        raise ValueError(
+            f"--params {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
+            f"nor a JSON file written by quadjax identify --json"
+        )
     params = params.replace(mass=jnp.asarray(mass, params.mass.dtype))
     try:
         params = in_command_unit(params, command_unit)
@@ -112,8 +128,10 @@ def params_from_json(data: Any, *, source: str = "<json>", dtype: Any = jnp.floa
     """The vehicle of an identification JSON (its ``vehicle`` block, see :func:`quadjax.params.params_from_dict`)."""
     veh = data.get("vehicle") if isinstance(data, dict) else None
     if not isinstance(veh, dict):
-        raise ValueError(f"{source}: no 'vehicle' block (every parameter of the identified vehicle); "
-                         f"write it with quadjax identify --json")
+        raise ValueError(
+            f"{source}: no 'vehicle' block (every parameter of the identified vehicle); "
+            f"write it with quadjax identify --json"
+        )
     return params_from_dict(veh, source=f"{source}: vehicle", dtype=dtype)
 
 
@@ -138,23 +156,37 @@ class EvaluationReport:
     notes: list
 
     def to_dict(self) -> dict:
-        return jsonable({"sets": self.sets, "best": self.best, "ranked_by": self.ranked_by, "logs": self.logs,
-                          "notes": self.notes, "curve": self.curve})
+        return jsonable(
+            {
+                "sets": self.sets,
+                "best": self.best,
+                "ranked_by": self.ranked_by,
+                "logs": self.logs,
+                "notes": self.notes,
+                "curve": self.curve,
+            }
+        )
 
     def summary(self) -> str:
         keys = [k for k in METRICS if any(s.get(k) is not None for s in self.sets.values())]
-        head = f"{'set':<22}" + "".join(f"{k.replace('_rmse', '').replace('_deg', '') + ' [' + METRICS[k][0] + ']':>18}"
-                                      for k in keys)
+        head = f"{'set':<22}" + "".join(
+            f"{k.replace('_rmse', '').replace('_deg', '') + ' [' + METRICS[k][0] + ']':>18}" for k in keys
+        )
         lines = [head]
         order = sorted(self.sets, key=lambda s: _rank_value(self.sets[s], self.ranked_by))
         for label in order:
             row = self.sets[label]
             mark = "  <- best" if label == self.best else ""
-            lines.append(f"{label:<22}" + "".join(f"{row[k]:>18.4g}" if row[k] is not None else f"{'-':>18}"
-                                                  for k in keys) + mark)
+            lines.append(
+                f"{label:<22}"
+                + "".join(f"{row[k]:>18.4g}" if row[k] is not None else f"{'-':>18}" for k in keys)
+                + mark
+            )
         any_set = next(iter(self.sets.values()))
-        lines.append(f"RMSE over {any_set['windows']} windows of {any_set['horizon_s']:.3g} s (vector norms); "
-                     f"ranked by {self.ranked_by}")
+        lines.append(
+            f"RMSE over {any_set['windows']} windows of {any_set['horizon_s']:.3g} s (vector norms); "
+            f"ranked by {self.ranked_by}"
+        )
         lines.extend(f"note: {n}" for n in self.notes)
         return "\n".join(lines)
 
@@ -220,7 +252,8 @@ def evaluate(
             else:
                 raise ValueError(
                     f"{log.source}: commands in {log.command_unit} and no measured rotor speed, but the parameter "
-                    f"sets are in {unit}; use --command-unit {log.command_unit}")
+                    f"sets are in {unit}; use --command-unit {log.command_unit}"
+                )
     if use_rotor_speed:
         model = model.replace(motor_lag=False)
         notes.append(f"inputs are the measured rotor speeds (in {unit}); motor lag not modelled")
@@ -232,8 +265,10 @@ def evaluate(
                 signals.remove(s)
                 notes.append(f"{s} not compared: the logs have no attitude to start the prediction from")
     if not {"gyro", "quat", "pos", "vel"} & set(signals):
-        raise LogError(f"{', '.join(l.source for l in logs)}: missing required signals for evaluate: need gyro, "
-                       f"attitude, velocity or position to compare with (found {sorted(set().union(*have))})")
+        raise LogError(
+            f"{', '.join(l.source for l in logs)}: missing required signals for evaluate: need gyro, "
+            f"attitude, velocity or position to compare with (found {sorted(set().union(*have))})"
+        )
     if "quat" not in signals:
         notes.append("attitude reference: the measured gyro integrated from each window's start (no attitude logged)")
     if model.drag and not {"pos", "vel"} & set(signals):
@@ -245,20 +280,34 @@ def evaluate(
     ref = sets[0].params
     if min_command is None and use_rotor_speed:
         min_command = 0.25 * float(np.max(np.asarray(hover_command(ref, model.num_rotors))))
-    windows, info = make_windows(logs, ref, dt=dt, window=horizon, preroll=preroll, signals=signals,
-                                 use_rotor_speed=use_rotor_speed, time_ranges=time_ranges, min_command=min_command)
+    windows, info = make_windows(
+        logs,
+        ref,
+        dt=dt,
+        window=horizon,
+        preroll=preroll,
+        signals=signals,
+        use_rotor_speed=use_rotor_speed,
+        time_ranges=time_ranges,
+        min_command=min_command,
+    )
     steps = windows.targets[signals[0]].shape[1]
     dtype = ref.mass.dtype
     cmds = jnp.asarray(windows.commands, dtype)
     start = {k: jnp.asarray(v, dtype) for k, v in windows.start.items()}
     pre = 0 if use_rotor_speed else int(round(preroll / dt))
     meas = {s: np.asarray(v, float) for s, v in windows.targets.items()}
-    q_ref = meas["quat"] if "quat" in meas else _integrate_gyro(windows.start["quat"], windows.start["omega"],
-                                                                meas["gyro"], dt)
+    q_ref = (
+        meas["quat"]
+        if "quat" in meas
+        else _integrate_gyro(windows.start["quat"], windows.start["omega"], meas["gyro"], dt)
+    )
     predictions: dict[str, dict] = {}
     for s in sets:
-        m = model.replace(aero_moments=has_aero_moments(s.params) or model.aero_moments,
-                          com_offset=has_com_offset(s.params) or model.com_offset)
+        m = model.replace(
+            aero_moments=has_aero_moments(s.params) or model.aero_moments,
+            com_offset=has_com_offset(s.params) or model.com_offset,
+        )
         out = _simulate(m, s.params, cmds, start, dt, pre, jnp.asarray(s.delay, dtype) if s.delay else None)
         predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
     predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)
@@ -276,8 +325,11 @@ def evaluate(
         if "accel" in meas:
             errs["accel_rmse"] = np.linalg.norm(pred["accel"] - meas["accel"], axis=-1)
         row: dict[str, Any] = {k: (float(np.sqrt(np.mean(errs[k] ** 2))) if k in errs else None) for k in METRICS}
-        row.update(windows=windows.num, horizon_s=steps * dt,
-                   source=next((s.source for s in sets if s.label == label), "baseline: rates and velocity held"))
+        row.update(
+            windows=windows.num,
+            horizon_s=steps * dt,
+            source=next((s.source for s in sets if s.label == label), "baseline: rates and velocity held"),
+        )
         out_sets[label] = row
         curve[label] = {k: np.sqrt(np.mean(e**2, axis=0)) for k, e in errs.items()}
     ranked_by = next(k for k in RANKING if out_sets[PERSISTENCE][k] is not None)
@@ -291,8 +343,7 @@ def evaluate(
 
 @functools.partial(jax.jit, static_argnums=(0, 4, 5))
 def _simulate(model: Model, params: Params, commands, start, dt: float, preroll_steps: int, delay):
-    return simulate_windows(model, params, commands, start, dt, preroll_steps, delay=delay,
-                            symmetric_lag=False)
+    return simulate_windows(model, params, commands, start, dt, preroll_steps, delay=delay, symmetric_lag=False)
 
 
 def _persistence(windows, meas: dict, signals: Sequence[str], dt: float, steps: int) -> dict:
@@ -300,9 +351,11 @@ def _persistence(windows, meas: dict, signals: Sequence[str], dt: float, steps: 
     k = dt * np.arange(1, steps + 1)[None, :, None]
     w0 = windows.start["omega"][:, None, :]
     v0 = windows.start["vel"][:, None, :]
-    out = {"gyro": np.broadcast_to(w0, (windows.num, steps, 3)),
-           "vel": np.broadcast_to(v0, (windows.num, steps, 3)),
-           "pos": windows.start["pos"][:, None, :] + v0 * k}
+    out = {
+        "gyro": np.broadcast_to(w0, (windows.num, steps, 3)),
+        "vel": np.broadcast_to(v0, (windows.num, steps, 3)),
+        "pos": windows.start["pos"][:, None, :] + v0 * k,
+    }
     half = 0.5 * w0 * k
     ang = np.linalg.norm(half, axis=-1, keepdims=True)
     dq = np.concatenate([np.cos(ang), np.sinc(ang / np.pi) * half], axis=-1)  # exp of the held rate

@@ -93,8 +93,9 @@ class GymVectorEnv(gym.vector.VectorEnv):
         actions = np.asarray(actions, np.float32)
         if actions.shape != self.action_space.shape:
             raise ValueError(f"actions has shape {actions.shape}, expected {self.action_space.shape}")
-        (self._state, self._steps, self._key, final_obs, reward, terminated, truncated,
-         finished) = self._step_fn(self._state, self._steps, self._key, jnp.asarray(actions))
+        (self._state, self._steps, self._key, final_obs, reward, terminated, truncated, finished) = self._step_fn(
+            self._state, self._steps, self._key, jnp.asarray(actions)
+        )
         finished = np.asarray(finished)
         info = {"final_obs": np.asarray(final_obs), "_final_obs": finished}
         return (np.asarray(self._state.obs), np.asarray(reward), np.asarray(terminated), np.asarray(truncated), info)

@@ -79,12 +79,19 @@ import optax
 from tqdm.auto import tqdm
 
 from quadjax import dynamics
-from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
 from quadjax import rotations as rot
+from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
 from quadjax.logs import FlightLog, LogError, _interp_quat, euler_estimate, ranges_of, rotor_speed_outliers
 from quadjax.model import Model, State
-from quadjax.params import (RAD_S_PER_UNIT, Params, has_aero_moments, has_com_offset, hover_command, params_to_dict,
-                            validate_params)
+from quadjax.params import (
+    RAD_S_PER_UNIT,
+    Params,
+    has_aero_moments,
+    has_com_offset,
+    hover_command,
+    params_to_dict,
+    validate_params,
+)
 from quadjax.simulate import rollout
 
 Array = jax.Array
@@ -93,8 +100,17 @@ Array = jax.Array
 #: because the two are strongly coupled in real data (see the module docstring).
 DEFAULT_FIT = ("C_F", "C_M", "Ixx", "Iyy", "Izz", "tau", "torque_bias")
 SIGNALS = ("gyro", "accel", "pos", "vel", "quat", "roll", "pitch", "yaw", "acc_world")
-SIGNAL_UNITS = {"gyro": "rad/s", "accel": "m/s^2", "pos": "m", "vel": "m/s", "quat": "rad", "roll": "rad",
-                "pitch": "rad", "yaw": "rad", "acc_world": "m/s^2"}
+SIGNAL_UNITS = {
+    "gyro": "rad/s",
+    "accel": "m/s^2",
+    "pos": "m",
+    "vel": "m/s",
+    "quat": "rad",
+    "roll": "rad",
+    "pitch": "rad",
+    "yaw": "rad",
+    "acc_world": "m/s^2",
+}
 #: Euler angles, compared (wrapped to (-π, π]) only in logs without quaternions.
 ANGLES = ("roll", "pitch", "yaw")
 RATIO = "C_M/Izz"
@@ -143,16 +159,22 @@ NUISANCE: dict[str, tuple[str, int, str]] = {
 DELAY = "delay"
 DELAY_START = 0.01
 #: Names that stand for several.
-GROUPS = {"torque_bias": ("torque_bias_x", "torque_bias_y", "torque_bias_z"),
-          "acc_bias": ("acc_bias_x", "acc_bias_y", "acc_bias_z"),
-          "rate_damping": ("rate_damping_x", "rate_damping_y", "rate_damping_z"),
-          "velocity_moment": ("velocity_moment_xy", "velocity_moment_yx"),
-          "com": ("com_x", "com_y")}
+GROUPS = {
+    "torque_bias": ("torque_bias_x", "torque_bias_y", "torque_bias_z"),
+    "acc_bias": ("acc_bias_x", "acc_bias_y", "acc_bias_z"),
+    "rate_damping": ("rate_damping_x", "rate_damping_y", "rate_damping_z"),
+    "velocity_moment": ("velocity_moment_xy", "velocity_moment_yx"),
+    "com": ("com_x", "com_y"),
+}
 #: Fittable names that need Model(com_offset=True).
 COM = ("com_x", "com_y")
 #: Scalar parameters that can be fixed but not fitted.
-FIXABLE_ONLY = {"mass": ("mass", "kg"), "arm_length": ("arm_length", "m"), "gravity": ("gravity", "m/s^2"),
-                "rotor_inertia": ("rotor_inertia", "kg m^2")}
+FIXABLE_ONLY = {
+    "mass": ("mass", "kg"),
+    "arm_length": ("arm_length", "m"),
+    "gravity": ("gravity", "m/s^2"),
+    "rotor_inertia": ("rotor_inertia", "kg m^2"),
+}
 
 
 def nuisance_of(name: str) -> Optional[tuple[str, int, Optional[int]]]:
@@ -212,8 +234,10 @@ def _spec(name: str) -> _Spec:
     try:
         return FITTABLE[name]
     except KeyError:
-        raise ValueError(f"parameter {name!r} is not fittable; expected one of "
-                         f"{sorted(FITTABLE) + sorted(NUISANCE) + sorted(GROUPS)}") from None
+        raise ValueError(
+            f"parameter {name!r} is not fittable; expected one of "
+            f"{sorted(FITTABLE) + sorted(NUISANCE) + sorted(GROUPS)}"
+        ) from None
 
 
 #: Per-rotor thrust scale factors (thrust and yaw moment of rotor k relative to the others at the same
@@ -235,12 +259,18 @@ def expand_names(names: Sequence[str], num_rotors: int = 4) -> list[str]:
     """
     out: list[str] = []
     for name in names:
-        group = [f"{MOTOR_SCALE}_{k + 1}" for k in range(num_rotors - 1)] if name == MOTOR_SCALE else GROUPS.get(name, (name,))
+        group = (
+            [f"{MOTOR_SCALE}_{k + 1}" for k in range(num_rotors - 1)]
+            if name == MOTOR_SCALE
+            else GROUPS.get(name, (name,))
+        )
         for n in group:
             if motor_index(n) is not None:
                 if motor_index(n) >= num_rotors - 1:
-                    raise ValueError(f"parameter {n!r}: fit the group 'motor_scale' (the last scale follows from the "
-                                     f"others, their mean being 1)")
+                    raise ValueError(
+                        f"parameter {n!r}: fit the group 'motor_scale' (the last scale follows from the "
+                        f"others, their mean being 1)"
+                    )
             elif n not in NUISANCE and n != DELAY:
                 _spec(n)
             if n not in out:
@@ -272,8 +302,13 @@ class Windows:
     t0: np.ndarray
 
     def take(self, idx: np.ndarray) -> "Windows":
-        return Windows(self.commands[idx], {k: v[idx] for k, v in self.start.items()},
-                       {k: v[idx] for k, v in self.targets.items()}, self.log_index[idx], self.t0[idx])
+        return Windows(
+            self.commands[idx],
+            {k: v[idx] for k, v in self.start.items()},
+            {k: v[idx] for k, v in self.targets.items()},
+            self.log_index[idx],
+            self.t0[idx],
+        )
 
     @property
     def num(self) -> int:
@@ -361,11 +396,11 @@ def make_windows(
                     if getattr(log, s) is not None:
                         meas[s] = np.interp(grid, log.time, euler[:, i])[:, None]
             for k0 in range(pre, len(grid) - num_steps, num_steps):
-                c = cmds[k0 - pre:k0 + num_steps]
+                c = cmds[k0 - pre : k0 + num_steps]
                 if c.mean() < min_command:
                     dropped += 1
                     continue
-                if bad is not None and bad[held[k0 - pre]:held[min(k0 + num_steps, len(grid) - 1)] + 1].any():
+                if bad is not None and bad[held[k0 - pre] : held[min(k0 + num_steps, len(grid) - 1)] + 1].any():
                     dropped_invalid += 1
                     continue
                 kept += 1
@@ -393,20 +428,30 @@ def make_windows(
                     start["vel"].append(_local_fit(grid, meas["vel"], k0, h_fast)[0])
                 else:
                     start["vel"].append(v_fit)
-                start["quat"].append(meas["quat"][k0] if "quat" in meas else q0 if "euler" in meas
-                                     else np.array([1.0, 0.0, 0.0, 0.0]))
+                start["quat"].append(
+                    meas["quat"][k0] if "quat" in meas else q0 if "euler" in meas else np.array([1.0, 0.0, 0.0, 0.0])
+                )
                 if use_rotor_speed:
                     start["rotor"].append(cmds[k0])
                 for s in signals:
-                    targets[s].append(meas[s][k0 + 1:k0 + 1 + num_steps])
-        info.append({"file": log.source, "duration_s": round(log.duration, 6), "samples": log.num_samples,
-                     "signals": log.signals, "command_unit": log.command_unit,
-                     "windows": kept, "windows_dropped_on_ground": dropped,
-                     **({"windows_dropped_invalid": dropped_invalid} if valid is not None else {})})
+                    targets[s].append(meas[s][k0 + 1 : k0 + 1 + num_steps])
+        info.append(
+            {
+                "file": log.source,
+                "duration_s": round(log.duration, 6),
+                "samples": log.num_samples,
+                "signals": log.signals,
+                "command_unit": log.command_unit,
+                "windows": kept,
+                "windows_dropped_on_ground": dropped,
+                **({"windows_dropped_invalid": dropped_invalid} if valid is not None else {}),
+            }
+        )
     if not rows["commands"]:
         raise LogError(
             f"{', '.join(l.source for l in logs)}: no window of {window} s (+ {preroll} s pre-roll) with mean command "
-            f">= {min_command:.6g} {params.command_unit} (the vehicle flying); check time ranges and --command-unit")
+            f">= {min_command:.6g} {params.command_unit} (the vehicle flying); check time ranges and --command-unit"
+        )
     w = Windows(
         commands=np.asarray(rows["commands"]),
         start={k: np.asarray(v) for k, v in start.items()},
@@ -422,9 +467,18 @@ def make_windows(
 # --------------------------------------------------------------------------
 
 
-def simulate_windows(model: Model, params: Params, commands: Array, start: dict, dt: float, preroll_steps: int,
-                     torque_bias: Optional[Array] = None, acc_bias: Optional[Array] = None,
-                     delay: Optional[Array] = None, symmetric_lag: bool = False) -> dict:
+def simulate_windows(
+    model: Model,
+    params: Params,
+    commands: Array,
+    start: dict,
+    dt: float,
+    preroll_steps: int,
+    torque_bias: Optional[Array] = None,
+    acc_bias: Optional[Array] = None,
+    delay: Optional[Array] = None,
+    symmetric_lag: bool = False,
+) -> dict:
     """Predicted signals of every window: dict signal -> (W, L, c).
 
     The rotors start each window where the motor model leaves them after
@@ -449,8 +503,9 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
             w = (1.0 - a) * a ** jnp.arange(preroll_steps - 1, -1, -1, dtype=cmds.dtype)
             rotor = a**preroll_steps * cmds[0] + w @ cmds[:preroll_steps]
         elif model.motor_lag and preroll_steps:
-            rotor, _ = jax.lax.scan(lambda r, u: (dynamics.motor_step(model, params, r, u, dt), None),
-                                    cmds[0], cmds[:preroll_steps])
+            rotor, _ = jax.lax.scan(
+                lambda r, u: (dynamics.motor_step(model, params, r, u, dt), None), cmds[0], cmds[:preroll_steps]
+            )
         else:
             rotor = cmds[preroll_steps]
         state = State(pos=s0["pos"], vel=s0["vel"], quat=s0["quat"], omega=s0["omega"], rotor=rotor)
@@ -460,8 +515,17 @@ def simulate_windows(model: Model, params: Params, commands: Array, start: dict,
         if acc_bias is not None:
             acc = acc + acc_bias
         euler = rot.quat_to_euler(traj.quat)
-        return {"gyro": traj.omega, "accel": acc, "pos": traj.pos, "vel": traj.vel, "quat": traj.quat,
-                "roll": euler[:, :1], "pitch": euler[:, 1:2], "yaw": euler[:, 2:], "acc_world": acc_world}
+        return {
+            "gyro": traj.omega,
+            "accel": acc,
+            "pos": traj.pos,
+            "vel": traj.vel,
+            "quat": traj.quat,
+            "roll": euler[:, :1],
+            "pitch": euler[:, 1:2],
+            "yaw": euler[:, 2:],
+            "acc_world": acc_world,
+        }
 
     axis = lambda b: 0 if b is not None and jnp.ndim(b) == 2 else None  # per window, or one for all
     return jax.vmap(one, in_axes=(0, 0, axis(torque_bias), axis(acc_bias)))(commands, start, torque_bias, acc_bias)
@@ -561,8 +625,16 @@ class _Problem:
             commands = commands * root[None, None, :]
             if "rotor" in s0:
                 s0 = {**s0, "rotor": s0["rotor"] * root[None, :]}
-        pred = simulate_windows(self.model, self.to_params(theta, start), commands, s0, self.dt,
-                                self.preroll_steps, symmetric_lag=self.symmetric_lag, **nuis)
+        pred = simulate_windows(
+            self.model,
+            self.to_params(theta, start),
+            commands,
+            s0,
+            self.dt,
+            self.preroll_steps,
+            symmetric_lag=self.symmetric_lag,
+            **nuis,
+        )
         return residuals(pred, win["targets"])
 
 
@@ -657,13 +729,19 @@ class IdentificationReport:
         """A plain-text table of the estimates, verdicts and fit quality."""
         lines = [f"{'parameter':<12} {'value':>13} {'std':>11} {'std (robust)':>13} {'start':>13}  unit       verdict"]
         for name, p in self.params.items():
-            lines.append(f"{name:<12} {p['value']:>13.6g} {p['std']:>11.3g} {p['std_robust']:>13.3g} {p['start']:>13.6g}"
-                         f"  {p['unit']:<10} {self.identifiability.get(name, '')}")
+            lines.append(
+                f"{name:<12} {p['value']:>13.6g} {p['std']:>11.3g} {p['std_robust']:>13.3g} {p['start']:>13.6g}"
+                f"  {p['unit']:<10} {self.identifiability.get(name, '')}"
+            )
         for name, p in self.fixed.items():
             lines.append(f"{name:<12} {p['value']:>13.6g} {'fixed':>11} {'':>13} {'':>13}  {p['unit']:<10} {p['why']}")
         names, corr = self.correlation["names"], np.asarray(self.correlation["matrix"])
-        strong = [(abs(corr[i, j]), names[i], names[j], corr[i, j]) for i in range(len(names))
-                  for j in range(i + 1, len(names)) if abs(corr[i, j]) >= 0.3]
+        strong = [
+            (abs(corr[i, j]), names[i], names[j], corr[i, j])
+            for i in range(len(names))
+            for j in range(i + 1, len(names))
+            if abs(corr[i, j]) >= 0.3
+        ]
         for _, a, b, c in sorted(strong, reverse=True):
             lines.append(f"correlation {a} / {b}: {c:+.2f}")
         for note in self.identifiability.get("notes", []):
@@ -671,13 +749,17 @@ class IdentificationReport:
         for name, e in self.equation_error.items():
             fitted = self.params.get(name, self.fixed.get(name, {})).get("value")
             vs = f" (output error: {fitted:.4g})" if fitted is not None else ""
-            lines.append(f"equation error {name}: {e['value']:.4g} {e['unit']}, the two regression directions "
-                         f"{e['bracket'][0]:.4g} .. {e['bracket'][1]:.4g}, correlation {e['correlation']:.2f}{vs}")
+            lines.append(
+                f"equation error {name}: {e['value']:.4g} {e['unit']}, the two regression directions "
+                f"{e['bracket'][0]:.4g} .. {e['bracket'][1]:.4g}, correlation {e['correlation']:.2f}{vs}"
+            )
         lines.append(f"{'fit':<12} {'signal':<7} {'RMSE':>11} {'R^2':>8}   {'RMSE start':>11} {'R^2 start':>9}")
         for split in ("train", "validation"):
             for s, q in self.fit[split].items():
-                lines.append(f"{split:<12} {s:<7} {q['rmse']:>11.4g} {q['r2']:>8.4f}   {q['rmse_start']:>11.4g} "
-                             f"{q['r2_start']:>9.4f}  {q['unit']}")
+                lines.append(
+                    f"{split:<12} {s:<7} {q['rmse']:>11.4g} {q['r2']:>8.4f}   {q['rmse_start']:>11.4g} "
+                    f"{q['r2_start']:>9.4f}  {q['unit']}"
+                )
         return "\n".join(lines)
 
 
@@ -794,7 +876,8 @@ def identify(
             raise ValueError(
                 f"identify: params.command_unit = {params.command_unit!r} but the logs' commands are in {sorted(units)}"
                 + ("" if params.command_unit == "pwm" else " and not every log has measured rotor speeds")
-                + "; start from parameters in the logs' unit (e.g. quadjax.params.pwm_params(preset))")
+                + "; start from parameters in the logs' unit (e.g. quadjax.params.pwm_params(preset))"
+            )
     # Signals common to all logs.
     have = [set(log.signals) for log in logs]
     signals = [s for s in SIGNALS if all(s in h for h in have)]
@@ -804,18 +887,24 @@ def identify(
         for log in logs:
             if log.quat is None and (log.acc_world is not None or (log.roll is not None and log.pitch is not None)):
                 how = euler_estimate(log)[1]
-                notes.append(f"{log.source}: no quaternion: windows start from the logged angles ("
-                             + ", ".join(f"{k} {v}" for k, v in how.items())
-                             + "), body rates from their slopes" + ("" if log.gyro is None else " (gyro: measured)"))
-        if not all(l.quat is not None or l.acc_world is not None or (l.roll is not None and l.pitch is not None)
-                   for l in logs):
+                notes.append(
+                    f"{log.source}: no quaternion: windows start from the logged angles ("
+                    + ", ".join(f"{k} {v}" for k, v in how.items())
+                    + "), body rates from their slopes"
+                    + ("" if log.gyro is None else " (gyro: measured)")
+                )
+        if not all(
+            l.quat is not None or l.acc_world is not None or (l.roll is not None and l.pitch is not None) for l in logs
+        ):
             for s in ("pos", "vel", "acc_world", *ANGLES):
                 if s in signals:
                     signals.remove(s)
                     notes.append(f"{s} not compared: the logs have no attitude to start the windows from")
     if not ({"gyro", "accel"} & set(signals)) and not signals:
-        raise LogError(f"{', '.join(l.source for l in logs)}: missing required signals: need gyro, accelerometer "
-                       f"or pose to compare with (found {sorted(set().union(*have))})")
+        raise LogError(
+            f"{', '.join(l.source for l in logs)}: missing required signals: need gyro, accelerometer "
+            f"or pose to compare with (found {sorted(set().union(*have))})"
+        )
     sees_velocity = any(s in signals for s in ("pos", "vel"))
     if model.drag and not sees_velocity:
         model = model.replace(drag=False)
@@ -833,7 +922,9 @@ def identify(
             fixed[name] = {"value": fixed_delay, "unit": "s", "why": "fixed by the user"}
             continue
         if name not in FITTABLE and name not in FIXABLE_ONLY and name not in NUISANCE:
-            raise ValueError(f"fix: unknown parameter {name!r}; expected one of {sorted(FITTABLE) + sorted(FIXABLE_ONLY)}")
+            raise ValueError(
+                f"fix: unknown parameter {name!r}; expected one of {sorted(FITTABLE) + sorted(FIXABLE_ONLY)}"
+            )
         if name in NUISANCE:
             fixed[name] = {"value": float(value), "unit": NUISANCE[name][2], "why": "fixed by the user"}
             continue
@@ -844,15 +935,19 @@ def identify(
     if any(motor_index(f) is not None for f in fit):
         poly = [f for f in ("thrust_const", "thrust_lin") if f in fit or float(get_value(start, f)) != 0.0]
         if poly:
-            raise ValueError(f"fit: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but {poly} "
-                             f"{'is' if len(poly) == 1 else 'are'} fitted or non-zero; fit one or the other")
+            raise ValueError(
+                f"fit: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but {poly} "
+                f"{'is' if len(poly) == 1 else 'are'} fitted or non-zero; fit one or the other"
+            )
     if any(f in AERO for f in fit) or has_aero_moments(start):
         model = model.replace(aero_moments=True)
     if any(f in COM for f in fit) or has_com_offset(start):
         model = model.replace(com_offset=True)
     if any(f.startswith("velocity_moment") for f in fit) and not sees_velocity:
-        raise ValueError("fit: velocity_moment_* needs velocity or pose in the logs (the moment is linear in the "
-                         "body-frame velocity, which an IMU-only log does not give)")
+        raise ValueError(
+            "fit: velocity_moment_* needs velocity or pose in the logs (the moment is linear in the "
+            "body-frame velocity, which an IMU-only log does not give)"
+        )
     if per_log_nuisance and len(logs) > 1:
         fit = [g for f in fit for g in ([f"{f}[{k + 1}]" for k in range(len(logs))] if nuisance_of(f) else [f])]
         if any(nuisance_of(f) for f in fit):
@@ -889,23 +984,35 @@ def identify(
         names.insert(names.index("Izz") + 1, RATIO)
         identifiability["C_M"] = (
             "not identifiable separately from Izz: rigid-body motion sees the yaw torque only through C_M/Izz, "
-            "which is reported instead; fix Izz (or C_M) to report the other")
-        notes.append("C_M and Izz were both requested: fitted C_M/Izz, and Izz only through the gyroscopic coupling "
-                     "of roll and pitch ((Izz - Iyy) q r, (Ixx - Izz) p r); fix one of them to report both")
+            "which is reported instead; fix Izz (or C_M) to report the other"
+        )
+        notes.append(
+            "C_M and Izz were both requested: fitted C_M/Izz, and Izz only through the gyroscopic coupling "
+            "of roll and pitch ((Izz - Iyy) q r, (Ixx - Izz) p r); fix one of them to report both"
+        )
     for name in ("C_M", "Izz"):
         if name in names and not both:
             other = "Izz" if name == "C_M" else "C_M"
-            notes.append(f"{name} identified through C_M/Izz, given {other} = {float(get_value(start, other)):.6g} "
-                         f"{unit_of(other, params.command_unit)}")
+            notes.append(
+                f"{name} identified through C_M/Izz, given {other} = {float(get_value(start, other)):.6g} "
+                f"{unit_of(other, params.command_unit)}"
+            )
     if not use_rotor_speed and model.motor_lag and not any(x in names for x in ("tau", "tau_up", "tau_down")):
         notes.append("the motor time constant is held fixed; inertia estimates depend on it strongly")
     for name in sorted(FIXABLE_ONLY):
         if name not in fixed:
-            fixed[name] = {"value": float(get_value(start, name)), "unit": unit_of(name, params.command_unit),
-                           "why": "input (not fitted)"}
+            fixed[name] = {
+                "value": float(get_value(start, name)),
+                "unit": unit_of(name, params.command_unit),
+                "why": "input (not fitted)",
+            }
     for name in FITTABLE:
-        if name not in names and name not in fixed and not (name in ("tau_up", "tau_down") and "tau" in names) \
-                and not (name == "tau" and ("tau_up" in names or "tau_down" in names)):
+        if (
+            name not in names
+            and name not in fixed
+            and not (name in ("tau_up", "tau_down") and "tau" in names)
+            and not (name == "tau" and ("tau_up" in names or "tau_down" in names))
+        ):
             if name.startswith("drag") and not model.drag:
                 continue
             if name in AERO and not model.aero_moments:
@@ -914,8 +1021,11 @@ def identify(
                 continue
             if name.startswith("tau") and not model.motor_lag:
                 continue
-            fixed[name] = {"value": float(get_value(start, name)), "unit": unit_of(name, params.command_unit),
-                           "why": "not fitted (starting value)"}
+            fixed[name] = {
+                "value": float(get_value(start, name)),
+                "unit": unit_of(name, params.command_unit),
+                "why": "not fitted (starting value)",
+            }
 
     # Data.
     if dt is None:
@@ -930,11 +1040,22 @@ def identify(
             bad = rotor_speed_outliers(log)
             valid.append(~bad)
             for i in np.flatnonzero(bad.any(axis=0)):
-                notes.append(f"{log.source}: rpm.m{i + 1} disagrees with its command in {bad[:, i].mean():.1%} of "
-                             f"the samples (an RPM deck misreading); windows touching them are dropped")
-    windows, log_info = make_windows(logs, start, dt=dt, window=window, preroll=preroll, signals=signals,
-                                     use_rotor_speed=use_rotor_speed, time_ranges=time_ranges,
-                                     min_command=min_command, valid=valid)
+                notes.append(
+                    f"{log.source}: rpm.m{i + 1} disagrees with its command in {bad[:, i].mean():.1%} of "
+                    f"the samples (an RPM deck misreading); windows touching them are dropped"
+                )
+    windows, log_info = make_windows(
+        logs,
+        start,
+        dt=dt,
+        window=window,
+        preroll=preroll,
+        signals=signals,
+        use_rotor_speed=use_rotor_speed,
+        time_ranges=time_ranges,
+        min_command=min_command,
+        valid=valid,
+    )
     idx = np.arange(windows.num)
     if windows.num >= 2 * validation_every and validation_every > 1:
         val_mask = (idx % validation_every) == validation_every // 2
@@ -945,19 +1066,28 @@ def identify(
         notes.append(f"only {windows.num} window(s): {int(val_mask.sum())} held out for validation")
     train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
     for li, info in enumerate(log_info):
-        info["windows_train"] = int(((train.log_index == li)).sum())
-        info["windows_validation"] = int(((val.log_index == li)).sum())
+        info["windows_train"] = int((train.log_index == li).sum())
+        info["windows_validation"] = int((val.log_index == li).sum())
     dtype = start.mass.dtype
-    problem = _Problem(model=model, names=tuple(names), dt=dt,
-                       preroll_steps=0 if use_rotor_speed else int(round(preroll / dt)), signals=tuple(signals),
-                       fixed_delay=fixed_delay,
-                       symmetric_lag=("tau_up" not in names and "tau_down" not in names
-                                      and float(start.tau_up) == float(start.tau_down)),
-                       fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE),
-                       num_logs=len(logs))
-    to_jax = lambda w: {"commands": jnp.asarray(w.commands, dtype), "log_index": jnp.asarray(w.log_index),
-                        "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
-                        "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()}}
+    problem = _Problem(
+        model=model,
+        names=tuple(names),
+        dt=dt,
+        preroll_steps=0 if use_rotor_speed else int(round(preroll / dt)),
+        signals=tuple(signals),
+        fixed_delay=fixed_delay,
+        symmetric_lag=(
+            "tau_up" not in names and "tau_down" not in names and float(start.tau_up) == float(start.tau_down)
+        ),
+        fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE),
+        num_logs=len(logs),
+    )
+    to_jax = lambda w: {
+        "commands": jnp.asarray(w.commands, dtype),
+        "log_index": jnp.asarray(w.log_index),
+        "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
+        "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()},
+    }
     train_j = to_jax(train)
     p = len(names)
 
@@ -972,16 +1102,21 @@ def identify(
         return np.concatenate([np.asarray(jac[s], float).reshape(-1, p) / sig[s] for s in signals])
 
     def sigma_from(res: dict) -> dict:
-        return {s: float(noise[s]) if noise and s in noise else
-                max(float(np.sqrt(np.mean(np.asarray(res[s], float) ** 2))), 1e-12) for s in signals}
+        return {
+            s: float(noise[s])
+            if noise and s in noise
+            else max(float(np.sqrt(np.mean(np.asarray(res[s], float) ** 2))), 1e-12)
+            for s in signals
+        }
 
     theta = jnp.zeros(p, dtype)
     res0 = raw_fn(theta, train_j)
     _check_finite_start(res0, train, logs)
     sigma = sigma_from(res0)
     history: list[float] = []
-    bar = tqdm(total=optax_steps + 2 * max_iterations, desc="identify", file=sys.stderr, leave=False,
-               disable=not progress)
+    bar = tqdm(
+        total=optax_steps + 2 * max_iterations, desc="identify", file=sys.stderr, leave=False, disable=not progress
+    )
 
     nonfinite: set[str] = set()
 
@@ -1044,7 +1179,7 @@ def identify(
     off = 0
     for s in signals:
         m = int(np.prod(res0[s].shape[1:]))  # residual size per window (attitude: 3 per sample, not 4)
-        rs, js = r[off:off + nw * m].reshape(nw, m), jac[off:off + nw * m].reshape(nw, m, p)
+        rs, js = r[off : off + nw * m].reshape(nw, m), jac[off : off + nw * m].reshape(nw, m, p)
         g_w += np.einsum("wm,wmp->wp", rs, js)
         off += nw * m
     meat = g_w.T @ g_w
@@ -1068,9 +1203,12 @@ def identify(
     theta_np = np.asarray(theta, float)
     # A scaled coordinate far from 0 means a positive parameter that ran off by orders of magnitude
     # (towards 0 or infinity): the data do not pin it down, whatever its formal standard error.
-    runaway = {names[i] for i in range(p) if (names[i] == RATIO or names[i] == DELAY or
-                                             (names[i] in FITTABLE and FITTABLE[names[i]].positive))
-               and abs(theta_np[i]) > math.log(1e3)}
+    runaway = {
+        names[i]
+        for i in range(p)
+        if (names[i] == RATIO or names[i] == DELAY or (names[i] in FITTABLE and FITTABLE[names[i]].positive))
+        and abs(theta_np[i]) > math.log(1e3)
+    }
     fitted = problem.to_params(jnp.asarray(theta, dtype), start)
     # Per-motor parameters beyond what a vehicle holding a trimmed flight could have: a rotor with less than
     # half or more than twice the mean thrust per command², a centre of mass further out than a quarter of
@@ -1081,22 +1219,27 @@ def identify(
     if scales is not None and not np.all((np.asarray(scales) > 0.5) & (np.asarray(scales) < 2.0)):
         for name in names:
             if motor_index(name) is not None:
-                implausible[name] = (f"not identified by these data: the motor scales ran off to "
-                                     f"{np.array2string(np.asarray(scales, float), precision=3)}, a rotor with "
-                                     f"less than half or more than twice the mean thrust per command²")
+                implausible[name] = (
+                    f"not identified by these data: the motor scales ran off to "
+                    f"{np.array2string(np.asarray(scales, float), precision=3)}, a rotor with "
+                    f"less than half or more than twice the mean thrust per command²"
+                )
     arm = float(start.arm_length)
     com_off = np.asarray(fitted.com_offset, float) if model.com_offset else np.zeros(2)
     if any(c in names for c in COM) and np.hypot(*com_off) > 0.25 * arm:
         for c in COM:
             if c in names:
-                implausible[c] = (f"not identified by these data: the centre of mass ran off to "
-                                  f"({1e3 * com_off[0]:.3g}, {1e3 * com_off[1]:.3g}) mm, further out than a "
-                                  f"quarter of the arm ({1e3 * arm:.3g} mm)")
+                implausible[c] = (
+                    f"not identified by these data: the centre of mass ran off to "
+                    f"({1e3 * com_off[0]:.3g}, {1e3 * com_off[1]:.3g}) mm, further out than a "
+                    f"quarter of the arm ({1e3 * arm:.3g} mm)"
+                )
     for i, name in enumerate(names):
         if name in implausible or nuisance_of(name):
             continue
-        with_ = [x for x in _group_names(names, [j for j in range(p) if names[j] in implausible
-                                                 and abs(corr[i, j]) > 0.5])]
+        with_ = [
+            x for x in _group_names(names, [j for j in range(p) if names[j] in implausible and abs(corr[i, j]) > 0.5])
+        ]
         if with_:
             implausible[name] = f"not identified by these data: it moved with {', '.join(with_)}, which ran off"
     out_params = {}
@@ -1106,14 +1249,22 @@ def identify(
             continue  # reported below, all n of them
         if name == DELAY:
             v = float(nuis["delay"])
-            out_params[name] = {"value": v, "std": v * std_log[i], "std_robust": v * std_rob_log[i], "unit": "s",
-                                "start": DELAY_START}
+            out_params[name] = {
+                "value": v,
+                "std": v * std_log[i],
+                "std_robust": v * std_rob_log[i],
+                "unit": "s",
+                "start": DELAY_START,
+            }
             rel = std_rob_log[i]
             if v < 0.05 * dt:
-                identifiability[name] = (f"at its lower bound: no delay seen (fitted {v:.2g} s, below 5 % of a "
-                                         f"step); drop it from the fit")
+                identifiability[name] = (
+                    f"at its lower bound: no delay seen (fitted {v:.2g} s, below 5 % of a step); drop it from the fit"
+                )
             elif name in runaway or rel > poor_std:
-                identifiability[name] = f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}"
+                identifiability[name] = (
+                    f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}"
+                )
             else:
                 identifiability[name] = "identified"
             continue
@@ -1131,49 +1282,70 @@ def identify(
         else:
             scale = float(_additive_scale(start, name))
             sd, sdr = scale * std_log[i], scale * std_rob_log[i]
-        out_params[name] = {"value": v, "std": sd, "std_robust": sdr, "unit": unit_of(name, params.command_unit),
-                            "start": float(get_value(start, name))}
+        out_params[name] = {
+            "value": v,
+            "std": sd,
+            "std_robust": sdr,
+            "unit": unit_of(name, params.command_unit),
+            "start": float(get_value(start, name)),
+        }
         rel = max(sd, sdr) / abs(v) if v else float("inf")
         partners = [names[j] for j in range(p) if j != i and abs(corr[i, j]) > poor_correlation]
         if name in implausible:
             identifiability[name] = implausible[name]
         elif name in runaway:
-            identifiability[name] = (f"not identified by these data: moved by a factor {math.exp(abs(theta_np[i])):.3g} "
-                                     f"from its start towards {'infinity' if theta_np[i] > 0 else 'zero'}")
+            identifiability[name] = (
+                f"not identified by these data: moved by a factor {math.exp(abs(theta_np[i])):.3g} "
+                f"from its start towards {'infinity' if theta_np[i] > 0 else 'zero'}"
+            )
         elif not np.isfinite(rel) or rel > poor_std:
-            identifiability[name] = (f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}")
+            identifiability[name] = f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}"
         elif partners:
-            identifiability[name] = (f"poorly identified by these data: correlation > {poor_correlation} with "
-                                     f"{', '.join(partners)}")
+            identifiability[name] = (
+                f"poorly identified by these data: correlation > {poor_correlation} with {', '.join(partners)}"
+            )
         elif i in collinear:
-            identifiability[name] = (f"poorly identified by these data: the data see only a combination of it "
-                                     f"with {', '.join(_group_names(names, collinear[i]))} (a direction of the "
-                                     f"correlation matrix with eigenvalue < {1.0 - poor_correlation:.3g})")
+            identifiability[name] = (
+                f"poorly identified by these data: the data see only a combination of it "
+                f"with {', '.join(_group_names(names, collinear[i]))} (a direction of the "
+                f"correlation matrix with eigenvalue < {1.0 - poor_correlation:.3g})"
+            )
         else:
             identifiability[name] = "identified"
         if identifiability[name] != "identified" and what_to_fly(name):
             identifiability[name] += f"; to determine it, {what_to_fly(name)}"
         if both and name == "Izz":
-            identifiability[name] = ("seen only through the gyroscopic coupling of roll and pitch, not through yaw "
-                                     "(C_M/Izz is the identified combination); " + identifiability[name])
-    out_params.update(_motor_scale_report(names, theta_np, cov, cov_robust, n, poor_std, identifiability,
-                                          implausible=implausible))
+            identifiability[name] = (
+                "seen only through the gyroscopic coupling of roll and pitch, not through yaw "
+                "(C_M/Izz is the identified combination); " + identifiability[name]
+            )
+    out_params.update(
+        _motor_scale_report(names, theta_np, cov, cov_robust, n, poor_std, identifiability, implausible=implausible)
+    )
     if any(motor_index(x) is not None for x in names) and not ({"gyro", "quat", "yaw"} & set(signals)) and n == 4:
-        notes.append("the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
-                     "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
-                     "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it")
+        notes.append(
+            "the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
+            "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
+            "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it"
+        )
     for name in sorted(nonfinite):
-        identifiability[name] = ("not identified: the simulation's sensitivity to it overflowed (NaN or inf) during "
-                                 "the fit; fix it (--fix) or start closer to a physical value"
-                                 + (f"; to determine it, {what_to_fly(name)}" if what_to_fly(name) else ""))
+        identifiability[name] = (
+            "not identified: the simulation's sensitivity to it overflowed (NaN or inf) during "
+            "the fit; fix it (--fix) or start closer to a physical value"
+            + (f"; to determine it, {what_to_fly(name)}" if what_to_fly(name) else "")
+        )
     eig, vecs = _eigh(jtj)
     if eig[0] <= 1e-10 * max(eig[-1], 1e-300):
         vec = vecs[:, 0]
         involved = [names[i] for i in np.argsort(-np.abs(vec)) if abs(vec[i]) > 0.3]
-        notes.append(f"the information matrix is (nearly) singular (eigenvalues {eig[0]:.3g} ... {eig[-1]:.3g}): "
-                     f"the data do not see a combination of {', '.join(involved)}")
-    notes.append("standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
-                 "residuals correlated within each window; the verdict uses the larger")
+        notes.append(
+            f"the information matrix is (nearly) singular (eigenvalues {eig[0]:.3g} ... {eig[-1]:.3g}): "
+            f"the data do not see a combination of {', '.join(involved)}"
+        )
+    notes.append(
+        "standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
+        "residuals correlated within each window; the verdict uses the larger"
+    )
     identifiability["notes"] = notes
     # Fit quality: every window in one batch (one more compilation), split afterwards.
     all_j = to_jax(windows)
@@ -1193,23 +1365,31 @@ def identify(
             sse_f = float(np.sum(np.asarray(raw_fit_all[s], float)[sel] ** 2))
             sse_s = float(np.sum(np.asarray(raw_start_all[s], float)[sel] ** 2))
             cnt = meas[..., 0].size * 3
-            quality[split][s] = {"rmse": math.sqrt(sse_f / cnt), "r2": 1.0 - sse_f / tot if tot else float("nan"),
-                                 "rmse_start": math.sqrt(sse_s / cnt),
-                                 "r2_start": 1.0 - sse_s / tot if tot else float("nan"),
-                                 "unit": SIGNAL_UNITS[s]}
+            quality[split][s] = {
+                "rmse": math.sqrt(sse_f / cnt),
+                "r2": 1.0 - sse_f / tot if tot else float("nan"),
+                "rmse_start": math.sqrt(sse_s / cnt),
+                "r2_start": 1.0 - sse_s / tot if tot else float("nan"),
+                "unit": SIGNAL_UNITS[s],
+            }
     # A few held-out windows (the most excited ones) for plots.
     pick = np.flatnonzero(val_mask) if val_mask.any() else np.arange(windows.num)
     if "gyro" in signals:
         pick = pick[np.argsort(-np.abs(windows.targets["gyro"][pick]).max(axis=(1, 2)))]
     pick = np.sort(pick[:4])
-    traces = {"time": windows.t0[pick, None] + dt * np.arange(1, windows.targets[signals[0]].shape[1] + 1),
-              "log": [logs[i].source for i in windows.log_index[pick]]}
+    traces = {
+        "time": windows.t0[pick, None] + dt * np.arange(1, windows.targets[signals[0]].shape[1] + 1),
+        "log": [logs[i].source for i in windows.log_index[pick]],
+    }
     for s in signals:
         meas = np.asarray(windows.targets[s][pick], float)
         if s == "quat":
             continue
-        traces[s] = {"measured": meas, "fitted": meas + np.asarray(raw_fit_all[s], float)[pick],
-                     "start": meas + np.asarray(raw_start_all[s], float)[pick]}
+        traces[s] = {
+            "measured": meas,
+            "fitted": meas + np.asarray(raw_fit_all[s], float)[pick],
+            "start": meas + np.asarray(raw_start_all[s], float)[pick],
+        }
     try:
         validate_params(fitted)
     except ValueError as e:
@@ -1219,16 +1399,26 @@ def identify(
         from quadjax.equation_error import estimate
 
         try:
-            eq_err = estimate(logs, fitted, model=model, dt=dt, delay=float(nuis["delay"] or 0.0),
-                              time_ranges=time_ranges, min_command=min_command, use_rotor_speed=use_rotor_speed)
+            eq_err = estimate(
+                logs,
+                fitted,
+                model=model,
+                dt=dt,
+                delay=float(nuis["delay"] or 0.0),
+                time_ranges=time_ranges,
+                min_command=min_command,
+                use_rotor_speed=use_rotor_speed,
+            )
         except ValueError as e:
             notes.append(f"no equation-error cross-check: {e}")
         for name, e in eq_err.items():
             lo, hi = e["bracket"]
             if name in out_params and math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi > 2 * lo:
-                notes.append(f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
-                             f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
-                             f"measured angular acceleration")
+                notes.append(
+                    f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
+                    f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
+                    f"measured angular acceleration"
+                )
     report = IdentificationReport(
         params=out_params,
         fixed=fixed,
@@ -1237,14 +1427,31 @@ def identify(
         correlation={"names": list(names), "matrix": corr},
         logs=log_info,
         noise={s: {"value": sigma[s], "unit": SIGNAL_UNITS[s]} for s in signals},
-        optimizer={"iterations_lm": iterations, "converged": converged, "cost_history": history,
-                   "wall_time_s": time.perf_counter() - t_start},
-        settings={"dt": dt, "window": window, "preroll": preroll, "signals": list(signals),
-                  "windows_train": train.num, "windows_validation": val.num,
-                  "model": {"formulation": model.formulation, "integrator": str(model.integrator),
-                            "motor_lag": model.motor_lag, "drag": model.drag, "layout": model.layout.name,
-                            "aero_moments": model.aero_moments, "com_offset": model.com_offset},
-                  "command_unit": params.command_unit, "uses_measured_rotor_speed": use_rotor_speed},
+        optimizer={
+            "iterations_lm": iterations,
+            "converged": converged,
+            "cost_history": history,
+            "wall_time_s": time.perf_counter() - t_start,
+        },
+        settings={
+            "dt": dt,
+            "window": window,
+            "preroll": preroll,
+            "signals": list(signals),
+            "windows_train": train.num,
+            "windows_validation": val.num,
+            "model": {
+                "formulation": model.formulation,
+                "integrator": str(model.integrator),
+                "motor_lag": model.motor_lag,
+                "drag": model.drag,
+                "layout": model.layout.name,
+                "aero_moments": model.aero_moments,
+                "com_offset": model.com_offset,
+            },
+            "command_unit": params.command_unit,
+            "uses_measured_rotor_speed": use_rotor_speed,
+        },
         traces=traces,
         vehicle=params_to_dict(fitted),
         equation_error=eq_err,
@@ -1252,8 +1459,9 @@ def identify(
     return fitted, report
 
 
-def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, max_iterations: int, tol: float,
-                         bar: tqdm) -> tuple[Array, bool, int, list]:
+def _levenberg_marquardt(
+    linearise: Callable, cost_at: Callable, theta: Array, max_iterations: int, tol: float, bar: tqdm
+) -> tuple[Array, bool, int, list]:
     """Minimise ½|r(θ)|² by Levenberg–Marquardt with Marquardt's diagonal scaling.
 
     ``linearise(θ) -> (r, J)`` as numpy arrays, ``cost_at(θ) -> ½|r|²``.
@@ -1303,9 +1511,17 @@ def _levenberg_marquardt(linearise: Callable, cost_at: Callable, theta: Array, m
     return theta, converged, it, hist
 
 
-def _motor_scale_report(names: Sequence[str], theta: np.ndarray, cov: np.ndarray, cov_robust: np.ndarray, n: int,
-                        poor_std: float, identifiability: dict, *,
-                        implausible: Optional[Mapping[str, str]] = None) -> dict:
+def _motor_scale_report(
+    names: Sequence[str],
+    theta: np.ndarray,
+    cov: np.ndarray,
+    cov_robust: np.ndarray,
+    n: int,
+    poor_std: float,
+    identifiability: dict,
+    *,
+    implausible: Optional[Mapping[str, str]] = None,
+) -> dict:
     """All n per-rotor scales (mean 1) with delta-method standard errors from the n - 1 fitted log-scales.
 
     ``implausible``: fitted name -> verdict, for scales that ran off.
@@ -1331,12 +1547,13 @@ def _motor_scale_report(names: Sequence[str], theta: np.ndarray, cov: np.ndarray
         name = f"{MOTOR_SCALE}_{k + 1}"
         sd, sdr = float(np.sqrt(max(var[k], 0.0))), float(np.sqrt(max(var_r[k], 0.0)))
         out[name] = {"value": float(s[k]), "std": sd, "std_robust": sdr, "unit": "1", "start": 1.0}
-        how = ("; to determine it, fly changes of collective thrust as well as roll and pitch manoeuvres")
+        how = "; to determine it, fly changes of collective thrust as well as roll and pitch manoeuvres"
         if ran_off:
             identifiability[name] = ran_off + how
         elif max(sd, sdr) > 0.2 * poor_std:
-            identifiability[name] = (f"poorly identified by these data: standard error {max(sd, sdr):.2g} of a scale "
-                                     f"of 1" + how)
+            identifiability[name] = (
+                f"poorly identified by these data: standard error {max(sd, sdr):.2g} of a scale of 1" + how
+            )
         else:
             identifiability[name] = "identified"
     return out
@@ -1356,18 +1573,23 @@ def what_to_fly(name: str) -> str:
     """The manoeuvre that excites a parameter (for the verdict of one that the data do not determine)."""
     design = f"; or let `quadjax design --for {name}` compute a position trajectory that does"
     if name in ("Ixx", "Iyy") or name.startswith("rate_damping_x") or name.startswith("rate_damping_y"):
-        return ("fly roll and pitch excitation: attitude or rate set-point doublets / chirps of 10-30 deg at "
-                "1-8 Hz, away from hover trim" + (design if name in ("Ixx", "Iyy") else ""))
+        return (
+            "fly roll and pitch excitation: attitude or rate set-point doublets / chirps of 10-30 deg at "
+            "1-8 Hz, away from hover trim" + (design if name in ("Ixx", "Iyy") else "")
+        )
     if name in ("Izz", "C_M", RATIO) or name == "rate_damping_z":
-        return ("fly yaw excitation: yaw-rate set-point steps or chirps of 1-3 rad/s with the vehicle level"
-                + (design if name in ("Izz", "C_M") else ""))
+        return "fly yaw excitation: yaw-rate set-point steps or chirps of 1-3 rad/s with the vehicle level" + (
+            design if name in ("Izz", "C_M") else ""
+        )
     if name in ("C_F", "thrust_const", "thrust_lin"):
         return "fly vertical excitation over a wide thrust range (climbs, descents, thrust steps) with an accelerometer"
     if name in ("tau", "tau_up", "tau_down", DELAY):
         return "fly fast command changes (rate or thrust steps) logged at 500 Hz or more"
     if name in COM:
-        return ("fly changes of collective thrust (climbs and descents) as well as roll and pitch manoeuvres: in "
-                "hover a centre-of-mass offset and per-motor thrust differences look alike")
+        return (
+            "fly changes of collective thrust (climbs and descents) as well as roll and pitch manoeuvres: in "
+            "hover a centre-of-mass offset and per-motor thrust differences look alike"
+        )
     if name.startswith(("drag_", "velocity_moment")):
         return "fly fast translations (1-2 m/s) in each direction with motion capture"
     return ""
@@ -1383,7 +1605,8 @@ def _check_finite_start(res: dict, windows: "Windows", logs: Sequence[FlightLog]
             raise ValueError(
                 f"identify: the simulation with the starting parameters is not finite ({sig}) in {int(bad.sum())} of "
                 f"{r.shape[0]} windows, first at t = {windows.t0[w]:.3f} s of {logs[windows.log_index[w]].source}; "
-                f"start from values closer to the vehicle (--preset, --fix), check --command-unit, or shorten --window")
+                f"start from values closer to the vehicle (--preset, --fix), check --command-unit, or shorten --window"
+            )
 
 
 def _pseudo_inverse(a: np.ndarray, names: Sequence[str], notes: list) -> np.ndarray:
@@ -1394,8 +1617,10 @@ def _pseudo_inverse(a: np.ndarray, names: Sequence[str], notes: list) -> np.ndar
     """
     bad = ~np.isfinite(a).all(axis=0)
     if bad.any():
-        notes.append(f"the information matrix is not finite for {[names[i] for i in np.flatnonzero(bad)]}: "
-                     f"their standard errors are unknown (reported as infinite)")
+        notes.append(
+            f"the information matrix is not finite for {[names[i] for i in np.flatnonzero(bad)]}: "
+            f"their standard errors are unknown (reported as infinite)"
+        )
         out = np.full_like(a, np.inf)
         good = np.flatnonzero(~bad)
         out[np.ix_(good, good)] = _pseudo_inverse(a[np.ix_(good, good)], [names[i] for i in good], notes)

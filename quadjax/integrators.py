@@ -100,4 +100,3 @@ def explicit_rk(tableau: Tableau, vector_field: Callable[[float, Pytree], Pytree
         yi = _axpy(y, list(zip(tableau.a[i], ks)), dt)
         ks.append(vector_field(float(tableau.c[i]), yi))
     return _axpy(y, list(zip(tableau.b, ks)), dt)
-

@@ -70,9 +70,7 @@ class Layout:
 
     def __post_init__(self) -> None:
         if len(self.xy) != len(self.spin):
-            raise ValueError(
-                f"layout {self.name!r}: xy has {len(self.xy)} rotors but spin has {len(self.spin)}"
-            )
+            raise ValueError(f"layout {self.name!r}: xy has {len(self.xy)} rotors but spin has {len(self.spin)}")
         if len(self.xy) < 1:
             raise ValueError(f"layout {self.name!r}: needs at least one rotor")
         for i, s in enumerate(self.spin):
@@ -115,7 +113,12 @@ def custom(positions: Sequence[Sequence[float]], spin: Sequence[int], name: str 
     return Layout(name, xy=tuple((float(p[0]), float(p[1])) for p in positions), spin=tuple(int(s) for s in spin))
 
 
-LAYOUTS = {"x": QUAD_X, "plus": QUAD_PLUS, "hexa": ring(6, first_angle_deg=30.0, name="hexa"), "octo": ring(8, first_angle_deg=22.5, name="octo")}
+LAYOUTS = {
+    "x": QUAD_X,
+    "plus": QUAD_PLUS,
+    "hexa": ring(6, first_angle_deg=30.0, name="hexa"),
+    "octo": ring(8, first_angle_deg=22.5, name="octo"),
+}
 
 
 def get_layout(name: str | Layout) -> Layout:

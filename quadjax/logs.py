@@ -122,14 +122,26 @@ CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
     "acc_world.{}": (("stateEstimate.a{}", STANDARD_GRAVITY),),
     "vbat": (("pm.vbat", 1.0), ("pm.vbatMV", 1e-3)),
 }
-_SOURCE_KEYS = {"motor.m{}": [str(i) for i in range(1, 9)], "rpm.m{}": [str(i) for i in range(1, 9)],
-                "pos.{}": list("xyz"), "vel.{}": list("xyz"), "quat.{}": list("wxyz"), "gyro.{}": list("xyz"),
-                "acc.{}": list("xyz"), "roll": [""], "pitch": [""], "yaw": [""], "acc_world.{}": list("xyz"),
-                "vbat": [""]}
+_SOURCE_KEYS = {
+    "motor.m{}": [str(i) for i in range(1, 9)],
+    "rpm.m{}": [str(i) for i in range(1, 9)],
+    "pos.{}": list("xyz"),
+    "vel.{}": list("xyz"),
+    "quat.{}": list("wxyz"),
+    "gyro.{}": list("xyz"),
+    "acc.{}": list("xyz"),
+    "roll": [""],
+    "pitch": [""],
+    "yaw": [""],
+    "acc_world.{}": list("xyz"),
+    "vbat": [""],
+}
 #: Crazyflie log variable -> (canonical name, factor to SI), every variable of :data:`CRAZYFLIE_SOURCES`.
 CRAZYFLIE_NAMES: dict[str, tuple[str, float]] = {
     var.format(k): (canon.format(k), factor)
-    for canon, families in CRAZYFLIE_SOURCES.items() for var, factor in families for k in _SOURCE_KEYS[canon]
+    for canon, families in CRAZYFLIE_SOURCES.items()
+    for var, factor in families
+    for k in _SOURCE_KEYS[canon]
 }
 
 
@@ -209,15 +221,31 @@ class FlightLog:
         """The samples with ``start <= time < stop``."""
         sel = (self.time >= start) & (self.time < stop)
         if sel.sum() < 2:
-            raise LogError(f"{self.source}: time range [{start}, {stop}) s holds {int(sel.sum())} sample(s); "
-                           f"the log covers [{self.time[0]:.3f}, {self.time[-1]:.3f}] s")
-        return self.replace(**{f: (getattr(self, f)[sel] if getattr(self, f) is not None else None)
-                               for f in ("time", "commands") + OPTIONAL_FIELDS})
+            raise LogError(
+                f"{self.source}: time range [{start}, {stop}) s holds {int(sel.sum())} sample(s); "
+                f"the log covers [{self.time[0]:.3f}, {self.time[-1]:.3f}] s"
+            )
+        return self.replace(
+            **{
+                f: (getattr(self, f)[sel] if getattr(self, f) is not None else None)
+                for f in ("time", "commands") + OPTIONAL_FIELDS
+            }
+        )
 
 
 OPTIONAL_FIELDS = ("rotor_speed", "pos", "vel", "quat", "gyro", "accel", "vbat", "roll", "pitch", "yaw", "acc_world")
-_TRAILING = {"pos": 3, "vel": 3, "quat": 4, "gyro": 3, "accel": 3, "vbat": None, "roll": None, "pitch": None,
-             "yaw": None, "acc_world": 3}
+_TRAILING = {
+    "pos": 3,
+    "vel": 3,
+    "quat": 4,
+    "gyro": 3,
+    "accel": 3,
+    "vbat": None,
+    "roll": None,
+    "pitch": None,
+    "yaw": None,
+    "acc_world": 3,
+}
 
 
 def check_log(log: FlightLog) -> None:
@@ -230,8 +258,9 @@ def check_log(log: FlightLog) -> None:
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         k = int(bad[0]) + 1
-        raise LogError(f"{src}: time not increasing at sample {k}: t = {t[k]!r} s after {t[k - 1]!r} s "
-                       f"({bad.size} such sample(s))")
+        raise LogError(
+            f"{src}: time not increasing at sample {k}: t = {t[k]!r} s after {t[k - 1]!r} s ({bad.size} such sample(s))"
+        )
     if log.command_unit not in COMMAND_UNITS:
         raise LogError(f"{src}: command_unit = {log.command_unit!r}, expected one of {COMMAND_UNITS}")
     c = np.asarray(log.commands)
@@ -288,8 +317,9 @@ def from_channels(
         raise LogError(f"{source}: missing required signal 'time'")
     motors = _numbered(channels, "motor.m")
     if not motors:
-        raise LogError(f"{source}: missing required signals: rotor commands 'motor.m1', 'motor.m2', ... "
-                       f"(found {sorted(channels)})")
+        raise LogError(
+            f"{source}: missing required signals: rotor commands 'motor.m1', 'motor.m2', ... (found {sorted(channels)})"
+        )
     fields: dict[str, Any] = {"time": np.asarray(channels["time"], dtype=float)}
     fields["commands"] = np.stack([np.asarray(channels[m], dtype=float) for m in motors], axis=-1)
     rpm = _numbered(channels, "rpm.m")
@@ -324,7 +354,7 @@ def _numbered(channels: Mapping[str, Any], prefix: str) -> list[str]:
     while f"{prefix}{i}" in channels:
         names.append(f"{prefix}{i}")
         i += 1
-    extra = [k for k in channels if k.startswith(prefix) and k not in names and k[len(prefix):].isdigit()]
+    extra = [k for k in channels if k.startswith(prefix) and k not in names and k[len(prefix) :].isdigit()]
     if extra:
         raise LogError(f"{prefix}1..{len(names)} are numbered with a gap: also found {sorted(extra)}")
     return names
@@ -360,7 +390,9 @@ def read_sdlog_streams(path: PathLike) -> tuple[dict[str, EventStream], dict]:
     if not data:
         raise LogError(f"{src}: empty file")
     if data[0] != MAGIC:
-        raise LogError(f"{src}: wrong magic byte 0x{data[0]:02X}, expected 0x{MAGIC:02X} (not a Crazyflie micro-SD log)")
+        raise LogError(
+            f"{src}: wrong magic byte 0x{data[0]:02X}, expected 0x{MAGIC:02X} (not a Crazyflie micro-SD log)"
+        )
     pos = 1
 
     def need(n: int, what: str) -> None:
@@ -402,7 +434,9 @@ def read_sdlog_streams(path: PathLike) -> tuple[dict[str, EventStream], dict]:
         for _ in range(nvars):
             spec = cstring(f"a variable of event {ename!r}")
             if not (spec.endswith(")") and "(" in spec):
-                raise LogError(f"{src}: variable {spec!r} of event {ename!r}: expected 'name(t)' with a struct type code")
+                raise LogError(
+                    f"{src}: variable {spec!r} of event {ename!r}: expected 'name(t)' with a struct type code"
+                )
             vname, code = spec[:-1].rsplit("(", 1)
             if len(code) != 1 or code not in "bBhHiIqQfd?":
                 raise LogError(f"{src}: variable {spec!r} of event {ename!r}: unsupported type code {code!r}")
@@ -427,7 +461,9 @@ def read_sdlog_streams(path: PathLike) -> tuple[dict[str, EventStream], dict]:
         if size is None:
             if not crc_ok and end - pos == 4:
                 break  # probably the CRC: decided below
-            raise LogError(f"{src}: unknown event id {eid} at byte {pos} (declared: {sorted(events)}); the file is corrupt")
+            raise LogError(
+                f"{src}: unknown event id {eid} at byte {pos} (declared: {sorted(events)}); the file is corrupt"
+            )
         if pos + size > end:
             break
         offsets[eid].append(pos)
@@ -438,16 +474,21 @@ def read_sdlog_streams(path: PathLike) -> tuple[dict[str, EventStream], dict]:
     if not crc_ok:
         if leftover == 4:
             stored = struct.unpack_from("<I", data, len(data) - 4)[0]
-            raise LogError(f"{src}: bad CRC32: stored 0x{stored:08X}, computed 0x{zlib.crc32(data[:-4]):08X} "
-                           f"(the file is corrupt)")
+            raise LogError(
+                f"{src}: bad CRC32: stored 0x{stored:08X}, computed 0x{zlib.crc32(data[:-4]):08X} (the file is corrupt)"
+            )
         meta["crc"] = "missing"
         if leftover:
             meta["truncated_bytes"] = leftover
-            warnings.warn(f"{src}: truncated final record ({leftover} byte(s)) dropped; no CRC to check", LogWarning,
-                          stacklevel=3)
+            warnings.warn(
+                f"{src}: truncated final record ({leftover} byte(s)) dropped; no CRC to check", LogWarning, stacklevel=3
+            )
         else:
-            warnings.warn(f"{src}: no CRC at the end of the file (cut at a record boundary?); not checked", LogWarning,
-                          stacklevel=3)
+            warnings.warn(
+                f"{src}: no CRC at the end of the file (cut at a record boundary?); not checked",
+                LogWarning,
+                stacklevel=3,
+            )
     buf = np.frombuffer(data, dtype=np.uint8)
     streams: dict[str, EventStream] = {}
     for eid, (ename, names, dtype) in events.items():
@@ -487,21 +528,27 @@ def read_sdlog(path: PathLike, *, command_unit: str = "pwm", mapping: Optional[M
     for canon, var in (mapping or {}).items():
         found = [s.name for s in streams.values() if var in s.values]
         if not found:
-            raise LogError(f"{src}: mapping {canon}={var}: no variable {var!r} in the log "
-                           f"(variables: {sorted(v for s in streams.values() for v in s.values)})")
+            raise LogError(
+                f"{src}: mapping {canon}={var}: no variable {var!r} in the log "
+                f"(variables: {sorted(v for s in streams.values() for v in s.values)})"
+            )
         where[canon] = (found[0], var, 1.0)
     if "motor.m1" not in where:
-        raise LogError(f"{src}: missing required signals: rotor commands (pwm.m1_pwm, pwm.m2_pwm, ... or "
-                       f"motor.m1, motor.m2, ...; --map motor.m1=VARIABLE for other names); "
-                       f"variables found: {sorted(v for s in streams.values() for v in s.values)}")
+        raise LogError(
+            f"{src}: missing required signals: rotor commands (pwm.m1_pwm, pwm.m2_pwm, ... or "
+            f"motor.m1, motor.m2, ...; --map motor.m1=VARIABLE for other names); "
+            f"variables found: {sorted(v for s in streams.values() for v in s.values)}"
+        )
     base = streams[where["motor.m1"][0]]
     src_t = {n: s.time for n, s in streams.items()}
     for name, t in src_t.items():
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
             k = int(bad[0]) + 1
-            raise LogError(f"{src}: time not increasing in event stream {name!r} at record {k}: "
-                           f"t = {t[k]:.6f} s after {t[k - 1]:.6f} s")
+            raise LogError(
+                f"{src}: time not increasing in event stream {name!r} at record {k}: "
+                f"t = {t[k]:.6f} s after {t[k - 1]:.6f} s"
+            )
     used = {w[0] for w in where.values()}
     lo = max(src_t[n][0] for n in used)
     hi = min(src_t[n][-1] for n in used)
@@ -527,8 +574,10 @@ def read_sdlog(path: PathLike, *, command_unit: str = "pwm", mapping: Optional[M
         q = np.stack([s.values[where[f"quat.{a}"][1]] for a in "wxyz"], axis=-1)
         channels.update({f"quat.{a}": c for a, c in zip("wxyz", _interp_quat(t, s.time, q).T)})
     meta["time_base"] = base.name
-    meta["variables"] = {canon: f"{sname}/{var}" if len(streams) > 1 else var
-                         for canon, (sname, var, _) in sorted(where.items(), key=lambda kv: _canon_order(kv[0]))}
+    meta["variables"] = {
+        canon: f"{sname}/{var}" if len(streams) > 1 else var
+        for canon, (sname, var, _) in sorted(where.items(), key=lambda kv: _canon_order(kv[0]))
+    }
     return from_channels(channels, command_unit=command_unit, source=src, meta=meta)
 
 
@@ -548,7 +597,7 @@ def select_variables(streams: Mapping[str, "EventStream"]) -> dict[str, tuple[st
         for var, factor in families:
             present = [k for k in keys if var.format(k) in have]
             if numbered:
-                present = keys[:next((i for i, k in enumerate(keys) if k not in present), len(keys))]
+                present = keys[: next((i for i, k in enumerate(keys) if k not in present), len(keys))]
                 complete = bool(present)
             else:
                 complete = len(present) == len(keys)
@@ -566,16 +615,22 @@ def describe_variables(log: "FlightLog") -> str:
         return f"{log.source}: signals {['commands', *log.signals]} (named as in the file)"
     groups: dict[str, list[str]] = {}
     for canon, var in used.items():
-        sig = "commands" if canon.startswith("motor.m") else "rotor_speed" if canon.startswith("rpm.m") else \
-            FIELD_OF.get(canon.partition(".")[0], canon)
+        sig = (
+            "commands"
+            if canon.startswith("motor.m")
+            else "rotor_speed"
+            if canon.startswith("rpm.m")
+            else FIELD_OF.get(canon.partition(".")[0], canon)
+        )
         groups.setdefault(sig, []).append(var)
-    parts = [f"{sig} <- {vs[0] if len(vs) == 1 else vs[0] + '..' + vs[-1].split('.')[-1]}" for sig, vs in groups.items()]
+    parts = [
+        f"{sig} <- {vs[0] if len(vs) == 1 else vs[0] + '..' + vs[-1].split('.')[-1]}" for sig, vs in groups.items()
+    ]
     return f"{log.source}: " + "; ".join(parts)
 
 
 def _canon_order(canon: str) -> tuple[int, str]:
-    order = ("motor.m", "rpm.m", "pos.", "vel.", "quat.", "roll", "pitch", "yaw", "gyro.", "acc.", "acc_world.",
-             "vbat")
+    order = ("motor.m", "rpm.m", "pos.", "vel.", "quat.", "roll", "pitch", "yaw", "gyro.", "acc.", "acc_world.", "vbat")
     return next((i for i, p in enumerate(order) if canon.startswith(p)), len(order)), canon
 
 
@@ -711,9 +766,13 @@ def read_csv(
         number, missing commands, NaN, time not increasing.
     """
     src = str(path)
-    for name, value, table in (("time_unit", time_unit, TIME_UNITS), ("gyro_unit", gyro_unit, GYRO_UNITS),
-                               ("acc_unit", acc_unit, ACC_UNITS), ("rotor_unit", rotor_unit, ROTOR_UNITS),
-                               ("quat_order", quat_order, {"wxyz": 0, "xyzw": 0})):
+    for name, value, table in (
+        ("time_unit", time_unit, TIME_UNITS),
+        ("gyro_unit", gyro_unit, GYRO_UNITS),
+        ("acc_unit", acc_unit, ACC_UNITS),
+        ("rotor_unit", rotor_unit, ROTOR_UNITS),
+        ("quat_order", quat_order, {"wxyz": 0, "xyzw": 0}),
+    ):
         if value not in table:
             raise ValueError(f"{name} = {value!r}, expected one of {sorted(table)}")
     try:
@@ -770,7 +829,7 @@ def _is_canonical(name: str) -> bool:
     if name == "time" or name in SCALAR_SIGNALS:
         return True
     for prefix in ("motor.m", "rpm.m"):
-        if name.startswith(prefix) and name[len(prefix):].isdigit():
+        if name.startswith(prefix) and name[len(prefix) :].isdigit():
             return True
     sig, _, axis = name.partition(".")
     return sig in VECTOR_SIGNALS and len(axis) == 1 and axis in VECTOR_SIGNALS[sig]
@@ -842,8 +901,10 @@ def load_log(path: PathLike, *, format: Optional[str] = None, **kwargs: Any) -> 
                 format = "sdlog"
             else:
                 shown = f"0x{first[0]:02X}" if first else "nothing (empty file)"
-                raise LogError(f"{p}: unknown log format: starts with {shown}; expected a Crazyflie micro-SD log "
-                               f"(magic byte 0x{MAGIC:02X}), a .csv or a .npz file")
+                raise LogError(
+                    f"{p}: unknown log format: starts with {shown}; expected a Crazyflie micro-SD log "
+                    f"(magic byte 0x{MAGIC:02X}), a .csv or a .npz file"
+                )
     readers = {"sdlog": read_sdlog, "csv": read_csv, "npz": read_npz}
     if format not in readers:
         raise ValueError(f"format = {format!r}, expected one of {sorted(readers)}")
@@ -874,8 +935,9 @@ def lagged(u: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
     return out
 
 
-def rotor_speed_outliers(log: FlightLog, *, tau: float = 0.05, threshold: float = 6.0,
-                         min_error: float = 0.1) -> np.ndarray:
+def rotor_speed_outliers(
+    log: FlightLog, *, tau: float = 0.05, threshold: float = 6.0, min_error: float = 0.1
+) -> np.ndarray:
     """(N, n) mask of measured rotor speeds that disagree with their own channel's command.
 
     Per channel, the measured speed is fitted (robustly: least squares, then
@@ -939,9 +1001,11 @@ def euler_estimate(log: FlightLog, *, gravity: float = STANDARD_GRAVITY) -> tupl
     angles = {"roll": log.roll, "pitch": log.pitch}
     missing = [k for k, a in angles.items() if a is None]
     if missing and log.acc_world is None:
-        raise LogError(f"{log.source}: no attitude: the log has no quaternion and no {' or '.join(missing)} angle, "
-                       f"and no world-frame acceleration (stateEstimate.ax/ay/az) to take "
-                       f"{'it' if len(missing) == 1 else 'them'} from")
+        raise LogError(
+            f"{log.source}: no attitude: the log has no quaternion and no {' or '.join(missing)} angle, "
+            f"and no world-frame acceleration (stateEstimate.ax/ay/az) to take "
+            f"{'it' if len(missing) == 1 else 'them'} from"
+        )
     if missing:
         f = log.acc_world + np.array([0.0, 0.0, gravity])
         c, s = np.cos(yaw), np.sin(yaw)

@@ -196,7 +196,9 @@ def initial_state(
         q = f(quat, 4, "quat")
         norm = jnp.linalg.norm(q)
         if not isinstance(norm, jax.core.Tracer) and abs(float(norm) - 1.0) > 1e-3:
-            raise ValueError(f"initial_state: quat = {q.tolist()} has norm {float(norm):.6f}, expected a unit quaternion")
+            raise ValueError(
+                f"initial_state: quat = {q.tolist()} has norm {float(norm):.6f}, expected a unit quaternion"
+            )
         q = q / norm
     else:
         q = jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype)
@@ -226,9 +228,17 @@ def to_quaternion_state(state: AnyState) -> State:
     if isinstance(state, State):
         return state
     if isinstance(state, BodyState):
-        return State(pos=state.pos, vel=rot.quat_rotate(state.quat, state.vel_b), quat=state.quat, omega=state.omega, rotor=state.rotor)
+        return State(
+            pos=state.pos,
+            vel=rot.quat_rotate(state.quat, state.vel_b),
+            quat=state.quat,
+            omega=state.omega,
+            rotor=state.rotor,
+        )
     if isinstance(state, EulerState):
-        return State(pos=state.pos, vel=state.vel, quat=rot.euler_to_quat(state.euler), omega=state.omega, rotor=state.rotor)
+        return State(
+            pos=state.pos, vel=state.vel, quat=rot.euler_to_quat(state.euler), omega=state.omega, rotor=state.rotor
+        )
     raise TypeError(f"to_quaternion_state: unsupported state type {type(state).__name__}")
 
 

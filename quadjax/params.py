@@ -301,8 +301,11 @@ def params_to_dict(params: Params) -> dict:
 
 def params_from_dict(data: Mapping[str, Any], *, source: str = "params", dtype: Any = None) -> Params:
     """The inverse of :func:`params_to_dict`, validated; errors name ``source`` and the field."""
-    optional = {"rate_damping": np.zeros(3), "velocity_moment": np.zeros((3, 3)),  # absent in older files
-                "com_offset": np.zeros(2)}
+    optional = {
+        "rate_damping": np.zeros(3),
+        "velocity_moment": np.zeros((3, 3)),  # absent in older files
+        "com_offset": np.zeros(2),
+    }
     data = {**optional, **data}
     missing = [f for f in (*FIELD_SHAPES, "command_unit") if f not in data]
     if missing:
@@ -564,8 +567,12 @@ def in_command_unit(params: Params, unit: str, **pwm_map: float) -> Params:
         raise ValueError("in_command_unit: PWM parameters cannot be converted to rotor speeds without a motor map")
     k = RAD_S_PER_UNIT[unit] / RAD_S_PER_UNIT[params.command_unit]  # new units per old unit
     return params.replace(
-        thrust_coef=params.thrust_coef / k**2, moment_coef=params.moment_coef / k**2, thrust_lin=params.thrust_lin / k,
-        u_min=params.u_min * k, u_max=params.u_max * k, command_unit=unit,
+        thrust_coef=params.thrust_coef / k**2,
+        moment_coef=params.moment_coef / k**2,
+        thrust_lin=params.thrust_lin / k,
+        u_min=params.u_min * k,
+        u_max=params.u_max * k,
+        command_unit=unit,
     )
 
 
@@ -584,8 +591,12 @@ def rotor_thrust_at(params: Params, u: Any) -> jax.Array:
 #: crazyflie21     Crazyflie 2.1    0.027    rpm   Bitcraze 2021 thrust stand; Eschmann 2024   C_F measured; inertia, C_M assumed
 #: eschmann2024    Crazyflie 2.1    0.027    pwm   Eschmann, Albani & Loianno 2024             thrust polynomial, Ixx, Iyy, lag identified; Izz, C_M assumed
 #: ==============  ===============  =======  ====  ==========================================  ================================
-PRESETS: dict[str, Callable[..., Params]] = {"crazyflie20": crazyflie20, "crazyflie21": crazyflie21,
-                                             "luis2016": luis2016, "eschmann2024": eschmann2024}
+PRESETS: dict[str, Callable[..., Params]] = {
+    "crazyflie20": crazyflie20,
+    "crazyflie21": crazyflie21,
+    "luis2016": luis2016,
+    "eschmann2024": eschmann2024,
+}
 
 
 def preset(name: str, dtype: Any = None) -> Params:

@@ -37,7 +37,9 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
         )
     n = model.num_rotors
     if jnp.shape(command) != (n,):
-        raise ValueError(f"command has shape {jnp.shape(command)}, expected ({n},) rotor commands for layout {model.layout.name!r}")
+        raise ValueError(
+            f"command has shape {jnp.shape(command)}, expected ({n},) rotor commands for layout {model.layout.name!r}"
+        )
     for field in dataclasses.fields(state):
         want = (n,) if field.name == "rotor" else ((4,) if field.name == "quat" else (3,))
         got = jnp.shape(getattr(state, field.name))
@@ -52,13 +54,22 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
                 f"params.{name} has shape {jnp.shape(getattr(params, name))}, expected {shape} for one vehicle "
                 "(vmap over a batch of params, or use quadjax.simulate)"
             )
-    if ((model.thrust == "quadratic" or model.drag == "diagonal" or not model.aero_moments or not model.com_offset)
-            and _specializable(params)):
+    if (
+        model.thrust == "quadratic" or model.drag == "diagonal" or not model.aero_moments or not model.com_offset
+    ) and _specializable(params):
         specialize(model, params)  # raises where params contradict the model
 
 
-def _step_components(model: Model, p: Any, state: Any, command: tuple, dt: Any, ext_force=None, ext_torque=None,
-                     normalize_input: bool = True) -> Any:
+def _step_components(
+    model: Model,
+    p: Any,
+    state: Any,
+    command: tuple,
+    dt: Any,
+    ext_force=None,
+    ext_torque=None,
+    normalize_input: bool = True,
+) -> Any:
     """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`).
 
     The quaternion is renormalised on the way *in* (Dorsey's notes §G), so every step
@@ -274,8 +285,9 @@ def rollout(
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def _held_loop(model: Model, num_steps: int, params: Params, state: Any, held: tuple, dt: Any, ext_force: Any,
-               ext_torque: Any) -> Any:
+def _held_loop(
+    model: Model, num_steps: int, params: Params, state: Any, held: tuple, dt: Any, ext_force: Any, ext_torque: Any
+) -> Any:
     """The final component state after ``num_steps`` steps holding ``held``, two steps per loop iteration.
 
     The first step of each pair sits behind a conditional that is always
@@ -443,8 +455,20 @@ def simulate(
     if top:
         model = specialize(model, params)
     fn = _simulate_jit(tuple(sorted(compiler_options.items())) if top else ())
-    return fn(model, params, states, commands, dt, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint,
-              unroll=unroll, mesh=mesh, expand_params=expand, paired=paired)
+    return fn(
+        model,
+        params,
+        states,
+        commands,
+        dt,
+        num_steps=num_steps,
+        trajectory=trajectory,
+        checkpoint=checkpoint,
+        unroll=unroll,
+        mesh=mesh,
+        expand_params=expand,
+        paired=paired,
+    )
 
 
 def _show(a: Any) -> str:
@@ -477,11 +501,15 @@ def specialize(model: Model, params: Params) -> Model:
     if not model.aero_moments and has_aero_moments(params):
         name = "rate_damping" if np.asarray(params.rate_damping).any() else "velocity_moment"
         vals = np.asarray(getattr(params, name))
-        raise ValueError(f"params.{name} is non-zero (up to {np.abs(vals).max():.3g}) but Model(aero_moments=False) "
-                         f"leaves the aerodynamic moments out; use Model(aero_moments=True)")
+        raise ValueError(
+            f"params.{name} is non-zero (up to {np.abs(vals).max():.3g}) but Model(aero_moments=False) "
+            f"leaves the aerodynamic moments out; use Model(aero_moments=True)"
+        )
     if not model.com_offset and has_com_offset(params):
-        raise ValueError(f"params.com_offset = {_show(params.com_offset)} m is non-zero but Model(com_offset=False) "
-                         f"leaves it out; use Model(com_offset=True)")
+        raise ValueError(
+            f"params.com_offset = {_show(params.com_offset)} m is non-zero but Model(com_offset=False) "
+            f"leaves it out; use Model(com_offset=True)"
+        )
     const, lin, drag = (np.asarray(x) for x in (params.thrust_const, params.thrust_lin, params.drag))
     quadratic = not const.any() and not lin.any()
     if model.thrust == "quadratic" and not quadratic:
@@ -524,9 +552,17 @@ def _vehicles_per_device(states: Any, mesh: Optional[jax.sharding.Mesh]) -> int:
 
 def _specializable(params: Params) -> bool:
     """Whether the fields :func:`specialize` reads are concrete (not traced)."""
-    return not any(isinstance(x, jax.core.Tracer) for x in (params.thrust_const, params.thrust_lin, params.drag,
-                                                            params.rate_damping, params.velocity_moment,
-                                                            params.com_offset))
+    return not any(
+        isinstance(x, jax.core.Tracer)
+        for x in (
+            params.thrust_const,
+            params.thrust_lin,
+            params.drag,
+            params.rate_damping,
+            params.velocity_moment,
+            params.com_offset,
+        )
+    )
 
 
 def _top_level() -> bool:
@@ -544,8 +580,21 @@ def _simulate_jit(options: tuple) -> Any:
     return jax.jit(_simulate, static_argnames=_SIMULATE_STATIC, compiler_options=dict(options) or None)
 
 
-def _simulate(model, params, states, commands, dt, *, num_steps, trajectory, checkpoint, unroll, mesh, expand_params=False,
-              paired=False):
+def _simulate(
+    model,
+    params,
+    states,
+    commands,
+    dt,
+    *,
+    num_steps,
+    trajectory,
+    checkpoint,
+    unroll,
+    mesh,
+    expand_params=False,
+    paired=False,
+):
     params_axis = 0 if jnp.ndim(params.mass) == 1 else None
     if params_axis is None and expand_params:
         n = jax.tree.leaves(states)[0].shape[0]
@@ -555,8 +604,9 @@ def _simulate(model, params, states, commands, dt, *, num_steps, trajectory, che
         states, commands = _constrain_vehicles((states, commands), mesh)
         if params_axis == 0:
             params = _constrain_vehicles(params, mesh)
-    fn = functools.partial(rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll,
-                           _paired=paired)
+    fn = functools.partial(
+        rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll, _paired=paired
+    )
     out = jax.vmap(fn, in_axes=(None, params_axis, 0, 0, None))(model, params, states, commands, dt)
     return out if mesh is None else _constrain_vehicles(out, mesh)
 
@@ -572,7 +622,9 @@ def _shard_leading_axis(tree: Any, mesh: jax.sharding.Mesh, axis: str | None, pl
         if jnp.ndim(x) == 0:
             return place(x, NamedSharding(mesh, PartitionSpec()))
         if x.shape[0] % size:
-            raise ValueError(f"leading (vehicle) axis {x.shape[0]} is not divisible by mesh axis {axis!r} of size {size}")
+            raise ValueError(
+                f"leading (vehicle) axis {x.shape[0]} is not divisible by mesh axis {axis!r} of size {size}"
+            )
         return place(x, NamedSharding(mesh, PartitionSpec(axis)))
 
     return jax.tree.map(one, tree)

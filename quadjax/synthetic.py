@@ -103,9 +103,14 @@ def replica(seed: int = 0, num_rotors: int = 4) -> Imperfections:
     scale = 1.0 + rng.uniform(-0.05, 0.05, num_rotors)
     ang = rng.uniform(0, 2 * np.pi)
     r = rng.uniform(1e-3, 2e-3)
-    return Imperfections(motor_scale=tuple(float(s) for s in scale / scale.mean()),
-                         com_offset=(r * math.cos(ang), r * math.sin(ang)), battery_sag=0.06, gyro_vibration=0.05,
-                         rpm_quantum=10.0 * RAD_S_PER_UNIT["rpm"], rpm_lag=2)
+    return Imperfections(
+        motor_scale=tuple(float(s) for s in scale / scale.mean()),
+        com_offset=(r * math.cos(ang), r * math.sin(ang)),
+        battery_sag=0.06,
+        gyro_vibration=0.05,
+        rpm_quantum=10.0 * RAD_S_PER_UNIT["rpm"],
+        rpm_lag=2,
+    )
 
 
 def excitation_flight(
@@ -181,30 +186,45 @@ def excitation_flight(
         ref = path(t)
         sp_p, sp_v, sp_y = (np.asarray(x, float) for x in (ref.pos, ref.vel, ref.yaw))
         if sp_p.shape != (num, 3) or sp_v.shape != (num, 3) or sp_y.shape != (num,):
-            raise ValueError(f"path: the reference at the log's {num} times has positions {sp_p.shape}, velocities "
-                             f"{sp_v.shape}, yaw {sp_y.shape}; expected ({num}, 3), ({num}, 3), ({num},)")
+            raise ValueError(
+                f"path: the reference at the log's {num} times has positions {sp_p.shape}, velocities "
+                f"{sp_v.shape}, yaw {sp_y.shape}; expected ({num}, 3), ({num}, 3), ({num},)"
+            )
         s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
     elif path == "setpoints":
         sp_p, sp_v, sp_y = sp_pos[sp_idx], np.zeros((num, 3)), sp_yaw[sp_idx]
         s0 = initial_state(model, params, pos=(0.0, 0.0, 1.0))
     else:
-        raise ValueError(f"path = {path!r}, expected 'setpoints', 'figure8' or a function of time returning a "
-                         f"Reference")
+        raise ValueError(
+            f"path = {path!r}, expected 'setpoints', 'figure8' or a function of time returning a Reference"
+        )
     scale = np.ones(n) if imp.motor_scale is None else np.asarray(imp.motor_scale, float)
     if scale.shape != (n,) or not (scale > 0).all():
         raise ValueError(f"imperfections.motor_scale = {imp.motor_scale!r}: expected {n} positive factors")
     gain = 1.0 - imp.battery_sag * t / max(t[-1], dt)
     plant_scale = np.sqrt(scale[None, :] * gain[:, None])  # (num, n): commands the ideal plant needs
-    if (imp.motor_scale is not None or imp.battery_sag) and (np.any(np.asarray(params.thrust_const)) or
-                                                             np.any(np.asarray(params.thrust_lin))):
-        raise ValueError("imperfections.motor_scale / battery_sag need the pure quadratic thrust law "
-                         "(thrust_const = thrust_lin = 0)")
+    if (imp.motor_scale is not None or imp.battery_sag) and (
+        np.any(np.asarray(params.thrust_const)) or np.any(np.asarray(params.thrust_lin))
+    ):
+        raise ValueError(
+            "imperfections.motor_scale / battery_sag need the pure quadratic thrust law (thrust_const = thrust_lin = 0)"
+        )
     tb = jnp.zeros(3, dtype) if torque_bias is None else jnp.asarray(torque_bias, dtype)
     plant = params.replace(com_offset=params.com_offset + jnp.asarray(imp.com_offset, dtype))
     plant_model = model.replace(com_offset=True) if has_com_offset(plant) else model
-    states, commands = _fly(plant_model, plant, cparams, s0, jnp.asarray(exc, dtype), jnp.asarray(sp_p, dtype),
-                            jnp.asarray(sp_v, dtype), jnp.asarray(sp_y, dtype), dt, tb,
-                            jnp.asarray(plant_scale, dtype))
+    states, commands = _fly(
+        plant_model,
+        plant,
+        cparams,
+        s0,
+        jnp.asarray(exc, dtype),
+        jnp.asarray(sp_p, dtype),
+        jnp.asarray(sp_v, dtype),
+        jnp.asarray(sp_y, dtype),
+        dt,
+        tb,
+        jnp.asarray(plant_scale, dtype),
+    )
     truth = jax.tree.map(np.asarray, states)
     accel = np.asarray(specific_force(model, params, states))
     fields: dict[str, Any] = {"time": t, "commands": np.asarray(commands, float)}
@@ -231,7 +251,7 @@ def excitation_flight(
             raise ValueError("excitation_flight: a rotor-speed sensor needs params in rpm or rad_s")
         speed = truth.rotor / plant_scale * RAD_S_PER_UNIT[params.command_unit]  # the physical rotor speed
         if imp.rpm_lag:
-            speed = np.concatenate([np.repeat(speed[:1], imp.rpm_lag, axis=0), speed[:-imp.rpm_lag]])
+            speed = np.concatenate([np.repeat(speed[:1], imp.rpm_lag, axis=0), speed[: -imp.rpm_lag]])
         meas = noisy(speed, noise.rotor_speed)
         if imp.rpm_fault is not None:
             i, lo, hi, factor = imp.rpm_fault
@@ -252,16 +272,31 @@ def excitation_flight(
         fields["vbat"] = np.linspace(imp.vbat[0], imp.vbat[1], num)
     if not np.all(np.isfinite(truth.pos)) or np.abs(truth.pos - np.array([0, 0, 1.0])).max() > 5.0:
         raise RuntimeError("excitation_flight: the simulated vehicle left the flight volume; lower the excitation")
-    meta = {"format": "synthetic", "seed": seed, "excitation": excitation,
-            "path": path if isinstance(path, str) else "reference"}
+    meta = {
+        "format": "synthetic",
+        "seed": seed,
+        "excitation": excitation,
+        "path": path if isinstance(path, str) else "reference",
+    }
     if imperfections is not None:
         meta["imperfections"] = dataclasses.asdict(imperfections)
     return FlightLog(command_unit=params.command_unit, source=source, meta=meta, **fields)
 
 
 @functools.partial(jax.jit, static_argnames=("model",))
-def _fly(model: Model, params: Params, cparams: Params, s0: Any, exc: jax.Array, sp_pos: jax.Array,
-         sp_vel: jax.Array, sp_yaw: jax.Array, dt: float, torque_bias: jax.Array, plant_scale: jax.Array):
+def _fly(
+    model: Model,
+    params: Params,
+    cparams: Params,
+    s0: Any,
+    exc: jax.Array,
+    sp_pos: jax.Array,
+    sp_vel: jax.Array,
+    sp_yaw: jax.Array,
+    dt: float,
+    torque_bias: jax.Array,
+    plant_scale: jax.Array,
+):
     ctrl = control.cascaded_pid(model)
     substeps = 4
 
@@ -270,10 +305,10 @@ def _fly(model: Model, params: Params, cparams: Params, s0: Any, exc: jax.Array,
         e, p, v, y, k = xs
         u, cs = ctrl.update(cs, s, control.Setpoint(pos=p, vel=v, yaw=y), cparams, dt)
         u = jnp.clip(u + e, params.u_min, params.u_max)
-        s_next = rollout(model, params, s, u * k, dt / substeps, num_steps=substeps, trajectory=False,
-                         ext_torque=torque_bias)
+        s_next = rollout(
+            model, params, s, u * k, dt / substeps, num_steps=substeps, trajectory=False, ext_torque=torque_bias
+        )
         return (s_next, cs), (s, u)
 
-    (_, _), (states, commands) = jax.lax.scan(one, (s0, ctrl.init(cparams)), (exc, sp_pos, sp_vel, sp_yaw,
-                                                                                plant_scale))
+    (_, _), (states, commands) = jax.lax.scan(one, (s0, ctrl.init(cparams)), (exc, sp_pos, sp_vel, sp_yaw, plant_scale))
     return states, commands

@@ -65,8 +65,13 @@ def state_to_vec(s: State) -> Array:
 
 def vec_to_state(x: Array, n: int = 4) -> State:
     q = x[..., 6:10]
-    return State(pos=x[..., 0:3], vel=x[..., 3:6], quat=q / jnp.linalg.norm(q, axis=-1, keepdims=True),
-                 omega=x[..., 10:13], rotor=x[..., 13:13 + n])
+    return State(
+        pos=x[..., 0:3],
+        vel=x[..., 3:6],
+        quat=q / jnp.linalg.norm(q, axis=-1, keepdims=True),
+        omega=x[..., 10:13],
+        rotor=x[..., 13 : 13 + n],
+    )
 
 
 def flat_step(model: Model, params: Params, x: Array, u: Array, dt: Any) -> Array:
@@ -81,8 +86,13 @@ def flat_step(model: Model, params: Params, x: Array, u: Array, dt: Any) -> Arra
         raise ValueError(f"trajectory optimisation uses the quaternion formulation, got {model.formulation!r}")
     cp = dynamics.component_params(model, params)
     q = x[6:10]
-    s = State(pos=C.unpack(x[0:3]), vel=C.unpack(x[3:6]), quat=C.normalize(C.unpack(q)), omega=C.unpack(x[10:13]),
-              rotor=C.unpack(x[13:]))
+    s = State(
+        pos=C.unpack(x[0:3]),
+        vel=C.unpack(x[3:6]),
+        quat=C.normalize(C.unpack(q)),
+        omega=C.unpack(x[10:13]),
+        rotor=C.unpack(x[13:]),
+    )
     out = _step_components(model, cp, s, C.unpack(u), dt, normalize_input=False)
     comps = list(out.pos) + list(out.vel) + list(C.normalize(out.quat)) + list(out.omega) + list(out.rotor)
     return jnp.stack(comps, axis=-1)
@@ -123,8 +133,19 @@ class Weights:
 
 
 def weights(**kw: float) -> Weights:
-    base = dict(goal_pos=100.0, goal_vel=10.0, goal_att=10.0, goal_omega=1.0, effort=1e-3, smooth=1e-2,
-                rate_limit=10.0, tilt_limit=0.0, waypoint_pos=100.0, waypoint_att=10.0, running_pos=0.0)
+    base = dict(
+        goal_pos=100.0,
+        goal_vel=10.0,
+        goal_att=10.0,
+        goal_omega=1.0,
+        effort=1e-3,
+        smooth=1e-2,
+        rate_limit=10.0,
+        tilt_limit=0.0,
+        waypoint_pos=100.0,
+        waypoint_att=10.0,
+        running_pos=0.0,
+    )
     unknown = set(kw) - set(base)
     if unknown:
         raise ValueError(f"weights: unknown terms {sorted(unknown)}; expected {sorted(base)}")
@@ -203,12 +224,24 @@ def problem(
         steps, pos, quat, pw, aw = [1], [(0.0, 0.0, 0.0)], [(1.0, 0.0, 0.0, 0.0)], [0.0], [0.0]
     a = lambda v: jnp.asarray(v, dtype)
     return Problem(
-        x0=state_to_vec(x0).astype(dtype), dt=a(dt), goal_pos=a(goal_pos), goal_vel=a(goal_vel),
-        goal_quat=a(goal_quat), goal_omega=a(goal_omega), waypoint_steps=jnp.asarray(steps, jnp.int32),
-        waypoint_pos=a(pos), waypoint_quat=a(quat), waypoint_pos_w=a(pw), waypoint_att_w=a(aw),
+        x0=state_to_vec(x0).astype(dtype),
+        dt=a(dt),
+        goal_pos=a(goal_pos),
+        goal_vel=a(goal_vel),
+        goal_quat=a(goal_quat),
+        goal_omega=a(goal_omega),
+        waypoint_steps=jnp.asarray(steps, jnp.int32),
+        waypoint_pos=a(pos),
+        waypoint_quat=a(quat),
+        waypoint_pos_w=a(pw),
+        waypoint_att_w=a(aw),
         weights=jax.tree.map(a, cost_weights if cost_weights is not None else weights()),
-        u_min=a(params.u_min), u_max=a(params.u_max), u_hover=a(hover_command(params)),
-        max_rate=a(max_rate), max_tilt=a(max_tilt), horizon=int(horizon),
+        u_min=a(params.u_min),
+        u_max=a(params.u_max),
+        u_hover=a(hover_command(params)),
+        max_rate=a(max_rate),
+        max_tilt=a(max_tilt),
+        horizon=int(horizon),
     )
 
 
@@ -245,8 +278,9 @@ def waypoint_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
     q = x[6:10] / jnp.linalg.norm(x[6:10])
     dpos = jnp.sum((x[None, 0:3] - p.waypoint_pos) ** 2, axis=-1)
     datt = jax.vmap(lambda qw: _att_err(q, qw))(p.waypoint_quat)
-    return jnp.sum(hit * (p.weights.waypoint_pos * p.waypoint_pos_w * dpos
-                          + p.weights.waypoint_att * p.waypoint_att_w * datt))
+    return jnp.sum(
+        hit * (p.weights.waypoint_pos * p.waypoint_pos_w * dpos + p.weights.waypoint_att * p.waypoint_att_w * datt)
+    )
 
 
 def running_pos_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
@@ -256,17 +290,32 @@ def running_pos_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
 def goal_cost(p: Problem, x: Array) -> Array:
     q = x[6:10] / jnp.linalg.norm(x[6:10])
     w = p.weights
-    return (w.goal_pos * jnp.sum((x[0:3] - p.goal_pos) ** 2) + w.goal_vel * jnp.sum((x[3:6] - p.goal_vel) ** 2)
-            + w.goal_att * _att_err(q, p.goal_quat) + w.goal_omega * jnp.sum((x[10:13] - p.goal_omega) ** 2))
+    return (
+        w.goal_pos * jnp.sum((x[0:3] - p.goal_pos) ** 2)
+        + w.goal_vel * jnp.sum((x[3:6] - p.goal_vel) ** 2)
+        + w.goal_att * _att_err(q, p.goal_quat)
+        + w.goal_omega * jnp.sum((x[10:13] - p.goal_omega) ** 2)
+    )
 
 
-STAGE_TERMS: tuple[Callable, ...] = (effort_cost, smooth_cost, rate_limit_cost, tilt_limit_cost, waypoint_cost,
-                                     running_pos_cost)
+STAGE_TERMS: tuple[Callable, ...] = (
+    effort_cost,
+    smooth_cost,
+    rate_limit_cost,
+    tilt_limit_cost,
+    waypoint_cost,
+    running_pos_cost,
+)
 TERMINAL_TERMS: tuple[Callable, ...] = (goal_cost,)
 
 
-def trajectory_cost(p: Problem, xs: Array, us: Array, stage_terms: Sequence[Callable] = STAGE_TERMS,
-                    terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> Array:
+def trajectory_cost(
+    p: Problem,
+    xs: Array,
+    us: Array,
+    stage_terms: Sequence[Callable] = STAGE_TERMS,
+    terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+) -> Array:
     """Total cost of states ``xs`` (T+1, 17) and commands ``us`` (T, n)."""
     t = jnp.arange(us.shape[0])
     stage = jax.vmap(lambda x, u, k: sum(term(p, x, u, k) for term in stage_terms))(xs[:-1], us, t)
@@ -348,10 +397,18 @@ def violations(model: Model, p: Problem, sol: Solution) -> dict:
 # --------------------------------------------------------------------------
 
 
-def shooting(model: Model, params: Params, p: Problem, us0: Array, *, iterations: int = 300,
-             optimizer: Optional[optax.GradientTransformation] = None, tol: float = 1e-6,
-             stage_terms: Sequence[Callable] = STAGE_TERMS,
-             terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> Solution:
+def shooting(
+    model: Model,
+    params: Params,
+    p: Problem,
+    us0: Array,
+    *,
+    iterations: int = 300,
+    optimizer: Optional[optax.GradientTransformation] = None,
+    tol: float = 1e-6,
+    stage_terms: Sequence[Callable] = STAGE_TERMS,
+    terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+) -> Solution:
     """Single shooting: optimise the (reparameterised) command sequence by gradient descent on the rollout cost.
 
     Args:
@@ -381,7 +438,9 @@ def straight_line_states(p: Problem) -> Array:
     return jnp.concatenate([pos, vel, rest], axis=-1)
 
 
-def _minimise(opt: optax.GradientTransformationExtraArgs, loss: Callable, v0: Any, iterations: int) -> tuple[Any, Array]:
+def _minimise(
+    opt: optax.GradientTransformationExtraArgs, loss: Callable, v0: Any, iterations: int
+) -> tuple[Any, Array]:
     """``iterations`` steps of ``opt`` on ``loss`` (lax.scan); the best iterate and the cost history.
 
     Line-search optimisers (``optax.lbfgs``) get ``value``, ``grad`` and ``value_fn``; others ignore them.
@@ -404,12 +463,23 @@ def _minimise(opt: optax.GradientTransformationExtraArgs, loss: Callable, v0: An
     return jax.tree.map(lambda a, b: jnp.where(final < best, a, b), v, best_v), hist
 
 
-def multiple_shooting(model: Model, params: Params, p: Problem, us0: Array, *, segments: int = 5,
-                      iterations: int = 300, inner: int = 100, rho: float = 10.0, rho_growth: float = 3.0,
-                      optimizer: Optional[optax.GradientTransformation] = None, tol: float = 1e-6,
-                      stage_terms: Sequence[Callable] = STAGE_TERMS,
-                      terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
-                      states0: Optional[Array] = None) -> Solution:
+def multiple_shooting(
+    model: Model,
+    params: Params,
+    p: Problem,
+    us0: Array,
+    *,
+    segments: int = 5,
+    iterations: int = 300,
+    inner: int = 100,
+    rho: float = 10.0,
+    rho_growth: float = 3.0,
+    optimizer: Optional[optax.GradientTransformation] = None,
+    tol: float = 1e-6,
+    stage_terms: Sequence[Callable] = STAGE_TERMS,
+    terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+    states0: Optional[Array] = None,
+) -> Solution:
     """Multiple shooting: ``segments`` equal pieces, each from its own (optimised) start state.
 
     Continuity ``x_end(segment k) = x_start(segment k+1)`` is enforced by an
@@ -438,8 +508,9 @@ def multiple_shooting(model: Model, params: Params, p: Problem, us0: Array, *, s
 
     # Segment starts and defects in units of the precision that matters: 1 cm, 1 cm/s, 1e-3 (quaternion),
     # 0.01 rad/s, 0.1 % of the hover command.
-    scale = jnp.concatenate([jnp.full((6,), 1e-2), jnp.full((4,), 1e-3), jnp.full((3,), 1e-2),
-                             jnp.full((n,), 1e-3) * p.u_hover]).astype(p.x0.dtype)
+    scale = jnp.concatenate(
+        [jnp.full((6,), 1e-2), jnp.full((4,), 1e-3), jnp.full((3,), 1e-2), jnp.full((n,), 1e-3) * p.u_hover]
+    ).astype(p.x0.dtype)
 
     def parts(v):
         z, s_scaled = v
@@ -466,8 +537,9 @@ def multiple_shooting(model: Model, params: Params, p: Problem, us0: Array, *, s
         _, _, d = parts(v)
         return (v, lam + r * d, jnp.minimum(r * rho_growth, 1e6)), costs
 
-    (v, _, _), hist = jax.lax.scan(outer, (v0, lam0, jnp.asarray(rho, p.x0.dtype)), None,
-                                   length=max(1, iterations // inner))
+    (v, _, _), hist = jax.lax.scan(
+        outer, (v0, lam0, jnp.asarray(rho, p.x0.dtype)), None, length=max(1, iterations // inner)
+    )
     hist = hist.reshape(-1)
     us, xs, d = parts(v)
     cost = trajectory_cost(p, xs, us, stage_terms, terminal_terms)
@@ -481,9 +553,18 @@ def multiple_shooting(model: Model, params: Params, p: Problem, us0: Array, *, s
 # --------------------------------------------------------------------------
 
 
-def ilqr(model: Model, params: Params, p: Problem, us0: Array, *, iterations: int = 100, tol: float = 1e-6,
-         mu0: float = 1e-2, stage_terms: Sequence[Callable] = STAGE_TERMS,
-         terminal_terms: Sequence[Callable] = TERMINAL_TERMS) -> tuple[Solution, Array, Array]:
+def ilqr(
+    model: Model,
+    params: Params,
+    p: Problem,
+    us0: Array,
+    *,
+    iterations: int = 100,
+    tol: float = 1e-6,
+    mu0: float = 1e-2,
+    stage_terms: Sequence[Callable] = STAGE_TERMS,
+    terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+) -> tuple[Solution, Array, Array]:
     """Iterative LQR on the reparameterised commands.
 
     Linearises the discrete step (``jax.jacfwd``) and takes the exact
@@ -554,8 +635,9 @@ def ilqr(model: Model, params: Params, p: Problem, us0: Array, *, iterations: in
             vxx = 0.5 * (vxx + vxx.T)
             return (vx, vxx, ok & good), (Kt, kt)
 
-        (_, _, ok), (K, k) = jax.lax.scan(body, (vx, vxx, jnp.asarray(True)),
-                                          (fx, fz, lx, lz, lxx, lxz, lzz), reverse=True)
+        (_, _, ok), (K, k) = jax.lax.scan(
+            body, (vx, vxx, jnp.asarray(True)), (fx, fz, lx, lz, lxx, lxz, lzz), reverse=True
+        )
         return K, k, ok
 
     zs0 = from_command(p, us0)
@@ -584,8 +666,16 @@ def ilqr(model: Model, params: Params, p: Problem, us0: Array, *, iterations: in
         cost = jnp.where(better, costs[i], cost)
         return (xs, zs, cost, mu, K_last, k_last, done, count), cost
 
-    init = (xs0, zs0, c0, jnp.asarray(mu0, xs0.dtype), zeros_K, jnp.zeros((T, n), xs0.dtype),
-            jnp.asarray(False), jnp.asarray(0))
+    init = (
+        xs0,
+        zs0,
+        c0,
+        jnp.asarray(mu0, xs0.dtype),
+        zeros_K,
+        jnp.zeros((T, n), xs0.dtype),
+        jnp.asarray(False),
+        jnp.asarray(0),
+    )
     (xs, zs, cost, _, K, k, done, count), hist = jax.lax.scan(iteration, init, None, length=iterations)
     sol = Solution(to_command(p, zs), xs, hist, cost, done, count, jnp.zeros((), xs.dtype))
     return sol, K, k
@@ -597,8 +687,16 @@ def step_jacobians(model: Model, params: Params, p: Problem, xs: Array, zs: Arra
     return jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(xs[:-1], zs)
 
 
-def tracking_gains(model: Model, params: Params, p: Problem, states: Array, commands: Array,
-                   q: Optional[Array] = None, r: float = 1.0, terminal: float = 10.0) -> Array:
+def tracking_gains(
+    model: Model,
+    params: Params,
+    p: Problem,
+    states: Array,
+    commands: Array,
+    q: Optional[Array] = None,
+    r: float = 1.0,
+    terminal: float = 10.0,
+) -> Array:
     """Time-varying LQR gains (T, n, 17) on ``z`` for tracking a trajectory: ``z = z̄ + K (x - x̄)``.
 
     A Riccati backward pass along the trajectory with the Jacobians of the
@@ -610,8 +708,11 @@ def tracking_gains(model: Model, params: Params, p: Problem, states: Array, comm
     """
     n = model.num_rotors
     dtype = states.dtype
-    qd = jnp.asarray([100.0] * 3 + [10.0] * 3 + [10.0] * 4 + [1.0] * 3 + [0.0] * n, dtype) if q is None \
+    qd = (
+        jnp.asarray([100.0] * 3 + [10.0] * 3 + [10.0] * 4 + [1.0] * 3 + [0.0] * n, dtype)
+        if q is None
         else jnp.asarray(q, dtype)
+    )
     qm = jnp.diag(qd)
     fx, fz = step_jacobians(model, params, p, states, from_command(p, commands))
     rm = r * jnp.eye(n, dtype=dtype)
@@ -688,17 +789,25 @@ def min_snap(waypoints: Any, times: Any) -> PiecewisePolynomial:
 
     for s in range(m):
         h = ts[s + 1] - ts[s]
-        r = np.zeros(nc); r[8 * s:8 * s + 8] = basis(0.0, 0); add(r, wp[s])
-        r = np.zeros(nc); r[8 * s:8 * s + 8] = basis(h, 0); add(r, wp[s + 1])
+        r = np.zeros(nc)
+        r[8 * s : 8 * s + 8] = basis(0.0, 0)
+        add(r, wp[s])
+        r = np.zeros(nc)
+        r[8 * s : 8 * s + 8] = basis(h, 0)
+        add(r, wp[s + 1])
     for d in (1, 2, 3):
-        r = np.zeros(nc); r[0:8] = basis(0.0, d); add(r, np.zeros(3))
-        r = np.zeros(nc); r[8 * (m - 1):8 * m] = basis(ts[-1] - ts[-2], d); add(r, np.zeros(3))
+        r = np.zeros(nc)
+        r[0:8] = basis(0.0, d)
+        add(r, np.zeros(3))
+        r = np.zeros(nc)
+        r[8 * (m - 1) : 8 * m] = basis(ts[-1] - ts[-2], d)
+        add(r, np.zeros(3))
     for s in range(m - 1):
         h = ts[s + 1] - ts[s]
         for d in (1, 2, 3, 4):
             r = np.zeros(nc)
-            r[8 * s:8 * s + 8] = basis(h, d)
-            r[8 * (s + 1):8 * (s + 1) + 8] = -basis(0.0, d)
+            r[8 * s : 8 * s + 8] = basis(h, d)
+            r[8 * (s + 1) : 8 * (s + 1) + 8] = -basis(0.0, d)
             add(r, np.zeros(3))
     a = np.asarray(rows)
     b = np.asarray(rhs)
@@ -707,8 +816,9 @@ def min_snap(waypoints: Any, times: Any) -> PiecewisePolynomial:
     return PiecewisePolynomial(sol[:nc].reshape(m, 8, 3), ts)
 
 
-def flat_states_and_commands(model: Model, params: Params, ref: Callable[[np.ndarray, int], np.ndarray],
-                             times: np.ndarray, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def flat_states_and_commands(
+    model: Model, params: Params, ref: Callable[[np.ndarray, int], np.ndarray], times: np.ndarray, yaw: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Differential flatness: states (N, 17) and rotor commands (N, n) that fly ``ref`` (yaw held).
 
     ``ref(t, d)`` gives the d-th derivative of the position (N, 3). Thrust and
@@ -757,13 +867,18 @@ def tracked_commands(model: Model, params: Params, p: Problem, poly: "PiecewiseP
     dt = float(p.dt)
     ts = t0 + dt * np.arange(p.horizon + 1)
     dtype = p.x0.dtype
-    ref = controllers.Reference(pos=jnp.asarray(poly(ts), dtype), vel=jnp.asarray(poly(ts, 1), dtype),
-                                acc=jnp.asarray(poly(ts, 2), dtype), jerk=jnp.asarray(poly(ts, 3), dtype),
-                                yaw=jnp.zeros(len(ts), dtype))
+    ref = controllers.Reference(
+        pos=jnp.asarray(poly(ts), dtype),
+        vel=jnp.asarray(poly(ts, 1), dtype),
+        acc=jnp.asarray(poly(ts, 2), dtype),
+        jerk=jnp.asarray(poly(ts, 3), dtype),
+        yaw=jnp.zeros(len(ts), dtype),
+    )
     at = lambda t: jax.tree.map(lambda a: a[jnp.clip(jnp.round(t / dt).astype(jnp.int32), 0, len(ts) - 1)], ref)
     gains = controllers.geometric_gains(dtype, kr=200.0, kw=25.0)  # tame enough for a 20 ms control period
-    _, us = controllers.track(model, params, controllers.geometric(model, gains), at, vec_to_state(p.x0),
-                              dt, p.horizon, substeps=4)
+    _, us = controllers.track(
+        model, params, controllers.geometric(model, gains), at, vec_to_state(p.x0), dt, p.horizon, substeps=4
+    )
     return us
 
 
@@ -784,17 +899,28 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
       ``t_flip``, fix the direction and make it exactly one turn.
     """
     dtype = params.mass.dtype
-    x0 = State(pos=jnp.asarray(kw.pop("start", (0.0, 0.0, 1.0)), dtype), vel=jnp.zeros(3, dtype),
-               quat=jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype), omega=jnp.zeros(3, dtype),
-               rotor=jnp.full((model.num_rotors,), hover_command(params), dtype))
+    x0 = State(
+        pos=jnp.asarray(kw.pop("start", (0.0, 0.0, 1.0)), dtype),
+        vel=jnp.zeros(3, dtype),
+        quat=jnp.asarray([1.0, 0.0, 0.0, 0.0], dtype),
+        omega=jnp.zeros(3, dtype),
+        rotor=jnp.full((model.num_rotors,), hover_command(params), dtype),
+    )
     hover = jnp.full((model.num_rotors,), hover_command(params), dtype)
     if name == "goto":
         dt = kw.pop("dt", 0.02)
         duration = kw.pop("duration", 1.5)
         goal = kw.pop("goal", (1.0, 0.5, 1.5))
         horizon = int(round(duration / dt))
-        prob = problem(params, x0, horizon=horizon, dt=dt, goal_pos=goal,
-                       cost_weights=weights(running_pos=kw.pop("running_pos", 0.0)), **kw)
+        prob = problem(
+            params,
+            x0,
+            horizon=horizon,
+            dt=dt,
+            goal_pos=goal,
+            cost_weights=weights(running_pos=kw.pop("running_pos", 0.0)),
+            **kw,
+        )
         return prob, jnp.tile(hover, (horizon, 1))
     if name == "waypoints":
         dt = kw.pop("dt", 0.02)
@@ -812,11 +938,25 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
         t_mid = kw.pop("t_flip", 0.55)
         spread = kw.pop("flip_time", 0.12)
         # Level, 90°, 180°, 270°, level again, a quarter turn every `spread` seconds: exactly one turn.
-        wps = [{"t": t_mid + (i - 2) * spread, "quat": rot.quat_from_axis_angle(jnp.array([1.0, 0.0, 0.0]), math.pi / 2 * i), "att_w": 1.0}
-               for i in range(5)]
-        prob = problem(params, x0, horizon=horizon, dt=dt, goal_pos=np.asarray(x0.pos), waypoints=wps,
-                       cost_weights=weights(goal_pos=300.0, goal_vel=30.0, goal_att=100.0, goal_omega=3.0,
-                                            waypoint_att=30.0), max_rate=(30.0, 10.0, 10.0), **kw)
+        wps = [
+            {
+                "t": t_mid + (i - 2) * spread,
+                "quat": rot.quat_from_axis_angle(jnp.array([1.0, 0.0, 0.0]), math.pi / 2 * i),
+                "att_w": 1.0,
+            }
+            for i in range(5)
+        ]
+        prob = problem(
+            params,
+            x0,
+            horizon=horizon,
+            dt=dt,
+            goal_pos=np.asarray(x0.pos),
+            waypoints=wps,
+            cost_weights=weights(goal_pos=300.0, goal_vel=30.0, goal_att=100.0, goal_omega=3.0, waypoint_att=30.0),
+            max_rate=(30.0, 10.0, 10.0),
+            **kw,
+        )
         return prob, flip_warm_start(model, params, prob, t_mid, spread)
     raise ValueError(f"task = {name!r}, expected 'goto', 'waypoints' or 'flip'")
 
@@ -867,8 +1007,9 @@ def flip_warm_start(model: Model, params: Params, p: Problem, t_mid: float, spre
 SOLVERS = ("ilqr", "shooting", "multiple_shooting")
 
 
-def solve(model: Model, params: Params, p: Problem, us0: Array, solver: str = "ilqr", iterations: int = 100,
-          **options: Any) -> Solution:
+def solve(
+    model: Model, params: Params, p: Problem, us0: Array, solver: str = "ilqr", iterations: int = 100, **options: Any
+) -> Solution:
     """One of :data:`SOLVERS` by name, with its keyword ``options``; jit it (static ``solver``) or ``vmap`` it."""
     if solver == "ilqr":
         return ilqr(model, params, p, us0, iterations=iterations, **options)[0]

@@ -8,7 +8,9 @@ from quadjax import cli
 
 def test_simulate_writes_npz_and_plot(tmp_path, capsys):
     out, plot = tmp_path / "fleet.npz", tmp_path / "fleet.png"
-    rc = cli.main(["simulate", "--num", "8", "--duration", "1.0", "--record-every", "5", "--out", str(out), "--plot", str(plot)])
+    rc = cli.main(
+        ["simulate", "--num", "8", "--duration", "1.0", "--record-every", "5", "--out", str(out), "--plot", str(plot)]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "M vehicle-steps/s" in text and "within 5 cm" in text
@@ -21,8 +23,28 @@ def test_simulate_writes_npz_and_plot(tmp_path, capsys):
 
 def test_simulate_open_loop_hover_stays_put(tmp_path):
     out = tmp_path / "hover.npz"
-    rc = cli.main(["simulate", "--num", "4", "--duration", "0.5", "--open-loop", "--tilt", "0", "--spread", "0",
-                   "--param-spread", "0", "--integrator", "euler", "--formulation", "body", "--out", str(out)])
+    rc = cli.main(
+        [
+            "simulate",
+            "--num",
+            "4",
+            "--duration",
+            "0.5",
+            "--open-loop",
+            "--tilt",
+            "0",
+            "--spread",
+            "0",
+            "--param-spread",
+            "0",
+            "--integrator",
+            "euler",
+            "--formulation",
+            "body",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     pos = np.load(out)["pos"]
     np.testing.assert_allclose(pos, np.broadcast_to([0, 0, 1.0], pos.shape), atol=1e-4)
@@ -63,8 +85,24 @@ def test_optimize_writes_json_and_plot(tmp_path, capsys):
 
     from quadjax.cli import main
 
-    rc = main(["optimize", "--task", "goto", "--goal", "0.2,0,1", "--duration", "0.6", "--iterations", "50",
-               "--json", str(tmp_path / "sol.json"), "--plot", str(tmp_path / "sol.png"), "--quiet"])
+    rc = main(
+        [
+            "optimize",
+            "--task",
+            "goto",
+            "--goal",
+            "0.2,0,1",
+            "--duration",
+            "0.6",
+            "--iterations",
+            "50",
+            "--json",
+            str(tmp_path / "sol.json"),
+            "--plot",
+            str(tmp_path / "sol.png"),
+            "--quiet",
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
     assert "constraint violations:" in out and "cost" in out
@@ -87,16 +125,39 @@ def test_identify_csv_with_column_mapping_and_units(tmp_path, capsys):
 
     nominal = qj.preset("crazyflie21", dtype=jnp.float64)
     true = nominal.replace(thrust_coef=nominal.thrust_coef * 1.05)
-    log = excitation_flight(true, duration=6.0, controller_params=nominal, seed=7,
-                            noise=SensorNoise(pos=None, quat=None))
+    log = excitation_flight(
+        true, duration=6.0, controller_params=nominal, seed=7, noise=SensorNoise(pos=None, quat=None)
+    )
     cols = np.c_[log.time * 1e3, log.commands, np.degrees(log.gyro), log.accel / 9.80665]
     header = "t_ms,m1,m2,m3,m4,gx,gy,gz,ax,ay,az"
     np.savetxt(tmp_path / "flight.csv", cols, delimiter=",", header=header, comments="")
-    maps = ["time=t_ms"] + [f"motor.m{i}=m{i}" for i in range(1, 5)] + [f"gyro.{a}=g{a}" for a in "xyz"] \
+    maps = (
+        ["time=t_ms"]
+        + [f"motor.m{i}=m{i}" for i in range(1, 5)]
+        + [f"gyro.{a}=g{a}" for a in "xyz"]
         + [f"acc.{a}=a{a}" for a in "xyz"]
-    argv = ["identify", str(tmp_path / "flight.csv"), "--mass", "0.027", "--motor-unit", "rpm", "--time-unit", "ms",
-            "--gyro-unit", "deg_s", "--acc-unit", "g", "--fit", "C_F,Ixx,Iyy,tau", "--fix", "Izz=2.173e-5",
-            "--json", str(tmp_path / "r.json"), "--quiet"]
+    )
+    argv = [
+        "identify",
+        str(tmp_path / "flight.csv"),
+        "--mass",
+        "0.027",
+        "--motor-unit",
+        "rpm",
+        "--time-unit",
+        "ms",
+        "--gyro-unit",
+        "deg_s",
+        "--acc-unit",
+        "g",
+        "--fit",
+        "C_F,Ixx,Iyy,tau",
+        "--fix",
+        "Izz=2.173e-5",
+        "--json",
+        str(tmp_path / "r.json"),
+        "--quiet",
+    ]
     for m in maps:
         argv += ["--map", m]
     assert main(argv) == 0
@@ -120,12 +181,27 @@ def test_identify_each_with_per_log_time_ranges(tmp_path, capsys):
     true = nominal.replace(thrust_coef=nominal.thrust_coef * 1.05)
     paths = []
     for k in range(2):
-        log = excitation_flight(true, duration=4.0, controller_params=nominal, seed=50 + k,
-                                noise=SensorNoise(pos=None, quat=None))
+        log = excitation_flight(
+            true, duration=4.0, controller_params=nominal, seed=50 + k, noise=SensorNoise(pos=None, quat=None)
+        )
         paths.append(tmp_path / f"f{k + 1}.npz")
         save_npz(paths[-1], log)
-    argv = ["identify", *map(str, paths), "--mass", "0.027", "--motor-unit", "rpm", "--fit", "C_F", "--each",
-            "--time", "2@1:4", "--json", str(tmp_path / "r.json"), "--quiet"]
+    argv = [
+        "identify",
+        *map(str, paths),
+        "--mass",
+        "0.027",
+        "--motor-unit",
+        "rpm",
+        "--fit",
+        "C_F",
+        "--each",
+        "--time",
+        "2@1:4",
+        "--json",
+        str(tmp_path / "r.json"),
+        "--quiet",
+    ]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "consistency across logs" in out and "f1.npz" in out

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _vehicles import NOMINAL, TRUE
 
 from quadjax import design as D
 from quadjax import identify as I
@@ -22,8 +23,6 @@ from quadjax.dynamics import specific_force
 from quadjax.model import Model
 from quadjax.simulate import rollout
 from quadjax.synthetic import SensorNoise, excitation_flight, replica
-
-from _vehicles import NOMINAL, TRUE
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TRIMS = (np.array([2e-5, -1e-5, 5e-6]), np.array([-2e-5, 1e-5, -5e-6]))
@@ -37,8 +36,21 @@ def err(fitted, name):
 def designed(tmp_path_factory):
     """The command line, as a user runs it: the design of the default interest for the nominal crazyflie21."""
     out = tmp_path_factory.mktemp("design")
-    rc = main(["design", "--duration", "20", "--steps", "150", "--out", str(out / "design.csv"),
-               "--json", str(out / "design.json"), "--plot", str(out / "design.png")])
+    rc = main(
+        [
+            "design",
+            "--duration",
+            "20",
+            "--steps",
+            "150",
+            "--out",
+            str(out / "design.csv"),
+            "--json",
+            str(out / "design.json"),
+            "--plot",
+            str(out / "design.png"),
+        ]
+    )
     assert rc == 0
     return out
 
@@ -49,8 +61,14 @@ def test_designed_manoeuvre_identifies_the_inertia_where_a_figure8_does_not(desi
     assert {"motor_scale_1", "com_x", "com_y", "torque_bias_x"} <= set(fit)
     ref = D.read_csv(designed / "design.csv")
     for k in range(2):
-        common = dict(duration=20.0, controller_params=NOMINAL, seed=60 + k, imperfections=replica(k),
-                      excitation=0.0, torque_bias=TRIMS[k])
+        common = dict(
+            duration=20.0,
+            controller_params=NOMINAL,
+            seed=60 + k,
+            imperfections=replica(k),
+            excitation=0.0,
+            torque_bias=TRIMS[k],
+        )
         log = excitation_flight(TRUE, path=ref, **common)
         fitted, rep = I.identify(log, NOMINAL, fit, progress=False)
         for name in ("Ixx", "Iyy", "Izz"):
@@ -85,7 +103,14 @@ def test_design_csv_json_and_limits(designed):
     header = (designed / "design.csv").read_text().splitlines()[0]
     assert header == ",".join(D.CSV_COLUMNS)
     table = np.loadtxt(designed / "design.csv", delimiter=",", skiprows=1)
-    t, pos, vel, acc, yaw, yaw_rate = table[:, 0], table[:, 1:4], table[:, 4:7], table[:, 7:10], table[:, 10], table[:, 11]
+    t, pos, vel, acc, yaw, yaw_rate = (
+        table[:, 0],
+        table[:, 1:4],
+        table[:, 4:7],
+        table[:, 7:10],
+        table[:, 10],
+        table[:, 11],
+    )
     assert t[0] == 0.0 and t[-1] == pytest.approx(20.0) and np.allclose(np.diff(t), 1 / 500.0, atol=1e-6)
     for k in (0, -1):  # starts and ends in hover at the centre
         np.testing.assert_allclose(pos[k], [0.0, 0.0, 1.0], atol=1e-6)
@@ -124,24 +149,39 @@ def test_information_against_finite_differences():
     def outputs(theta):  # a second formulation of the windows: a plain loop, params set by hand
         out = []
         ixx, cm, tau, bx, s1 = theta
-        p = NOMINAL.replace(inertia=NOMINAL.inertia.at[0].multiply(jnp.exp(ixx)),
-                            moment_coef=NOMINAL.moment_coef * jnp.exp(cm),
-                            tau_up=NOMINAL.tau_up * jnp.exp(tau), tau_down=NOMINAL.tau_down * jnp.exp(tau))
+        p = NOMINAL.replace(
+            inertia=NOMINAL.inertia.at[0].multiply(jnp.exp(ixx)),
+            moment_coef=NOMINAL.moment_coef * jnp.exp(cm),
+            tau_up=NOMINAL.tau_up * jnp.exp(tau),
+            tau_down=NOMINAL.tau_down * jnp.exp(tau),
+        )
         e = jnp.exp(jnp.stack([s1, 0.0 * s1, 0.0 * s1, 0.0 * s1]))
         root = jnp.sqrt(e / e.mean())
         for w in range(4):
             k0 = 20 * w
             s0 = jax.tree.map(lambda x: x[k0], states)
             s0 = s0.replace(rotor=s0.rotor * root)
-            traj = rollout(model, p, s0, cmds[k0:k0 + 20] * root[None, :], dt,
-                           ext_torque=jnp.stack([1e-5 * bx, 0.0 * bx, 0.0 * bx]))
+            traj = rollout(
+                model,
+                p,
+                s0,
+                cmds[k0 : k0 + 20] * root[None, :],
+                dt,
+                ext_torque=jnp.stack([1e-5 * bx, 0.0 * bx, 0.0 * bx]),
+            )
             acc = specific_force(model, p, traj)
             out.append(jnp.concatenate([traj.omega.ravel() / 0.02, acc.ravel() / 0.2]))
         return jnp.concatenate(out)
 
     h = 1e-5
-    jac = np.stack([(np.asarray(outputs(jnp.asarray(np.eye(5)[i] * h))) - np.asarray(outputs(jnp.asarray(-np.eye(5)[i] * h))))
-                    / (2 * h) for i in range(5)], axis=1)
+    jac = np.stack(
+        [
+            (np.asarray(outputs(jnp.asarray(np.eye(5)[i] * h))) - np.asarray(outputs(jnp.asarray(-np.eye(5)[i] * h))))
+            / (2 * h)
+            for i in range(5)
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(info, jac.T @ jac, rtol=1e-5, atol=1e-6 * np.abs(info).max())
 
 

@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 import pytest
+from _vehicles import NOMINAL
 
 from quadjax import diagnose as G
 from quadjax import identify as I
@@ -17,16 +18,24 @@ from quadjax.cli import main
 from quadjax.logs import LogError, load_log
 from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight
 
-from _vehicles import NOMINAL
-
 NOISE = SensorNoise(gyro=0.02, accel=0.2, pos=5e-4, quat=5e-3)
 
 
 def hover(seed, **imp):
     """20 s at 100 Hz, set-points within ±5 cm held 5 s, no excitation: a hover flight."""
-    return excitation_flight(NOMINAL, duration=20.0, rate=100.0, excitation=0.0, box=0.05, setpoint_every=5.0,
-                             max_yaw=0.1, noise=NOISE, imperfections=Imperfections(**imp), seed=seed,
-                             source=f"hover{seed}")
+    return excitation_flight(
+        NOMINAL,
+        duration=20.0,
+        rate=100.0,
+        excitation=0.0,
+        box=0.05,
+        setpoint_every=5.0,
+        max_yaw=0.1,
+        noise=NOISE,
+        imperfections=Imperfections(**imp),
+        seed=seed,
+        source=f"hover{seed}",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +73,9 @@ def without_imu(log, yaw=True):
     """What a CrazyPAD-style log holds: position, the estimator's roll (and yaw) and world-frame acceleration."""
     e = np.asarray(rot.quat_to_euler(log.quat))
     acc_world = np.asarray(rot.quat_rotate(log.quat, log.accel)) - np.array([0.0, 0.0, float(NOMINAL.gravity)])
-    return log.replace(quat=None, gyro=None, accel=None, roll=e[:, 0], yaw=e[:, 2] if yaw else None,
-                       acc_world=acc_world)
+    return log.replace(
+        quat=None, gyro=None, accel=None, roll=e[:, 0], yaw=e[:, 2] if yaw else None, acc_world=acc_world
+    )
 
 
 def test_identify_motor_scales_from_a_log_without_imu():
@@ -77,8 +87,10 @@ def test_identify_motor_scales_from_a_log_without_imu():
     assert s[2] / np.delete(s, 2).mean() == pytest.approx(0.9, abs=0.02)
     assert all(rep.identifiability[f"motor_scale_{k}"] == "identified" for k in range(1, 5))
     assert rep.settings["signals"] == ["pos", "roll", "yaw", "acc_world"]
-    assert any("windows start from the logged angles (roll logged, pitch from acc_world, yaw logged)" in n
-               for n in rep.identifiability["notes"])
+    assert any(
+        "windows start from the logged angles (roll logged, pitch from acc_world, yaw logged)" in n
+        for n in rep.identifiability["notes"]
+    )
 
 
 def real(shared_data, name):
@@ -134,12 +146,28 @@ def test_cli_json_plot_and_errors(tmp_path, healthy, capsys):
     paths = []
     for k, log in enumerate([hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0))] + healthy):
         p = tmp_path / f"f{k}.csv"
-        cols = {"time": log.time, **{f"motor.m{i + 1}": log.commands[:, i] for i in range(4)},
-                **{f"pos.{a}": log.pos[:, i] for i, a in enumerate("xyz")}}
+        cols = {
+            "time": log.time,
+            **{f"motor.m{i + 1}": log.commands[:, i] for i in range(4)},
+            **{f"pos.{a}": log.pos[:, i] for i, a in enumerate("xyz")},
+        }
         np.savetxt(p, np.column_stack(list(cols.values())), delimiter=",", header=",".join(cols), comments="")
         paths.append(str(p))
-    rc = main(["diagnose", paths[0], *sum((["--reference", p] for p in paths[1:]), []), "--mass", "0.027",
-               "--motor-unit", "rpm", "--json", str(tmp_path / "d.json"), "--plot", str(tmp_path / "d.png")])
+    rc = main(
+        [
+            "diagnose",
+            paths[0],
+            *sum((["--reference", p] for p in paths[1:]), []),
+            "--mass",
+            "0.027",
+            "--motor-unit",
+            "rpm",
+            "--json",
+            str(tmp_path / "d.json"),
+            "--plot",
+            str(tmp_path / "d.png"),
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and "M3 (back-left): -" in out and "damaged propeller or motor? (the weakest)" in out
     assert "g per rotor" in out
@@ -150,8 +178,13 @@ def test_cli_json_plot_and_errors(tmp_path, healthy, capsys):
     assert (tmp_path / "d.png").stat().st_size > 0
     # Bad input: a log without position or velocity, a log with too little hover, no reference.
     bare = tmp_path / "bare.csv"
-    np.savetxt(bare, np.column_stack([healthy[0].time, healthy[0].commands]), delimiter=",",
-               header="time,motor.m1,motor.m2,motor.m3,motor.m4", comments="")
+    np.savetxt(
+        bare,
+        np.column_stack([healthy[0].time, healthy[0].commands]),
+        delimiter=",",
+        header="time,motor.m1,motor.m2,motor.m3,motor.m4",
+        comments="",
+    )
     assert main(["diagnose", str(bare), "--reference", paths[1], "--mass", "0.027", "--motor-unit", "rpm"]) == 2
     assert "no position or velocity" in capsys.readouterr().err
     short = healthy[0]

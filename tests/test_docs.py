@@ -58,9 +58,14 @@ def test_docs_build_strict(tmp_path):
     """``mkdocs build --strict``: a broken link or an API reference that does not resolve fails."""
     pytest.importorskip("mkdocs")
     pytest.importorskip("mkdocstrings")
-    run = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300,
-                         env={"NO_MKDOCS_2_WARNING": "1", "PATH": "/usr/bin:/bin"})
+    run = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={"NO_MKDOCS_2_WARNING": "1", "PATH": "/usr/bin:/bin"},
+    )
     assert run.returncode == 0, run.stderr[-3000:]
     api = (tmp_path / "site" / "reference" / "sysid" / "index.html").read_text()
     assert 'id="quadjax.identify.identify"' in api and 'id="quadjax.logs.euler_estimate"' in api

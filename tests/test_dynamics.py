@@ -36,8 +36,16 @@ def test_hover_is_an_equilibrium(formulation):
 
 
 def test_hover_command_balances_weight_with_affine_thrust():
-    params = qj.make_params(mass=0.03, inertia=(1e-5, 1e-5, 2e-5), arm_length=0.04, thrust_coef=1.2e-10,
-                            moment_coef=1e-12, thrust_lin=2e-7, thrust_const=1e-3, dtype=F64)
+    params = qj.make_params(
+        mass=0.03,
+        inertia=(1e-5, 1e-5, 2e-5),
+        arm_length=0.04,
+        thrust_coef=1.2e-10,
+        moment_coef=1e-12,
+        thrust_lin=2e-7,
+        thrust_const=1e-3,
+        dtype=F64,
+    )
     u = qj.hover_command(params)
     f = params.thrust_const + params.thrust_lin * u + params.thrust_coef * u**2
     np.testing.assert_allclose(4 * f, params.mass * params.gravity, rtol=1e-12)
@@ -81,9 +89,17 @@ def test_linear_drag_terminal_velocity():
     np.testing.assert_allclose(traj.vel[:, 2], -(m * g / k) * (1 - np.exp(-k * t / m)), atol=1e-10)
 
 
-def _torque_free(formulation="quaternion", gyroscopic=False, rotor=np.zeros(4), rotor_inertia=0.0):
-    params = qj.make_params(mass=0.03, inertia=(1.0e-5, 2.0e-5, 2.8e-5), arm_length=0.04, thrust_coef=1e-30,
-                            moment_coef=0.0, gravity=0.0, rotor_inertia=rotor_inertia, dtype=F64)
+def _torque_free(formulation="quaternion", gyroscopic=False, rotor=(0.0, 0.0, 0.0, 0.0), rotor_inertia=0.0):
+    params = qj.make_params(
+        mass=0.03,
+        inertia=(1.0e-5, 2.0e-5, 2.8e-5),
+        arm_length=0.04,
+        thrust_coef=1e-30,
+        moment_coef=0.0,
+        gravity=0.0,
+        rotor_inertia=rotor_inertia,
+        dtype=F64,
+    )
     model = qj.Model(formulation=formulation, motor_lag=False, drag=False, gyroscopic=gyroscopic)
     s0 = qj.initial_state(model, params, omega=(0.02, 8.0, 0.03), rotor=rotor)
     return model, params, s0
@@ -128,7 +144,9 @@ def _maneuver_commands(params, n_steps, dt):
     t = dt * np.arange(n_steps)[:, None]
     hover = float(qj.hover_command(params))
     phase = np.array([0.0, 1.3, 2.1, 3.7])
-    return jnp.asarray(hover * (1.0 + 0.01 * np.sin(2 * np.pi * 1.5 * t + phase) + 0.01 * np.array([1, -1, 1, -1]) * np.cos(3.0 * t)))
+    return jnp.asarray(
+        hover * (1.0 + 0.01 * np.sin(2 * np.pi * 1.5 * t + phase) + 0.01 * np.array([1, -1, 1, -1]) * np.cos(3.0 * t))
+    )
 
 
 def test_formulations_agree():
@@ -138,7 +156,9 @@ def test_formulations_agree():
     out = {}
     for formulation in ("quaternion", "euler", "body"):
         model = qj.Model(formulation=formulation)
-        s0 = qj.initial_state(model, params, pos=(0, 0, 1.0), vel=(0.3, -0.2, 0.1), euler=(0.2, -0.3, 0.5), omega=(0.5, -0.4, 0.3))
+        s0 = qj.initial_state(
+            model, params, pos=(0, 0, 1.0), vel=(0.3, -0.2, 0.1), euler=(0.2, -0.3, 0.5), omega=(0.5, -0.4, 0.3)
+        )
         traj = jitted_rollout(model)(params, s0, u, dt)
         out[formulation] = jax.tree.map(np.asarray, qj.to_quaternion_state(traj))
     ref = out["quaternion"]
@@ -233,7 +253,14 @@ def test_x_wrench_equals_seed_matrix_form():
     u = jnp.asarray([15000.0, 16000.0, 17000.0, 18000.0], F64)
     thrust, torque = qj.dynamics.body_wrench(model, params, u, jnp.zeros(4), jnp.zeros(3))
     cf, cm, lc = float(params.thrust_coef), float(params.moment_coef), 0.046 * np.cos(np.pi / 4)
-    mat = np.array([[cf, cf, cf, cf], [-cf * lc, -cf * lc, cf * lc, cf * lc], [-cf * lc, cf * lc, cf * lc, -cf * lc], [-cm, cm, -cm, cm]])
+    mat = np.array(
+        [
+            [cf, cf, cf, cf],
+            [-cf * lc, -cf * lc, cf * lc, cf * lc],
+            [-cf * lc, cf * lc, cf * lc, -cf * lc],
+            [-cm, cm, -cm, cm],
+        ]
+    )
     np.testing.assert_allclose(np.concatenate([[thrust], torque]), mat @ np.asarray(u) ** 2, rtol=1e-12)
 
 
@@ -244,7 +271,9 @@ def test_plus_wrench_equals_seed_000():
     thrust, torque = qj.dynamics.body_wrench(model, params, jnp.sqrt(w2), jnp.zeros(4), jnp.zeros(3))
     k, b, L = float(params.thrust_coef), float(params.moment_coef), 0.046
     np.testing.assert_allclose(thrust, k * w2.sum(), rtol=1e-12)
-    np.testing.assert_allclose(torque, [L * k * (w2[0] - w2[2]), L * k * (w2[1] - w2[3]), b * (w2[0] - w2[1] + w2[2] - w2[3])], rtol=1e-12)
+    np.testing.assert_allclose(
+        torque, [L * k * (w2[0] - w2[2]), L * k * (w2[1] - w2[3]), b * (w2[0] - w2[1] + w2[2] - w2[3])], rtol=1e-12
+    )
 
 
 def test_hexacopter_hovers_and_rolls_the_right_way():
@@ -274,7 +303,15 @@ def test_external_force_and_torque():
     model = qj.Model(motor_lag=False, drag=False)
     params = cf21()
     s0 = qj.initial_state(model, params, euler=(0.0, 0.0, np.pi / 2))
-    s1 = qj.step(model, params, s0, s0.rotor, 0.01, ext_force=jnp.asarray([0.027, 0.0, 0.0]), ext_torque=jnp.asarray([0.0, 0.0, 2.173e-5 * 0 + 1e-6]))
+    s1 = qj.step(
+        model,
+        params,
+        s0,
+        s0.rotor,
+        0.01,
+        ext_force=jnp.asarray([0.027, 0.0, 0.0]),
+        ext_torque=jnp.asarray([0.0, 0.0, 2.173e-5 * 0 + 1e-6]),
+    )
     np.testing.assert_allclose(s1.vel, [0.01, 0.0, 0.0], atol=1e-12)  # a = F/m = 1 m/s² along world x
     np.testing.assert_allclose(s1.omega[2], 1e-6 / float(params.inertia[2]) * 0.01, rtol=1e-9)
 
@@ -284,8 +321,12 @@ def test_hot_path_rates_equal_newton_euler_from_the_public_wrench(formulation):
     # The integrator uses pre-scaled coefficients; recompute the same derivatives from
     # body_wrench (N, N m) and textbook Newton-Euler to check the scaling.
     model = qj.Model(formulation=formulation, gyroscopic=True)
-    params = cf21().replace(thrust_lin=jnp.asarray(1e-7, F64), thrust_const=jnp.asarray(2e-3, F64),
-                            rotor_inertia=jnp.asarray(4e-8, F64), drag=jnp.asarray(np.diag([0.01, 0.02, 0.03]) + 0.002, F64))
+    params = cf21().replace(
+        thrust_lin=jnp.asarray(1e-7, F64),
+        thrust_const=jnp.asarray(2e-3, F64),
+        rotor_inertia=jnp.asarray(4e-8, F64),
+        drag=jnp.asarray(np.diag([0.01, 0.02, 0.03]) + 0.002, F64),
+    )
     s = qj.initial_state(model, params, vel=(0.5, -0.3, 0.2), euler=(0.3, -0.2, 1.0), omega=(1.0, -2.0, 0.7))
     rotor = jnp.asarray([15000.0, 16000.0, 17000.0, 18000.0], F64)
     rate = jnp.asarray([1e4, -2e4, 3e4, -1e4], F64)

@@ -69,8 +69,16 @@ def test_env_step_equals_core_rollout():
     qs = s.pipeline_state
     p0 = env.nominal
     u = qj.thrust_to_command(p0, (1 + a) * p0.mass * p0.gravity / 4)
-    ref = qj.rollout(env.model, qs.params, qs.vehicle, u, env.control_dt / env.substeps, num_steps=env.substeps,
-                     trajectory=False, ext_force=qs.wind)
+    ref = qj.rollout(
+        env.model,
+        qs.params,
+        qs.vehicle,
+        u,
+        env.control_dt / env.substeps,
+        num_steps=env.substeps,
+        trajectory=False,
+        ext_force=qs.wind,
+    )
     for name in ("pos", "vel", "quat", "omega", "rotor"):
         np.testing.assert_allclose(getattr(s1.pipeline_state.vehicle, name), getattr(ref, name), rtol=1e-12, atol=1e-12)
     assert float(jnp.linalg.norm(qs.wind)) > 0
@@ -174,15 +182,24 @@ def test_ctbr_actions_follow_the_documented_signs():
 def test_termination_far_upside_down_and_crash_reward():
     env = _env(randomization=NONE, start_radius=0.0, start_tilt=0.0)
     s = env.reset(KEY)
-    far = s.replace(pipeline_state=s.pipeline_state.replace(
-        vehicle=s.pipeline_state.vehicle.replace(pos=jnp.array([0.0, 0.0, 2.5]))))
+    far = s.replace(
+        pipeline_state=s.pipeline_state.replace(
+            vehicle=s.pipeline_state.vehicle.replace(pos=jnp.array([0.0, 0.0, 2.5]))
+        )
+    )
     out = env.step(far, jnp.zeros(4))
     assert float(out.done) == 1.0 and float(out.reward) == -env.weights.crash
-    flipped = s.replace(pipeline_state=s.pipeline_state.replace(
-        vehicle=s.pipeline_state.vehicle.replace(quat=jnp.array([0.0, 1.0, 0.0, 0.0]))))
+    flipped = s.replace(
+        pipeline_state=s.pipeline_state.replace(
+            vehicle=s.pipeline_state.vehicle.replace(quat=jnp.array([0.0, 1.0, 0.0, 0.0]))
+        )
+    )
     assert float(env.step(flipped, jnp.zeros(4)).done) == 1.0
-    nan = s.replace(pipeline_state=s.pipeline_state.replace(
-        vehicle=s.pipeline_state.vehicle.replace(vel=jnp.array([np.nan, 0.0, 0.0]))))
+    nan = s.replace(
+        pipeline_state=s.pipeline_state.replace(
+            vehicle=s.pipeline_state.vehicle.replace(vel=jnp.array([np.nan, 0.0, 0.0]))
+        )
+    )
     out = env.step(nan, jnp.zeros(4))
     assert float(out.done) == 1.0 and np.isfinite(np.asarray(out.obs)).all()
 
@@ -259,7 +276,10 @@ def test_body_rate_command_signs():
         cmd = jnp.zeros(3).at[axis].set(1.0)
         u = qj.control.body_rate_command(model, p, p.mass * p.gravity, cmd, jnp.zeros(3))
         force, torque = qj.dynamics.body_wrench(model, p, u, jnp.zeros(4), jnp.zeros(3))
-        assert float(torque[axis]) > 0 and np.abs(np.delete(np.asarray(torque), axis)).max() < 1e-9 * abs(float(torque[axis])) + 1e-15
+        assert (
+            float(torque[axis]) > 0
+            and np.abs(np.delete(np.asarray(torque), axis)).max() < 1e-9 * abs(float(torque[axis])) + 1e-15
+        )
         expected = 25.0 if axis < 2 else 8.0
         assert float(torque[axis]) == pytest.approx(float(p.inertia[axis]) * expected, rel=1e-6)
 
@@ -268,8 +288,9 @@ def _run(script: str, devices: int = 1, timeout: int = 600) -> str:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     if devices > 1:
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(script)], env=env, capture_output=True, text=True, timeout=timeout
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc.stdout
 
@@ -355,8 +376,13 @@ def test_train_hover_example_runs(tmp_path):
     # The example end to end at a tiny budget: trains, evaluates, writes its three files.
     example = os.path.join(os.path.dirname(__file__), "..", "examples", "train_hover_ppo.py")
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, example, "--timesteps", "131072", "--evals", "2", "--episodes", "64",
-                           "--out", str(tmp_path)], env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, example, "--timesteps", "131072", "--evals", "2", "--episodes", "64", "--out", str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "evaluation on 64 episodes" in proc.stdout
     result = json.loads((tmp_path / "evaluation.json").read_text())
@@ -365,8 +391,24 @@ def test_train_hover_example_runs(tmp_path):
     assert (tmp_path / "reward_curve.png").stat().st_size > 1000
     assert (tmp_path / "policy.params").stat().st_size > 1000
     # The saved policy loads and evaluates again (here under wind and observation noise).
-    proc = subprocess.run([sys.executable, example, "--evaluate", str(tmp_path / "policy.params"), "--episodes", "16",
-                           "--wind", "0.01", "--obs-noise", "0.002"], env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            example,
+            "--evaluate",
+            str(tmp_path / "policy.params"),
+            "--episodes",
+            "16",
+            "--wind",
+            "0.01",
+            "--obs-noise",
+            "0.002",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "evaluation on 16 episodes" in proc.stdout and "wind up to 0.01 N" in proc.stdout
 
@@ -418,6 +460,8 @@ def test_docs_ppo_block_runs():
     code = page.split("```python", 1)[1].split("```", 1)[0]
     assert "num_timesteps=12_000_000" in code
     code = code.replace("num_timesteps=12_000_000", "num_timesteps=100_000")
-    check = "\nimport jax\nprint('ACTION', policy(env.reset(jax.random.PRNGKey(0)).obs, jax.random.PRNGKey(1))[0].shape)\n"
+    check = (
+        "\nimport jax\nprint('ACTION', policy(env.reset(jax.random.PRNGKey(0)).obs, jax.random.PRNGKey(1))[0].shape)\n"
+    )
     out = _run(code + check)
     assert "ACTION (4,)" in out

@@ -2,21 +2,22 @@
 
 import numpy as np
 import pytest
+from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
 from quadjax import equation_error as EE
 from quadjax import identify as I
 from quadjax.synthetic import excitation_flight, replica
 
-from _vehicles import NOMINAL, TRUE
-
-
 
 def test_exact_on_an_ideal_excited_flight():
     log = excitation_flight(TRUE, duration=10.0, controller_params=NOMINAL, seed=1)
     est = EE.estimate(log, TRUE)
-    truth = {"Ixx": float(TRUE.inertia[0]), "Iyy": float(TRUE.inertia[1]),
-             "C_M/Izz": float(TRUE.moment_coef / TRUE.inertia[2])}
+    truth = {
+        "Ixx": float(TRUE.inertia[0]),
+        "Iyy": float(TRUE.inertia[1]),
+        "C_M/Izz": float(TRUE.moment_coef / TRUE.inertia[2]),
+    }
     for name, want in truth.items():
         lo, hi = est[name]["bracket"]
         assert abs(est[name]["value"] / want - 1) < 0.01, name  # gyro noise 0.02 rad/s, 10 s
@@ -24,13 +25,26 @@ def test_exact_on_an_ideal_excited_flight():
 
 
 def test_pure_figure8_replica_gives_a_wide_bracket_and_identify_says_so():
-    log = excitation_flight(TRUE, duration=20.0, controller_params=NOMINAL, seed=61, imperfections=replica(1),
-                            path="figure8", excitation=0.0)
+    log = excitation_flight(
+        TRUE,
+        duration=20.0,
+        controller_params=NOMINAL,
+        seed=61,
+        imperfections=replica(1),
+        path="figure8",
+        excitation=0.0,
+    )
     est = EE.estimate(log, TRUE)
     lo, hi = est["Iyy"]["bracket"]
     assert hi > 3 * lo and est["Iyy"]["correlation"] < 0.6
-    _, rep = I.identify(log, NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(TRUE.inertia[2])},
-                        progress=False, max_iterations=10)
+    _, rep = I.identify(
+        log,
+        NOMINAL,
+        ("C_F", "Ixx", "Iyy", "tau"),
+        fix={"Izz": float(TRUE.inertia[2])},
+        progress=False,
+        max_iterations=10,
+    )
     assert set(rep.equation_error) == {"Ixx", "Iyy", "C_M/Izz"}
     assert any("Iyy: the equation-error regressions disagree" in n for n in rep.identifiability["notes"])
     assert "equation error Iyy:" in rep.summary() and "(output error:" in rep.summary()
@@ -47,4 +61,4 @@ def test_savgol_kernel_and_rotor_model():
     u = np.r_[np.zeros(5), np.ones(200)][:, None] * np.ones(4)
     r = EE.rotor_speeds(model, TRUE, u, 0.002)
     t = 0.002 * np.arange(1, 201)  # sample 5 + k: k steps after the step in the command
-    np.testing.assert_allclose(r[5 + 1:, 0], 1 - np.exp(-t[:-1] / 0.05), rtol=1e-12)
+    np.testing.assert_allclose(r[5 + 1 :, 0], 1 - np.exp(-t[:-1] / 0.05), rtol=1e-12)

@@ -13,19 +13,31 @@ from quadjax import logs as L
 from quadjax.synthetic import SensorNoise, excitation_flight
 
 NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
-TRUE = NOMINAL.replace(thrust_coef=NOMINAL.thrust_coef * 1.08, moment_coef=NOMINAL.moment_coef * 0.9,
-                       inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]))
+TRUE = NOMINAL.replace(
+    thrust_coef=NOMINAL.thrust_coef * 1.08,
+    moment_coef=NOMINAL.moment_coef * 0.9,
+    inertia=NOMINAL.inertia * jnp.array([1.15, 0.9, 1.2]),
+)
 
 
 @pytest.fixture(scope="module")
 def flight():
-    return excitation_flight(TRUE, duration=6.0, rate=250.0, controller_params=NOMINAL, seed=4,
-                             noise=SensorNoise(gyro=0.02, accel=0.2, pos=5e-4, quat=5e-3))
+    return excitation_flight(
+        TRUE,
+        duration=6.0,
+        rate=250.0,
+        controller_params=NOMINAL,
+        seed=4,
+        noise=SensorNoise(gyro=0.02, accel=0.2, pos=5e-4, quat=5e-3),
+    )
 
 
 def test_true_parameters_rank_first_and_beat_persistence(flight):
-    sets = [E.ParamSet("nominal", NOMINAL), E.ParamSet("truth", TRUE),
-            E.ParamSet("heavy_inertia", TRUE.replace(inertia=TRUE.inertia * 3.0))]
+    sets = [
+        E.ParamSet("nominal", NOMINAL),
+        E.ParamSet("truth", TRUE),
+        E.ParamSet("heavy_inertia", TRUE.replace(inertia=TRUE.inertia * 3.0)),
+    ]
     rep = E.evaluate(flight, sets, horizon=0.2)
     assert rep.best == "truth" and rep.ranked_by == "gyro_rmse"
     rows = rep.sets
@@ -38,7 +50,9 @@ def test_true_parameters_rank_first_and_beat_persistence(flight):
     for k in ("attitude_rmse_deg", "position_rmse"):
         assert rows["truth"][k] < 0.5 * rows["persistence"][k], k
     assert rows["truth"]["velocity_rmse"] is None  # the log has position, not velocity
-    assert rows["truth"]["windows"] == 27  # starts every 0.2 s after the 0.5 s pre-roll, each with 0.2 s of log after it
+    assert (
+        rows["truth"]["windows"] == 27
+    )  # starts every 0.2 s after the 0.5 s pre-roll, each with 0.2 s of log after it
     assert rows["truth"]["horizon_s"] == pytest.approx(0.2)
     # Error grows with the horizon for persistence, and the curve ends at the RMSE of the last step.
     c = np.asarray(rep.curve["persistence"]["gyro_rmse"])
@@ -53,8 +67,13 @@ def test_persistence_is_exact_for_constant_rates():
     t = np.arange(n) / 200.0
     w = np.array([0.3, -0.2, 0.5])
     u_h = float(qj.hover_command(NOMINAL))
-    log = L.FlightLog(time=t, commands=np.full((n, 4), u_h), command_unit="rpm", gyro=np.tile(w, (n, 1)),
-                      accel=np.tile([0.0, 0.0, 9.81], (n, 1)))
+    log = L.FlightLog(
+        time=t,
+        commands=np.full((n, 4), u_h),
+        command_unit="rpm",
+        gyro=np.tile(w, (n, 1)),
+        accel=np.tile([0.0, 0.0, 9.81], (n, 1)),
+    )
     rep = E.evaluate(log, [E.ParamSet("nominal", NOMINAL)], horizon=0.1, preroll=0.1)
     assert rep.sets["persistence"]["gyro_rmse"] < 1e-12
     assert rep.sets["persistence"]["attitude_rmse_deg"] < 1e-9
@@ -63,8 +82,7 @@ def test_persistence_is_exact_for_constant_rates():
 
 
 def test_identified_json_round_trips_into_evaluate(tmp_path, flight):
-    fitted, report = I.identify(flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, max_iterations=5,
-                                optax_steps=0)
+    fitted, report = I.identify(flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, max_iterations=5, optax_steps=0)
     path = tmp_path / "my_fit.json"
     path.write_text(report.to_json())
     ps = E.load_param_set(str(path), mass=float(TRUE.mass), command_unit="rpm")
@@ -107,11 +125,31 @@ def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
     path = tmp_path / "flight.bin"
     L.write_crazyflie_log(path, flight)
     out = tmp_path / "eval.json"
-    argv = ["evaluate", str(path), "--mass", str(float(TRUE.mass)), "--motor-unit", "rpm", "--params", "crazyflie21",
-            "--params", "luis2016", "--horizon", "0.1", "--json", str(out), "--plot", str(tmp_path / "eval.png")]
+    argv = [
+        "evaluate",
+        str(path),
+        "--mass",
+        str(float(TRUE.mass)),
+        "--motor-unit",
+        "rpm",
+        "--params",
+        "crazyflie21",
+        "--params",
+        "luis2016",
+        "--horizon",
+        "0.1",
+        "--json",
+        str(out),
+        "--plot",
+        str(tmp_path / "eval.png"),
+    ]
     assert main(argv) == 0
     text = capsys.readouterr().out
-    assert "commands <- fixedFrequency/motor.m1..m4" in text and "pos <- pose/locSrv.x..z" in text and "persistence" in text
+    assert (
+        "commands <- fixedFrequency/motor.m1..m4" in text
+        and "pos <- pose/locSrv.x..z" in text
+        and "persistence" in text
+    )
     data = json.loads(out.read_text())
     assert set(data["sets"]) == {"crazyflie21", "luis2016", "persistence"}
     for row in data["sets"].values():
@@ -122,4 +160,3 @@ def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
     with pytest.raises(SystemExit):
         main(["evaluate", str(path), "--mass", "-1", "--params", "crazyflie21"])
     assert "expected a positive number" in capsys.readouterr().err
-

@@ -5,15 +5,13 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
 from quadjax import identify as I
 from quadjax import logs as L
 from quadjax.params import pwm_params
 from quadjax.synthetic import SensorNoise, excitation_flight
-
-from _vehicles import NOMINAL, TRUE
-
 
 
 def rel_err(fitted, name):
@@ -78,8 +76,14 @@ def test_report_json_layout(recovery):
 
 def test_imu_only_with_izz_fixed_identifies_cf_cm_and_inertia(flight):
     imu = flight.replace(pos=None, quat=None)
-    fitted, report = I.identify(imu, NOMINAL, ("C_F", "C_M", "Ixx", "Iyy", "tau"),
-                                fix={"Izz": float(TRUE.inertia[2])}, progress=False, optax_steps=0)
+    fitted, report = I.identify(
+        imu,
+        NOMINAL,
+        ("C_F", "C_M", "Ixx", "Iyy", "tau"),
+        fix={"Izz": float(TRUE.inertia[2])},
+        progress=False,
+        optax_steps=0,
+    )
     assert report.settings["signals"] == ["gyro", "accel"]
     for name in ("C_F", "C_M", "Ixx", "Iyy", "tau"):
         assert abs(rel_err(fitted, name)) < 0.02, (name, rel_err(fitted, name))
@@ -90,10 +94,19 @@ def test_imu_only_with_izz_fixed_identifies_cf_cm_and_inertia(flight):
 
 def test_unexcited_thrust_polynomial_is_reported_unidentifiable():
     """Hovering with a constant command cannot separate C_F from the linear and constant thrust terms."""
-    hover = excitation_flight(TRUE, duration=4.0, controller_params=TRUE, excitation=0.0, box=0.0, max_yaw=0.0,
-                              seed=2, noise=SensorNoise(pos=None, quat=None))
-    _, report = I.identify(hover, NOMINAL, ("C_F", "thrust_lin", "thrust_const"), progress=False, optax_steps=0,
-                           max_iterations=10)
+    hover = excitation_flight(
+        TRUE,
+        duration=4.0,
+        controller_params=TRUE,
+        excitation=0.0,
+        box=0.0,
+        max_yaw=0.0,
+        seed=2,
+        noise=SensorNoise(pos=None, quat=None),
+    )
+    _, report = I.identify(
+        hover, NOMINAL, ("C_F", "thrust_lin", "thrust_const"), progress=False, optax_steps=0, max_iterations=10
+    )
     verdicts = [report.identifiability[n] for n in ("C_F", "thrust_lin", "thrust_const")]
     assert all(v.startswith("poorly identified by these data") for v in verdicts), verdicts
 
@@ -135,11 +148,18 @@ def test_bad_requests_raise_clear_errors(flight):
 
 def test_measured_rotor_speeds_are_used_as_commands():
     """A PWM log with an rpm sensor, identified in rpm: the rotor speeds drive the model, no motor lag."""
-    log = excitation_flight(TRUE, duration=8.0, controller_params=NOMINAL, seed=4,
-                            noise=SensorNoise(pos=None, quat=None, rotor_speed=2.0))
+    log = excitation_flight(
+        TRUE, duration=8.0, controller_params=NOMINAL, seed=4, noise=SensorNoise(pos=None, quat=None, rotor_speed=2.0)
+    )
     pwm_log = log.replace(commands=log.commands / 0.29, command_unit="pwm")  # what the motors were told
-    fitted, report = I.identify(pwm_log, NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(TRUE.inertia[2])},
-                                progress=False, optax_steps=0)
+    fitted, report = I.identify(
+        pwm_log,
+        NOMINAL,
+        ("C_F", "Ixx", "Iyy", "tau"),
+        fix={"Izz": float(TRUE.inertia[2])},
+        progress=False,
+        optax_steps=0,
+    )
     assert report.settings["uses_measured_rotor_speed"] and not report.settings["model"]["motor_lag"]
     assert "tau" not in report.params and any("tau not fitted" in n for n in report.identifiability["notes"])
     for name in ("C_F", "Ixx", "Iyy"):
@@ -150,8 +170,12 @@ def test_closed_form_preroll_equals_scanned_motor_model():
     model = qj.Model()
     rng = np.random.default_rng(0)
     cmds = jnp.asarray(rng.uniform(10000, 20000, (3, 60, 4)))
-    start = {"pos": jnp.zeros((3, 3)), "vel": jnp.zeros((3, 3)), "quat": jnp.tile(jnp.array([1.0, 0, 0, 0]), (3, 1)),
-             "omega": jnp.zeros((3, 3))}
+    start = {
+        "pos": jnp.zeros((3, 3)),
+        "vel": jnp.zeros((3, 3)),
+        "quat": jnp.tile(jnp.array([1.0, 0, 0, 0]), (3, 1)),
+        "omega": jnp.zeros((3, 3)),
+    }
     a = I.simulate_windows(model, NOMINAL, cmds, start, 0.002, 50, symmetric_lag=True)
     b = I.simulate_windows(model, NOMINAL, cmds, start, 0.002, 50, symmetric_lag=False)
     for k in a:
@@ -161,10 +185,20 @@ def test_closed_form_preroll_equals_scanned_motor_model():
 def test_drag_identified_from_pose_and_accelerometer():
     true = TRUE.replace(drag=TRUE.drag * jnp.array([1.5, 0.7, 1.3])[:, None])
     log = excitation_flight(true, duration=15.0, controller_params=NOMINAL, seed=5)
-    fitted, report = I.identify(log, NOMINAL, ("C_F", "drag_x", "drag_y", "drag_z"),
-                                fix={"Ixx": float(true.inertia[0]), "Iyy": float(true.inertia[1]),
-                                     "Izz": float(true.inertia[2]), "C_M": float(true.moment_coef), "tau": 0.05},
-                                progress=False, optax_steps=0)
+    fitted, report = I.identify(
+        log,
+        NOMINAL,
+        ("C_F", "drag_x", "drag_y", "drag_z"),
+        fix={
+            "Ixx": float(true.inertia[0]),
+            "Iyy": float(true.inertia[1]),
+            "Izz": float(true.inertia[2]),
+            "C_M": float(true.moment_coef),
+            "tau": 0.05,
+        },
+        progress=False,
+        optax_steps=0,
+    )
     for i, a in enumerate("xyz"):
         est, std = report.params[f"drag_{a}"]["value"], report.params[f"drag_{a}"]["std_robust"]
         assert est == pytest.approx(float(true.drag[i, i]), rel=0.1), a
@@ -174,8 +208,14 @@ def test_drag_identified_from_pose_and_accelerometer():
 def test_two_logs_are_identified_together():
     a = excitation_flight(TRUE, duration=6.0, controller_params=NOMINAL, seed=8, source="a")
     b = excitation_flight(TRUE, duration=6.0, controller_params=NOMINAL, seed=9, source="b")
-    fitted, report = I.identify([a, b], NOMINAL, ("C_F", "Ixx", "Iyy", "tau"), fix={"Izz": float(TRUE.inertia[2])},
-                                progress=False, optax_steps=0)
+    fitted, report = I.identify(
+        [a, b],
+        NOMINAL,
+        ("C_F", "Ixx", "Iyy", "tau"),
+        fix={"Izz": float(TRUE.inertia[2])},
+        progress=False,
+        optax_steps=0,
+    )
     assert [l["file"] for l in report.logs] == ["a", "b"]
     assert all(l["windows_train"] > 0 and l["windows_validation"] > 0 for l in report.logs)
     for name in ("C_F", "Ixx", "Iyy", "tau"):
@@ -184,14 +224,17 @@ def test_two_logs_are_identified_together():
 
 def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
     """An SVD that does not converge falls back and says so; a non-finite start is a clear error."""
+
     def no_svd(*a, **k):
         raise np.linalg.LinAlgError("SVD did not converge")
 
     monkeypatch.setattr(I.np.linalg, "pinv", no_svd)
-    fitted, report = I.identify(flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, optax_steps=0,
-                                max_iterations=10)
-    assert any("did not converge; standard errors from its eigendecomposition" in n
-               for n in report.identifiability["notes"])
+    fitted, report = I.identify(
+        flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, optax_steps=0, max_iterations=10
+    )
+    assert any(
+        "did not converge; standard errors from its eigendecomposition" in n for n in report.identifiability["notes"]
+    )
     assert abs(rel_err(fitted, "C_F")) < 0.02 and 0 < report.params["Ixx"]["std"] < 1e-6
     monkeypatch.undo()
     notes = []
@@ -200,8 +243,12 @@ def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
     inv = I._pseudo_inverse(np.array([[4.0, 0.0, np.inf], [0.0, 2.0, 0.0], [np.inf, 0.0, 1.0]]), ["a", "b", "c"], notes)
     assert inv[1, 1] == pytest.approx(0.5) and np.isinf(inv[0, 0]) and "['a', 'c']" in notes[1]
     # Starting parameters that simulate to NaN: the error says where and what to change.
-    windows, _ = I.make_windows([flight], NOMINAL, dt=0.002, window=0.1, preroll=0.5, signals=["gyro"],
-                                use_rotor_speed=False)
+    windows, _ = I.make_windows(
+        [flight], NOMINAL, dt=0.002, window=0.1, preroll=0.5, signals=["gyro"], use_rotor_speed=False
+    )
     res = {"gyro": np.where(np.arange(windows.num)[:, None, None] == 3, np.nan, np.zeros((windows.num, 50, 3)))}
-    with pytest.raises(ValueError, match=r"not finite \(gyro\) in 1 of .* windows, first at t = 0.800 s of <synthetic>; start from values closer to the vehicle \(--preset, --fix\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"not finite \(gyro\) in 1 of .* windows, first at t = 0.800 s of <synthetic>; start from values closer to the vehicle \(--preset, --fix\)",
+    ):
         I._check_finite_start(res, windows, [flight])

@@ -33,8 +33,14 @@ def thrust_stand_cf_pwm(folder):
 def test_real_roll_pitch_flight_thrust_and_inertia(shared_data):
     log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
     start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
-    fitted, report = I.identify(log, start, ("C_F", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
-                                time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
+    fitted, report = I.identify(
+        log,
+        start,
+        ("C_F", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
+        time_ranges=[(55.0, 90.0)],
+        window=0.1,
+        progress=False,
+    )
     c_f = float(fitted.thrust_coef)
     assert c_f * 65535.0**2 == pytest.approx(AUTHORS_THRUST_X2, rel=0.10)
     assert c_f == pytest.approx(thrust_stand_cf_pwm(shared_data / "bitcraze-thrust-stand-2021"), rel=0.15)
@@ -59,8 +65,14 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
     """With a constant thrust term (the authors' model has one), the constant matches theirs."""
     log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
     start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
-    fitted, report = I.identify(log, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau_up", "tau_down", "delay",
-                                             "torque_bias"), time_ranges=[(55.0, 90.0)], window=0.1, progress=False)
+    fitted, report = I.identify(
+        log,
+        start,
+        ("C_F", "thrust_const", "Ixx", "Iyy", "tau_up", "tau_down", "delay", "torque_bias"),
+        time_ranges=[(55.0, 90.0)],
+        window=0.1,
+        progress=False,
+    )
     assert float(fitted.thrust_const) == pytest.approx(0.02127, rel=0.15)  # authors: 0.02127 N per motor
     # Thrust per motor at a typical flight command (x = 0.6) against the authors' polynomial.
     x = 0.6

@@ -1,28 +1,36 @@
 """Identification with more structure: per-flight biases, aerodynamic moments, each log alone."""
 
-
 import json
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
 from quadjax import identify as I
 from quadjax.synthetic import excitation_flight
-
-from _vehicles import NOMINAL, TRUE
-
 
 
 def test_each_log_alone_and_together_reports_the_spread():
     """Two excited flights agree; a hover with no excitation is said not to determine the inertia."""
     from quadjax.consistency import identify_each
 
-    excited = [excitation_flight(TRUE, duration=5.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}")
-               for k in range(2)]
-    hover = excitation_flight(TRUE, duration=5.0, controller_params=NOMINAL, seed=40, excitation=0.0, box=0.0,
-                              max_yaw=0.0, setpoint_every=100.0, source="hover")
+    excited = [
+        excitation_flight(TRUE, duration=5.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}")
+        for k in range(2)
+    ]
+    hover = excitation_flight(
+        TRUE,
+        duration=5.0,
+        controller_params=NOMINAL,
+        seed=40,
+        excitation=0.0,
+        box=0.0,
+        max_yaw=0.0,
+        setpoint_every=100.0,
+        source="hover",
+    )
     fit = ("C_F", "Ixx", "Iyy", "tau")
     fitted, rep = identify_each(excited + [hover], NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
     ixx = rep.spread["Ixx"]
@@ -44,8 +52,12 @@ def rel_err(fitted, name):
 def test_torque_bias_is_fitted_per_flight():
     """Two flights of one vehicle with different trims: each flight's bias is its own, the vehicle is shared."""
     biases = (np.array([3e-5, -2e-5, 0.0]), np.array([-2e-5, 4e-5, 1e-5]))
-    flights = [excitation_flight(TRUE, duration=6.0, controller_params=NOMINAL, seed=10 + k, torque_bias=b,
-                                 source=f"flight{k + 1}") for k, b in enumerate(biases)]
+    flights = [
+        excitation_flight(
+            TRUE, duration=6.0, controller_params=NOMINAL, seed=10 + k, torque_bias=b, source=f"flight{k + 1}"
+        )
+        for k, b in enumerate(biases)
+    ]
     fit = ("C_F", "Ixx", "Iyy", "tau", "torque_bias")
     fitted, report = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
     for k, b in enumerate(biases):
@@ -56,8 +68,9 @@ def test_torque_bias_is_fitted_per_flight():
         assert abs(rel_err(fitted, name)) < 0.02, name
     assert any("per flight" in n for n in report.identifiability["notes"])
     # One bias for both flights (the old behaviour) cannot fit either: the shared value lies between them.
-    _, shared = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False,
-                           progress=False)
+    _, shared = I.identify(
+        flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False, progress=False
+    )
     assert "torque_bias_x[1]" not in shared.params
     assert min(biases[0][1], biases[1][1]) < shared.params["torque_bias_y"]["value"] < max(biases[0][1], biases[1][1])
     assert shared.fit["validation"]["gyro"]["rmse"] > 1.5 * report.fit["validation"]["gyro"]["rmse"]
@@ -74,8 +87,12 @@ def test_aerodynamic_moments_are_identified_with_the_inertia():
     fitted, report = I.identify(log, NOMINAL, fit, fix={"Izz": float(true.inertia[2])}, progress=False)
     for name in ("C_F", "Ixx", "Iyy", "tau"):
         assert abs(float(I.get_value(fitted, name)) / float(I.get_value(true, name)) - 1) < 0.02, name
-    for name, want in (("rate_damping_x", 3e-5), ("rate_damping_y", 4e-5), ("velocity_moment_xy", 4.6e-4),
-                       ("velocity_moment_yx", -6.3e-4)):
+    for name, want in (
+        ("rate_damping_x", 3e-5),
+        ("rate_damping_y", 4e-5),
+        ("velocity_moment_xy", 4.6e-4),
+        ("velocity_moment_yx", -6.3e-4),
+    ):
         assert abs(report.params[name]["value"] / want - 1) < 0.1, name
     assert report.settings["model"]["aero_moments"] is True
     with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
@@ -87,8 +104,9 @@ def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
     from quadjax.synthetic import Imperfections
 
     scales = np.array([1.0, 1.0, 0.9, 1.0]) / 0.975
-    log = excitation_flight(TRUE, duration=10.0, controller_params=NOMINAL, seed=5,
-                            imperfections=Imperfections(motor_scale=tuple(scales)))
+    log = excitation_flight(
+        TRUE, duration=10.0, controller_params=NOMINAL, seed=5, imperfections=Imperfections(motor_scale=tuple(scales))
+    )
     fit = ("C_F", "Ixx", "Iyy", "tau", "motor_scale", "torque_bias")
     fitted, rep = I.identify(log, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
     got = np.array([rep.params[f"motor_scale_{k}"]["value"] for k in range(1, 5)])
@@ -96,7 +114,10 @@ def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
     assert got.mean() == pytest.approx(1.0, abs=1e-12)
     for k in range(1, 5):
         p = rep.params[f"motor_scale_{k}"]
-        assert abs(p["value"] - scales[k - 1]) < 4 * p["std_robust"] + 5e-4 and rep.identifiability[f"motor_scale_{k}"] == "identified"
+        assert (
+            abs(p["value"] - scales[k - 1]) < 4 * p["std_robust"] + 5e-4
+            and rep.identifiability[f"motor_scale_{k}"] == "identified"
+        )
     assert abs(rel_err(fitted, "C_F")) < 0.01 and abs(rel_err(fitted, "Ixx")) < 0.01
     with pytest.raises(ValueError, match=r"motor_scale needs the pure quadratic thrust law .* \['thrust_const'\]"):
         I.identify(log, NOMINAL, ("C_F", "thrust_const", "motor_scale"), progress=False)

@@ -17,8 +17,12 @@ def _fast_stream(n=200, rate=500.0, t0=3.0, seed=0):
     rng = np.random.default_rng(seed)
     t = t0 + np.arange(n) / rate
     values = {
-        "acc.x": rng.normal(0, 0.1, n), "acc.y": rng.normal(0, 0.1, n), "acc.z": 1.0 + rng.normal(0, 0.1, n),
-        "gyro.x": rng.normal(0, 30, n), "gyro.y": rng.normal(0, 30, n), "gyro.z": rng.normal(0, 30, n),
+        "acc.x": rng.normal(0, 0.1, n),
+        "acc.y": rng.normal(0, 0.1, n),
+        "acc.z": 1.0 + rng.normal(0, 0.1, n),
+        "gyro.x": rng.normal(0, 30, n),
+        "gyro.y": rng.normal(0, 30, n),
+        "gyro.z": rng.normal(0, 30, n),
         **{f"motor.m{i}": rng.integers(20000, 60000, n).astype(float) for i in range(1, 5)},
     }
     codes = {k: ("H" if k.startswith("motor") else "f") for k in values}
@@ -28,8 +32,15 @@ def _fast_stream(n=200, rate=500.0, t0=3.0, seed=0):
 def _pose_stream(t_fast, every=5):
     t = t_fast[::every]
     ang = 0.3 * np.sin(t)
-    values = {"locSrv.x": np.cos(t), "locSrv.y": np.sin(t), "locSrv.z": 1.0 + 0 * t,
-              "locSrv.qw": np.cos(ang / 2), "locSrv.qx": 0 * t, "locSrv.qy": 0 * t, "locSrv.qz": np.sin(ang / 2)}
+    values = {
+        "locSrv.x": np.cos(t),
+        "locSrv.y": np.sin(t),
+        "locSrv.z": 1.0 + 0 * t,
+        "locSrv.qw": np.cos(ang / 2),
+        "locSrv.qx": 0 * t,
+        "locSrv.qy": 0 * t,
+        "locSrv.qz": np.sin(ang / 2),
+    }
     return t, values, {k: "f" for k in values}
 
 
@@ -109,7 +120,7 @@ def _header_len(data: bytes) -> int:
         (lambda d: d[:-1] + bytes([d[-1] ^ 0xFF]), r"bad CRC32: stored 0x[0-9A-F]{8}, computed 0x[0-9A-F]{8}"),
         (lambda d: d[:30], r"header truncated"),
         (lambda d: b"", r"empty file"),
-        (lambda d: d[:_header_len(d)], r"no records \(empty event streams\)"),
+        (lambda d: d[: _header_len(d)], r"no records \(empty event streams\)"),
     ],
     ids=["magic", "version", "crc", "header", "empty", "no-records"],
 )
@@ -129,7 +140,7 @@ def test_unknown_event_id_and_time_going_backwards(tmp_path):
     L.write_sdlog(path, [("fixedFrequency", t, v, c)])
     data = bytearray(path.read_bytes()[:-4])
     h = _header_len(bytes(data))
-    data[h:h + 2] = struct.pack("<H", 7)
+    data[h : h + 2] = struct.pack("<H", 7)
     bad = tmp_path / "id.bin"
     bad.write_bytes(bytes(data) + struct.pack("<I", zlib.crc32(bytes(data))))
     with pytest.raises(L.LogError, match=r"id.bin: unknown event id 7 at byte \d+"):
@@ -145,7 +156,9 @@ def test_missing_commands_and_nan(tmp_path):
     t, v, c = _fast_stream(n=20)
     no_motor = {k: x for k, x in v.items() if not k.startswith("motor")}
     L.write_sdlog(tmp_path / "m.bin", [("imu", t, no_motor, c)])
-    with pytest.raises(L.LogError, match=r"m.bin: missing required signals: rotor commands \(pwm.m1_pwm, .* or motor.m1"):
+    with pytest.raises(
+        L.LogError, match=r"m.bin: missing required signals: rotor commands \(pwm.m1_pwm, .* or motor.m1"
+    ):
         L.read_sdlog(tmp_path / "m.bin")
     v2 = dict(v)
     v2["gyro.y"] = v["gyro.y"].copy()
@@ -171,7 +184,7 @@ def test_random_corruption_raises_only_log_error(tmp_path_factory, data):
     elif kind == "truncate":
         raw = raw[:pos]
     elif kind == "delete":
-        del raw[pos:pos + data.draw(st.integers(1, 16))]
+        del raw[pos : pos + data.draw(st.integers(1, 16))]
     else:
         raw[pos:pos] = bytes(data.draw(st.lists(st.integers(0, 255), min_size=1, max_size=8)))
     path.write_bytes(bytes(raw))
@@ -189,12 +202,21 @@ def test_csv_with_mapping_and_units(tmp_path):
     t = np.arange(50) * 0.002
     rows = ["stamp_ms,m1,m2,m3,m4,gx,gy,gz,ax,ay,az,qx,qy,qz,qw,extra"]
     for k, tk in enumerate(t):
-        rows.append(f"{tk * 1e3},{30000 + k},{30001},{30002},{30003},{90.0},{0},{-180.0},0,0,1.0,0,0,0.0998334,0.9950042,x")
+        rows.append(
+            f"{tk * 1e3},{30000 + k},{30001},{30002},{30003},{90.0},{0},{-180.0},0,0,1.0,0,0,0.0998334,0.9950042,x"
+        )
     path = tmp_path / "log.csv"
     path.write_text("\n".join(rows) + "\n")
-    mapping = {"time": "stamp_ms", **{f"motor.m{i}": f"m{i}" for i in range(1, 5)},
-               **{f"gyro.{a}": f"g{a}" for a in "xyz"}, **{f"acc.{a}": f"a{a}" for a in "xyz"},
-               "quat.w": "qx", "quat.x": "qy", "quat.y": "qz", "quat.z": "qw"}
+    mapping = {
+        "time": "stamp_ms",
+        **{f"motor.m{i}": f"m{i}" for i in range(1, 5)},
+        **{f"gyro.{a}": f"g{a}" for a in "xyz"},
+        **{f"acc.{a}": f"a{a}" for a in "xyz"},
+        "quat.w": "qx",
+        "quat.x": "qy",
+        "quat.y": "qz",
+        "quat.z": "qw",
+    }
     log = L.read_csv(path, mapping=mapping, time_unit="ms", gyro_unit="deg_s", acc_unit="g", quat_order="xyzw")
     np.testing.assert_allclose(log.time, t)
     np.testing.assert_allclose(log.gyro[0], [math.pi / 2, 0, -math.pi])
@@ -205,7 +227,9 @@ def test_csv_with_mapping_and_units(tmp_path):
 
 def test_csv_canonical_names_and_errors(tmp_path):
     good = tmp_path / "good.csv"
-    good.write_text("time,motor.m1,motor.m2,motor.m3,motor.m4,gyro.x,gyro.y,gyro.z\n0,1,1,1,1,0,0,0\n0.01,1,1,1,1,0,0,0\n")
+    good.write_text(
+        "time,motor.m1,motor.m2,motor.m3,motor.m4,gyro.x,gyro.y,gyro.z\n0,1,1,1,1,0,0,0\n0.01,1,1,1,1,0,0,0\n"
+    )
     assert L.load_log(good).num_samples == 2
     cases = {
         "time,motor.m1\n0,1\n0.01,abc\n": r"row 3, column 'motor.m1': 'abc' is not a number",
@@ -242,8 +266,14 @@ def test_npz_round_trip_and_unknown_format(tmp_path, sdlog):
 def test_crazyflie_writer_round_trip(tmp_path):
     t = np.arange(100) * 0.002
     q = np.c_[np.cos(0.1 * t), np.zeros((100, 2)), np.sin(0.1 * t)]
-    log = L.FlightLog(time=t, commands=np.full((100, 4), 40000.0), gyro=np.full((100, 3), 0.5),
-                      accel=np.full((100, 3), 9.0), pos=np.c_[t, t, t], quat=q)
+    log = L.FlightLog(
+        time=t,
+        commands=np.full((100, 4), 40000.0),
+        gyro=np.full((100, 3), 0.5),
+        accel=np.full((100, 3), 9.0),
+        pos=np.c_[t, t, t],
+        quat=q,
+    )
     L.write_crazyflie_log(tmp_path / "cf.bin", log, pose_every=5)
     back = L.read_sdlog(tmp_path / "cf.bin")
     assert back.signals == ["pos", "quat", "gyro", "accel"]
@@ -302,10 +332,18 @@ def test_estimator_angles_and_world_acceleration_in_firmware_units(tmp_path):
     t = np.arange(n) * 0.01
     roll, pitch, yaw = 0.1 * np.sin(t), -0.05 + 0 * t, np.linspace(3.0, 3.3, n)  # yaw crosses +180 deg
     wrapped = np.angle(np.exp(1j * yaw))
-    values = {"motor.m1": np.full(n, 4e4), "motor.m2": np.full(n, 4e4), "motor.m3": np.full(n, 4e4),
-              "motor.m4": np.full(n, 4e4), "stateEstimate.roll": np.degrees(roll),
-              "stateEstimate.pitch": -np.degrees(pitch), "stateEstimate.yaw": np.degrees(wrapped),
-              "stateEstimate.ax": 0.1 + 0 * t, "stateEstimate.ay": 0 * t, "stateEstimate.az": -0.02 + 0 * t}
+    values = {
+        "motor.m1": np.full(n, 4e4),
+        "motor.m2": np.full(n, 4e4),
+        "motor.m3": np.full(n, 4e4),
+        "motor.m4": np.full(n, 4e4),
+        "stateEstimate.roll": np.degrees(roll),
+        "stateEstimate.pitch": -np.degrees(pitch),
+        "stateEstimate.yaw": np.degrees(wrapped),
+        "stateEstimate.ax": 0.1 + 0 * t,
+        "stateEstimate.ay": 0 * t,
+        "stateEstimate.az": -0.02 + 0 * t,
+    }
     codes = {k: ("H" if k.startswith("motor") else "f") for k in values}
     L.write_sdlog(tmp_path / "pad.bin", [("fixedFrequency", t, values, codes)], version=2)
     log = L.read_sdlog(tmp_path / "pad.bin")
@@ -334,13 +372,17 @@ def test_missing_tilt_angles_come_from_the_thrust_direction():
     R = np.asarray(rot.euler_to_rotmat(euler), float)
     f = 11.0 * R[:, :, 2]  # thrust along body z, any magnitude
     acc_world = f - np.array([0.0, 0.0, 9.80665])
-    log = L.FlightLog(time=np.arange(n) * 0.01, commands=np.ones((n, 4)), yaw=np.unwrap(euler[:, 2]),
-                      acc_world=acc_world)
+    log = L.FlightLog(
+        time=np.arange(n) * 0.01, commands=np.ones((n, 4)), yaw=np.unwrap(euler[:, 2]), acc_world=acc_world
+    )
     got, how = L.euler_estimate(log)
     assert how == {"roll": "from acc_world", "pitch": "from acc_world", "yaw": "logged"}
     np.testing.assert_allclose(got[:, :2], euler[:, :2], atol=1e-9)
     got, how = L.euler_estimate(log.replace(yaw=None))
     assert how["yaw"] == "taken as 0" and np.all(got[:, 2] == 0.0)
-    with pytest.raises(L.LogError, match=r"no attitude: the log has no quaternion and no roll or pitch angle, and "
-                                         r"no world-frame acceleration"):
+    with pytest.raises(
+        L.LogError,
+        match=r"no attitude: the log has no quaternion and no roll or pitch angle, and "
+        r"no world-frame acceleration",
+    ):
         L.euler_estimate(log.replace(acc_world=None))

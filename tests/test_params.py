@@ -41,8 +41,9 @@ def test_literature_presets_reproduce_their_sources():
         assert ratio == pytest.approx(0.005964552, rel=1e-10)
     e = qj.preset("eschmann2024", dtype=jnp.float64)
     for x in (0.3, 0.6, 0.9):
-        assert float(qj.params.rotor_thrust_at(e, 65535 * x)) == pytest.approx(0.02127 - 0.01118 * x + 0.1201 * x * x,
-                                                                             rel=1e-12)
+        assert float(qj.params.rotor_thrust_at(e, 65535 * x)) == pytest.approx(
+            0.02127 - 0.01118 * x + 0.1201 * x * x, rel=1e-12
+        )
     assert float(e.inertia[2]) == pytest.approx(1.83 * (1.029e-5 + 1.105e-5) / 2, rel=1e-12)
     lu = qj.preset("luis2016", dtype=jnp.float64)
     assert (float(lu.thrust_coef), float(lu.moment_coef)) == (3.1582e-10, 7.9379e-12)
@@ -50,7 +51,10 @@ def test_literature_presets_reproduce_their_sources():
 
 
 def test_unknown_preset():
-    with pytest.raises(ValueError, match=r"preset = 'crazyflie3', expected one of \['crazyflie20', 'crazyflie21', 'eschmann2024', 'luis2016'\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"preset = 'crazyflie3', expected one of \['crazyflie20', 'crazyflie21', 'eschmann2024', 'luis2016'\]",
+    ):
         qj.preset("crazyflie3")
 
 
@@ -88,7 +92,9 @@ def test_validate_checks_every_vehicle_of_a_batch():
     params = qj.broadcast_params(qj.make_params(**GOOD), 4)
     qj.validate_params(params)
     bad = params.replace(mass=params.mass.at[2].set(-0.1))
-    with pytest.raises(ValueError, match=r"params.mass = .*expected > 0 \(first at vehicle index \(2,\), 1 vehicle\(s\) in all\)"):
+    with pytest.raises(
+        ValueError, match=r"params.mass = .*expected > 0 \(first at vehicle index \(2,\), 1 vehicle\(s\) in all\)"
+    ):
         qj.validate_params(bad)
 
 

@@ -9,13 +9,12 @@ user needs from a real log: Ixx, Iyy within 5 %, C_M/Izz within 10 %, each fligh
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
 from quadjax import evaluate as E
 from quadjax import identify as I
 from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight, replica
-
-from _vehicles import NOMINAL, TRUE
 
 TRIMS = (np.array([2e-5, -1e-5, 5e-6]), np.array([-2e-5, 1e-5, -5e-6]))
 
@@ -25,9 +24,20 @@ def err(fitted, name):
 
 
 def flights(excitation):
-    return [excitation_flight(TRUE, duration=20.0, controller_params=NOMINAL, seed=60 + k, imperfections=replica(k),
-                              path="figure8", excitation=excitation, torque_bias=TRIMS[k], source=f"replica{k + 1}")
-            for k in range(2)]
+    return [
+        excitation_flight(
+            TRUE,
+            duration=20.0,
+            controller_params=NOMINAL,
+            seed=60 + k,
+            imperfections=replica(k),
+            path="figure8",
+            excitation=excitation,
+            torque_bias=TRIMS[k],
+            source=f"replica{k + 1}",
+        )
+        for k in range(2)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +60,9 @@ def test_replica_figure8_with_yaw_meets_the_accuracy_demands(excited):
     for k in range(2):
         imp = replica(k)
         weight = float(TRUE.mass * TRUE.gravity)
-        _, tau_scaled = qj.dynamics.body_wrench(model, TRUE, u_h * jnp.sqrt(jnp.asarray(imp.motor_scale)),
-                                                jnp.zeros(4), jnp.zeros(3))
+        _, tau_scaled = qj.dynamics.body_wrench(
+            model, TRUE, u_h * jnp.sqrt(jnp.asarray(imp.motor_scale)), jnp.zeros(4), jnp.zeros(3)
+        )
         _, tau_plain = qj.dynamics.body_wrench(model, TRUE, jnp.full(4, u_h), jnp.zeros(4), jnp.zeros(3))
         com = np.array([-imp.com_offset[1] * weight, imp.com_offset[0] * weight, 0.0])  # the thrust about the CoM
         expect = TRIMS[k] + com + np.asarray(tau_scaled - tau_plain)
@@ -63,8 +74,10 @@ def test_evaluate_ranks_the_true_parameters_first_on_the_replica(excited):
     # The true vehicle with the replica's centre of mass (the model has one): what it lacks is the flight's
     # trim and its motors' spread.
     truth = TRUE.replace(com_offset=jnp.asarray(replica(1).com_offset, TRUE.mass.dtype))
-    sets = [E.ParamSet("truth", truth)] + [E.load_param_set(p, mass=float(TRUE.mass), command_unit="rpm")
-                                           for p in ("crazyflie21", "crazyflie20", "luis2016")]
+    sets = [E.ParamSet("truth", truth)] + [
+        E.load_param_set(p, mass=float(TRUE.mass), command_unit="rpm")
+        for p in ("crazyflie21", "crazyflie20", "luis2016")
+    ]
     rep = E.evaluate(excited[1], sets, horizon=0.2)
     assert rep.best == "truth"
     # Only ahead of persistence by a margin: the replica's trim (its own bias and the motor spread) is not in
@@ -83,12 +96,23 @@ def test_replica_pure_figure8_cannot_determine_the_inertia_and_says_what_to_fly(
 
 def test_replica_sensors_and_plant():
     """The imperfections act as stated: rpm sensor quantised, lagged, one channel misreading; vbat logged."""
-    imp = Imperfections(motor_scale=(1.1, 1.0, 0.9, 1.0), rpm_quantum=2.0, rpm_lag=2,
-                        rpm_fault=(2, 1400.0, 2000.0, 1.3), gyro_vibration=0.05)
+    imp = Imperfections(
+        motor_scale=(1.1, 1.0, 0.9, 1.0),
+        rpm_quantum=2.0,
+        rpm_lag=2,
+        rpm_fault=(2, 1400.0, 2000.0, 1.3),
+        gyro_vibration=0.05,
+    )
     noise = SensorNoise(gyro=0.0, accel=0.0, pos=None, quat=None, rotor_speed=0.0)
     log = excitation_flight(TRUE, duration=2.0, controller_params=NOMINAL, seed=3, imperfections=imp, noise=noise)
-    ideal = excitation_flight(TRUE, duration=2.0, controller_params=NOMINAL, seed=3, noise=noise,
-                              imperfections=Imperfections(motor_scale=(1.1, 1.0, 0.9, 1.0)))
+    ideal = excitation_flight(
+        TRUE,
+        duration=2.0,
+        controller_params=NOMINAL,
+        seed=3,
+        noise=noise,
+        imperfections=Imperfections(motor_scale=(1.1, 1.0, 0.9, 1.0)),
+    )
     meas, true_speed = log.rotor_speed, ideal.rotor_speed  # same flight (same seed and plant), ideal sensor
     assert np.all(np.abs(meas / 2.0 - np.round(meas / 2.0)) < 1e-9)  # quantised to 2 rad/s
     ok = np.ones(len(meas), bool)
@@ -123,8 +147,9 @@ def test_a_misreading_rpm_channel_is_found_and_its_windows_dropped():
     assert (bad & faulty).sum() >= 0.95 * faulty.sum()
     assert (bad & ~faulty).sum() < 0.01 * (~faulty).sum()
     # The same flight with PWM-named commands: identify takes the measured rotor speeds as its input.
-    fitted, rep = I.identify(dataclasses.replace(log, command_unit="pwm"), NOMINAL, ["C_F", "Ixx", "Iyy", "torque_bias"],
-                             progress=False)
+    fitted, rep = I.identify(
+        dataclasses.replace(log, command_unit="pwm"), NOMINAL, ["C_F", "Ixx", "Iyy", "torque_bias"], progress=False
+    )
     note = " ".join(rep.identifiability["notes"])
     assert "rpm.m3 disagrees with its command" in note and "windows touching them are dropped" in note
     assert rep.logs[0]["windows_dropped_invalid"] > 0

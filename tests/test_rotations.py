@@ -51,7 +51,9 @@ def test_euler_conversions_match_scipy_zyx():
 def test_rotmat_to_quat_matches_scipy_including_near_pi():
     mats = Rotation.from_quat(QUATS_XYZW).as_matrix()
     # Rotations by almost pi stress the branch selection.
-    near_pi = Rotation.from_rotvec(np.array([[np.pi - 1e-9, 0, 0], [0, np.pi, 0], [0, 0, -np.pi], [1.0, 1.0, 1.0]])).as_matrix()
+    near_pi = Rotation.from_rotvec(
+        np.array([[np.pi - 1e-9, 0, 0], [0, np.pi, 0], [0, 0, -np.pi], [1.0, 1.0, 1.0]])
+    ).as_matrix()
     mats = np.concatenate([mats, near_pi])
     q = rot.rotmat_to_quat(mats)
     np.testing.assert_allclose(rot.quat_to_rotmat(q), mats, atol=1e-10)
@@ -81,7 +83,9 @@ def test_quat_derivative_matches_rotation_kinematics():
     np.testing.assert_allclose(rdot, r @ skew, atol=TOL)  # Ṙ = R [ω]x for body rates
 
 
-@pytest.mark.parametrize("axis", [np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([1.0, -2.0, 0.5]) / np.sqrt(5.25)])
+@pytest.mark.parametrize(
+    "axis", [np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([1.0, -2.0, 0.5]) / np.sqrt(5.25)]
+)
 def test_axis_angle_matches_scipy(axis):
     q = rot.quat_from_axis_angle(jnp.asarray(axis), 0.8)
     np.testing.assert_allclose(rot.quat_to_rotmat(q), Rotation.from_rotvec(0.8 * axis).as_matrix(), atol=TOL)

@@ -27,7 +27,10 @@ def _random_fleet(model, n, seed=0):
         inertia=params.inertia * (1 + 0.1 * rng.uniform(-1, 1, (n, 3))),
         tau_up=params.tau_up * (1 + 0.3 * rng.uniform(-1, 1, n)),
     )
-    states = [qj.initial_state(model, base, pos=rng.normal(size=3), euler=0.2 * rng.normal(size=3), omega=rng.normal(size=3)) for _ in range(n)]
+    states = [
+        qj.initial_state(model, base, pos=rng.normal(size=3), euler=0.2 * rng.normal(size=3), omega=rng.normal(size=3))
+        for _ in range(n)
+    ]
     states = jax.tree.map(lambda *x: jnp.stack(x), *states)
     hover = float(qj.hover_command(base))
     commands = jnp.asarray(hover * (1 + 0.05 * rng.normal(size=(n, 30, 4))))
@@ -69,7 +72,9 @@ DT, T = 0.01, 25
 def _loss(params, s0, commands):
     traj = qj.rollout(MODEL, params, s0, commands, DT)
     target = jnp.asarray([0.1, -0.05, 0.02])
-    return jnp.sum((traj.pos - target[None]) ** 2) + 0.1 * jnp.sum(traj.omega**2) + 1e-2 * jnp.sum(traj.quat[:, 1:] ** 2)
+    return (
+        jnp.sum((traj.pos - target[None]) ** 2) + 0.1 * jnp.sum(traj.omega**2) + 1e-2 * jnp.sum(traj.quat[:, 1:] ** 2)
+    )
 
 
 def _setup():
@@ -103,7 +108,15 @@ def test_gradients_wrt_physical_parameters_match_finite_differences():
 def test_gradients_wrt_commands_and_initial_state_match_finite_differences():
     params, s0, commands = _setup()
     scale = float(qj.hover_command(params))
-    check_grads(lambda c: _loss(params, s0, c * scale), (commands / scale,), order=1, modes=("rev", "fwd"), eps=1e-6, atol=1e-6, rtol=1e-5)
+    check_grads(
+        lambda c: _loss(params, s0, c * scale),
+        (commands / scale,),
+        order=1,
+        modes=("rev", "fwd"),
+        eps=1e-6,
+        atol=1e-6,
+        rtol=1e-5,
+    )
     check_grads(lambda s: _loss(params, s, commands), (s0,), order=1, modes=("rev",), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
@@ -133,11 +146,20 @@ def _closed_loop(model, steps):
     return jax.jit(lambda p, s, sp: qj.rollout_controlled(model, p, s, ctrl, sp, 0.002, steps))
 
 
-@pytest.mark.parametrize("formulation,layout", [("quaternion", "x"), ("euler", "x"), ("quaternion", "plus"), ("body", "hexa")])
+@pytest.mark.parametrize(
+    "formulation,layout", [("quaternion", "x"), ("euler", "x"), ("quaternion", "plus"), ("body", "hexa")]
+)
 def test_controller_returns_perturbed_vehicle_to_setpoint(formulation, layout):
     model = qj.Model(formulation=formulation, layout=layout)
     params = cf21()
-    s0 = qj.initial_state(model, params, pos=(0.4, -0.3, 0.8), vel=(0.5, 0.2, -0.3), euler=(np.radians(25), np.radians(-20), 1.0), omega=(1.0, -1.0, 0.5))
+    s0 = qj.initial_state(
+        model,
+        params,
+        pos=(0.4, -0.3, 0.8),
+        vel=(0.5, 0.2, -0.3),
+        euler=(np.radians(25), np.radians(-20), 1.0),
+        omega=(1.0, -1.0, 0.5),
+    )
     sp = qj.setpoint(pos=(0.0, 0.0, 1.0), yaw=0.3, dtype=F64)
     states, commands, _ = _closed_loop(model, 2500)(params, s0, sp)  # 5 s
     pos = np.asarray(states.pos)
@@ -196,7 +218,9 @@ def test_controller_handles_parameter_mismatch():
     s0 = qj.initial_state(model, nominal, pos=(0.3, 0.3, 0.5))
     ctrl = qj.cascaded_pid(model)
     sp = qj.setpoint(pos=(0.0, 0.0, 1.0), dtype=F64)
-    states, _, _ = jax.jit(lambda: qj.rollout_controlled(model, plant, s0, ctrl, sp, 0.002, 4000, controller_params=nominal))()
+    states, _, _ = jax.jit(
+        lambda: qj.rollout_controlled(model, plant, s0, ctrl, sp, 0.002, 4000, controller_params=nominal)
+    )()
     assert np.linalg.norm(np.asarray(states.pos[-1]) - [0, 0, 1.0]) < 0.02  # the integrators absorb the mismatch
 
 
@@ -269,7 +293,15 @@ def test_bad_model_options_are_reported():
 
 
 def test_gyroscopic_needs_a_rotor_speed_unit():
-    params = qj.make_params(mass=0.03, inertia=(1e-5, 1e-5, 2e-5), arm_length=0.04, thrust_coef=3e-11, moment_coef=2e-13, command_unit="pwm", dtype=F64)
+    params = qj.make_params(
+        mass=0.03,
+        inertia=(1e-5, 1e-5, 2e-5),
+        arm_length=0.04,
+        thrust_coef=3e-11,
+        moment_coef=2e-13,
+        command_unit="pwm",
+        dtype=F64,
+    )
     model = qj.Model(gyroscopic=True)
     s = qj.initial_state(model, params)
     with pytest.raises(ValueError, match="command_unit = 'pwm'"):
@@ -390,9 +422,13 @@ def test_specialized_paths_equal_the_general_path(formulation, integrator):
     states = states.replace(**{vel: jnp.asarray(2.0 * rng.normal(size=(4, 3)))})
     special = qj.specialize(model, params)
     assert (special.thrust, special.drag) == ("quadratic", "diagonal")
-    run = lambda m: jax.jit(jax.vmap(functools.partial(qj.rollout, m), in_axes=(0, 0, 0, None)))(params, states, commands, 0.005)
+    run = lambda m: jax.jit(jax.vmap(functools.partial(qj.rollout, m), in_axes=(0, 0, 0, None)))(
+        params, states, commands, 0.005
+    )
     general, fast = run(model), run(special)
-    drag_effect = np.abs(np.asarray(getattr(general, vel)) - np.asarray(getattr(run(model.replace(drag=False)), vel))).max()
+    drag_effect = np.abs(
+        np.asarray(getattr(general, vel)) - np.asarray(getattr(run(model.replace(drag=False)), vel))
+    ).max()
     assert drag_effect > 0.05  # the drag term matters in this comparison
     for a, b in zip(jax.tree.leaves(general), jax.tree.leaves(fast)):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
@@ -407,7 +443,9 @@ def test_specialized_paths_equal_the_general_path(formulation, integrator):
 
 
 def _uses_paired_loop(model, params, states, held, num_steps):
-    return _has_cond(lambda s: qj.simulate(model, params, s, held, 0.002, num_steps=num_steps, trajectory=False), states)
+    return _has_cond(
+        lambda s: qj.simulate(model, params, s, held, 0.002, num_steps=num_steps, trajectory=False), states
+    )
 
 
 @pytest.mark.parametrize("integrator,num_steps", [("euler", 7), ("semi_implicit", 8)])
@@ -424,7 +462,9 @@ def test_two_steps_per_loop_iteration_equal_one(integrator, num_steps):
     classic = qj.xla_cpu.compiler_options(model).get("xla_cpu_use_fusion_emitters") is False
     assert _uses_paired_loop(model, params, states, held, num_steps) == classic
     assert not _uses_paired_loop(model, *jax.tree.map(lambda x: x[:128], (params, states, held)), num_steps)
-    plain_fn = jax.jit(jax.vmap(lambda p, s, u: qj.rollout(model, p, s, u, 0.002, num_steps=num_steps, trajectory=False)))
+    plain_fn = jax.jit(
+        jax.vmap(lambda p, s, u: qj.rollout(model, p, s, u, 0.002, num_steps=num_steps, trajectory=False))
+    )
     plain = plain_fn(params, states, held)
     paired = qj.simulate(model, params, states, held, 0.002, num_steps=num_steps, trajectory=False)
     moved = np.abs(np.asarray(paired.pos) - np.asarray(states.pos)).max()
@@ -433,7 +473,10 @@ def test_two_steps_per_loop_iteration_equal_one(integrator, num_steps):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
     loss_plain = lambda p, u: jnp.sum(plain_fn(p, states, u).pos ** 2)
     loss = lambda p, u: jnp.sum(qj.simulate(model, p, states, u, 0.002, num_steps=num_steps, trajectory=False).pos ** 2)
-    for a, b in zip(jax.tree.leaves(jax.grad(loss_plain, (0, 1))(params, held)), jax.tree.leaves(jax.grad(loss, (0, 1))(params, held))):
+    for a, b in zip(
+        jax.tree.leaves(jax.grad(loss_plain, (0, 1))(params, held)),
+        jax.tree.leaves(jax.grad(loss, (0, 1))(params, held)),
+    ):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14)
     tangent = jnp.ones_like(held)
     _, t_plain = jax.jvp(lambda u: loss_plain(params, u), (held,), (tangent,))

@@ -57,8 +57,11 @@ def test_ilqr_and_shooting_reduce_the_cost_and_agree():
 
 def test_multiple_shooting_reduces_cost_with_bounded_defects():
     p, us0 = T.task("goto", MODEL, PARAMS, goal=(0.3, 0.0, 1.1), duration=0.6)
-    sol = jax.jit(lambda p, u: T.multiple_shooting(MODEL, PARAMS, p, u, segments=3, iterations=300,
-                                                   states0=T.straight_line_states(p)))(p, us0)
+    sol = jax.jit(
+        lambda p, u: T.multiple_shooting(
+            MODEL, PARAMS, p, u, segments=3, iterations=300, states0=T.straight_line_states(p)
+        )
+    )(p, us0)
     start = float(T.trajectory_cost(p, T.simulate_commands(MODEL, PARAMS, p, us0), us0))
     assert float(sol.cost) < 0.5 * start
     assert float(sol.defect) < 50.0  # largest defect below 50 units (0.5 m, 0.5 rad/s, 5 % of hover...)
@@ -111,6 +114,7 @@ def test_lqr_hover_is_stabilising():
     ctrl, info = K.lqr_hover(MODEL, PARAMS, 0.01)
     assert float(jnp.abs(info.closed_loop_eigenvalues).max()) < 1.0
     import scipy.linalg as scipy_linalg  # a declared test dependency: missing it is an install error, not a skip
+
     n = MODEL.num_rotors
     qm = np.diag([100.0] * 3 + [10.0] * 3 + [10.0, 10.0, 1.0] + [0.1] * 3 + [0.0] * n)
     rm = np.eye(n) / float(qj.hover_command(PARAMS)) ** 2
@@ -139,8 +143,16 @@ def test_tvlqr_tracks_the_flip_under_parameter_mismatch(flip):
     x0 = T.vec_to_state(p.x0)
     open_loop = T.simulate_commands(MODEL, true, p, sol.commands)
     gains = T.tracking_gains(MODEL, PARAMS, p, sol.states, sol.commands)
-    states, _ = K.track(MODEL, true, K.tvlqr(p, sol.states, sol.commands, gains), lambda t: None, x0,
-                        float(p.dt), p.horizon, controller_params=PARAMS)
+    states, _ = K.track(
+        MODEL,
+        true,
+        K.tvlqr(p, sol.states, sol.commands, gains),
+        lambda t: None,
+        x0,
+        float(p.dt),
+        p.horizon,
+        controller_params=PARAMS,
+    )
     err_ol = float(jnp.linalg.norm(open_loop[-1, :3] - p.goal_pos))
     err_cl = float(jnp.linalg.norm(states.pos[-1] - p.goal_pos))
     assert err_cl < 0.5 * err_ol and angle_deg(states.quat[-1]) < 5.0
