@@ -41,7 +41,17 @@ from quadjax.params import (
     thrust_to_command,
     validate_params,
 )
-from quadjax.simulate import rollout, rollout_controlled, shard_vehicles, simulate, specialize, step, vehicle_mesh
+from quadjax.simulate import (
+    GimbalLockError,
+    SimulationWarning,
+    rollout,
+    rollout_controlled,
+    shard_vehicles,
+    simulate,
+    specialize,
+    step,
+    vehicle_mesh,
+)
 
 __version__ = "0.1.0"
 
@@ -49,6 +59,7 @@ __all__ = [
     "BodyState",
     "Controller",
     "EulerState",
+    "GimbalLockError",
     "Layout",
     "Model",
     "PIDGains",
@@ -57,6 +68,7 @@ __all__ = [
     "QUAD_PLUS",
     "QUAD_X",
     "Setpoint",
+    "SimulationWarning",
     "State",
     "Tableau",
     "attitude_quat",

@@ -6,6 +6,9 @@ quadjax simulate --preset crazyflie21 --num 1024 --duration 4 --plot out/fleet.p
 from __future__ import annotations
 
 import argparse
+import functools
+import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -21,17 +24,68 @@ def _floats(text: str, n: int, name: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"{name} = {text!r}: expected {n} comma-separated numbers") from None
     if len(vals) != n:
         raise argparse.ArgumentTypeError(f"{name} = {text!r}: expected {n} comma-separated numbers, got {len(vals)}")
+    if not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{name} = {text!r}: expected {n} finite numbers (no nan or inf)")
     return vals
 
 
 def _positive(kind):
     def parse(text: str):
         v = kind(text)
-        if not v > 0:
-            raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
+        if not (v > 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a positive finite number")
         return v
 
     return parse
+
+
+def _in_range(lo: float, hi: float, *, hi_open: bool = True):
+    """A float in [lo, hi) (or [lo, hi]), for flags with a physical range."""
+
+    def parse(text: str):
+        v = float(text)
+        if not (lo <= v and (v < hi if hi_open else v <= hi)):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a number in [{lo:g}, {hi:g}{')' if hi_open else ']'}")
+        return v
+
+    return parse
+
+
+def _count(text: str) -> int:
+    """A whole number >= 0."""
+    v = int(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number >= 0")
+    return v
+
+
+#: The output-path flags of every subcommand (``--out``, ``--json``, ``--plot``): one meaning each.
+OUTPUT_FLAGS = ("out", "json", "plot")
+
+
+def check_outputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Check every output path before any work starts: not a folder, no file in the way, writable.
+
+    A missing parent folder is created (as the writers would), so that a path that cannot be written
+    fails now, not after a fit or an optimisation has run.
+    """
+    for flag in OUTPUT_FLAGS:
+        path = getattr(args, flag, None)
+        if path is None:
+            continue
+        path = Path(path)
+        if path.is_dir():
+            parser.error(f"--{flag} {path}: is a folder; expected a file name")
+        parent = path.parent
+        blocker = next((a for a in [parent, *parent.parents] if a.exists() and not a.is_dir()), None)
+        if blocker is not None:
+            parser.error(f"--{flag} {path}: {blocker} is a file, not a folder")
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            parser.error(f"--{flag} {path}: cannot create the folder {parent}: {e.strerror or e}")
+        if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+            parser.error(f"--{flag} {path}: not writable")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,14 +121,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument(
         "--spread",
-        type=float,
+        type=_in_range(0.0, math.inf),
         default=0.5,
         help="initial position spread around the set-point, m (default: %(default)s)",
     )
-    sim.add_argument("--tilt", type=float, default=20.0, help="initial attitude spread, degrees (default: %(default)s)")
+    sim.add_argument(
+        "--tilt",
+        type=_in_range(0.0, 90.0),
+        default=20.0,
+        help="initial attitude spread, degrees (default: %(default)s)",
+    )
     sim.add_argument(
         "--param-spread",
-        type=float,
+        type=_in_range(0.0, 1.0),
         default=0.1,
         help="relative per-vehicle spread of mass, C_F, C_M, inertia (default: %(default)s)",
     )
@@ -94,6 +153,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive(int),
         default=10,
         help="keep every k-th step in the output (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--tolerance",
+        type=_positive(float),
+        default=0.05,
+        help="closed loop: the run fails (exit 1) when the median final distance to the set-point is larger, "
+        "m (default: %(default)s)",
     )
     sim.add_argument("--out", type=Path, help="write the trajectories to this NPZ file")
     sim.add_argument("--plot", type=Path, help="save a plot of the trajectories to this image file")
@@ -139,7 +205,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--window", type=_positive(float), default=0.1, help="multiple-shooting window in s (default: %(default)s)"
     )
     ide.add_argument(
-        "--preroll", type=float, default=0.5, help="motor-model pre-roll before each window in s (default: %(default)s)"
+        "--preroll",
+        type=_in_range(0.0, 10.0, hi_open=False),
+        default=0.5,
+        help="motor-model pre-roll before each window in s (default: %(default)s)",
     )
     ide.add_argument(
         "--dt", type=_positive(float), help="simulation step in s (default: the log's median sample interval)"
@@ -176,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="hold out every k-th window for validation (default: %(default)s)",
     )
     ide.add_argument(
-        "--optax-steps", type=int, default=20, help="Adam steps before Levenberg-Marquardt (default: %(default)s)"
+        "--optax-steps", type=_count, default=20, help="Adam steps before Levenberg-Marquardt (default: %(default)s)"
     )
     ide.add_argument(
         "--max-iterations",
@@ -231,7 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--horizon", type=_positive(float), default=0.2, help="prediction horizon in s (default: %(default)s)"
     )
     ev.add_argument(
-        "--preroll", type=float, default=0.5, help="motor-model pre-roll before each start in s (default: %(default)s)"
+        "--preroll",
+        type=_in_range(0.0, 10.0, hi_open=False),
+        default=0.5,
+        help="motor-model pre-roll before each start in s (default: %(default)s)",
     )
     ev.add_argument(
         "--time",
@@ -373,15 +445,60 @@ def build_parser() -> argparse.ArgumentParser:
         "--goal", default="1,0.5,1.5", metavar="X,Y,Z", help="goto: goal position in m (default: %(default)s)"
     )
     opt.add_argument("--duration", type=_positive(float), help="goto/flip: horizon in s (task default if omitted)")
+    opt.add_argument(
+        "--tolerance",
+        type=_positive(float),
+        default=0.05,
+        help="the run fails (exit 1) when the final position misses the goal by more, m (default: %(default)s)",
+    )
     opt.add_argument("--json", type=Path, help="write the solution (commands, states, costs, violations) to JSON")
     opt.add_argument("--plot", type=Path, help="save the 3-D path, attitude and commands to this image")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
+    for command in sub.choices.values():
+        command.add_argument(
+            "--no-cache",
+            action="store_true",
+            help=f"do not use the persistent compilation cache (also: {NO_CACHE_ENV}=1; location: {CACHE_DIR_ENV})",
+        )
     return parser
+
+
+#: Environment variables of the persistent compilation cache: its folder, and a switch that turns it off.
+CACHE_DIR_ENV = "QUADJAX_CACHE_DIR"
+NO_CACHE_ENV = "QUADJAX_NO_CACHE"
+
+
+def cache_dir() -> Path:
+    """Where the CLI keeps JAX's persistent compilation cache: ``$QUADJAX_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/quadjax/jax``, else ``~/.cache/quadjax/jax``."""
+    if os.environ.get(CACHE_DIR_ENV):
+        return Path(os.environ[CACHE_DIR_ENV])
+    base = Path(os.environ["XDG_CACHE_HOME"]) if os.environ.get("XDG_CACHE_HOME") else Path.home() / ".cache"
+    return base / "quadjax" / "jax"
+
+
+def enable_compilation_cache(args: argparse.Namespace) -> Path | None:
+    """Turn on JAX's persistent compilation cache for this process (a second run of the same command
+    skips most compilation), unless ``--no-cache`` or ``QUADJAX_NO_CACHE=1``; the folder used, or None."""
+    if getattr(args, "no_cache", False) or os.environ.get(NO_CACHE_ENV, "") not in ("", "0"):
+        return None
+    path = cache_dir()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # an unwritable cache location only costs the speed-up
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(parser, args)
+    enable_compilation_cache(args)
     if args.command == "simulate":
         try:
             setpoint = _floats(args.controller_setpoint, 3, "--controller-setpoint")
@@ -414,10 +531,27 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
 
     import quadjax as qj
 
-    num_steps = int(round(args.duration / args.dt))
-    num_steps -= num_steps % args.record_every
+    total = int(round(args.duration / args.dt))
+    num_steps = total - total % args.record_every
     if num_steps < args.record_every:
-        raise SystemExit(f"quadjax simulate: --duration {args.duration} s is shorter than one recorded step")
+        raise SystemExit(
+            f"quadjax simulate: --duration {args.duration:g} s at --dt {args.dt:g} s is {total} step(s), fewer than "
+            f"--record-every {args.record_every}: lower --record-every or --dt, or fly longer"
+        )
+    if args.devices > 1 and args.num % args.devices:
+        raise SystemExit(
+            f"quadjax simulate: --num {args.num} vehicles cannot be split evenly over --devices {args.devices}; "
+            f"use a multiple of {args.devices}"
+        )
+    need = _trajectory_bytes(args.num, num_steps // args.record_every, 8 if args.x64 else 4)
+    have = _available_memory()
+    if have is not None and need > 0.8 * have:
+        fits = int(args.num * 0.8 * have / need)
+        raise SystemExit(
+            f"quadjax simulate: recording {args.num} vehicles x {num_steps // args.record_every} samples needs about "
+            f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB is available: about {fits} vehicles fit; "
+            f"raise --record-every, lower --num or --duration"
+        )
     dtype = jnp.float64 if args.x64 else jnp.float32
     model = qj.Model(
         layout=args.layout,
@@ -517,6 +651,7 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}"
     )
     print(f"  within 5 cm at the end: {np.mean(final < 0.05) * 100:.1f} %; any NaN: {bool(np.isnan(pos).any())}")
+    failure = _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype)
     print(
         f"  rotor commands: min {np.asarray(cmds).min():.0f}, max {np.asarray(cmds).max():.0f} {nominal.command_unit} "
         f"(limits {float(nominal.u_min):.0f}..{float(nominal.u_max):.0f})"
@@ -540,7 +675,93 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     if args.plot:
         plot_fleet(args.plot, t, pos, err, sp, title=f"{n} x {args.preset}, {model.formulation}/{args.integrator}")
         print(f"  wrote {args.plot}")
+    if failure:
+        print(f"quadjax simulate: {failure}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _trajectory_bytes(num: int, samples: int, itemsize: int) -> int:
+    """Memory for the recorded fleet: 17 state and 4 command values per sample, about three copies
+    (the device result, the host arrays, the quaternion view for the report)."""
+    return 3 * num * samples * 21 * itemsize
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available now (Linux ``MemAvailable``), or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype) -> str | None:
+    """A sentence saying what went wrong with a fleet run (None when nothing did): a state that is not
+    finite (when, how many vehicles, the likely cause) or, in closed loop, a fleet that did not reach
+    the set-point within ``--tolerance``."""
+    leaves = [np.asarray(x) for x in (traj.pos, traj.vel, traj.quat, traj.omega)]
+    bad = np.zeros(err.shape, bool)
+    for x in leaves:
+        bad |= ~np.isfinite(x).reshape(err.shape + (-1,)).all(axis=-1)
+    if bad.any():
+        first = int(np.argmax(bad.any(axis=0)))
+        cause = _divergence_cause(args, qj, model, nominal, target, sp, dtype)
+        return (
+            f"the simulation diverged: {int(bad.any(axis=1).sum())} of {err.shape[0]} vehicles have a state "
+            f"that is not finite, the first at t = {t[first]:.4g} s; {cause}"
+        )
+    if args.open_loop:
+        return None
+    median = float(np.median(err[:, -1]))
+    if median > args.tolerance:
+        beyond = int((err[:, -1] > args.tolerance).sum())
+        cause = _divergence_cause(args, qj, model, nominal, target, sp, dtype)
+        return (
+            f"the fleet did not reach the set-point: median final distance {median:.3g} m > --tolerance "
+            f"{args.tolerance:g} m after {args.duration:g} s ({beyond} of {err.shape[0]} vehicles beyond it); {cause}"
+        )
+    return None
+
+
+def _divergence_cause(args, qj, model, nominal, target, sp, dtype) -> str:
+    """The likely cause of a failed closed-loop run: a step above the largest stable one (probed on the
+    nominal vehicle over 0.4 s, one compilation for every candidate step), else the flight itself."""
+    import jax
+    import jax.numpy as jnp
+
+    controller = qj.cascaded_pid(model)
+    s0 = qj.initial_state(model, nominal, pos=tuple(sp + 0.1), euler=(0.1, -0.1, 0.1), dtype=dtype)
+    candidates = args.dt * 0.5 ** np.arange(0, 12)
+
+    def settles(dt):
+        steps = 200
+        final, _, _ = qj.rollout_controlled(
+            model, nominal, s0, controller, target, dt, steps, trajectory=False, controller_params=nominal
+        )
+        fine = jnp.all(jnp.isfinite(final.pos)) & jnp.all(jnp.isfinite(final.omega))
+        return (
+            fine & (jnp.linalg.norm(final.omega) < 20.0) & (jnp.linalg.norm(final.pos - jnp.asarray(sp, dtype)) < 1.0)
+        )
+
+    ok = np.asarray(jax.jit(jax.vmap(settles))(jnp.asarray(candidates, dtype)))
+    if ok[0]:
+        if args.open_loop:
+            return "the commands or parameters drive it there (open loop)"
+        return (
+            "the nominal vehicle is stable at this step, so the fleet's spread is the likely cause: fly longer "
+            "(--duration) or start closer (--spread, --tilt, --param-spread)"
+        )
+    stable = candidates[np.argmax(ok)] if ok.any() else None
+    if stable is None:
+        return f"--dt {args.dt:g} s and every step down to {candidates[-1]:.2g} s diverge on the nominal vehicle"
+    return (
+        f"--dt {args.dt:g} s is above the stable step of the {args.integrator} integrator with the cascaded PID on "
+        f"this vehicle (it settles at {stable * 1e3:.3g} ms, not at {2 * stable * 1e3:.3g} ms); try --dt {stable:g}"
+    )
 
 
 def _pairs(parser: argparse.ArgumentParser, items: Sequence[str], flag: str, number: bool) -> dict:
@@ -773,6 +994,8 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     mapping = _pairs(parser, args.map, "--map", number=False)
     ranges = _time_ranges(parser, args.time, len(args.logs))
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
+    if fit == list(ident.DEFAULT_FIT):
+        fit = ident.DEFAULT_FIT  # the default set gives way to --fix; an explicit --fit must not overlap it
     unit = args.command_unit or args.motor_unit
     try:
         logs = []
@@ -864,39 +1087,36 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     if args.duration and args.task in ("goto", "flip"):
         kw["duration"] = args.duration
     t0 = time.perf_counter()
-    prob, us = T.task(args.task, model, params, **kw)
-    chunk = min(10, args.iterations)
+    try:
+        prob, us = T.task(args.task, model, params, **kw)
+    except ValueError as e:
+        parser.error(str(e))
     options = {}
-    if args.solver == "multiple_shooting":  # one augmented-Lagrangian round (100 inner steps) per chunk
-        chunk = max(chunk, 100)
+    total = args.iterations
+    if args.solver == "multiple_shooting":  # augmented-Lagrangian rounds of 100 inner steps
         options = {"inner": 100, "states0": T.straight_line_states(prob) if args.task == "goto" else None}
-    run = jax.jit(lambda p, u: T.solve(model, params, p, u, args.solver, chunk, **options))
+        total = max(1, args.iterations // 100) * 100
     start_cost = float(T.trajectory_cost(prob, T.simulate_commands(model, params, prob, us), us))
-    history = [start_cost]
     from tqdm.auto import tqdm
 
     bar = tqdm(
-        total=args.iterations,
-        desc=f"optimize {args.task} ({args.solver})",
-        file=sys.stderr,
-        leave=False,
-        disable=args.quiet,
+        total=total, desc=f"optimize {args.task} ({args.solver})", file=sys.stderr, leave=False, disable=args.quiet
     )
-    done = 0
-    sol = None
-    while done < args.iterations:  # in chunks, warm-starting each from the last, for the progress bar
-        sol = run(prob, us)
-        us = sol.commands
-        history.extend(float(c) for c in sol.cost_history)
-        done += chunk
-        bar.update(chunk)
-        bar.set_postfix_str(f"cost {float(sol.cost):.5g}", refresh=False)
-        if (
-            args.solver != "multiple_shooting"
-            and len(history) > chunk + 1
-            and abs(history[-chunk - 1] - history[-1]) <= 1e-7 * abs(history[-1])
-        ):
-            break
+
+    # One call, as the library makes it: the same iterations and the same numbers as trajopt.solve; its
+    # progress comes from inside the solver's loop. Compiled once per process for a problem's shapes.
+    _PROGRESS["bar"] = bar
+    try:
+        sol = jax.block_until_ready(
+            _solve_jit()(
+                model, params, prob, us, args.solver, args.iterations, options.get("states0"), options.get("inner")
+            )
+        )
+    finally:
+        _PROGRESS["bar"] = None
+    history = [start_cost] + [float(c) for c in np.asarray(sol.cost_history)]
+    done = total
+    converged = bool(sol.converged)
     bar.close()
     wall = time.perf_counter() - t0
     viol = T.violations(model, prob, sol)
@@ -910,7 +1130,8 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     }
     print(
         f"quadjax optimize: task {args.task}, solver {args.solver}, {prob.horizon} steps of {float(prob.dt):g} s, "
-        f"{done} iterations in {wall:.1f} s (compilation included)"
+        f"{done} iterations in {wall:.1f} s (compilation included); "
+        + (f"converged after {int(sol.iterations)}" if converged else "not converged (the iteration limit)")
     )
     print(
         f"  cost {start_cost:.6g} -> {float(sol.cost):.6g}"
@@ -922,6 +1143,13 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         f"{final['roll_turned_deg']:.0f} deg"
     )
     print("  constraint violations: " + ", ".join(f"{k} {v:.3g}" for k, v in viol.items()))
+    missed = []
+    if final["position_error_m"] > args.tolerance:
+        missed.append(
+            f"the final position misses the goal by {final['position_error_m']:.3g} m (> --tolerance {args.tolerance:g} m)"
+        )
+    if args.task == "flip" and final["attitude_error_deg"] > 5.0:
+        missed.append(f"the final attitude is {final['attitude_error_deg']:.3g} deg off level (> 5 deg)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(
@@ -957,7 +1185,42 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0],
         )
         print(f"wrote {args.plot}")
+    if missed:
+        advice = [] if converged else ["more --iterations"]
+        if args.task == "goto":
+            advice.append("a longer --duration or a nearer --goal")
+        print(
+            f"quadjax optimize: the solution does not reach the goal: {'; '.join(missed)}"
+            + (f"; try {', or '.join(advice)}" if advice else ""),
+            file=sys.stderr,
+        )
+        return 1
     return 0
+
+
+_PROGRESS: dict = {"bar": None}
+
+
+def _report_progress(k: Any, cost: Any) -> None:
+    """Called from inside a solver's loop (``jax.debug.callback``): move the current progress bar."""
+    bar = _PROGRESS["bar"]
+    if bar is not None:
+        bar.n = max(bar.n, int(k) + 1)
+        bar.set_postfix_str(f"cost {float(cost):.5g}", refresh=False)
+        bar.refresh()
+
+
+@functools.lru_cache(maxsize=None)
+def _solve_jit() -> Any:
+    import jax
+
+    from quadjax import trajopt as T
+
+    def solve(model, params, prob, us, solver, iterations, states0, inner):
+        options = {} if inner is None else {"inner": inner, "states0": states0}
+        return T.solve(model, params, prob, us, solver, iterations, progress=_report_progress, **options)
+
+    return jax.jit(solve, static_argnames=("model", "solver", "iterations", "inner"))
 
 
 def plot_trajectory(

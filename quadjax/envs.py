@@ -240,6 +240,10 @@ class QuadEnv(brax_base.Env):
             raise NotImplementedError("the envs fly quadrotors (4 rotors)")
         self.nominal = astype(preset(preset_name), dtype)
         validate_params(self.nominal)
+        if randomization is not None and not isinstance(randomization, Randomization):
+            raise TypeError(
+                f"randomization = {randomization!r}: expected a quadjax.envs.Randomization (or None for the default)"
+            )
         self.randomization = DEFAULT_RANDOMIZATION if randomization is None else randomization
         self._check_inertia_range(self.randomization.inertia)
         self.action_mode = action

@@ -8,12 +8,17 @@
     obs, reward, terminated, truncated, info = venv.step(actions)   # actions: (1024, 4) in [-1, 1]
 
 All environments step together in one jitted call; arrays cross to numpy at
-the boundary. Autoreset follows gymnasium's ``SAME_STEP`` mode: an
-environment that terminates or reaches ``episode_length`` is reset inside
-the same ``step`` (with a fresh key, so fresh randomised parameters and
-start), the returned observation is the new episode's first one, and the
-last observation of the finished episode is in ``info["final_obs"]`` where
-``info["_final_obs"]`` is true. Needs the ``rl`` extra (brax and gymnasium).
+the boundary. Autoreset follows gymnasium's default, ``NEXT_STEP``, which its
+own vector wrappers (``RecordEpisodeStatistics``, ``NormalizeObservation``,
+``NormalizeReward``, ...) expect: the ``step`` in which an environment
+terminates or reaches ``episode_length`` returns that episode's last
+observation; the next ``step`` resets it (a fresh key: fresh randomised
+parameters and start), ignores its action and returns the new episode's first
+observation with reward 0 and neither flag set. ``autoreset_mode=
+AutoresetMode.SAME_STEP`` resets inside the same ``step`` instead: the
+returned observation is the new episode's first one and the finished
+episode's last is in ``info["final_obs"]`` where ``info["_final_obs"]`` is
+true. Needs the ``rl`` extra (brax and gymnasium).
 """
 
 from __future__ import annotations
@@ -36,43 +41,57 @@ class GymVectorEnv(gym.vector.VectorEnv):
       num_envs: number of environments.
       episode_length: control steps before truncation.
       seed: seed of the first ``reset`` when none is given there.
+      autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default) or ``SAME_STEP`` (see the module docstring).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
-
-    def __init__(self, env: Any, num_envs: int, episode_length: int = 200, seed: int = 0):
+    def __init__(
+        self,
+        env: Any,
+        num_envs: int,
+        episode_length: int = 200,
+        seed: int = 0,
+        autoreset_mode: AutoresetMode = AutoresetMode.NEXT_STEP,
+    ):
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs = {num_envs!r}: expected an integer >= 1")
         if not (isinstance(episode_length, int) and episode_length >= 1):
             raise ValueError(f"episode_length = {episode_length!r}: expected an integer >= 1")
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode = {autoreset_mode!r}: expected AutoresetMode.NEXT_STEP or SAME_STEP")
+        self.metadata = {"autoreset_mode": autoreset_mode, "render_modes": []}
         self.env, self.num_envs, self.episode_length = env, num_envs, episode_length
+        next_step = autoreset_mode == AutoresetMode.NEXT_STEP
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (env.observation_size,), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (env.action_size,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._seed = seed
-        self._state = self._steps = self._key = None
+        self._state = self._steps = self._key = self._pending = None
         reset = jax.vmap(env.reset)
 
         def _reset(key):
             key, sub = jax.random.split(key)
             return reset(jax.random.split(sub, num_envs)), key
 
-        def _step(state, steps, key, action):
+        def pick(mask, a, b):
+            return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
+
+        def _step(state, steps, key, pending, action):
             nxt = jax.vmap(env.step)(state, action)
             steps = steps + 1
             terminated = nxt.done > 0
             truncated = (steps >= episode_length) & ~terminated
             finished = terminated | truncated
             fresh, key = _reset(key)
-
-            def pick(a, b):
-                mask = finished.reshape(finished.shape + (1,) * (a.ndim - 1))
-                return jnp.where(mask, a, b)
-
-            out = jax.tree.map(pick, fresh, nxt)
+            if next_step:  # the envs that finished last step start over now; the others step
+                out = pick(pending, fresh, nxt)
+                reward = jnp.where(pending, 0.0, nxt.reward)
+                terminated, truncated = terminated & ~pending, truncated & ~pending
+                steps = jnp.where(pending, 0, steps)
+                return out, steps, key, terminated | truncated, out.obs, reward, terminated, truncated
+            out = pick(finished, fresh, nxt)
             steps = jnp.where(finished, 0, steps)
-            return out, steps, key, nxt.obs, nxt.reward, terminated, truncated, finished
+            return out, steps, key, finished, nxt.obs, nxt.reward, terminated, truncated
 
         self._reset_fn = jax.jit(_reset)
         self._step_fn = jax.jit(_step)
@@ -84,6 +103,7 @@ class GymVectorEnv(gym.vector.VectorEnv):
         seed = self._seed if seed is None else seed
         self._state, self._key = self._reset_fn(jax.random.PRNGKey(seed))
         self._steps = jnp.zeros(self.num_envs, jnp.int32)
+        self._pending = jnp.zeros(self.num_envs, bool)
         return np.asarray(self._state.obs), {}
 
     def step(self, actions: Any):
@@ -93,9 +113,12 @@ class GymVectorEnv(gym.vector.VectorEnv):
         actions = np.asarray(actions, np.float32)
         if actions.shape != self.action_space.shape:
             raise ValueError(f"actions has shape {actions.shape}, expected {self.action_space.shape}")
-        (self._state, self._steps, self._key, final_obs, reward, terminated, truncated, finished) = self._step_fn(
-            self._state, self._steps, self._key, jnp.asarray(actions)
+        self._state, self._steps, self._key, finished, obs, reward, terminated, truncated = self._step_fn(
+            self._state, self._steps, self._key, self._pending, jnp.asarray(actions)
         )
-        finished = np.asarray(finished)
-        info = {"final_obs": np.asarray(final_obs), "_final_obs": finished}
+        if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
+            self._pending = finished
+            info = {}
+        else:
+            info = {"final_obs": np.asarray(obs), "_final_obs": np.asarray(finished)}
         return (np.asarray(self._state.obs), np.asarray(reward), np.asarray(terminated), np.asarray(truncated), info)

@@ -364,6 +364,8 @@ def make_windows(
         start["rotor"] = []
     targets: dict[str, list] = {s: [] for s in signals}
     info = []
+    outside: list[str] = []
+    short: list[str] = []
     for li, log in enumerate(logs):
         ranges = ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]
         kept = dropped = dropped_invalid = 0
@@ -373,9 +375,19 @@ def make_windows(
             euler, how = euler_estimate(log)
             # an angle taken from the (noisy) acceleration direction is smoothed over 0.05 s or more
             h_angle = np.array([h_fast if how[k] == "logged" else max(h_pos, int(round(0.05 / dt))) for k in ANGLES])
-        for lo, hi in ranges:
-            lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
+        for lo0, hi0 in ranges:
+            lo, hi = max(lo0, log.time[0]), min(hi0, log.time[-1])
+            if hi <= lo:
+                outside.append(
+                    f"{log.source}: time range [{lo0:g}, {hi0:g}] s is outside the log, which covers "
+                    f"[{log.time[0]:.3f}, {log.time[-1]:.3f}] s"
+                )
+                continue
             if hi - lo < (num_steps + pre + 1) * dt:
+                short.append(
+                    f"{log.source}: [{lo:.3f}, {hi:.3f}] s is {hi - lo:.3g} s, shorter than one window "
+                    f"of {window:g} s plus the {pre * dt:g} s pre-roll"
+                )
                 continue
             grid = lo + dt * np.arange(int(math.floor((hi - lo) / dt)) + 1)
             held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
@@ -447,6 +459,8 @@ def make_windows(
                 **({"windows_dropped_invalid": dropped_invalid} if valid is not None else {}),
             }
         )
+    if not rows["commands"] and (outside or short) and not sum(i["windows_dropped_on_ground"] for i in info):
+        raise LogError("no window to fit: " + "; ".join(outside + short))
     if not rows["commands"]:
         raise LogError(
             f"{', '.join(l.source for l in logs)}: no window of {window} s (+ {preroll} s pre-roll) with mean command "
@@ -855,6 +869,7 @@ def identify(
     logs = [logs] if isinstance(logs, FlightLog) else list(logs)
     if not logs:
         raise ValueError("identify: no logs given")
+    _check_distinct(logs)
     validate_params(params)
     if jnp.ndim(params.mass) != 0:
         raise ValueError("identify: params must describe one vehicle (no batch axis)")
@@ -931,6 +946,13 @@ def identify(
         start = set_value(start, name, float(value))
         fixed[name] = {"value": float(value), "unit": unit_of(name, params.command_unit), "why": "fixed by the user"}
     validate_params(start)
+    if fit is not DEFAULT_FIT:  # the default set gives way to --fix; an explicit fit and fix must not overlap
+        both_ways = [f for f in expand_names(fit, n) if f in fix]
+        if both_ways:
+            raise ValueError(
+                f"fit and fix both name {', '.join(both_ways)}: a parameter is either fitted or held fixed; "
+                f"drop it from one of them"
+            )
     fit = [f for f in expand_names(fit, n) if f not in fix]
     if any(motor_index(f) is not None for f in fit):
         poly = [f for f in ("thrust_const", "thrust_lin") if f in fit or float(get_value(start, f)) != 0.0]
@@ -1154,6 +1176,7 @@ def identify(
             if k >= 5 and abs(history[-5] - history[-1]) <= 1e-4 * history[-1]:
                 break
         theta = best[1]
+    _retotal(bar, 2 * max_iterations)  # the stages that stop early shorten the bar: it ends at its total
 
     # Stage 2: Levenberg–Marquardt; then noise levels from its residuals, and refine.
     converged = False
@@ -1161,9 +1184,11 @@ def identify(
     for rnd in range(2):
         if rnd == 1:
             sigma = sigma_from(raw_fn(theta, train_j))
-        theta, converged, it, hist = _levenberg_marquardt(linearise, cost_at, theta, max_iterations, tol, bar)
+        label = "LM" if rnd == 0 else "LM, noise re-weighted,"  # the cost's scale changes with the weights
+        theta, converged, it, hist = _levenberg_marquardt(linearise, cost_at, theta, max_iterations, tol, bar, label)
         iterations += it
         history.extend(hist)
+        _retotal(bar, max_iterations if rnd == 0 else 0)
     bar.close()
 
     # Uncertainty.
@@ -1459,8 +1484,30 @@ def identify(
     return fitted, report
 
 
+def _check_distinct(logs: Sequence[FlightLog]) -> None:
+    """The same flight twice would count every sample twice (standard errors too small by √2)."""
+    for j, b in enumerate(logs):
+        for i, a in enumerate(logs[:j]):
+            if (
+                a.num_samples == b.num_samples
+                and np.array_equal(a.time, b.time)
+                and np.array_equal(a.commands, b.commands)
+            ):
+                raise ValueError(
+                    f"identify: logs {i + 1} ({a.source}) and {j + 1} ({b.source}) are the same flight (the same "
+                    f"samples): every sample would count twice and the standard errors come out √2 too small; "
+                    f"give each flight once"
+                )
+
+
 def _levenberg_marquardt(
-    linearise: Callable, cost_at: Callable, theta: Array, max_iterations: int, tol: float, bar: tqdm
+    linearise: Callable,
+    cost_at: Callable,
+    theta: Array,
+    max_iterations: int,
+    tol: float,
+    bar: tqdm,
+    label: str = "LM",
 ) -> tuple[Array, bool, int, list]:
     """Minimise ½|r(θ)|² by Levenberg–Marquardt with Marquardt's diagonal scaling.
 
@@ -1503,7 +1550,7 @@ def _levenberg_marquardt(
         theta, cost = cand, c_new
         lam = max(lam / 10.0, 1e-9)
         hist.append(cost)
-        _tick(bar, f"LM {it} cost {cost:.6g} lambda {lam:.1e}")
+        _tick(bar, f"{label} {it} cost {cost:.6g} lambda {lam:.1e}")
         if rel < tol or np.max(np.abs(delta)) < 1e-9:
             converged = True
             break
@@ -1641,6 +1688,12 @@ def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.linalg.eigh(a)
     except np.linalg.LinAlgError:
         return np.zeros(a.shape[0]), np.eye(a.shape[0])
+
+
+def _retotal(bar: tqdm, remaining: int) -> None:
+    """Set the bar's total to what is done plus what may still come."""
+    bar.total = bar.n + remaining
+    bar.refresh()
 
 
 def _tick(bar: tqdm, text: str) -> None:

@@ -315,14 +315,14 @@ def from_channels(
     """
     if "time" not in channels:
         raise LogError(f"{source}: missing required signal 'time'")
-    motors = _numbered(channels, "motor.m")
+    motors = _numbered(channels, "motor.m", source)
     if not motors:
         raise LogError(
             f"{source}: missing required signals: rotor commands 'motor.m1', 'motor.m2', ... (found {sorted(channels)})"
         )
     fields: dict[str, Any] = {"time": np.asarray(channels["time"], dtype=float)}
     fields["commands"] = np.stack([np.asarray(channels[m], dtype=float) for m in motors], axis=-1)
-    rpm = _numbered(channels, "rpm.m")
+    rpm = _numbered(channels, "rpm.m", source)
     if rpm:
         if len(rpm) != len(motors):
             raise LogError(f"{source}: {len(rpm)} rotor-speed signals for {len(motors)} motors")
@@ -348,7 +348,7 @@ def from_channels(
     return FlightLog(command_unit=command_unit, source=source, meta=dict(meta or {}), **fields)
 
 
-def _numbered(channels: Mapping[str, Any], prefix: str) -> list[str]:
+def _numbered(channels: Mapping[str, Any], prefix: str, source: str = "<memory>") -> list[str]:
     names = []
     i = 1
     while f"{prefix}{i}" in channels:
@@ -356,7 +356,10 @@ def _numbered(channels: Mapping[str, Any], prefix: str) -> list[str]:
         i += 1
     extra = [k for k in channels if k.startswith(prefix) and k not in names and k[len(prefix) :].isdigit()]
     if extra:
-        raise LogError(f"{prefix}1..{len(names)} are numbered with a gap: also found {sorted(extra)}")
+        raise LogError(
+            f"{source}: {prefix}1, {prefix}2, ... are numbered with a gap: found {sorted(extra)} but not "
+            f"{prefix}{len(names) + 1}"
+        )
     return names
 
 

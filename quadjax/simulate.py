@@ -11,8 +11,11 @@ Single-vehicle functions take one vehicle's ``params``, ``state`` and
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import re
+import warnings
 from typing import Any, Optional
 
 import jax
@@ -23,7 +26,7 @@ from quadjax import _components as C
 from quadjax import dynamics, xla_cpu
 from quadjax.integrators import explicit_rk, get_integrator
 from quadjax.model import STATE_TYPES, AnyState, Model
-from quadjax.params import FIELD_SHAPES, Params, has_aero_moments, has_com_offset
+from quadjax.params import FIELD_SHAPES, Params, has_aero_moments, has_com_offset, validate_params
 
 Array = jax.Array
 
@@ -259,6 +262,8 @@ def rollout(
     """
     commands = jnp.asarray(commands, dtype=state.rotor.dtype)
     n = model.num_rotors
+    if num_steps is not None and (isinstance(num_steps, bool) or int(num_steps) != num_steps or num_steps < 1):
+        raise ValueError(f"rollout: num_steps = {num_steps!r}: expected a positive whole number")
     if num_steps is not None:
         if commands.shape != (n,):
             raise ValueError(f"with num_steps, commands must be one ({n},) command, got shape {commands.shape}")
@@ -266,6 +271,8 @@ def rollout(
     else:
         if commands.ndim != 2 or commands.shape[1] != n:
             raise ValueError(f"commands has shape {commands.shape}, expected (T, {n})")
+        if commands.shape[0] < 1:
+            raise ValueError(f"commands has shape {commands.shape}: no time steps (T = 0)")
         _check_structure(model, params, state, commands[0])
     one = _stepper(model, params, dt, ext_force, ext_torque)
     if checkpoint:
@@ -366,6 +373,10 @@ def rollout_controlled(
     Each step is :func:`step`, so vmapped over more than 128 vehicles with a
     multi-stage integrator on CPU it takes the faster batched form.
     """
+    if isinstance(num_steps, bool) or int(num_steps) != num_steps or num_steps < 1:
+        raise ValueError(f"rollout_controlled: num_steps = {num_steps!r}: expected a positive whole number")
+    if isinstance(record_every, bool) or int(record_every) != record_every or record_every < 1:
+        raise ValueError(f"rollout_controlled: record_every = {record_every!r}: expected a positive whole number")
     if num_steps % record_every:
         raise ValueError(f"num_steps = {num_steps} is not a multiple of record_every = {record_every}")
     cparams = params if controller_params is None else controller_params
@@ -407,6 +418,7 @@ def simulate(
     unroll: int = 1,
     mesh: Optional[jax.sharding.Mesh] = None,
     compiler_options: Optional[dict[str, Any]] = None,
+    check: bool = True,
 ) -> AnyState:
     """Jitted :func:`rollout` of N vehicles at once.
 
@@ -436,7 +448,25 @@ def simulate(
     takes the ``Model(drag="diagonal")`` path. ``Model(drag="diagonal")``
     with non-zero off-diagonal drag raises here, as it would otherwise
     ignore them.
+
+    ``check`` (at the top level, concrete inputs): before compiling, the
+    parameters are validated (:func:`~quadjax.params.validate_params`: a
+    zero mass or a NaN C_F in one vehicle of a fleet is named), ``dt`` must
+    be a positive finite step, ``num_steps`` a positive count, the commands
+    (N, T, n) with T >= 1 or (N, n) with ``num_steps``, held commands and
+    initial states finite; a ``ValueError`` says which. Afterwards a final
+    state that is not finite gives a :class:`SimulationWarning` naming the
+    first such vehicle and the cause (non-finite commands, or a divergence).
+    Command sequences are not scanned beforehand: that would cost as much
+    as reading them in the simulation. Inside a transformation nothing is
+    checked (the values are not known).
+
+    Raises:
+      ValueError: see ``check``, and the contradictions of :func:`specialize`.
     """
+    top = _top_level()
+    if check and top:
+        _check_simulate_inputs(model, params, states, commands, dt, num_steps)
     if compiler_options is None:
         platform = mesh.devices.flat[0].platform if mesh is not None else None
         compiler_options = xla_cpu.compiler_options(model, platform)
@@ -451,23 +481,107 @@ def simulate(
     # one thread with little overhead per step (N <= 128 here: 109 vs 46 M
     # vehicle-steps/s at N = 128, 29 vs 44 at 192, 115 vs 154 at 4096).
     paired = expand and _vehicles_per_device(states, mesh) > 128
-    top = _top_level()
     if top:
         model = specialize(model, params)
     fn = _simulate_jit(tuple(sorted(compiler_options.items())) if top else ())
-    return fn(
-        model,
-        params,
-        states,
-        commands,
-        dt,
-        num_steps=num_steps,
-        trajectory=trajectory,
-        checkpoint=checkpoint,
-        unroll=unroll,
-        mesh=mesh,
-        expand_params=expand,
-        paired=paired,
+    with _explained_runtime_errors():
+        out = fn(
+            model,
+            params,
+            states,
+            commands,
+            dt,
+            num_steps=num_steps,
+            trajectory=trajectory,
+            checkpoint=checkpoint,
+            unroll=unroll,
+            mesh=mesh,
+            expand_params=expand,
+            paired=paired,
+        )
+        if check and top:
+            _check_simulate_result(out, commands, trajectory)
+    return out
+
+
+class SimulationWarning(RuntimeWarning):
+    """A simulation that ended with states that are not finite."""
+
+
+class GimbalLockError(ValueError):
+    """The Euler formulation reached gimbal lock (pitch within ``Model.gimbal_tol`` of ±90°)."""
+
+
+@contextlib.contextmanager
+def _explained_runtime_errors():
+    """A check raised inside the compiled program (``equinox.error_if``: gimbal lock) becomes its own
+    sentence, not a runtime dump."""
+    try:
+        yield
+    except jax.errors.JaxRuntimeError as e:
+        found = re.search(r"(Euler formulation: [^\n]*)", str(e))
+        if found is None:
+            raise
+        raise GimbalLockError(found.group(1)) from None
+
+
+def _check_simulate_inputs(model: Model, params: Params, states: Any, commands: Any, dt: Any, num_steps: Any) -> None:
+    validate_params(params)
+    dt_np = np.asarray(dt)
+    if dt_np.ndim != 0 or not np.isfinite(dt_np) or not dt_np > 0:
+        raise ValueError(f"simulate: dt = {dt!r}: expected one positive, finite step in seconds")
+    c = np.shape(commands)
+    n = model.num_rotors
+    if len(c) not in (2, 3) or c[-1] != n:
+        raise ValueError(f"simulate: commands have shape {c}; expected (N, T, {n}) or (N, {n}) with num_steps")
+    if len(c) == 3 and c[1] < 1:
+        raise ValueError(f"simulate: commands have shape {c}: no time steps (T = 0)")
+    if len(c) == 2:
+        if num_steps is None:
+            raise ValueError(f"simulate: commands of shape {c} are held; give num_steps")
+        bad = ~np.isfinite(np.asarray(commands)).all(axis=-1)
+        if bad.any():
+            raise ValueError(
+                f"simulate: the held commands of {int(bad.sum())} vehicle(s) are not finite "
+                f"(first: vehicle {int(np.argmax(bad))})"
+            )
+    if num_steps is not None and (int(num_steps) != num_steps or num_steps < 1):
+        raise ValueError(f"simulate: num_steps = {num_steps!r}: expected a positive whole number")
+    lead = {np.shape(x)[0] for x in jax.tree.leaves(states) if np.ndim(x)}
+    if len(lead) != 1 or lead != {c[0]}:
+        raise ValueError(
+            f"simulate: states have leading axes {sorted(lead)} but commands {c[0]} vehicles; "
+            f"expected one vehicle axis N for both"
+        )
+    for f in dataclasses.fields(states):
+        x = getattr(states, f.name)
+        if x is None:
+            continue
+        bad = ~np.isfinite(np.asarray(x)).reshape(c[0], -1).all(axis=-1)
+        if bad.any():
+            raise ValueError(
+                f"simulate: states.{f.name} of {int(bad.sum())} vehicle(s) is not finite (first: vehicle "
+                f"{int(np.argmax(bad))})"
+            )
+
+
+def _check_simulate_result(out: Any, commands: Any, trajectory: bool) -> None:
+    last = [x[:, -1] if trajectory else x for x in jax.tree.leaves(out)]
+    fine = np.asarray(jnp.stack([jnp.isfinite(x).reshape(x.shape[0], -1).all(axis=-1) for x in last]).all(axis=0))
+    if fine.all():
+        return
+    k = int(np.argmax(~fine))
+    cmd_ok = np.isfinite(np.asarray(commands[k])).all()
+    cause = (
+        "its commands contain NaN or inf"
+        if not cmd_ok
+        else "it diverged (a step dt too large for the integrator, or commands or parameters that drive it away)"
+    )
+    warnings.warn(
+        f"simulate: {int((~fine).sum())} of {fine.size} vehicles end with states that are not finite; "
+        f"vehicle {k}: {cause}",
+        SimulationWarning,
+        stacklevel=3,
     )
 
 

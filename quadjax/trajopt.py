@@ -408,12 +408,15 @@ def shooting(
     tol: float = 1e-6,
     stage_terms: Sequence[Callable] = STAGE_TERMS,
     terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+    progress: Optional[Callable] = None,
 ) -> Solution:
     """Single shooting: optimise the (reparameterised) command sequence by gradient descent on the rollout cost.
 
     Args:
       us0: (T, n) initial guess (hover, or :func:`tracked_commands`).
       optimizer: any optax transformation (default ``optax.lbfgs()``, with its line search, on z).
+      progress: ``progress(iteration, cost)``, called from inside the loop (``jax.debug.callback``)
+        after every iteration, e.g. to drive a progress bar; None for none.
     """
     opt = optax.with_extra_args_support(optimizer if optimizer is not None else optax.lbfgs())
 
@@ -422,7 +425,7 @@ def shooting(
         return trajectory_cost(p, simulate_commands(model, params, p, us), us, stage_terms, terminal_terms)
 
     z0 = from_command(p, us0)
-    z, hist = _minimise(opt, loss, z0, iterations)
+    z, hist = _minimise(opt, loss, z0, iterations, progress)
     us = to_command(p, z)
     xs = simulate_commands(model, params, p, us)
     converged, its = _convergence(hist, tol)
@@ -439,18 +442,26 @@ def straight_line_states(p: Problem) -> Array:
 
 
 def _minimise(
-    opt: optax.GradientTransformationExtraArgs, loss: Callable, v0: Any, iterations: int
+    opt: optax.GradientTransformationExtraArgs,
+    loss: Callable,
+    v0: Any,
+    iterations: int,
+    progress: Optional[Callable] = None,
+    offset: Any = 0,
 ) -> tuple[Any, Array]:
     """``iterations`` steps of ``opt`` on ``loss`` (lax.scan); the best iterate and the cost history.
 
     Line-search optimisers (``optax.lbfgs``) get ``value``, ``grad`` and ``value_fn``; others ignore them.
+    ``progress(offset + k, cost)`` is called after step k when given.
     """
     stores_value = optax.tree_utils.tree_get(opt.init(v0), "value", default=None) is not None
     vg = optax.value_and_grad_from_state(loss) if stores_value else (lambda v, state: jax.value_and_grad(loss)(v))
 
-    def body(carry, _):
+    def body(carry, k):
         v, s, best_v, best = carry
         val, g = vg(v, state=s)
+        if progress is not None:
+            jax.debug.callback(progress, offset + k, val)
         better = val < best
         best_v = jax.tree.map(lambda a, b: jnp.where(better, a, b), v, best_v)
         best = jnp.minimum(val, best)
@@ -458,7 +469,7 @@ def _minimise(
         return (optax.apply_updates(v, upd), s, best_v, best), val
 
     init = (v0, opt.init(v0), v0, jnp.asarray(jnp.inf, jax.tree.leaves(v0)[0].dtype))
-    (v, _, best_v, best), hist = jax.lax.scan(body, init, None, length=iterations)
+    (v, _, best_v, best), hist = jax.lax.scan(body, init, jnp.arange(iterations))
     final = loss(v)
     return jax.tree.map(lambda a, b: jnp.where(final < best, a, b), v, best_v), hist
 
@@ -479,6 +490,7 @@ def multiple_shooting(
     stage_terms: Sequence[Callable] = STAGE_TERMS,
     terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
     states0: Optional[Array] = None,
+    progress: Optional[Callable] = None,
 ) -> Solution:
     """Multiple shooting: ``segments`` equal pieces, each from its own (optimised) start state.
 
@@ -494,6 +506,8 @@ def multiple_shooting(
     (quaternion), 0.01 rad/s and 0.1 % of the hover command: a quadrotor is
     open-loop unstable, so replaying the commands from ``x0`` amplifies even
     small defects; fly the result with feedback (:func:`tracking_gains`).
+    ``progress(step, cost)`` is called after every inner step (``max(1, iterations // inner) * inner``
+    in all), as in :func:`shooting`.
     """
     T = p.horizon
     if T % segments:
@@ -531,14 +545,14 @@ def multiple_shooting(
     v0 = (from_command(p, us0), x_init[L:T:L] / scale[None, :])
     lam0 = jnp.zeros_like(v0[1])
 
-    def outer(carry, _):
+    def outer(carry, j):
         v, lam, r = carry
-        v, costs = _minimise(opt, lambda w: lagrangian(w, lam, r), v, inner)
+        v, costs = _minimise(opt, lambda w: lagrangian(w, lam, r), v, inner, progress, j * inner)
         _, _, d = parts(v)
         return (v, lam + r * d, jnp.minimum(r * rho_growth, 1e6)), costs
 
     (v, _, _), hist = jax.lax.scan(
-        outer, (v0, lam0, jnp.asarray(rho, p.x0.dtype)), None, length=max(1, iterations // inner)
+        outer, (v0, lam0, jnp.asarray(rho, p.x0.dtype)), jnp.arange(max(1, iterations // inner))
     )
     hist = hist.reshape(-1)
     us, xs, d = parts(v)
@@ -564,6 +578,7 @@ def ilqr(
     mu0: float = 1e-2,
     stage_terms: Sequence[Callable] = STAGE_TERMS,
     terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+    progress: Optional[Callable] = None,
 ) -> tuple[Solution, Array, Array]:
     """Iterative LQR on the reparameterised commands.
 
@@ -572,6 +587,8 @@ def ilqr(
     time-varying LQR backward pass with ``Q_zz + mu I`` (``mu`` raised when a
     step fails, lowered when it succeeds), and tries step sizes
     1, 1/2, ..., 1/64 in parallel, keeping the best one that lowers the cost.
+    ``progress(iteration, cost)``, when given, is called from inside the loop
+    (``jax.debug.callback``) after every iteration (a progress bar).
 
     Returns:
       ``(solution, K, k)``: the feedback gains ``K`` (T, n, 17) and
@@ -645,7 +662,7 @@ def ilqr(
     c0 = total(xs0, zs0)
     zeros_K = jnp.zeros((T, n, xs0.shape[-1]), xs0.dtype)
 
-    def iteration(carry, _):
+    def iteration(carry, it):
         xs, zs, cost, mu, K_last, k_last, done, count = carry
         K, k, ok = backward(xs, zs, mu)
         K = jnp.where(ok, K, 0.0)
@@ -664,6 +681,8 @@ def ilqr(
         K_last = jnp.where(better, K, K_last)
         k_last = jnp.where(better, k, k_last)
         cost = jnp.where(better, costs[i], cost)
+        if progress is not None:
+            jax.debug.callback(progress, it, cost)
         return (xs, zs, cost, mu, K_last, k_last, done, count), cost
 
     init = (
@@ -676,7 +695,7 @@ def ilqr(
         jnp.asarray(False),
         jnp.asarray(0),
     )
-    (xs, zs, cost, _, K, k, done, count), hist = jax.lax.scan(iteration, init, None, length=iterations)
+    (xs, zs, cost, _, K, k, done, count), hist = jax.lax.scan(iteration, init, jnp.arange(iterations))
     sol = Solution(to_command(p, zs), xs, hist, cost, done, count, jnp.zeros((), xs.dtype))
     return sol, K, k
 
@@ -911,7 +930,9 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
         dt = kw.pop("dt", 0.02)
         duration = kw.pop("duration", 1.5)
         goal = kw.pop("goal", (1.0, 0.5, 1.5))
-        horizon = int(round(duration / dt))
+        if not np.all(np.isfinite(np.asarray(goal, float))) or np.shape(goal) != (3,):
+            raise ValueError(f"goto: goal = {goal!r}: expected three finite coordinates in m")
+        horizon = _horizon("goto", duration, dt, 0.1)
         prob = problem(
             params,
             x0,
@@ -934,9 +955,10 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
     if name == "flip":
         dt = kw.pop("dt", 0.01)
         duration = kw.pop("duration", 1.5)
-        horizon = int(round(duration / dt))
         t_mid = kw.pop("t_flip", 0.55)
         spread = kw.pop("flip_time", 0.12)
+        # the last attitude waypoint (a full turn) plus time to come back to hover
+        horizon = _horizon("flip", duration, dt, t_mid + 2 * spread + 0.3)
         # Level, 90°, 180°, 270°, level again, a quarter turn every `spread` seconds: exactly one turn.
         wps = [
             {
@@ -959,6 +981,17 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
         )
         return prob, flip_warm_start(model, params, prob, t_mid, spread)
     raise ValueError(f"task = {name!r}, expected 'goto', 'waypoints' or 'flip'")
+
+
+def _horizon(task: str, duration: Any, dt: Any, shortest: float) -> int:
+    """Steps of ``dt`` in ``duration`` seconds, refusing durations the task cannot be flown in."""
+    if not (np.isfinite(duration) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"{task}: duration = {duration!r} s, dt = {dt!r} s: expected positive finite values")
+    if duration < shortest:
+        raise ValueError(
+            f"{task}: duration = {duration:g} s is too short for this task; expected at least {shortest:g} s"
+        )
+    return int(round(duration / dt))
 
 
 def flip_warm_start(model: Model, params: Params, p: Problem, t_mid: float, spread: float) -> Array:

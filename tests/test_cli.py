@@ -53,7 +53,7 @@ def test_simulate_open_loop_hover_stays_put(tmp_path):
 @pytest.mark.parametrize(
     "argv,message",
     [
-        (["simulate", "--num", "0"], "expected a positive number"),
+        (["simulate", "--num", "0"], "expected a positive finite number"),
         (["simulate", "--preset", "nope"], "invalid choice: 'nope'"),
         (["simulate", "--controller-setpoint", "1,2"], "expected 3 comma-separated numbers, got 2"),
         (["simulate", "--integrator", "rk45"], "invalid choice: 'rk45'"),
@@ -111,6 +111,21 @@ def test_optimize_writes_json_and_plot(tmp_path, capsys):
     assert len(sol["commands"]) == 30 and len(sol["states"]) == 31
     assert sol["violations"]["command_above_max"] == 0.0
     assert (tmp_path / "sol.png").stat().st_size > 10_000
+    # The same numbers as the library's solver for the same problem and iterations (one call, no restarts).
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax import trajopt as T
+
+    model, params = qj.Model(), qj.preset("crazyflie21", dtype=jnp.float64)
+    prob, us = T.task("goto", model, params, goal=(0.2, 0.0, 1.0), duration=0.6)
+    lib = T.solve(model, params, prob, us, "ilqr", 50)
+    assert sol["cost"] == pytest.approx(float(lib.cost), rel=1e-9)
+    assert sol["iterations"] == 50 and len(sol["cost_history"]) == 51  # the start, then every iteration
+    # A goal 100 m away in 0.6 s (the same compiled solver): the best it finds misses; exit 1 and a sentence.
+    rc = main(["optimize", "--task", "goto", "--goal", "100,0,1", "--duration", "0.6", "--iterations", "50", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "the solution does not reach the goal: the final position misses the goal by" in err
 
 
 def test_identify_csv_with_column_mapping_and_units(tmp_path, capsys):
@@ -212,3 +227,26 @@ def test_identify_each_with_per_log_time_ranges(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["identify", *map(str, paths), "--mass", "0.027", "--time", "3@1:4"])
     assert "--time '3@1:4': log 3 does not exist (2 log(s) given)" in capsys.readouterr().err
+
+
+def test_the_persistent_compilation_cache_is_used_and_can_be_turned_off(tmp_path, monkeypatch):
+    """A run writes compiled programs to QUADJAX_CACHE_DIR; --no-cache and QUADJAX_NO_CACHE=1 write nothing."""
+    import argparse
+    import os
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "quadjax.cli", "simulate", "--num", "4", "--duration", "0.2", "--open-loop"]
+    env = {k: v for k, v in os.environ.items() if k != "QUADJAX_NO_CACHE"}
+    for name, extra, writes in [("on", [], True), ("flag", ["--no-cache"], False)]:
+        folder = tmp_path / name
+        run = subprocess.run(
+            argv + extra, env={**env, "QUADJAX_CACHE_DIR": str(folder)}, capture_output=True, text=True
+        )
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert (folder.is_dir() and any(folder.iterdir())) == writes, name
+    monkeypatch.setenv("QUADJAX_NO_CACHE", "1")
+    assert cli.enable_compilation_cache(argparse.Namespace(no_cache=False)) is None
+    monkeypatch.setenv("QUADJAX_CACHE_DIR", str(tmp_path / "x"))
+    monkeypatch.delenv("QUADJAX_NO_CACHE")
+    assert cli.cache_dir() == tmp_path / "x"

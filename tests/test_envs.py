@@ -257,6 +257,8 @@ def test_bad_arguments_raise():
         qenvs.Randomization(wind=-1.0)
     with pytest.raises(ValueError, match=r"ObservationNoise.pos = nan"):
         qenvs.ObservationNoise(pos=float("nan"))
+    with pytest.raises(TypeError, match=r"randomization = 'x': expected a quadjax.envs.Randomization"):
+        qenvs.Hover(randomization="x")
     with pytest.raises(ValueError, match="preset = 'no_such_preset'"):
         qenvs.Hover("no_such_preset")
     with pytest.raises(ValueError, match=r"Randomization.inertia = 0.2 can draw inertias that break the triangle"):
@@ -415,7 +417,11 @@ def test_train_hover_example_runs(tmp_path):
 
 def test_gymnasium_vector_env_same_step_autoreset():
     gym_vector = pytest.importorskip("quadjax.gym_vector", reason="gymnasium is in the rl extra")
-    venv = gym_vector.GymVectorEnv(qenvs.Hover(), num_envs=6, episode_length=3, seed=1)
+    from gymnasium.vector import AutoresetMode
+
+    venv = gym_vector.GymVectorEnv(
+        qenvs.Hover(), num_envs=6, episode_length=3, seed=1, autoreset_mode=AutoresetMode.SAME_STEP
+    )
     assert venv.metadata["autoreset_mode"].value == "SameStep"
     obs, info = venv.reset()
     assert obs.shape == (6, 22) and obs.dtype == np.float32 and venv.action_space.shape == (6, 4)
@@ -438,6 +444,45 @@ def test_gymnasium_vector_env_same_step_autoreset():
         venv.step(np.zeros(4))
     with pytest.raises(ValueError, match="num_envs = 0"):
         gym_vector.GymVectorEnv(qenvs.Hover(), num_envs=0)
+
+
+def test_gymnasium_vector_env_next_step_autoreset_under_gymnasiums_wrappers():
+    """The default, NEXT_STEP: the finishing step returns the last observation, the next one the reset (reward 0,
+    no flags, action ignored); gymnasium's own vector wrappers accept it and count the episodes."""
+    gym_vector = pytest.importorskip("quadjax.gym_vector", reason="gymnasium is in the rl extra")
+    from gymnasium.vector import AutoresetMode
+    from gymnasium.wrappers import vector as W
+
+    venv = gym_vector.GymVectorEnv(qenvs.Hover(), num_envs=4, episode_length=3, seed=2)
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    venv.reset()
+    a = np.full((4, 4), 0.1, np.float32)
+    for _ in range(2):
+        venv.step(a)
+    last, _, terminated, truncated, info = venv.step(a)
+    assert truncated.all() and not terminated.any() and info == {}
+    first, reward, terminated, truncated, _ = venv.step(np.full((4, 4), 0.9, np.float32))  # the action is ignored
+    assert not (terminated.any() or truncated.any()) and np.all(reward == 0.0)
+    np.testing.assert_allclose(np.linalg.norm(first[:, 3:6], axis=1), 0.0)  # a fresh start, at rest
+    assert not np.allclose(first, last)
+    # gymnasium's vector wrappers, stacked as a torch PPO script stacks them, and a plain rollout loop over them.
+    wrapped = W.NormalizeReward(W.NormalizeObservation(W.ClipAction(W.RecordEpisodeStatistics(venv))))
+    obs, _ = wrapped.reset(seed=3)
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for _ in range(12):
+        obs, reward, terminated, truncated, info = wrapped.step(rng.uniform(-2, 2, (4, 4)).astype(np.float32))
+        assert obs.shape == (4, 22) and np.isfinite(obs).all() and np.isfinite(reward).all()
+        if "episode" in info:
+            episodes += int(info["_episode"].sum())
+            assert np.all(info["episode"]["l"][info["_episode"]] <= 3)
+    assert episodes >= 8  # episodes of at most 3 steps, plus the reset steps: at least two per env in 12 steps
+    # The RL page's gymnasium block as written (at 8 environments).
+    page = open(os.path.join(os.path.dirname(__file__), "..", "docs", "rl.md")).read()
+    code = page.split("**gymnasium.**", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    scope: dict = {}
+    exec(code.replace("num_envs=1024", "num_envs=8"), scope)
+    assert scope["obs"].shape == (8, 22) and np.isfinite(scope["reward"]).all()
 
 
 def test_example_evaluation_fails_a_policy_that_does_nothing():

@@ -386,3 +386,19 @@ def test_missing_tilt_angles_come_from_the_thrust_direction():
         r"no world-frame acceleration",
     ):
         L.euler_estimate(log.replace(acc_world=None))
+
+
+def test_fuzz_script_readers_and_command_lines():
+    """A few hundred cases of benchmarks/fuzz.py (10 000 there): damaged logs of every format and random
+    command lines give a log, a LogError naming the file, or exit 2 with a message -- never anything else."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz.py"
+    spec = importlib.util.spec_from_file_location("fuzz", path)
+    fuzz = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fuzz)
+    res = fuzz.run(cases=400, cli=150, seed=11)
+    assert not res["failures"], res["failures"][:5]
+    assert res["counts"]["reader"]["ok"] > 20 and res["counts"]["reader"]["error"] > 200
+    assert res["counts"]["cli"]["ok"] > 10 and res["counts"]["cli"]["error"] > 50
