@@ -27,9 +27,9 @@ from quadjax import control
 from quadjax import rotations as rot
 from quadjax._pytree import pytree_dataclass
 from quadjax.control import Controller
+from quadjax.linearize import flat_step, from_command, state_to_vec, to_command
 from quadjax.model import Model, State
 from quadjax.params import Params, hover_command
-from quadjax.trajopt import Problem, flat_step, from_command, state_to_vec, to_command
 
 Array = jax.Array
 
@@ -137,7 +137,7 @@ def lqr_hover(
 # --------------------------------------------------------------------------
 
 
-def tvlqr(p: Problem, states: Array, commands: Array, gains: Array) -> Controller:
+def tvlqr(p: Any, states: Array, commands: Array, gains: Array) -> Controller:
     """Track an iLQR solution with its own feedback gains.
 
     ``u_t = to_command(z̄_t + K_t (x - x̄_t))`` with the nominal ``x̄, z̄`` of
@@ -145,7 +145,9 @@ def tvlqr(p: Problem, states: Array, commands: Array, gains: Array) -> Controlle
     pass (:func:`quadjax.trajopt.ilqr`) or, more robust under model mismatch,
     :func:`quadjax.trajopt.tracking_gains` (a positive-definite tracking
     cost along the same linearisation). The controller state is the step
-    index (after the last step the last command is held).
+    index (after the last step the last command is held). ``p`` is the
+    :class:`quadjax.trajopt.Problem` that was solved (its command bounds
+    and step).
     """
     zs = from_command(p, commands)
     T = commands.shape[0]

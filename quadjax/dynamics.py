@@ -127,9 +127,11 @@ def _drag_per_mass(model: Model, drag: Array, inv_m: Array) -> tuple:
     return tuple(tuple(d * inv_m for d in row) for row in rows)
 
 
-def _motor_profile(
+def motor_profile_components(
     model: Model, p: SimpleNamespace, rotor0: tuple, command: tuple
 ) -> Callable[[float, Any], tuple[tuple, tuple]]:
+    """:func:`motor_profile` on the scalar components (``p`` from :func:`component_params`): the
+    function ``profile(c, dt)`` giving the rotor speeds and their rates at the fraction ``c`` of a step."""
     if not model.motor_lag:
         zero = tuple(jnp.zeros_like(c) for c in command)
         return lambda c, dt: (command, zero)
@@ -156,7 +158,7 @@ def motor_profile(
 
     Returns ``profile(c, dt) -> (u(c·dt), u̇(c·dt))`` as (n,) arrays.
     """
-    prof = _motor_profile(model, component_params(model, params), C.unpack(rotor0), C.unpack(command))
+    prof = motor_profile_components(model, component_params(model, params), C.unpack(rotor0), C.unpack(command))
     return lambda c, dt: tuple(C.pack(x) for x in prof(c, dt))
 
 
@@ -265,7 +267,8 @@ def euler_equations(params: Params, omega: Array, torque: Array) -> Array:
 # --------------------------------------------------------------------------
 
 
-def _kinematics(model: Model, y: Any) -> dict[str, tuple]:
+def kinematics_components(model: Model, y: Any) -> dict[str, tuple]:
+    """:func:`kinematics` on a state whose fields are tuples of scalars (see :mod:`quadjax._components`)."""
     if isinstance(y, State):
         return {"pos": y.vel, "quat": C.quat_derivative(y.quat, y.omega)}
     if isinstance(y, BodyState):
@@ -291,9 +294,10 @@ def _check_gimbal(model: Model, euler: tuple) -> tuple:
     )
 
 
-def _rates(
+def rates_components(
     model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
 ) -> dict[str, tuple]:
+    """:func:`rates` on the scalar components: the derivatives of the velocities and body rates."""
     thrust_m, alpha = _specific_wrench(model, p, rotor, rotor_rate, y.omega)
     if ext_torque is not None:
         alpha = tuple(a + t * k for a, t, k in zip(alpha, ext_torque, p.inv_i))
@@ -386,10 +390,13 @@ def specific_force(model: Model, params: Params, state: State) -> Array:
     return jnp.stack(_specific_force(model, p, thrust_m, vel_b), axis=-1)
 
 
-def _vector_field(
+def vector_field_components(
     model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
 ) -> Any:
-    return y.replace(**_kinematics(model, y), **_rates(model, p, y, rotor, rotor_rate, ext_force, ext_torque))
+    """:func:`vector_field` on the scalar components: what the integrators of :mod:`quadjax.simulate` step."""
+    return y.replace(
+        **kinematics_components(model, y), **rates_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
+    )
 
 
 # Array-level versions of the vector field (one vehicle, or any leading axes).
@@ -401,7 +408,7 @@ def _unpack_y(y: Any) -> Any:
 
 def kinematics(model: Model, y: Any) -> dict[str, Array]:
     """Derivatives of position and attitude given the velocities in state ``y``."""
-    return {k: C.pack(v) for k, v in _kinematics(model, _unpack_y(y)).items()}
+    return {k: C.pack(v) for k, v in kinematics_components(model, _unpack_y(y)).items()}
 
 
 def rates(
@@ -417,7 +424,7 @@ def rates(
     p = component_params(model, params)
     ef = None if ext_force is None else C.unpack(ext_force)
     et = None if ext_torque is None else C.unpack(ext_torque)
-    out = _rates(model, p, _unpack_y(y), C.unpack(rotor), C.unpack(rotor_rate), ef, et)
+    out = rates_components(model, p, _unpack_y(y), C.unpack(rotor), C.unpack(rotor_rate), ef, et)
     return {k: C.pack(v) for k, v in out.items()}
 
 

@@ -91,7 +91,7 @@ from quadjax._pytree import pytree_dataclass
 from quadjax.controllers import figure_eight
 from quadjax.model import Model, State, initial_state
 from quadjax.params import Params, astype, hover_command, preset, thrust_to_command, validate_params
-from quadjax.simulate import _constrain_vehicles, _step_components
+from quadjax.simulate import constrain_vehicles, step_components
 
 Array = jax.Array
 ACTIONS = ("rotor", "ctbr")
@@ -400,7 +400,7 @@ class QuadEnv(brax_base.Env):
 
         def body(s, _):
             u = held if held is not None else C.unpack(self._command(a, C.pack(s.omega)))
-            return _step_components(model, pc, s, u, h, ext_force=wind), None
+            return step_components(model, pc, s, u, h, ext_force=wind), None
 
         s, _ = jax.lax.scan(body, C.unpack_tree(qs.vehicle), None, length=self.substeps)
         s = s.replace(quat=C.normalize(s.quat))
@@ -590,7 +590,7 @@ class MeshWrapper(brax_base.Wrapper):
         self.axis = axis or mesh.axis_names[0]
 
     def _constrain(self, tree: Any) -> Any:
-        return _constrain_vehicles(tree, self.mesh, self.axis)
+        return constrain_vehicles(tree, self.mesh, self.axis)
 
     def reset(self, rng: Array) -> brax_base.State:
         return self._constrain(self.env.reset(self._constrain(rng)))

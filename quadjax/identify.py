@@ -81,7 +81,7 @@ from tqdm.auto import tqdm
 from quadjax import dynamics
 from quadjax import rotations as rot
 from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
-from quadjax.logs import FlightLog, LogError, _interp_quat, euler_estimate, ranges_of, rotor_speed_outliers
+from quadjax.logs import FlightLog, LogError, euler_estimate, interp_quat, ranges_of, rotor_speed_outliers
 from quadjax.model import Model, State
 from quadjax.params import (
     RAD_S_PER_UNIT,
@@ -401,7 +401,7 @@ def make_windows(
                     a = getattr(log, s)
                     meas[s] = np.stack([np.interp(grid, log.time, a[:, i]) for i in range(a.shape[1])], axis=-1)
             if log.quat is not None:
-                meas["quat"] = _interp_quat(grid, log.time, log.quat)
+                meas["quat"] = interp_quat(grid, log.time, log.quat)
             elif euler is not None:
                 meas["euler"] = np.stack([np.interp(grid, log.time, euler[:, i]) for i in range(3)], axis=-1)
                 for i, s in enumerate(ANGLES):

@@ -575,7 +575,7 @@ def read_sdlog(path: PathLike, *, command_unit: str = "pwm", mapping: Optional[M
     if quat_src is not None:
         s = streams[quat_src]
         q = np.stack([s.values[where[f"quat.{a}"][1]] for a in "wxyz"], axis=-1)
-        channels.update({f"quat.{a}": c for a, c in zip("wxyz", _interp_quat(t, s.time, q).T)})
+        channels.update({f"quat.{a}": c for a, c in zip("wxyz", interp_quat(t, s.time, q).T)})
     meta["time_base"] = base.name
     meta["variables"] = {
         canon: f"{sname}/{var}" if len(streams) > 1 else var
@@ -637,7 +637,7 @@ def _canon_order(canon: str) -> tuple[int, str]:
     return next((i for i, p in enumerate(order) if canon.startswith(p)), len(order)), canon
 
 
-def _interp_quat(t: np.ndarray, ts: np.ndarray, q: np.ndarray) -> np.ndarray:
+def interp_quat(t: np.ndarray, ts: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Normalised linear interpolation of quaternions with consecutive signs aligned."""
     q = q.copy()
     flip = np.cumsum(np.r_[False, np.sum(q[1:] * q[:-1], axis=-1) < 0]) % 2 == 1

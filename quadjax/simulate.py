@@ -63,7 +63,7 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
         specialize(model, params)  # raises where params contradict the model
 
 
-def _step_components(
+def step_components(
     model: Model,
     p: Any,
     state: Any,
@@ -74,6 +74,11 @@ def _step_components(
     normalize_input: bool = True,
 ) -> Any:
     """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`).
+
+    The component stepper every loop is built from: :func:`rollout` and :func:`simulate` here, the
+    brax environments (:mod:`quadjax.envs`) and the flat step of trajectory optimisation
+    (:func:`quadjax.linearize.flat_step`). ``p`` is :func:`quadjax.dynamics.component_params` of the
+    parameters, ``command`` a tuple of the rotors' commands.
 
     The quaternion is renormalised on the way *in* (Dorsey's notes §G), so every step
     integrates from a unit quaternion while the loop carry may hold the
@@ -86,19 +91,19 @@ def _step_components(
     """
     if normalize_input and hasattr(state, "quat"):
         state = state.replace(quat=C.normalize(state.quat))
-    profile = dynamics._motor_profile(model, p, state.rotor, command)
+    profile = dynamics.motor_profile_components(model, p, state.rotor, command)
 
     def field(c: float, y: Any) -> Any:
         rotor, rotor_rate = profile(c, dt)
-        return dynamics._vector_field(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
+        return dynamics.vector_field_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
 
     y = state.replace(rotor=None)
     integrator = get_integrator(model.integrator)
     if integrator == "semi_implicit":
         rotor, rotor_rate = profile(0.0, dt)
-        r = dynamics._rates(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
+        r = dynamics.rates_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
         y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in r.items()})
-        kin = dynamics._kinematics(model, y)
+        kin = dynamics.kinematics_components(model, y)
         y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in kin.items()})
     else:
         y = explicit_rk(integrator, field, y, dt)
@@ -153,7 +158,7 @@ def step(
     """
     _check_structure(model, params, state, command)
     command = jnp.asarray(command, dtype=state.rotor.dtype)
-    if jax.default_backend() == "cpu" and not xla_cpu._one_stage(model):
+    if jax.default_backend() == "cpu" and not xla_cpu.one_stage(model):
         return _fenced_step(model, params, state, command, dt, ext_force, ext_torque)
     return _plain_step(model, params, state, command, dt, ext_force, ext_torque)
 
@@ -323,7 +328,7 @@ def _stepper(model: Model, params: Params, dt: Any, ext_force: Any, ext_torque: 
     ef = None if ext_force is None else C.unpack(jnp.asarray(ext_force))
     et = None if ext_torque is None else C.unpack(jnp.asarray(ext_torque))
     p = dynamics.component_params(model, params)
-    return functools.partial(_step_components, model, p, dt=dt, ext_force=ef, ext_torque=et)
+    return functools.partial(step_components, model, p, dt=dt, ext_force=ef, ext_torque=et)
 
 
 @_held_loop.defjvp
@@ -715,14 +720,14 @@ def _simulate(
         params = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), params)
         params_axis = 0
     if mesh is not None:
-        states, commands = _constrain_vehicles((states, commands), mesh)
+        states, commands = constrain_vehicles((states, commands), mesh)
         if params_axis == 0:
-            params = _constrain_vehicles(params, mesh)
+            params = constrain_vehicles(params, mesh)
     fn = functools.partial(
         rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll, _paired=paired
     )
     out = jax.vmap(fn, in_axes=(None, params_axis, 0, 0, None))(model, params, states, commands, dt)
-    return out if mesh is None else _constrain_vehicles(out, mesh)
+    return out if mesh is None else constrain_vehicles(out, mesh)
 
 
 def _shard_leading_axis(tree: Any, mesh: jax.sharding.Mesh, axis: str | None, place: Any) -> Any:
@@ -744,7 +749,7 @@ def _shard_leading_axis(tree: Any, mesh: jax.sharding.Mesh, axis: str | None, pl
     return jax.tree.map(one, tree)
 
 
-def _constrain_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) -> Any:
+def constrain_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) -> Any:
     """Inside jit: shard every leaf's leading axis over ``mesh`` (scalars replicated)."""
     return _shard_leading_axis(tree, mesh, axis, jax.lax.with_sharding_constraint)
 

@@ -42,13 +42,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from quadjax import _components as C
-from quadjax import control, dynamics
+from quadjax import control
 from quadjax import rotations as rot
 from quadjax._pytree import pytree_dataclass, static_field
+from quadjax.linearize import flat_step, from_command, state_to_vec, to_command, vec_to_state
 from quadjax.model import Model, State
 from quadjax.params import Params, hover_command
-from quadjax.simulate import _step_components, rollout
+from quadjax.simulate import rollout
 
 Array = jax.Array
 
@@ -56,46 +56,6 @@ Array = jax.Array
 # --------------------------------------------------------------------------
 # State <-> flat vector
 # --------------------------------------------------------------------------
-
-
-def state_to_vec(s: State) -> Array:
-    """(..., 17) = pos, vel, quat, omega, rotor."""
-    return jnp.concatenate([s.pos, s.vel, s.quat, s.omega, s.rotor], axis=-1)
-
-
-def vec_to_state(x: Array, n: int = 4) -> State:
-    q = x[..., 6:10]
-    return State(
-        pos=x[..., 0:3],
-        vel=x[..., 3:6],
-        quat=q / jnp.linalg.norm(q, axis=-1, keepdims=True),
-        omega=x[..., 10:13],
-        rotor=x[..., 13 : 13 + n],
-    )
-
-
-def flat_step(model: Model, params: Params, x: Array, u: Array, dt: Any) -> Array:
-    """One step of the quaternion model on the flat state: ``x_next = f(x, u)`` (17,) for one vehicle.
-
-    The same arithmetic as :func:`quadjax.step`, assembled with ``jnp.stack``
-    from the scalar components: under ``vmap`` of ``jax.jacfwd`` (linearising
-    along a trajectory) this is about 1000x faster on CPU than going through
-    the packed state, whose slice updates XLA batches very poorly.
-    """
-    if model.formulation != "quaternion":
-        raise ValueError(f"trajectory optimisation uses the quaternion formulation, got {model.formulation!r}")
-    cp = dynamics.component_params(model, params)
-    q = x[6:10]
-    s = State(
-        pos=C.unpack(x[0:3]),
-        vel=C.unpack(x[3:6]),
-        quat=C.normalize(C.unpack(q)),
-        omega=C.unpack(x[10:13]),
-        rotor=C.unpack(x[13:]),
-    )
-    out = _step_components(model, cp, s, C.unpack(u), dt, normalize_input=False)
-    comps = list(out.pos) + list(out.vel) + list(C.normalize(out.quat)) + list(out.omega) + list(out.rotor)
-    return jnp.stack(comps, axis=-1)
 
 
 # --------------------------------------------------------------------------
@@ -325,17 +285,6 @@ def trajectory_cost(
 # --------------------------------------------------------------------------
 # Commands by reparameterisation
 # --------------------------------------------------------------------------
-
-
-def to_command(p: Problem, z: Array) -> Array:
-    """``u = u_min + (u_max - u_min) · sigmoid(z)``: always inside the bounds, gradients never cut."""
-    return p.u_min + (p.u_max - p.u_min) * jax.nn.sigmoid(z)
-
-
-def from_command(p: Problem, u: Array) -> Array:
-    """Inverse of :func:`to_command` (commands at a bound map to ±9.2, just inside)."""
-    frac = jnp.clip((u - p.u_min) / (p.u_max - p.u_min), 1e-4, 1.0 - 1e-4)
-    return jnp.log(frac) - jnp.log1p(-frac)
 
 
 def simulate_commands(model: Model, params: Params, p: Problem, us: Array) -> Array:

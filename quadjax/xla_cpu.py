@@ -92,7 +92,8 @@ def tune(host_devices: int | None = None) -> bool:
     return FLAG in os.environ.get("XLA_FLAGS", "")
 
 
-def _one_stage(model: Any) -> bool:
+def one_stage(model: Any) -> bool:
+    """Whether the model's integrator has one stage (Euler, semi-implicit Euler): the choice of CPU emitter."""
     from quadjax.integrators import get_integrator
 
     integrator = get_integrator(model.integrator)
@@ -136,7 +137,7 @@ def compiler_options(model: Any = None, platform: Optional[str] = None) -> dict[
     wanted: dict[str, Any] = {}
     if has_avx512():
         wanted["xla_cpu_prefer_vector_width"] = 512
-    if model is not None and _one_stage(model):
+    if model is not None and one_stage(model):
         wanted["xla_cpu_use_fusion_emitters"] = False
     flags = os.environ.get("XLA_FLAGS", "")
     return {k: v for k, v in wanted.items() if k not in flags and supported(k, v)}

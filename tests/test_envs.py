@@ -202,6 +202,10 @@ def test_termination_far_upside_down_and_crash_reward():
     )
     out = env.step(nan, jnp.zeros(4))
     assert float(out.done) == 1.0 and np.isfinite(np.asarray(out.obs)).all()
+    # A NaN action: the episode ends with a finite crash reward and a finite observation.
+    out = env.step(s, jnp.array([np.nan, 0.0, 0.0, 0.0]))
+    assert float(out.done) == 1.0 and float(out.reward) == -env.weights.crash
+    assert np.isfinite(np.asarray(out.obs)).all()
 
 
 def _run_to_truncation(env, episode_length):
