@@ -490,7 +490,7 @@ def enable_compilation_cache(args: argparse.Namespace) -> Path | None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     return path
 
 
@@ -1096,22 +1096,33 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     if args.solver == "multiple_shooting":  # augmented-Lagrangian rounds of 100 inner steps
         options = {"inner": 100, "states0": T.straight_line_states(prob) if args.task == "goto" else None}
         total = max(1, args.iterations // 100) * 100
-    start_cost = float(T.trajectory_cost(prob, T.simulate_commands(model, params, prob, us), us))
+    start_cost = float(jax.jit(T.trajectory_cost)(prob, T.simulate_commands(model, params, prob, us), us))
     from tqdm.auto import tqdm
 
     bar = tqdm(
         total=total, desc=f"optimize {args.task} ({args.solver})", file=sys.stderr, leave=False, disable=args.quiet
     )
 
-    # One call, as the library makes it: the same iterations and the same numbers as trajopt.solve; its
-    # progress comes from inside the solver's loop. Compiled once per process for a problem's shapes.
+    # The library's numbers: iLQR in chunks that carry the solver's whole state (trajopt.ilqr_start /
+    # ilqr_continue / ilqr_result), exactly one ilqr call of --iterations; the other solvers in one call with
+    # progress from inside their loop. Compiled once per process for a problem's shapes; the iLQR pieces hold
+    # no host callback, so the persistent cache keeps them between runs.
     _PROGRESS["bar"] = bar
     try:
-        sol = jax.block_until_ready(
-            _solve_jit()(
+        if args.solver == "ilqr":
+            chunk = max(d for d in range(1, 11) if args.iterations % d == 0)
+            start_fn, continue_fn = _ilqr_jit()
+            state, costs = start_fn(model, params, prob, us), []
+            for k in range(args.iterations // chunk):
+                state, hist = continue_fn(model, params, prob, state, chunk)
+                costs.append(hist)
+                _report_progress((k + 1) * chunk - 1, state.cost)
+            sol = T.ilqr_result(prob, state, jnp.concatenate(costs))[0]
+        else:
+            sol = _solve_jit()(
                 model, params, prob, us, args.solver, args.iterations, options.get("states0"), options.get("inner")
             )
-        )
+        sol = jax.block_until_ready(sol)
     finally:
         _PROGRESS["bar"] = None
     history = [start_cost] + [float(c) for c in np.asarray(sol.cost_history)]
@@ -1208,6 +1219,17 @@ def _report_progress(k: Any, cost: Any) -> None:
         bar.n = max(bar.n, int(k) + 1)
         bar.set_postfix_str(f"cost {float(cost):.5g}", refresh=False)
         bar.refresh()
+
+
+@functools.lru_cache(maxsize=None)
+def _ilqr_jit() -> tuple[Any, Any]:
+    import jax
+
+    from quadjax import trajopt as T
+
+    start = jax.jit(T.ilqr_start, static_argnums=0)
+    more = jax.jit(T.ilqr_continue, static_argnums=(0, 4))
+    return start, more
 
 
 @functools.lru_cache(maxsize=None)

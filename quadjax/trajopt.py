@@ -34,6 +34,7 @@ rotor (4)`` of the quaternion formulation.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
@@ -287,8 +288,10 @@ def trajectory_cost(
 # --------------------------------------------------------------------------
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def simulate_commands(model: Model, params: Params, p: Problem, us: Array) -> Array:
-    """States (T+1, 17) from ``p.x0`` under commands ``us`` (T, n)."""
+    """States (T+1, 17) from ``p.x0`` under commands ``us`` (T, n); jitted (``model`` static), so that
+    repeated calls outside a transformation are not traced again."""
     traj = rollout(model, params, vec_to_state(p.x0, model.num_rotors), us, p.dt)
     return jnp.concatenate([p.x0[None], state_to_vec(traj)], axis=0)
 
@@ -545,6 +548,91 @@ def ilqr(
       :func:`to_command` they give the time-varying LQR tracker of
       :func:`quadjax.controllers.tvlqr`.
     """
+    start, iteration, finish = _ilqr_machinery(model, params, p, tol, stage_terms, terminal_terms)
+
+    def step(carry, it):
+        carry = iteration(carry)
+        if progress is not None:
+            jax.debug.callback(progress, it, carry.cost)
+        return carry, carry.cost
+
+    state, hist = jax.lax.scan(step, start(us0, mu0), jnp.arange(iterations))
+    return finish(state, hist)
+
+
+class ILQRState(NamedTuple):
+    """The iLQR loop's state between iterations (:func:`ilqr_start`, :func:`ilqr_continue`).
+
+    Attributes:
+      states: (T+1, 17) current trajectory. zs: (T, n) its reparameterised commands.
+      cost: () its cost. mu: () regularisation. gains: (T, n, 17) and feedforward (T, n) of the
+      last accepted backward pass. done: () converged. iterations: () iterations until convergence.
+    """
+
+    states: Array
+    zs: Array
+    cost: Array
+    mu: Array
+    gains: Array
+    feedforward: Array
+    done: Array
+    iterations: Array
+
+
+def ilqr_start(
+    model: Model,
+    params: Params,
+    p: Problem,
+    us0: Array,
+    *,
+    mu0: float = 1e-2,
+    stage_terms: Sequence[Callable] = STAGE_TERMS,
+    terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+) -> ILQRState:
+    """The state :func:`ilqr` starts from: ``ilqr(..., iterations=a + b)`` equals :func:`ilqr_continue`
+    for ``a`` then ``b`` iterations from it, then :func:`ilqr_result` (each piece jits on its own: a
+    loop in chunks, e.g. for a progress bar, with no host callback inside the compiled program)."""
+    return _ilqr_machinery(model, params, p, 0.0, stage_terms, terminal_terms)[0](us0, mu0)
+
+
+def ilqr_continue(
+    model: Model,
+    params: Params,
+    p: Problem,
+    state: ILQRState,
+    iterations: int,
+    *,
+    tol: float = 1e-6,
+    stage_terms: Sequence[Callable] = STAGE_TERMS,
+    terminal_terms: Sequence[Callable] = TERMINAL_TERMS,
+) -> tuple[ILQRState, Array]:
+    """``iterations`` more iLQR iterations from ``state``: ``(state, cost after each)``."""
+    iteration = _ilqr_machinery(model, params, p, tol, stage_terms, terminal_terms)[1]
+    return jax.lax.scan(lambda c, _: _with_cost(iteration(c)), state, None, length=iterations)
+
+
+def _with_cost(state: ILQRState) -> tuple[ILQRState, Array]:
+    return state, state.cost
+
+
+def ilqr_result(p: Problem, state: ILQRState, cost_history: Array) -> tuple[Solution, Array, Array]:
+    """``(solution, K, k)`` as :func:`ilqr` returns them, from a state and the costs of its iterations."""
+    sol = Solution(
+        to_command(p, state.zs),
+        state.states,
+        cost_history,
+        state.cost,
+        state.done,
+        state.iterations,
+        jnp.zeros((), state.states.dtype),
+    )
+    return sol, state.gains, state.feedforward
+
+
+def _ilqr_machinery(
+    model: Model, params: Params, p: Problem, tol: float, stage_terms: Sequence[Callable], terminal_terms
+) -> tuple[Callable, Callable, Callable]:
+    """``(start(us0, mu0) -> state, iteration(state) -> state, finish(state, history))`` of iLQR on ``p``."""
     n = model.num_rotors
     T = p.horizon
     alphas = 0.5 ** jnp.arange(7.0)
@@ -606,13 +694,22 @@ def ilqr(
         )
         return K, k, ok
 
-    zs0 = from_command(p, us0)
-    xs0 = simulate_commands(model, params, p, to_command(p, zs0))
-    c0 = total(xs0, zs0)
-    zeros_K = jnp.zeros((T, n, xs0.shape[-1]), xs0.dtype)
+    def start(us0, mu0):
+        zs0 = from_command(p, us0)
+        xs0 = simulate_commands(model, params, p, to_command(p, zs0))
+        return ILQRState(
+            xs0,
+            zs0,
+            total(xs0, zs0),
+            jnp.asarray(mu0, xs0.dtype),
+            jnp.zeros((T, n, xs0.shape[-1]), xs0.dtype),
+            jnp.zeros((T, n), xs0.dtype),
+            jnp.asarray(False),
+            jnp.asarray(0),
+        )
 
-    def iteration(carry, it):
-        xs, zs, cost, mu, K_last, k_last, done, count = carry
+    def iteration(state):
+        xs, zs, cost, mu, K_last, k_last, done, count = state
         K, k, ok = backward(xs, zs, mu)
         K = jnp.where(ok, K, 0.0)
         k = jnp.where(ok, k, 0.0)
@@ -630,23 +727,12 @@ def ilqr(
         K_last = jnp.where(better, K, K_last)
         k_last = jnp.where(better, k, k_last)
         cost = jnp.where(better, costs[i], cost)
-        if progress is not None:
-            jax.debug.callback(progress, it, cost)
-        return (xs, zs, cost, mu, K_last, k_last, done, count), cost
+        return ILQRState(xs, zs, cost, mu, K_last, k_last, done, count)
 
-    init = (
-        xs0,
-        zs0,
-        c0,
-        jnp.asarray(mu0, xs0.dtype),
-        zeros_K,
-        jnp.zeros((T, n), xs0.dtype),
-        jnp.asarray(False),
-        jnp.asarray(0),
-    )
-    (xs, zs, cost, _, K, k, done, count), hist = jax.lax.scan(iteration, init, jnp.arange(iterations))
-    sol = Solution(to_command(p, zs), xs, hist, cost, done, count, jnp.zeros((), xs.dtype))
-    return sol, K, k
+    def finish(state, hist):
+        return ilqr_result(p, state, hist)
+
+    return start, iteration, finish
 
 
 def step_jacobians(model: Model, params: Params, p: Problem, xs: Array, zs: Array) -> tuple[Array, Array]:
