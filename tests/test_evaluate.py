@@ -159,4 +159,4 @@ def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
     assert "'nope': not a preset" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["evaluate", str(path), "--mass", "-1", "--params", "crazyflie21"])
-    assert "expected a positive number" in capsys.readouterr().err
+    assert "expected a positive finite number" in capsys.readouterr().err
