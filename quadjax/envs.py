@@ -59,7 +59,8 @@ where ``ψ`` is the heading error (angle between the world x axis and the
 body x axis projected on the ground plane). A terminating step gets
 ``-crash`` instead. **Termination**: ``d >
 max_distance`` (2 m), the vehicle upside down (body z axis pointing down), or
-a non-finite state. Episode length is the wrapper's (``EpisodeWrapper``).
+a non-finite state or action (a NaN or inf action is not clipped into range: it ends the
+episode with the crash reward). Episode length is the wrapper's (``EpisodeWrapper``).
 
 **Domain randomisation** (:class:`Randomization`): at every ``reset`` the mass,
 thrust and moment coefficients, each principal inertia and the motor time
@@ -318,7 +319,9 @@ class QuadEnv(brax_base.Env):
             raise ValueError(
                 f"action has shape {jnp.shape(action)}, expected (4,) for one vehicle (batch with brax's VmapWrapper)"
             )
-        a = jnp.clip(jnp.asarray(action, self.dtype), -1.0, 1.0)
+        a = jnp.asarray(action, self.dtype)
+        bad_action = ~jnp.all(jnp.isfinite(a))  # a NaN or inf action ends the episode (not clipped into range)
+        a = jnp.clip(jnp.where(bad_action, 0.0, a), -1.0, 1.0)
         vehicle = self._physics(qs, a)
         nqs = qs.replace(vehicle=vehicle, time=qs.time + self.control_dt, action=a)
         if self._noisy:
@@ -329,7 +332,7 @@ class QuadEnv(brax_base.Env):
         obs = self._obs(nqs, look, k_noise)
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(vehicle)]))
         upright = look.rot[2, 2] > 0.0  # body z axis above the horizontal plane
-        crashed = (look.distance > self.max_distance) | ~upright | ~finite
+        crashed = (look.distance > self.max_distance) | ~upright | ~finite | bad_action
         reward = jnp.where(crashed, -self.weights.crash, self._reward(nqs, look, a, qs.action))
         # A non-finite state ends the episode; its observation is replaced by zeros so that
         # the learner never sees NaN (the episode is over and reset by the wrapper).
