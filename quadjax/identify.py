@@ -17,7 +17,10 @@ Method (multiple shooting, one least-squares problem):
 3. Each window is simulated with the logged commands through the motor model
    (RK4 by default) and compared, at every grid sample, with every signal the
    log has: gyro (rad/s), accelerometer (m/s², body-frame specific force),
-   position (m), velocity (m/s), attitude (rad, rotation-vector error). Each
+   position (m), velocity (m/s), attitude (rad, rotation-vector error); in a
+   log without quaternions, the logged Euler angles (rad, wrapped) and the
+   estimator's world-frame acceleration (m/s²), the windows then starting
+   from the angles (:func:`quadjax.logs.euler_estimate`). Each
    signal's residuals are divided by its noise level. Windows are batched with
    ``vmap``.
 4. Parameters are optimised in scaled coordinates (positive ones as
