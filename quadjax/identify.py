@@ -318,6 +318,11 @@ class Windows:
         return int(self.commands.shape[0])
 
 
+def _starts_from_angles(log: FlightLog) -> bool:
+    """A log without quaternions whose windows can start from its angles (:func:`quadjax.logs.euler_estimate`)."""
+    return log.quat is None and (log.acc_world is not None or (log.roll is not None and log.pitch is not None))
+
+
 def _local_fit(t: np.ndarray, y: np.ndarray, k: int, h: int) -> tuple[np.ndarray, np.ndarray]:
     """Value and slope at sample k of a quadratic least-squares fit over samples k-h..k+h."""
     lo, hi = max(0, k - h), min(len(t), k + h + 1)
@@ -374,7 +379,7 @@ def make_windows(
         kept = dropped = dropped_invalid = 0
         bad = None if valid is None else ~np.asarray(valid[li], bool).reshape(log.num_samples, -1).all(axis=1)
         euler = None
-        if log.quat is None and (log.acc_world is not None or (log.roll is not None and log.pitch is not None)):
+        if _starts_from_angles(log):
             euler, how = euler_estimate(log)
             # an angle taken from the (noisy) acceleration direction is smoothed over 0.05 s or more
             h_angle = np.array([h_fast if how[k] == "logged" else max(h_pos, int(round(0.05 / dt))) for k in ANGLES])
@@ -903,7 +908,7 @@ def identify(
         signals = [s for s in signals if s not in ANGLES]
     else:
         for log in logs:
-            if log.quat is None and (log.acc_world is not None or (log.roll is not None and log.pitch is not None)):
+            if _starts_from_angles(log):
                 how = euler_estimate(log)[1]
                 notes.append(
                     f"{log.source}: no quaternion: windows start from the logged angles ("
@@ -911,9 +916,7 @@ def identify(
                     + "), body rates from their slopes"
                     + ("" if log.gyro is None else " (gyro: measured)")
                 )
-        if not all(
-            l.quat is not None or l.acc_world is not None or (l.roll is not None and l.pitch is not None) for l in logs
-        ):
+        if not all(l.quat is not None or _starts_from_angles(l) for l in logs):
             for s in ("pos", "vel", "acc_world", *ANGLES):
                 if s in signals:
                     signals.remove(s)
