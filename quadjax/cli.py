@@ -306,6 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="motor-model pre-roll before each start in s (default: %(default)s)",
     )
     ev.add_argument(
+        "--observer",
+        type=_in_range(0.0, 2.0, hi_open=False),
+        default=0.0,
+        metavar="S",
+        help="disturbance observer: every set holds the torque that closes its body-rate error over the S "
+        "seconds before each window (default: 0, off; 0.05 is a good choice)",
+    )
+    ev.add_argument(
         "--time",
         action="append",
         default=[],
@@ -967,7 +975,9 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     try:
         logs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.logs]
         sets = [ev.load_param_set(p, mass=args.mass, command_unit=unit) for p in args.params]
-        report = ev.evaluate(logs, sets, horizon=args.horizon, preroll=args.preroll, time_ranges=ranges or None)
+        report = ev.evaluate(
+            logs, sets, horizon=args.horizon, preroll=args.preroll, time_ranges=ranges or None, observer=args.observer
+        )
     except (LogError, ValueError) as e:
         print(f"quadjax evaluate: error: {e}", file=sys.stderr)
         return 2

@@ -206,8 +206,18 @@ def evaluate(
     time_ranges: Optional[Sequence[tuple[float, float]]] = None,
     model: Optional[Model] = None,
     min_command: Optional[float] = None,
+    observer: float = 0.0,
 ) -> EvaluationReport:
     """Predict every flight with every parameter set over ``horizon`` seconds from the measured state.
+
+    ``observer`` (s, default 0: off) adds a disturbance state to every set's
+    prediction: each set is first simulated over the ``observer`` seconds
+    *before* the window from the state measured there, and the constant
+    torque that would have closed the gap to the body rates measured at the
+    window's start, ``d = I (ω_meas − ω_pred) / observer``, is held over the
+    horizon (an external torque the model lacks: trim, ground effect, a
+    moment the controller is cancelling). Only data before the window are
+    used, as for persistence; every set gets the same treatment.
 
     Windows whose mean command is below ``min_command`` (default: a quarter of
     the *first* set's hover command) are dropped as on the ground; every set is
@@ -240,6 +250,8 @@ def evaluate(
     unit = units.pop()
     if not horizon > 0:
         raise ValueError(f"horizon = {horizon!r} s: expected > 0")
+    if not (math.isfinite(observer) and observer >= 0):
+        raise ValueError(f"observer = {observer!r} s: expected >= 0 (0: no disturbance observer)")
     notes: list[str] = []
     model = Model() if model is None else model
     use_rotor_speed = False
@@ -290,12 +302,28 @@ def evaluate(
         use_rotor_speed=use_rotor_speed,
         time_ranges=time_ranges,
         min_command=min_command,
+        lead=observer,
     )
+    contact = sum(i["windows_dropped_contact"] for i in info)
+    if contact:
+        notes.append(
+            f"{contact} window(s) dropped: the measured specific force exceeds what the rotors can give "
+            f"(a contact: an impact, a landing); no free-flight model predicts those"
+        )
     steps = windows.targets[signals[0]].shape[1]
     dtype = ref.mass.dtype
     cmds = jnp.asarray(windows.commands, dtype)
     start = {k: jnp.asarray(v, dtype) for k, v in windows.start.items()}
     pre = 0 if use_rotor_speed else int(round(preroll / dt))
+    lead = int(round(observer / dt))
+    if lead and "gyro" not in signals:
+        raise LogError(f"{', '.join(l.source for l in logs)}: the disturbance observer needs a gyro in the logs")
+    if lead:
+        lead_start = {k: jnp.asarray(v, dtype) for k, v in windows.lead_start.items()}
+        notes.append(
+            f"disturbance observer: every set holds the torque that closes its body-rate error over the "
+            f"{lead * dt:g} s before each window"
+        )
     meas = {s: np.asarray(v, float) for s, v in windows.targets.items()}
     q_ref = (
         meas["quat"]
@@ -308,7 +336,13 @@ def evaluate(
             aero_moments=has_aero_moments(s.params) or model.aero_moments,
             com_offset=has_com_offset(s.params) or model.com_offset,
         )
-        out = _simulate(m, s.params, cmds, start, dt, pre, jnp.asarray(s.delay, dtype) if s.delay else None)
+        delay = jnp.asarray(s.delay, dtype) if s.delay else None
+        bias = None
+        if lead:  # the constant torque that would have closed the body-rate gap over the lead
+            before = _simulate(m, s.params, cmds[:, : pre + lead], lead_start, dt, pre, delay, None)
+            gap = start["omega"] - before["gyro"][:, -1]
+            bias = s.params.inertia[None, :] * gap / (lead * dt)
+        out = _simulate(m, s.params, cmds[:, lead:], start, dt, pre, delay, bias)
         predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
     predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)
     out_sets: dict[str, dict] = {}
@@ -342,8 +376,10 @@ def evaluate(
 
 
 @functools.partial(jax.jit, static_argnums=(0, 4, 5))
-def _simulate(model: Model, params: Params, commands, start, dt: float, preroll_steps: int, delay):
-    return simulate_windows(model, params, commands, start, dt, preroll_steps, delay=delay, symmetric_lag=False)
+def _simulate(model: Model, params: Params, commands, start, dt: float, preroll_steps: int, delay, torque_bias):
+    return simulate_windows(
+        model, params, commands, start, dt, preroll_steps, torque_bias=torque_bias, delay=delay, symmetric_lag=False
+    )
 
 
 def _persistence(windows, meas: dict, signals: Sequence[str], dt: float, steps: int) -> dict:

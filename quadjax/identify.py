@@ -296,6 +296,9 @@ class Windows:
         ``quat`` (4,), ``omega`` (3,), optionally ``rotor`` (n,) -- each (W, ...).
       targets: dict signal -> (W, L, c) measurements at the L samples after the start.
       log_index: (W,) which log each window came from; t0: (W,) start time (s, log time).
+      lead_start: with ``lead`` A > 0 steps (:func:`make_windows`), the measured
+        state A steps before the start (same keys as ``start``); ``commands``
+        is then (W, P + A + L, n), the A lead steps between pre-roll and window.
     """
 
     commands: np.ndarray
@@ -303,6 +306,7 @@ class Windows:
     targets: dict
     log_index: np.ndarray
     t0: np.ndarray
+    lead_start: Optional[dict] = None
 
     def take(self, idx: np.ndarray) -> "Windows":
         return Windows(
@@ -311,6 +315,7 @@ class Windows:
             {k: v[idx] for k, v in self.targets.items()},
             self.log_index[idx],
             self.t0[idx],
+            None if self.lead_start is None else {k: v[idx] for k, v in self.lead_start.items()},
         )
 
     @property
@@ -335,6 +340,52 @@ def _local_fit(t: np.ndarray, y: np.ndarray, k: int, h: int) -> tuple[np.ndarray
     return coef[0].reshape(shape), coef[1].reshape(shape)
 
 
+def _state_at(
+    meas: dict,
+    grid: np.ndarray,
+    k: int,
+    h_angle: Optional[np.ndarray],
+    h_fast: int,
+    h_pos: int,
+    rotor: Optional[np.ndarray],
+) -> dict:
+    """The measured state at grid sample k of resampled signals ``meas`` (local fits over neighbouring samples):
+    ``omega``, ``pos``, ``vel``, ``quat``, and ``rotor`` where measured rotor speeds are the commands."""
+    st = {}
+    if "euler" in meas:  # attitude and body rates from the angles and their slopes
+        fits = [_local_fit(grid, meas["euler"][:, i], k, int(h_angle[i])) for i in range(3)]
+        e0, de = np.array([f[0] for f in fits]), np.array([f[1] for f in fits])
+        q0 = np.asarray(rot.euler_to_quat(e0), float)
+        w_euler = np.asarray(rot.body_rates_matrix(e0), float) @ de
+    if "gyro" in meas:
+        st["omega"] = _local_fit(grid, meas["gyro"], k, h_fast)[0]
+    elif "euler" in meas:
+        st["omega"] = w_euler
+    else:
+        st["omega"] = np.zeros(3)
+    if "pos" in meas:
+        st["pos"], v_fit = _local_fit(grid, meas["pos"], k, h_pos)
+    else:
+        st["pos"], v_fit = np.zeros(3), np.zeros(3)
+    st["vel"] = _local_fit(grid, meas["vel"], k, h_fast)[0] if "vel" in meas else v_fit
+    st["quat"] = meas["quat"][k] if "quat" in meas else q0 if "euler" in meas else np.array([1.0, 0.0, 0.0, 0.0])
+    if rotor is not None:
+        st["rotor"] = rotor[k]
+    return st
+
+
+#: A measured specific force above this many times what all rotors give at the log's highest command is a contact.
+CONTACT_FACTOR = 2.0
+
+
+def contact_threshold(params: Params, commands: np.ndarray, num_rotors: int) -> float:
+    """Specific force (m/s²) above which a measurement shows a contact force: :data:`CONTACT_FACTOR` times the
+    thrust of all rotors at the highest of ``commands`` over the mass (margin for vibration and drag)."""
+    top = float(np.max(commands)) if np.size(commands) else 0.0
+    thrust = float(dynamics.rotor_forces(params, jnp.asarray(top, params.mass.dtype)))
+    return CONTACT_FACTOR * max(num_rotors * thrust, float(params.mass * params.gravity)) / float(params.mass)
+
+
 def make_windows(
     logs: Sequence[FlightLog],
     params: Params,
@@ -348,18 +399,31 @@ def make_windows(
     min_command: Optional[float] = None,
     smooth: float = 0.01,
     valid: Optional[Sequence[np.ndarray]] = None,
+    lead: float = 0.0,
+    max_specific_force: Optional[float] = None,
 ) -> tuple[Windows, list[dict]]:
     """Resample every log onto a ``dt`` grid and cut it into windows (see the module docstring).
 
     Windows whose mean command (over rotors and the window with its pre-roll)
     is below ``min_command`` are dropped: the vehicle is on the ground or
     landing there, where contact forces the model does not have act on it.
-    The default is a quarter of the hover command of ``params``. ``valid``:
-    per log, an (N,) or (N, n) mask of usable samples (e.g. rotor speeds
-    that are not outliers); windows touching an unusable one are dropped.
+    The default is a quarter of the hover command of ``params``. Windows
+    where the measured specific force exceeds ``max_specific_force`` (m/s²)
+    are dropped too: no rotor thrust gives that, a contact force (an impact
+    with the ground, a wall, a net) acted. The default is
+    :data:`CONTACT_FACTOR` times the specific force of all rotors at the
+    highest command in the log (``contact_threshold``). ``valid``: per log,
+    an (N,) or (N, n) mask of usable samples (e.g. rotor speeds that are not
+    outliers); windows touching an unusable one are dropped. ``lead`` (s):
+    every window also carries the measured state that long before its start
+    (``Windows.lead_start``) and the commands in between; the first window of
+    a range starts that much later.
     """
     num_steps = int(round(window / dt))
     pre = int(round(preroll / dt)) if not use_rotor_speed else 0
+    lead_steps = int(round(lead / dt))
+    if lead_steps < 0:
+        raise ValueError(f"lead = {lead!r} s: expected >= 0")
     if num_steps < 2:
         raise ValueError(f"window = {window} s is shorter than two steps of dt = {dt} s")
     if min_command is None:
@@ -370,15 +434,16 @@ def make_windows(
     start: dict[str, list] = {k: [] for k in ("pos", "vel", "quat", "omega")}
     if use_rotor_speed:
         start["rotor"] = []
+    lead_start: dict[str, list] = {k: [] for k in start}
     targets: dict[str, list] = {s: [] for s in signals}
     info = []
     outside: list[str] = []
     short: list[str] = []
     for li, log in enumerate(logs):
         ranges = ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]
-        kept = dropped = dropped_invalid = 0
+        kept = dropped = dropped_invalid = dropped_contact = 0
         bad = None if valid is None else ~np.asarray(valid[li], bool).reshape(log.num_samples, -1).all(axis=1)
-        euler = None
+        euler, h_angle = None, None
         if _starts_from_angles(log):
             euler, how = euler_estimate(log)
             # an angle taken from the (noisy) acceleration direction is smoothed over 0.05 s or more
@@ -391,10 +456,10 @@ def make_windows(
                     f"[{log.time[0]:.3f}, {log.time[-1]:.3f}] s"
                 )
                 continue
-            if hi - lo < (num_steps + pre + 1) * dt:
+            if hi - lo < (num_steps + pre + lead_steps + 1) * dt:
                 short.append(
                     f"{log.source}: [{lo:.3f}, {hi:.3f}] s is {hi - lo:.3g} s, shorter than one window "
-                    f"of {window:g} s plus the {pre * dt:g} s pre-roll"
+                    f"of {window:g} s plus the {(pre + lead_steps) * dt:g} s pre-roll"
                 )
                 continue
             grid = lo + dt * np.arange(int(math.floor((hi - lo) / dt)) + 1)
@@ -415,44 +480,38 @@ def make_windows(
                 for i, s in enumerate(ANGLES):
                     if getattr(log, s) is not None:
                         meas[s] = np.interp(grid, log.time, euler[:, i])[:, None]
-            for k0 in range(pre, len(grid) - num_steps, num_steps):
-                c = cmds[k0 - pre : k0 + num_steps]
+            contact = None
+            if "accel" in meas:
+                limit = max_specific_force
+                if limit is None:
+                    limit = contact_threshold(params, cmds[cmds.mean(axis=1) >= min_command], log.num_rotors)
+                contact = np.linalg.norm(meas["accel"], axis=-1) > limit
+
+            for k0 in range(pre + lead_steps, len(grid) - num_steps, num_steps):
+                first = k0 - pre - lead_steps
+                c = cmds[first : k0 + num_steps]
                 if c.mean() < min_command:
                     dropped += 1
                     continue
-                if bad is not None and bad[held[k0 - pre] : held[min(k0 + num_steps, len(grid) - 1)] + 1].any():
+                if bad is not None and bad[held[first] : held[min(k0 + num_steps, len(grid) - 1)] + 1].any():
                     dropped_invalid += 1
+                    continue
+                if contact is not None and contact[k0 - lead_steps : k0 + num_steps + 1].any():
+                    dropped_contact += 1
                     continue
                 kept += 1
                 rows["commands"].append(c)
                 rows["log_index"].append(li)
                 rows["t0"].append(grid[k0])
-                if "euler" in meas:  # start attitude and body rates from the angles and their slopes
-                    fits = [_local_fit(grid, meas["euler"][:, i], k0, int(h_angle[i])) for i in range(3)]
-                    e0, de = np.array([f[0] for f in fits]), np.array([f[1] for f in fits])
-                    q0 = np.asarray(rot.euler_to_quat(e0), float)
-                    w_euler = np.asarray(rot.body_rates_matrix(e0), float) @ de
-                if "gyro" in meas:
-                    w0, _ = _local_fit(grid, meas["gyro"], k0, h_fast)
-                elif "euler" in meas:
-                    w0 = w_euler
-                else:
-                    w0 = np.zeros(3)
-                start["omega"].append(w0)
-                if "pos" in meas:
-                    p0, v_fit = _local_fit(grid, meas["pos"], k0, h_pos)
-                else:
-                    p0, v_fit = np.zeros(3), np.zeros(3)
-                start["pos"].append(p0)
-                if "vel" in meas:
-                    start["vel"].append(_local_fit(grid, meas["vel"], k0, h_fast)[0])
-                else:
-                    start["vel"].append(v_fit)
-                start["quat"].append(
-                    meas["quat"][k0] if "quat" in meas else q0 if "euler" in meas else np.array([1.0, 0.0, 0.0, 0.0])
-                )
-                if use_rotor_speed:
-                    start["rotor"].append(cmds[k0])
+                for key, v in _state_at(
+                    meas, grid, k0, h_angle, h_fast, h_pos, cmds if use_rotor_speed else None
+                ).items():
+                    start[key].append(v)
+                if lead_steps:
+                    for key, v in _state_at(
+                        meas, grid, k0 - lead_steps, h_angle, h_fast, h_pos, cmds if use_rotor_speed else None
+                    ).items():
+                        lead_start[key].append(v)
                 for s in signals:
                     targets[s].append(meas[s][k0 + 1 : k0 + 1 + num_steps])
         info.append(
@@ -464,11 +523,18 @@ def make_windows(
                 "command_unit": log.command_unit,
                 "windows": kept,
                 "windows_dropped_on_ground": dropped,
+                "windows_dropped_contact": dropped_contact,
                 **({"windows_dropped_invalid": dropped_invalid} if valid is not None else {}),
             }
         )
     if not rows["commands"] and (outside or short) and not sum(i["windows_dropped_on_ground"] for i in info):
         raise LogError("no window to fit: " + "; ".join(outside + short))
+    if not rows["commands"] and sum(i["windows_dropped_contact"] for i in info):
+        raise LogError(
+            f"{', '.join(l.source for l in logs)}: every flying window of {window} s shows a contact force (a "
+            f"measured specific force above {CONTACT_FACTOR:g}x what the rotors give: an impact or the vehicle "
+            f"held); pass time ranges where it flies freely"
+        )
     if not rows["commands"]:
         raise LogError(
             f"{', '.join(l.source for l in logs)}: no window of {window} s (+ {preroll} s pre-roll) with mean command "
@@ -480,6 +546,7 @@ def make_windows(
         targets={k: np.asarray(v) for k, v in targets.items()},
         log_index=np.asarray(rows["log_index"]),
         t0=np.asarray(rows["t0"]),
+        lead_start={k: np.asarray(v) for k, v in lead_start.items()} if lead_steps else None,
     )
     return w, info
 
@@ -1084,6 +1151,12 @@ def identify(
         min_command=min_command,
         valid=valid,
     )
+    for info in log_info:
+        if info["windows_dropped_contact"]:
+            notes.append(
+                f"{info['file']}: {info['windows_dropped_contact']} window(s) dropped: the measured specific force "
+                f"exceeds what the rotors can give (a contact: an impact, a landing)"
+            )
     idx = np.arange(windows.num)
     if windows.num >= 2 * validation_every and validation_every > 1:
         val_mask = (idx % validation_every) == validation_every // 2

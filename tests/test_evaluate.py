@@ -81,6 +81,58 @@ def test_persistence_is_exact_for_constant_rates():
     assert any("gyro integrated" in n for n in rep.notes)
 
 
+def test_disturbance_observer_recovers_a_torque_the_model_lacks(flight):
+    """A set that lacks the vehicle's trim (here: a centre-of-mass offset the flight did not have, so a torque
+    about x the model applies and the vehicle never felt) drifts open loop; the observer estimates that torque
+    from the 0.05 s before each window and holds it, which brings the set back near the true parameters."""
+    wrong = TRUE.replace(com_offset=jnp.array([0.0, 4e-4]))  # 4e-4 m x hover thrust: about 1.3e-4 N m about x
+    sets = [E.ParamSet("truth", TRUE), E.ParamSet("wrong_trim", wrong)]
+    open_loop = E.evaluate(flight, sets, horizon=0.2).sets
+    obs = E.evaluate(flight, sets, horizon=0.2, observer=0.05)
+    assert open_loop["wrong_trim"]["gyro_rmse"] > 10 * open_loop["truth"]["gyro_rmse"]
+    rows = obs.sets
+    # Measured: open loop 0.044 (truth) and 0.93 (wrong trim) rad/s; with the observer 0.10 and 0.17; persistence
+    # 11. What is left for the wrong trim is its torque's change with thrust over the horizon (the observer holds
+    # it constant); the truth pays the gyro noise differentiated over 0.05 s and held.
+    assert rows["wrong_trim"]["gyro_rmse"] < 0.25 * open_loop["wrong_trim"]["gyro_rmse"]
+    assert rows["truth"]["gyro_rmse"] < 0.15
+    assert rows["wrong_trim"]["gyro_rmse"] < 0.03 * rows["persistence"]["gyro_rmse"]
+    assert any("disturbance observer" in n for n in obs.notes)
+    # Windows start 0.05 s later in the range (the 6 s flight still holds 27), persistence judged on the same ones.
+    assert rows["truth"]["windows"] == rows["persistence"]["windows"] == 27
+    with pytest.raises(ValueError, match=r"observer = -0.1 s: expected >= 0"):
+        E.evaluate(flight, sets, observer=-0.1)
+
+
+def test_windows_with_a_contact_force_are_dropped(flight):
+    """An impact (an accelerometer spike no rotor thrust gives) is out of every free-flight model: its windows
+    are dropped in evaluate and identify alike, and said so."""
+    acc = flight.accel.copy()
+    hit = (flight.time > 3.02) & (flight.time < 3.05)
+    acc[hit] = [40.0, -80.0, 120.0]  # about 15 g
+    crashed = flight.replace(accel=acc)
+    rep = E.evaluate(crashed, [E.ParamSet("truth", TRUE)], horizon=0.2)
+    assert rep.sets["truth"]["windows"] == 26  # 27 without the spike: it falls inside one window
+    assert any("1 window(s) dropped" in n and "contact" in n for n in rep.notes)
+    thr = I.contact_threshold(TRUE, flight.commands, 4)
+    assert 2.0 * 9.81 < thr < 100.0  # twice what the rotors give at the flight's highest command
+    w, info = I.make_windows(
+        [crashed], TRUE, dt=0.004, window=0.1, preroll=0.2, signals=["gyro"], use_rotor_speed=False
+    )
+    assert info[0]["windows_dropped_contact"] == 1 and w.num == info[0]["windows"]
+    with pytest.raises(L.LogError, match=r"every flying window of 0.1 s shows a contact force"):
+        I.make_windows(
+            [crashed],
+            TRUE,
+            dt=0.004,
+            window=0.1,
+            preroll=0.2,
+            signals=["gyro"],
+            use_rotor_speed=False,
+            max_specific_force=1.0,
+        )
+
+
 def test_identified_json_round_trips_into_evaluate(tmp_path, flight):
     fitted, report = I.identify(flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, max_iterations=5, optax_steps=0)
     path = tmp_path / "my_fit.json"
@@ -160,3 +212,6 @@ def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
     with pytest.raises(SystemExit):
         main(["evaluate", str(path), "--mass", "-1", "--params", "crazyflie21"])
     assert "expected a positive finite number" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", str(path), "--mass", "0.03", "--params", "crazyflie21", "--observer", "-0.05"])
+    assert "--observer" in capsys.readouterr().err

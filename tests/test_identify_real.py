@@ -62,16 +62,13 @@ def test_real_roll_pitch_flight_thrust_and_inertia(shared_data):
 
 
 def test_real_flight_with_the_authors_thrust_structure(shared_data):
-    """With a constant thrust term (the authors' model has one), the constant matches theirs."""
+    """With a constant thrust term (the authors' model has one), the constant matches theirs; with the trim as
+    a vehicle property (a centre of mass) and the yaw terms, the set predicts the two other flights."""
     log = L.load_log(shared_data / "arpl-cf21-imu-pwm" / "log15")
     start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.028 * np.sqrt(2.0)))
+    fit = ("C_F", "thrust_const", "Ixx", "Iyy", "tau_up", "tau_down", "delay", "com", "C_M", "rate_damping_z")
     fitted, report = I.identify(
-        log,
-        start,
-        ("C_F", "thrust_const", "Ixx", "Iyy", "tau_up", "tau_down", "delay", "torque_bias"),
-        time_ranges=[(55.0, 90.0)],
-        window=0.1,
-        progress=False,
+        log, start, fit + ("torque_bias_z",), time_ranges=[(55.0, 90.0)], window=0.1, progress=False
     )
     assert float(fitted.thrust_const) == pytest.approx(0.02127, rel=0.15)  # authors: 0.02127 N per motor
     # Thrust per motor at a typical flight command (x = 0.6) against the authors' polynomial.
@@ -81,15 +78,26 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
     assert report.fit["validation"]["accel"]["r2"] > 0.7  # the constant term explains the accelerometer
     ixx, iyy = (float(v) for v in fitted.inertia[:2])
     assert 1.2e-5 < ixx < 1.8e-5 and 1.2e-5 < iyy < 1.8e-5
-    # quadjax evaluate: this set predicts the two other flights 0.2 s ahead better than every literature set
-    # (not better than persistence: see docs/evaluate.md).
+    # The roll/pitch trim as a centre of mass (carried to other flights, unlike a per-flight torque bias):
+    # measured -0.43 mm, -0.11 mm.
+    assert -0.6e-3 < float(fitted.com_offset[0]) < -0.3e-3 and abs(float(fitted.com_offset[1])) < 0.3e-3
+    # quadjax evaluate (whole flights, impacts dropped): this set predicts the two other flights 0.2 s ahead
+    # better than every literature set; with the 0.05 s disturbance observer it beats persistence on both, open
+    # loop only on the yaw flight log16 (measured: log10 1.60 vs 1.10, log16 2.56 vs 2.66 open loop; 0.80 vs 0.95
+    # and 1.94 vs 2.73 with the observer; see docs/evaluate.md).
     from quadjax import evaluate as E
 
     sets = [E.ParamSet("id15", fitted, delay=report.params["delay"]["value"])]
-    sets += [E.load_param_set(p, mass=0.027, command_unit="pwm") for p in sorted(qj.PRESETS)]
+    presets = [E.load_param_set(p, mass=0.027, command_unit="pwm") for p in sorted(qj.PRESETS)]
     for name in ("log10", "log16"):
-        rep = E.evaluate(L.load_log(shared_data / "arpl-cf21-imu-pwm" / name), sets, horizon=0.2)
+        flight = L.load_log(shared_data / "arpl-cf21-imu-pwm" / name)
+        rep = E.evaluate(flight, sets + presets, horizon=0.2)
         assert rep.sets["id15"]["gyro_rmse"] < min(rep.sets[p]["gyro_rmse"] for p in qj.PRESETS), name
+        assert any("contact" in n for n in rep.notes), name  # each ends in a crash
+        if name == "log16":
+            assert rep.best == "id15"
+        obs = E.evaluate(flight, sets, horizon=0.2, observer=0.05)
+        assert obs.best == "id15" and obs.sets["id15"]["gyro_rmse"] < 0.9 * obs.sets["persistence"]["gyro_rmse"]
 
 
 def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):
