@@ -11,6 +11,10 @@ identification benchmarks, e.g. Busetto et al. 2025):
    run over the ``preroll`` seconds of commands before it) and is simulated
    open loop with the logged commands, once per parameter set. Nothing is
    fitted to the evaluated flight: no per-flight bias, no re-estimated state.
+   Windows with a contact force (a measured specific force no rotor thrust
+   gives: an impact) are dropped. Optionally (``observer`` seconds), every set
+   carries a disturbance state: the constant torque that closes its body-rate
+   error over the ``observer`` seconds before the window, held over it.
 3. The prediction is compared with what was measured over the horizon. Errors
    are vector norms: body rates ``|ω_pred - ω_meas|`` (rad/s), attitude the
    angle of ``q_measᵀ q_pred`` (deg), velocity and position the Euclidean
