@@ -88,6 +88,8 @@ from quadjax.logs import FlightLog, LogError, euler_estimate, interp_quat, range
 from quadjax.model import Model, State
 from quadjax.params import (
     RAD_S_PER_UNIT,
+    RPM_OFFSET,
+    RPM_PER_PWM,
     Params,
     has_aero_moments,
     has_com_offset,
@@ -113,6 +115,7 @@ SIGNAL_UNITS = {
     "pitch": "rad",
     "yaw": "rad",
     "acc_world": "m/s^2",
+    "rotor_speed": "rad/s",
 }
 #: Euler angles, compared (wrapped to (-π, π]) only in logs without quaternions.
 ANGLES = ("roll", "pitch", "yaw")
@@ -157,7 +160,15 @@ AERO = tuple(n for n in FITTABLE if n.startswith(("rate_damping", "velocity_mome
 NUISANCE: dict[str, tuple[str, int, str]] = {
     **{f"torque_bias_{a}": ("torque_bias", i, "N m") for i, a in enumerate("xyz")},
     **{f"acc_bias_{a}": ("acc_bias", i, "m/s^2") for i, a in enumerate("xyz")},
+    # The rotor-speed sensor's law against PWM, rpm = rpm_gain * rotor + rpm_offset (rotor: the motor model's
+    # state in PWM counts): fitting either compares the measured rotor speeds with the motor model
+    # (PWM commands drive the simulation; the measured speeds are one more signal in the residual).
+    "rpm_gain": ("rpm_map", 0, "rpm/pwm"),
+    "rpm_offset": ("rpm_map", 1, "rpm"),
 }
+#: Start values of ``rpm_gain`` and ``rpm_offset`` (a Crazyflie 2.1 motor on Bitcraze's thrust stand).
+RPM_MAP_START = (RPM_PER_PWM, RPM_OFFSET)
+RPM_MAP = ("rpm_gain", "rpm_offset")
 #: A pure transport delay of the commands (s), fitted with a positive start value.
 DELAY = "delay"
 DELAY_START = 0.01
@@ -168,6 +179,7 @@ GROUPS = {
     "rate_damping": ("rate_damping_x", "rate_damping_y", "rate_damping_z"),
     "velocity_moment": ("velocity_moment_xy", "velocity_moment_yx"),
     "com": ("com_x", "com_y"),
+    "rpm_map": RPM_MAP,
 }
 #: Fittable names that need Model(com_offset=True).
 COM = ("com_x", "com_y")
@@ -469,7 +481,14 @@ def make_windows(
             else:
                 cmds = log.commands[held]
             meas = {}
-            for s in ("gyro", "accel", "pos", "vel", "acc_world"):
+            for s in (
+                "gyro",
+                "accel",
+                "pos",
+                "vel",
+                "acc_world",
+                *(("rotor_speed",) if "rotor_speed" in signals else ()),
+            ):
                 if getattr(log, s) is not None:
                     a = getattr(log, s)
                     meas[s] = np.stack([np.interp(grid, log.time, a[:, i]) for i in range(a.shape[1])], axis=-1)
@@ -614,6 +633,7 @@ def simulate_windows(
             "pitch": euler[:, 1:2],
             "yaw": euler[:, 2:],
             "acc_world": acc_world,
+            "rotor": traj.rotor,
         }
 
     axis = lambda b: 0 if b is not None and jnp.ndim(b) == 2 else None  # per window, or one for all
@@ -658,6 +678,7 @@ class _Problem:
     fixed_nuisance: tuple = ()
     symmetric_lag: bool = False
     num_logs: int = 1
+    rotor_speed: bool = False  # compare measured rotor speeds with the motor model (rpm_map)
 
     def to_params(self, theta: Array, start: Params) -> Params:
         p = start
@@ -673,20 +694,23 @@ class _Problem:
 
     def nuisance(self, theta: Array, start: Params) -> dict:
         """``torque_bias`` and ``acc_bias`` as (num_logs, 3) arrays, one row per log (None when not fitted)."""
-        out: dict[str, Any] = {"torque_bias": None, "acc_bias": None, "delay": None}
+        out: dict[str, Any] = {"torque_bias": None, "acc_bias": None, "rpm_map": None, "delay": None}
         if self.fixed_delay is not None:
             out["delay"] = jnp.asarray(self.fixed_delay, theta.dtype)
         zeros = jnp.zeros((self.num_logs, 3), theta.dtype)
+        base = {"rpm_map": zeros.at[:, :2].set(jnp.asarray(RPM_MAP_START, theta.dtype))}  # else 0
         for name, value in self.fixed_nuisance:
             group, axis, _ = nuisance_of(name)
-            out[group] = (zeros if out[group] is None else out[group]).at[:, axis].set(value)
+            out[group] = (base.get(group, zeros) if out[group] is None else out[group]).at[:, axis].set(value)
+        if self.rotor_speed and out["rpm_map"] is None:
+            out["rpm_map"] = base["rpm_map"]
         for i, name in enumerate(self.names):
             if name == DELAY:
                 out["delay"] = jnp.minimum(DELAY_START * jnp.exp(theta[i]), MAX_DELAY)
             elif nuisance_of(name):
                 group, axis, log = nuisance_of(name)
                 if out[group] is None:
-                    out[group] = zeros
+                    out[group] = base.get(group, zeros)
                 rows = slice(None) if log is None else log
                 out[group] = out[group].at[rows, axis].add(_nuisance_scale(start, name) * theta[i])
         return out
@@ -704,9 +728,10 @@ class _Problem:
 
     def residuals(self, theta: Array, start: Params, win: dict) -> dict:
         nuis = self.nuisance(theta, start)
-        for group in ("torque_bias", "acc_bias"):  # each window gets its own log's bias (one log: one vector)
+        for group in ("torque_bias", "acc_bias", "rpm_map"):  # each window its own log's values (one log: one)
             if nuis[group] is not None:
                 nuis[group] = nuis[group][0] if self.num_logs == 1 else nuis[group][win["log_index"]]
+        rpm_map = nuis.pop("rpm_map")
         commands, s0 = win["commands"], win["start"]
         scales = self.motor_scales(theta)
         if scales is not None:  # thrust and moment s_k C u²: the quadratic laws with sqrt(s_k) u (exact, lag linear)
@@ -724,6 +749,14 @@ class _Problem:
             symmetric_lag=self.symmetric_lag,
             **nuis,
         )
+        if self.rotor_speed:  # the sensor's law on the physical rotor (without the thrust scales)
+            rotor = pred["rotor"] if scales is None else pred["rotor"] / root[None, None, :]
+            g, o = (
+                (rpm_map[..., 0], rpm_map[..., 1])
+                if rpm_map.ndim == 1
+                else (rpm_map[:, None, None, 0], rpm_map[:, None, None, 1])
+            )
+            pred["rotor_speed"] = RAD_S_PER_UNIT["rpm"] * (g * rotor + o)
         return residuals(pred, win["targets"])
 
 
@@ -741,8 +774,11 @@ def _linearise_jit(problem: _Problem, theta: Array, start: Params, win: dict) ->
 
 
 def _nuisance_scale(params: Params, name: str) -> Array:
-    if nuisance_of(name)[0] == "torque_bias":
+    group, axis, _ = nuisance_of(name)
+    if group == "torque_bias":
         return 0.01 * params.mass * params.gravity * params.arm_length  # 1 % of the weight at the arm
+    if group == "rpm_map":  # 1 % of the gain, 100 rpm
+        return (0.01 * RPM_MAP_START[0] if axis == 0 else 100.0) * jnp.ones_like(params.mass)
     return 0.1 * jnp.ones_like(params.mass)  # m/s²
 
 
@@ -1068,6 +1104,21 @@ def identify(
             raise ValueError(f"fit: {name!r} needs an accelerometer in the logs")
         if name.startswith("torque_bias") and not ({"gyro", "quat", *ANGLES} & set(signals)):
             raise ValueError(f"fit: {name!r} needs gyro or attitude in the logs")
+    compare_rpm = any(nuisance_of(f) and nuisance_of(f)[0] == "rpm_map" for f in [*fit, *fix])
+    if compare_rpm:
+        if params.command_unit != "pwm" or use_rotor_speed:
+            raise ValueError(
+                f"fit: rpm_gain / rpm_offset compare measured rotor speeds with the motor model driven by PWM; "
+                f"the parameters are in {params.command_unit} (start from quadjax.params.pwm_params(...))"
+            )
+        missing = [l.source for l in logs if l.rotor_speed is None]
+        if missing:
+            raise ValueError(f"fit: rpm_gain / rpm_offset need measured rotor speeds (rpm.m1..), not in {missing}")
+        signals.append("rotor_speed")
+        notes.append(
+            "measured rotor speeds compared with the motor model (rpm = rpm_gain * rotor + rpm_offset); the PWM "
+            "commands drive the simulation, so rotor-speed noise does not"
+        )
     if not fit:
         raise ValueError("fit: nothing left to fit")
     identifiability: dict[str, Any] = {}
@@ -1129,7 +1180,7 @@ def identify(
     if not dt > 0:
         raise ValueError(f"dt = {dt!r}: expected a positive step in seconds")
     valid = None
-    if use_rotor_speed:  # a misread rotor speed would drive the simulation: drop the windows that touch one
+    if use_rotor_speed or compare_rpm:  # a misread rotor speed would drive or pull the fit: drop its windows
         valid = []
         for log in logs:
             bad = rotor_speed_outliers(log)
@@ -1182,6 +1233,7 @@ def identify(
         ),
         fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE),
         num_logs=len(logs),
+        rotor_speed=compare_rpm,
     )
     to_jax = lambda w: {
         "commands": jnp.asarray(w.commands, dtype),
@@ -1377,8 +1429,19 @@ def identify(
             v = float(nuis[group][0 if log is None else log, axis])
             scale = float(_nuisance_scale(start, name))
             sd, sdr = scale * std_log[i], scale * std_rob_log[i]
-            out_params[name] = {"value": v, "std": sd, "std_robust": sdr, "unit": unit_of(name, ""), "start": 0.0}
-            identifiability[name] = "nuisance (not a vehicle parameter)"
+            start_value = RPM_MAP_START[axis] if group == "rpm_map" else 0.0
+            out_params[name] = {
+                "value": v,
+                "std": sd,
+                "std_robust": sdr,
+                "unit": unit_of(name, ""),
+                "start": start_value,
+            }
+            identifiability[name] = (
+                "rotor-speed sensor law (not a vehicle parameter)"
+                if group == "rpm_map"
+                else "nuisance (not a vehicle parameter)"
+            )
             continue
         v = float(get_value(fitted, name))
         if name == RATIO or FITTABLE[name].positive:
@@ -1468,7 +1531,7 @@ def identify(
                 tot = float(np.sum((meas - meas.reshape(-1, meas.shape[-1]).mean(0)) ** 2))
             sse_f = float(np.sum(np.asarray(raw_fit_all[s], float)[sel] ** 2))
             sse_s = float(np.sum(np.asarray(raw_start_all[s], float)[sel] ** 2))
-            cnt = meas[..., 0].size * 3
+            cnt = np.asarray(raw_fit_all[s], float)[sel].size
             quality[split][s] = {
                 "rmse": math.sqrt(sse_f / cnt),
                 "r2": 1.0 - sse_f / tot if tot else float("nan"),

@@ -130,6 +130,7 @@ def excitation_flight(
     path: Any = "setpoints",
     seed: int = 0,
     source: str = "<synthetic>",
+    pwm_map: Optional[tuple[float, float]] = None,
 ) -> FlightLog:
     """Simulate a flight and return its log.
 
@@ -157,6 +158,11 @@ def excitation_flight(
         velocity as feed-forward, and yaw), such as
         :meth:`quadjax.design.Design.reference`.
       seed: everything random derives from it.
+      pwm_map: ``(rpm_per_pwm, rpm_offset)``: log the commands as PWM counts,
+        ``pwm = (rpm - rpm_offset) / rpm_per_pwm``, as a motor driver that sets
+        PWM does (``params`` in rpm; the rotor-speed sensor still reads rpm).
+        In PWM the plant's thrust law is then the full quadratic
+        ``C_F (a·pwm + b)²``, its yaw moment ``C_M (a·pwm + b)²``.
     """
     model = Model() if model is None else model
     cparams = params if controller_params is None else controller_params
@@ -228,6 +234,15 @@ def excitation_flight(
     truth = jax.tree.map(np.asarray, states)
     accel = np.asarray(specific_force(model, params, states))
     fields: dict[str, Any] = {"time": t, "commands": np.asarray(commands, float)}
+    unit = params.command_unit
+    if pwm_map is not None:
+        if params.command_unit != "rpm" or not (len(pwm_map) == 2 and float(pwm_map[0]) > 0):
+            raise ValueError(
+                f"excitation_flight: pwm_map = {pwm_map!r} needs params in rpm (got {params.command_unit!r}) "
+                f"and (rpm_per_pwm > 0, rpm_offset)"
+            )
+        fields["commands"] = (fields["commands"] - float(pwm_map[1])) / float(pwm_map[0])
+        unit = "pwm"
 
     def noisy(x: np.ndarray, sigma: float) -> np.ndarray:
         return x + sigma * rng.standard_normal(x.shape) if sigma else x.copy()
@@ -280,7 +295,7 @@ def excitation_flight(
     }
     if imperfections is not None:
         meta["imperfections"] = dataclasses.asdict(imperfections)
-    return FlightLog(command_unit=params.command_unit, source=source, meta=meta, **fields)
+    return FlightLog(command_unit=unit, source=source, meta=meta, **fields)
 
 
 @functools.partial(jax.jit, static_argnames=("model",))

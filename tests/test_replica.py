@@ -154,3 +154,61 @@ def test_a_misreading_rpm_channel_is_found_and_its_windows_dropped():
     assert "rpm.m3 disagrees with its command" in note and "windows touching them are dropped" in note
     assert rep.logs[0]["windows_dropped_invalid"] > 0
     assert abs(err(fitted, "Ixx")) < 0.05 and abs(err(fitted, "Iyy")) < 0.05
+
+
+def _pwm_law(p, gain, offset):
+    """``p`` (rpm) with PWM commands through rpm = gain * pwm + offset: the full quadratic thrust law in PWM."""
+    c = p.thrust_coef
+    return p.replace(
+        thrust_coef=c * gain**2,
+        thrust_lin=2.0 * c * gain * offset,
+        thrust_const=c * offset**2,
+        moment_coef=p.moment_coef * gain**2,
+        u_min=jnp.asarray(0.0),
+        u_max=jnp.asarray(65535.0),
+        command_unit="pwm",
+    )
+
+
+def test_pwm_input_with_the_measured_rotor_speeds_in_the_residual():
+    """A PWM-commanded replica with a noisy, quantised, lagged RPM deck (its own rpm-PWM law, 0.30 rpm/PWM + 4300
+    rpm). Driving the simulation with the measured speeds lets their noise into the torque; PWM through the motor
+    model, with the speeds as one more measured signal (rpm_gain, rpm_offset fitted), keeps it out."""
+    from quadjax.params import RPM_OFFSET, RPM_PER_PWM
+
+    imp = Imperfections(com_offset=(1e-3, -0.5e-3), gyro_vibration=0.05, rpm_quantum=10.0 * 2 * np.pi / 60, rpm_lag=2)
+    log = excitation_flight(
+        TRUE,
+        duration=20.0,
+        controller_params=NOMINAL,
+        seed=70,
+        imperfections=imp,
+        path="figure8",
+        excitation=0.05,
+        noise=SensorNoise(rotor_speed=120.0),  # rad/s, about 7 % of hover
+        pwm_map=(0.30, 4300.0),
+        torque_bias=TRIMS[0],
+    )
+    assert log.command_unit == "pwm" and log.rotor_speed is not None
+    as_input, _ = I.identify(log, NOMINAL, ("C_F", "C_M", "Ixx", "Iyy", "Izz", "torque_bias", "com"), progress=False)
+    # Measured: Ixx +3.7 %, Iyy +6.0 %, C_M/Izz -11.5 %: the rotor-speed noise drives the simulated torque.
+    assert max(abs(err(as_input, "Ixx")), abs(err(as_input, "Iyy"))) > 0.03
+    start = _pwm_law(NOMINAL, RPM_PER_PWM, RPM_OFFSET)  # the thrust stand's law, not this vehicle's
+    fit = ("C_F", "thrust_lin", "thrust_const", "C_M", "Ixx", "Iyy", "Izz", "tau", "torque_bias", "com", "rpm_map")
+    fitted, rep = I.identify(log, start, fit, progress=False)
+    # Measured: Ixx +1.2 %, Iyy +1.0 %, tau 0.0501 s (truth 0.05), the law 0.3003 rpm/PWM + 4281 rpm.
+    assert abs(err(fitted, "Ixx")) < 0.02 and abs(err(fitted, "Iyy")) < 0.02
+    assert float(fitted.tau_up) == pytest.approx(0.05, rel=0.02)
+    assert rep.params["rpm_gain"]["value"] == pytest.approx(0.30, rel=0.01)
+    assert rep.params["rpm_offset"]["value"] == pytest.approx(4300.0, abs=100.0)
+    assert rep.identifiability["rpm_gain"] == "rotor-speed sensor law (not a vehicle parameter)"
+    # The speeds are predicted to their noise (120 rad/s; their variation in this flight is not much larger).
+    assert rep.fit["validation"]["rotor_speed"]["rmse"] < 1.1 * 120.0, rep.fit["validation"]["rotor_speed"]
+    assert any("rotor-speed noise does not" in n for n in rep.identifiability["notes"])
+    # Thrust at hover: the PWM law against the vehicle's rpm law at the same command.
+    pwm_h = 42000.0
+    truth = float(TRUE.thrust_coef) * (0.30 * pwm_h + 4300.0) ** 2
+    ours = float(fitted.thrust_const + pwm_h * (fitted.thrust_lin + fitted.thrust_coef * pwm_h))
+    assert ours == pytest.approx(truth, rel=0.02)
+    with pytest.raises(ValueError, match=r"rpm_gain / rpm_offset compare measured rotor speeds with the motor model"):
+        I.identify(log, NOMINAL, ("C_F", "rpm_gain"), progress=False)
