@@ -1324,38 +1324,10 @@ def identify(
 
     # Uncertainty.
     r, jac = linearise(theta)
-    dof = max(r.size - p, 1)
-    s2 = float(r @ r) / dof
-    jtj = jac.T @ jac
-    bread = _pseudo_inverse(jtj, names, notes)
-    cov = s2 * bread
-    # Window-clustered sandwich: each signal's block of r and J is (window, sample) ordered.
-    nw = train.num
-    g_w = np.zeros((nw, p))
-    off = 0
-    for s in signals:
-        m = int(np.prod(res0[s].shape[1:]))  # residual size per window (attitude: 3 per sample, not 4)
-        rs, js = r[off : off + nw * m].reshape(nw, m), jac[off : off + nw * m].reshape(nw, m, p)
-        g_w += np.einsum("wm,wmp->wp", rs, js)
-        off += nw * m
-    meat = g_w.T @ g_w
-    cov_robust = bread @ meat @ bread * nw / max(nw - 1, 1)
-    std_log = np.sqrt(np.clip(np.diag(cov), 0, None))
-    std_rob_log = np.sqrt(np.clip(np.diag(cov_robust), 0, None))
-    d = np.where(std_log > 1e-12, std_log, np.inf)  # a parameter the data do not move has no correlation
-    corr = np.nan_to_num(np.clip(cov / np.outer(d, d), -1.0, 1.0), nan=0.0)
-    np.fill_diagonal(corr, 1.0)
-    # Near-collinear groups: a direction of the correlation matrix with eigenvalue below 1 - r (r the
-    # threshold; for two parameters exactly |correlation| > r) is a combination the data barely see; the parameters with weight in it are poorly
-    # identified together even when no single pairwise correlation passes r (a centre-of-mass offset and
-    # the roll/pitch pattern of the motor scales, in hover).
-    collinear: dict[int, list[int]] = {}
-    c_eig, c_vec = _eigh(corr)
-    for k in np.flatnonzero(c_eig < 1.0 - poor_correlation):
-        group = [int(i) for i in np.flatnonzero(np.abs(c_vec[:, k]) > 0.3)]
-        if len(group) > 1:
-            for i in group:
-                collinear.setdefault(i, sorted(set(collinear.get(i, [])) | set(group) - {i}))
+    sizes = [int(np.prod(res0[s].shape[1:])) for s in signals]  # per window (attitude: 3 per sample, not 4)
+    unc = covariance(r, jac, train.num, sizes, names, notes, poor_correlation=poor_correlation)
+    cov, cov_robust, corr, collinear = unc.cov, unc.cov_robust, unc.corr, unc.collinear
+    std_log, std_rob_log, jtj = unc.std, unc.std_robust, jac.T @ jac
     theta_np = np.asarray(theta, float)
     # A scaled coordinate far from 0 means a positive parameter that ran off by orders of magnitude
     # (towards 0 or infinity): the data do not pin it down, whatever its formal standard error.
@@ -1516,29 +1488,9 @@ def identify(
     identifiability["notes"] = notes
     # Fit quality: every window in one batch (one more compilation), split afterwards.
     all_j = to_jax(windows)
-    raw_fit_all = raw_fn(theta, all_j)
-    raw_start_all = raw_fn(jnp.zeros(p, dtype), all_j)
-    quality = {}
-    for split, sel in (("train", ~val_mask), ("validation", val_mask)):
-        quality[split] = {}
-        if not sel.any():
-            continue
-        for s in signals:
-            meas = np.asarray(windows.targets[s][sel], float)
-            if s == "quat":
-                tot = float("nan")  # R² of an attitude error has no natural baseline
-            else:
-                tot = float(np.sum((meas - meas.reshape(-1, meas.shape[-1]).mean(0)) ** 2))
-            sse_f = float(np.sum(np.asarray(raw_fit_all[s], float)[sel] ** 2))
-            sse_s = float(np.sum(np.asarray(raw_start_all[s], float)[sel] ** 2))
-            cnt = np.asarray(raw_fit_all[s], float)[sel].size
-            quality[split][s] = {
-                "rmse": math.sqrt(sse_f / cnt),
-                "r2": 1.0 - sse_f / tot if tot else float("nan"),
-                "rmse_start": math.sqrt(sse_s / cnt),
-                "r2_start": 1.0 - sse_s / tot if tot else float("nan"),
-                "unit": SIGNAL_UNITS[s],
-            }
+    raw_fit_all = {k: np.asarray(v, float) for k, v in raw_fn(theta, all_j).items()}
+    raw_start_all = {k: np.asarray(v, float) for k, v in raw_fn(jnp.zeros(p, dtype), all_j).items()}
+    quality = fit_quality(windows.targets, raw_fit_all, raw_start_all, val_mask)
     # A few held-out windows (the most excited ones) for plots.
     pick = np.flatnonzero(val_mask) if val_mask.any() else np.arange(windows.num)
     if "gyro" in signals:
@@ -1624,6 +1576,116 @@ def identify(
         equation_error=eq_err,
     )
     return fitted, report
+
+
+@dataclasses.dataclass
+class Uncertainty:
+    """Covariance of the scaled parameters at the optimum (:func:`covariance`).
+
+    Attributes:
+      cov: (p, p) Gauss–Newton covariance ``s² (JᵀJ)⁺`` with ``s²`` the weighted residual variance.
+      cov_robust: (p, p) window-clustered sandwich ``B (Σ_w g_w g_wᵀ) B · W/(W−1)``, ``B = (JᵀJ)⁺``,
+        ``g_w = J_wᵀ r_w``: allows residuals correlated within a window (vibration, model error).
+      std, std_robust: (p,) square roots of their diagonals.
+      corr: (p, p) correlation matrix of ``cov`` (0 for a parameter the data do not move).
+      collinear: parameter index -> the others in a near-collinear group with it: a direction of
+        ``corr`` with eigenvalue below ``1 - poor_correlation`` weighting both by more than 0.3.
+    """
+
+    cov: np.ndarray
+    cov_robust: np.ndarray
+    std: np.ndarray
+    std_robust: np.ndarray
+    corr: np.ndarray
+    collinear: dict
+
+
+def covariance(
+    r: np.ndarray,
+    jac: np.ndarray,
+    num_windows: int,
+    block_sizes: Sequence[int],
+    names: Sequence[str],
+    notes: list,
+    *,
+    poor_correlation: float = 0.99,
+) -> Uncertainty:
+    """Standard errors and correlations from weighted residuals ``r`` (N,) and their Jacobian ``jac`` (N, p).
+
+    ``r`` and ``jac`` are blocks per signal, each ordered (window, sample, channel) over ``num_windows``
+    windows, ``block_sizes[k]`` residuals per window in signal block k, as :func:`identify` flattens them.
+    A singular ``JᵀJ`` is pseudo-inverted, with a note naming the parameters the data do not see.
+    """
+    p = jac.shape[1]
+    dof = max(r.size - p, 1)
+    s2 = float(r @ r) / dof
+    bread = _pseudo_inverse(jac.T @ jac, names, notes)
+    cov = s2 * bread
+    # Window-clustered sandwich: g_w = J_wᵀ r_w summed over each window's residuals in every signal block.
+    if sum(block_sizes) * num_windows != r.size:
+        raise ValueError(
+            f"covariance: {r.size} residuals, but {num_windows} windows of {list(block_sizes)} per signal "
+            f"make {sum(block_sizes) * num_windows}"
+        )
+    g_w = np.zeros((num_windows, p))
+    off = 0
+    for m in block_sizes:
+        n = num_windows * m
+        g_w += np.einsum(
+            "wm,wmp->wp", r[off : off + n].reshape(num_windows, m), jac[off : off + n].reshape(num_windows, m, p)
+        )
+        off += n
+    meat = g_w.T @ g_w
+    cov_robust = bread @ meat @ bread * num_windows / max(num_windows - 1, 1)
+    std = np.sqrt(np.clip(np.diag(cov), 0, None))
+    std_robust = np.sqrt(np.clip(np.diag(cov_robust), 0, None))
+    d = np.where(std > 1e-12, std, np.inf)  # a parameter the data do not move has no correlation
+    corr = np.nan_to_num(np.clip(cov / np.outer(d, d), -1.0, 1.0), nan=0.0)
+    np.fill_diagonal(corr, 1.0)
+    # Near-collinear groups: a direction of the correlation matrix with eigenvalue below 1 - r (for two
+    # parameters exactly |correlation| > r) is a combination the data barely see; the parameters with weight
+    # in it are poorly identified together even when no single pairwise correlation passes r (a centre-of-mass
+    # offset and the roll/pitch pattern of the motor scales, in hover).
+    collinear: dict[int, list[int]] = {}
+    c_eig, c_vec = _eigh(corr)
+    for k in np.flatnonzero(c_eig < 1.0 - poor_correlation):
+        group = [int(i) for i in np.flatnonzero(np.abs(c_vec[:, k]) > 0.3)]
+        if len(group) > 1:
+            for i in group:
+                collinear.setdefault(i, sorted(set(collinear.get(i, [])) | set(group) - {i}))
+    return Uncertainty(cov, cov_robust, std, std_robust, corr, collinear)
+
+
+def fit_quality(targets: dict, raw_fit: dict, raw_start: dict, validation: np.ndarray) -> dict:
+    """RMSE and R² per signal of the fitted and the starting parameters, on training and validation windows.
+
+    ``targets``: signal -> (W, L, c) measurements; ``raw_fit`` / ``raw_start``: the unweighted residuals
+    (:func:`residuals`) of every window; ``validation``: (W,) mask of held-out windows. R² is against each
+    channel's mean over the split's windows (none for attitude quaternions); RMSE over the residual's own
+    channels. Returns ``{"train": {signal: {"rmse", "r2", "rmse_start", "r2_start", "unit"}}, "validation": ...}``.
+    """
+    validation = np.asarray(validation, bool)
+    quality: dict[str, dict] = {}
+    for split, sel in (("train", ~validation), ("validation", validation)):
+        quality[split] = {}
+        if not sel.any():
+            continue
+        for s, meas_all in targets.items():
+            meas = np.asarray(meas_all[sel], float)
+            if s == "quat":
+                tot = float("nan")  # R² of an attitude error has no natural baseline
+            else:
+                tot = float(np.sum((meas - meas.reshape(-1, meas.shape[-1]).mean(0)) ** 2))
+            fit_s, start_s = np.asarray(raw_fit[s], float)[sel], np.asarray(raw_start[s], float)[sel]
+            sse_f, sse_s, cnt = float(np.sum(fit_s**2)), float(np.sum(start_s**2)), fit_s.size
+            quality[split][s] = {
+                "rmse": math.sqrt(sse_f / cnt),
+                "r2": 1.0 - sse_f / tot if tot else float("nan"),
+                "rmse_start": math.sqrt(sse_s / cnt),
+                "r2_start": 1.0 - sse_s / tot if tot else float("nan"),
+                "unit": SIGNAL_UNITS[s],
+            }
+    return quality
 
 
 def _check_distinct(logs: Sequence[FlightLog]) -> None:
