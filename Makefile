@@ -50,7 +50,7 @@ test-core: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 tests
 
 test-rl: $(RLSTAMP)
-	$(RLPY) -m pytest -q -n 2 --dist load tests/test_envs.py tests/test_sharding.py
+	$(RLPY) -m pytest -q -n 2 --dist load tests/test_envs.py tests/test_sharding.py tests/test_export.py
 
 train-hover: $(RLSTAMP)
 	$(RLPY) examples/train_hover_ppo.py --out out/ppo

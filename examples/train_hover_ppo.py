@@ -35,6 +35,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo
 
 from quadjax import envs as qenvs
+from quadjax.export import export_policy_c
 
 #: PPO settings used by the example (brax's ``ppo.train`` keywords).
 PPO_CONFIG = dict(
@@ -198,6 +199,13 @@ def main(argv=None) -> dict:
         metavar="POLICY",
         help="no training: evaluate a saved policy.params (of this --task and --action)",
     )
+    ap.add_argument(
+        "--export",
+        type=Path,
+        metavar="POLICY.c",
+        help="also write the policy as a standalone C file (weights, MLP, normalisation, action mapping; "
+        "docs/rl.md: onto a Crazyflie)",
+    )
     ap.add_argument("--wind", type=float, default=0.0, help="evaluate with a constant wind force up to this many N")
     ap.add_argument(
         "--obs-noise",
@@ -216,6 +224,8 @@ def main(argv=None) -> dict:
         )
     if args.evaluate:
         make_policy, params = load_policy(args.evaluate, args.task, args.action)
+        if args.export:
+            print(f"wrote {export_policy_c(args.export, params, make_env(args.task, action=args.action))}")
         result = evaluate(make_policy, params, args.episodes, env_kwargs=eval_kwargs, task=args.task)
         result.update(policy=str(args.evaluate), wind=args.wind, obs_noise=args.obs_noise)
         print(
@@ -249,6 +259,8 @@ def main(argv=None) -> dict:
         reward_curve=curve,
     )
     brax_model.save_params(str(args.out / "policy.params"), params)
+    if args.export:
+        print(f"wrote {export_policy_c(args.export, params, make_env(args.task, action=args.action))}")
     plot_curve(curve, args.out / "reward_curve.png", f"brax PPO on quadjax_{args.task}")
     (args.out / "evaluation.json").write_text(json.dumps(result, indent=2))
     print(f"trained in {seconds:.0f} s ({result['steps_per_second']:,d} env steps/s incl. training)")
