@@ -324,6 +324,8 @@ def rates_components(
         a_w = tuple(s_z * b_z[i] - s_y * b_y[i] - dx * v[i] for i in range(3))
         if ext_force is not None:
             a_w = tuple(a + f * p.inv_m for a, f in zip(a_w, ext_force))
+        if model.ground is not None:
+            a_w = tuple(a + c for a, c in zip(a_w, ground_accel(model.ground, p.g, y.pos, y.vel)))
         return {"vel": (a_w[0], a_w[1], a_w[2] - p.g), "omega": omega_dot}
     if isinstance(y, (State, EulerState)):
         if isinstance(y, State):
@@ -338,15 +340,37 @@ def rates_components(
         a_w = to_world(a_b)
         if ext_force is not None:
             a_w = tuple(a + f * p.inv_m for a, f in zip(a_w, ext_force))
+        if model.ground is not None:
+            a_w = tuple(a + c for a, c in zip(a_w, ground_accel(model.ground, p.g, y.pos, y.vel)))
         return {"vel": (a_w[0], a_w[1], a_w[2] - p.g), "omega": omega_dot}
     if isinstance(y, BodyState):
         a_b = _specific_force(model, p, thrust_m, y.vel_b)
         if ext_force is not None:
             a_b = tuple(a + f * p.inv_m for a, f in zip(a_b, C.rotate_inverse(y.quat, ext_force)))
+        if model.ground is not None:
+            contact = ground_accel(model.ground, p.g, y.pos, C.rotate(y.quat, y.vel_b))
+            a_b = tuple(a + c for a, c in zip(a_b, C.rotate_inverse(y.quat, contact)))
         zb = C.quat_to_rotmat_rows(y.quat)[2]  # world z-axis in the body frame
         wxv = C.cross(y.omega, y.vel_b)
         return {"vel_b": tuple(a_b[i] - p.g * zb[i] - wxv[i] for i in range(3)), "omega": omega_dot}
     raise TypeError(f"unsupported state type {type(y).__name__}")
+
+
+def ground_accel(ground: Any, g: Any, pos: tuple, vel: tuple) -> tuple:
+    """World-frame acceleration (m/s²) the ground plane gives a vehicle at ``pos`` moving at ``vel`` (components).
+
+    See :class:`quadjax.model.Ground`: a smooth spring-damper normal force and smooth Coulomb friction.
+    """
+    x = (ground.height - pos[2]) / ground.width
+    depth = ground.width * jax.nn.softplus(x)
+    weight = jax.nn.sigmoid(x)
+    w = 2.0 * math.pi * ground.frequency
+    f = w * w * depth - 2.0 * ground.damping_ratio * w * vel[2] * weight
+    eps = 1e-3 * g
+    normal = weight * 0.5 * (f + jnp.sqrt(f * f + eps * eps))  # smooth max(f, 0): no pull as it leaves
+    speed = jnp.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + ground.slip * ground.slip)
+    k = -ground.friction * normal / speed
+    return (k * vel[0], k * vel[1], normal)
 
 
 def _aero_moments(p: SimpleNamespace, alpha: tuple, y: Any) -> tuple:

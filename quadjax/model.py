@@ -9,7 +9,8 @@ frame is x forward, y left, z up (the thrust axis). See
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Union
+import math
+from typing import Any, Optional, Union
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +22,83 @@ from quadjax.layouts import QUAD_X, Layout, get_layout
 from quadjax.params import Params, hover_command
 
 FORMULATIONS = ("quaternion", "euler", "body")
+
+
+@dataclasses.dataclass(frozen=True)
+class Ground:
+    """A flat ground plane at ``z = height`` (static: part of :class:`Model`).
+
+    The contact acts at the centre of mass, per unit mass (the same for every
+    vehicle mass), smooth everywhere so that gradients through a landing stay
+    finite: with ``x = (height - z) / width``, penetration ``d = width ·
+    softplus(x)`` and contact weight ``s = sigmoid(x)``,
+
+        normal  a_n = relu_s(ω² d - 2 ζ ω v_z s),  ω = 2π · frequency, ζ = damping_ratio,
+        friction a_t = -friction · a_n · v_xy / sqrt(|v_xy|² + slip²)   (Coulomb, viscous below ``slip``),
+
+    with ``relu_s(f) = s · (f + sqrt(f² + (1e-3 g)²))/2`` (no pull towards the
+    ground as the vehicle leaves it). A vehicle at rest rests where ``a_n = g``:
+    :func:`rest_height`, within a millimetre of ``height`` for the defaults. No
+    contact torque: the vehicle does not tip over or level itself on the ground.
+
+    Attributes:
+      height: m, the plane's z.
+      frequency: Hz, natural frequency of the vehicle on its contact spring
+        (30 Hz: 0.3 mm of static penetration). Explicit integrators need
+        ``2 ζ ω dt`` below about 2.5 (RK4): ``dt`` up to 3 ms with the defaults.
+      damping_ratio: of the contact's linear part (2: dropped from 0.5 m, a
+        vehicle lands without leaving the ground again; 1 lets it hop 6 mm,
+        as the smooth normal force cannot pull).
+      friction: Coulomb coefficient.
+      width: m, length over which contact sets in (smoothness).
+      slip: m/s, sliding speed below which friction is viscous.
+    """
+
+    height: float = 0.0
+    frequency: float = 30.0
+    damping_ratio: float = 2.0
+    friction: float = 0.5
+    width: float = 1e-3
+    slip: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("frequency", "width", "slip"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"Ground.{name} = {v!r}: expected a positive finite number")
+        for name in ("damping_ratio", "friction"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"Ground.{name} = {v!r}: expected a finite number >= 0")
+        if not (isinstance(self.height, (int, float)) and math.isfinite(self.height)):
+            raise ValueError(f"Ground.height = {self.height!r}: expected a finite number (m)")
+
+
+def rest_height(ground: Ground, gravity: float, thrust_per_mass: float = 0.0) -> float:
+    """The z at which a vehicle at rest on ``ground`` stays: where the contact carries ``gravity -
+    thrust_per_mass`` (m/s²; motors off: the whole weight).
+
+    The normal acceleration at rest increases monotonically as z falls: bisection on it, to 1e-12 m.
+    """
+    target = float(gravity) - float(thrust_per_mass)
+    if not target > 0:
+        raise ValueError(
+            f"rest_height: gravity - thrust_per_mass = {target!r} m/s²: expected > 0 (the thrust lifts it off)"
+        )
+    w2 = (2.0 * math.pi * ground.frequency) ** 2
+    eps = 1e-3 * float(gravity)
+
+    def normal(z: float) -> float:
+        x = (ground.height - z) / ground.width
+        depth = ground.width * (x + math.log1p(math.exp(-x)) if x > 0 else math.log1p(math.exp(x)))
+        f = w2 * depth
+        return 0.5 * (f + math.sqrt(f * f + eps * eps)) / (1.0 + math.exp(-x))
+
+    lo, hi = ground.height - 1.0, ground.height + 1.0  # normal(lo) > target > normal(hi)
+    while hi - lo > 1e-12:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if normal(mid) > target else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +141,8 @@ class Model:
         Off by default: zero cost.
       gimbal_tol: the Euler formulation raises when ``|cos θ| < gimbal_tol``
         (pitch within about 0.6° of ±90° for the default 1e-2).
+      ground: a :class:`Ground` plane (``True``: the default one at z = 0),
+        or None (the default: no floor, zero cost).
     """
 
     layout: Layout = QUAD_X
@@ -75,9 +155,14 @@ class Model:
     aero_moments: bool = False
     com_offset: bool = False
     gimbal_tol: float = 1e-2
+    ground: Optional[Ground] = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "layout", get_layout(self.layout))
+        if self.ground is True:
+            object.__setattr__(self, "ground", Ground())
+        if self.ground is not None and not isinstance(self.ground, Ground):
+            raise ValueError(f"Model.ground = {self.ground!r}, expected a quadjax.model.Ground, True or None")
         if self.formulation not in FORMULATIONS:
             raise ValueError(f"Model.formulation = {self.formulation!r}, expected one of {FORMULATIONS}")
         get_integrator(self.integrator)  # raises on unknown names
