@@ -61,6 +61,8 @@ def _count(text: str) -> int:
 
 #: The output-path flags of every subcommand (``--out``, ``--json``, ``--plot``): one meaning each.
 OUTPUT_FLAGS = ("out", "json", "plot")
+#: The largest time step that integrates the default ground contact stably with RK4 (2 zeta omega dt < 2.5).
+GROUND_MAX_DT = 0.003
 
 
 def check_outputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -118,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument(
         "--open-loop", action="store_true", help="hold the hover command instead of running the controller"
+    )
+    sim.add_argument(
+        "--ground",
+        action="store_true",
+        help="a ground plane at z = 0 (spring-damper contact with friction): vehicles land, slide and rest "
+        "instead of falling through; needs --dt <= 0.003",
     )
     sim.add_argument(
         "--spread",
@@ -561,12 +569,18 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
             f"raise --record-every, lower --num or --duration"
         )
     dtype = jnp.float64 if args.x64 else jnp.float32
+    if args.ground and args.dt > GROUND_MAX_DT:
+        raise SystemExit(
+            f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
+            f"--dt <= {GROUND_MAX_DT:g} s to integrate stably"
+        )
     model = qj.Model(
         layout=args.layout,
         formulation=args.formulation,
         integrator=args.integrator,
         motor_lag=not args.no_motor_lag,
         drag=not args.no_drag,
+        ground=True if args.ground else None,
     )
     nominal = qj.preset(args.preset, dtype=dtype)
     n = args.num
@@ -587,6 +601,11 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
 
     sp = np.asarray(setpoint)
     pos0 = sp + args.spread * rng.uniform(-1, 1, (n, 3))
+    if args.ground and (pos0[:, 2] < 0).any():
+        raise SystemExit(
+            f"quadjax simulate: --ground: set-point z {sp[2]:g} m with --spread {args.spread:g} m starts "
+            f"{int((pos0[:, 2] < 0).sum())} vehicle(s) below the ground; raise the set-point or lower --spread"
+        )
     euler0 = np.radians(args.tilt) * rng.uniform(-1, 1, (n, 3))
     states = jax.vmap(lambda p, e, prm: qj.initial_state(model, prm, pos=p, euler=e, dtype=dtype))(
         jnp.asarray(pos0, dtype), jnp.asarray(euler0, dtype), params

@@ -97,3 +97,12 @@ def test_bad_ground_is_a_clear_error():
         Ground(friction=float("nan"))
     with pytest.raises(ValueError, match=r"Model.ground = 'floor', expected a quadjax.model.Ground"):
         qj.Model(ground="floor")
+
+
+def test_cli_simulate_ground_refuses_what_it_cannot_integrate(capsys):
+    from quadjax.cli import main
+
+    with pytest.raises(SystemExit, match=r"--ground with --dt 0.01 s: the contact .* needs --dt <= 0.003 s"):
+        main(["simulate", "--ground", "--dt", "0.01", "--no-cache"])
+    with pytest.raises(SystemExit, match=r"starts \d+ vehicle\(s\) below the ground"):
+        main(["simulate", "--ground", "--controller-setpoint", "0,0,0.1", "--no-cache"])
