@@ -10,7 +10,8 @@ lag (:data:`quadjax.envs.DEFAULT_RANDOMIZATION`); success is staying within
 crashing. The same settings train the other two envs (``--task reach``:
 within 5 cm of a target up to 1 m away for seconds 2 to 3; ``--task
 figure8``: within 10 cm of the moving reference for seconds 1 to 8, a whole
-loop). Writes ``reward_curve.png``, ``policy.params`` (brax's
+loop; ``--task takeoff``: from rest on the ground, motors idle, within 5 cm of a
+point 1 m up for seconds 2 to 3). Writes ``reward_curve.png``, ``policy.params`` (brax's
 ``model.save_params`` format), ``evaluation.json`` and prints the evaluation.
 Everything follows from ``--seed``: the same seed on the same machine gives
 the same policy. ``--evaluate out/ppo/policy.params`` loads a saved policy and
@@ -64,6 +65,7 @@ TASKS = {
     "hover": dict(env=qenvs.Hover, steps=150, hold_from=100, tolerance=0.05),
     "reach": dict(env=qenvs.Reach, steps=150, hold_from=100, tolerance=0.05),
     "figure8": dict(env=qenvs.Figure8, steps=400, hold_from=50, tolerance=0.10),
+    "takeoff": dict(env=qenvs.TakeOff, steps=150, hold_from=100, tolerance=0.05),
 }
 
 

@@ -1,6 +1,6 @@
 """brax environments: hover, reach a random target, track a figure-8.
 
-Importing this module registers three environments with brax's registry::
+Importing this module registers four environments with brax's registry::
 
     import quadjax.envs
     import brax.envs
@@ -13,6 +13,8 @@ Importing this module registers three environments with brax's registry::
                    uniformly in a ball of ``target_radius`` (1 m) (:class:`Reach`)
 ``quadjax_figure8`` track :func:`quadjax.controllers.figure_eight` from a
                    random phase (:class:`Figure8`)
+``quadjax_takeoff`` start at rest on the ground, motors idle, take off to and
+                   hold a point ``height`` (1 m) above (:class:`TakeOff`)
 =================  ==========================================================
 
 They are plain :class:`brax.envs.base.Env` subclasses: ``reset(rng)`` and
@@ -25,8 +27,9 @@ them as they are. :func:`wrap_for_training` swaps brax's auto-reset for
 
 **Physics.** The core simulator (:func:`quadjax.simulate.step` arithmetic, RK4
 by default, motor lag and linear drag on) runs ``substeps`` steps per control
-period ``control_dt`` (defaults 4 × 5 ms: a 50 Hz policy). There is no ground
-and no obstacle: positions are free.
+period ``control_dt`` (defaults 4 × 5 ms: a 50 Hz policy). Only
+:class:`TakeOff` has a ground (:class:`quadjax.model.Ground` at z = 0); the
+others fly in free space.
 
 **Actions** (``action=``), each component in ``[-1, 1]``; values outside are
 saturated to that range (an actuator limit, like the rotors' own):
@@ -90,7 +93,7 @@ from quadjax import _components as C
 from quadjax import control, dynamics
 from quadjax._pytree import pytree_dataclass
 from quadjax.controllers import figure_eight
-from quadjax.model import Model, State, initial_state
+from quadjax.model import Ground, Model, State, initial_state, rest_height
 from quadjax.params import Params, astype, hover_command, preset, thrust_to_command, validate_params
 from quadjax.simulate import constrain_vehicles, step_components
 
@@ -623,6 +626,56 @@ def _in_ball(rng: Array, radius: float, dtype: Any) -> Array:
     return r * _unit_vector(k_dir, dtype)
 
 
-ENVS = {"quadjax_hover": Hover, "quadjax_reach": Reach, "quadjax_figure8": Figure8}
+#: :class:`TakeOff`'s default ground: softer than Ground()'s 30 Hz, for the environments' 5 ms physics step.
+TAKEOFF_GROUND = Ground(frequency=15.0)
+
+
+class TakeOff(QuadEnv):
+    """Take off from the ground and hold a point: start at rest on a ground
+    plane at z = 0 (:class:`quadjax.model.Ground`), motors idle, within
+    ``start_radius`` m (horizontally) of below the target, which is
+    ``height`` m up. Positions are world positions (the ground at z = 0).
+
+    The default ground is softer than :class:`~quadjax.model.Ground`'s (15 Hz,
+    1 mm of static penetration) so that the environment's 5 ms physics step
+    integrates it stably (``2 ζ ω dt < 2.5``, checked).
+    """
+
+    def __init__(
+        self,
+        preset_name: str = "crazyflie21",
+        *,
+        height: float = 1.0,
+        start_radius: float = 0.3,
+        ground: Optional[Ground] = None,
+        **kwargs: Any,
+    ):
+        super().__init__(preset_name, **kwargs)
+        ground = TAKEOFF_GROUND if ground is None else ground
+        if not isinstance(ground, Ground):
+            raise TypeError(f"ground = {ground!r}: expected a quadjax.model.Ground")
+        h = self.control_dt / self.substeps
+        stiff = 2.0 * ground.damping_ratio * 2.0 * math.pi * ground.frequency * h
+        if stiff > 2.5:
+            raise ValueError(
+                f"ground: frequency {ground.frequency:g} Hz, damping ratio {ground.damping_ratio:g} with a {h:g} s "
+                f"physics step gives 2 zeta omega dt = {stiff:.3g} > 2.5, which RK4 does not integrate stably; "
+                f"raise substeps or soften the ground"
+            )
+        if not (math.isfinite(height) and height > 0 and start_radius >= 0):
+            raise ValueError(f"height = {height!r}, start_radius = {start_radius!r}: expected height > 0, radius >= 0")
+        self.model = self.model.replace(ground=ground)
+        self.height, self.start_radius = float(height), float(start_radius)
+        self.rest_z = rest_height(ground, float(self.nominal.gravity))  # per unit mass: the same for every mass
+
+    def _initial(self, rng, params):
+        target = jnp.array([0.0, 0.0, self.height], self.dtype)
+        xy = _in_ball(rng, self.start_radius, self.dtype)[:2]  # within the disc
+        pos = jnp.concatenate([xy, jnp.full((1,), self.rest_z, self.dtype)])
+        s = initial_state(self.model, params, pos=pos, rotor=jnp.zeros(4, self.dtype), dtype=self.dtype)
+        return s, target, 0.0
+
+
+ENVS = {"quadjax_hover": Hover, "quadjax_reach": Reach, "quadjax_figure8": Figure8, "quadjax_takeoff": TakeOff}
 for _name, _cls in ENVS.items():
     brax_envs.register_environment(_name, _cls)

@@ -514,3 +514,23 @@ def test_docs_ppo_block_runs():
     )
     out = _run(code + check)
     assert "ACTION (4,)" in out
+
+
+def test_takeoff_starts_at_rest_on_the_ground_and_can_leave_it():
+    env = _env(qenvs.TakeOff, randomization=NONE)
+    s = env.reset(jax.random.PRNGKey(2))
+    v = s.pipeline_state.vehicle
+    assert float(v.pos[2]) == pytest.approx(env.rest_z, abs=1e-12) and -2e-3 < env.rest_z < 0.0
+    assert float(jnp.linalg.norm(v.pos[:2])) <= env.start_radius and float(jnp.abs(v.rotor).max()) == 0.0
+    assert float(s.obs[2]) == pytest.approx(env.rest_z - env.height)  # 1 m below the target
+    step = jax.jit(env.step)
+    idle = s
+    for _ in range(50):  # motors off for 1 s: it stays where it is (the ground carries it)
+        idle = step(idle, -jnp.ones(4))
+    assert float(jnp.abs(idle.pipeline_state.vehicle.pos - v.pos).max()) < 1e-9 and float(idle.done) == 0.0
+    climb = s
+    for _ in range(50):  # 30 % more than hover thrust for 1 s: off the ground, climbing
+        climb = step(climb, 0.3 * jnp.ones(4))
+    assert float(climb.pipeline_state.vehicle.pos[2]) > 0.3 and float(climb.done) == 0.0
+    with pytest.raises(ValueError, match=r"2 zeta omega dt = .* > 2.5"):
+        qenvs.TakeOff(ground=qj.model.Ground(frequency=60.0))
