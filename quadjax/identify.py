@@ -71,19 +71,18 @@ import dataclasses
 import functools
 import json
 import math
-import sys
 import time
-from typing import Any, Callable, Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from tqdm.auto import tqdm
 
-from quadjax import dynamics
+from quadjax import dynamics, least_squares
 from quadjax import rotations as rot
 from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
+from quadjax.least_squares import Uncertainty, WeightedResiduals, covariance
 from quadjax.logs import FlightLog, LogError, euler_estimate, interp_quat, ranges_of, rotor_speed_outliers
 from quadjax.model import Model, State
 from quadjax.params import (
@@ -978,6 +977,254 @@ def identify(
     """
     t_start = time.perf_counter()
     logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    the_plan = plan(logs, params, fit, fix=fix, model=model, per_log_nuisance=per_log_nuisance)
+    model, start, names, signals, notes = (
+        the_plan.model,
+        the_plan.start,
+        the_plan.names,
+        the_plan.signals,
+        the_plan.notes,
+    )
+
+    # Windows.
+    if dt is None:
+        dt = float(np.median(np.diff(logs[0].time)))
+        dt = float(np.round(dt, 6)) or dt
+    if not dt > 0:
+        raise ValueError(f"dt = {dt!r}: expected a positive step in seconds")
+    valid = None
+    if the_plan.use_rotor_speed or the_plan.compare_rpm:  # a misread rotor speed would drive or pull the fit
+        valid = []
+        for log in logs:
+            bad = rotor_speed_outliers(log)
+            valid.append(~bad)
+            for i in np.flatnonzero(bad.any(axis=0)):
+                notes.append(
+                    f"{log.source}: rpm.m{i + 1} disagrees with its command in {bad[:, i].mean():.1%} of "
+                    f"the samples (an RPM deck misreading); windows touching them are dropped"
+                )
+    windows, log_info = make_windows(
+        logs,
+        start,
+        dt=dt,
+        window=window,
+        preroll=preroll,
+        signals=signals,
+        use_rotor_speed=the_plan.use_rotor_speed,
+        time_ranges=time_ranges,
+        min_command=min_command,
+        valid=valid,
+    )
+    for info in log_info:
+        if info["windows_dropped_contact"]:
+            notes.append(
+                f"{info['file']}: {info['windows_dropped_contact']} window(s) dropped: the measured specific force "
+                f"exceeds what the rotors can give (a contact: an impact, a landing)"
+            )
+    val_mask = validation_mask(windows.num, validation_every, notes)
+    idx = np.arange(windows.num)
+    train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
+    for li, info in enumerate(log_info):
+        info["windows_train"] = int((train.log_index == li).sum())
+        info["windows_validation"] = int((val.log_index == li).sum())
+
+    # The objective: weighted residuals of the training windows, compiled once per problem structure and
+    # shapes (a second identify() of the same kind reuses them).
+    dtype = start.mass.dtype
+    problem = _Problem(
+        model=model,
+        names=tuple(names),
+        dt=dt,
+        preroll_steps=0 if the_plan.use_rotor_speed else int(round(preroll / dt)),
+        signals=tuple(signals),
+        fixed_delay=the_plan.fixed_delay,
+        symmetric_lag=(
+            "tau_up" not in names and "tau_down" not in names and float(start.tau_up) == float(start.tau_down)
+        ),
+        fixed_nuisance=the_plan.fixed_nuisance,
+        num_logs=len(logs),
+        rotor_speed=the_plan.compare_rpm,
+    )
+    train_j = _windows_to_jax(train, dtype)
+    objective = WeightedResiduals(
+        lambda th: _residuals_jit(problem, th, start, train_j),
+        lambda th: _linearise_jit(problem, th, start, train_j),
+        signals,
+        noise,
+    )
+    theta0 = jnp.zeros(len(names), dtype)
+    res0 = objective.residuals(theta0)
+    _check_finite_start(res0, train, logs)
+    objective.reweight(res0)
+
+    # Fit: optax, Levenberg–Marquardt, noise re-weighted, Levenberg–Marquardt.
+    result = least_squares.fit(
+        objective,
+        theta0,
+        optimizer=optimizer,
+        optax_steps=optax_steps,
+        max_iterations=max_iterations,
+        tol=tol,
+        progress=progress,
+        desc="identify",
+    )
+    theta = result.theta
+
+    # Uncertainty and verdicts.
+    r, jac = objective.linearise(theta)
+    unc = covariance(r, jac, train.num, objective.block_sizes(res0), names, notes, poor_correlation=poor_correlation)
+    table, verdicts, fitted, nuis = _parameter_table(
+        the_plan,
+        problem,
+        theta,
+        unc,
+        nonfinite=[names[i] for i in objective.nonfinite],
+        dt=dt,
+        poor_std=poor_std,
+        poor_correlation=poor_correlation,
+    )
+    if any(motor_index(x) is not None for x in names) and not ({"gyro", "quat", "yaw"} & set(signals)):
+        if model.num_rotors == 4:
+            notes.append(
+                "the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
+                "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
+                "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it"
+            )
+    notes.append(
+        "standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
+        "residuals correlated within each window; the verdict uses the larger"
+    )
+    verdicts["notes"] = notes
+
+    # Fit quality on every window (one batch, one more compilation), split afterwards; plots; cross-check.
+    all_j = _windows_to_jax(windows, dtype)
+    raw_fit = {k: np.asarray(v, float) for k, v in _residuals_jit(problem, theta, start, all_j).items()}
+    raw_start = {k: np.asarray(v, float) for k, v in _residuals_jit(problem, theta0, start, all_j).items()}
+    quality = fit_quality(windows.targets, raw_fit, raw_start, val_mask)
+    traces = example_traces(windows, val_mask, raw_fit, raw_start, dt, logs)
+    try:
+        validate_params(fitted)
+    except ValueError as e:
+        notes.append(f"the fitted parameters are not physical: {e}")
+    eq_err: dict = {}
+    if "gyro" in signals:
+        eq_err = _equation_error_check(
+            logs,
+            fitted,
+            the_plan,
+            table,
+            notes,
+            dt=dt,
+            delay=float(nuis["delay"] or 0.0),
+            time_ranges=time_ranges,
+            min_command=min_command,
+        )
+    report = IdentificationReport(
+        params=table,
+        fixed=the_plan.fixed,
+        fit=quality,
+        identifiability=verdicts,
+        correlation={"names": list(names), "matrix": unc.corr},
+        logs=log_info,
+        noise={s: {"value": result.sigma[s], "unit": SIGNAL_UNITS[s]} for s in signals},
+        optimizer={
+            "iterations_lm": result.iterations,
+            "converged": result.converged,
+            "cost_history": result.history,
+            "wall_time_s": time.perf_counter() - t_start,
+        },
+        settings={
+            "dt": dt,
+            "window": window,
+            "preroll": preroll,
+            "signals": list(signals),
+            "windows_train": train.num,
+            "windows_validation": val.num,
+            "model": {
+                "formulation": model.formulation,
+                "integrator": str(model.integrator),
+                "motor_lag": model.motor_lag,
+                "drag": model.drag,
+                "layout": model.layout.name,
+                "aero_moments": model.aero_moments,
+                "com_offset": model.com_offset,
+            },
+            "command_unit": params.command_unit,
+            "uses_measured_rotor_speed": the_plan.use_rotor_speed,
+        },
+        traces=traces,
+        vehicle=params_to_dict(fitted),
+        equation_error=eq_err,
+    )
+    return fitted, report
+
+
+def _windows_to_jax(w: Windows, dtype: Any) -> dict:
+    return {
+        "commands": jnp.asarray(w.commands, dtype),
+        "log_index": jnp.asarray(w.log_index),
+        "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
+        "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()},
+    }
+
+
+# --------------------------------------------------------------------------
+# The pieces identify() drives
+# --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Plan:
+    """What :func:`identify` fits, compares and simulates: the request checked against the logs (:func:`plan`).
+
+    Attributes:
+      model: the structure simulated (drag off without velocity; aerodynamic moments, the
+        centre-of-mass offset on when fitted; no motor lag when measured rotor speeds are the commands).
+      start: the starting parameters, with the fixed values set.
+      names: the fitted coordinates in order (per-flight nuisances expanded to ``NAME[K]``, ``C_M/Izz``
+        in place of C_M when both C_M and Izz are asked for).
+      signals: the measured signals compared (``rotor_speed`` included with ``rpm_gain``/``rpm_offset``).
+      fixed: name -> ``{"value", "unit", "why"}`` for every parameter of the model that is not fitted.
+      fixed_delay: a delay fixed by the user (s), else None.
+      fixed_nuisance: ``(name, value)`` of the nuisances fixed by the user.
+      use_rotor_speed: the measured rotor speeds are the commands.
+      compare_rpm: the measured rotor speeds are compared with the motor model (the PWM drives it).
+      cm_and_izz: both C_M and Izz were asked for (their ratio is fitted).
+      verdicts: verdicts settled before any fit (C_M beside Izz).
+      notes: what was decided and why, in order.
+    """
+
+    model: Model
+    start: Params
+    names: list
+    signals: list
+    fixed: dict
+    fixed_delay: Optional[float]
+    fixed_nuisance: tuple
+    use_rotor_speed: bool
+    compare_rpm: bool
+    cm_and_izz: bool
+    verdicts: dict
+    notes: list
+
+
+def plan(
+    logs: Sequence[FlightLog],
+    params: Params,
+    fit: Sequence[str] = DEFAULT_FIT,
+    *,
+    fix: Optional[Mapping[str, float]] = None,
+    model: Optional[Model] = None,
+    per_log_nuisance: bool = True,
+) -> Plan:
+    """Check a request (``fit``, ``fix``, ``model``) against the logs and decide what :func:`identify` does.
+
+    Every contradiction is a ValueError naming the flag and the way out (a parameter both fitted and
+    fixed, a drag coefficient without velocity in the logs, per-motor scales with a thrust polynomial...);
+    every decision the user did not ask for explicitly is a note (drag switched off without velocity,
+    C_M/Izz fitted in place of both, biases per flight). See :func:`identify` for the arguments.
+    """
+    logs = list(logs)
     if not logs:
         raise ValueError("identify: no logs given")
     _check_distinct(logs)
@@ -1173,487 +1420,308 @@ def identify(
                 "why": "not fitted (starting value)",
             }
 
-    # Data.
-    if dt is None:
-        dt = float(np.median(np.diff(logs[0].time)))
-        dt = float(np.round(dt, 6)) or dt
-    if not dt > 0:
-        raise ValueError(f"dt = {dt!r}: expected a positive step in seconds")
-    valid = None
-    if use_rotor_speed or compare_rpm:  # a misread rotor speed would drive or pull the fit: drop its windows
-        valid = []
-        for log in logs:
-            bad = rotor_speed_outliers(log)
-            valid.append(~bad)
-            for i in np.flatnonzero(bad.any(axis=0)):
-                notes.append(
-                    f"{log.source}: rpm.m{i + 1} disagrees with its command in {bad[:, i].mean():.1%} of "
-                    f"the samples (an RPM deck misreading); windows touching them are dropped"
-                )
-    windows, log_info = make_windows(
-        logs,
-        start,
-        dt=dt,
-        window=window,
-        preroll=preroll,
-        signals=signals,
-        use_rotor_speed=use_rotor_speed,
-        time_ranges=time_ranges,
-        min_command=min_command,
-        valid=valid,
-    )
-    for info in log_info:
-        if info["windows_dropped_contact"]:
-            notes.append(
-                f"{info['file']}: {info['windows_dropped_contact']} window(s) dropped: the measured specific force "
-                f"exceeds what the rotors can give (a contact: an impact, a landing)"
-            )
-    idx = np.arange(windows.num)
-    if windows.num >= 2 * validation_every and validation_every > 1:
-        val_mask = (idx % validation_every) == validation_every // 2
-    else:
-        val_mask = np.zeros(windows.num, bool)
-        if windows.num >= 2:
-            val_mask[-1] = True
-        notes.append(f"only {windows.num} window(s): {int(val_mask.sum())} held out for validation")
-    train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
-    for li, info in enumerate(log_info):
-        info["windows_train"] = int((train.log_index == li).sum())
-        info["windows_validation"] = int((val.log_index == li).sum())
-    dtype = start.mass.dtype
-    problem = _Problem(
+    return Plan(
         model=model,
-        names=tuple(names),
-        dt=dt,
-        preroll_steps=0 if use_rotor_speed else int(round(preroll / dt)),
-        signals=tuple(signals),
+        start=start,
+        names=names,
+        signals=signals,
+        fixed=fixed,
         fixed_delay=fixed_delay,
-        symmetric_lag=(
-            "tau_up" not in names and "tau_down" not in names and float(start.tau_up) == float(start.tau_down)
-        ),
         fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE),
-        num_logs=len(logs),
-        rotor_speed=compare_rpm,
-    )
-    to_jax = lambda w: {
-        "commands": jnp.asarray(w.commands, dtype),
-        "log_index": jnp.asarray(w.log_index),
-        "start": {k: jnp.asarray(v, dtype) for k, v in w.start.items()},
-        "targets": {k: jnp.asarray(v, dtype) for k, v in w.targets.items()},
-    }
-    train_j = to_jax(train)
-    p = len(names)
-
-    # Compiled once per problem structure and shapes; a second identify() of the same kind reuses them.
-    raw_fn = lambda th, win: _residuals_jit(problem, th, start, win)
-    lin_fn = lambda th, win: _linearise_jit(problem, th, start, win)
-
-    def flat(res: dict, sig: dict) -> np.ndarray:
-        return np.concatenate([np.asarray(res[s], float).reshape(-1) / sig[s] for s in signals])
-
-    def flat_jac(jac: dict, sig: dict) -> np.ndarray:
-        return np.concatenate([np.asarray(jac[s], float).reshape(-1, p) / sig[s] for s in signals])
-
-    def sigma_from(res: dict) -> dict:
-        return {
-            s: float(noise[s])
-            if noise and s in noise
-            else max(float(np.sqrt(np.mean(np.asarray(res[s], float) ** 2))), 1e-12)
-            for s in signals
-        }
-
-    theta = jnp.zeros(p, dtype)
-    res0 = raw_fn(theta, train_j)
-    _check_finite_start(res0, train, logs)
-    sigma = sigma_from(res0)
-    history: list[float] = []
-    bar = tqdm(
-        total=optax_steps + 2 * max_iterations, desc="identify", file=sys.stderr, leave=False, disable=not progress
+        use_rotor_speed=use_rotor_speed,
+        compare_rpm=compare_rpm,
+        cm_and_izz=both,
+        verdicts=identifiability,
+        notes=notes,
     )
 
-    nonfinite: set[str] = set()
 
-    def linearise(th):
-        res, jac = lin_fn(th, train_j)
-        r, j = flat(res, sigma), flat_jac(jac, sigma)
-        bad = ~np.isfinite(j).all(axis=0)
-        if bad.any():  # a sensitivity that overflowed: no step along it, reported below
-            nonfinite.update(names[i] for i in np.flatnonzero(bad))
-            j = np.where(np.isfinite(j), j, 0.0)
-        return r, j
+def validation_mask(num_windows: int, every: int, notes: list) -> np.ndarray:
+    """(W,) mask of the windows held out for validation: every ``every``-th, from the middle of each group.
 
-    def cost_at(th):
-        r = flat(raw_fn(th, train_j), sigma)
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverging trial step: infinite cost, rejected
-            return 0.5 * float(r @ r)
+    With fewer than ``2 * every`` windows (or ``every`` ≤ 1), only the last one is held out (none of one),
+    with a note.
+    """
+    idx = np.arange(num_windows)
+    if num_windows >= 2 * every and every > 1:
+        return (idx % every) == every // 2
+    mask = np.zeros(num_windows, bool)
+    if num_windows >= 2:
+        mask[-1] = True
+    notes.append(f"only {num_windows} window(s): {int(mask.sum())} held out for validation")
+    return mask
 
-    # Stage 1: optax on the mean squared weighted residual (gradient Jᵀr / N from the forward-mode Jacobian).
-    opt = optimizer if optimizer is not None else optax.adam(0.02)
-    if optax_steps:
-        state = opt.init(theta)
-        best = (math.inf, theta)
-        for k in range(optax_steps):
-            r, jac = linearise(theta)
-            val_ = 0.5 * float(r @ r) / r.size
-            if not math.isfinite(val_):
-                break
-            if val_ < best[0]:
-                best = (val_, theta)
-            history.append(val_ * r.size)
-            _tick(bar, f"optax {k + 1}/{optax_steps} cost {val_ * r.size:.6g}")
-            g = jnp.asarray(jac.T @ r / r.size, dtype)
-            upd, state = opt.update(g, state, theta)
-            theta = optax.apply_updates(theta, upd)
-            if k >= 5 and abs(history[-5] - history[-1]) <= 1e-4 * history[-1]:
-                break
-        theta = best[1]
-    _retotal(bar, 2 * max_iterations)  # the stages that stop early shorten the bar: it ends at its total
 
-    # Stage 2: Levenberg–Marquardt; then noise levels from its residuals, and refine.
-    converged = False
-    iterations = 0
-    for rnd in range(2):
-        if rnd == 1:
-            sigma = sigma_from(raw_fn(theta, train_j))
-        label = "LM" if rnd == 0 else "LM, noise re-weighted,"  # the cost's scale changes with the weights
-        theta, converged, it, hist = _levenberg_marquardt(linearise, cost_at, theta, max_iterations, tol, bar, label)
-        iterations += it
-        history.extend(hist)
-        _retotal(bar, max_iterations if rnd == 0 else 0)
-    bar.close()
+def runaway_parameters(names: Sequence[str], theta: np.ndarray) -> set:
+    """Positive parameters whose scaled coordinate ``log(value / start)`` moved by more than a factor 1000.
 
-    # Uncertainty.
-    r, jac = linearise(theta)
-    sizes = [int(np.prod(res0[s].shape[1:])) for s in signals]  # per window (attitude: 3 per sample, not 4)
-    unc = covariance(r, jac, train.num, sizes, names, notes, poor_correlation=poor_correlation)
-    cov, cov_robust, corr, collinear = unc.cov, unc.cov_robust, unc.corr, unc.collinear
-    std_log, std_rob_log, jtj = unc.std, unc.std_robust, jac.T @ jac
-    theta_np = np.asarray(theta, float)
-    # A scaled coordinate far from 0 means a positive parameter that ran off by orders of magnitude
-    # (towards 0 or infinity): the data do not pin it down, whatever its formal standard error.
-    runaway = {
-        names[i]
-        for i in range(p)
-        if (names[i] == RATIO or names[i] == DELAY or (names[i] in FITTABLE and FITTABLE[names[i]].positive))
-        and abs(theta_np[i]) > math.log(1e3)
+    Such a parameter ran off towards 0 or infinity: the data do not pin it down, whatever its
+    formal standard error.
+    """
+    return {
+        name
+        for name, th in zip(names, np.asarray(theta, float))
+        if (name in (RATIO, DELAY) or (name in FITTABLE and FITTABLE[name].positive)) and abs(th) > math.log(1e3)
     }
-    fitted = problem.to_params(jnp.asarray(theta, dtype), start)
-    # Per-motor parameters beyond what a vehicle holding a trimmed flight could have: a rotor with less than
-    # half or more than twice the mean thrust per command², a centre of mass further out than a quarter of
-    # the arm. The fit has traded them against each other (or against model error); the parameters that
-    # moved with them are not determined either.
-    implausible: dict[str, str] = {}
-    scales = problem.motor_scales(jnp.asarray(theta, dtype))
-    if scales is not None and not np.all((np.asarray(scales) > 0.5) & (np.asarray(scales) < 2.0)):
-        for name in names:
-            if motor_index(name) is not None:
-                implausible[name] = (
-                    f"not identified by these data: the motor scales ran off to "
-                    f"{np.array2string(np.asarray(scales, float), precision=3)}, a rotor with "
-                    f"less than half or more than twice the mean thrust per command²"
-                )
-    arm = float(start.arm_length)
-    com_off = np.asarray(fitted.com_offset, float) if model.com_offset else np.zeros(2)
-    if any(c in names for c in COM) and np.hypot(*com_off) > 0.25 * arm:
-        for c in COM:
-            if c in names:
-                implausible[c] = (
-                    f"not identified by these data: the centre of mass ran off to "
-                    f"({1e3 * com_off[0]:.3g}, {1e3 * com_off[1]:.3g}) mm, further out than a "
-                    f"quarter of the arm ({1e3 * arm:.3g} mm)"
-                )
+
+
+def implausible_parameters(
+    names: Sequence[str],
+    corr: np.ndarray,
+    *,
+    motor_scales: Optional[np.ndarray] = None,
+    com_offset: Optional[np.ndarray] = None,
+    arm_length: float = 1.0,
+) -> dict:
+    """Fitted parameters beyond what a vehicle holding a trimmed flight could have, and those that moved with them.
+
+    A rotor with less than half or more than twice the mean thrust per command² (``motor_scales``), a
+    centre of mass further out than a quarter of the arm (``com_offset``, (2,) m): the fit has traded
+    them against each other or against model error, and every vehicle parameter correlated with one
+    of them beyond 0.5 is not determined either. Returns name -> verdict.
+    """
+    out: dict[str, str] = {}
+    if motor_scales is not None:
+        s = np.asarray(motor_scales, float)
+        if not np.all((s > 0.5) & (s < 2.0)):
+            for name in names:
+                if motor_index(name) is not None:
+                    out[name] = (
+                        f"not identified by these data: the motor scales ran off to "
+                        f"{np.array2string(s, precision=3)}, a rotor with less than half or more than twice "
+                        f"the mean thrust per command²"
+                    )
+    if com_offset is not None and any(c in names for c in COM):
+        c_xy = np.asarray(com_offset, float)
+        if np.hypot(*c_xy) > 0.25 * arm_length:
+            for c in COM:
+                if c in names:
+                    out[c] = (
+                        f"not identified by these data: the centre of mass ran off to "
+                        f"({1e3 * c_xy[0]:.3g}, {1e3 * c_xy[1]:.3g}) mm, further out than a "
+                        f"quarter of the arm ({1e3 * arm_length:.3g} mm)"
+                    )
+    ran_off = [j for j, n in enumerate(names) if n in out]
     for i, name in enumerate(names):
-        if name in implausible or nuisance_of(name):
+        if name in out or nuisance_of(name):
             continue
-        with_ = [
-            x for x in _group_names(names, [j for j in range(p) if names[j] in implausible and abs(corr[i, j]) > 0.5])
-        ]
+        with_ = _group_names(names, [j for j in ran_off if abs(corr[i, j]) > 0.5])
         if with_:
-            implausible[name] = f"not identified by these data: it moved with {', '.join(with_)}, which ran off"
-    out_params = {}
-    nuis = problem.nuisance(jnp.asarray(theta, dtype), start)
+            out[name] = f"not identified by these data: it moved with {', '.join(with_)}, which ran off"
+    return out
+
+
+def verdict(
+    name: str,
+    value: float,
+    rel_std: float,
+    *,
+    coordinate: float = 0.0,
+    runaway: bool = False,
+    partners: Sequence[str] = (),
+    collinear_with: Sequence[str] = (),
+    implausible: Optional[str] = None,
+    dt: Optional[float] = None,
+    cm_and_izz: bool = False,
+    poor_std: float = 0.1,
+    poor_correlation: float = 0.99,
+) -> str:
+    """The identifiability verdict of one fitted vehicle parameter (or the delay), with what to fly if it fails.
+
+    First that applies: ran off (``implausible``, ``runaway``: moved by more than 1000× from its start,
+    ``coordinate`` = log of that factor), a relative standard error above ``poor_std``, a correlation
+    above ``poor_correlation`` with ``partners``, part of a near-collinear group (``collinear_with``);
+    else "identified". A delay below 5 % of the step ``dt`` is at its lower bound. A verdict other than
+    "identified" ends with the manoeuvre that determines the parameter (:func:`what_to_fly`).
+    """
+    if name == DELAY:
+        if dt is not None and value < 0.05 * dt:
+            return (
+                f"at its lower bound: no delay seen (fitted {value:.2g} s, below 5 % of a step); drop it from the fit"
+            )
+        if runaway or not rel_std <= poor_std:
+            return f"poorly identified by these data: relative standard error {rel_std:.2g} > {poor_std}"
+        return "identified"
+    if implausible:
+        out = implausible
+    elif runaway:
+        out = (
+            f"not identified by these data: moved by a factor {math.exp(abs(coordinate)):.3g} "
+            f"from its start towards {'infinity' if coordinate > 0 else 'zero'}"
+        )
+    elif not np.isfinite(rel_std) or rel_std > poor_std:
+        out = f"poorly identified by these data: relative standard error {rel_std:.2g} > {poor_std}"
+    elif partners:
+        out = f"poorly identified by these data: correlation > {poor_correlation} with {', '.join(partners)}"
+    elif collinear_with:
+        out = (
+            f"poorly identified by these data: the data see only a combination of it "
+            f"with {', '.join(collinear_with)} (a direction of the "
+            f"correlation matrix with eigenvalue < {1.0 - poor_correlation:.3g})"
+        )
+    else:
+        out = "identified"
+    if out != "identified" and what_to_fly(name):
+        out += f"; to determine it, {what_to_fly(name)}"
+    if cm_and_izz and name == "Izz":
+        out = (
+            "seen only through the gyroscopic coupling of roll and pitch, not through yaw "
+            "(C_M/Izz is the identified combination); " + out
+        )
+    return out
+
+
+def _parameter_table(
+    the_plan: Plan,
+    problem: _Problem,
+    theta: Array,
+    unc: Uncertainty,
+    *,
+    nonfinite: Sequence[str],
+    dt: float,
+    poor_std: float,
+    poor_correlation: float,
+) -> tuple[dict, dict, Params, dict]:
+    """Values, standard errors and verdicts of every fitted name: ``(table, verdicts, fitted params, nuisances)``."""
+    names, start, n = the_plan.names, the_plan.start, the_plan.model.num_rotors
+    p = len(names)
+    theta_j = jnp.asarray(theta, start.mass.dtype)
+    theta_np = np.asarray(theta, float)
+    fitted = problem.to_params(theta_j, start)
+    nuis = problem.nuisance(theta_j, start)
+    scales = problem.motor_scales(theta_j)
+    runaway = runaway_parameters(names, theta_np)
+    implausible = implausible_parameters(
+        names,
+        unc.corr,
+        motor_scales=None if scales is None else np.asarray(scales),
+        com_offset=np.asarray(fitted.com_offset, float) if the_plan.model.com_offset else None,
+        arm_length=float(start.arm_length),
+    )
+    verdicts = dict(the_plan.verdicts)
+    table: dict[str, dict] = {}
+    unit = start.command_unit
     for i, name in enumerate(names):
         if motor_index(name) is not None:
             continue  # reported below, all n of them
-        if name == DELAY:
-            v = float(nuis["delay"])
-            out_params[name] = {
-                "value": v,
-                "std": v * std_log[i],
-                "std_robust": v * std_rob_log[i],
-                "unit": "s",
-                "start": DELAY_START,
-            }
-            rel = std_rob_log[i]
-            if v < 0.05 * dt:
-                identifiability[name] = (
-                    f"at its lower bound: no delay seen (fitted {v:.2g} s, below 5 % of a step); drop it from the fit"
-                )
-            elif name in runaway or rel > poor_std:
-                identifiability[name] = (
-                    f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}"
-                )
-            else:
-                identifiability[name] = "identified"
-            continue
         if nuisance_of(name):
             group, axis, log = nuisance_of(name)
-            v = float(nuis[group][0 if log is None else log, axis])
             scale = float(_nuisance_scale(start, name))
-            sd, sdr = scale * std_log[i], scale * std_rob_log[i]
-            start_value = RPM_MAP_START[axis] if group == "rpm_map" else 0.0
-            out_params[name] = {
-                "value": v,
-                "std": sd,
-                "std_robust": sdr,
+            table[name] = {
+                "value": float(nuis[group][0 if log is None else log, axis]),
+                "std": scale * unc.std[i],
+                "std_robust": scale * unc.std_robust[i],
                 "unit": unit_of(name, ""),
-                "start": start_value,
+                "start": RPM_MAP_START[axis] if group == "rpm_map" else 0.0,
             }
-            identifiability[name] = (
+            verdicts[name] = (
                 "rotor-speed sensor law (not a vehicle parameter)"
                 if group == "rpm_map"
                 else "nuisance (not a vehicle parameter)"
             )
             continue
-        v = float(get_value(fitted, name))
-        if name == RATIO or FITTABLE[name].positive:
-            sd, sdr = v * std_log[i], v * std_rob_log[i]  # delta method from log space
+        if name == DELAY:
+            v = float(nuis["delay"])
+            sd, sdr, s0, rel = v * unc.std[i], v * unc.std_robust[i], DELAY_START, unc.std_robust[i]
         else:
-            scale = float(_additive_scale(start, name))
-            sd, sdr = scale * std_log[i], scale * std_rob_log[i]
-        out_params[name] = {
+            v = float(get_value(fitted, name))
+            if name == RATIO or FITTABLE[name].positive:
+                sd, sdr = v * unc.std[i], v * unc.std_robust[i]  # delta method from log space
+            else:
+                scale = float(_additive_scale(start, name))
+                sd, sdr = scale * unc.std[i], scale * unc.std_robust[i]
+            s0 = float(get_value(start, name))
+            rel = max(sd, sdr) / abs(v) if v else float("inf")
+        table[name] = {
             "value": v,
             "std": sd,
             "std_robust": sdr,
-            "unit": unit_of(name, params.command_unit),
-            "start": float(get_value(start, name)),
+            "unit": "s" if name == DELAY else unit_of(name, unit),
+            "start": s0,
         }
-        rel = max(sd, sdr) / abs(v) if v else float("inf")
-        partners = [names[j] for j in range(p) if j != i and abs(corr[i, j]) > poor_correlation]
-        if name in implausible:
-            identifiability[name] = implausible[name]
-        elif name in runaway:
-            identifiability[name] = (
-                f"not identified by these data: moved by a factor {math.exp(abs(theta_np[i])):.3g} "
-                f"from its start towards {'infinity' if theta_np[i] > 0 else 'zero'}"
-            )
-        elif not np.isfinite(rel) or rel > poor_std:
-            identifiability[name] = f"poorly identified by these data: relative standard error {rel:.2g} > {poor_std}"
-        elif partners:
-            identifiability[name] = (
-                f"poorly identified by these data: correlation > {poor_correlation} with {', '.join(partners)}"
-            )
-        elif i in collinear:
-            identifiability[name] = (
-                f"poorly identified by these data: the data see only a combination of it "
-                f"with {', '.join(_group_names(names, collinear[i]))} (a direction of the "
-                f"correlation matrix with eigenvalue < {1.0 - poor_correlation:.3g})"
-            )
-        else:
-            identifiability[name] = "identified"
-        if identifiability[name] != "identified" and what_to_fly(name):
-            identifiability[name] += f"; to determine it, {what_to_fly(name)}"
-        if both and name == "Izz":
-            identifiability[name] = (
-                "seen only through the gyroscopic coupling of roll and pitch, not through yaw "
-                "(C_M/Izz is the identified combination); " + identifiability[name]
-            )
-    out_params.update(
-        _motor_scale_report(names, theta_np, cov, cov_robust, n, poor_std, identifiability, implausible=implausible)
-    )
-    if any(motor_index(x) is not None for x in names) and not ({"gyro", "quat", "yaw"} & set(signals)) and n == 4:
-        notes.append(
-            "the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
-            "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
-            "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it"
+        verdicts[name] = verdict(
+            name,
+            v,
+            rel,
+            coordinate=theta_np[i],
+            runaway=name in runaway,
+            partners=[names[j] for j in range(p) if j != i and abs(unc.corr[i, j]) > poor_correlation],
+            collinear_with=_group_names(names, unc.collinear.get(i, [])),
+            implausible=implausible.get(name),
+            dt=dt,
+            cm_and_izz=the_plan.cm_and_izz,
+            poor_std=poor_std,
+            poor_correlation=poor_correlation,
         )
+    table.update(
+        _motor_scale_report(names, theta_np, unc.cov, unc.cov_robust, n, poor_std, verdicts, implausible=implausible)
+    )
     for name in sorted(nonfinite):
-        identifiability[name] = (
+        verdicts[name] = (
             "not identified: the simulation's sensitivity to it overflowed (NaN or inf) during "
             "the fit; fix it (--fix) or start closer to a physical value"
             + (f"; to determine it, {what_to_fly(name)}" if what_to_fly(name) else "")
         )
-    eig, vecs = _eigh(jtj)
-    if eig[0] <= 1e-10 * max(eig[-1], 1e-300):
-        vec = vecs[:, 0]
-        involved = [names[i] for i in np.argsort(-np.abs(vec)) if abs(vec[i]) > 0.3]
-        notes.append(
-            f"the information matrix is (nearly) singular (eigenvalues {eig[0]:.3g} ... {eig[-1]:.3g}): "
-            f"the data do not see a combination of {', '.join(involved)}"
-        )
-    notes.append(
-        "standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
-        "residuals correlated within each window; the verdict uses the larger"
-    )
-    identifiability["notes"] = notes
-    # Fit quality: every window in one batch (one more compilation), split afterwards.
-    all_j = to_jax(windows)
-    raw_fit_all = {k: np.asarray(v, float) for k, v in raw_fn(theta, all_j).items()}
-    raw_start_all = {k: np.asarray(v, float) for k, v in raw_fn(jnp.zeros(p, dtype), all_j).items()}
-    quality = fit_quality(windows.targets, raw_fit_all, raw_start_all, val_mask)
-    # A few held-out windows (the most excited ones) for plots.
-    pick = np.flatnonzero(val_mask) if val_mask.any() else np.arange(windows.num)
+    return table, verdicts, fitted, nuis
+
+
+def example_traces(
+    windows: Windows,
+    validation: np.ndarray,
+    raw_fit: dict,
+    raw_start: dict,
+    dt: float,
+    logs: Sequence[FlightLog],
+    count: int = 4,
+) -> dict:
+    """Measured, fitted and starting-point traces of a few held-out windows (the most excited in gyro), for plots."""
+    signals = list(raw_fit)
+    pick = np.flatnonzero(validation) if np.any(validation) else np.arange(windows.num)
     if "gyro" in signals:
         pick = pick[np.argsort(-np.abs(windows.targets["gyro"][pick]).max(axis=(1, 2)))]
-    pick = np.sort(pick[:4])
+    pick = np.sort(pick[:count])
     traces = {
         "time": windows.t0[pick, None] + dt * np.arange(1, windows.targets[signals[0]].shape[1] + 1),
         "log": [logs[i].source for i in windows.log_index[pick]],
     }
     for s in signals:
-        meas = np.asarray(windows.targets[s][pick], float)
         if s == "quat":
             continue
+        meas = np.asarray(windows.targets[s][pick], float)
         traces[s] = {
             "measured": meas,
-            "fitted": meas + np.asarray(raw_fit_all[s], float)[pick],
-            "start": meas + np.asarray(raw_start_all[s], float)[pick],
+            "fitted": meas + np.asarray(raw_fit[s], float)[pick],
+            "start": meas + np.asarray(raw_start[s], float)[pick],
         }
-    try:
-        validate_params(fitted)
-    except ValueError as e:
-        notes.append(f"the fitted parameters are not physical: {e}")
-    eq_err: dict = {}
-    if "gyro" in signals:
-        from quadjax.equation_error import estimate
-
-        try:
-            eq_err = estimate(
-                logs,
-                fitted,
-                model=model,
-                dt=dt,
-                delay=float(nuis["delay"] or 0.0),
-                time_ranges=time_ranges,
-                min_command=min_command,
-                use_rotor_speed=use_rotor_speed,
-            )
-        except ValueError as e:
-            notes.append(f"no equation-error cross-check: {e}")
-        for name, e in eq_err.items():
-            lo, hi = e["bracket"]
-            if name in out_params and math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi > 2 * lo:
-                notes.append(
-                    f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
-                    f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
-                    f"measured angular acceleration"
-                )
-    report = IdentificationReport(
-        params=out_params,
-        fixed=fixed,
-        fit=quality,
-        identifiability=identifiability,
-        correlation={"names": list(names), "matrix": corr},
-        logs=log_info,
-        noise={s: {"value": sigma[s], "unit": SIGNAL_UNITS[s]} for s in signals},
-        optimizer={
-            "iterations_lm": iterations,
-            "converged": converged,
-            "cost_history": history,
-            "wall_time_s": time.perf_counter() - t_start,
-        },
-        settings={
-            "dt": dt,
-            "window": window,
-            "preroll": preroll,
-            "signals": list(signals),
-            "windows_train": train.num,
-            "windows_validation": val.num,
-            "model": {
-                "formulation": model.formulation,
-                "integrator": str(model.integrator),
-                "motor_lag": model.motor_lag,
-                "drag": model.drag,
-                "layout": model.layout.name,
-                "aero_moments": model.aero_moments,
-                "com_offset": model.com_offset,
-            },
-            "command_unit": params.command_unit,
-            "uses_measured_rotor_speed": use_rotor_speed,
-        },
-        traces=traces,
-        vehicle=params_to_dict(fitted),
-        equation_error=eq_err,
-    )
-    return fitted, report
+    return traces
 
 
-@dataclasses.dataclass
-class Uncertainty:
-    """Covariance of the scaled parameters at the optimum (:func:`covariance`).
-
-    Attributes:
-      cov: (p, p) Gauss–Newton covariance ``s² (JᵀJ)⁺`` with ``s²`` the weighted residual variance.
-      cov_robust: (p, p) window-clustered sandwich ``B (Σ_w g_w g_wᵀ) B · W/(W−1)``, ``B = (JᵀJ)⁺``,
-        ``g_w = J_wᵀ r_w``: allows residuals correlated within a window (vibration, model error).
-      std, std_robust: (p,) square roots of their diagonals.
-      corr: (p, p) correlation matrix of ``cov`` (0 for a parameter the data do not move).
-      collinear: parameter index -> the others in a near-collinear group with it: a direction of
-        ``corr`` with eigenvalue below ``1 - poor_correlation`` weighting both by more than 0.3.
-    """
-
-    cov: np.ndarray
-    cov_robust: np.ndarray
-    std: np.ndarray
-    std_robust: np.ndarray
-    corr: np.ndarray
-    collinear: dict
-
-
-def covariance(
-    r: np.ndarray,
-    jac: np.ndarray,
-    num_windows: int,
-    block_sizes: Sequence[int],
-    names: Sequence[str],
+def _equation_error_check(
+    logs: Sequence[FlightLog],
+    fitted: Params,
+    the_plan: Plan,
+    table: dict,
     notes: list,
-    *,
-    poor_correlation: float = 0.99,
-) -> Uncertainty:
-    """Standard errors and correlations from weighted residuals ``r`` (N,) and their Jacobian ``jac`` (N, p).
+    **kwargs: Any,
+) -> dict:
+    """The equation-error estimates beside the fit (:func:`quadjax.equation_error.estimate`), with notes where
+    its two regression directions disagree by more than a factor 2."""
+    from quadjax.equation_error import estimate
 
-    ``r`` and ``jac`` are blocks per signal, each ordered (window, sample, channel) over ``num_windows``
-    windows, ``block_sizes[k]`` residuals per window in signal block k, as :func:`identify` flattens them.
-    A singular ``JᵀJ`` is pseudo-inverted, with a note naming the parameters the data do not see.
-    """
-    p = jac.shape[1]
-    dof = max(r.size - p, 1)
-    s2 = float(r @ r) / dof
-    bread = _pseudo_inverse(jac.T @ jac, names, notes)
-    cov = s2 * bread
-    # Window-clustered sandwich: g_w = J_wᵀ r_w summed over each window's residuals in every signal block.
-    if sum(block_sizes) * num_windows != r.size:
-        raise ValueError(
-            f"covariance: {r.size} residuals, but {num_windows} windows of {list(block_sizes)} per signal "
-            f"make {sum(block_sizes) * num_windows}"
-        )
-    g_w = np.zeros((num_windows, p))
-    off = 0
-    for m in block_sizes:
-        n = num_windows * m
-        g_w += np.einsum(
-            "wm,wmp->wp", r[off : off + n].reshape(num_windows, m), jac[off : off + n].reshape(num_windows, m, p)
-        )
-        off += n
-    meat = g_w.T @ g_w
-    cov_robust = bread @ meat @ bread * num_windows / max(num_windows - 1, 1)
-    std = np.sqrt(np.clip(np.diag(cov), 0, None))
-    std_robust = np.sqrt(np.clip(np.diag(cov_robust), 0, None))
-    d = np.where(std > 1e-12, std, np.inf)  # a parameter the data do not move has no correlation
-    corr = np.nan_to_num(np.clip(cov / np.outer(d, d), -1.0, 1.0), nan=0.0)
-    np.fill_diagonal(corr, 1.0)
-    # Near-collinear groups: a direction of the correlation matrix with eigenvalue below 1 - r (for two
-    # parameters exactly |correlation| > r) is a combination the data barely see; the parameters with weight
-    # in it are poorly identified together even when no single pairwise correlation passes r (a centre-of-mass
-    # offset and the roll/pitch pattern of the motor scales, in hover).
-    collinear: dict[int, list[int]] = {}
-    c_eig, c_vec = _eigh(corr)
-    for k in np.flatnonzero(c_eig < 1.0 - poor_correlation):
-        group = [int(i) for i in np.flatnonzero(np.abs(c_vec[:, k]) > 0.3)]
-        if len(group) > 1:
-            for i in group:
-                collinear.setdefault(i, sorted(set(collinear.get(i, [])) | set(group) - {i}))
-    return Uncertainty(cov, cov_robust, std, std_robust, corr, collinear)
+    try:
+        out = estimate(logs, fitted, model=the_plan.model, use_rotor_speed=the_plan.use_rotor_speed, **kwargs)
+    except ValueError as e:
+        notes.append(f"no equation-error cross-check: {e}")
+        return {}
+    for name, e in out.items():
+        lo, hi = e["bracket"]
+        if name in table and math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi > 2 * lo:
+            notes.append(
+                f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
+                f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
+                f"measured angular acceleration"
+            )
+    return out
 
 
 def fit_quality(targets: dict, raw_fit: dict, raw_start: dict, validation: np.ndarray) -> dict:
@@ -1702,64 +1770,6 @@ def _check_distinct(logs: Sequence[FlightLog]) -> None:
                     f"samples): every sample would count twice and the standard errors come out √2 too small; "
                     f"give each flight once"
                 )
-
-
-def _levenberg_marquardt(
-    linearise: Callable,
-    cost_at: Callable,
-    theta: Array,
-    max_iterations: int,
-    tol: float,
-    bar: tqdm,
-    label: str = "LM",
-) -> tuple[Array, bool, int, list]:
-    """Minimise ½|r(θ)|² by Levenberg–Marquardt with Marquardt's diagonal scaling.
-
-    ``linearise(θ) -> (r, J)`` as numpy arrays, ``cost_at(θ) -> ½|r|²``.
-    Stops when the relative cost decrease or the step falls below ``tol``.
-    """
-    lam = 1e-3
-    r, jac = linearise(theta)
-    cost = 0.5 * float(r @ r)
-    hist = [cost]
-    converged = False
-    it = 0
-    for it in range(1, max_iterations + 1):
-        jtj, g = jac.T @ jac, jac.T @ r
-        diag = np.maximum(np.diag(jtj), 1e-12 * max(float(np.max(np.diag(jtj))), 1e-300))
-        if np.max(np.abs(g) / np.sqrt(diag)) <= tol * max(math.sqrt(2.0 * cost), 1e-300):
-            converged = True
-            break
-        improved = False
-        for _ in range(12):
-            a = jtj + lam * np.diag(diag)
-            try:
-                delta = -np.linalg.solve(a, g)
-            except np.linalg.LinAlgError:  # singular even with damping: the least-norm step, else more damping
-                try:
-                    delta = -np.linalg.lstsq(a, g, rcond=None)[0]
-                except np.linalg.LinAlgError:
-                    lam *= 10.0
-                    continue
-            cand = theta + jnp.asarray(delta, theta.dtype)
-            c_new = cost_at(cand)
-            if math.isfinite(c_new) and c_new < cost:
-                improved = True
-                break
-            lam *= 10.0
-        if not improved:
-            converged = True  # no descent left at working precision
-            break
-        rel = (cost - c_new) / max(cost, 1e-300)
-        theta, cost = cand, c_new
-        lam = max(lam / 10.0, 1e-9)
-        hist.append(cost)
-        _tick(bar, f"{label} {it} cost {cost:.6g} lambda {lam:.1e}")
-        if rel < tol or np.max(np.abs(delta)) < 1e-9:
-            converged = True
-            break
-        r, jac = linearise(theta)
-    return theta, converged, it, hist
 
 
 def _motor_scale_report(
@@ -1858,49 +1868,3 @@ def _check_finite_start(res: dict, windows: "Windows", logs: Sequence[FlightLog]
                 f"{r.shape[0]} windows, first at t = {windows.t0[w]:.3f} s of {logs[windows.log_index[w]].source}; "
                 f"start from values closer to the vehicle (--preset, --fix), check --command-unit, or shorten --window"
             )
-
-
-def _pseudo_inverse(a: np.ndarray, names: Sequence[str], notes: list) -> np.ndarray:
-    """Moore–Penrose inverse of a symmetric information matrix; never a bare LinAlgError.
-
-    Falls back from the SVD to a symmetric eigendecomposition; where both fail
-    (non-finite entries), the parameters involved get infinite variance and a note.
-    """
-    bad = ~np.isfinite(a).all(axis=0)
-    if bad.any():
-        notes.append(
-            f"the information matrix is not finite for {[names[i] for i in np.flatnonzero(bad)]}: "
-            f"their standard errors are unknown (reported as infinite)"
-        )
-        out = np.full_like(a, np.inf)
-        good = np.flatnonzero(~bad)
-        out[np.ix_(good, good)] = _pseudo_inverse(a[np.ix_(good, good)], [names[i] for i in good], notes)
-        return out
-    try:
-        return np.linalg.pinv(a)
-    except np.linalg.LinAlgError:
-        w, v = _eigh(a)
-        keep = w > 1e-12 * max(float(w[-1]), 1e-300)
-        notes.append("the SVD of the information matrix did not converge; standard errors from its eigendecomposition")
-        return (v[:, keep] / w[keep]) @ v[:, keep].T
-
-
-def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues (ascending) and vectors of a symmetric matrix; NaN-free input assumed, failures give zeros."""
-    a = np.where(np.isfinite(a), a, 0.0)
-    try:
-        return np.linalg.eigh(a)
-    except np.linalg.LinAlgError:
-        return np.zeros(a.shape[0]), np.eye(a.shape[0])
-
-
-def _retotal(bar: tqdm, remaining: int) -> None:
-    """Set the bar's total to what is done plus what may still come."""
-    bar.total = bar.n + remaining
-    bar.refresh()
-
-
-def _tick(bar: tqdm, text: str) -> None:
-    """Advance the progress bar by one iteration, showing ``text``."""
-    bar.set_postfix_str(text, refresh=False)
-    bar.update(1)

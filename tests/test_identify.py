@@ -236,12 +236,7 @@ def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
         "did not converge; standard errors from its eigendecomposition" in n for n in report.identifiability["notes"]
     )
     assert abs(rel_err(fitted, "C_F")) < 0.02 and 0 < report.params["Ixx"]["std"] < 1e-6
-    monkeypatch.undo()
-    notes = []
-    inv = I._pseudo_inverse(np.array([[4.0, np.nan], [np.nan, 1.0]]), ["C_F", "Ixx"], notes)
-    assert np.isinf(inv).all() and "not finite for ['C_F', 'Ixx']" in notes[0]
-    inv = I._pseudo_inverse(np.array([[4.0, 0.0, np.inf], [0.0, 2.0, 0.0], [np.inf, 0.0, 1.0]]), ["a", "b", "c"], notes)
-    assert inv[1, 1] == pytest.approx(0.5) and np.isinf(inv[0, 0]) and "['a', 'c']" in notes[1]
+    monkeypatch.undo()  # a non-finite information matrix: tests/test_least_squares.py
     # Starting parameters that simulate to NaN: the error says where and what to change.
     windows, _ = I.make_windows(
         [flight], NOMINAL, dt=0.002, window=0.1, preroll=0.5, signals=["gyro"], use_rotor_speed=False

@@ -1,51 +1,121 @@
-"""The pieces identify() is a driver over, each alone: covariance of the fit, fit quality."""
+"""The pieces identify() is a driver over, each alone: the plan, the validation split, the verdicts, the fit
+quality (the fit stages and the covariance: tests/test_least_squares.py)."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from quadjax import identify as I
+from quadjax import logs as L
+from quadjax.model import Model
+from quadjax.params import preset, pwm_params
+
+START = pwm_params(preset("crazyflie21", dtype=jnp.float64))
 
 
-def test_covariance_is_the_least_squares_covariance_and_the_clustered_sandwich():
-    """Against the textbook formulas computed here independently: s² (XᵀX)⁻¹ and the window-clustered
-    sandwich (XᵀX)⁻¹ (Σ_w X_wᵀ e_w e_wᵀ X_w) (XᵀX)⁻¹ · W/(W−1), with two signal blocks per window."""
-    rng = np.random.default_rng(0)
-    num_windows, sizes, p = 40, (6, 3), 3
-    n = num_windows * sum(sizes)
-    x = rng.standard_normal((n, p))
-    beta = np.array([1.0, -2.0, 0.5])
-    y = x @ beta + 0.1 * rng.standard_normal(n)
-    b_hat = np.linalg.lstsq(x, y, rcond=None)[0]
-    e = x @ b_hat - y  # residual: simulated - measured
+def _log(**signals) -> L.FlightLog:
+    t = np.arange(500) * 0.002
+    return L.FlightLog(time=t, commands=np.full((500, 4), 40000.0), command_unit="pwm", source="<imu>", **signals)
+
+
+IMU = dict(gyro=np.zeros((500, 3)), accel=np.tile([0.0, 0.0, 9.81], (500, 1)))
+
+
+def test_plan_decides_structure_and_notes_from_the_request_and_the_logs():
+    a, b = _log(**IMU), _log(**IMU).replace(time=np.arange(500) * 0.002 + 5.0, source="<imu 2>")
+    pl = I.plan([a, b], START, ("C_F", "C_M", "Izz", "Ixx", "torque_bias"), model=Model(drag=True))
+    # C_M and Izz both: their ratio in C_M's place, right after Izz; biases per flight.
+    assert pl.names == ["C_F", "Izz", "C_M/Izz", "Ixx"] + [f"torque_bias_{a}[{k}]" for a in "xyz" for k in (1, 2)]
+    assert pl.cm_and_izz and "not identifiable separately from Izz" in pl.verdicts["C_M"]
+    assert pl.signals == ["gyro", "accel"]
+    assert not pl.model.drag and any("drag not modelled" in n for n in pl.notes)  # an IMU log cannot see it
+    assert any("per flight" in n for n in pl.notes) and any("time constant is held fixed" in n for n in pl.notes)
+    assert pl.fixed["Iyy"]["why"] == "not fitted (starting value)" and pl.fixed["mass"]["why"] == "input (not fitted)"
+    # One shared bias when asked; a fixed value set on the start and listed as fixed.
+    pl = I.plan([a, b], START, ("C_F", "Ixx", "torque_bias"), fix={"Iyy": 2e-5}, per_log_nuisance=False)
+    assert pl.names == ["C_F", "Ixx", "torque_bias_x", "torque_bias_y", "torque_bias_z"]
+    assert float(pl.start.inertia[1]) == 2e-5 and pl.fixed["Iyy"] == {
+        "value": 2e-5,
+        "unit": "kg m^2",
+        "why": "fixed by the user",
+    }
+    assert not pl.cm_and_izz and pl.verdicts == {}
+
+
+@pytest.mark.parametrize(
+    "fit, fix, match",
+    [
+        (("C_F", "Ixx"), {"Ixx": 2e-5}, "fit and fix both name Ixx"),
+        (("C_F", "drag_x"), None, "drag_x.*needs velocity or pose"),
+        (("C_F", "velocity_moment"), None, "velocity_moment_.*needs velocity or pose"),
+        (("C_F", "tau", "tau_up"), None, "give 'tau' .* not both"),
+        (("motor_scale", "thrust_const"), None, "motor_scale needs the pure quadratic thrust law"),
+        (
+            ("C_F", "rpm_gain"),
+            None,
+            r"rpm_gain / rpm_offset need measured rotor speeds \(rpm.m1..\), not in \['<imu>'\]",
+        ),
+        (("C_F",), {"delay": 1.0}, r"fix: delay = 1.0 s, expected a value in \[0, "),
+        (("C_F",), {"nonsense": 1.0}, "fix: unknown parameter 'nonsense'"),
+    ],
+)
+def test_plan_refuses_contradictions_with_the_way_out(fit, fix, match):
+    with pytest.raises(ValueError, match=match):
+        I.plan([_log(**IMU)], START, fit, fix=fix)
+
+
+def test_validation_mask_every_kth_window_from_the_middle_of_each_group():
     notes: list = []
-    unc = I.covariance(e, x, num_windows, sizes, ["a", "b", "c"], notes)
-    xtx_inv = np.linalg.inv(x.T @ x)
-    s2 = e @ e / (n - p)
-    np.testing.assert_allclose(unc.cov, s2 * xtx_inv, rtol=1e-10)
-    np.testing.assert_allclose(unc.std, np.sqrt(np.diag(s2 * xtx_inv)), rtol=1e-10)
-    # Window of each residual: block 1 holds windows' 6 residuals back to back, then block 2 their 3.
-    window = np.concatenate([np.repeat(np.arange(num_windows), m) for m in sizes])
-    meat = sum(
-        np.outer(x[window == w].T @ e[window == w], x[window == w].T @ e[window == w]) for w in range(num_windows)
+    m = I.validation_mask(23, 5, notes)
+    assert np.flatnonzero(m).tolist() == [2, 7, 12, 17, 22] and notes == []
+    m = I.validation_mask(6, 5, notes)  # fewer than two groups: the last one only, said
+    assert np.flatnonzero(m).tolist() == [5] and notes == ["only 6 window(s): 1 held out for validation"]
+    assert not I.validation_mask(1, 5, []).any()
+
+
+def test_runaway_and_implausible_parameters():
+    names = ["C_F", "Ixx", "thrust_const", "motor_scale_1", "motor_scale_2", "motor_scale_3", "com_x", "torque_bias_x"]
+    theta = np.array([0.1, np.log(2e3), 50.0, 0.0, 0.0, 0.0, 0.0, 9.0])
+    # Only positive parameters run away in log space (thrust_const is signed, a bias a nuisance).
+    assert I.runaway_parameters(names, theta) == {"Ixx"}
+    assert I.runaway_parameters(["C_M/Izz", "delay"], np.array([-7.0, 7.0])) == {"C_M/Izz", "delay"}
+    corr = np.eye(len(names))
+    corr[0, 3] = corr[3, 0] = 0.6  # C_F moved with a scale
+    corr[1, 6] = corr[6, 1] = 0.4  # Ixx barely with the CoM
+    out = I.implausible_parameters(
+        names, corr, motor_scales=np.array([0.3, 1.2, 1.2, 1.3]), com_offset=np.array([0.0, 0.005]), arm_length=0.04
     )
-    robust = xtx_inv @ meat @ xtx_inv * num_windows / (num_windows - 1)
-    np.testing.assert_allclose(unc.cov_robust, robust, rtol=1e-10)
-    d = np.sqrt(np.diag(unc.cov))
-    np.testing.assert_allclose(unc.corr, unc.cov / np.outer(d, d), atol=1e-12)
-    assert unc.collinear == {} and notes == []
-    with pytest.raises(ValueError, match=r"covariance: 360 residuals, but 40 windows of \[6, 2\]"):
-        I.covariance(e, x, num_windows, (6, 2), ["a", "b", "c"], notes)
+    assert set(out) == {"motor_scale_1", "motor_scale_2", "motor_scale_3", "C_F"}
+    assert "[0.3 1.2 1.2 1.3]" in out["motor_scale_1"] and out["C_F"].endswith(
+        "it moved with motor_scale, which ran off"
+    )
+    out = I.implausible_parameters(
+        names, corr, motor_scales=np.ones(4), com_offset=np.array([0.0, 0.011]), arm_length=0.04
+    )
+    assert set(out) == {"com_x"} and "(0, 11) mm, further out than a quarter of the arm (40 mm)" in out["com_x"]
 
 
-def test_covariance_names_a_near_collinear_group():
-    rng = np.random.default_rng(1)
-    n = 200
-    a = rng.standard_normal(n)
-    x = np.column_stack([a, a + 1e-3 * rng.standard_normal(n), rng.standard_normal(n)])
-    e = 0.1 * rng.standard_normal(n)
-    unc = I.covariance(e, x, 20, (10,), ["a", "b", "c"], [])
-    assert unc.collinear == {0: [1], 1: [0]}
-    assert unc.corr[0, 1] < -0.99  # two columns that move together: their estimates trade off
+def test_verdict_order_and_what_to_fly():
+    kw = dict(poor_std=0.1, poor_correlation=0.99)
+    assert I.verdict("Ixx", 1.6e-5, 0.02, **kw) == "identified"
+    v = I.verdict("Ixx", 1.6e-5, 0.3, **kw)
+    assert v.startswith("poorly identified by these data: relative standard error 0.3 > 0.1; to determine it, fly roll")
+    assert "quadjax design --for Ixx" in v
+    v = I.verdict("Ixx", 1.6e-5, 0.02, coordinate=np.log(5e3), runaway=True, partners=["Iyy"], **kw)
+    assert v.startswith("not identified by these data: moved by a factor 5e+03 from its start towards infinity")
+    assert I.verdict("Ixx", 1.6e-5, 0.02, partners=["Iyy", "tau"], **kw).startswith(
+        "poorly identified by these data: correlation > 0.99 with Iyy, tau"
+    )
+    assert "only a combination of it with com_x" in I.verdict("C_F", 2e-10, 0.01, collinear_with=["com_x"], **kw)
+    assert I.verdict("C_F", 2e-10, 0.01, implausible="not identified: X", **kw).startswith(
+        "not identified: X; to determine"
+    )
+    assert I.verdict("Izz", 3e-5, 0.05, cm_and_izz=True, **kw).startswith("seen only through the gyroscopic coupling")
+    assert I.verdict("C_F", 2e-10, float("nan"), **kw).startswith("poorly identified")
+    # The delay: at its bound below 5 % of a step, else by its relative error (no manoeuvre appended when fine).
+    assert I.verdict("delay", 1e-6, 0.01, dt=0.002, **kw).startswith("at its lower bound: no delay seen")
+    assert I.verdict("delay", 0.01, 0.01, dt=0.002, **kw) == "identified"
+    assert I.verdict("delay", 0.01, float("nan"), dt=0.002, **kw).startswith("poorly identified")
 
 
 def test_fit_quality_rmse_and_r2_per_signal_and_split():
