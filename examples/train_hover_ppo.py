@@ -11,7 +11,8 @@ crashing. The same settings train the other two envs (``--task reach``:
 within 5 cm of a target up to 1 m away for seconds 2 to 3; ``--task
 figure8``: within 10 cm of the moving reference for seconds 1 to 8, a whole
 loop; ``--task takeoff``: from rest on the ground, motors idle, within 5 cm of a
-point 1 m up for seconds 2 to 3). Writes ``reward_curve.png``, ``policy.params`` (brax's
+point 1 m up for seconds 2 to 3; trained with half the episodes starting in the air, see
+:class:`quadjax.envs.TakeOff`). Writes ``reward_curve.png``, ``policy.params`` (brax's
 ``model.save_params`` format), ``evaluation.json`` and prints the evaluation.
 Everything follows from ``--seed``: the same seed on the same machine gives
 the same policy. ``--evaluate out/ppo/policy.params`` loads a saved policy and
@@ -65,7 +66,8 @@ TASKS = {
     "hover": dict(env=qenvs.Hover, steps=150, hold_from=100, tolerance=0.05),
     "reach": dict(env=qenvs.Reach, steps=150, hold_from=100, tolerance=0.05),
     "figure8": dict(env=qenvs.Figure8, steps=400, hold_from=50, tolerance=0.10),
-    "takeoff": dict(env=qenvs.TakeOff, steps=150, hold_from=100, tolerance=0.05),
+    # Trained with half the episodes starting in the air (TakeOff's curriculum), evaluated from the ground only.
+    "takeoff": dict(env=qenvs.TakeOff, steps=150, hold_from=100, tolerance=0.05, train=dict(air_starts=0.5)),
 }
 
 
@@ -75,7 +77,7 @@ def make_env(task: str = "hover", **kwargs):
 
 def train(seed: int = 0, env_kwargs: dict | None = None, progress=None, task: str = "hover", **overrides):
     """Run brax PPO on the task's env; returns ``(make_policy, params, curve, seconds)``."""
-    env = make_env(task, **(env_kwargs or {}))
+    env = make_env(task, **{**TASKS[task].get("train", {}), **(env_kwargs or {})})
     config = dict(PPO_CONFIG, **overrides)
     curve = []
 

@@ -639,6 +639,13 @@ class TakeOff(QuadEnv):
     The default ground is softer than :class:`~quadjax.model.Ground`'s (15 Hz,
     1 mm of static penetration) so that the environment's 5 ms physics step
     integrates it stably (``2 ζ ω dt < 2.5``, checked).
+
+    ``air_starts``: the fraction of episodes that start in the air instead, at
+    rest with the rotors at hover, level, at a height drawn uniformly between
+    the ground and the target: a curriculum for training (a policy first learns
+    to hold the point from above the ground, where a random policy does not
+    tip over on the spot); 0 (the default) is the task itself, which is how it
+    is evaluated.
     """
 
     def __init__(
@@ -648,9 +655,13 @@ class TakeOff(QuadEnv):
         height: float = 1.0,
         start_radius: float = 0.3,
         ground: Optional[Ground] = None,
+        air_starts: float = 0.0,
         **kwargs: Any,
     ):
         super().__init__(preset_name, **kwargs)
+        if not (isinstance(air_starts, (int, float)) and 0.0 <= air_starts <= 1.0):
+            raise ValueError(f"air_starts = {air_starts!r}: expected a fraction of episodes in [0, 1]")
+        self.air_starts = float(air_starts)
         ground = TAKEOFF_GROUND if ground is None else ground
         if not isinstance(ground, Ground):
             raise TypeError(f"ground = {ground!r}: expected a quadjax.model.Ground")
@@ -670,9 +681,16 @@ class TakeOff(QuadEnv):
 
     def _initial(self, rng, params):
         target = jnp.array([0.0, 0.0, self.height], self.dtype)
-        xy = _in_ball(rng, self.start_radius, self.dtype)[:2]  # within the disc
-        pos = jnp.concatenate([xy, jnp.full((1,), self.rest_z, self.dtype)])
-        s = initial_state(self.model, params, pos=pos, rotor=jnp.zeros(4, self.dtype), dtype=self.dtype)
+        k_xy, k_air, k_z = jax.random.split(rng, 3)
+        xy = _in_ball(k_xy, self.start_radius, self.dtype)[:2]  # within the disc
+        z, rotor = jnp.asarray(self.rest_z, self.dtype), jnp.zeros(4, self.dtype)
+        if self.air_starts > 0.0:
+            air = jax.random.uniform(k_air, (), self.dtype) < self.air_starts
+            z_air = self.rest_z + (self.height - self.rest_z) * jax.random.uniform(k_z, (), self.dtype)
+            z = jnp.where(air, z_air, z)
+            rotor = jnp.where(air, jnp.full(4, hover_command(params), self.dtype), rotor)
+        pos = jnp.concatenate([xy, z[None]])
+        s = initial_state(self.model, params, pos=pos, rotor=rotor, dtype=self.dtype)
         return s, target, 0.0
 
 

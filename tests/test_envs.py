@@ -534,3 +534,27 @@ def test_takeoff_starts_at_rest_on_the_ground_and_can_leave_it():
     assert float(climb.pipeline_state.vehicle.pos[2]) > 0.3 and float(climb.done) == 0.0
     with pytest.raises(ValueError, match=r"2 zeta omega dt = .* > 2.5"):
         qenvs.TakeOff(ground=qj.model.Ground(frequency=60.0))
+    with pytest.raises(ValueError, match=r"air_starts = 1.5: expected a fraction of episodes in \[0, 1\]"):
+        qenvs.TakeOff(air_starts=1.5)
+
+
+def test_takeoff_curriculum_starts_a_fraction_in_the_air_at_hover():
+    """air_starts = 0.5: about half the episodes start between the ground and the target, rotors at hover, at
+    rest and level; the rest on the ground with the motors off."""
+    env = _env(qenvs.TakeOff, randomization=NONE, air_starts=0.5)
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 400))
+    v = s.pipeline_state.vehicle
+    z, rotor = np.asarray(v.pos[:, 2]), np.asarray(v.rotor)
+    air = z > env.rest_z + 1e-9
+    assert 0.4 < air.mean() < 0.6 and z.max() < env.height
+    hover = float(qj.params.hover_command(env.nominal))
+    np.testing.assert_allclose(rotor[air], hover, rtol=1e-6)
+    assert np.all(rotor[~air] == 0.0) and np.allclose(z[~air], env.rest_z, atol=1e-12)
+    assert np.abs(np.asarray(v.vel)).max() == 0.0 and np.allclose(np.asarray(v.quat[:, 0]), 1.0)
+    # A start in the air holds its height at hover thrust for a moment (no ground under it yet).
+    i = int(np.flatnonzero(air & (z > 0.3))[0])
+    one = jax.tree.map(lambda x: x[i], s)
+    step = jax.jit(env.step)
+    for _ in range(10):
+        one = step(one, jnp.zeros(4))
+    assert abs(float(one.pipeline_state.vehicle.pos[2]) - z[i]) < 0.01 and float(one.done) == 0.0
