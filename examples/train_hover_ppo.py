@@ -12,7 +12,8 @@ within 5 cm of a target up to 1 m away for seconds 2 to 3; ``--task
 figure8``: within 10 cm of the moving reference for seconds 1 to 8, a whole
 loop; ``--task takeoff``: from rest on the ground, motors idle, within 5 cm of a
 point 1 m up for seconds 2 to 3; trained with half the episodes starting in the air, see
-:class:`quadjax.envs.TakeOff`). Writes ``reward_curve.png``, ``policy.params`` (brax's
+:class:`quadjax.envs.TakeOff`; ``--task land``: from hover 1 m up, touch down slower than 0.5 m/s
+and be on the ground within 2 cm of the pad for seconds 2 to 3). Writes ``reward_curve.png``, ``policy.params`` (brax's
 ``model.save_params`` format), ``evaluation.json`` and prints the evaluation.
 Everything follows from ``--seed``: the same seed on the same machine gives
 the same policy. ``--evaluate out/ppo/policy.params`` loads a saved policy and
@@ -68,6 +69,8 @@ TASKS = {
     "figure8": dict(env=qenvs.Figure8, steps=400, hold_from=50, tolerance=0.10),
     # Trained with half the episodes starting in the air (TakeOff's curriculum), evaluated from the ground only.
     "takeoff": dict(env=qenvs.TakeOff, steps=150, hold_from=100, tolerance=0.05, train=dict(air_starts=0.5)),
+    # Landed: within 2 cm of the pad (on the ground) for seconds 2 to 3, no hard touchdown, on the plane at the end.
+    "land": dict(env=qenvs.Land, steps=150, hold_from=100, tolerance=0.02, landed=True),
 }
 
 
@@ -115,16 +118,21 @@ def evaluate(
             a, _ = jax.vmap(policy)(s.obs, jax.random.split(k, num_episodes))
             s = step(s, a)
             alive = alive & (s.done == 0)
-            return (s, alive), (s.metrics["distance"], alive)
+            return (s, alive), (s.metrics["distance"], alive, s.pipeline_state.vehicle.pos[:, 2])
 
         alive0 = jnp.ones(num_episodes, bool)
-        _, (dist, alive) = jax.lax.scan(body, (state, alive0), jax.random.split(key, spec["steps"]))
+        _, (dist, alive, z) = jax.lax.scan(body, (state, alive0), jax.random.split(key, spec["steps"]))
         start = state.metrics["distance"]
-        return dist, alive, start
+        return dist, alive, start, z
 
-    dist, alive, start = map(np.asarray, run(jax.random.PRNGKey(seed)))
+    dist, alive, start, z = map(np.asarray, run(jax.random.PRNGKey(seed)))
     hold = dist[spec["hold_from"] :]
     ok = alive[-1] & (hold.max(axis=0) <= spec["tolerance"])
+    extra = {}
+    if spec.get("landed"):  # on the plane (in contact) at the end, not hovering just above the pad
+        on_ground = z[-1] <= env.model.ground.height
+        ok = ok & on_ground
+        extra["on_ground_at_end"] = int(on_ground.sum())
     return {
         "task": task,
         "tolerance_m": spec["tolerance"],
@@ -139,6 +147,7 @@ def evaluate(
         "rms_error_in_window_m": float(np.sqrt(np.mean(hold**2))),
         "final_error_m": {"median": float(np.median(dist[-1])), "p95": float(np.percentile(dist[-1], 95))},
         "start_distance_m": {"max": float(start.max())},
+        **extra,
     }
 
 

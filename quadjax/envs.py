@@ -1,6 +1,6 @@
 """brax environments: hover, reach a random target, track a figure-8.
 
-Importing this module registers four environments with brax's registry::
+Importing this module registers five environments with brax's registry::
 
     import quadjax.envs
     import brax.envs
@@ -15,6 +15,8 @@ Importing this module registers four environments with brax's registry::
                    random phase (:class:`Figure8`)
 ``quadjax_takeoff`` start at rest on the ground, motors idle, take off to and
                    hold a point ``height`` (1 m) above (:class:`TakeOff`)
+``quadjax_land``   start at hover ``height`` (1 m) up, land on the pad below
+                   slower than ``touchdown_speed`` and stay (:class:`Land`)
 =================  ==========================================================
 
 They are plain :class:`brax.envs.base.Env` subclasses: ``reset(rng)`` and
@@ -28,7 +30,7 @@ them as they are. :func:`wrap_for_training` swaps brax's auto-reset for
 **Physics.** The core simulator (:func:`quadjax.simulate.step` arithmetic, RK4
 by default, motor lag and linear drag on) runs ``substeps`` steps per control
 period ``control_dt`` (defaults 4 × 5 ms: a 50 Hz policy). Only
-:class:`TakeOff` has a ground (:class:`quadjax.model.Ground` at z = 0); the
+:class:`TakeOff` and :class:`Land` have a ground (:class:`quadjax.model.Ground` at z = 0); the
 others fly in free space.
 
 **Actions** (``action=``), each component in ``[-1, 1]``; values outside are
@@ -63,7 +65,8 @@ body x axis projected on the ground plane). A terminating step gets
 ``-crash`` instead. **Termination**: ``d >
 max_distance`` (2 m), the vehicle upside down (body z axis pointing down), or
 a non-finite state or action (a NaN or inf action is not clipped into range: it ends the
-episode with the crash reward). Episode length is the wrapper's (``EpisodeWrapper``).
+episode with the crash reward), and in :class:`Land` a touchdown faster than
+``touchdown_speed``. Episode length is the wrapper's (``EpisodeWrapper``).
 
 **Domain randomisation** (:class:`Randomization`): at every ``reset`` the mass,
 thrust and moment coefficients, each principal inertia and the motor time
@@ -336,6 +339,8 @@ class QuadEnv(brax_base.Env):
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(vehicle)]))
         upright = look.rot[2, 2] > 0.0  # body z axis above the horizontal plane
         crashed = (look.distance > self.max_distance) | ~upright | ~finite | bad_action
+        if self._has_terminal:
+            crashed = crashed | self._terminal(qs, nqs)
         reward = jnp.where(crashed, -self.weights.crash, self._reward(nqs, look, a, qs.action))
         # A non-finite state ends the episode; its observation is replaced by zeros so that
         # the learner never sees NaN (the episode is over and reset by the wrapper).
@@ -374,6 +379,14 @@ class QuadEnv(brax_base.Env):
     def _initial(self, rng: Array, params: Params) -> tuple[State, Array, Array]:
         """``(vehicle state, target (3,), phase ())`` of a new episode."""
         raise NotImplementedError
+
+    def _terminal(self, qs: QuadState, nqs: QuadState) -> Array:
+        """A task's own crash condition on the step from ``qs`` to ``nqs`` (only where a subclass defines it)."""
+        return jnp.zeros((), bool)
+
+    @property
+    def _has_terminal(self) -> bool:
+        return type(self)._terminal is not QuadEnv._terminal
 
     def reference(self, qs: QuadState) -> tuple[Array, Array]:
         """Reference position and velocity (world frame) at ``qs.time``."""
@@ -630,7 +643,31 @@ def _in_ball(rng: Array, radius: float, dtype: Any) -> Array:
 TAKEOFF_GROUND = Ground(frequency=15.0)
 
 
-class TakeOff(QuadEnv):
+class _OnGround(QuadEnv):
+    """A :class:`QuadEnv` over a ground plane at z = 0 (:class:`quadjax.model.Ground`), checked stable for the
+    physics step; ``rest_z`` is where a vehicle at rest sits (the plane's static penetration)."""
+
+    def __init__(self, preset_name: str, ground: Optional[Ground], start_radius: float, **kwargs: Any):
+        super().__init__(preset_name, **kwargs)
+        ground = TAKEOFF_GROUND if ground is None else ground
+        if not isinstance(ground, Ground):
+            raise TypeError(f"ground = {ground!r}: expected a quadjax.model.Ground")
+        h = self.control_dt / self.substeps
+        stiff = 2.0 * ground.damping_ratio * 2.0 * math.pi * ground.frequency * h
+        if stiff > 2.5:
+            raise ValueError(
+                f"ground: frequency {ground.frequency:g} Hz, damping ratio {ground.damping_ratio:g} with a {h:g} s "
+                f"physics step gives 2 zeta omega dt = {stiff:.3g} > 2.5, which RK4 does not integrate stably; "
+                f"raise substeps or soften the ground"
+            )
+        if not (math.isfinite(start_radius) and start_radius >= 0):
+            raise ValueError(f"start_radius = {start_radius!r}: expected a radius >= 0 m")
+        self.model = self.model.replace(ground=ground)
+        self.start_radius = float(start_radius)
+        self.rest_z = rest_height(ground, float(self.nominal.gravity))  # per unit mass: the same for every mass
+
+
+class TakeOff(_OnGround):
     """Take off from the ground and hold a point: start at rest on a ground
     plane at z = 0 (:class:`quadjax.model.Ground`), motors idle, within
     ``start_radius`` m (horizontally) of below the target, which is
@@ -642,10 +679,10 @@ class TakeOff(QuadEnv):
 
     ``air_starts``: the fraction of episodes that start in the air instead, at
     rest with the rotors at hover, level, at a height drawn uniformly between
-    the ground and the target: a curriculum for training (a policy first learns
-    to hold the point from above the ground, where a random policy does not
-    tip over on the spot); 0 (the default) is the task itself, which is how it
-    is evaluated.
+    the ground and the target: a curriculum for training (near the target,
+    holding it pays at once; from the ground with motors off, a policy can
+    settle for staying down); 0 (the default) is the task itself, which is
+    how it is evaluated.
     """
 
     def __init__(
@@ -658,26 +695,12 @@ class TakeOff(QuadEnv):
         air_starts: float = 0.0,
         **kwargs: Any,
     ):
-        super().__init__(preset_name, **kwargs)
         if not (isinstance(air_starts, (int, float)) and 0.0 <= air_starts <= 1.0):
             raise ValueError(f"air_starts = {air_starts!r}: expected a fraction of episodes in [0, 1]")
-        self.air_starts = float(air_starts)
-        ground = TAKEOFF_GROUND if ground is None else ground
-        if not isinstance(ground, Ground):
-            raise TypeError(f"ground = {ground!r}: expected a quadjax.model.Ground")
-        h = self.control_dt / self.substeps
-        stiff = 2.0 * ground.damping_ratio * 2.0 * math.pi * ground.frequency * h
-        if stiff > 2.5:
-            raise ValueError(
-                f"ground: frequency {ground.frequency:g} Hz, damping ratio {ground.damping_ratio:g} with a {h:g} s "
-                f"physics step gives 2 zeta omega dt = {stiff:.3g} > 2.5, which RK4 does not integrate stably; "
-                f"raise substeps or soften the ground"
-            )
-        if not (math.isfinite(height) and height > 0 and start_radius >= 0):
-            raise ValueError(f"height = {height!r}, start_radius = {start_radius!r}: expected height > 0, radius >= 0")
-        self.model = self.model.replace(ground=ground)
-        self.height, self.start_radius = float(height), float(start_radius)
-        self.rest_z = rest_height(ground, float(self.nominal.gravity))  # per unit mass: the same for every mass
+        if not (math.isfinite(height) and height > 0):
+            raise ValueError(f"height = {height!r}: expected a height > 0 m")
+        super().__init__(preset_name, ground, start_radius, **kwargs)
+        self.air_starts, self.height = float(air_starts), float(height)
 
     def _initial(self, rng, params):
         target = jnp.array([0.0, 0.0, self.height], self.dtype)
@@ -694,6 +717,69 @@ class TakeOff(QuadEnv):
         return s, target, 0.0
 
 
-ENVS = {"quadjax_hover": Hover, "quadjax_reach": Reach, "quadjax_figure8": Figure8, "quadjax_takeoff": TakeOff}
+class Land(_OnGround):
+    """Land on a pad and stay there: start at rest in the air, level, rotors at
+    hover, ``height`` m above the ground plane (z = 0) and within
+    ``start_radius`` m (horizontally) of above the pad; the target is the pad:
+    the origin's point at rest on the ground (z = ``rest_z``). A touchdown
+    faster than ``touchdown_speed`` m/s downward (the vertical speed at the
+    last control step above the plane, when the next one is on or in it) ends
+    the episode like a crash. Ground as in :class:`TakeOff`.
+
+    Reward: the common one plus ``landed_bonus`` at every step in contact with
+    the ground (the centre of mass at or below the plane). Without it a policy
+    settles for hovering a centimetre above the pad, which the distance terms
+    reward almost as much as sitting on it (measured: 27.5 % of 1000 episodes
+    on the ground at the end, all within 2 cm of the pad).
+    """
+
+    def __init__(
+        self,
+        preset_name: str = "crazyflie21",
+        *,
+        height: float = 1.0,
+        start_radius: float = 0.3,
+        touchdown_speed: float = 0.5,
+        landed_bonus: float = 1.0,
+        ground: Optional[Ground] = None,
+        **kwargs: Any,
+    ):
+        if not (math.isfinite(height) and height > 0):
+            raise ValueError(f"height = {height!r}: expected a height > 0 m")
+        if not (math.isfinite(touchdown_speed) and touchdown_speed > 0):
+            raise ValueError(f"touchdown_speed = {touchdown_speed!r}: expected a speed > 0 m/s")
+        if not (math.isfinite(landed_bonus) and landed_bonus >= 0):
+            raise ValueError(f"landed_bonus = {landed_bonus!r}: expected a reward >= 0")
+        super().__init__(preset_name, ground, start_radius, **kwargs)
+        self.height, self.touchdown_speed = float(height), float(touchdown_speed)
+        self.landed_bonus = float(landed_bonus)
+
+    def _initial(self, rng, params):
+        target = jnp.array([0.0, 0.0, self.rest_z], self.dtype)
+        xy = _in_ball(rng, self.start_radius, self.dtype)[:2]
+        pos = jnp.concatenate([xy, jnp.full((1,), self.height, self.dtype)])
+        return (
+            initial_state(self.model, params, pos=pos, rotor=jnp.full(4, hover_command(params)), dtype=self.dtype),
+            target,
+            0.0,
+        )
+
+    def _reward(self, qs: QuadState, look: SimpleNamespace, a: Array, a_prev: Array) -> Array:
+        on_ground = qs.vehicle.pos[2] <= self.model.ground.height
+        return super()._reward(qs, look, a, a_prev) + self.landed_bonus * on_ground.astype(self.dtype)
+
+    def _terminal(self, qs: QuadState, nqs: QuadState) -> Array:
+        ground = self.model.ground.height
+        touch = (qs.vehicle.pos[2] > ground) & (nqs.vehicle.pos[2] <= ground)
+        return touch & (qs.vehicle.vel[2] < -self.touchdown_speed)
+
+
+ENVS = {
+    "quadjax_hover": Hover,
+    "quadjax_reach": Reach,
+    "quadjax_figure8": Figure8,
+    "quadjax_takeoff": TakeOff,
+    "quadjax_land": Land,
+}
 for _name, _cls in ENVS.items():
     brax_envs.register_environment(_name, _cls)

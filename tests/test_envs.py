@@ -538,6 +538,42 @@ def test_takeoff_starts_at_rest_on_the_ground_and_can_leave_it():
         qenvs.TakeOff(air_starts=1.5)
 
 
+def test_land_ends_a_hard_touchdown_and_keeps_a_soft_one():
+    env = _env(qenvs.Land, randomization=NONE)
+    s = env.reset(jax.random.PRNGKey(4))
+    v = s.pipeline_state.vehicle
+    assert float(v.pos[2]) == pytest.approx(env.height) and float(jnp.linalg.norm(v.pos[:2])) <= env.start_radius
+    np.testing.assert_allclose(np.asarray(v.rotor), float(qj.params.hover_command(env.nominal)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(s.pipeline_state.target), [0.0, 0.0, env.rest_z], atol=1e-7)
+    step = jax.jit(env.step)
+    # Motors off from 1 m: about 4.4 m/s at the ground, above the 0.5 m/s limit: the touchdown ends the episode.
+    drop, t = s, 0
+    while float(drop.done) == 0.0 and t < 50:
+        drop, t = step(drop, -jnp.ones(4)), t + 1
+    assert float(drop.done) == 1.0 and float(drop.reward) == -env.weights.crash
+    assert float(drop.pipeline_state.vehicle.pos[2]) <= 0.0 and 20 < t < 30  # at the ground after ~0.45 s
+    # From 3 cm up, 10 % below hover thrust for 0.5 s (a touchdown at ~0.2 m/s), then motors off: it sits on the
+    # ground at its rest height.
+    low = s.replace(pipeline_state=s.pipeline_state.replace(vehicle=v.replace(pos=v.pos.at[2].set(0.03))))
+    for k in range(50):
+        low = step(low, (-0.1 if k < 25 else -1.0) * jnp.ones(4))
+        assert float(low.done) == 0.0
+    assert float(low.pipeline_state.vehicle.pos[2]) == pytest.approx(env.rest_z, abs=2e-3)
+    assert abs(float(low.pipeline_state.vehicle.vel[2])) < 1e-3
+    # On the ground each step earns landed_bonus on top of the common reward (the same step without it).
+    plain = _env(qenvs.Land, randomization=NONE, landed_bonus=0.0)
+    with_bonus, without = step(low, -0.1 * jnp.ones(4)), jax.jit(plain.step)(low, -0.1 * jnp.ones(4))
+    assert float(with_bonus.reward) - float(without.reward) == pytest.approx(env.landed_bonus, abs=1e-6)
+    for bad, match in (
+        (dict(touchdown_speed=0.0), "touchdown_speed = 0.0: expected a speed > 0 m/s"),
+        (dict(height=-1.0), "height = -1.0: expected a height > 0 m"),
+        (dict(start_radius=-0.1), "start_radius = -0.1: expected a radius >= 0 m"),
+        (dict(landed_bonus=-1.0), "landed_bonus = -1.0: expected a reward >= 0"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            qenvs.Land(**bad)
+
+
 def test_takeoff_curriculum_starts_a_fraction_in_the_air_at_hover():
     """air_starts = 0.5: about half the episodes start between the ground and the target, rotors at hover, at
     rest and level; the rest on the ground with the motors off."""
