@@ -1183,7 +1183,22 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         f"{final['roll_turned_deg']:.0f} deg"
     )
     print("  constraint violations: " + ", ".join(f"{k} {v:.3g}" for k, v in viol.items()))
+    held = T.hold_after(model, params, prob, sol)
+    final["hold"] = held
+    asks_hover = float(prob.weights.goal_rotor) > 0
+    span = lambda v: f"{100 * min(v):.0f}-{100 * max(v):.0f} %"
+    print(
+        f"  at the end: rotors at {span(held['rotor_over_hover'])} of the hover command, last commands at "
+        f"{span(held['last_command_over_hover'])}; holding them for {held['hold_seconds']:g} s: drift "
+        f"{100 * held['hold_drift_m']:.2f} cm, attitude change {held['hold_attitude_change_deg']:.2f} deg"
+        + ("" if asks_hover else f" (the {args.task} task does not ask for a hover at the end)")
+    )
     missed = []
+    if asks_hover and held["hold_drift_m"] > args.tolerance:
+        missed.append(
+            f"the last commands do not hold the final state: {100 * held['hold_drift_m']:.3g} cm of drift in "
+            f"{held['hold_seconds']:g} s (> --tolerance {args.tolerance:g} m)"
+        )
     if final["position_error_m"] > args.tolerance:
         missed.append(
             f"the final position misses the goal by {final['position_error_m']:.3g} m (> --tolerance {args.tolerance:g} m)"

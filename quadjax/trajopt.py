@@ -71,6 +71,10 @@ class Weights:
     Attributes:
       goal_pos, goal_vel, goal_att, goal_omega: terminal errors (m, m/s,
         ``1 - (q·q_goal)²``, rad/s).
+      goal_rotor: terminal ``Σ ((rotor - u_hover)/u_hover)²``, and the same on
+        the last command: the rotors and their commands at hover at the end, so
+        that holding the last commands keeps the final state (0: the task does
+        not ask for it).
       effort: ``Σ ((u - u_hover)/u_hover)²`` per step.
       smooth: ``Σ ((u - rotor)/u_hover)²`` per step: commands that jump away
         from the rotor speed (a first-order proxy of command rate).
@@ -84,6 +88,7 @@ class Weights:
     goal_vel: Array
     goal_att: Array
     goal_omega: Array
+    goal_rotor: Array
     effort: Array
     smooth: Array
     rate_limit: Array
@@ -99,6 +104,7 @@ def weights(**kw: float) -> Weights:
         goal_vel=10.0,
         goal_att=10.0,
         goal_omega=1.0,
+        goal_rotor=0.0,
         effort=1e-3,
         smooth=1e-2,
         rate_limit=10.0,
@@ -248,6 +254,12 @@ def running_pos_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
     return p.weights.running_pos * jnp.sum((x[0:3] - p.goal_pos) ** 2) * p.dt
 
 
+def final_command_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    """``goal_rotor`` on the last command too: at hover, so that holding it keeps the final state."""
+    last = (t == p.horizon - 1).astype(x.dtype)
+    return last * p.weights.goal_rotor * jnp.sum(((u - p.u_hover) / p.u_hover) ** 2)
+
+
 def goal_cost(p: Problem, x: Array) -> Array:
     q = x[6:10] / jnp.linalg.norm(x[6:10])
     w = p.weights
@@ -256,6 +268,7 @@ def goal_cost(p: Problem, x: Array) -> Array:
         + w.goal_vel * jnp.sum((x[3:6] - p.goal_vel) ** 2)
         + w.goal_att * _att_err(q, p.goal_quat)
         + w.goal_omega * jnp.sum((x[10:13] - p.goal_omega) ** 2)
+        + w.goal_rotor * jnp.sum(((x[13:] - p.u_hover) / p.u_hover) ** 2)
     )
 
 
@@ -266,6 +279,7 @@ STAGE_TERMS: tuple[Callable, ...] = (
     tilt_limit_cost,
     waypoint_cost,
     running_pos_cost,
+    final_command_cost,
 )
 TERMINAL_TERMS: tuple[Callable, ...] = (goal_cost,)
 
@@ -341,6 +355,26 @@ def violations(model: Model, p: Problem, sol: Solution) -> dict:
         "command_above_max": float(jnp.max(jnp.maximum(us - p.u_max, 0.0))),
         "rate_over_limit_rad_s": float(jnp.max(jnp.maximum(jnp.abs(xs[:, 10:13]) - p.max_rate[None, :], 0.0))),
         "tilt_over_limit_rad": float(jnp.max(jnp.maximum(jnp.arccos(jnp.clip(cos_tilt, -1, 1)) - p.max_tilt, 0.0))),
+    }
+
+
+def hold_after(model: Model, params: Params, p: Problem, sol: Solution, duration: float = 0.5) -> dict:
+    """What the end of a solution holds: the final rotor speeds and the last commands as fractions of the
+    hover command, and where the vehicle goes when it keeps the last commands for ``duration`` s from the
+    final state (position drift in m, attitude change in degrees). A solution whose goal is a hover (with
+    ``goal_rotor`` > 0) stays put; one without that terminal condition may meet the goal at the last instant
+    only."""
+    xs, us = sol.states, sol.commands
+    final = vec_to_state(xs[-1], model.num_rotors)
+    steps = max(int(round(duration / float(p.dt))), 1)
+    held = rollout(model, params, final, us[-1], p.dt, num_steps=steps, trajectory=False)
+    dq = jnp.abs(jnp.dot(held.quat, final.quat))
+    return {
+        "rotor_over_hover": [float(v) for v in xs[-1, 13:] / p.u_hover],
+        "last_command_over_hover": [float(v) for v in us[-1] / p.u_hover],
+        "hold_seconds": steps * float(p.dt),
+        "hold_drift_m": float(jnp.linalg.norm(held.pos - final.pos)),
+        "hold_attitude_change_deg": float(2.0 * jnp.degrees(jnp.arccos(jnp.clip(dq, 0.0, 1.0)))),
     }
 
 
@@ -941,6 +975,12 @@ def tracked_commands(model: Model, params: Params, p: Problem, poly: "PiecewiseP
 # --------------------------------------------------------------------------
 
 
+#: The flip's terminal weight on the rotors at hover (:class:`Weights`' ``goal_rotor``): without it iLQR ends the
+#: flip with the rotors at 85-90 % of hover and the last commands at 73-82 % of hover thrust, unequal left and
+#: right, a state that the commands do not hold.
+GOAL_ROTOR = 30.0
+
+
 def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, Array]:
     """A shipped task and its warm start: ``"goto"``, ``"waypoints"`` or ``"flip"``.
 
@@ -1010,8 +1050,11 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
             dt=dt,
             goal_pos=np.asarray(x0.pos),
             waypoints=wps,
-            cost_weights=weights(goal_pos=300.0, goal_vel=30.0, goal_att=100.0, goal_omega=3.0, waypoint_att=30.0),
+            cost_weights=weights(
+                goal_pos=300.0, goal_vel=30.0, goal_att=100.0, goal_omega=3.0, goal_rotor=GOAL_ROTOR, waypoint_att=30.0
+            ),
             max_rate=(30.0, 10.0, 10.0),
+            max_tilt=math.pi,  # the manoeuvre asks to be upside down: no tilt limit inside it
             **kw,
         )
         return prob, flip_warm_start(model, params, prob, t_mid, spread)

@@ -39,7 +39,15 @@ def test_flip_ends_in_hover_after_one_full_turn_within_bounds(flip):
     assert np.abs(xs[:, 6]).min() < 0.1  # it was upside down (|w| = cos(angle/2) < 0.1: within 11 degrees)
     u = np.asarray(sol.commands)
     assert u.min() >= float(PARAMS.u_min) and u.max() <= float(PARAMS.u_max)
-    assert T.violations(MODEL, p, sol)["command_above_max"] == 0.0
+    viol = T.violations(MODEL, p, sol)
+    assert viol["command_above_max"] == 0.0
+    assert viol["tilt_over_limit_rad"] == 0.0  # the flip asks to be upside down: no tilt limit inside it
+    # The end holds: rotors and the last commands at hover, and holding them keeps the vehicle where it is
+    # (without the terminal rotor condition: rotors at 85-90 %, last commands 73-82 % of hover thrust).
+    held = T.hold_after(MODEL, PARAMS, p, sol)
+    np.testing.assert_allclose(held["rotor_over_hover"], 1.0, atol=0.02)
+    np.testing.assert_allclose(held["last_command_over_hover"], 1.0, atol=0.02)
+    assert held["hold_drift_m"] < 0.01 and held["hold_attitude_change_deg"] < 2.0
 
 
 def test_ilqr_and_shooting_reduce_the_cost_and_agree():
