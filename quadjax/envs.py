@@ -339,8 +339,9 @@ class QuadEnv(brax_base.Env):
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(vehicle)]))
         upright = look.rot[2, 2] > 0.0  # body z axis above the horizontal plane
         crashed = (look.distance > self.max_distance) | ~upright | ~finite | bad_action
-        if self._has_terminal:
-            crashed = crashed | self._terminal(qs, nqs)
+        own = self._terminal(qs, nqs)
+        if own is not None:
+            crashed = crashed | own
         reward = jnp.where(crashed, -self.weights.crash, self._reward(nqs, look, a, qs.action))
         # A non-finite state ends the episode; its observation is replaced by zeros so that
         # the learner never sees NaN (the episode is over and reset by the wrapper).
@@ -380,13 +381,9 @@ class QuadEnv(brax_base.Env):
         """``(vehicle state, target (3,), phase ())`` of a new episode."""
         raise NotImplementedError
 
-    def _terminal(self, qs: QuadState, nqs: QuadState) -> Array:
-        """A task's own crash condition on the step from ``qs`` to ``nqs`` (only where a subclass defines it)."""
-        return jnp.zeros((), bool)
-
-    @property
-    def _has_terminal(self) -> bool:
-        return type(self)._terminal is not QuadEnv._terminal
+    def _terminal(self, qs: QuadState, nqs: QuadState) -> Optional[Array]:
+        """A task's own crash condition on the step from ``qs`` to ``nqs``; None: the task has none."""
+        return None
 
     def reference(self, qs: QuadState) -> tuple[Array, Array]:
         """Reference position and velocity (world frame) at ``qs.time``."""
@@ -639,15 +636,19 @@ def _in_ball(rng: Array, radius: float, dtype: Any) -> Array:
     return r * _unit_vector(k_dir, dtype)
 
 
-#: :class:`TakeOff`'s default ground: softer than Ground()'s 30 Hz, for the environments' 5 ms physics step.
+#: The default ground of :class:`TakeOff` and :class:`Land`: softer than Ground()'s 30 Hz, for the environments'
+#: 5 ms physics step.
 TAKEOFF_GROUND = Ground(frequency=15.0)
 
 
 class _OnGround(QuadEnv):
     """A :class:`QuadEnv` over a ground plane at z = 0 (:class:`quadjax.model.Ground`), checked stable for the
-    physics step; ``rest_z`` is where a vehicle at rest sits (the plane's static penetration)."""
+    physics step; ``rest_z`` is where a vehicle at rest sits (the plane's static penetration), ``height`` the
+    task's height above the plane."""
 
-    def __init__(self, preset_name: str, ground: Optional[Ground], start_radius: float, **kwargs: Any):
+    def __init__(self, preset_name: str, ground: Optional[Ground], start_radius: float, height: float, **kwargs: Any):
+        if not (math.isfinite(height) and height > 0):
+            raise ValueError(f"height = {height!r}: expected a height > 0 m")
         super().__init__(preset_name, **kwargs)
         ground = TAKEOFF_GROUND if ground is None else ground
         if not isinstance(ground, Ground):
@@ -663,7 +664,7 @@ class _OnGround(QuadEnv):
         if not (math.isfinite(start_radius) and start_radius >= 0):
             raise ValueError(f"start_radius = {start_radius!r}: expected a radius >= 0 m")
         self.model = self.model.replace(ground=ground)
-        self.start_radius = float(start_radius)
+        self.start_radius, self.height = float(start_radius), float(height)
         self.rest_z = rest_height(ground, float(self.nominal.gravity))  # per unit mass: the same for every mass
 
 
@@ -697,10 +698,8 @@ class TakeOff(_OnGround):
     ):
         if not (isinstance(air_starts, (int, float)) and 0.0 <= air_starts <= 1.0):
             raise ValueError(f"air_starts = {air_starts!r}: expected a fraction of episodes in [0, 1]")
-        if not (math.isfinite(height) and height > 0):
-            raise ValueError(f"height = {height!r}: expected a height > 0 m")
-        super().__init__(preset_name, ground, start_radius, **kwargs)
-        self.air_starts, self.height = float(air_starts), float(height)
+        super().__init__(preset_name, ground, start_radius, height, **kwargs)
+        self.air_starts = float(air_starts)
 
     def _initial(self, rng, params):
         target = jnp.array([0.0, 0.0, self.height], self.dtype)
@@ -744,15 +743,12 @@ class Land(_OnGround):
         ground: Optional[Ground] = None,
         **kwargs: Any,
     ):
-        if not (math.isfinite(height) and height > 0):
-            raise ValueError(f"height = {height!r}: expected a height > 0 m")
         if not (math.isfinite(touchdown_speed) and touchdown_speed > 0):
             raise ValueError(f"touchdown_speed = {touchdown_speed!r}: expected a speed > 0 m/s")
         if not (math.isfinite(landed_bonus) and landed_bonus >= 0):
             raise ValueError(f"landed_bonus = {landed_bonus!r}: expected a reward >= 0")
-        super().__init__(preset_name, ground, start_radius, **kwargs)
-        self.height, self.touchdown_speed = float(height), float(touchdown_speed)
-        self.landed_bonus = float(landed_bonus)
+        super().__init__(preset_name, ground, start_radius, height, **kwargs)
+        self.touchdown_speed, self.landed_bonus = float(touchdown_speed), float(landed_bonus)
 
     def _initial(self, rng, params):
         target = jnp.array([0.0, 0.0, self.rest_z], self.dtype)
