@@ -6,13 +6,13 @@
 The invariant is the same everywhere: a clear error or a correct result, never a traceback, a hang or a
 silent NaN.
 
-* Readers (:func:`quadjax.logs.load_log`): valid Crazyflie micro-SD logs (format 1 and 2, several event
+* Readers (:func:`quadjax.sysid.logs.load_log`): valid Crazyflie micro-SD logs (format 1 and 2, several event
   streams, the firmware's names including the estimator's angles), CSV and NPZ files, each damaged by one
   to three random mutations (bytes flipped, inserted, deleted or duplicated, the file truncated or
   replaced by noise; for CSV also cells set to ``nan``, ``inf``, ``1e400``, text or nothing, rows shuffled
   or repeated, header names dropped; for NPZ arrays dropped, reshaped, retyped or NaN). A case passes
   when the reader returns a log whose time increases and whose values are finite, or raises
-  :class:`~quadjax.logs.LogError` naming the file; anything else, or a case slower than 5 s, fails.
+  :class:`~quadjax.sysid.logs.LogError` naming the file; anything else, or a case slower than 5 s, fails.
 * Command lines (:func:`quadjax.cli.build_parser` and :func:`quadjax.cli.check_outputs`, the checks made
   before any work): random flags of every subcommand with valid, out-of-range, non-finite and malformed
   values and output paths that are folders, under files or fine. A case passes when it parses or exits
@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quadjax import logs as L
+from quadjax.sysid import logs as L
 
 READER_FORMATS = ("sdlog1", "sdlog2", "csv", "npz")
 

@@ -1,6 +1,6 @@
 """Time to identify parameters from a 60 s, 500 Hz log, compile time apart.
 
-The log is synthetic (``quadjax.synthetic.excitation_flight``: a "true"
+The log is synthetic (``quadjax.sysid.synthetic.excitation_flight``: a "true"
 Crazyflie 2.1 whose C_F, C_M, inertia and motor lag differ from the preset,
 PID + multisine excitation, IMU and motion-capture noise), so the result can
 be checked against the truth. Each configuration is identified twice in the
@@ -31,8 +31,8 @@ import jax.numpy as jnp  # noqa: E402
 from _common import write_json  # noqa: E402
 
 import quadjax as qj  # noqa: E402
-from quadjax import identify as ident  # noqa: E402
-from quadjax.synthetic import excitation_flight  # noqa: E402
+from quadjax.sysid import identification as ident  # noqa: E402
+from quadjax.sysid.synthetic import excitation_flight  # noqa: E402
 
 
 def main(argv=None) -> list[dict]:

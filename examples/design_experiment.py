@@ -1,6 +1,6 @@
 """Design the flight that pins the inertia, then check it in simulation against a figure-8.
 
-1. ``quadjax.design.design`` searches a 20 s position-and-yaw trajectory for
+1. ``quadjax.sysid.experiment_design.design`` searches a 20 s position-and-yaw trajectory for
    the nominal Crazyflie 2.1 (the ``crazyflie21`` preset) that maximises the
    Fisher information of the identification about Ixx, Iyy, Izz and C_M, with
    the thrust coefficient, motor lag, per-flight torque bias, per-motor thrust
@@ -10,7 +10,7 @@
    centre of mass 1-2 mm off, battery sag, coloured gyro vibration, a trim)
    flies that CSV with the cascaded PID, and, for comparison, a closed-loop
    figure-8 of the same length; neither has any excitation added to its rotors.
-3. ``quadjax.identify`` fits both flights with the design's parameter list;
+3. ``quadjax.sysid.identification`` fits both flights with the design's parameter list;
    the errors against the truth are printed side by side.
 
     python examples/design_experiment.py --out out
@@ -28,9 +28,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import quadjax as qj  # noqa: E402
-from quadjax import design as D  # noqa: E402
-from quadjax import identify as I  # noqa: E402
-from quadjax.synthetic import excitation_flight, replica  # noqa: E402
+from quadjax.sysid import experiment_design as D  # noqa: E402
+from quadjax.sysid import identification as I  # noqa: E402
+from quadjax.sysid.synthetic import excitation_flight, replica  # noqa: E402
 
 
 def true_vehicle(nominal: qj.Params) -> qj.Params:

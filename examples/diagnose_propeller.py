@@ -15,9 +15,9 @@ import argparse
 import json
 from pathlib import Path
 
-from quadjax import diagnose as G
 from quadjax.cli import plot_diagnosis
-from quadjax.logs import load_log
+from quadjax.sysid import diagnosis as G
+from quadjax.sysid.logs import load_log
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "crazypad-cf21-defects"
 CASES = {  # flight: (vehicle, references)
@@ -35,7 +35,7 @@ def synthetic_cases() -> dict:
     import jax.numpy as jnp
 
     import quadjax as qj
-    from quadjax.synthetic import Imperfections, excitation_flight
+    from quadjax.sysid.synthetic import Imperfections, excitation_flight
 
     params = qj.preset("crazyflie21", dtype=jnp.float64)
 

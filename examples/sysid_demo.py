@@ -32,10 +32,10 @@ import jax.numpy as jnp  # noqa: E402
 
 import quadjax as qj  # noqa: E402
 from quadjax import cli  # noqa: E402
-from quadjax import identify as ident  # noqa: E402
-from quadjax.logs import write_crazyflie_log  # noqa: E402
 from quadjax.params import pwm_params  # noqa: E402
-from quadjax.synthetic import excitation_flight  # noqa: E402
+from quadjax.sysid import identification as ident  # noqa: E402
+from quadjax.sysid.logs import write_crazyflie_log  # noqa: E402
+from quadjax.sysid.synthetic import excitation_flight  # noqa: E402
 
 
 def true_vehicle() -> qj.Params:

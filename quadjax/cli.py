@@ -172,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, help="write the trajectories to this NPZ file")
     sim.add_argument("--plot", type=Path, help="save a plot of the trajectories to this image file")
 
-    from quadjax.identify import DEFAULT_FIT, FITTABLE, GROUPS, NUISANCE
+    from quadjax.sysid.identification import DEFAULT_FIT, FITTABLE, GROUPS, NUISANCE
 
     ide = sub.add_parser(
         "identify",
@@ -332,8 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", type=Path, help="write the results to this JSON file")
     ev.add_argument("--plot", type=Path, help="save the error against horizon length to this image")
 
-    from quadjax.design import DEFAULT_FIT as DESIGN_FIT
-    from quadjax.design import DEFAULT_INTEREST, Limits
+    from quadjax.sysid.experiment_design import DEFAULT_FIT as DESIGN_FIT
+    from quadjax.sysid.experiment_design import DEFAULT_INTEREST, Limits
 
     lim = Limits()
     des = sub.add_parser(
@@ -826,8 +826,8 @@ def _time_ranges(parser: argparse.ArgumentParser, items: Sequence[str], num_logs
 
 
 def diagnose_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from quadjax import diagnose as dg
-    from quadjax.logs import LogError, describe_variables, load_log
+    from quadjax.sysid import diagnosis as dg
+    from quadjax.sysid.logs import LogError, describe_variables, load_log
 
     mapping = _pairs(parser, args.map, "--map", number=False)
     try:
@@ -915,7 +915,7 @@ def design_command(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     import jax.numpy as jnp
 
     import quadjax as qj
-    from quadjax import design as D
+    from quadjax.sysid import experiment_design as D
 
     try:
         box = _floats(args.box, 3, "--box")
@@ -985,8 +985,8 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from quadjax import evaluate as ev
-    from quadjax.logs import LogError, describe_variables, load_log
+    from quadjax.sysid import evaluation as ev
+    from quadjax.sysid.logs import LogError, describe_variables, load_log
 
     mapping = _pairs(parser, args.map, "--map", number=False)
     ranges = _time_ranges(parser, args.time, len(args.logs))
@@ -1015,9 +1015,9 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     import jax.numpy as jnp
 
     import quadjax as qj
-    from quadjax import identify as ident
-    from quadjax.logs import LogError, describe_variables, load_log
     from quadjax.params import in_command_unit
+    from quadjax.sysid import identification as ident
+    from quadjax.sysid.logs import LogError, describe_variables, load_log
 
     fix = _pairs(parser, args.fix, "--fix", number=True)
     mapping = _pairs(parser, args.map, "--map", number=False)
@@ -1059,7 +1059,7 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         )
         consistency = None
         if args.each and len(logs) > 1:
-            from quadjax.consistency import identify_each
+            from quadjax.sysid.consistency import identify_each
 
             fitted, consistency = identify_each(logs, start, fit, **kw)
             report = consistency.joint
@@ -1380,7 +1380,7 @@ def plot_identification(path: Path, report: Any) -> None:
 
 def plot_evaluation(path: Path, report: Any) -> None:
     """RMSE against horizon length, one panel per metric, one line per set (persistence dashed)."""
-    from quadjax.evaluate import METRICS, PERSISTENCE
+    from quadjax.sysid.evaluation import METRICS, PERSISTENCE
 
     plt = _pyplot()
     keys = [k for k in METRICS if report.sets[PERSISTENCE][k] is not None]

@@ -136,7 +136,7 @@ def test_identify_csv_with_column_mapping_and_units(tmp_path, capsys):
 
     import quadjax as qj
     from quadjax.cli import main
-    from quadjax.synthetic import SensorNoise, excitation_flight
+    from quadjax.sysid.synthetic import SensorNoise, excitation_flight
 
     nominal = qj.preset("crazyflie21", dtype=jnp.float64)
     true = nominal.replace(thrust_coef=nominal.thrust_coef * 1.05)
@@ -189,8 +189,8 @@ def test_identify_each_with_per_log_time_ranges(tmp_path, capsys):
 
     import quadjax as qj
     from quadjax.cli import main
-    from quadjax.logs import save_npz
-    from quadjax.synthetic import SensorNoise, excitation_flight
+    from quadjax.sysid.logs import save_npz
+    from quadjax.sysid.synthetic import SensorNoise, excitation_flight
 
     nominal = qj.preset("crazyflie21", dtype=jnp.float64)
     true = nominal.replace(thrust_coef=nominal.thrust_coef * 1.05)

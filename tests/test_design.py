@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 from _vehicles import NOMINAL, TRUE
 
-from quadjax import design as D
-from quadjax import identify as I
 from quadjax.cli import main
 from quadjax.dynamics import specific_force
 from quadjax.model import Model
 from quadjax.simulate import rollout
-from quadjax.synthetic import SensorNoise, excitation_flight, replica
+from quadjax.sysid import experiment_design as D
+from quadjax.sysid import identification as I
+from quadjax.sysid.synthetic import SensorNoise, excitation_flight, replica
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TRIMS = (np.array([2e-5, -1e-5, 5e-6]), np.array([-2e-5, 1e-5, -5e-6]))

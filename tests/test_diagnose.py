@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from _vehicles import NOMINAL
 
-from quadjax import diagnose as G
-from quadjax import identify as I
 from quadjax import rotations as rot
 from quadjax.cli import main
-from quadjax.logs import LogError, load_log
-from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight
+from quadjax.sysid import diagnosis as G
+from quadjax.sysid import identification as I
+from quadjax.sysid.logs import LogError, load_log
+from quadjax.sysid.synthetic import Imperfections, SensorNoise, excitation_flight
 
 NOISE = SensorNoise(gyro=0.02, accel=0.2, pos=5e-4, quat=5e-3)
 

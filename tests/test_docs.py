@@ -68,4 +68,4 @@ def test_docs_build_strict(tmp_path):
     )
     assert run.returncode == 0, run.stderr[-3000:]
     api = (tmp_path / "site" / "reference" / "sysid" / "index.html").read_text()
-    assert 'id="quadjax.identify.identify"' in api and 'id="quadjax.logs.euler_estimate"' in api
+    assert 'id="quadjax.sysid.identification.identify"' in api and 'id="quadjax.sysid.logs.euler_estimate"' in api

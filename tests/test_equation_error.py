@@ -5,9 +5,9 @@ import pytest
 from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
-from quadjax import equation_error as EE
-from quadjax import identify as I
-from quadjax.synthetic import excitation_flight, replica
+from quadjax.sysid import equation_error as EE
+from quadjax.sysid import identification as I
+from quadjax.sysid.synthetic import excitation_flight, replica
 
 
 def test_exact_on_an_ideal_excited_flight():

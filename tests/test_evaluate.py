@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import quadjax as qj
-from quadjax import evaluate as E
-from quadjax import identify as I
-from quadjax import logs as L
-from quadjax.synthetic import SensorNoise, excitation_flight
+from quadjax.sysid import evaluation as E
+from quadjax.sysid import identification as I
+from quadjax.sysid import logs as L
+from quadjax.sysid.synthetic import SensorNoise, excitation_flight
 
 NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
 TRUE = NOMINAL.replace(

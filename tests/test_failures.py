@@ -170,8 +170,8 @@ def test_optimize_refuses_a_horizon_too_short_for_its_task(capsys):
 def test_identify_refuses_contradictions_and_duplicates(tmp_path, capsys):
     from _vehicles import NOMINAL
 
-    from quadjax import identify as I
-    from quadjax.synthetic import excitation_flight
+    from quadjax.sysid import identification as I
+    from quadjax.sysid.synthetic import excitation_flight
 
     log = excitation_flight(NOMINAL, duration=2.0, seed=3)
     with pytest.raises(ValueError, match=r"fit and fix both name Ixx: a parameter is either fitted or held fixed"):

@@ -8,10 +8,10 @@ import pytest
 from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
-from quadjax import identify as I
-from quadjax import logs as L
 from quadjax.params import pwm_params
-from quadjax.synthetic import SensorNoise, excitation_flight
+from quadjax.sysid import identification as I
+from quadjax.sysid import logs as L
+from quadjax.sysid.synthetic import SensorNoise, excitation_flight
 
 
 def rel_err(fitted, name):

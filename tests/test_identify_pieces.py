@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from quadjax import identify as I
-from quadjax import logs as L
 from quadjax.model import Model
 from quadjax.params import preset, pwm_params
+from quadjax.sysid import identification as I
+from quadjax.sysid import logs as L
 
 START = pwm_params(preset("crazyflie21", dtype=jnp.float64))
 

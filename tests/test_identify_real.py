@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import quadjax as qj
-from quadjax import identify as I
-from quadjax import logs as L
 from quadjax.params import pwm_params
+from quadjax.sysid import identification as I
+from quadjax.sysid import logs as L
 
 NOMINAL = qj.preset("crazyflie21", dtype=jnp.float64)
 
@@ -85,7 +85,7 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
     # better than every literature set; with the 0.05 s disturbance observer it beats persistence on both, open
     # loop only on the yaw flight log16 (measured: log10 1.60 vs 1.10, log16 2.56 vs 2.66 open loop; 0.80 vs 0.95
     # and 1.94 vs 2.73 with the observer; see docs/evaluate.md).
-    from quadjax import evaluate as E
+    from quadjax.sysid import evaluation as E
 
     sets = [E.ParamSet("id15", fitted, delay=report.params["delay"]["value"])]
     presets = [E.load_param_set(p, mass=0.027, command_unit="pwm") for p in sorted(qj.PRESETS)]
@@ -102,7 +102,7 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
 
 def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):
     """ARPL: log15 (roll/pitch) determines Ixx/Iyy, log10 (thrust) does not and says what to fly (log16 too, docs/sysid.md)."""
-    from quadjax.consistency import identify_each
+    from quadjax.sysid.consistency import identify_each
 
     folder = shared_data / "arpl-cf21-imu-pwm"
     logs = [L.load_log(folder / n) for n in ("log10", "log15")]

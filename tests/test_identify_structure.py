@@ -8,13 +8,13 @@ import pytest
 from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
-from quadjax import identify as I
-from quadjax.synthetic import excitation_flight
+from quadjax.sysid import identification as I
+from quadjax.sysid.synthetic import excitation_flight
 
 
 def test_each_log_alone_and_together_reports_the_spread():
     """Two excited flights agree; a hover with no excitation is said not to determine the inertia."""
-    from quadjax.consistency import identify_each
+    from quadjax.sysid.consistency import identify_each
 
     excited = [
         excitation_flight(TRUE, duration=5.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}")
@@ -101,7 +101,7 @@ def test_aerodynamic_moments_are_identified_with_the_inertia():
 
 def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
     """A rotor 10 % weaker than the others (mean-1 scales 1.026, 1.026, 0.923, 1.026), with a trim torque fitted too."""
-    from quadjax.synthetic import Imperfections
+    from quadjax.sysid.synthetic import Imperfections
 
     scales = np.array([1.0, 1.0, 0.9, 1.0]) / 0.975
     log = excitation_flight(

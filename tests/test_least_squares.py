@@ -1,4 +1,4 @@
-"""quadjax.least_squares alone: the objective's weighting, the fit stages, the covariance.
+"""quadjax.sysid.least_squares alone: the objective's weighting, the fit stages, the covariance.
 
 Each against something computed here independently: weighted linear least squares in closed form,
 scipy's trust-region least squares, the textbook covariance formulas.
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import optimize
 
-from quadjax import least_squares as LS
+from quadjax.sysid import least_squares as LS
 
 
 def _linear(xs: dict, ys: dict):

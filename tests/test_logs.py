@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from quadjax import logs as L
+from quadjax.sysid import logs as L
 
 
 def _fast_stream(n=200, rate=500.0, t0=3.0, seed=0):

@@ -12,9 +12,9 @@ import pytest
 from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
-from quadjax import evaluate as E
-from quadjax import identify as I
-from quadjax.synthetic import Imperfections, SensorNoise, excitation_flight, replica
+from quadjax.sysid import evaluation as E
+from quadjax.sysid import identification as I
+from quadjax.sysid.synthetic import Imperfections, SensorNoise, excitation_flight, replica
 
 TRIMS = (np.array([2e-5, -1e-5, 5e-6]), np.array([-2e-5, 1e-5, -5e-6]))
 
@@ -134,7 +134,7 @@ def test_a_misreading_rpm_channel_is_found_and_its_windows_dropped():
     finds those samples (and hardly any healthy one), and identify from measured rotor speeds says so."""
     import dataclasses
 
-    from quadjax.logs import rotor_speed_outliers
+    from quadjax.sysid.logs import rotor_speed_outliers
 
     imp = dataclasses.replace(replica(0), rpm_fault=(2, 2150.0, 2400.0, 1.3))
     noise = SensorNoise(rotor_speed=5.0)

@@ -36,10 +36,10 @@ from quadjax import control
 from quadjax import rotations as rot
 from quadjax.controllers import figure_eight
 from quadjax.dynamics import specific_force
-from quadjax.logs import FlightLog
 from quadjax.model import Model, initial_state
 from quadjax.params import RAD_S_PER_UNIT, Params, has_com_offset, hover_command
 from quadjax.simulate import rollout
+from quadjax.sysid.logs import FlightLog
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +156,7 @@ def excitation_flight(
         a function of the log's times returning a
         :class:`quadjax.controllers.Reference` to track (its position,
         velocity as feed-forward, and yaw), such as
-        :meth:`quadjax.design.Design.reference`.
+        :meth:`quadjax.sysid.experiment_design.Design.reference`.
       seed: everything random derives from it.
       pwm_map: ``(rpm_per_pwm, rpm_offset)``: log the commands as PWM counts,
         ``pwm = (rpm - rpm_offset) / rpm_per_pwm``, as a motor driver that sets

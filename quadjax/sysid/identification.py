@@ -20,7 +20,7 @@ Method (multiple shooting, one least-squares problem):
    position (m), velocity (m/s), attitude (rad, rotation-vector error); in a
    log without quaternions, the logged Euler angles (rad, wrapped) and the
    estimator's world-frame acceleration (m/s²), the windows then starting
-   from the angles (:func:`quadjax.logs.euler_estimate`). Each
+   from the angles (:func:`quadjax.sysid.logs.euler_estimate`). Each
    signal's residuals are divided by its noise level. Windows are batched with
    ``vmap``.
 4. Parameters are optimised in scaled coordinates (positive ones as
@@ -58,7 +58,7 @@ centre-of-mass offset or rotor imbalance), ``acc_bias`` (x, y, z) and
 
 Example (real Crazyflie log, PWM commands, IMU only)::
 
-    log = quadjax.logs.load_log("log15")
+    log = quadjax.sysid.logs.load_log("log15")
     start = quadjax.params.pwm_params(quadjax.preset("crazyflie21", dtype=jnp.float64))
     fitted, report = identify(log, start, ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias"),
                               time_ranges=[(55, 90)])
@@ -79,11 +79,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from quadjax import dynamics, least_squares
+from quadjax import dynamics
 from quadjax import rotations as rot
 from quadjax.dynamics import MAX_DELAY, delay_commands, specific_force
-from quadjax.least_squares import Uncertainty, WeightedResiduals, covariance
-from quadjax.logs import FlightLog, LogError, euler_estimate, interp_quat, ranges_of, rotor_speed_outliers
 from quadjax.model import Model, State
 from quadjax.params import (
     RAD_S_PER_UNIT,
@@ -97,6 +95,9 @@ from quadjax.params import (
     validate_params,
 )
 from quadjax.simulate import rollout
+from quadjax.sysid import least_squares
+from quadjax.sysid.least_squares import Uncertainty, WeightedResiduals, covariance
+from quadjax.sysid.logs import FlightLog, LogError, euler_estimate, interp_quat, ranges_of, rotor_speed_outliers
 
 Array = jax.Array
 
@@ -335,7 +336,7 @@ class Windows:
 
 
 def _starts_from_angles(log: FlightLog) -> bool:
-    """A log without quaternions whose windows can start from its angles (:func:`quadjax.logs.euler_estimate`)."""
+    """A log without quaternions whose windows can start from its angles (:func:`quadjax.sysid.logs.euler_estimate`)."""
     return log.quat is None and (log.acc_world is not None or (log.roll is not None and log.pitch is not None))
 
 
@@ -821,7 +822,7 @@ class IdentificationReport:
       traces: a few held-out windows: ``time`` (k, L), and per signal
         ``measured``, ``fitted``, ``start`` (k, L, 3) -- for plots.
       equation_error: the equation-error cross-check
-        (:func:`quadjax.equation_error.estimate` with the fitted thrust law,
+        (:func:`quadjax.sysid.equation_error.estimate` with the fitted thrust law,
         lag and delay): name -> {"value", "bracket", "correlation", "samples", "unit"}.
       vehicle: every field of the fitted :class:`Params`
         (:func:`quadjax.params.params_to_dict`): what ``quadjax evaluate
@@ -934,7 +935,7 @@ def identify(
     """Fit named parameters of ``params`` to flight logs.
 
     Args:
-      logs: one :class:`~quadjax.logs.FlightLog` or several (same rotors and units).
+      logs: one :class:`~quadjax.sysid.logs.FlightLog` or several (same rotors and units).
       params: the starting point and every parameter not fitted (mass, arm
         length, layout-dependent values...). Its ``command_unit`` must match
         the logs' commands, or be rpm / rad_s for logs that hold measured
@@ -1704,9 +1705,9 @@ def _equation_error_check(
     notes: list,
     **kwargs: Any,
 ) -> dict:
-    """The equation-error estimates beside the fit (:func:`quadjax.equation_error.estimate`), with notes where
+    """The equation-error estimates beside the fit (:func:`quadjax.sysid.equation_error.estimate`), with notes where
     its two regression directions disagree by more than a factor 2."""
-    from quadjax.equation_error import estimate
+    from quadjax.sysid.equation_error import estimate
 
     try:
         out = estimate(logs, fitted, model=the_plan.model, use_rotor_speed=the_plan.use_rotor_speed, **kwargs)

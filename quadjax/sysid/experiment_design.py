@@ -20,11 +20,11 @@ Method:
    log rate ``rate``.
 3. That flight is cut into the identification's windows (``window`` s, the
    measured state at the start, logged commands open loop: the output-error
-   problem of :func:`quadjax.identify.identify`); the sensitivities ``J`` of
+   problem of :func:`quadjax.sysid.identification.identify`); the sensitivities ``J`` of
    the gyro and accelerometer over each window to the fitted parameters
    (relative for positive ones, e.g. ``d gyro / d log Ixx``) give the Fisher
    information ``F = Σ Jᵀ J / σ²`` with the sensor noise ``σ`` of
-   :class:`quadjax.synthetic.SensorNoise`, scaled to the whole flight.
+   :class:`quadjax.sysid.synthetic.SensorNoise`, scaled to the whole flight.
 4. The criterion is D_s-optimality: ``log det`` of the information about the
    parameters of ``interest`` with the other fitted ones (thrust coefficient,
    motor lag, the per-flight torque bias) marginalised out (the Schur
@@ -61,13 +61,13 @@ import numpy as np
 import optax
 
 from quadjax import control
-from quadjax import identify as I
 from quadjax.controllers import Reference
 from quadjax.dynamics import specific_force
 from quadjax.model import Model, State, initial_state
 from quadjax.params import Params, validate_params
 from quadjax.simulate import rollout
-from quadjax.synthetic import SensorNoise
+from quadjax.sysid import identification as I
+from quadjax.sysid.synthetic import SensorNoise
 
 Array = jax.Array
 #: The parameters a design is for, unless told otherwise; the other fitted ones are nuisances.
@@ -230,7 +230,7 @@ class Design:
 def read_csv(path: str | Path) -> "Any":
     """A designed CSV as a function of time returning :class:`quadjax.controllers.Reference` (linear interpolation).
 
-    What a user flies: e.g. ``quadjax.synthetic.excitation_flight(params, path=read_csv("design.csv"))``
+    What a user flies: e.g. ``quadjax.sysid.synthetic.excitation_flight(params, path=read_csv("design.csv"))``
     simulates flying it. Raises ``ValueError`` naming the file where columns are missing or not numbers.
     """
     path = Path(path)
@@ -380,7 +380,7 @@ def information(
 
     Each window of ``window`` seconds starts from the true state (rotor speeds
     included) and is simulated open loop with the flight's commands, as
-    :func:`quadjax.identify.identify` does; the sensitivities of its gyro and
+    :func:`quadjax.sysid.identification.identify` does; the sensitivities of its gyro and
     accelerometer samples to ``names`` (relative for positive parameters) are
     weighted by the sensor noise. ``scale`` multiplies the result (e.g. the
     number of times the flight is repeated). ``window_steps`` gives the window
@@ -478,7 +478,7 @@ def design(
       params: the nominal vehicle (what the identification will start from).
       duration: flight length (s), fades included.
       fit: the parameters the identification will fit (names of
-        :data:`quadjax.identify.FITTABLE`, ``torque_bias``); those not in
+        :data:`quadjax.sysid.identification.FITTABLE`, ``torque_bias``); those not in
         ``interest`` are nuisances.
       interest: the parameters the design is for.
       limits: see :class:`Limits`.
@@ -815,7 +815,7 @@ def figure8_standard_errors(
     The yardstick for :func:`design`: the lemniscate of
     :func:`quadjax.controllers.figure_eight` with its velocity as
     feed-forward, heading swinging ±``max_yaw`` rad, the flight of
-    :func:`quadjax.synthetic.excitation_flight` with ``path="figure8"``.
+    :func:`quadjax.sysid.synthetic.excitation_flight` with ``path="figure8"``.
     """
     from quadjax.controllers import figure_eight
 

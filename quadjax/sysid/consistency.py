@@ -21,9 +21,9 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from quadjax.identify import DEFAULT_FIT, DELAY, IdentificationReport, identify, jsonable, nuisance_of
-from quadjax.logs import FlightLog, LogError, ranges_of
 from quadjax.params import Params
+from quadjax.sysid.identification import DEFAULT_FIT, DELAY, IdentificationReport, identify, jsonable, nuisance_of
+from quadjax.sysid.logs import FlightLog, LogError, ranges_of
 
 
 @dataclasses.dataclass
@@ -79,13 +79,13 @@ def identify_each(
 ) -> tuple[Params, ConsistencyReport]:
     """Fit ``fit`` to each log alone and (``joint``) to all together; report the spread across logs.
 
-    ``kwargs`` go to :func:`quadjax.identify.identify` for every fit
+    ``kwargs`` go to :func:`quadjax.sysid.identification.identify` for every fit
     (``time_ranges`` apply to every log). Returns the jointly fitted
     parameters (or, with one log or ``joint=False``, those of the first log
     that could be fitted) and the report.
 
     Raises:
-      ValueError / LogError: as :func:`~quadjax.identify.identify`, when no
+      ValueError / LogError: as :func:`~quadjax.sysid.identification.identify`, when no
         log at all can be fitted.
     """
     logs = list(logs)

@@ -1,4 +1,4 @@
-"""Weighted nonlinear least squares, the way :func:`quadjax.identify.identify` runs it.
+"""Weighted nonlinear least squares, the way :func:`quadjax.sysid.identification.identify` runs it.
 
 Three pieces, each usable and tested on its own (``tests/test_least_squares.py``):
 

@@ -4,7 +4,7 @@ Method (the error-over-a-fixed-horizon protocol of nano-drone system
 identification benchmarks, e.g. Busetto et al. 2025):
 
 1. Each log is put on a uniform grid and cut into back-to-back windows of
-   ``horizon`` seconds (:func:`quadjax.identify.make_windows`: commands held,
+   ``horizon`` seconds (:func:`quadjax.sysid.identification.make_windows`: commands held,
    measurements interpolated, windows on the ground dropped).
 2. Every window starts from the *measured* state at its first sample
    (position, velocity, attitude, body rates; rotor speeds from the motor model
@@ -45,8 +45,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import rotations as rot
-from quadjax.identify import DELAY, jsonable, make_windows, simulate_windows
-from quadjax.logs import FlightLog, LogError
 from quadjax.model import Model
 from quadjax.params import (
     PRESETS,
@@ -59,6 +57,8 @@ from quadjax.params import (
     preset,
     validate_params,
 )
+from quadjax.sysid.identification import DELAY, jsonable, make_windows, simulate_windows
+from quadjax.sysid.logs import FlightLog, LogError
 
 PERSISTENCE = "persistence"
 #: Reported metrics: JSON key, unit, the log signal it needs.

@@ -50,7 +50,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from quadjax.layouts import get_layout
-from quadjax.logs import FlightLog, LogError, lagged
+from quadjax.sysid.logs import FlightLog, LogError, lagged
 
 #: Rotor positions in words, firmware numbering (Crazyflie X layout).
 POSITIONS_X = {1: "front-right", 2: "back-right", 3: "back-left", 4: "front-left"}
@@ -126,7 +126,7 @@ class Diagnosis:
     notes: list
 
     def to_dict(self) -> dict:
-        from quadjax.identify import jsonable
+        from quadjax.sysid.identification import jsonable
 
         return jsonable(dataclasses.asdict(self))
 

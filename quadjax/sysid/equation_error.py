@@ -1,7 +1,7 @@
 """Equation-error estimates of the inertia and the yaw-moment ratio: linear least squares on filtered derivatives.
 
 The classical first step of aircraft system identification, and a cross-check
-of the output-error fit of :func:`quadjax.identify.identify` that involves no
+of the output-error fit of :func:`quadjax.sysid.identification.identify` that involves no
 simulation: Euler's equations per body axis,
 
     Ixx ṗ − (Iyy − Izz) q r = τx + bx,     ṙ = (C_M/Izz) Σ spin_i u_i² + (Ixx − Iyy) p q / Izz + bz,
@@ -32,9 +32,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import dynamics
-from quadjax.logs import FlightLog, ranges_of
 from quadjax.model import Model
 from quadjax.params import RAD_S_PER_UNIT, Params, hover_command
+from quadjax.sysid.logs import FlightLog, ranges_of
 
 
 def savgol_kernel(half: int) -> np.ndarray:
