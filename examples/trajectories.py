@@ -20,7 +20,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import quadjax as qj  # noqa: E402
-from quadjax import controllers as K  # noqa: E402
+from quadjax import control as K  # noqa: E402
 from quadjax import trajopt as T  # noqa: E402
 from quadjax.cli import plot_trajectory  # noqa: E402
 

@@ -7,7 +7,6 @@ except rotor commands, whose unit is ``params.command_unit``.
 
 from quadjax import (
     control,
-    controllers,
     dynamics,
     integrators,
     layouts,
@@ -73,7 +72,6 @@ __all__ = [
     "broadcast_params",
     "cascaded_pid",
     "control",
-    "controllers",
     "dynamics",
     "sysid",
     "trajopt",

@@ -11,7 +11,7 @@ Importing this module registers five environments with brax's registry::
                    (30°) of a hover point, hold it (:class:`Hover`)
 ``quadjax_reach``  start level near the origin, fly to a target drawn
                    uniformly in a ball of ``target_radius`` (1 m) (:class:`Reach`)
-``quadjax_figure8`` track :func:`quadjax.controllers.figure_eight` from a
+``quadjax_figure8`` track :func:`quadjax.control.figure_eight` from a
                    random phase (:class:`Figure8`)
 ``quadjax_takeoff`` start at rest on the ground, motors idle, take off to and
                    hold a point ``height`` (1 m) above (:class:`TakeOff`)
@@ -95,7 +95,7 @@ from brax.envs import base as brax_base
 from quadjax import _components as C
 from quadjax import control, dynamics
 from quadjax._pytree import pytree_dataclass
-from quadjax.controllers import figure_eight
+from quadjax.control import figure_eight
 from quadjax.model import Ground, Model, State, initial_state, rest_height
 from quadjax.params import Params, astype, hover_command, preset, thrust_to_command, validate_params
 from quadjax.simulate import constrain_vehicles, step_components
@@ -500,7 +500,7 @@ class Reach(QuadEnv):
 
 
 class Figure8(QuadEnv):
-    """Track the lemniscate :func:`quadjax.controllers.figure_eight` (``size``
+    """Track the lemniscate :func:`quadjax.control.figure_eight` (``size``
     m, ``period`` s), starting on it at a uniformly random phase, within
     ``start_radius`` m and ``start_tilt`` degrees. The observation appends the
     reference velocity (3)."""

@@ -1,6 +1,6 @@
 """The flat state and step that trajectory optimisation and the linear controllers share.
 
-Below both :mod:`quadjax.trajopt` and :mod:`quadjax.controllers` (neither imports the other at
+Below both :mod:`quadjax.trajopt` and :mod:`quadjax.control` (neither imports the other at
 the top): the 17-vector state ``x = (pos, vel, quat wxyz, omega, rotor)``, one step of the
 quaternion model on it (what ``jax.jacfwd`` linearises), and the reparameterisation of the
 commands that keeps them inside their bounds. ``p`` in :func:`to_command` and

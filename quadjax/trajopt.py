@@ -580,7 +580,7 @@ def ilqr(
       ``(solution, K, k)``: the feedback gains ``K`` (T, n, 17) and
       feed-forwards ``k`` (T, n) of the last backward pass, on ``z``; with
       :func:`to_command` they give the time-varying LQR tracker of
-      :func:`quadjax.controllers.tvlqr`.
+      :func:`quadjax.control.tvlqr`.
     """
     start, iteration, finish = _ilqr_machinery(model, params, p, tol, stage_terms, terminal_terms)
 
@@ -950,12 +950,11 @@ def tracked_commands(model: Model, params: Params, p: Problem, poly: "PiecewiseP
     loop keeps the open-loop-unstable vehicle on it, so the commands are a
     warm start that stays near the reference for the whole horizon.
     """
-    from quadjax import controllers
 
     dt = float(p.dt)
     ts = t0 + dt * np.arange(p.horizon + 1)
     dtype = p.x0.dtype
-    ref = controllers.Reference(
+    ref = control.Reference(
         pos=jnp.asarray(poly(ts), dtype),
         vel=jnp.asarray(poly(ts, 1), dtype),
         acc=jnp.asarray(poly(ts, 2), dtype),
@@ -963,9 +962,9 @@ def tracked_commands(model: Model, params: Params, p: Problem, poly: "PiecewiseP
         yaw=jnp.zeros(len(ts), dtype),
     )
     at = lambda t: jax.tree.map(lambda a: a[jnp.clip(jnp.round(t / dt).astype(jnp.int32), 0, len(ts) - 1)], ref)
-    gains = controllers.geometric_gains(dtype, kr=200.0, kw=25.0)  # tame enough for a 20 ms control period
-    _, us = controllers.track(
-        model, params, controllers.geometric(model, gains), at, vec_to_state(p.x0), dt, p.horizon, substeps=4
+    gains = control.geometric_gains(dtype, kr=200.0, kw=25.0)  # tame enough for a 20 ms control period
+    _, us = control.track(
+        model, params, control.geometric(model, gains), at, vec_to_state(p.x0), dt, p.horizon, substeps=4
     )
     return us
 

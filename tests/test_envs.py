@@ -149,12 +149,12 @@ def test_reach_and_figure8_references():
     f8 = _env(qenvs.Figure8, start_radius=0.0, start_tilt=0.0, randomization=NONE)
     s = f8.reset(KEY)
     t0 = float(s.pipeline_state.phase)
-    ref = qj.controllers.figure_eight(t0, height=0.0)
+    ref = qj.control.figure_eight(t0, height=0.0)
     np.testing.assert_allclose(s.pipeline_state.vehicle.pos, ref.pos, atol=1e-12)
     np.testing.assert_allclose(s.pipeline_state.vehicle.vel, ref.vel, atol=1e-12)
     np.testing.assert_allclose(s.obs[22:25], ref.vel, atol=1e-12)  # reference velocity appended
     s = f8.step(s, jnp.zeros(4))
-    ref = qj.controllers.figure_eight(t0 + 0.02, height=0.0)
+    ref = qj.control.figure_eight(t0 + 0.02, height=0.0)
     np.testing.assert_allclose(s.obs[0:3], s.pipeline_state.vehicle.pos - ref.pos, atol=1e-12)
 
 

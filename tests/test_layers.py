@@ -77,6 +77,28 @@ def test_no_import_cycle_and_no_private_cross_import():
         if n not in state:
             visit(n, [n])
     assert not cycles, cycles
-    # The layer the linear controllers and trajectory optimisation share sits below both.
-    assert "quadjax.trajopt" not in graph["quadjax.controllers"]
-    assert "quadjax.controllers" not in graph["quadjax.linearize"] | graph["quadjax.simulate"]
+    # Core at the bottom, each use case its own package above it: a package imports only the core and
+    # the packages listed for it here (the CLI sits on top of everything).
+    above = {
+        "quadjax.control": {"quadjax.control"},
+        "quadjax.trajopt": {"quadjax.trajopt", "quadjax.control"},
+        "quadjax.sysid": {"quadjax.sysid", "quadjax.control"},
+        "quadjax.envs": {"quadjax.envs", "quadjax.control"},
+    }
+    packages = set(above)
+
+    def package(m):
+        return next((p for p in packages if m == p or m.startswith(p + ".")), None)
+
+    wrong = []
+    for n, deps in graph.items():
+        if n in ("quadjax", "quadjax.cli"):  # the curated top level and the command line sit on top
+            continue
+        own = package(n)
+        allowed = above.get(own, set())
+        for d in deps:
+            if package(d) is not None and package(d) not in allowed:
+                wrong.append(f"{n} imports {d}")
+    assert not wrong, wrong
+    # The layer the linear controllers and trajectory optimisation share sits in the core, below both.
+    assert package("quadjax.linearize") is None

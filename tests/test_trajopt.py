@@ -9,7 +9,7 @@ import pytest
 
 import quadjax as qj
 from quadjax import control
-from quadjax import controllers as K
+from quadjax import control as K
 from quadjax import trajopt as T
 
 MODEL = qj.Model()

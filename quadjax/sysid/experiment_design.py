@@ -61,7 +61,7 @@ import numpy as np
 import optax
 
 from quadjax import control
-from quadjax.controllers import Reference
+from quadjax.control import Reference
 from quadjax.dynamics import specific_force
 from quadjax.model import Model, State, initial_state
 from quadjax.params import Params, validate_params
@@ -166,7 +166,7 @@ class Design:
         return float(self.t[-1])
 
     def reference(self, t: Any = None) -> Reference:
-        """The reference at times ``t`` (default: the design's samples), as :class:`quadjax.controllers.Reference`."""
+        """The reference at times ``t`` (default: the design's samples), as :class:`quadjax.control.Reference`."""
         t = self.t if t is None else np.asarray(t, float)
         r = _reference(
             jnp.asarray(self.coefficients),
@@ -228,7 +228,7 @@ class Design:
 
 
 def read_csv(path: str | Path) -> "Any":
-    """A designed CSV as a function of time returning :class:`quadjax.controllers.Reference` (linear interpolation).
+    """A designed CSV as a function of time returning :class:`quadjax.control.Reference` (linear interpolation).
 
     What a user flies: e.g. ``quadjax.sysid.synthetic.excitation_flight(params, path=read_csv("design.csv"))``
     simulates flying it. Raises ``ValueError`` naming the file where columns are missing or not numbers.
@@ -813,11 +813,11 @@ def figure8_standard_errors(
     """Predicted relative standard errors from a closed-loop figure-8 (with slow yaw) of ``duration`` s.
 
     The yardstick for :func:`design`: the lemniscate of
-    :func:`quadjax.controllers.figure_eight` with its velocity as
+    :func:`quadjax.control.figure_eight` with its velocity as
     feed-forward, heading swinging ±``max_yaw`` rad, the flight of
     :func:`quadjax.sysid.synthetic.excitation_flight` with ``path="figure8"``.
     """
-    from quadjax.controllers import figure_eight
+    from quadjax.control import figure_eight
 
     model = Model() if model is None else model
     names = I.expand_names(list(fit), model.num_rotors)

@@ -34,7 +34,7 @@ import numpy as np
 
 from quadjax import control
 from quadjax import rotations as rot
-from quadjax.controllers import figure_eight
+from quadjax.control import figure_eight
 from quadjax.dynamics import specific_force
 from quadjax.model import Model, initial_state
 from quadjax.params import RAD_S_PER_UNIT, Params, has_com_offset, hover_command
@@ -154,7 +154,7 @@ def excitation_flight(
         as feed-forward, heading swinging ±``max_yaw`` over 6 s: the
         closed-loop figure-8s and slow yaw of a real identification flight), or
         a function of the log's times returning a
-        :class:`quadjax.controllers.Reference` to track (its position,
+        :class:`quadjax.control.Reference` to track (its position,
         velocity as feed-forward, and yaw), such as
         :meth:`quadjax.sysid.experiment_design.Design.reference`.
       seed: everything random derives from it.
