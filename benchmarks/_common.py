@@ -17,7 +17,7 @@ def add_xla_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--default-xla",
         action="store_true",
-        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options",
+        help="do not apply quadjax.tune_cpu() nor quadjax's per-compilation options",
     )
     parser.add_argument(
         "--devices",
@@ -30,19 +30,19 @@ def add_xla_arguments(parser: argparse.ArgumentParser) -> None:
 def apply_xla_arguments(args: argparse.Namespace) -> None:
     """Set XLA_FLAGS from the arguments (before JAX's first computation) and print them."""
     if not args.default_xla:
-        qj.xla_cpu.tune(host_devices=args.devices if args.devices > 1 else None)
+        qj.tune_cpu(host_devices=args.devices if args.devices > 1 else None)
     elif args.devices > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         flag = f"--xla_force_host_platform_device_count={args.devices}"
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
     print(
         f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"
-        + ("" if args.default_xla else "; quadjax's per-compilation options: quadjax.xla_cpu.compiler_options(model)")
+        + ("" if args.default_xla else "; quadjax's per-compilation options: quadjax.compiler_options(model)")
     )
 
 
 def compiler_options(model: Any, default_xla: bool = False) -> dict[str, Any]:
     """quadjax's per-compilation XLA options for ``model`` ({} with ``--default-xla``)."""
-    return {} if default_xla else qj.xla_cpu.compiler_options(model)
+    return {} if default_xla else qj.compiler_options(model)
 
 
 def compile_and_time(fn: Callable, args: tuple, repeats: int, compiler_options: dict | None = None) -> dict[str, Any]:

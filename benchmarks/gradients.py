@@ -39,7 +39,7 @@ def main(argv=None) -> dict:
     parser.add_argument(
         "--default-xla",
         action="store_true",
-        help="do not apply quadjax.xla_cpu.tune() nor quadjax's per-compilation options",
+        help="do not apply quadjax.tune_cpu() nor quadjax's per-compilation options",
     )
     args = parser.parse_args(argv)
     args.devices = 1

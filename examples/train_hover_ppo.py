@@ -38,7 +38,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo
 
 from quadjax import envs as qenvs
-from quadjax.export import export_policy_c
+from quadjax.envs.export import export_policy_c
 
 #: PPO settings used by the example (brax's ``ppo.train`` keywords).
 PPO_CONFIG = dict(

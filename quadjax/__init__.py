@@ -13,8 +13,9 @@ from quadjax import (
     rotations,
     sysid,
     trajopt,
-    xla_cpu,
 )
+from quadjax._xla_cpu import compiler_options
+from quadjax._xla_cpu import tune as tune_cpu
 from quadjax.control import Controller, PIDGains, Setpoint, cascaded_pid, setpoint
 from quadjax.integrators import Tableau
 from quadjax.layouts import QUAD_PLUS, QUAD_X, Layout
@@ -38,7 +39,7 @@ from quadjax.params import (
     thrust_to_command,
     validate_params,
 )
-from quadjax.simulate import (
+from quadjax.simulation import (
     GimbalLockError,
     SimulationWarning,
     rollout,
@@ -70,6 +71,7 @@ __all__ = [
     "Tableau",
     "attitude_quat",
     "broadcast_params",
+    "compiler_options",
     "cascaded_pid",
     "control",
     "dynamics",
@@ -90,9 +92,9 @@ __all__ = [
     "specialize",
     "step",
     "thrust_to_command",
+    "tune_cpu",
     "vehicle_mesh",
     "to_quaternion_state",
     "validate_params",
     "world_velocity",
-    "xla_cpu",
 ]

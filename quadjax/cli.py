@@ -536,9 +536,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, float]) -> int:
-    from quadjax import xla_cpu
+    from quadjax import tune_cpu
 
-    xla_cpu.tune(host_devices=args.devices if args.devices > 1 else None)  # before the first computation
+    tune_cpu(host_devices=args.devices if args.devices > 1 else None)  # before the first computation
     import jax
 
     if args.x64:
@@ -652,7 +652,7 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         mesh = qj.vehicle_mesh()
         params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
     # the batched open-loop rollout is simulate's workload: compile it with simulate's options
-    options = qj.xla_cpu.compiler_options(model) if args.open_loop else {}
+    options = qj.compiler_options(model) if args.open_loop else {}
     t0 = time.perf_counter()
     compiled = run.lower(params, states).compile(compiler_options=options or None)
     compile_s = time.perf_counter() - t0

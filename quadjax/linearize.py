@@ -18,7 +18,7 @@ from quadjax import _components as C
 from quadjax import dynamics
 from quadjax.model import Model, State
 from quadjax.params import Params
-from quadjax.simulate import step_components
+from quadjax.stepping import step_components
 
 Array = jax.Array
 

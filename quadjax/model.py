@@ -22,6 +22,8 @@ from quadjax.layouts import QUAD_X, Layout, get_layout
 from quadjax.params import Params, hover_command
 
 FORMULATIONS = ("quaternion", "euler", "body")
+#: How a model's step compiles (``Model.impl``).
+IMPLS = ("auto", "plain", "xla_cpu")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +145,12 @@ class Model:
         (pitch within about 0.6° of ±90° for the default 1e-2).
       ground: a :class:`Ground` plane (``True``: the default one at z = 0),
         or None (the default: no floor, zero cost).
+      impl: how the step compiles (the results are the same): ``"auto"`` (the
+        default) uses quadjax's code generation for XLA's CPU backend where
+        JAX's default backend is the CPU (:mod:`quadjax._xla_cpu`: a fenced
+        step for large batches of multi-stage integrators, per-compilation
+        options and a paired loop for one-stage ones) and the plain step
+        elsewhere; ``"plain"`` never uses it; ``"xla_cpu"`` always does.
     """
 
     layout: Layout = QUAD_X
@@ -156,6 +164,7 @@ class Model:
     com_offset: bool = False
     gimbal_tol: float = 1e-2
     ground: Optional[Ground] = None
+    impl: str = "auto"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "layout", get_layout(self.layout))
@@ -176,6 +185,8 @@ class Model:
             raise ValueError(f"Model.com_offset = {self.com_offset!r}, expected True or False")
         if not 0.0 < float(self.gimbal_tol) < 1.0:
             raise ValueError(f"Model.gimbal_tol = {self.gimbal_tol!r}, expected a number in (0, 1)")
+        if self.impl not in IMPLS:
+            raise ValueError(f"Model.impl = {self.impl!r}, expected one of {IMPLS}")
 
     @property
     def num_rotors(self) -> int:

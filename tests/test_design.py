@@ -19,7 +19,7 @@ from _vehicles import NOMINAL, TRUE
 from quadjax.cli import main
 from quadjax.dynamics import specific_force
 from quadjax.model import Model
-from quadjax.simulate import rollout
+from quadjax.simulation import rollout
 from quadjax.sysid import experiment_design as D
 from quadjax.sysid import identification as I
 from quadjax.sysid.synthetic import SensorNoise, excitation_flight, replica

@@ -420,7 +420,7 @@ def test_train_hover_example_runs(tmp_path):
 
 
 def test_gymnasium_vector_env_same_step_autoreset():
-    gym_vector = pytest.importorskip("quadjax.gym_vector", reason="gymnasium is in the rl extra")
+    gym_vector = pytest.importorskip("quadjax.envs.gym_vector", reason="gymnasium is in the rl extra")
     from gymnasium.vector import AutoresetMode
 
     venv = gym_vector.GymVectorEnv(
@@ -453,7 +453,7 @@ def test_gymnasium_vector_env_same_step_autoreset():
 def test_gymnasium_vector_env_next_step_autoreset_under_gymnasiums_wrappers():
     """The default, NEXT_STEP: the finishing step returns the last observation, the next one the reset (reward 0,
     no flags, action ignored); gymnasium's own vector wrappers accept it and count the episodes."""
-    gym_vector = pytest.importorskip("quadjax.gym_vector", reason="gymnasium is in the rl extra")
+    gym_vector = pytest.importorskip("quadjax.envs.gym_vector", reason="gymnasium is in the rl extra")
     from gymnasium.vector import AutoresetMode
     from gymnasium.wrappers import vector as W
 

@@ -19,7 +19,7 @@ from brax.training.acme import running_statistics, specs  # noqa: E402
 from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
 
 from quadjax import envs as qenvs  # noqa: E402
-from quadjax.export import export_policy_c, policy_c_source  # noqa: E402
+from quadjax.envs.export import export_policy_c, policy_c_source  # noqa: E402
 from quadjax.params import thrust_to_command  # noqa: E402
 
 HARNESS = r"""

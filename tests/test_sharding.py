@@ -46,7 +46,7 @@ SCRIPT = textwrap.dedent(
     else:
         raise AssertionError("expected a ValueError")
     # Euler with more than 128 vehicles per device: simulate's two-steps-per-iteration loop, sharded.
-    from quadjax.simulate import _vehicles_per_device
+    from quadjax.simulation import _vehicles_per_device
     euler = qj.Model(integrator="euler")
     n2 = 4 * 130
     p2 = qj.broadcast_params(base, n2).replace(mass=base.mass * jnp.linspace(0.9, 1.1, n2))

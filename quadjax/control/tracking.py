@@ -10,7 +10,7 @@ import jax.numpy as jnp
 from quadjax.control.pid import Controller
 from quadjax.model import Model, State
 from quadjax.params import Params
-from quadjax.simulate import rollout
+from quadjax.simulation import rollout
 
 Array = jax.Array
 

@@ -65,7 +65,7 @@ from quadjax.control import Reference
 from quadjax.dynamics import specific_force
 from quadjax.model import Model, State, initial_state
 from quadjax.params import Params, validate_params
-from quadjax.simulate import rollout
+from quadjax.simulation import rollout
 from quadjax.sysid import identification as I
 from quadjax.sysid.synthetic import SensorNoise
 

@@ -94,7 +94,7 @@ from quadjax.params import (
     params_to_dict,
     validate_params,
 )
-from quadjax.simulate import rollout
+from quadjax.simulation import rollout
 from quadjax.sysid import least_squares
 from quadjax.sysid.least_squares import Uncertainty, WeightedResiduals, covariance
 from quadjax.sysid.logs import FlightLog, LogError, euler_estimate, interp_quat, ranges_of, rotor_speed_outliers

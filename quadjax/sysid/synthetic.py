@@ -38,7 +38,7 @@ from quadjax.control import figure_eight
 from quadjax.dynamics import specific_force
 from quadjax.model import Model, initial_state
 from quadjax.params import RAD_S_PER_UNIT, Params, has_com_offset, hover_command
-from quadjax.simulate import rollout
+from quadjax.simulation import rollout
 from quadjax.sysid.logs import FlightLog
 
 

@@ -1,7 +1,7 @@
 """A gymnasium ``VectorEnv`` over a quadjax brax environment, for torch-based RL libraries.
 
     from quadjax.envs import Hover
-    from quadjax.gym_vector import GymVectorEnv
+    from quadjax.envs.gym_vector import GymVectorEnv
 
     venv = GymVectorEnv(Hover(), num_envs=1024, episode_length=200, seed=0)
     obs, info = venv.reset()                       # numpy (1024, 22) float32

@@ -23,10 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import _components as C
-from quadjax import dynamics, xla_cpu
-from quadjax.integrators import explicit_rk, get_integrator
+from quadjax import _xla_cpu
 from quadjax.model import STATE_TYPES, AnyState, Model
 from quadjax.params import FIELD_SHAPES, Params, has_aero_moments, has_com_offset, validate_params
+from quadjax.stepping import finish, plain_step, stepper
 
 Array = jax.Array
 
@@ -61,60 +61,6 @@ def _check_structure(model: Model, params: Params, state: AnyState, command: Arr
         model.thrust == "quadratic" or model.drag == "diagonal" or not model.aero_moments or not model.com_offset
     ) and _specializable(params):
         specialize(model, params)  # raises where params contradict the model
-
-
-def step_components(
-    model: Model,
-    p: Any,
-    state: Any,
-    command: tuple,
-    dt: Any,
-    ext_force=None,
-    ext_torque=None,
-    normalize_input: bool = True,
-) -> Any:
-    """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`).
-
-    The component stepper every loop is built from: :func:`rollout` and :func:`simulate` here, the
-    brax environments (:mod:`quadjax.envs`) and the flat step of trajectory optimisation
-    (:func:`quadjax.linearize.flat_step`). ``p`` is :func:`quadjax.dynamics.component_params` of the
-    parameters, ``command`` a tuple of the rotors' commands.
-
-    The quaternion is renormalised on the way *in* (Dorsey's notes §G), so every step
-    integrates from a unit quaternion while the loop carry may hold the
-    unnormalised result of the previous step: the same arithmetic as
-    normalising after each step, without a separate pass over memory.
-    Callers normalise what they hand out (:func:`_finish`); :func:`step`,
-    whose output is always normalised, skips the entry normalisation (doing
-    both would chain two normalisations per step, which XLA's CPU fusion
-    emitters handle very badly inside user loops).
-    """
-    if normalize_input and hasattr(state, "quat"):
-        state = state.replace(quat=C.normalize(state.quat))
-    profile = dynamics.motor_profile_components(model, p, state.rotor, command)
-
-    def field(c: float, y: Any) -> Any:
-        rotor, rotor_rate = profile(c, dt)
-        return dynamics.vector_field_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
-
-    y = state.replace(rotor=None)
-    integrator = get_integrator(model.integrator)
-    if integrator == "semi_implicit":
-        rotor, rotor_rate = profile(0.0, dt)
-        r = dynamics.rates_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
-        y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in r.items()})
-        kin = dynamics.kinematics_components(model, y)
-        y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in kin.items()})
-    else:
-        y = explicit_rk(integrator, field, y, dt)
-    return y.replace(rotor=profile(1.0, dt)[0])
-
-
-def _finish(state: Any, stack: bool = False) -> Any:
-    """Normalise the quaternion of a component state and pack it into arrays."""
-    if hasattr(state, "quat"):
-        state = state.replace(quat=C.normalize(state.quat))
-    return C.pack_tree(state, stack=stack)
 
 
 def step(
@@ -154,79 +100,13 @@ def step(
 
     Linearising (``jax.vmap(jax.jacfwd(step))`` along a trajectory) is very
     slow on CPU through the packed output state; use
-    :func:`quadjax.trajopt.flat_step`, the same step on a flat vector, for that.
+    :func:`quadjax.linearize.flat_step`, the same step on a flat vector, for that.
     """
     _check_structure(model, params, state, command)
     command = jnp.asarray(command, dtype=state.rotor.dtype)
-    if jax.default_backend() == "cpu" and not xla_cpu.one_stage(model):
-        return _fenced_step(model, params, state, command, dt, ext_force, ext_torque)
-    return _plain_step(model, params, state, command, dt, ext_force, ext_torque)
-
-
-def _plain_step(model, params, state, command, dt, ext_force, ext_torque):
-    return _finish(_step_to_components(model, params, state, command, dt, ext_force, ext_torque))
-
-
-def _step_to_components(model, params, state, command, dt, ext_force, ext_torque):
-    one = _stepper(model, params, dt, ext_force, ext_torque)
-    return one(C.unpack_tree(state), C.unpack(command), normalize_input=False)
-
-
-# Batches from this size on take the conditional in _fenced_step. RK4, M
-# vehicle-steps/s with / without it, step in a user's scan: N = 16: 1.9 / 3.2,
-# 64: 5.8 / 3.3, 128: 3.9 / 4.5, 256: 5.5 / 4.6, 4096: 19.6 / 7.1; closed loop
-# with the cascaded PID: 16: 2.0 / 2.2, 128: 3.4 / 2.6, 4096: 10.7 / 4.9. Below
-# a few hundred vehicles XLA's choices vary; above, the conditional wins.
-_FENCE_MIN_BATCH = 129
-
-
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _fenced_step(model, params, state, command, dt, ext_force, ext_torque):
-    """:func:`step` for multi-stage integrators on CPU; batched, its arithmetic sits behind a conditional.
-
-    The packed state a step returns (``pos`` (3,), ``quat`` (4,), ...) goes
-    into the next step, in a closed loop through the controller. XLA fuses
-    each packed output with the whole multi-stage step that computes it,
-    which its CPU emitters turn into slow strided code (RK4, N = 4096: 7.1 M
-    vehicle-steps/s in a user's scan, 4.9 M with the cascaded PID). Behind a
-    conditional XLA cannot fold, both branches this same computation, the
-    step's results are written once as whole components and packed after
-    (19.6 M and 10.7 M/s). The predicate reads one rotor speed of the state
-    (``r == r``; a loop-invariant one, such as a held command, is hoisted and
-    the fence lost); false (NaN) takes the other branch, which computes the
-    same, so the result never depends on it. Unbatched, or for up to 128
-    vehicles, the conditional costs as much as it saves or more: a
-    ``custom_vmap`` rule, which sees the batch size, decides. Derivatives are
-    those of the plain step.
-    """
-    return _batchable_step(model)(params, state, command, dt, ext_force, ext_torque)
-
-
-@_fenced_step.defjvp
-def _fenced_step_jvp(model, primals, tangents):
-    return jax.jvp(functools.partial(_plain_step, model), primals, tangents)
-
-
-@functools.lru_cache(maxsize=None)
-def _batchable_step(model: Model) -> Any:
-    @jax.custom_batching.custom_vmap
-    def one(params, state, command, dt, ext_force, ext_torque):
-        return _plain_step(model, params, state, command, dt, ext_force, ext_torque)
-
-    @one.def_vmap
-    def batched(axis_size, in_batched, params, state, command, dt, ext_force, ext_torque):
-        args = (params, state, command, dt, ext_force, ext_torque)
-        axes = tuple(jax.tree.map(lambda b: 0 if b else None, in_batched))
-        if axis_size < _FENCE_MIN_BATCH:
-            out = jax.vmap(functools.partial(_plain_step, model), in_axes=axes)(*args)
-        else:
-            # the step's components behind the conditional, packed after it
-            fn = jax.vmap(functools.partial(_step_to_components, model), in_axes=axes)
-            r = state.rotor.reshape(-1)[0]
-            out = jax.vmap(_finish)(jax.lax.cond(r == r, fn, fn, *args))
-        return out, jax.tree.map(lambda _: True, out)
-
-    return one
+    if _xla_cpu.fences(model):
+        return _xla_cpu.fenced_step(model, params, state, command, dt, ext_force, ext_torque)
+    return plain_step(model, params, state, command, dt, ext_force, ext_torque)
 
 
 def rollout(
@@ -242,7 +122,6 @@ def rollout(
     unroll: int = 1,
     ext_force: Optional[Array] = None,
     ext_torque: Optional[Array] = None,
-    _paired: bool = False,
 ) -> AnyState:
     """Simulate one vehicle over a command sequence with ``lax.scan``.
 
@@ -279,7 +158,7 @@ def rollout(
         if commands.shape[0] < 1:
             raise ValueError(f"commands has shape {commands.shape}: no time steps (T = 0)")
         _check_structure(model, params, state, commands[0])
-    one = _stepper(model, params, dt, ext_force, ext_torque)
+    one = stepper(model, params, dt, ext_force, ext_torque)
     if checkpoint:
         one = jax.checkpoint(one)
     held = C.unpack(commands) if num_steps is not None else None
@@ -289,55 +168,9 @@ def rollout(
         return s, (s if trajectory else None)
 
     xs = None if num_steps is not None else C.unpack(commands)
-    if _paired and held is not None and not trajectory and not checkpoint and unroll == 1:
-        return _finish(_held_loop(model, num_steps, params, C.unpack_tree(state), held, dt, ext_force, ext_torque))
     final, traj = jax.lax.scan(body, C.unpack_tree(state), xs, length=num_steps, unroll=unroll)
     # Components are stacked over time inside the loop and packed once here.
-    return _finish(traj, stack=True) if trajectory else _finish(final)
-
-
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def _held_loop(
-    model: Model, num_steps: int, params: Params, state: Any, held: tuple, dt: Any, ext_force: Any, ext_torque: Any
-) -> Any:
-    """The final component state after ``num_steps`` steps holding ``held``, two steps per loop iteration.
-
-    The first step of each pair sits behind a conditional that is always
-    taken (``i >= 0`` on the loop index, which XLA does not prove). XLA cannot
-    fuse across it, so the second step reads the first one's outputs instead
-    of the loop-carried state, and the loop needs none of the copies of
-    carried components a one-step body makes: with XLA's classic CPU emitters,
-    batched Euler at N = 4096 runs about 1.3x the vehicle-steps per second.
-    Same arithmetic as one step per iteration. Derivatives (``jvp``, and
-    through it ``grad``) are those of the one-step loop, which differentiates
-    faster than the conditional.
-    """
-    one = _stepper(model, params, dt, ext_force, ext_torque)
-    pairs, odd = divmod(num_steps, 2)
-
-    def body(s, i):
-        s = jax.lax.cond(i >= 0, lambda z: one(z, held), lambda z: z, s)
-        return one(s, held), None
-
-    state, _ = jax.lax.scan(body, state, jnp.arange(pairs))
-    return one(state, held) if odd else state
-
-
-def _stepper(model: Model, params: Params, dt: Any, ext_force: Any, ext_torque: Any) -> Any:
-    """``(component state, component command) -> component state``: one step of ``rollout``'s loop."""
-    ef = None if ext_force is None else C.unpack(jnp.asarray(ext_force))
-    et = None if ext_torque is None else C.unpack(jnp.asarray(ext_torque))
-    p = dynamics.component_params(model, params)
-    return functools.partial(step_components, model, p, dt=dt, ext_force=ef, ext_torque=et)
-
-
-@_held_loop.defjvp
-def _held_loop_jvp(model, num_steps, primals, tangents):
-    def plain(params, state, held, dt, ext_force, ext_torque):
-        one = _stepper(model, params, dt, ext_force, ext_torque)
-        return jax.lax.scan(lambda s, _: (one(s, held), None), state, None, length=num_steps)[0]
-
-    return jax.jvp(plain, primals, tangents)
+    return finish(traj, stack=True) if trajectory else finish(final)
 
 
 def rollout_controlled(
@@ -439,7 +272,7 @@ def simulate(
     :func:`shard_vehicles` need no ``mesh``: the compiler follows them.)
 
     ``compiler_options``: XLA options for this compilation. None (the
-    default) uses :func:`quadjax.xla_cpu.compiler_options` for ``model``
+    default) uses :func:`quadjax.compiler_options` for ``model``
     (on CPU: the emitter that is fastest for the integrator, 512-bit vectors
     on AVX-512; nothing elsewhere); ``{}`` compiles with XLA's defaults.
     Inside a transformation (a user's own ``jax.jit``, ``grad``, ``vmap``)
@@ -474,18 +307,11 @@ def simulate(
         _check_simulate_inputs(model, params, states, commands, dt, num_steps)
     if compiler_options is None:
         platform = mesh.devices.flat[0].platform if mesh is not None else None
-        compiler_options = xla_cpu.compiler_options(model, platform)
-    # XLA's classic CPU emitters vectorise a loop that reads a scalar operand
-    # poorly (Euler with shared parameters and drag: 83 vs 110 M vehicle-steps/s
-    # at N = 4096), so for them shared parameters are broadcast to the fleet
-    # first. Decided from the options even when an outer jit compiles (with
-    # the same options, e.g. ``quadjax.xla_cpu.compiler_options(model)``).
-    expand = compiler_options.get("xla_cpu_use_fusion_emitters") is False
-    # The same emitters run held commands faster two steps per loop iteration
-    # (see _held_loop), except for small batches, whose one-step loop runs on
-    # one thread with little overhead per step (N <= 128 here: 109 vs 46 M
-    # vehicle-steps/s at N = 128, 29 vs 44 at 192, 115 vs 154 at 4096).
-    paired = expand and _vehicles_per_device(states, mesh) > 128
+        compiler_options = _xla_cpu.compiler_options(model, platform)
+    # The CPU code generation's two loop decisions (quadjax._xla_cpu says why): shared parameters
+    # broadcast to the fleet, and held commands two steps per loop iteration.
+    expand = _xla_cpu.classic_emitters(compiler_options)
+    paired = _xla_cpu.pairs_steps(compiler_options, _vehicles_per_device(states, mesh))
     if top:
         model = specialize(model, params)
     fn = _simulate_jit(tuple(sorted(compiler_options.items())) if top else ())
@@ -723,11 +549,22 @@ def _simulate(
         states, commands = constrain_vehicles((states, commands), mesh)
         if params_axis == 0:
             params = constrain_vehicles(params, mesh)
-    fn = functools.partial(
-        rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll, _paired=paired
-    )
+    if paired and num_steps is not None and not trajectory and not checkpoint and unroll == 1:
+        fn = functools.partial(_rollout_in_pairs, num_steps=num_steps)
+    else:
+        fn = functools.partial(
+            rollout, num_steps=num_steps, trajectory=trajectory, checkpoint=checkpoint, unroll=unroll
+        )
     out = jax.vmap(fn, in_axes=(None, params_axis, 0, 0, None))(model, params, states, commands, dt)
     return out if mesh is None else constrain_vehicles(out, mesh)
+
+
+def _rollout_in_pairs(model: Model, params: Params, state: AnyState, command: Array, dt: Any, *, num_steps: int):
+    """:func:`rollout` of a held command to its final state with :func:`quadjax._xla_cpu.paired_loop`."""
+    command = jnp.asarray(command, dtype=state.rotor.dtype)
+    _check_structure(model, params, state, command)
+    out = _xla_cpu.paired_loop(model, num_steps, params, C.unpack_tree(state), C.unpack(command), dt, None, None)
+    return finish(out)
 
 
 def _shard_leading_axis(tree: Any, mesh: jax.sharding.Mesh, axis: str | None, place: Any) -> Any:

@@ -1,4 +1,4 @@
-"""XLA code-generation settings for CPUs.
+"""XLA code-generation settings for CPUs (public as :func:`quadjax.compiler_options` and :func:`quadjax.tune_cpu`).
 
 Two mechanisms:
 
@@ -29,12 +29,12 @@ the arithmetic (no fast-math), and must be in ``XLA_FLAGS`` before JAX creates
 its CPU client, i.e. before the first computation::
 
     import quadjax as qj
-    qj.xla_cpu.tune()      # first thing in the program
+    qj.tune_cpu()      # first thing in the program
 
 On a multi-core CPU, splitting the host into one XLA device per core and
 sharding the vehicle axis over them (:func:`quadjax.shard_vehicles`) runs
 the cores on independent halves of the fleet instead of splitting every
-small kernel between threads: ``tune(host_devices=os.cpu_count())``.
+small kernel between threads: ``tune_cpu(host_devices=os.cpu_count())``.
 """
 
 from __future__ import annotations
@@ -126,8 +126,10 @@ def compiler_options(model: Any = None, platform: Optional[str] = None) -> dict[
     Returns a dict for ``jax.jit(..., compiler_options=...)``, e.g. to compile
     your own loop around :func:`quadjax.rollout` the same way. Options the
     user already set in ``XLA_FLAGS`` are left to the user, and options this
-    jaxlib does not know are dropped.
+    jaxlib does not know are dropped. A model with ``impl="plain"`` gets ``{}``.
     """
+    if model is not None and getattr(model, "impl", "auto") == "plain":
+        return {}
     if platform is None:
         import jax
 
