@@ -33,7 +33,6 @@ times: stable for any ``dt/τ`` and without lowering the method's order.
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 from typing import Any, Callable, Optional
 
 import equinox as eqx
@@ -41,6 +40,7 @@ import jax
 import jax.numpy as jnp
 
 from quadjax import _components as C
+from quadjax._pytree import pytree_dataclass
 from quadjax.model import BodyState, EulerState, Model, State
 from quadjax.params import RAD_S_PER_UNIT, Params
 
@@ -52,8 +52,59 @@ Array = jax.Array
 # --------------------------------------------------------------------------
 
 
-def component_params(model: Model, params: Params) -> SimpleNamespace:
-    """Scalars the hot loop needs, unpacked from ``params`` and pre-scaled.
+@pytree_dataclass
+class ComponentParams:
+    """One vehicle's parameters as the hot loop reads them: scalars (tuples of scalars), pre-scaled.
+
+    Built by :func:`component_params` once per rollout, outside the loop. A field
+    that is ``None`` is a term the model leaves out, dropped at trace time.
+
+    Attributes:
+      ixx, iyy, izz: kg m², principal inertia; ``inv_i``: their inverses.
+      inv_m: 1/kg.
+      thrust_poly: (const N, lin N/unit, C_F N/unit²) per rotor; const and lin
+        ``None`` for ``Model(thrust="quadratic")``.
+      thrust_m: the same per unit mass (m/s² per rotor).
+      drag_m: (3, 3) tuple of drag per unit mass (1/s), body frame; the
+        off-diagonal entries ``None`` for ``Model(drag="diagonal")``.
+      drag_axes: ``Model(drag="diagonal")`` only: ``(dx, dy - dx, dz - dx)``
+        of the diagonal (the world-frame form of the diagonal drag).
+      lever_x, lever_y: arm length over Ixx, Iyy (1/(kg m)); ``moment_z``:
+        C_M over Izz.
+      coupling: Euler's-equations ratios ``((Izz - Iyy)/Ixx, (Ixx - Izz)/Iyy,
+        (Iyy - Ixx)/Izz)``.
+      inv_tau_up, inv_tau_down: 1/s, the motor lag's rates.
+      g: m/s².
+      gyro: rotor inertia times rad/s per command unit (``Model(gyroscopic=True)``).
+      aero: (rate damping per unit inertia (3,), velocity moment per unit
+        inertia (3, 3)) (``Model(aero_moments=True)``).
+      com: torque per unit inertia per specific thrust, ``(-c_y m/Ixx, c_x m/Iyy)``
+        (``Model(com_offset=True)``).
+    """
+
+    ixx: Any
+    iyy: Any
+    izz: Any
+    inv_i: tuple
+    inv_m: Any
+    thrust_poly: tuple
+    thrust_m: tuple
+    drag_m: tuple
+    lever_x: Any
+    lever_y: Any
+    moment_z: Any
+    coupling: tuple
+    inv_tau_up: Any
+    inv_tau_down: Any
+    g: Any
+    drag_axes: Optional[tuple] = None
+    gyro: Any = None
+    aero: Optional[tuple] = None
+    com: Optional[tuple] = None
+
+
+def component_params(model: Model, params: Params) -> ComponentParams:
+    """Scalars the hot loop needs, unpacked from ``params`` and pre-scaled (:class:`ComponentParams`).
 
     Everything that is constant over a rollout is combined here, once, so
     each step reads as few per-vehicle arrays as possible: thrust
@@ -68,51 +119,55 @@ def component_params(model: Model, params: Params) -> SimpleNamespace:
     ixx, iyy, izz = C.unpack(params.inertia)
     inv_m = 1.0 / params.mass
     inv_i = (1.0 / ixx, 1.0 / iyy, 1.0 / izz)
-    p = SimpleNamespace(
-        ixx=ixx,
-        iyy=iyy,
-        izz=izz,
-        inv_i=inv_i,
-        inv_m=inv_m,
-        thrust_poly=(params.thrust_const, params.thrust_lin, params.thrust_coef),  # N per rotor
-        thrust_m=(params.thrust_const * inv_m, params.thrust_lin * inv_m, params.thrust_coef * inv_m),
-        drag_axes=None,
-        lever_x=params.arm_length * inv_i[0],
-        lever_y=params.arm_length * inv_i[1],
-        moment_z=params.moment_coef * inv_i[2],
-        coupling=((izz - iyy) * inv_i[0], (ixx - izz) * inv_i[1], (iyy - ixx) * inv_i[2]),
-        drag_m=_drag_per_mass(model, params.drag, inv_m),
-        inv_tau_up=1.0 / params.tau_up,
-        inv_tau_down=1.0 / params.tau_down,
-        g=params.gravity,
-        gyro=None,
-        aero=None,
-        com=None,
-    )
     if model.thrust == "quadratic":
-        p.thrust_poly = (None, None, params.thrust_coef)
-        p.thrust_m = (None, None, params.thrust_coef * inv_m)
+        thrust_poly = (None, None, params.thrust_coef)
+        thrust_m = (None, None, params.thrust_coef * inv_m)
+    else:
+        thrust_poly = (params.thrust_const, params.thrust_lin, params.thrust_coef)  # N per rotor
+        thrust_m = (params.thrust_const * inv_m, params.thrust_lin * inv_m, params.thrust_coef * inv_m)
+    drag_m = _drag_per_mass(model, params.drag, inv_m)
+    drag_axes = aero = com = gyro = None
     if model.drag == "diagonal":
-        dx, dy, dz = (p.drag_m[i][i] for i in range(3))
-        p.drag_axes = (dx, dy - dx, dz - dx)
+        dx, dy, dz = (drag_m[i][i] for i in range(3))
+        drag_axes = (dx, dy - dx, dz - dx)
     if model.aero_moments:  # per unit inertia, row by row
         damp = C.unpack(params.rate_damping)
         rows = [C.unpack(params.velocity_moment[..., i, :]) for i in range(3)]
-        p.aero = (
+        aero = (
             tuple(d * k for d, k in zip(damp, inv_i)),
             tuple(tuple(m * k for m in row) for row, k in zip(rows, inv_i)),
         )
     if model.com_offset:  # torque per unit inertia per specific thrust: (-c_y m / Ixx, c_x m / Iyy)
         cx, cy = C.unpack(params.com_offset)
-        p.com = (-cy * params.mass * inv_i[0], cx * params.mass * inv_i[1])
+        com = (-cy * params.mass * inv_i[0], cx * params.mass * inv_i[1])
     if model.gyroscopic:
         k = RAD_S_PER_UNIT.get(params.command_unit)
         if k is None:
             raise ValueError(
                 f"Model.gyroscopic needs rotor speeds in rpm or rad/s, but params.command_unit = {params.command_unit!r}"
             )
-        p.gyro = params.rotor_inertia * k
-    return p
+        gyro = params.rotor_inertia * k
+    return ComponentParams(
+        ixx=ixx,
+        iyy=iyy,
+        izz=izz,
+        inv_i=inv_i,
+        inv_m=inv_m,
+        thrust_poly=thrust_poly,
+        thrust_m=thrust_m,
+        drag_m=drag_m,
+        lever_x=params.arm_length * inv_i[0],
+        lever_y=params.arm_length * inv_i[1],
+        moment_z=params.moment_coef * inv_i[2],
+        coupling=((izz - iyy) * inv_i[0], (ixx - izz) * inv_i[1], (iyy - ixx) * inv_i[2]),
+        inv_tau_up=1.0 / params.tau_up,
+        inv_tau_down=1.0 / params.tau_down,
+        g=params.gravity,
+        drag_axes=drag_axes,
+        gyro=gyro,
+        aero=aero,
+        com=com,
+    )
 
 
 # --------------------------------------------------------------------------
@@ -128,7 +183,7 @@ def _drag_per_mass(model: Model, drag: Array, inv_m: Array) -> tuple:
 
 
 def motor_profile_components(
-    model: Model, p: SimpleNamespace, rotor0: tuple, command: tuple
+    model: Model, p: ComponentParams, rotor0: tuple, command: tuple
 ) -> Callable[[float, Any], tuple[tuple, tuple]]:
     """:func:`motor_profile` on the scalar components (``p`` from :func:`component_params`): the
     function ``profile(c, dt)`` giving the rotor speeds and their rates at the fraction ``c`` of a step."""
@@ -210,7 +265,7 @@ def _poly_sum(coef: tuple, u: tuple, ws) -> Any:
     return total + wsum * c0 if c0 is not None and abs(wsum) > 1e-12 else total
 
 
-def _specific_wrench(model: Model, p: SimpleNamespace, u: tuple, rate: tuple, omega: tuple) -> tuple[Any, tuple]:
+def _specific_wrench(model: Model, p: ComponentParams, u: tuple, rate: tuple, omega: tuple) -> tuple[Any, tuple]:
     """Thrust per unit mass (m/s²) and torque per unit inertia (rad/s², per axis) from the rotors."""
     layout = model.layout
     xs = [xy[0] for xy in layout.xy]
@@ -244,7 +299,7 @@ def body_wrench(model: Model, params: Params, rotor: Array, rotor_rate: Array, o
     return thrust_m * params.mass, C.pack(tuple(a * i for a, i in zip(alpha, (p.ixx, p.iyy, p.izz))))
 
 
-def _euler_equations(p: SimpleNamespace, omega: tuple, alpha: tuple) -> tuple:
+def _euler_equations(p: ComponentParams, omega: tuple, alpha: tuple) -> tuple:
     """``ω̇ = α - I⁻¹(ω × I ω)`` with ``α = I⁻¹ τ`` (diagonal inertia)."""
     wx, wy, wz = omega
     return (
@@ -295,7 +350,7 @@ def _check_gimbal(model: Model, euler: tuple) -> tuple:
 
 
 def rates_components(
-    model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
+    model: Model, p: ComponentParams, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
 ) -> dict[str, tuple]:
     """:func:`rates` on the scalar components: the derivatives of the velocities and body rates."""
     thrust_m, alpha = _specific_wrench(model, p, rotor, rotor_rate, y.omega)
@@ -373,7 +428,7 @@ def ground_accel(ground: Any, g: Any, pos: tuple, vel: tuple) -> tuple:
     return (k * vel[0], k * vel[1], normal)
 
 
-def _aero_moments(p: SimpleNamespace, alpha: tuple, y: Any) -> tuple:
+def _aero_moments(p: ComponentParams, alpha: tuple, y: Any) -> tuple:
     """``alpha`` plus ``I⁻¹ (velocity_moment · v_b - diag(rate_damping) ω)``."""
     damp, vm = p.aero
     if isinstance(y, State):
@@ -388,7 +443,7 @@ def _aero_moments(p: SimpleNamespace, alpha: tuple, y: Any) -> tuple:
     )
 
 
-def _specific_force(model: Model, p: SimpleNamespace, thrust_m: Any, vel_b: Optional[tuple]) -> tuple:
+def _specific_force(model: Model, p: ComponentParams, thrust_m: Any, vel_b: Optional[tuple]) -> tuple:
     """Thrust plus drag per unit mass in the body frame (m/s²)."""
     if not model.drag:
         z = jnp.zeros_like(thrust_m)
@@ -415,7 +470,7 @@ def specific_force(model: Model, params: Params, state: State) -> Array:
 
 
 def vector_field_components(
-    model: Model, p: SimpleNamespace, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
+    model: Model, p: ComponentParams, y: Any, rotor: tuple, rotor_rate: tuple, ext_force=None, ext_torque=None
 ) -> Any:
     """:func:`vector_field` on the scalar components: what the integrators of :mod:`quadjax.simulate` step."""
     return y.replace(

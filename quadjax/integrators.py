@@ -11,16 +11,54 @@ gives the derivatives of position and attitude from the velocities in ``y``;
 of the step. Explicit RK uses both together; semi-implicit (symplectic)
 Euler first advances the velocities, then the positions with the new
 velocities.
+
+Every integrator has one interface: ``integrator.step(system, y, dt)`` with
+``system`` a :class:`VectorField` (the whole field and its two halves),
+``name``, ``order`` and ``num_stages``. :func:`get_integrator` resolves a
+name to a :class:`Tableau` or to :data:`SEMI_IMPLICIT_EULER`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Union
+from typing import Any, Callable, NamedTuple, Union
 
 import jax
 
 Pytree = Any
+
+
+class VectorField(NamedTuple):
+    """A vector field in the three forms integrators use.
+
+    Attributes:
+      field: ``field(c, y)`` -- the derivative of ``y`` (same structure) at the fraction ``c`` of the step.
+      rates: ``rates(c, y)`` -- ``{name: derivative}`` of the velocity-like fields of ``y``.
+      kinematics: ``kinematics(y)`` -- ``{name: derivative}`` of the position-like fields, from the
+        velocities in ``y``.
+    """
+
+    field: Callable[[float, Pytree], Pytree]
+    rates: Callable[[float, Pytree], dict]
+    kinematics: Callable[[Pytree], dict]
+
+
+def _advance(y: Pytree, derivatives: dict, dt: Any) -> Pytree:
+    """``y`` with each named field ``f`` replaced by ``f + dt · derivatives[f]``."""
+    return y.replace(**{k: jax.tree.map(lambda a, b: a + dt * b, getattr(y, k), v) for k, v in derivatives.items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class SemiImplicitEuler:
+    """Semi-implicit (symplectic) Euler: the velocities first, then the positions with the new velocities."""
+
+    name: str = "semi_implicit"
+    order: int = 1
+    num_stages: int = 1
+
+    def step(self, system: VectorField, y: Pytree, dt: Any) -> Pytree:
+        y = _advance(y, system.rates(0.0, y), dt)
+        return _advance(y, system.kinematics(y), dt)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +83,15 @@ class Tableau:
         if abs(sum(self.b) - 1.0) > 1e-12:
             raise ValueError(f"Tableau {self.name!r}: sum(b) = {sum(self.b)}, expected 1")
 
+    @property
+    def num_stages(self) -> int:
+        """Evaluations of the vector field per step."""
+        return len(self.b)
+
+    def step(self, system: VectorField, y: Pytree, dt: Any) -> Pytree:
+        """One step of the explicit method on ``system.field`` (:func:`explicit_rk`)."""
+        return explicit_rk(self, system.field, y, dt)
+
 
 EULER = Tableau("euler", a=((),), b=(1.0,), c=(0.0,), order=1)
 MIDPOINT = Tableau("midpoint", a=((), (0.5,)), b=(0.0, 1.0), c=(0.0, 0.5), order=2)
@@ -58,16 +105,20 @@ RK4 = Tableau(
     order=4,
 )
 
+SEMI_IMPLICIT_EULER = SemiImplicitEuler()
+
 TABLEAUS = {t.name: t for t in (EULER, MIDPOINT, HEUN, RK3, RK4)}
-INTEGRATORS = tuple(TABLEAUS) + ("semi_implicit",)
+INTEGRATORS = tuple(TABLEAUS) + (SEMI_IMPLICIT_EULER.name,)
+
+Integrator = Union[Tableau, SemiImplicitEuler]
 
 
-def get_integrator(integrator: Union[str, Tableau]) -> Union[str, Tableau]:
-    """Resolve a name to a :class:`Tableau` (or ``"semi_implicit"``)."""
-    if isinstance(integrator, Tableau):
+def get_integrator(integrator: Union[str, Integrator]) -> Integrator:
+    """Resolve a name (one of :data:`INTEGRATORS`) to its integrator; an integrator is returned as it is."""
+    if isinstance(integrator, (Tableau, SemiImplicitEuler)):
         return integrator
-    if integrator == "semi_implicit":
-        return integrator
+    if integrator == SEMI_IMPLICIT_EULER.name:
+        return SEMI_IMPLICIT_EULER
     try:
         return TABLEAUS[integrator]
     except (KeyError, TypeError):

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from quadjax import rotations as rot
 from quadjax._pytree import pytree_dataclass
-from quadjax.integrators import Tableau, get_integrator
+from quadjax.integrators import Integrator, get_integrator
 from quadjax.layouts import QUAD_X, Layout, get_layout
 from quadjax.params import Params, hover_command
 
@@ -155,7 +155,7 @@ class Model:
 
     layout: Layout = QUAD_X
     formulation: str = "quaternion"
-    integrator: Union[str, Tableau] = "rk4"
+    integrator: Union[str, Integrator] = "rk4"
     motor_lag: bool = True
     drag: Union[bool, str] = True
     thrust: str = "polynomial"

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from quadjax import _components as C
 from quadjax import dynamics
-from quadjax.integrators import explicit_rk, get_integrator
+from quadjax.integrators import VectorField, get_integrator
 from quadjax.model import Model
 from quadjax.params import Params
 
@@ -57,16 +57,12 @@ def step_components(
         rotor, rotor_rate = profile(c, dt)
         return dynamics.vector_field_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
 
-    y = state.replace(rotor=None)
-    integrator = get_integrator(model.integrator)
-    if integrator == "semi_implicit":
-        rotor, rotor_rate = profile(0.0, dt)
-        r = dynamics.rates_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
-        y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in r.items()})
-        kin = dynamics.kinematics_components(model, y)
-        y = y.replace(**{k: tuple(a + dt * b for a, b in zip(getattr(y, k), v)) for k, v in kin.items()})
-    else:
-        y = explicit_rk(integrator, field, y, dt)
+    def rates(c: float, y: Any) -> dict:
+        rotor, rotor_rate = profile(c, dt)
+        return dynamics.rates_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
+
+    system = VectorField(field, rates, lambda y: dynamics.kinematics_components(model, y))
+    y = get_integrator(model.integrator).step(system, state.replace(rotor=None), dt)
     return y.replace(rotor=profile(1.0, dt)[0])
 
 

@@ -411,3 +411,36 @@ def test_centre_of_mass_offset_moves_the_thrust_torque():
     assert float(torque[0] - plain[0]) == pytest.approx(2.5e-3 * t_i.sum(), rel=1e-12)
     with pytest.raises(ValueError, match=r"params.com_offset = .* m is non-zero but Model\(com_offset=False\)"):
         qj.step(qj.Model(), params, qj.initial_state(model, params), rotor, 0.001)
+
+
+def test_every_integrator_has_one_interface():
+    """Semi-implicit Euler and the tableaus behind the same ``step(VectorField, y, dt)``, on a harmonic
+    oscillator x'' = -x (float64): semi-implicit Euler against its closed form (the map
+    v1 = v0 - dt x0, x1 = x0 + dt v1, 1e-15), RK4 against the exact solution (1e-9 over 1 s at dt = 0.01)."""
+    from quadjax._pytree import pytree_dataclass
+    from quadjax.integrators import SEMI_IMPLICIT_EULER, VectorField, get_integrator
+
+    @pytree_dataclass
+    class Osc:
+        x: jax.Array
+        v: jax.Array
+
+    system = VectorField(
+        field=lambda c, y: Osc(x=y.v, v=-y.x),
+        rates=lambda c, y: {"v": -y.x},
+        kinematics=lambda y: {"x": y.v},
+    )
+    dt, y0 = 0.01, Osc(x=jnp.asarray(1.0, jnp.float64), v=jnp.asarray(0.0, jnp.float64))
+    assert get_integrator("semi_implicit") is SEMI_IMPLICIT_EULER
+    assert {get_integrator(n).num_stages for n in ("euler", "semi_implicit")} == {1}
+    assert get_integrator("rk4").num_stages == 4
+    y, x, v = y0, 1.0, 0.0
+    for _ in range(100):
+        y = SEMI_IMPLICIT_EULER.step(system, y, dt)
+        v = v - dt * x
+        x = x + dt * v
+    np.testing.assert_allclose([float(y.x), float(y.v)], [x, v], rtol=0, atol=1e-15)
+    y = y0
+    for _ in range(100):
+        y = get_integrator("rk4").step(system, y, dt)
+    np.testing.assert_allclose([float(y.x), float(y.v)], [np.cos(1.0), -np.sin(1.0)], atol=1e-9)

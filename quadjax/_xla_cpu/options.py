@@ -96,8 +96,7 @@ def one_stage(model: Any) -> bool:
     """Whether the model's integrator has one stage (Euler, semi-implicit Euler): the choice of CPU emitter."""
     from quadjax.integrators import get_integrator
 
-    integrator = get_integrator(model.integrator)
-    return integrator == "semi_implicit" or len(integrator.b) == 1
+    return get_integrator(model.integrator).num_stages == 1
 
 
 @functools.lru_cache(maxsize=None)
