@@ -44,6 +44,27 @@ from quadjax._pytree import pytree_dataclass
 from quadjax.model import BodyState, EulerState, Model, State
 from quadjax.params import RAD_S_PER_UNIT, Params
 
+__all__ = [
+    "ComponentParams",
+    "MAX_DELAY",
+    "body_wrench",
+    "component_params",
+    "delay_commands",
+    "euler_equations",
+    "ground_accel",
+    "kinematics",
+    "kinematics_components",
+    "motor_profile",
+    "motor_profile_components",
+    "motor_step",
+    "rates",
+    "rates_components",
+    "rotor_forces",
+    "specific_force",
+    "vector_field",
+    "vector_field_components",
+]
+
 Array = jax.Array
 
 

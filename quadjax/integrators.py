@@ -25,6 +25,23 @@ from typing import Any, Callable, NamedTuple, Union
 
 import jax
 
+__all__ = [
+    "EULER",
+    "HEUN",
+    "INTEGRATORS",
+    "Integrator",
+    "MIDPOINT",
+    "RK3",
+    "RK4",
+    "SEMI_IMPLICIT_EULER",
+    "SemiImplicitEuler",
+    "TABLEAUS",
+    "Tableau",
+    "VectorField",
+    "explicit_rk",
+    "get_integrator",
+]
+
 Pytree = Any
 
 

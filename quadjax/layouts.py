@@ -53,6 +53,16 @@ from typing import Sequence
 
 import numpy as np
 
+__all__ = [
+    "LAYOUTS",
+    "Layout",
+    "QUAD_PLUS",
+    "QUAD_X",
+    "custom",
+    "get_layout",
+    "ring",
+]
+
 
 @dataclasses.dataclass(frozen=True)
 class Layout:

@@ -20,6 +20,14 @@ from quadjax.model import Model, State
 from quadjax.params import Params
 from quadjax.stepping import step_components
 
+__all__ = [
+    "flat_step",
+    "from_command",
+    "state_to_vec",
+    "to_command",
+    "vec_to_state",
+]
+
 Array = jax.Array
 
 

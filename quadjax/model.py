@@ -21,6 +21,23 @@ from quadjax.integrators import Integrator, get_integrator
 from quadjax.layouts import QUAD_X, Layout, get_layout
 from quadjax.params import Params, hover_command
 
+__all__ = [
+    "AnyState",
+    "BodyState",
+    "EulerState",
+    "FORMULATIONS",
+    "Ground",
+    "IMPLS",
+    "Model",
+    "STATE_TYPES",
+    "State",
+    "attitude_quat",
+    "initial_state",
+    "rest_height",
+    "to_quaternion_state",
+    "world_velocity",
+]
+
 FORMULATIONS = ("quaternion", "euler", "body")
 #: How a model's step compiles (``Model.impl``).
 IMPLS = ("auto", "plain", "xla_cpu")

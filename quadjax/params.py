@@ -21,6 +21,41 @@ import numpy as np
 
 from quadjax._pytree import pytree_dataclass, static_field
 
+__all__ = [
+    "COMMAND_UNITS",
+    "FIELD_SHAPES",
+    "FIELD_UNITS",
+    "FORSTER_INERTIA",
+    "FORSTER_THRUST_PWM",
+    "FORSTER_TORQUE_PER_THRUST",
+    "PRESETS",
+    "PWM_MAX",
+    "Params",
+    "RAD_S_PER_UNIT",
+    "RPM_OFFSET",
+    "RPM_OFFSET_2_0",
+    "RPM_PER_PWM",
+    "RPM_PER_PWM_2_0",
+    "astype",
+    "broadcast_params",
+    "crazyflie20",
+    "crazyflie21",
+    "eschmann2024",
+    "has_aero_moments",
+    "has_com_offset",
+    "hover_command",
+    "in_command_unit",
+    "luis2016",
+    "make_params",
+    "params_from_dict",
+    "params_to_dict",
+    "preset",
+    "pwm_params",
+    "rotor_thrust_at",
+    "thrust_to_command",
+    "validate_params",
+]
+
 COMMAND_UNITS = ("pwm", "rpm", "rad_s")
 
 #: Factor that turns a rotor speed in each unit into rad/s (PWM has none).

@@ -30,6 +30,24 @@ import jax.numpy as jnp
 
 from quadjax import _components as C
 
+__all__ = [
+    "body_rates_matrix",
+    "cross",
+    "euler_rates_matrix",
+    "euler_to_quat",
+    "euler_to_rotmat",
+    "quat_conj",
+    "quat_derivative",
+    "quat_from_axis_angle",
+    "quat_mul",
+    "quat_normalize",
+    "quat_rotate",
+    "quat_rotate_inverse",
+    "quat_to_euler",
+    "quat_to_rotmat",
+    "rotmat_to_quat",
+]
+
 Array = jnp.ndarray
 
 

@@ -28,6 +28,19 @@ from quadjax.model import STATE_TYPES, AnyState, Model
 from quadjax.params import FIELD_SHAPES, Params, has_aero_moments, has_com_offset, validate_params
 from quadjax.stepping import finish, plain_step, stepper
 
+__all__ = [
+    "GimbalLockError",
+    "SimulationWarning",
+    "constrain_vehicles",
+    "rollout",
+    "rollout_controlled",
+    "shard_vehicles",
+    "simulate",
+    "specialize",
+    "step",
+    "vehicle_mesh",
+]
+
 Array = jax.Array
 
 

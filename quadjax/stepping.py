@@ -22,6 +22,14 @@ from quadjax.integrators import VectorField, get_integrator
 from quadjax.model import Model
 from quadjax.params import Params
 
+__all__ = [
+    "finish",
+    "plain_step",
+    "step_components",
+    "step_to_components",
+    "stepper",
+]
+
 
 def step_components(
     model: Model,

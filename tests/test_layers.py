@@ -102,3 +102,37 @@ def test_no_import_cycle_and_no_private_cross_import():
     assert not wrong, wrong
     # The layer the linear controllers and trajectory optimisation share sits in the core, below both.
     assert package("quadjax.linearize") is None
+
+
+def test_every_module_declares_its_public_names_and_no_function_hides_a_module():
+    """Each public module has ``__all__``, every name in it exists; no package attribute named like one of its
+    submodules is anything but that submodule (``quadjax.simulate`` is the function, ``quadjax.simulation``
+    the module). The environments need the rl extra and are checked where brax is installed."""
+    import importlib
+    import importlib.util
+    import types
+
+    names = [n for n in _modules() if not any(part.startswith("_") for part in n.split(".")[1:])]
+    if importlib.util.find_spec("brax") is None:
+        names = [n for n in names if not n.startswith("quadjax.envs")]
+    missing, absent, hidden = [], [], []
+    for name in names:
+        mod = importlib.import_module(name)
+        if name in ("quadjax.cli",):
+            continue
+        if not hasattr(mod, "__all__"):
+            missing.append(name)
+            continue
+        absent += [f"{name}.{n}" for n in mod.__all__ if not hasattr(mod, n)]
+        if (PACKAGE.parent / name.replace(".", "/") / "__init__.py").exists():
+            for sub in (PACKAGE.parent / name.replace(".", "/")).glob("*.py"):
+                attr = getattr(mod, sub.stem, None)
+                if sub.stem != "__init__" and attr is not None and not isinstance(attr, types.ModuleType):
+                    hidden.append(f"{name}.{sub.stem} is {attr!r}, not the module")
+    assert not missing, missing
+    assert not absent, absent
+    assert not hidden, hidden
+    import quadjax as qj
+
+    assert callable(qj.simulate) and isinstance(qj.simulation, types.ModuleType)
+    assert callable(qj.sysid.identify) and isinstance(qj.sysid.identification, types.ModuleType)

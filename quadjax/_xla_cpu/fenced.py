@@ -13,6 +13,11 @@ import jax
 from quadjax.model import Model
 from quadjax.stepping import finish, plain_step, step_to_components
 
+__all__ = [
+    "FENCE_MIN_BATCH",
+    "fenced_step",
+]
+
 # Batches from this size on take the conditional in fenced_step. RK4, M
 # vehicle-steps/s with / without it, step in a user's scan: N = 16: 1.9 / 3.2,
 # 64: 5.8 / 3.3, 128: 3.9 / 4.5, 256: 5.5 / 4.6, 4096: 19.6 / 7.1; closed loop

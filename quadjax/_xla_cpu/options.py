@@ -43,6 +43,16 @@ import functools
 import os
 from typing import Any, Optional
 
+__all__ = [
+    "FLAG",
+    "backends_initialized",
+    "compiler_options",
+    "has_avx512",
+    "one_stage",
+    "supported",
+    "tune",
+]
+
 FLAG = "--xla_cpu_prefer_vector_width=512"
 
 

@@ -15,6 +15,10 @@ from quadjax.model import Model
 from quadjax.params import Params
 from quadjax.stepping import stepper
 
+__all__ = [
+    "paired_loop",
+]
+
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
 def paired_loop(

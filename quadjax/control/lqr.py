@@ -23,6 +23,14 @@ from quadjax.linearize import flat_step, from_command, state_to_vec, to_command
 from quadjax.model import Model, State
 from quadjax.params import Params, hover_command
 
+__all__ = [
+    "LQRInfo",
+    "dare",
+    "hover_linearisation",
+    "lqr_hover",
+    "tvlqr",
+]
+
 Array = jax.Array
 
 

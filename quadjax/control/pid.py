@@ -33,6 +33,19 @@ from quadjax.dynamics import rotor_forces
 from quadjax.model import AnyState, Model, attitude_quat, world_velocity
 from quadjax.params import Params, thrust_to_command
 
+__all__ = [
+    "Controller",
+    "PIDGains",
+    "PIDState",
+    "Setpoint",
+    "body_rate_command",
+    "cascaded_pid",
+    "default_gains",
+    "mix",
+    "mixer_matrix",
+    "setpoint",
+]
+
 Array = jax.Array
 
 

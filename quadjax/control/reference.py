@@ -9,6 +9,11 @@ import jax.numpy as jnp
 
 from quadjax._pytree import pytree_dataclass
 
+__all__ = [
+    "Reference",
+    "figure_eight",
+]
+
 Array = jax.Array
 
 

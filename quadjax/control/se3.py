@@ -19,6 +19,13 @@ from quadjax.control.reference import Reference
 from quadjax.model import Model, State
 from quadjax.params import Params
 
+__all__ = [
+    "GeometricGains",
+    "GeometricState",
+    "geometric",
+    "geometric_gains",
+]
+
 Array = jax.Array
 
 

@@ -12,6 +12,10 @@ from quadjax.model import Model, State
 from quadjax.params import Params
 from quadjax.simulation import rollout
 
+__all__ = [
+    "track",
+]
+
 Array = jax.Array
 
 

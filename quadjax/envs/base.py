@@ -19,6 +19,17 @@ from quadjax.model import Model, State, initial_state
 from quadjax.params import Params, astype, hover_command, preset, thrust_to_command, validate_params
 from quadjax.stepping import step_components
 
+__all__ = [
+    "ACTIONS",
+    "DEFAULT_RANDOMIZATION",
+    "Look",
+    "ObservationNoise",
+    "QuadEnv",
+    "QuadState",
+    "Randomization",
+    "RewardWeights",
+]
+
 Array = jax.Array
 
 ACTIONS = ("rotor", "ctbr")

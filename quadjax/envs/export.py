@@ -37,6 +37,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+__all__ = [
+    "ACTIVATIONS",
+    "export_policy_c",
+    "policy_c_source",
+    "policy_layers",
+]
+
 #: Activations brax's MLP can use and their C expressions of ``x``.
 ACTIVATIONS = {
     "silu": "x / (1.0f + expf(-x))",

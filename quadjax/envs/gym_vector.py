@@ -32,6 +32,10 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+__all__ = [
+    "GymVectorEnv",
+]
+
 
 class GymVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` copies of a quadjax env (:mod:`quadjax.envs`) as one gymnasium vector env.

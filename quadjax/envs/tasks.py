@@ -16,6 +16,16 @@ from quadjax.envs.base import Look, QuadEnv, QuadState
 from quadjax.model import Ground, initial_state, rest_height
 from quadjax.params import hover_command
 
+__all__ = [
+    "ENVS",
+    "Figure8",
+    "Hover",
+    "Land",
+    "Reach",
+    "TAKEOFF_GROUND",
+    "TakeOff",
+]
+
 Array = jax.Array
 
 

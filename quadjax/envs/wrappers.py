@@ -11,6 +11,12 @@ from brax.envs import base as brax_base
 
 from quadjax.simulation import constrain_vehicles
 
+__all__ = [
+    "FreshResetWrapper",
+    "MeshWrapper",
+    "wrap_for_training",
+]
+
 Array = jax.Array
 
 

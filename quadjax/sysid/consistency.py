@@ -25,6 +25,11 @@ from quadjax.params import Params
 from quadjax.sysid.identification import DEFAULT_FIT, DELAY, IdentificationReport, identify, jsonable, nuisance_of
 from quadjax.sysid.logs import FlightLog, LogError, ranges_of
 
+__all__ = [
+    "ConsistencyReport",
+    "identify_each",
+]
+
 
 @dataclasses.dataclass
 class ConsistencyReport:

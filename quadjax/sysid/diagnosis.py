@@ -52,6 +52,14 @@ import numpy as np
 from quadjax.layouts import get_layout
 from quadjax.sysid.logs import FlightLog, LogError, lagged
 
+__all__ = [
+    "Diagnosis",
+    "POSITIONS_X",
+    "Trim",
+    "diagnose",
+    "hover_trim",
+]
+
 #: Rotor positions in words, firmware numbering (Crazyflie X layout).
 POSITIONS_X = {1: "front-right", 2: "back-right", 3: "back-left", 4: "front-left"}
 

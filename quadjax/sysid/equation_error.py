@@ -36,6 +36,12 @@ from quadjax.model import Model
 from quadjax.params import RAD_S_PER_UNIT, Params, hover_command
 from quadjax.sysid.logs import FlightLog, ranges_of
 
+__all__ = [
+    "estimate",
+    "rotor_speeds",
+    "savgol_kernel",
+]
+
 
 def savgol_kernel(half: int) -> np.ndarray:
     """Zero-phase quadratic Savitzky–Golay smoothing kernel over 2·half+1 samples."""

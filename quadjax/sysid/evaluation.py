@@ -60,6 +60,17 @@ from quadjax.params import (
 from quadjax.sysid.identification import DELAY, jsonable, make_windows, simulate_windows
 from quadjax.sysid.logs import FlightLog, LogError
 
+__all__ = [
+    "EvaluationReport",
+    "METRICS",
+    "PERSISTENCE",
+    "ParamSet",
+    "RANKING",
+    "evaluate",
+    "load_param_set",
+    "params_from_json",
+]
+
 PERSISTENCE = "persistence"
 #: Reported metrics: JSON key, unit, the log signal it needs.
 METRICS = {

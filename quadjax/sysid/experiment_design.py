@@ -69,6 +69,21 @@ from quadjax.simulation import rollout
 from quadjax.sysid import identification as I
 from quadjax.sysid.synthetic import SensorNoise
 
+__all__ = [
+    "CSV_COLUMNS",
+    "DEFAULT_FIT",
+    "DEFAULT_INTEREST",
+    "Design",
+    "Limits",
+    "design",
+    "figure8_standard_errors",
+    "fly",
+    "information",
+    "marginal_information",
+    "read_csv",
+    "standard_errors",
+]
+
 Array = jax.Array
 #: The parameters a design is for, unless told otherwise; the other fitted ones are nuisances.
 DEFAULT_INTEREST = ("Ixx", "Iyy", "Izz", "C_M")

@@ -99,6 +99,50 @@ from quadjax.sysid import least_squares
 from quadjax.sysid.least_squares import Uncertainty, WeightedResiduals, covariance
 from quadjax.sysid.logs import FlightLog, LogError, euler_estimate, interp_quat, ranges_of, rotor_speed_outliers
 
+__all__ = [
+    "AERO",
+    "ANGLES",
+    "COM",
+    "CONTACT_FACTOR",
+    "DEFAULT_FIT",
+    "DELAY",
+    "DELAY_START",
+    "FITTABLE",
+    "FIXABLE_ONLY",
+    "GROUPS",
+    "IdentificationReport",
+    "MOTOR_SCALE",
+    "NUISANCE",
+    "Plan",
+    "RATIO",
+    "RPM_MAP",
+    "RPM_MAP_START",
+    "SIGNALS",
+    "SIGNAL_UNITS",
+    "Windows",
+    "contact_threshold",
+    "example_traces",
+    "expand_names",
+    "fit_quality",
+    "get_value",
+    "identify",
+    "implausible_parameters",
+    "jsonable",
+    "make_windows",
+    "motor_index",
+    "nuisance_of",
+    "plan",
+    "quat_error",
+    "residuals",
+    "runaway_parameters",
+    "set_value",
+    "simulate_windows",
+    "unit_of",
+    "validation_mask",
+    "verdict",
+    "what_to_fly",
+]
+
 Array = jax.Array
 
 #: Fitted by default. The motor time constant is fitted with the inertia

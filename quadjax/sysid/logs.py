@@ -90,6 +90,44 @@ import numpy as np
 
 from quadjax.params import COMMAND_UNITS, RAD_S_PER_UNIT
 
+__all__ = [
+    "ACC_UNITS",
+    "CRAZYFLIE_NAMES",
+    "CRAZYFLIE_SOURCES",
+    "EventStream",
+    "FIELD_OF",
+    "FlightLog",
+    "GYRO_UNITS",
+    "LogError",
+    "LogWarning",
+    "MAGIC",
+    "OPTIONAL_FIELDS",
+    "PathLike",
+    "ROTOR_UNITS",
+    "SCALAR_SIGNALS",
+    "SDLOG_VERSIONS",
+    "STANDARD_GRAVITY",
+    "TIME_UNITS",
+    "VECTOR_SIGNALS",
+    "check_log",
+    "describe_variables",
+    "euler_estimate",
+    "from_channels",
+    "interp_quat",
+    "lagged",
+    "load_log",
+    "ranges_of",
+    "read_csv",
+    "read_npz",
+    "read_sdlog",
+    "read_sdlog_streams",
+    "rotor_speed_outliers",
+    "save_npz",
+    "select_variables",
+    "write_crazyflie_log",
+    "write_sdlog",
+]
+
 PathLike = Union[str, Path]
 
 #: Standard gravity, used to turn accelerometer readings in g into m/s².

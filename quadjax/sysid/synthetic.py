@@ -41,6 +41,13 @@ from quadjax.params import RAD_S_PER_UNIT, Params, has_com_offset, hover_command
 from quadjax.simulation import rollout
 from quadjax.sysid.logs import FlightLog
 
+__all__ = [
+    "Imperfections",
+    "SensorNoise",
+    "excitation_flight",
+    "replica",
+]
+
 
 @dataclasses.dataclass(frozen=True)
 class SensorNoise:

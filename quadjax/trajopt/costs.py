@@ -15,6 +15,21 @@ from quadjax.params import Params
 from quadjax.simulation import rollout
 from quadjax.trajopt.problems import Problem
 
+__all__ = [
+    "STAGE_TERMS",
+    "TERMINAL_TERMS",
+    "effort_cost",
+    "final_command_cost",
+    "goal_cost",
+    "rate_limit_cost",
+    "running_pos_cost",
+    "simulate_commands",
+    "smooth_cost",
+    "tilt_limit_cost",
+    "trajectory_cost",
+    "waypoint_cost",
+]
+
 Array = jax.Array
 
 

@@ -17,6 +17,13 @@ from quadjax.model import Model
 from quadjax.params import Params
 from quadjax.trajopt.problems import Problem
 
+__all__ = [
+    "PiecewisePolynomial",
+    "flat_states_and_commands",
+    "min_snap",
+    "tracked_commands",
+]
+
 Array = jax.Array
 
 

@@ -15,6 +15,17 @@ from quadjax.model import Model, State
 from quadjax.params import Params, hover_command
 from quadjax.simulation import rollout
 
+__all__ = [
+    "Problem",
+    "Solution",
+    "Weights",
+    "convergence",
+    "hold_after",
+    "problem",
+    "violations",
+    "weights",
+]
+
 Array = jax.Array
 
 

@@ -16,6 +16,21 @@ from quadjax.simulation import rollout
 from quadjax.trajopt.costs import STAGE_TERMS, TERMINAL_TERMS, simulate_commands, trajectory_cost
 from quadjax.trajopt.problems import Problem, Solution, convergence
 
+__all__ = [
+    "ILQRState",
+    "SOLVERS",
+    "ilqr",
+    "ilqr_continue",
+    "ilqr_result",
+    "ilqr_start",
+    "multiple_shooting",
+    "shooting",
+    "solve",
+    "step_jacobians",
+    "straight_line_states",
+    "tracking_gains",
+]
+
 Array = jax.Array
 
 

@@ -16,6 +16,12 @@ from quadjax.trajopt.costs import simulate_commands
 from quadjax.trajopt.flatness import min_snap, tracked_commands
 from quadjax.trajopt.problems import Problem, problem, weights
 
+__all__ = [
+    "GOAL_ROTOR",
+    "flip_warm_start",
+    "task",
+]
+
 Array = jax.Array
 
 
