@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _vehicles import random_fleet
 from jax.test_util import check_grads
 
 import quadjax as qj
@@ -17,30 +18,10 @@ def cf21():
     return qj.preset("crazyflie21", dtype=F64)
 
 
-def _random_fleet(model, n, seed=0):
-    rng = np.random.default_rng(seed)
-    base = cf21()
-    params = qj.broadcast_params(base, n)
-    params = params.replace(
-        mass=params.mass * (1 + 0.1 * rng.uniform(-1, 1, n)),
-        thrust_coef=params.thrust_coef * (1 + 0.1 * rng.uniform(-1, 1, n)),
-        inertia=params.inertia * (1 + 0.1 * rng.uniform(-1, 1, (n, 3))),
-        tau_up=params.tau_up * (1 + 0.3 * rng.uniform(-1, 1, n)),
-    )
-    states = [
-        qj.initial_state(model, base, pos=rng.normal(size=3), euler=0.2 * rng.normal(size=3), omega=rng.normal(size=3))
-        for _ in range(n)
-    ]
-    states = jax.tree.map(lambda *x: jnp.stack(x), *states)
-    hover = float(qj.hover_command(base))
-    commands = jnp.asarray(hover * (1 + 0.05 * rng.normal(size=(n, 30, 4))))
-    return params, states, commands
-
-
 @pytest.mark.parametrize("formulation", ["quaternion", "body"])
 def test_vmap_equals_python_loop(formulation):
     model = qj.Model(formulation=formulation)
-    params, states, commands = _random_fleet(model, 5)
+    params, states, commands = random_fleet(model, 5)
     batched = qj.simulate(model, params, states, commands, 0.005)
     one = jax.jit(functools.partial(qj.rollout, model))
     for i in range(5):
@@ -53,7 +34,7 @@ def test_vmap_equals_python_loop(formulation):
 
 def test_shared_params_and_held_commands():
     model = qj.Model()
-    params, states, commands = _random_fleet(model, 3)
+    params, states, commands = random_fleet(model, 3)
     shared = cf21()
     final = qj.simulate(model, shared, states, commands[:, 0], 0.005, num_steps=30, trajectory=False)
     held = jnp.broadcast_to(commands[:, :1], commands.shape)
@@ -324,7 +305,7 @@ def test_specialized_paths_equal_the_general_path(formulation, integrator):
     """Quadratic thrust and diagonal drag (for quaternions in its two-axis world form) are the same function
     as the general path, off the unit sphere too (RK4's stages): float64, 1e-12."""
     model = qj.Model(formulation=formulation, integrator=integrator)
-    params, states, commands = _random_fleet(model, 4)
+    params, states, commands = random_fleet(model, 4)
     params = params.replace(drag=params.drag * jnp.diag(jnp.asarray([1.0, 1.7, 2.5]))[None])  # anisotropic
     rng = np.random.default_rng(1)
     vel = "vel_b" if formulation == "body" else "vel"

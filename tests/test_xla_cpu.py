@@ -6,36 +6,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _vehicles import NOMINAL, random_fleet
 from jax.test_util import check_grads
 
 import quadjax as qj
 from quadjax import _xla_cpu
 
 F64 = jnp.float64
-
-
-def cf21():
-    return qj.preset("crazyflie21", dtype=F64)
-
-
-def _random_fleet(model, n, seed=0):
-    rng = np.random.default_rng(seed)
-    base = cf21()
-    params = qj.broadcast_params(base, n)
-    params = params.replace(
-        mass=params.mass * (1 + 0.1 * rng.uniform(-1, 1, n)),
-        thrust_coef=params.thrust_coef * (1 + 0.1 * rng.uniform(-1, 1, n)),
-        inertia=params.inertia * (1 + 0.1 * rng.uniform(-1, 1, (n, 3))),
-        tau_up=params.tau_up * (1 + 0.3 * rng.uniform(-1, 1, n)),
-    )
-    states = [
-        qj.initial_state(model, base, pos=rng.normal(size=3), euler=0.2 * rng.normal(size=3), omega=rng.normal(size=3))
-        for _ in range(n)
-    ]
-    states = jax.tree.map(lambda *x: jnp.stack(x), *states)
-    hover = float(qj.hover_command(base))
-    commands = jnp.asarray(hover * (1 + 0.05 * rng.normal(size=(n, 30, 4))))
-    return params, states, commands
 
 
 def _has_cond(fn, *args):
@@ -50,7 +27,7 @@ def test_batched_step_equals_the_single_vehicle_step():
     against finite differences."""
     model = qj.Model(integrator="midpoint", drag="diagonal")
     n, steps = 130, 30
-    params, states, commands = _random_fleet(model, n)
+    params, states, commands = random_fleet(model, n)
     ctrl = qj.cascaded_pid(model)
     sp = qj.setpoint(pos=(0.0, 0.0, 1.0), dtype=F64)
     vehicle = lambda k: jax.tree.map(lambda x: x[k], (params, states, commands[:, 0]))
@@ -108,9 +85,9 @@ def test_compiler_options_policy(monkeypatch):
 def test_simulate_compiler_options_do_not_change_results(dtype, shared):
     """quadjax's options (classic emitters, shared parameters broadcast) against XLA's defaults, same inputs."""
     model = qj.Model(integrator="euler", drag="diagonal", gyroscopic=True)
-    params, states, commands = _random_fleet(model, 6)
+    params, states, commands = random_fleet(model, 6)
     if shared:
-        params = cf21()
+        params = NOMINAL
     params = params.replace(rotor_inertia=jnp.full_like(params.mass, 3.9e-8))
     cast = lambda t: jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, t)
     params, states, commands = cast(params), cast(states), cast(commands)
@@ -148,7 +125,7 @@ def test_two_steps_per_loop_iteration_equal_one(integrator, num_steps):
 
     model = qj.Model(integrator=integrator, drag="diagonal")
     n = 130  # more than the 128 vehicles per device below which the one-step loop is kept
-    params, states, commands = _random_fleet(model, n)
+    params, states, commands = random_fleet(model, n)
     held = commands[:, 0]
     assert _vehicles_per_device(states, None) == n
     classic = qj.compiler_options(model).get("xla_cpu_use_fusion_emitters") is False
@@ -181,7 +158,7 @@ def test_the_choice_is_the_model_s():
     results (float64, 1e-12); an unknown value is an error naming the field."""
     n = 130
     rk4, euler = qj.Model(integrator="rk4"), qj.Model(integrator="euler")
-    params, states, commands = _random_fleet(rk4, n)
+    params, states, commands = random_fleet(rk4, n)
     u = commands[:, 0]
     step = lambda model: jax.vmap(lambda p, s, c: qj.step(model, p, s, c, 0.002))
     assert not _has_cond(step(rk4.replace(impl="plain")), params, states, u)
