@@ -107,9 +107,11 @@ def step(
         formulation or arrays of the wrong shape.
 
     Vmapped over more than 128 vehicles with a multi-stage integrator (RK4,
-    ...) on CPU, the step's arithmetic runs behind a conditional that XLA
-    cannot see through (both branches the same step), which makes it about
-    2.5x faster inside a loop; the results and derivatives are the same.
+    ...) on CPU (``Model(impl="auto")``, the default, or ``"xla_cpu"``), the
+    step's arithmetic runs behind a conditional that XLA cannot see through
+    (both branches the same step: :func:`quadjax._xla_cpu.fenced_step`),
+    which makes it about 2.5x faster inside a loop; the results and
+    derivatives are the same. ``Model(impl="plain")`` always runs the plain step.
 
     Linearising (``jax.vmap(jax.jacfwd(step))`` along a trajectory) is very
     slow on CPU through the packed output state; use
