@@ -184,3 +184,14 @@ def test_identify_refuses_contradictions_and_duplicates(tmp_path, capsys):
         I.identify(log, NOMINAL, ("C_F",), time_ranges=[(0.0, 0.3)], progress=False)
     assert _exit_code(["identify", "x.bin", "--mass", "0.03", "--preroll", "-1"]) == 2
     assert "expected a number in [0, 10]" in capsys.readouterr().err
+
+
+def test_the_environments_without_the_rl_extra_say_what_to_install():
+    import importlib.util
+
+    if importlib.util.find_spec("brax") is not None:
+        pytest.skip("brax is installed here: the rl venv runs the environments themselves")
+    with pytest.raises(
+        ImportError, match=r"quadjax.envs needs brax, which is in the rl extra: pip install 'quadjax\[rl\]'"
+    ):
+        import quadjax.envs  # noqa: F401

@@ -86,7 +86,14 @@ from the *first* state of its slot (same parameters and start);
 ones for every episode.
 """
 
-from quadjax.envs import base, export, gym_vector, tasks, wrappers
+from quadjax.envs import (
+    _requires,  # noqa: F401  (first: a clear error without the rl extra)
+    base,
+    export,
+    gym_vector,
+    tasks,
+    wrappers,
+)
 from quadjax.envs.base import (
     ACTIONS,
     DEFAULT_RANDOMIZATION,
