@@ -506,7 +506,7 @@ def enable_compilation_cache(args: argparse.Namespace) -> Path | None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # small programs too: many per command
     return path
 
 
