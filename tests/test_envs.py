@@ -594,3 +594,80 @@ def test_takeoff_curriculum_starts_a_fraction_in_the_air_at_hover():
     for _ in range(10):
         one = step(one, jnp.zeros(4))
     assert abs(float(one.pipeline_state.vehicle.pos[2]) - z[i]) < 0.01 and float(one.done) == 0.0
+
+
+def test_a_plain_ppo_loop_runs_against_the_gymnasium_vector_api():
+    """A minimal PPO written against the gymnasium vector API only, as a torch user writes it (numpy in and
+    out; here the update is JAX instead of torch): rollouts of 8 envs x 16 steps through gymnasium's
+    wrappers, NEXT_STEP resets masked out of the batch (the step after a finished episode carries no
+    transition), GAE, three updates of a linear Gaussian policy with the clipped objective. Each update
+    lowers that update's PPO loss on its own batch, and everything stays finite."""
+    pytest.importorskip("quadjax.envs.gym_vector", reason="gymnasium is in the rl extra")
+    import optax
+    from gymnasium.wrappers import vector as W
+
+    from quadjax.envs.gym_vector import GymVectorEnv
+
+    n, steps, gamma, lam, clip = 8, 16, 0.99, 0.95, 0.2
+    venv = W.NormalizeObservation(W.RecordEpisodeStatistics(GymVectorEnv(qenvs.Hover(), n, episode_length=10, seed=0)))
+    obs_dim, act_dim = venv.single_observation_space.shape[0], venv.single_action_space.shape[0]
+    params = {
+        "w": jnp.zeros((obs_dim, act_dim), jnp.float32),
+        "log_std": jnp.full((act_dim,), -1.0, jnp.float32),
+        "v": jnp.zeros((obs_dim,), jnp.float32),
+    }
+    opt = optax.adam(3e-3)
+    opt_state = opt.init(params)
+
+    def log_prob(p, o, a):
+        log_std = p["log_std"][None, :]
+        z = (a - o @ p["w"]) / jnp.exp(log_std)
+        return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
+
+    def loss(p, o, a, logp_old, adv, ret, valid):
+        ratio = jnp.exp(log_prob(p, o, a) - logp_old)
+        surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip, 1 + clip) * adv)
+        value_err = (o @ p["v"] - ret) ** 2
+        return -jnp.sum(valid * (surrogate - 0.5 * value_err)) / jnp.sum(valid)
+
+    grad = jax.jit(jax.value_and_grad(loss))
+    rng = np.random.default_rng(0)
+    obs, _ = venv.reset(seed=1)
+    reset_next = np.zeros(n, bool)  # NEXT_STEP: this env's next step is a reset, not a transition
+    for _ in range(3):
+        batch = {k: [] for k in ("o", "a", "logp", "r", "done", "valid", "val")}
+        for _ in range(steps):
+            o = jnp.asarray(obs)
+            mean, std = np.asarray(o @ params["w"]), np.exp(np.asarray(params["log_std"]))
+            a = (mean + std * rng.standard_normal(mean.shape)).astype(np.float32)
+            nxt, r, term, trunc, _ = venv.step(np.clip(a, -1, 1))
+            batch["o"].append(obs)
+            batch["a"].append(a)
+            batch["logp"].append(np.asarray(log_prob(params, o, jnp.asarray(a))))
+            batch["r"].append(r)
+            batch["done"].append(term | trunc)
+            batch["valid"].append(~reset_next)
+            batch["val"].append(np.asarray(o @ params["v"]))
+            reset_next = term | trunc
+            obs = nxt
+        b = {k: np.asarray(v, np.float32) for k, v in batch.items()}
+        adv, last = np.zeros((steps, n), np.float32), np.zeros(n, np.float32)
+        next_val = np.asarray(jnp.asarray(obs) @ params["v"])
+        for t in reversed(range(steps)):
+            nv = next_val if t == steps - 1 else b["val"][t + 1]
+            delta = b["r"][t] + gamma * nv * (1 - b["done"][t]) - b["val"][t]
+            last = delta + gamma * lam * (1 - b["done"][t]) * last
+            adv[t] = last * b["valid"][t]
+        ret = adv + b["val"]
+        adv = (adv - adv[b["valid"] > 0].mean()) / (adv[b["valid"] > 0].std() + 1e-8)
+        args = [
+            jnp.asarray(x.reshape(steps * n, *x.shape[2:])) for x in (b["o"], b["a"], b["logp"], adv, ret, b["valid"])
+        ]
+        assert 0 < float(args[-1].sum()) < steps * n  # some steps were resets and are masked out
+        first, _ = grad(params, *args)
+        for _ in range(10):
+            value, g = grad(params, *args)
+            assert np.isfinite(float(value)) and all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(g))
+            updates, opt_state = opt.update(g, opt_state)
+            params = optax.apply_updates(params, updates)
+        assert float(grad(params, *args)[0]) < float(first)
