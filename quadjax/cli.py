@@ -700,7 +700,15 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         )
         print(f"  wrote {args.out}")
     if args.plot:
-        plot_fleet(args.plot, t, pos, err, sp, title=f"{n} x {args.preset}, {model.formulation}/{args.integrator}")
+        plot_fleet(
+            args.plot,
+            t,
+            pos,
+            err,
+            sp,
+            title=f"{n} x {args.preset}, {model.formulation}/{args.integrator}",
+            tolerance=args.tolerance,
+        )
         print(f"  wrote {args.plot}")
     if failure:
         print(f"quadjax simulate: {failure}", file=sys.stderr)
@@ -1415,27 +1423,40 @@ def _pyplot():
 
 
 def plot_fleet(
-    path: Path, t: np.ndarray, pos: np.ndarray, err: np.ndarray, setpoint: np.ndarray, title: str = ""
+    path: Path,
+    t: np.ndarray,
+    pos: np.ndarray,
+    err: np.ndarray,
+    setpoint: np.ndarray,
+    title: str = "",
+    tolerance: float | None = None,
 ) -> None:
-    """3-D paths of up to 48 vehicles and the distance to the set-point over time."""
+    """3-D paths of up to 48 vehicles and the distance to the set-point over time (percentiles of all of
+    them), with the ``tolerance`` (m) the run is judged by as a labelled line."""
     plt = _pyplot()
     fig = plt.figure(figsize=(12, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    for i in range(min(48, pos.shape[0])):
+    for i in range(min(48, pos.shape[0])):  # more paths than this are a blur
         ax.plot(pos[i, :, 0], pos[i, :, 1], pos[i, :, 2], lw=0.8, alpha=0.8)
         ax.scatter(*pos[i, 0], s=6, color="k")
     ax.scatter(*setpoint, s=60, marker="*", color="r", label="set-point")
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m] (up)")
-    ax.set_title("paths (dots: starts)")
+    drawn = min(48, pos.shape[0])
+    ax.set_title(
+        f"paths of {drawn} of {pos.shape[0]} vehicles (dots: starts)"
+        if drawn < pos.shape[0]
+        else "paths (dots: starts)"
+    )
     ax.legend(loc="upper left")
     ax2 = fig.add_subplot(1, 2, 2)
     for q, style in [(50, "-"), (95, "--"), (100, ":")]:
         ax2.semilogy(
             t, np.maximum(np.percentile(err, q, axis=0), 1e-6), style, label=f"{q}th percentile" if q < 100 else "max"
         )
-    ax2.axhline(0.05, color="gray", lw=0.8)
+    if tolerance is not None:
+        ax2.axhline(tolerance, color="gray", lw=0.8, label=f"tolerance {tolerance:g} m")
     ax2.set_xlabel("time [s]"), ax2.set_ylabel("distance to set-point [m]")
-    ax2.set_title(f"{pos.shape[0]} vehicles")
+    ax2.set_title(f"all {pos.shape[0]} vehicles")
     ax2.legend()
     ax2.grid(True, which="both", alpha=0.3)
     fig.suptitle(title)
