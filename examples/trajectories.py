@@ -53,6 +53,7 @@ def main(argv: list[str] | None = None) -> dict:
             float(prob.dt),
             title=f"{name} (iLQR): cost {float(sol.cost):.4g}",
             waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0],
+            command_unit=params.command_unit,
         )
         results[name] = {"problem": prob, "solution": sol, "error_m": err, "attitude_deg": att, "turned_deg": turned}
     # The flip flown by a vehicle 3 % heavier than planned: open loop vs time-varying LQR.

@@ -451,7 +451,12 @@ def build_parser() -> argparse.ArgumentParser:
     dia.add_argument("--plot", type=Path, help="save the per-rotor changes and the centre-of-mass shift to this image")
 
     opt = sub.add_parser("optimize", help="optimise a trajectory: rest-to-rest goto, a waypoint course, or a 360° flip")
-    opt.add_argument("--task", default="goto", choices=("goto", "waypoints", "flip"), help="(default: %(default)s)")
+    opt.add_argument(
+        "--task",
+        default="goto",
+        choices=("goto", "waypoints", "flip", "land"),
+        help="(default: %(default)s); land: from hover 1 m up onto the ground (a model with ground contact)",
+    )
     opt.add_argument(
         "--solver", default="ilqr", choices=("ilqr", "shooting", "multiple_shooting"), help="(default: %(default)s)"
     )
@@ -460,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument(
         "--goal", default="1,0.5,1.5", metavar="X,Y,Z", help="goto: goal position in m (default: %(default)s)"
     )
-    opt.add_argument("--duration", type=_positive(float), help="goto/flip: horizon in s (task default if omitted)")
+    opt.add_argument("--duration", type=_positive(float), help="goto/flip/land: horizon in s (task default if omitted)")
     opt.add_argument(
         "--tolerance",
         type=_positive(float),
@@ -1113,7 +1118,7 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     import quadjax as qj
     from quadjax import trajopt as T
 
-    model = qj.Model()
+    model = qj.Model(ground=T.LAND_GROUND if args.task == "land" else None)
     params = qj.preset(args.preset, dtype=jnp.float64)
     kw = {}
     if args.task == "goto":
@@ -1121,7 +1126,7 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             kw["goal"] = _floats(args.goal, 3, "--goal")
         except argparse.ArgumentTypeError as e:
             parser.error(str(e))
-    if args.duration and args.task in ("goto", "flip"):
+    if args.duration and args.task in ("goto", "flip", "land"):
         kw["duration"] = args.duration
     t0 = time.perf_counter()
     try:
@@ -1202,6 +1207,21 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         + ("" if asks_hover else f" (the {args.task} task does not ask for a hover at the end)")
     )
     missed = []
+    if args.task == "land":
+        td = T.touchdown(prob, sol)
+        final["touchdown"] = td
+        if td is None:
+            print("  touchdown: none (the vehicle never reaches the ground)")
+            missed.append("the vehicle never reaches the ground")
+        else:
+            print(
+                f"  touchdown at {td['time_s']:.2f} s, sinking at {td['sink_rate_m_s']:.3f} m/s "
+                f"(limit {float(prob.touchdown_speed):g} m/s)"
+            )
+            if td["over_limit_m_s"] > 1e-3:
+                missed.append(
+                    f"the touchdown is too hard: {td['sink_rate_m_s']:.3g} m/s > {float(prob.touchdown_speed):g} m/s"
+                )
     if asks_hover and held["hold_drift_m"] > args.tolerance:
         missed.append(
             f"the last commands do not hold the final state: {100 * held['hold_drift_m']:.3g} cm of drift in "
@@ -1246,6 +1266,7 @@ def optimize_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             float(prob.dt),
             title=f"{args.task} ({args.solver}): cost {float(sol.cost):.4g}",
             waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0],
+            command_unit=params.command_unit,
         )
         print(f"wrote {args.plot}")
     if missed:
@@ -1298,9 +1319,15 @@ def _solve_jit() -> Any:
 
 
 def plot_trajectory(
-    path: Path, xs: np.ndarray, us: np.ndarray, dt: float, title: str = "", waypoints: Any = None
+    path: Path,
+    xs: np.ndarray,
+    us: np.ndarray,
+    dt: float,
+    title: str = "",
+    waypoints: Any = None,
+    command_unit: str = "",
 ) -> None:
-    """3-D path, attitude (unwrapped roll/pitch/yaw) and rotor commands over time."""
+    """3-D path, attitude (unwrapped roll/pitch/yaw) and rotor commands (in ``command_unit``) over time."""
     import quadjax.rotations as rot
 
     plt = _pyplot()
@@ -1326,7 +1353,12 @@ def plot_trajectory(
     ax3 = fig.add_subplot(1, 3, 3)
     for i in range(us.shape[1]):
         ax3.step(t[:-1], us[:, i], where="post", lw=1, label=f"M{i + 1}")
-    ax3.set_xlabel("time [s]"), ax3.set_ylabel("rotor command"), ax3.legend(fontsize=8), ax3.grid(alpha=0.3)
+    (
+        ax3.set_xlabel("time [s]"),
+        ax3.set_ylabel(f"rotor command [{command_unit}]" if command_unit else "rotor command"),
+        ax3.legend(fontsize=8),
+        ax3.grid(alpha=0.3),
+    )
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -180,3 +180,36 @@ def test_closed_loop_batch_with_per_vehicle_params():
     # LQR has no integral action: a heavier vehicle settles lower, a lighter one higher.
     z = np.asarray(together.pos[:, -1, 2])
     assert z[0] > z[1] > z[2] and abs(z[1] - 1.0) < 1e-3
+
+
+def test_landing_touches_down_softly_and_ends_at_rest_with_the_motors_idle(tmp_path, capsys):
+    """The land task (iLQR through the ground contact, float64): touchdown no faster than 0.5 m/s, then at
+    rest on the ground (within 5 mm of the contact's rest height, below 2 cm/s), level throughout (< 2.5 deg),
+    the last commands below 15 % of hover, and holding them keeps it there (< 1 cm). quadjax optimize --task
+    land gives the library's cost (1e-9) and prints the touchdown. A model without a ground, or a ground too
+    stiff for the step, is refused with a sentence."""
+    import json
+
+    from quadjax.cli import main
+    from quadjax.model import Ground, rest_height
+
+    model, params = qj.Model(ground=T.LAND_GROUND), qj.preset("crazyflie21", dtype=jnp.float64)
+    prob, us = T.task("land", model, params)
+    sol = T.solve(model, params, prob, us, "ilqr", 100)
+    xs = np.asarray(sol.states)
+    td = T.touchdown(prob, sol)
+    assert td is not None and td["sink_rate_m_s"] <= 0.5 + 1e-3 and td["over_limit_m_s"] <= 1e-3
+    assert abs(xs[-1, 2] - rest_height(T.LAND_GROUND, float(params.gravity))) < 5e-3
+    assert np.linalg.norm(xs[-1, 3:6]) < 0.02 and np.abs(xs[:, :2]).max() < 0.01
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (xs[:, 7] ** 2 + xs[:, 8] ** 2), -1, 1)))
+    assert tilt.max() < 2.5
+    held = T.hold_after(model, params, prob, sol)
+    assert max(held["last_command_over_hover"]) < 0.15 and held["hold_drift_m"] < 0.01
+    out = tmp_path / "land.json"
+    assert main(["optimize", "--task", "land", "--iterations", "100", "--json", str(out), "--quiet"]) == 0
+    assert "touchdown at" in capsys.readouterr().out
+    assert json.loads(out.read_text())["cost"] == pytest.approx(float(sol.cost), rel=1e-9)
+    with pytest.raises(ValueError, match="land: the model has no ground"):
+        T.task("land", qj.Model(), params)
+    with pytest.raises(ValueError, match=r"land: dt = 0.01 s is too long for this ground's contact \(30 Hz"):
+        T.task("land", qj.Model(ground=Ground()), params)

@@ -39,6 +39,7 @@ from quadjax.trajopt import costs, flatness, problems, solvers, tasks
 from quadjax.trajopt.costs import (
     STAGE_TERMS,
     TERMINAL_TERMS,
+    TOUCHDOWN_BAND,
     effort_cost,
     final_command_cost,
     goal_cost,
@@ -47,6 +48,7 @@ from quadjax.trajopt.costs import (
     simulate_commands,
     smooth_cost,
     tilt_limit_cost,
+    touchdown_cost,
     trajectory_cost,
     waypoint_cost,
 )
@@ -63,6 +65,7 @@ from quadjax.trajopt.problems import (
     convergence,
     hold_after,
     problem,
+    touchdown,
     violations,
     weights,
 )
@@ -82,12 +85,14 @@ from quadjax.trajopt.solvers import (
 )
 from quadjax.trajopt.tasks import (
     GOAL_ROTOR,
+    LAND_GROUND,
     flip_warm_start,
     task,
 )
 
 __all__ = [
     "GOAL_ROTOR",
+    "LAND_GROUND",
     "ILQRState",
     "PiecewisePolynomial",
     "Problem",
@@ -127,10 +132,13 @@ __all__ = [
     "task",
     "tasks",
     "tilt_limit_cost",
+    "touchdown_cost",
+    "TOUCHDOWN_BAND",
     "tracked_commands",
     "tracking_gains",
     "trajectory_cost",
     "vec_to_state",
+    "touchdown",
     "violations",
     "waypoint_cost",
     "weights",

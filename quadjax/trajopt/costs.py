@@ -26,6 +26,8 @@ __all__ = [
     "simulate_commands",
     "smooth_cost",
     "tilt_limit_cost",
+    "touchdown_cost",
+    "TOUCHDOWN_BAND",
     "trajectory_cost",
     "waypoint_cost",
 ]
@@ -76,9 +78,20 @@ def running_pos_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
 
 
 def final_command_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
-    """``goal_rotor`` on the last command too: at hover, so that holding it keeps the final state."""
+    """``goal_rotor`` on the last command too: at ``u_goal`` (hover), so that holding it keeps the final state."""
     last = (t == p.horizon - 1).astype(x.dtype)
-    return last * p.weights.goal_rotor * jnp.sum(((u - p.u_hover) / p.u_hover) ** 2)
+    return last * p.weights.goal_rotor * jnp.sum(((u - p.u_goal) / p.u_hover) ** 2)
+
+
+#: Heights (m) over which :func:`touchdown_cost` sets in above the goal: within a few centimetres of the ground.
+TOUCHDOWN_BAND = 0.05
+
+
+def touchdown_cost(p: Problem, x: Array, u: Array, t: Array) -> Array:
+    """``touchdown`` on a sink rate above ``touchdown_speed`` within :data:`TOUCHDOWN_BAND` of the goal height
+    (smoothly: a sigmoid of the height, 1 cm wide): a landing that meets the ground slowly."""
+    near = jax.nn.sigmoid((p.goal_pos[2] + TOUCHDOWN_BAND - x[2]) / 0.01)
+    return p.weights.touchdown * near * jnp.maximum(-x[5] - p.touchdown_speed, 0.0) ** 2
 
 
 def goal_cost(p: Problem, x: Array) -> Array:
@@ -89,7 +102,7 @@ def goal_cost(p: Problem, x: Array) -> Array:
         + w.goal_vel * jnp.sum((x[3:6] - p.goal_vel) ** 2)
         + w.goal_att * _att_err(q, p.goal_quat)
         + w.goal_omega * jnp.sum((x[10:13] - p.goal_omega) ** 2)
-        + w.goal_rotor * jnp.sum(((x[13:] - p.u_hover) / p.u_hover) ** 2)
+        + w.goal_rotor * jnp.sum(((x[13:] - p.u_goal) / p.u_hover) ** 2)
     )
 
 
@@ -101,6 +114,7 @@ STAGE_TERMS: tuple[Callable, ...] = (
     waypoint_cost,
     running_pos_cost,
     final_command_cost,
+    touchdown_cost,
 )
 TERMINAL_TERMS: tuple[Callable, ...] = (goal_cost,)
 

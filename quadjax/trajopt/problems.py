@@ -22,6 +22,7 @@ __all__ = [
     "convergence",
     "hold_after",
     "problem",
+    "touchdown",
     "violations",
     "weights",
 ]
@@ -66,6 +67,7 @@ class Weights:
     waypoint_pos: Array
     waypoint_att: Array
     running_pos: Array
+    touchdown: Array
 
 
 def weights(**kw: float) -> Weights:
@@ -82,6 +84,7 @@ def weights(**kw: float) -> Weights:
         waypoint_pos=100.0,
         waypoint_att=10.0,
         running_pos=0.0,
+        touchdown=0.0,
     )
     unknown = set(kw) - set(base)
     if unknown:
@@ -104,6 +107,9 @@ class Problem:
       weights: :class:`Weights`.
       u_min, u_max: () command bounds (hard, by reparameterisation).
       u_hover: () reference command of the effort terms.
+      u_goal: () the rotors' terminal target of ``goal_rotor`` (default ``u_hover``: end in a hover; a
+        landing ends with the motors at idle).
+      touchdown_speed: () m/s, the sink rate the ``touchdown`` cost allows near ``goal_pos``'s height.
       max_rate: (3,) rad/s; max_tilt: () rad (soft limits).
       horizon: static number of steps.
     """
@@ -123,6 +129,8 @@ class Problem:
     u_min: Array
     u_max: Array
     u_hover: Array
+    u_goal: Array
+    touchdown_speed: Array
     max_rate: Array
     max_tilt: Array
     horizon: int = static_field(default=100)
@@ -142,6 +150,8 @@ def problem(
     cost_weights: Optional[Weights] = None,
     max_rate: Any = (20.0, 20.0, 10.0),
     max_tilt: float = math.radians(60.0),
+    u_goal: Optional[float] = None,
+    touchdown_speed: float = 0.5,
 ) -> Problem:
     """Build a :class:`Problem`. ``waypoints`` are dicts ``{"t": s, "pos": (3,), "quat": (4,), "pos_w", "att_w"}``
     (``pos`` or ``quat`` may be omitted; their weight is then 0)."""
@@ -176,6 +186,8 @@ def problem(
         u_min=a(params.u_min),
         u_max=a(params.u_max),
         u_hover=a(hover_command(params)),
+        u_goal=a(hover_command(params) if u_goal is None else u_goal),
+        touchdown_speed=a(touchdown_speed),
         max_rate=a(max_rate),
         max_tilt=a(max_tilt),
         horizon=int(horizon),
@@ -228,6 +240,23 @@ def violations(model: Model, p: Problem, sol: Solution) -> dict:
         "command_above_max": float(jnp.max(jnp.maximum(us - p.u_max, 0.0))),
         "rate_over_limit_rad_s": float(jnp.max(jnp.maximum(jnp.abs(xs[:, 10:13]) - p.max_rate[None, :], 0.0))),
         "tilt_over_limit_rad": float(jnp.max(jnp.maximum(jnp.arccos(jnp.clip(cos_tilt, -1, 1)) - p.max_tilt, 0.0))),
+    }
+
+
+def touchdown(p: Problem, sol: Solution, within: float = 0.01) -> Optional[dict]:
+    """When the solution first comes within ``within`` m of the goal's height from above, and its sink rate
+    there (m/s, positive down): ``{"time_s", "sink_rate_m_s", "over_limit_m_s"}`` (the excess over
+    ``p.touchdown_speed``), or None if it never does."""
+    xs = jnp.asarray(sol.states)
+    below = xs[:, 2] <= p.goal_pos[2] + within
+    if not bool(jnp.any(below)):
+        return None
+    k = int(jnp.argmax(below))
+    sink = float(-xs[k, 5])
+    return {
+        "time_s": k * float(p.dt),
+        "sink_rate_m_s": sink,
+        "over_limit_m_s": max(sink - float(p.touchdown_speed), 0.0),
     }
 
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import rotations as rot
-from quadjax.model import Model, State
+from quadjax.model import Ground, Model, State, rest_height
 from quadjax.params import Params, hover_command
 from quadjax.trajopt.costs import simulate_commands
 from quadjax.trajopt.flatness import min_snap, tracked_commands
@@ -18,6 +18,7 @@ from quadjax.trajopt.problems import Problem, problem, weights
 
 __all__ = [
     "GOAL_ROTOR",
+    "LAND_GROUND",
     "flip_warm_start",
     "task",
 ]
@@ -34,9 +35,16 @@ Array = jax.Array
 #: right, a state that the commands do not hold.
 GOAL_ROTOR = 30.0
 
+#: The ground of the ``land`` task when the model has none: softer than :class:`~quadjax.model.Ground`'s
+#: 30 Hz so that RK4 integrates its contact stably at the task's 10 ms step (``2 ζ ω dt`` = 1.0 < 2.5).
+LAND_GROUND = Ground(frequency=8.0, damping_ratio=1.0)
+
+#: Largest ``2 ζ ω dt`` of the ground contact that RK4 integrates stably (:class:`~quadjax.model.Ground`).
+_STABLE_CONTACT = 2.5
+
 
 def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, Array]:
-    """A shipped task and its warm start: ``"goto"``, ``"waypoints"`` or ``"flip"``.
+    """A shipped task and its warm start: ``"goto"``, ``"waypoints"``, ``"flip"`` or ``"land"``.
 
     * goto: rest to rest, from hover at (0, 0, 1) to ``goal`` (default (1, 0.5, 1.5)) in ``duration`` s.
     * waypoints: a course through ``points`` at ``times`` (default a 1 m square, 4 s), ending at rest;
@@ -45,6 +53,14 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
     * flip: a 360° roll from hover at (0, 0, 1), ending in hover at the same place (1.5 s, dt 0.01).
       Attitude waypoints at 0°, 90°, 180°, 270° and 360° of roll, ``flip_time`` apart around
       ``t_flip``, fix the direction and make it exactly one turn.
+    * land: from hover at ``start`` (default (0, 0, 1)) down onto the ground below, in ``duration`` s
+      (default 2.5, dt 0.01): at rest where the contact carries the whole weight
+      (:func:`quadjax.model.rest_height`), level, motors at idle (``u_goal = u_min``), touching down
+      no faster than ``touchdown_speed`` (default 0.5 m/s, the ``touchdown`` cost), level throughout
+      (tilt limit 2°: the contact carries no torque, so on the ground nothing else holds the attitude)
+      with smooth commands (``smooth`` 1.0) and a running pull to the goal. Needs a model with a
+      ground (``Model(ground=LAND_GROUND)``: a contact RK4 integrates stably at 10 ms; a stiffer one
+      needs a smaller ``dt`` and is refused where it would not be stable).
     """
     dtype = params.mass.dtype
     x0 = State(
@@ -112,7 +128,51 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
             **kw,
         )
         return prob, flip_warm_start(model, params, prob, t_mid, spread)
-    raise ValueError(f"task = {name!r}, expected 'goto', 'waypoints' or 'flip'")
+    if name == "land":
+        ground = model.ground
+        if ground is None:
+            raise ValueError("land: the model has no ground; use Model(ground=quadjax.trajopt.LAND_GROUND)")
+        dt = kw.pop("dt", 0.01)
+        duration = kw.pop("duration", 2.5)
+        horizon = _horizon("land", duration, dt, 0.5)
+        stiffness = 2.0 * ground.damping_ratio * 2.0 * math.pi * ground.frequency * dt
+        if stiffness > _STABLE_CONTACT:
+            raise ValueError(
+                f"land: dt = {dt:g} s is too long for this ground's contact ({ground.frequency:g} Hz, damping "
+                f"ratio {ground.damping_ratio:g}: 2 zeta omega dt = {stiffness:.3g} > {_STABLE_CONTACT:g}); use "
+                f"dt <= {_STABLE_CONTACT / (stiffness / dt):.3g} s or a softer ground such as LAND_GROUND"
+            )
+        z_rest = rest_height(ground, float(params.gravity))
+        if not float(x0.pos[2]) > ground.height + 0.05:
+            raise ValueError(
+                f"land: start z = {float(x0.pos[2]):g} m: expected above the ground (z = {ground.height:g} m)"
+            )
+        prob = problem(
+            params,
+            x0,
+            horizon=horizon,
+            dt=dt,
+            goal_pos=(float(x0.pos[0]), float(x0.pos[1]), z_rest),
+            # The contact carries no torque, so on the ground only the tilt limit keeps the vehicle level, and
+            # the smoothness weight keeps the commands from flipping between the bounds there.
+            cost_weights=weights(
+                goal_pos=300.0,
+                goal_vel=30.0,
+                goal_att=30.0,
+                goal_omega=3.0,
+                goal_rotor=3.0,
+                touchdown=300.0,
+                running_pos=1.0,
+                tilt_limit=1e4,
+                smooth=1.0,
+            ),
+            max_tilt=math.radians(2.0),
+            u_goal=float(params.u_min),
+            touchdown_speed=kw.pop("touchdown_speed", 0.5),
+            **kw,
+        )
+        return prob, jnp.tile(0.97 * hover, (horizon, 1))
+    raise ValueError(f"task = {name!r}, expected 'goto', 'waypoints', 'flip' or 'land'")
 
 
 def _horizon(task: str, duration: Any, dt: Any, shortest: float) -> int:
