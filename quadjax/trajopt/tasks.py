@@ -35,8 +35,9 @@ Array = jax.Array
 #: right, a state that the commands do not hold.
 GOAL_ROTOR = 30.0
 
-#: The ground of the ``land`` task when the model has none: softer than :class:`~quadjax.model.Ground`'s
-#: 30 Hz so that RK4 integrates its contact stably at the task's 10 ms step (``2 ζ ω dt`` = 1.0 < 2.5).
+#: A ground for the ``land`` task (``Model(ground=LAND_GROUND)``; the task refuses a model without one): softer
+#: than :class:`~quadjax.model.Ground`'s 30 Hz so that RK4 integrates its contact stably at the task's 10 ms
+#: step (``2 ζ ω dt`` = 1.0 < 2.5).
 LAND_GROUND = Ground(frequency=8.0, damping_ratio=1.0)
 
 #: Largest ``2 ζ ω dt`` of the ground contact that RK4 integrates stably (:class:`~quadjax.model.Ground`).
