@@ -61,8 +61,6 @@ def _count(text: str) -> int:
 
 #: The output-path flags of every subcommand (``--out``, ``--json``, ``--plot``): one meaning each.
 OUTPUT_FLAGS = ("out", "json", "plot")
-#: The largest time step that integrates the default ground contact stably with RK4 (2 zeta omega dt < 2.5).
-GROUND_MAX_DT = 0.003
 
 
 def check_outputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -574,10 +572,12 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
             f"raise --record-every, lower --num or --duration"
         )
     dtype = jnp.float64 if args.x64 else jnp.float32
-    if args.ground and args.dt > GROUND_MAX_DT:
+    # The default contact's stable RK4 step (3.3 ms), rounded down to whole milliseconds.
+    max_dt = math.floor(qj.model.Ground().max_stable_dt * 1e3) / 1e3
+    if args.ground and args.dt > max_dt:
         raise SystemExit(
             f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
-            f"--dt <= {GROUND_MAX_DT:g} s to integrate stably"
+            f"--dt <= {max_dt:g} s to integrate stably"
         )
     model = qj.Model(
         layout=args.layout,

@@ -29,6 +29,7 @@ __all__ = [
     "Ground",
     "IMPLS",
     "Model",
+    "STABLE_CONTACT",
     "STATE_TYPES",
     "State",
     "attitude_quat",
@@ -41,6 +42,9 @@ __all__ = [
 FORMULATIONS = ("quaternion", "euler", "body")
 #: How a model's step compiles (``Model.impl``).
 IMPLS = ("auto", "plain", "xla_cpu")
+
+#: The largest ``2 ζ ω dt`` of a ground contact that RK4 integrates stably (:meth:`Ground.contact_number`).
+STABLE_CONTACT = 2.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +95,16 @@ class Ground:
                 raise ValueError(f"Ground.{name} = {v!r}: expected a finite number >= 0")
         if not (isinstance(self.height, (int, float)) and math.isfinite(self.height)):
             raise ValueError(f"Ground.height = {self.height!r}: expected a finite number (m)")
+
+    def contact_number(self, dt: float) -> float:
+        """``2 ζ ω dt`` of this contact at step ``dt``: RK4 integrates it stably up to :data:`STABLE_CONTACT`."""
+        return 2.0 * self.damping_ratio * 2.0 * math.pi * self.frequency * dt
+
+    @property
+    def max_stable_dt(self) -> float:
+        """The largest step (s) at which RK4 integrates this contact stably (``contact_number`` = 2.5)."""
+        rate = self.contact_number(1.0)
+        return STABLE_CONTACT / rate if rate > 0 else math.inf
 
 
 def rest_height(ground: Ground, gravity: float, thrust_per_mass: float = 0.0) -> float:

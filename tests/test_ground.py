@@ -106,3 +106,18 @@ def test_cli_simulate_ground_refuses_what_it_cannot_integrate(capsys):
         main(["simulate", "--ground", "--dt", "0.01", "--no-cache"])
     with pytest.raises(SystemExit, match=r"starts \d+ vehicle\(s\) below the ground"):
         main(["simulate", "--ground", "--controller-setpoint", "0,0,0.1", "--no-cache"])
+
+
+def test_the_stable_contact_step_is_one_rule():
+    """``Ground.max_stable_dt`` is where ``2 ζ ω dt`` reaches 2.5 (RK4), the rule the CLI, the ground
+    environments and the landing task apply: 3.3 ms for the default 30 Hz contact, about 25 ms for the
+    landing task's 8 Hz one; no damping, no limit."""
+    import math
+
+    from quadjax.model import STABLE_CONTACT, Ground
+    from quadjax.trajopt import LAND_GROUND
+
+    for g in (Ground(), LAND_GROUND):
+        assert g.contact_number(g.max_stable_dt) == pytest.approx(STABLE_CONTACT, rel=1e-12)
+    assert Ground().max_stable_dt == pytest.approx(2.5 / (2 * 2.0 * 2 * math.pi * 30.0), rel=1e-12)
+    assert Ground(damping_ratio=0.0).max_stable_dt == math.inf

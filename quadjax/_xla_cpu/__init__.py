@@ -49,8 +49,7 @@ PAIRED_MIN_BATCH = 129
 
 def active(model: Any) -> bool:
     """Whether ``model`` uses the CPU code generation: ``Model.impl`` ``"xla_cpu"``, or ``"auto"`` on a CPU."""
-    impl = getattr(model, "impl", "auto")
-    return impl == "xla_cpu" or (impl == "auto" and jax.default_backend() == "cpu")
+    return model.impl == "xla_cpu" or (model.impl == "auto" and jax.default_backend() == "cpu")
 
 
 def fences(model: Any) -> bool:

@@ -137,7 +137,7 @@ def compiler_options(model: Any = None, platform: Optional[str] = None) -> dict[
     user already set in ``XLA_FLAGS`` are left to the user, and options this
     jaxlib does not know are dropped. A model with ``impl="plain"`` gets ``{}``.
     """
-    if model is not None and getattr(model, "impl", "auto") == "plain":
+    if model is not None and model.impl == "plain":
         return {}
     if platform is None:
         import jax

@@ -13,7 +13,7 @@ from brax import envs as brax_envs
 from quadjax.control import figure_eight
 from quadjax.envs._geometry import in_ball
 from quadjax.envs.base import Look, QuadEnv, QuadState
-from quadjax.model import Ground, initial_state, rest_height
+from quadjax.model import STABLE_CONTACT, Ground, initial_state, rest_height
 from quadjax.params import hover_command
 
 __all__ = [
@@ -129,8 +129,8 @@ class _OnGround(QuadEnv):
         if not isinstance(ground, Ground):
             raise TypeError(f"ground = {ground!r}: expected a quadjax.model.Ground")
         h = self.control_dt / self.substeps
-        stiff = 2.0 * ground.damping_ratio * 2.0 * math.pi * ground.frequency * h
-        if stiff > 2.5:
+        stiff = ground.contact_number(h)
+        if stiff > STABLE_CONTACT:
             raise ValueError(
                 f"ground: frequency {ground.frequency:g} Hz, damping ratio {ground.damping_ratio:g} with a {h:g} s "
                 f"physics step gives 2 zeta omega dt = {stiff:.3g} > 2.5, which RK4 does not integrate stably; "

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import rotations as rot
-from quadjax.model import Ground, Model, State, rest_height
+from quadjax.model import STABLE_CONTACT, Ground, Model, State, rest_height
 from quadjax.params import Params, hover_command
 from quadjax.trajopt.costs import simulate_commands
 from quadjax.trajopt.flatness import min_snap, tracked_commands
@@ -39,9 +39,6 @@ GOAL_ROTOR = 30.0
 #: than :class:`~quadjax.model.Ground`'s 30 Hz so that RK4 integrates its contact stably at the task's 10 ms
 #: step (``2 ζ ω dt`` = 1.0 < 2.5).
 LAND_GROUND = Ground(frequency=8.0, damping_ratio=1.0)
-
-#: Largest ``2 ζ ω dt`` of the ground contact that RK4 integrates stably (:class:`~quadjax.model.Ground`).
-_STABLE_CONTACT = 2.5
 
 
 def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, Array]:
@@ -136,12 +133,12 @@ def task(name: str, model: Model, params: Params, **kw: Any) -> tuple[Problem, A
         dt = kw.pop("dt", 0.01)
         duration = kw.pop("duration", 2.5)
         horizon = _horizon("land", duration, dt, 0.5)
-        stiffness = 2.0 * ground.damping_ratio * 2.0 * math.pi * ground.frequency * dt
-        if stiffness > _STABLE_CONTACT:
+        stiffness = ground.contact_number(dt)
+        if stiffness > STABLE_CONTACT:
             raise ValueError(
                 f"land: dt = {dt:g} s is too long for this ground's contact ({ground.frequency:g} Hz, damping "
-                f"ratio {ground.damping_ratio:g}: 2 zeta omega dt = {stiffness:.3g} > {_STABLE_CONTACT:g}); use "
-                f"dt <= {_STABLE_CONTACT / (stiffness / dt):.3g} s or a softer ground such as LAND_GROUND"
+                f"ratio {ground.damping_ratio:g}: 2 zeta omega dt = {stiffness:.3g} > {STABLE_CONTACT:g}); use "
+                f"dt <= {ground.max_stable_dt:.3g} s or a softer ground such as LAND_GROUND"
             )
         z_rest = rest_height(ground, float(params.gravity))
         if not float(x0.pos[2]) > ground.height + 0.05:
