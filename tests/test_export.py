@@ -19,7 +19,7 @@ from brax.training.acme import running_statistics, specs  # noqa: E402
 from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
 
 from quadjax import envs as qenvs  # noqa: E402
-from quadjax.envs.export import export_policy_c, policy_c_source  # noqa: E402
+from quadjax.envs.export import export_policy_c, head_of, policy_c_source  # noqa: E402
 from quadjax.params import thrust_to_command  # noqa: E402
 
 HARNESS = r"""
@@ -47,7 +47,7 @@ int main(int argc, char **argv) {
 """
 
 
-def _policy(env, seed):
+def _policy(env, seed, **network):
     """A randomly initialised policy with non-trivial observation statistics, and its JAX inference function."""
     nets = ppo_networks.make_ppo_networks(
         env.observation_size,
@@ -55,6 +55,7 @@ def _policy(env, seed):
         preprocess_observations_fn=running_statistics.normalize,
         policy_hidden_layer_sizes=(64, 64),
         value_hidden_layer_sizes=(32,),
+        **network,
     )
     k_pol, k_val, k_obs = jax.random.split(jax.random.PRNGKey(seed), 3)
     norm = running_statistics.init_state(specs.Array((env.observation_size,), jnp.dtype("float32")))
@@ -94,6 +95,20 @@ def test_exported_policy_matches_jax(tmp_path, task):
     cmd = np.asarray(jnp.clip(thrust_to_command(p, force), p.u_min, p.u_max))
     # float32 against float64 at up to 1e-5 difference in the action: the command to 2e-5 of its scale.
     np.testing.assert_allclose(cmd_c, cmd, rtol=2e-5, atol=2e-5 * float(p.u_max if np.isfinite(p.u_max) else cmd.max()))
+
+
+def test_exported_normal_head_policy_matches_jax(tmp_path):
+    # brax's normal head (the training example's network): the action is the mean, clipped to [-1, 1] as the env does.
+    env = qenvs.Hover()
+    params, infer = _policy(env, seed=6, distribution_type="normal", noise_std_type="log", init_noise_std=0.2)
+    assert head_of(params[1]) == "normal" and head_of(_policy(env, seed=6)[0][1]) == "tanh_normal"
+    src = policy_c_source(params, env)
+    assert "deterministic head: normal" in src
+    obs = np.random.default_rng(2).normal(0.0, 3.0, (300, env.observation_size)).astype(np.float32)
+    act_c, _ = _run_c(tmp_path, src, obs)
+    act_jax = np.asarray(jax.vmap(lambda o: infer(o, jax.random.PRNGKey(0))[0])(jnp.asarray(obs)))
+    assert np.abs(act_jax).max() > 1.0  # some means outside [-1, 1]: the clip is exercised
+    assert np.max(np.abs(act_c - np.clip(act_jax, -1.0, 1.0))) <= 1e-5
 
 
 def test_exported_thrust_and_rates_mapping(tmp_path):

@@ -13,8 +13,10 @@ writes). The C file needs only ``<math.h>``; it holds
   row major; body rates, rad/s; the previous action; then the environment's
   extra entries, e.g. the figure-8's reference velocity);
 * ``quadjax_policy(obs, action)``: normalise, the MLP (``activation`` between
-  layers, none after the last), and the deterministic action of brax's
-  tanh-normal head, ``tanh`` of the first ``action_size`` outputs;
+  layers, none after the last), and the deterministic action: of brax's
+  tanh-normal head ``tanh`` of the first ``action_size`` outputs, of its normal
+  head (``distribution_type="normal"``) the outputs clipped to [-1, 1], as the
+  environment clips them;
 * the environment's action mapping: for ``action="rotor"``
   ``quadjax_action_to_command(action, command)``, each rotor's thrust
   ``(1 + a)·m g/4`` turned into its command by inverting the thrust law
@@ -40,6 +42,7 @@ import numpy as np
 __all__ = [
     "ACTIVATIONS",
     "export_policy_c",
+    "head_of",
     "policy_c_source",
     "policy_layers",
 ]
@@ -55,7 +58,12 @@ ACTIVATIONS = {
 
 
 def policy_layers(policy_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[(kernel (in, out), bias (out,)), ...]`` of a brax MLP's parameters (``{"params": {"hidden_0": ...}}``).
+    """``[(kernel (in, out), bias (out,)), ...]`` of a brax policy's dense layers, in order.
+
+    Two layouts: brax's tanh-normal policy, an MLP (``{"params": {"hidden_0": ..., "hidden_K": ...}}``,
+    the last layer giving mean and scale); and its normal policy (``distribution_type="normal"``),
+    an MLP whose every layer is activated followed by the mean's dense layer and a standard-deviation
+    parameter (``{"params": {"MLP_0": {"hidden_K": ...}, "Dense_0": ..., "std_logparam": ...}}``).
 
     Raises:
       ValueError: not the parameters of a brax MLP (no ``hidden_K`` layers, a kernel that does not chain).
@@ -63,6 +71,8 @@ def policy_layers(policy_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
     tree = policy_params.get("params", policy_params) if isinstance(policy_params, Mapping) else None
     if not isinstance(tree, Mapping):
         raise ValueError(f"policy parameters: expected a dict of hidden_K layers, got {type(policy_params).__name__}")
+    if _normal_head(tree):
+        return policy_layers(tree["MLP_0"]) + policy_layers({"hidden_0": tree["Dense_0"]})
     names = sorted((k for k in tree if str(k).startswith("hidden_")), key=lambda k: int(str(k).split("_")[1]))
     if not names:
         raise ValueError(f"policy parameters: no hidden_K layers (found {sorted(map(str, tree))})")
@@ -79,6 +89,18 @@ def policy_layers(policy_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
             )
         layers.append((kernel, bias))
     return layers
+
+
+def _normal_head(tree: Mapping) -> bool:
+    """Whether policy parameters have the layout of brax's normal (not tanh-normal) policy."""
+    return "MLP_0" in tree and "Dense_0" in tree
+
+
+def head_of(policy_params: Any) -> str:
+    """``"normal"`` or ``"tanh_normal"``: the head of a brax policy, from its parameters' layout
+    (:func:`policy_layers`)."""
+    tree = policy_params.get("params", policy_params) if isinstance(policy_params, Mapping) else {}
+    return "normal" if isinstance(tree, Mapping) and _normal_head(tree) else "tanh_normal"
 
 
 def _normaliser(stats: Any, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -114,11 +136,13 @@ def policy_c_source(
     env: Any,
     *,
     activation: str = "silu",
-    deterministic_head: str = "tanh_normal",
+    deterministic_head: str | None = None,
 ) -> str:
     """The C source of the policy (see the module docstring); ``env`` the environment it was trained on.
 
     ``ppo_params``: brax PPO's ``(normaliser, policy, value)`` (the value network is not exported).
+    ``deterministic_head``: ``"tanh_normal"`` (the action is ``tanh`` of the mean) or ``"normal"`` (the
+    mean, clipped to [-1, 1] as the environment clips it); None: the head the parameters' layout shows.
 
     Raises:
       ValueError: parameters that are not a brax MLP policy of this environment's sizes, an unknown
@@ -126,6 +150,8 @@ def policy_c_source(
     """
     if activation not in ACTIVATIONS:
         raise ValueError(f"activation = {activation!r}: expected one of {sorted(ACTIVATIONS)}")
+    if deterministic_head is None and isinstance(ppo_params, Sequence) and len(ppo_params) >= 2:
+        deterministic_head = head_of(ppo_params[1])
     if deterministic_head not in ("tanh_normal", "normal"):
         raise ValueError(f"deterministic_head = {deterministic_head!r}: expected 'tanh_normal' or 'normal'")
     if not isinstance(ppo_params, Sequence) or len(ppo_params) < 2:
@@ -144,7 +170,7 @@ def policy_c_source(
         f"{env.action_mode!r}.\n",
         f" * Network: {' -> '.join([str(n_obs)] + [str(k.shape[1]) for k, _ in layers])}, {activation} between layers,\n",
         f" * deterministic head: {deterministic_head} (action = "
-        f"{'tanh(' if deterministic_head == 'tanh_normal' else '('}first {n_act} outputs)). */\n",
+        f"{'tanh(' if deterministic_head == 'tanh_normal' else 'clip to [-1, 1] of ('}first {n_act} outputs)). */\n",
         "#include <math.h>\n\n",
         f"#define QUADJAX_OBS_SIZE {n_obs}\n#define QUADJAX_ACTION_SIZE {n_act}\n\n",
         _array("QUADJAX_OBS_MEAN", mean),
@@ -187,7 +213,7 @@ def policy_c_source(
             f"  quadjax_dense({src}, {k.shape[0]}, QUADJAX_W{i}, QUADJAX_B{i}, {k.shape[1]}, {dst}, {0 if last else 1});\n"
         )
         src, dst = dst, src
-    head = "tanhf({0}[i])" if deterministic_head == "tanh_normal" else "{0}[i]"
+    head = "tanhf({0}[i])" if deterministic_head == "tanh_normal" else "fminf(1.0f, fmaxf(-1.0f, {0}[i]))"
     out.append(f"  for (int i = 0; i < QUADJAX_ACTION_SIZE; i++) action[i] = {head.format(src)};\n}}\n\n")
     out.append(_action_mapping(env))
     return "".join(out)
