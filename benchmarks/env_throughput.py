@@ -85,7 +85,7 @@ def ppo_record(path: Path) -> dict | None:
             "episodes",
             "seed",
         )
-    }
+    } | {"compile_seconds": r.get("compile_seconds")}  # absent from files written before it was measured
 
 
 def main(argv=None) -> list[dict]:
@@ -106,7 +106,7 @@ def main(argv=None) -> list[dict]:
         default=ROOT / "out" / "ppo" / "evaluation.json",
         help="the PPO example's evaluation.json (default: %(default)s)",
     )
-    ap.add_argument("--train", action="store_true", help="run examples/train_hover_ppo.py first (about 5 minutes)")
+    ap.add_argument("--train", action="store_true", help="run examples/train_hover_ppo.py first (about 2 minutes)")
     ap.add_argument("--json", help="write the records here")
     add_xla_arguments(ap)
     args = ap.parse_args(argv)
@@ -136,8 +136,9 @@ def main(argv=None) -> list[dict]:
     ppo = ppo_record(args.ppo)
     if ppo:
         print(
-            f"\nPPO example ({args.ppo}): {ppo['timesteps']:,d} steps in {ppo['train_seconds']:.0f} s "
-            f"({ppo['steps_per_second']:,d} env steps/s incl. training), success {100 * ppo['success_rate']:.1f} % "
+            f"\nPPO example ({args.ppo}): {ppo['timesteps']:,d} steps in {ppo['train_seconds']:.1f} s of training "
+            f"(compiling apart: {ppo['compile_seconds'] if ppo['compile_seconds'] is not None else 'not recorded'} s; "
+            f"{ppo['steps_per_second']:,d} env steps/s incl. the updates), success {100 * ppo['success_rate']:.1f} % "
             f"of {ppo['episodes']} episodes, max error in the hold window p95 {100 * ppo['max_error_in_window_m']['p95']:.1f} cm"
         )
     else:

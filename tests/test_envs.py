@@ -393,8 +393,17 @@ def test_train_hover_example_runs(tmp_path):
     assert "evaluation on 64 episodes" in proc.stdout
     result = json.loads((tmp_path / "evaluation.json").read_text())
     assert result["episodes"] == 64 and 0.0 <= result["success_rate"] <= 1.0
-    assert len(result["reward_curve"]) >= 2
-    assert (tmp_path / "reward_curve.png").stat().st_size > 1000
+    # The success curve: one point per evaluation, training seconds rising, compilation reported apart.
+    curve = result["curve"]
+    assert len(curve) >= 2 and all(0.0 <= c["success"] <= 1.0 for c in curve)
+    assert curve[0]["step"] == 0 and curve[-1]["step"] >= 131072
+    assert all(b["train_s"] >= a["train_s"] for a, b in zip(curve, curve[1:]))
+    assert result["compile_seconds"] > 0 and result["train_seconds"] > 0
+    assert result["train_seconds"] + result["compile_seconds"] + result["curve_evaluation_seconds"] == pytest.approx(
+        result["wall_seconds"], abs=0.2
+    )
+    assert "left out: compiling" in proc.stdout
+    assert (tmp_path / "training_curve.png").stat().st_size > 1000
     assert (tmp_path / "policy.params").stat().st_size > 1000
     # The saved policy loads and evaluates again (here under wind and observation noise).
     proc = subprocess.run(
@@ -507,8 +516,8 @@ def test_docs_ppo_block_runs():
     # The RL page's brax block as written, at a small training budget, in a fresh float32 interpreter.
     page = open(os.path.join(os.path.dirname(__file__), "..", "docs", "rl.md")).read()
     code = page.split("```python", 1)[1].split("```", 1)[0]
-    assert "num_timesteps=12_000_000" in code
-    code = code.replace("num_timesteps=12_000_000", "num_timesteps=100_000")
+    assert "num_timesteps=2_000_000" in code
+    code = code.replace("num_timesteps=2_000_000", "num_timesteps=100_000")
     check = (
         "\nimport jax\nprint('ACTION', policy(env.reset(jax.random.PRNGKey(0)).obs, jax.random.PRNGKey(1))[0].shape)\n"
     )
