@@ -101,7 +101,8 @@ NETWORK = dict(
     init_noise_std=0.2,
 )
 #: The earlier, slower settings (12 M steps, 1024 environments, tanh-normal head): what take-off and landing
-#: are trained with (measured there; the fast settings are not measured on them).
+#: are trained with (100 % on both; the fast settings at 3.1 M steps gave take-off 96.2 % with seed 0 but
+#: 0.0 % with seed 1, and landing 0.0 %: docs/rl.md).
 PPO_CONFIG_LONG = dict(
     PPO_CONFIG,
     num_timesteps=12_000_000,
