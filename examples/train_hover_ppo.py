@@ -41,12 +41,15 @@ import sys
 import time
 from pathlib import Path
 
+#: ``--cpu-devices`` by default: 2, or 1 on one core.
+CPU_DEVICES = min(2, os.cpu_count() or 1)
+
 
 def _split_cpu(argv) -> None:
-    """Before JAX starts: the CPU as ``--cpu-devices`` XLA devices (default: 2, or 1 on one core), over
+    """Before JAX starts: the CPU as ``--cpu-devices`` XLA devices (default :data:`CPU_DEVICES`), over
     which brax's PPO runs data-parallel (its pmap); an ``XLA_FLAGS`` that already sets a count wins."""
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--cpu-devices", type=int, default=min(2, os.cpu_count() or 1))
+    pre.add_argument("--cpu-devices", type=int, default=CPU_DEVICES)
     n = pre.parse_known_args(argv)[0].cpu_devices
     flags = os.environ.get("XLA_FLAGS", "")
     if n > 1 and "xla_force_host_platform_device_count" not in flags:
@@ -92,7 +95,8 @@ PPO_CONFIG = dict(
 )
 #: The networks: a Gaussian policy (brax's ``"normal"`` head, no tanh: the env clips actions to [-1, 1])
 #: whose exploration noise starts at a standard deviation of 0.2 -- brax's default tanh-normal head
-#: starts at 0.69 in the pre-tanh space, which tumbles the vehicle for the first million steps.
+#: starts at 0.69 in the pre-tanh space, which tumbles the vehicle (0 % success for the first 2 M steps
+#: of the earlier settings, docs/rl.md).
 NETWORK = dict(
     policy_hidden_layer_sizes=(64, 64),
     value_hidden_layer_sizes=(64, 64),
@@ -331,7 +335,7 @@ def main(argv=None) -> dict:
     ap.add_argument(
         "--cpu-devices",
         type=int,
-        default=min(2, os.cpu_count() or 1),
+        default=CPU_DEVICES,
         help="on the CPU, split it into this many XLA devices for brax's data-parallel PPO (default: %(default)s; "
         "read before JAX starts, so only when run as a script)",
     )
@@ -387,8 +391,10 @@ def main(argv=None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
 
     config = settings(args.task)[0]
-    timesteps = args.timesteps or config["num_timesteps"]
-    evals = args.evals or config["num_evals"]
+    timesteps = config["num_timesteps"] if args.timesteps is None else args.timesteps
+    evals = config["num_evals"] if args.evals is None else args.evals
+    if timesteps < 1 or evals < 1:
+        ap.error(f"--timesteps {timesteps}, --evals {evals}: expected both >= 1")
 
     def progress(point):
         print(
