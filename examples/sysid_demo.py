@@ -13,7 +13,8 @@
    the report goes to JSON and held-out windows to a plot.
 5. ``quadjax evaluate`` predicts a second flight (not used for the fit) 0.2 s
    ahead from its measured state with the identified set and two presets, next
-   to the persistence baseline (rates and velocity held).
+   to the persistence baseline (rates and velocity held), and how each set's rotor torque
+   reaches the body per frequency (``--response``).
 
     python examples/sysid_demo.py --out out
 """
@@ -115,6 +116,7 @@ def main(argv: list[str] | None = None) -> dict:
         "crazyflie21",
         "--params",
         "eschmann2024",
+        "--response",
         "--json",
         str(args.out / "evaluate.json"),
         "--plot",

@@ -186,8 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     ide.add_argument(
         "--preset",
         default="crazyflie21",
-        choices=sorted(PRESETS),
-        help="starting values and fixed parameters (default: %(default)s)",
+        metavar="P",
+        help=f"starting values and fixed parameters: a preset ({', '.join(sorted(PRESETS))}) or a JSON from "
+        "quadjax identify --json, e.g. to fit yaw terms on a yaw flight with the rest from another "
+        "(its fitted delay is held unless fitted; default: %(default)s)",
     )
     ide.add_argument("--layout", default="x", choices=sorted(LAYOUTS), help="rotor layout (default: %(default)s)")
     ide.add_argument("--arm-length", type=_positive(float), help="centre to rotor axis in m (default: the preset's)")
@@ -269,6 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="one torque/accelerometer bias for all logs (default: each flight its own, NAME[K] for log K)",
     )
+    ide.add_argument(
+        "--dead-reckoning",
+        action="store_true",
+        help="for logs without velocity or pose: start every window from an attitude and velocity dead-reckoned "
+        "from the log's gyro and accelerometer (the log must start at rest, motors off); makes velocity_moment "
+        "fittable from IMU-only logs",
+    )
     ide.add_argument("--json", type=Path, help="write the report to this JSON file")
     ide.add_argument("--plot", type=Path, help="save measured-vs-simulated traces of held-out windows to this image")
     ide.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -327,6 +336,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="use only this range of log time, of every log or of log K (repeatable)",
     )
     ev.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN", help="as for identify (repeatable)")
+    ev.add_argument(
+        "--dead-reckoning",
+        action="store_true",
+        help="for logs without velocity or pose: start every window from an attitude and velocity dead-reckoned "
+        "from the log's gyro and accelerometer (causal: past samples only; the log must start at rest)",
+    )
+    ev.add_argument(
+        "--response",
+        action="store_true",
+        help="also print how each set's rotor torque reaches the body per frequency (gain and coherence, "
+        "roll/pitch/yaw): why a set predicts worse than holding the rates",
+    )
     ev.add_argument("--json", type=Path, help="write the results to this JSON file")
     ev.add_argument("--plot", type=Path, help="save the error against horizon length to this image")
 
@@ -1006,6 +1027,8 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     unit = args.command_unit or args.motor_unit
     try:
         logs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.logs]
+        if args.dead_reckoning:
+            logs = _dead_reckon(logs)
         sets = [ev.load_param_set(p, mass=args.mass, command_unit=unit) for p in args.params]
         report = ev.evaluate(
             logs, sets, horizon=args.horizon, preroll=args.preroll, time_ranges=ranges or None, observer=args.observer
@@ -1017,8 +1040,89 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         print(f"signals: {describe_variables(log)}")
     print(f"quadjax evaluate: {len(logs)} log(s), {len(sets)} parameter set(s) + persistence, horizon {args.horizon} s")
     print(report.summary())
-    _write_outputs(args, report.to_dict(), lambda path: plot_evaluation(path, report))
+    data = report.to_dict()
+    if args.response:
+        data["torque_response"] = _torque_responses(logs, sets, ranges, unit)
+    _write_outputs(args, data, lambda path: plot_evaluation(path, report))
     return 0
+
+
+def _dead_reckon(logs: list) -> list:
+    """``--dead-reckoning``: :func:`quadjax.sysid.logs.dead_reckoning` on every log without velocity or pose."""
+    from quadjax.sysid.logs import dead_reckoning
+
+    out = []
+    for log in logs:
+        if log.vel is None and log.pos is None:
+            log = dead_reckoning(log)
+            info = log.meta["dead_reckoning"]
+            print(
+                f"dead reckoning: {log.source}: attitude and velocity from the gyro and accelerometer "
+                f"(at rest for the first {info['rest_s']:.2f} s, leak {info['leak_s']:g} s)"
+            )
+        out.append(log)
+    return out
+
+
+RESPONSE_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)
+RESPONSE_SEGMENTS = (2.0, 1.0, 0.5)  # s; the frequency resolution is 1 / segment
+
+
+def _torque_responses(logs: list, sets: list, ranges: list, unit: str) -> dict:
+    """``evaluate --response``: :func:`quadjax.sysid.equation_error.torque_response` of every set, printed at
+    :data:`RESPONSE_HZ` and returned for the JSON (a set it cannot check gets its reason)."""
+    import numpy as np
+
+    from quadjax.sysid.equation_error import torque_response
+
+    use_rpm = any(log.command_unit != unit for log in logs)
+    print(
+        "\ntorque response: each set's rotor torque (commands through its motor model) against the torque the body "
+        "shows (I dω/dt + ω × Iω), gain / coherence per frequency; 1 / 1 where the set describes the vehicle, "
+        "gain below 1 at low frequency: a moment the commands cancel that the set lacks"
+    )
+    print(f"{'set':<22} {'axis':<6}" + "".join(f"{f:>12g} Hz" for f in RESPONSE_HZ))
+    out: dict = {}
+    for s in sets:
+        resp = error = None
+        for segment in RESPONSE_SEGMENTS:  # the longest Welch segment the flying stretches allow
+            try:
+                resp = torque_response(
+                    logs,
+                    s.params,
+                    delay=s.delay or 0.0,
+                    segment=segment,
+                    time_ranges=ranges or None,
+                    use_rotor_speed=use_rpm,
+                )
+                break
+            except ValueError as e:
+                error = str(e)
+                if "no flying stretch" not in error:
+                    break
+        if resp is None:
+            print(f"{s.label:<22} not checked: {error}")
+            out[s.label] = {"error": error}
+            continue
+        f = resp["frequency"]
+        df = float(f[1] - f[0])
+        # The bin at each frequency of the table; None below the resolution (1 / segment) or between bins.
+        idx = [int(np.argmin(np.abs(f - hz))) for hz in RESPONSE_HZ]
+        idx = [i if f[i] > 0 and abs(f[i] - hz) < 0.25 * df else None for i, hz in zip(idx, RESPONSE_HZ)]
+        row: dict = {"frequency_hz": list(RESPONSE_HZ), "seconds": resp["seconds"], "segment_s": segment}
+        for axis in ("roll", "pitch", "yaw"):
+            a = resp[axis]
+            row[axis] = {
+                k: [None if i is None else float(a[k][i]) for i in idx] for k in ("gain", "phase_deg", "coherence")
+            }
+            cells = "".join(
+                f"{'-':>15}" if i is None else f"{a['gain'][i]:>8.2f} / {a['coherence'][i]:.2f}" for i in idx
+            )
+            print(f"{s.label:<22} {axis:<6}{cells}")
+        if segment != RESPONSE_SEGMENTS[0]:
+            print(f"{'':<22} (flying stretches of {segment:g} s at most: the lowest frequency resolved is {df:g} Hz)")
+        out[s.label] = row
+    return out
 
 
 def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
@@ -1028,8 +1132,8 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     import jax.numpy as jnp
 
     import quadjax as qj
-    from quadjax.params import in_command_unit
     from quadjax.sysid import identification as ident
+    from quadjax.sysid.evaluation import load_param_set
     from quadjax.sysid.logs import LogError, describe_variables, load_log
 
     fix = _pairs(parser, args.fix, "--fix", number=True)
@@ -1051,11 +1155,14 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
                     quat_order=args.quat_order,
                 )
             logs.append(load_log(path, **kw))
-        start = qj.preset(args.preset, dtype=jnp.float64)
-        start = start.replace(mass=jnp.asarray(args.mass, jnp.float64))
+        if args.dead_reckoning:
+            logs = _dead_reckon(logs)
+        start_set = load_param_set(args.preset, mass=args.mass, command_unit=unit, flag="--preset")
+        start = start_set.params
         if args.arm_length:
             start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
-        start = in_command_unit(start, unit)
+        if start_set.delay and ident.DELAY not in fit and ident.DELAY not in fix:
+            fix[ident.DELAY] = start_set.delay  # the command path's delay travels with the vehicle
         model = qj.Model(layout=args.layout)
         kw = dict(
             fix=fix,
@@ -1084,6 +1191,9 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     total = sum(l.duration for l in logs)
     for log in logs:
         print(f"signals: {describe_variables(log)}")
+    if start_set.source != f"preset {args.preset}":
+        held = f"; its delay {fix[ident.DELAY]:.4g} s held" if start_set.delay and ident.DELAY in fix else ""
+        print(f"start: every parameter from {start_set.source}{held}")
     print(
         f"quadjax identify: {len(logs)} log(s), {total:.1f} s, signals {report.settings['signals']}, "
         f"{report.settings['windows_train']} training + {report.settings['windows_validation']} held-out windows "

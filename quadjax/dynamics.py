@@ -162,10 +162,14 @@ def component_params(model: Model, params: Params) -> ComponentParams:
         cx, cy = C.unpack(params.com_offset)
         com = (-cy * params.mass * inv_i[0], cx * params.mass * inv_i[1])
     if model.gyroscopic:
-        k = RAD_S_PER_UNIT.get(params.command_unit)
-        if k is None:
+        # In rpm or rad/s, rotor_inertia is the rotor's moment of inertia (kg m²). In PWM it is its angular
+        # momentum per PWM count (N m s: I_r dΩ/dPWM), exact for an affine PWM-to-speed map whose constant part
+        # cancels over balanced spins; an unbalanced layout would leave that constant momentum out.
+        k = RAD_S_PER_UNIT.get(params.command_unit, 1.0)
+        if params.command_unit not in RAD_S_PER_UNIT and sum(model.layout.spin) != 0:
             raise ValueError(
-                f"Model.gyroscopic needs rotor speeds in rpm or rad/s, but params.command_unit = {params.command_unit!r}"
+                f"Model.gyroscopic with params.command_unit = {params.command_unit!r} needs a layout whose spins "
+                f"cancel (layout {model.layout.name!r} has spins {model.layout.spin}); use rpm or rad/s commands"
             )
         gyro = params.rotor_inertia * k
     return ComponentParams(

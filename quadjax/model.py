@@ -162,7 +162,8 @@ class Model:
         drag by itself when the parameters allow, and raises when they
         contradict the model.
       gyroscopic: rotor gyroscopic torque ``-ω × h_rotors`` and reaction torque
-        of rotor acceleration (needs rpm or rad/s commands and ``rotor_inertia``).
+        of rotor acceleration (needs ``rotor_inertia``; with PWM commands it is
+        the angular momentum per PWM count, see :func:`quadjax.params.pwm_params`).
       aero_moments: aerodynamic moments on the body (rotor drag / blade
         flapping and rate damping): ``τ += velocity_moment · v_b -
         diag(rate_damping) · ω``, with ``v_b`` the body-frame velocity

@@ -77,7 +77,9 @@ class Params:
       drag: (3, 3) N s/m, linear drag matrix in the body frame: F_b = -drag · v_b.
       tau_up: () s, motor time constant while the rotor speeds up.
       tau_down: () s, motor time constant while it slows down.
-      rotor_inertia: () kg m², moment of inertia of one rotor about its axis.
+      rotor_inertia: () kg m², moment of inertia of one rotor about its axis; with
+        PWM commands its angular momentum per PWM count, N m s (``I_r dΩ/dPWM``,
+        see :func:`pwm_params`). Used with ``Model(gyroscopic=True)``.
       rate_damping: (3,) N m s/rad, aerodynamic damping of the body rates,
         ``τ = -diag(rate_damping) ω`` (used with ``Model(aero_moments=True)``).
       velocity_moment: (3, 3) N s, moment linear in the body-frame velocity,
@@ -566,7 +568,10 @@ def pwm_params(params: Params, rpm_per_pwm: float = RPM_PER_PWM, rpm_offset: flo
     is what identification from PWM logs starts from and fits. Mass,
     inertia, arm, drag and time constants are kept (a first-order lag on the
     PWM equals the lag on the rotor speed when the map is affine);
-    ``u_min, u_max = 0, 65535``.
+    ``u_min, u_max = 0, 65535``. ``rotor_inertia`` becomes the rotor's angular
+    momentum per PWM count, ``I_r · rpm_per_pwm · 2π/60`` N m s: the map's offset
+    adds a constant speed that cancels over the balanced spins of every
+    shipped layout, so the gyroscopic and reaction torques are the same.
 
     Raises:
       ValueError: ``params`` not in rpm, or the hover PWM outside (0, 65535].
@@ -584,6 +589,7 @@ def pwm_params(params: Params, rpm_per_pwm: float = RPM_PER_PWM, rpm_offset: flo
         moment_coef=jnp.asarray(params.moment_coef * k, dtype),
         thrust_lin=jnp.zeros_like(params.thrust_lin),
         thrust_const=jnp.zeros_like(params.thrust_const),
+        rotor_inertia=jnp.asarray(params.rotor_inertia * rpm_per_pwm * RAD_S_PER_UNIT["rpm"], dtype),
         u_min=jnp.zeros_like(params.u_min),
         u_max=jnp.full_like(params.u_max, PWM_MAX),
         command_unit="pwm",

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import quadjax as qj
+from quadjax import dynamics, layouts
 from quadjax import rotations as rot
 
 F64 = jnp.float64
@@ -138,6 +139,36 @@ def test_gyroscopic_rotor_momentum_is_conserved_with_the_body():
     model0 = model.replace(gyroscopic=False)
     traj0 = jitted_rollout(model0, num_steps=4000)(params, s0, s0.rotor, 5e-4)
     assert np.abs(np.asarray(traj0.omega) - np.asarray(traj.omega)).max() > 1.0
+
+
+def test_gyroscopic_torques_in_pwm_equal_those_in_rpm_under_the_affine_motor_map():
+    # rpm = a·pwm + b: in PWM, rotor_inertia is the angular momentum per count (I_r·a, N m s); b cancels over
+    # the balanced spins. Checked on the gyroscopic part of the torque (with minus without), rotors accelerating.
+    from quadjax.params import RPM_OFFSET, RPM_PER_PWM, pwm_params
+
+    rpm_params = qj.preset("crazyflie21", dtype=F64).replace(rotor_inertia=jnp.asarray(4e-8))
+    pwm = pwm_params(rpm_params)
+    np.testing.assert_allclose(float(pwm.rotor_inertia), 4e-8 * RPM_PER_PWM * 2 * np.pi / 60, rtol=1e-12)
+    rng = np.random.default_rng(0)
+    p_cmd = rng.uniform(20000.0, 60000.0, (16, 4))
+    p_rate = rng.normal(0.0, 2e5, (16, 4))  # PWM counts per s
+    omega = rng.normal(0.0, 3.0, (16, 3))
+
+    def gyro_part(params, rotor, rate):
+        on, off = qj.Model(gyroscopic=True), qj.Model(gyroscopic=False)
+        return np.asarray(
+            dynamics.body_wrench(on, params, jnp.asarray(rotor), jnp.asarray(rate), jnp.asarray(omega))[1]
+            - dynamics.body_wrench(off, params, jnp.asarray(rotor), jnp.asarray(rate), jnp.asarray(omega))[1]
+        )
+
+    in_rpm = gyro_part(rpm_params, RPM_PER_PWM * p_cmd + RPM_OFFSET, RPM_PER_PWM * p_rate)
+    in_pwm = gyro_part(pwm, p_cmd, p_rate)
+    assert np.abs(in_rpm).max() > 1e-6  # N m: the terms are not negligible here
+    np.testing.assert_allclose(in_pwm, in_rpm, rtol=1e-10, atol=1e-18)
+    # A layout whose spins do not cancel would leave the offset's momentum out: refused, with the reason.
+    odd = qj.Model(gyroscopic=True, layout=layouts.custom([(1, 0), (0, 1), (-1, 0), (0, -1)], spin=(1, 1, 1, -1)))
+    with pytest.raises(ValueError, match="needs a layout whose spins cancel"):
+        dynamics.body_wrench(odd, pwm, jnp.asarray(p_cmd[0]), jnp.asarray(p_rate[0]), jnp.asarray(omega[0]))
 
 
 def _maneuver_commands(params, n_steps, dt):

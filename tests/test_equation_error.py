@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from _vehicles import NOMINAL, TRUE
+from scipy.signal import savgol_filter
 
 import quadjax as qj
 from quadjax.sysid import equation_error as EE
@@ -62,3 +63,43 @@ def test_savgol_kernel_and_rotor_model():
     r = EE.rotor_speeds(model, TRUE, u, 0.002)
     t = 0.002 * np.arange(1, 201)  # sample 5 + k: k steps after the step in the command
     np.testing.assert_allclose(r[5 + 1 :, 0], 1 - np.exp(-t[:-1] / 0.05), rtol=1e-12)
+
+
+def _band(resp, axis, key, lo, hi):
+    f = resp["frequency"]
+    return resp[axis][key][(f >= lo) & (f <= hi)]
+
+
+def test_torque_response_is_one_for_the_true_set_and_shows_a_moment_the_set_lacks():
+    # The plant has a rotor-drag moment linear in the body velocity (N m per m/s), as the real logs suggest.
+    k = 4e-4
+    plant = TRUE.replace(velocity_moment=np.array([[0.0, k, 0.0], [-k, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    log = excitation_flight(plant, duration=12.0, controller_params=NOMINAL, model=qj.Model(aero_moments=True), seed=3)
+    with pytest.raises(ValueError, match="has a velocity_moment, which needs the body velocity"):
+        EE.torque_response(log, plant)  # the log has positions only
+    dt = float(log.time[1] - log.time[0])
+    log = log.replace(vel=savgol_filter(log.pos, 51, 2, deriv=1, delta=dt, axis=0))
+    true = EE.torque_response(log, plant, segment=2.0)
+    f = true["frequency"]
+    assert f[1] == pytest.approx(0.5) and true["seconds"] > 6.0
+    for axis in ("roll", "pitch"):
+        # The true set's torque is the body's at every frequency the flight excites
+        # (0.5-10 Hz; above, differentiated gyro noise dominates): gain 1, phase 0.
+        np.testing.assert_allclose(_band(true, axis, "gain", 0.5, 10.0), 1.0, atol=0.02, err_msg=axis)
+        assert np.all(np.abs(_band(true, axis, "phase_deg", 0.5, 10.0)) < 2.0), axis
+        assert np.all(_band(true, axis, "coherence", 0.5, 10.0) > 0.99), axis
+    # A set without the moment: at low frequency its commands carry torque the body does not feel (the
+    # controller cancels the moment), the signature the real ARPL logs show (docs/evaluate.md).
+    lacking = EE.torque_response(log, TRUE, segment=2.0)
+    for axis in ("roll", "pitch"):
+        at = lacking[axis]
+        assert at["gain"][1] < 0.6 and at["phase_deg"][1] < -10.0, axis
+        assert at["model_psd"][1] > 2.0 * at["body_psd"][1], axis
+        np.testing.assert_allclose(_band(lacking, axis, "gain", 4.0, 10.0), 1.0, atol=0.05, err_msg=axis)
+    # 30 % more inertia: 30 % more body torque from the same rates, at every frequency.
+    heavy = EE.torque_response(log, plant.replace(inertia=plant.inertia * 1.3), segment=2.0)
+    np.testing.assert_allclose(_band(heavy, "roll", "gain", 0.5, 10.0), 1.3, rtol=0.02)
+    with pytest.raises(ValueError, match="no flying stretch of at least 20 s"):
+        EE.torque_response(log, plant, segment=20.0)
+    with pytest.raises(ValueError, match="segment = -1"):
+        EE.torque_response(log, plant, segment=-1.0)

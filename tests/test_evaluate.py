@@ -145,6 +145,29 @@ def test_identified_json_round_trips_into_evaluate(tmp_path, flight):
     assert p.params.command_unit == "pwm" and float(p.params.mass) == 0.0347
 
 
+def test_identify_starts_from_a_json_and_holds_the_rest(tmp_path, flight, capsys):
+    """Staged identification: yaw terms on one flight with every other parameter (and the delay) from a JSON."""
+    from quadjax.cli import main
+
+    first = TRUE.replace(moment_coef=NOMINAL.moment_coef)  # a vehicle known except for its yaw moment
+    report = I.identify(flight, first, ("C_F",), fix={"delay": 0.004}, progress=False, max_iterations=1, optax_steps=0)
+    start = tmp_path / "first.json"
+    start.write_text(report[1].to_json())
+    log = tmp_path / "flight.npz"
+    L.save_npz(log, flight)
+    out = tmp_path / "yaw.json"
+    argv = ["identify", str(log), "--mass", str(float(TRUE.mass)), "--motor-unit", "rpm", "--preset", str(start)]
+    assert main(argv + ["--fit", "C_M", "--quiet", "--max-iterations", "8", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"start: every parameter from {start}; its delay 0.004 s held" in text
+    data = json.loads(out.read_text())
+    assert data["fixed"]["delay"]["value"] == pytest.approx(0.004)
+    assert data["fixed"]["Ixx"]["value"] == pytest.approx(float(report[0].inertia[0]), rel=1e-12)
+    assert data["params"]["C_M"]["value"] == pytest.approx(float(TRUE.moment_coef), rel=0.03)
+    assert main(argv[:-1] + [str(tmp_path / "missing.json"), "--fit", "C_M"]) == 2
+    assert "--preset '" in capsys.readouterr().err
+
+
 def test_bad_input_is_a_clear_error(tmp_path, flight):
     with pytest.raises(ValueError, match=r"--params 'crazyflie99': not a preset \(expected one of \['crazyflie20'"):
         E.load_param_set("crazyflie99", mass=0.03, command_unit="rpm")
@@ -194,9 +217,15 @@ def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
         str(out),
         "--plot",
         str(tmp_path / "eval.png"),
+        "--response",
     ]
     assert main(argv) == 0
     text = capsys.readouterr().out
+    assert "torque response:" in text
+    resp = json.loads(out.read_text())["torque_response"]
+    assert resp["crazyflie21"]["frequency_hz"] == [0.5, 1.0, 2.0, 5.0, 10.0] and resp["crazyflie21"]["segment_s"] == 2.0
+    for axis in ("roll", "pitch", "yaw"):
+        assert all(g is not None and g > 0 for g in resp["luis2016"][axis]["gain"]), axis
     assert (
         "commands <- fixedFrequency/motor.m1..m4" in text
         and "pos <- pose/locSrv.x..z" in text

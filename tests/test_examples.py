@@ -44,6 +44,9 @@ def test_sysid_demo_end_to_end(tmp_path, capsys):
     assert ev["best"] == "identify"
     assert ev["sets"]["identify"]["gyro_rmse"] < 0.3 * ev["sets"]["persistence"]["gyro_rmse"]
     assert ev["sets"]["identify"]["gyro_rmse"] < ev["sets"]["crazyflie21"]["gyro_rmse"]
+    resp = ev["torque_response"]["identify"]  # 1, 2, 5 Hz: the identified torque is the body's
+    for axis in ("roll", "pitch", "yaw"):
+        assert all(abs(g - 1.0) < 0.1 for g in resp[axis]["gain"][1:4]), (axis, resp[axis]["gain"])
 
 
 def test_trajectories_example(tmp_path):

@@ -123,3 +123,18 @@ def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
         I.identify(log, NOMINAL, ("C_F", "thrust_const", "motor_scale"), progress=False)
     with pytest.raises(ValueError, match=r"fit the group 'motor_scale'"):
         I.expand_names(["motor_scale_4"])
+
+
+def test_rotor_inertia_is_identified_with_the_yaw_moment():
+    """The yaw reaction to rotor acceleration (I_r Σ ±Ω̇) beside C_M: both recovered; in PWM its unit is N m s/pwm."""
+    true = TRUE.replace(rotor_inertia=jnp.asarray(4e-8))  # kg m², a Crazyflie rotor with its propeller
+    model = qj.Model(gyroscopic=True)
+    log = excitation_flight(true, model=model, duration=8.0, controller_params=NOMINAL, seed=23, max_yaw=2.0)
+    fit = ("C_F", "C_M", "Ixx", "Iyy", "tau", "rotor_inertia")
+    fitted, report = I.identify(log, NOMINAL, fit, fix={"Izz": float(true.inertia[2])}, progress=False)
+    for name in ("C_F", "C_M", "Ixx", "Iyy", "tau"):
+        assert abs(float(I.get_value(fitted, name)) / float(I.get_value(true, name)) - 1) < 0.02, name
+    assert abs(report.params["rotor_inertia"]["value"] / 4e-8 - 1) < 0.1
+    assert report.params["rotor_inertia"]["unit"] == "kg m^2"
+    assert report.settings["model"]["gyroscopic"] is True
+    assert I.unit_of("rotor_inertia", "pwm") == "N m s/pwm"

@@ -32,14 +32,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax import dynamics
+from quadjax import rotations as rot
 from quadjax.model import Model
-from quadjax.params import RAD_S_PER_UNIT, Params, hover_command
-from quadjax.sysid.logs import FlightLog, ranges_of
+from quadjax.params import RAD_S_PER_UNIT, Params, has_aero_moments, has_com_offset, hover_command
+from quadjax.sysid.logs import FlightLog, interp_quat, ranges_of
 
 __all__ = [
     "estimate",
     "rotor_speeds",
     "savgol_kernel",
+    "torque_response",
 ]
 
 
@@ -67,6 +69,35 @@ def rotor_speeds(model: Model, params: Params, commands: np.ndarray, dt: float, 
         return np.asarray(u)
     _, r = jax.lax.scan(lambda r, c: (dynamics.motor_step(model, params, r, c, dt), r), u[0], u)
     return np.asarray(r)
+
+
+def _segments(logs, model: Model, params: Params, dt, delay: float, time_ranges, use_rotor_speed: bool):
+    """Each used time range of each log with a gyro on a regular grid: ``(log index, log, dt, grid, held commands,
+    body rates, rotor speeds through the motor model)``."""
+    for li, log in enumerate(logs):
+        if log.gyro is None:
+            continue
+        step = dt or float(np.median(np.diff(log.time)))
+        for lo, hi in ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]:
+            lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
+            grid = lo + step * np.arange(max(0, int((hi - lo) / step)))
+            if len(grid) < 8:
+                continue
+            held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
+            if use_rotor_speed:
+                cmds = log.rotor_speed[held] / RAD_S_PER_UNIT[params.command_unit]
+            else:
+                cmds = log.commands[held]
+            w = np.stack([np.interp(grid, log.time, log.gyro[:, i]) for i in range(3)], axis=-1)
+            yield li, log, step, grid, cmds, w, rotor_speeds(model, params, cmds, step, delay)
+
+
+def _rotor_torque(model: Model, params: Params, rotor: np.ndarray, w: np.ndarray, step: float) -> np.ndarray:
+    """Body torque (N m) of the rotors at the given speeds and body rates, the rotor acceleration (for the
+    reaction torque of ``Model(gyroscopic=True)``) from their central differences."""
+    rate = np.gradient(np.asarray(rotor, float), step, axis=0)
+    _, tau = dynamics.body_wrench(model, params, jnp.asarray(rotor), jnp.asarray(rate, rotor.dtype), jnp.asarray(w))
+    return np.asarray(tau, float)
 
 
 def estimate(
@@ -101,50 +132,36 @@ def estimate(
     hover = float(np.max(np.asarray(hover_command(params, layout.num_rotors))))
     thr = 0.25 * hover if min_command is None else min_command
     used = 0
-    for li, log in enumerate(logs):
-        if log.gyro is None:
-            continue
-        step = dt or float(np.median(np.diff(log.time)))
+    for li, _, step, grid, cmds, w, rotor in _segments(logs, model, params, dt, delay, time_ranges, use_rotor_speed):
         half = max(1, int(round(smooth / step)))
         ks = savgol_kernel(half)
-        for lo, hi in ranges_of(time_ranges, li) or [(log.time[0], log.time[-1])]:
-            lo, hi = max(lo, log.time[0]), min(hi, log.time[-1])
-            grid = lo + step * np.arange(int((hi - lo) / step))
-            if len(grid) < 4 * half + 3:
-                continue
-            held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
-            if use_rotor_speed:
-                cmds = log.rotor_speed[held] / RAD_S_PER_UNIT[params.command_unit]
-            else:
-                cmds = log.commands[held]
-            w = np.stack([np.interp(grid, log.time, log.gyro[:, i]) for i in range(3)], axis=-1)
-            rotor = rotor_speeds(model, params, cmds, step, delay)
-            _, tau = dynamics.body_wrench(
-                model, params, jnp.asarray(rotor), jnp.zeros_like(jnp.asarray(rotor)), jnp.asarray(w)
-            )
-            tau = np.asarray(tau, float)
-            spin = np.asarray(rotor, float) ** 2 @ np.asarray(layout.spin, float)  # Σ spin_i u_i²
-            # One smoothing for both sides; the acceleration is the central difference of the smoothed rates
-            # (a matched pair: a separate derivative kernel attenuates differently and biases the slope).
-            wf = _filter(w, ks)
-            wd = (wf[2:] - wf[:-2]) / (2.0 * step)
-            wf, tf = wf[1:-1], _filter(tau, ks)[1:-1]
-            sf = np.convolve(spin, ks[::-1], mode="valid")[1:-1]
-            ok = (
-                np.convolve((cmds.min(axis=1) >= thr).astype(float), np.ones(2 * half + 1), mode="valid")
-                >= 2 * half + 1 - 1e-9
-            )[1:-1]
-            if ok.sum() < 10:
-                continue
-            used += int(ok.sum())
-            ixx, iyy, izz = (float(v) for v in np.asarray(params.inertia))
-            p, q, r = wf[ok].T
-            one_hot = np.zeros((int(ok.sum()), len(logs)))
-            one_hot[:, li] = 1.0
-            # Ixx ṗ − (Iyy − Izz) q r = τx + bx  ->  τx + (Iyy − Izz) q r (known side) against ṗ, with a trim per log
-            rows["Ixx"].append((wd[ok, 0], tf[ok, 0] + (iyy - izz) * q * r, one_hot))
-            rows["Iyy"].append((wd[ok, 1], tf[ok, 1] + (izz - ixx) * p * r, one_hot))
-            rows["C_M/Izz"].append((wd[ok, 2] - (ixx - iyy) * p * q / izz, -sf[ok], one_hot))
+        if len(grid) < 4 * half + 3:
+            continue
+        tau = _rotor_torque(model, params, rotor, w, step)
+        spin = np.asarray(rotor, float) ** 2 @ np.asarray(layout.spin, float)  # Σ spin_i u_i²
+        # One smoothing for both sides; the acceleration is the central difference of the smoothed rates
+        # (a matched pair: a separate derivative kernel attenuates differently and biases the slope).
+        wf = _filter(w, ks)
+        wd = (wf[2:] - wf[:-2]) / (2.0 * step)
+        wf, tf = wf[1:-1], _filter(tau, ks)[1:-1]
+        sf = np.convolve(spin, ks[::-1], mode="valid")[1:-1]
+        ok = (
+            np.convolve((cmds.min(axis=1) >= thr).astype(float), np.ones(2 * half + 1), mode="valid")
+            >= 2 * half + 1 - 1e-9
+        )[1:-1]
+        if ok.sum() < 10:
+            continue
+        used += int(ok.sum())
+        ixx, iyy, izz = (float(v) for v in np.asarray(params.inertia))
+        p, q, r = wf[ok].T
+        one_hot = np.zeros((int(ok.sum()), len(logs)))
+        one_hot[:, li] = 1.0
+        # Ixx ṗ − (Iyy − Izz) q r = τx + bx  ->  τx + (Iyy − Izz) q r (known side) against ṗ, with a trim per log
+        rows["Ixx"].append((wd[ok, 0], tf[ok, 0] + (iyy - izz) * q * r, one_hot))
+        rows["Iyy"].append((wd[ok, 1], tf[ok, 1] + (izz - ixx) * p * r, one_hot))
+        # The reaction to rotor acceleration (Model(gyroscopic=True)), known from the set: τz = −C_M Σ spin u² − ḣ.
+        hdot = -tf[ok, 2] - float(params.moment_coef) * sf[ok] if model.gyroscopic else 0.0
+        rows["C_M/Izz"].append((wd[ok, 2] - (ixx - iyy) * p * q / izz + hdot / izz, -sf[ok], one_hot))
     if not used:
         raise ValueError("equation error: no log with a gyro and enough flying samples")
     out = {}
@@ -177,3 +194,128 @@ def estimate(
             "unit": units[name],
         }
     return out
+
+
+def torque_response(
+    logs: FlightLog | Sequence[FlightLog],
+    params: Params,
+    *,
+    model: Optional[Model] = None,
+    dt: Optional[float] = None,
+    delay: float = 0.0,
+    segment: float = 2.0,
+    time_ranges: Optional[Sequence[tuple]] = None,
+    min_command: Optional[float] = None,
+    use_rotor_speed: bool = False,
+) -> dict:
+    """How the torque a parameter set computes from the commands reaches the body, per frequency.
+
+    The frequency-domain form of the equation-error check, and the first
+    thing to look at when a model predicts a real flight worse than holding
+    its body rates: per body axis, the transfer function from the set's rotor
+    torque (commands through its motor model and thrust law) to the torque
+    the body shows, ``I ω̇ − (I ω) × ω`` with the set's inertia, estimated
+    from Welch cross-spectra (:func:`scipy.signal.csd`, segments of
+    ``segment`` seconds, Hann window) over every stretch where all commands
+    stay above ``min_command`` (default a quarter of the hover command) for at
+    least one segment. On a vehicle the set describes, the gain is 1, the
+    phase 0 and the coherence near 1 wherever the manoeuvres excite it. Gain
+    below 1 with low coherence at low frequency is a torque the commands
+    carry and the body does not feel: a moment the controller cancels and the
+    model lacks (rotor drag with the body velocity, ground effect); a gain off
+    1 in a coherent band is a wrong inertia or thrust slope; a phase that
+    drifts with frequency is a wrong lag or delay. Above the controller's
+    bandwidth the coherence comes from the controller reacting to the gyro,
+    not from the rotors driving the body.
+
+    Returns ``{"frequency": (n,) Hz, "segments": int, "seconds": float,
+    axis: {"gain", "phase_deg", "coherence", "model_psd", "body_psd"}}`` for
+    the axes ``roll``, ``pitch`` and ``yaw`` (arrays over frequency; the
+    spectral densities in (N m)²/Hz).
+
+    Raises:
+      ValueError: no log with a gyro, or no flying stretch as long as ``segment``.
+    """
+    from scipy import signal
+
+    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    model = Model() if model is None else model
+    # Every term the set carries acts: a centre of mass or aerodynamic moments switch their model flags on.
+    model = model.replace(
+        aero_moments=model.aero_moments or has_aero_moments(params),
+        com_offset=model.com_offset or has_com_offset(params),
+        gyroscopic=model.gyroscopic or float(params.rotor_inertia) != 0.0,
+    )
+    if use_rotor_speed:
+        model = model.replace(motor_lag=False)
+    if not (math.isfinite(segment) and segment > 0):
+        raise ValueError(f"segment = {segment!r} s: expected > 0")
+    hover = float(np.max(np.asarray(hover_command(params, model.layout.num_rotors))))
+    thr = 0.25 * hover if min_command is None else min_command
+    inertia = np.asarray(params.inertia, float)
+    sums = None
+    freq = None
+    count = 0
+    seconds = 0.0
+    step0 = None
+    vel_moment = np.asarray(params.velocity_moment, float) if model.aero_moments else np.zeros((3, 3))
+    for _, log, step, grid, cmds, w, rotor in _segments(logs, model, params, dt, delay, time_ranges, use_rotor_speed):
+        if step0 is None:
+            step0 = step
+        elif abs(step - step0) > 1e-9 * step0:
+            raise ValueError(f"torque_response: logs sampled at {step0:g} s and {step:g} s; pass dt to resample")
+        n = max(8, int(round(segment / step)))
+        tau = _rotor_torque(model, params, rotor, w, step)
+        if model.aero_moments:  # the simulator's aerodynamic moments: rate damping, and rotor drag with the velocity
+            tau = tau - np.asarray(params.rate_damping, float) * w
+            if vel_moment.any():
+                if log.vel is None or log.quat is None:
+                    raise ValueError(
+                        f"{log.source}: the parameter set has a velocity_moment, which needs the body velocity, "
+                        f"but the log has no {'velocity' if log.vel is None else 'attitude'}; "
+                        f"set velocity_moment to 0 to check the rest"
+                    )
+                v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
+                v_body = np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, log.time, log.quat)), v))
+                tau = tau + v_body @ vel_moment.T
+        wd = np.gradient(w, step, axis=0)
+        body = wd * inertia - np.cross(inertia * w, w)  # the torque Euler's equations say acted
+        for a, b in _runs(cmds.min(axis=1) >= thr):
+            if b - a < n:
+                continue
+            k = (b - a) // n  # Welch segments of this stretch (half-overlapped: about 2k - 1)
+            spec = []
+            for i in range(3):
+                f, pxy = signal.csd(tau[a:b, i], body[a:b, i], fs=1.0 / step, nperseg=n)
+                _, pxx = signal.welch(tau[a:b, i], fs=1.0 / step, nperseg=n)
+                _, pyy = signal.welch(body[a:b, i], fs=1.0 / step, nperseg=n)
+                spec.append(np.stack([pxy, pxx + 0j, pyy + 0j]))
+            spec = np.stack(spec) * k
+            sums = spec if sums is None else sums + spec
+            freq, count, seconds = f, count + k, seconds + (b - a) * step
+    if sums is None:
+        raise ValueError(
+            f"torque_response: no flying stretch of at least {segment:g} s with a gyro "
+            f"(commands above {thr:.4g} {params.command_unit}); use a shorter segment or other time ranges"
+        )
+    out: dict = {"frequency": freq, "segments": count, "seconds": seconds}
+    for i, axis in enumerate(("roll", "pitch", "yaw")):
+        pxy, pxx, pyy = sums[i]
+        pxx, pyy = pxx.real, pyy.real
+        with np.errstate(divide="ignore", invalid="ignore"):
+            h = pxy / pxx
+            coh = np.abs(pxy) ** 2 / (pxx * pyy)
+        out[axis] = {
+            "gain": np.abs(h),
+            "phase_deg": np.degrees(np.angle(h)),
+            "coherence": coh,
+            "model_psd": pxx / count,
+            "body_psd": pyy / count,
+        }
+    return out
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The ``[start, stop)`` index ranges where ``mask`` is true."""
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))

@@ -94,8 +94,12 @@ class ParamSet:
     source: str = ""
 
 
-def load_param_set(spec: str, *, mass: float, command_unit: str, dtype: Any = jnp.float64) -> ParamSet:
+def load_param_set(
+    spec: str, *, mass: float, command_unit: str, dtype: Any = jnp.float64, flag: str = "--params"
+) -> ParamSet:
     """A preset name or a JSON written by ``quadjax identify --json``, in ``command_unit``, with this mass.
+
+    ``flag`` names the option in the error messages (``--params`` of evaluate, ``--preset`` of identify).
 
     A JSON set keeps its fitted delay (a property of the vehicle's command
     path); per-flight nuisances (torque and accelerometer biases) are not
@@ -114,11 +118,11 @@ def load_param_set(spec: str, *, mass: float, command_unit: str, dtype: Any = jn
         params, label, source = preset(spec, dtype=dtype), spec, f"preset {spec}"
     elif path.suffix.lower() == ".json" or path.exists():
         if not path.exists():
-            raise ValueError(f"--params {spec!r}: no such file, and not a preset (presets: {sorted(PRESETS)})")
+            raise ValueError(f"{flag} {spec!r}: no such file, and not a preset (presets: {sorted(PRESETS)})")
         try:
             data = json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise ValueError(f"--params {spec}: not a readable JSON file: {e}") from None
+            raise ValueError(f"{flag} {spec}: not a readable JSON file: {e}") from None
         params = params_from_json(data, source=spec, dtype=dtype)
         label, source = path.stem, str(path)
         fitted = data.get("params", {}) if isinstance(data, dict) else {}
@@ -127,14 +131,14 @@ def load_param_set(spec: str, *, mass: float, command_unit: str, dtype: Any = jn
         delay = float(d) if d is not None else 0.0
     else:
         raise ValueError(
-            f"--params {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
+            f"{flag} {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
             f"nor a JSON file written by quadjax identify --json"
         )
     params = params.replace(mass=jnp.asarray(mass, params.mass.dtype))
     try:
         params = in_command_unit(params, command_unit)
     except ValueError as e:
-        raise ValueError(f"--params {spec}: cannot be evaluated with commands in {command_unit}: {e}") from None
+        raise ValueError(f"{flag} {spec}: cannot be evaluated with commands in {command_unit}: {e}") from None
     validate_params(params)
     return ParamSet(label, params, delay, source)
 
@@ -350,6 +354,7 @@ def evaluate(
         m = model.replace(
             aero_moments=has_aero_moments(s.params) or model.aero_moments,
             com_offset=has_com_offset(s.params) or model.com_offset,
+            gyroscopic=float(s.params.rotor_inertia) != 0.0 or model.gyroscopic,
         )
         delay = jnp.asarray(s.delay, dtype) if s.delay else None
         bias = None

@@ -195,6 +195,9 @@ FITTABLE: dict[str, _Spec] = {
     # Centre-of-mass offset from the rotors' centre (Model(com_offset=True), switched on when fitted): additive.
     "com_x": _Spec("com_offset", (0,), False, "m"),
     "com_y": _Spec("com_offset", (1,), False, "m"),
+    # Rotor inertia (Model(gyroscopic=True), switched on when fitted): the yaw reaction to rotor acceleration
+    # and the gyroscopic coupling; additive from its start (0 in the presets). In PWM: N m s per count.
+    "rotor_inertia": _Spec("rotor_inertia", None, False, "kg m^2"),
 }
 #: Fittable names that need Model(aero_moments=True).
 AERO = tuple(n for n in FITTABLE if n.startswith(("rate_damping", "velocity_moment")))
@@ -232,7 +235,6 @@ FIXABLE_ONLY = {
     "mass": ("mass", "kg"),
     "arm_length": ("arm_length", "m"),
     "gravity": ("gravity", "m/s^2"),
-    "rotor_inertia": ("rotor_inertia", "kg m^2"),
 }
 
 
@@ -286,6 +288,8 @@ def unit_of(name: str, command_unit: str) -> str:
         return f"N m/{command_unit}^2/(kg m^2)"
     if name in FIXABLE_ONLY:
         return FIXABLE_ONLY[name][1]
+    if name == "rotor_inertia" and command_unit not in RAD_S_PER_UNIT:
+        return f"N m s/{command_unit}"  # angular momentum per command count (quadjax.params.pwm_params)
     return _spec(name).unit.format(u=command_unit)
 
 
@@ -423,8 +427,20 @@ def _state_at(
         st["pos"], v_fit = _local_fit(grid, meas["pos"], k, h_pos)
     else:
         st["pos"], v_fit = np.zeros(3), np.zeros(3)
-    st["vel"] = _local_fit(grid, meas["vel"], k, h_fast)[0] if "vel" in meas else v_fit
-    st["quat"] = meas["quat"][k] if "quat" in meas else q0 if "euler" in meas else np.array([1.0, 0.0, 0.0, 0.0])
+    if "vel" in meas:
+        st["vel"] = _local_fit(grid, meas["vel"], k, h_fast)[0]
+    elif "pos" not in meas and "vel_estimate" in meas:  # an IMU-only log's dead-reckoned velocity
+        st["vel"] = meas["vel_estimate"][k]
+    else:
+        st["vel"] = v_fit
+    if "quat" in meas:
+        st["quat"] = meas["quat"][k]
+    elif "euler" in meas:
+        st["quat"] = q0
+    elif "quat_estimate" in meas:
+        st["quat"] = meas["quat_estimate"][k]
+    else:
+        st["quat"] = np.array([1.0, 0.0, 0.0, 0.0])
     if rotor is not None:
         st["rotor"] = rotor[k]
     return st
@@ -531,6 +547,7 @@ def make_windows(
                 "pos",
                 "vel",
                 "acc_world",
+                "vel_estimate",
                 *(("rotor_speed",) if "rotor_speed" in signals else ()),
             ):
                 if getattr(log, s) is not None:
@@ -538,6 +555,8 @@ def make_windows(
                     meas[s] = np.stack([np.interp(grid, log.time, a[:, i]) for i in range(a.shape[1])], axis=-1)
             if log.quat is not None:
                 meas["quat"] = interp_quat(grid, log.time, log.quat)
+            elif log.quat_estimate is not None and euler is None:
+                meas["quat_estimate"] = interp_quat(grid, log.time, log.quat_estimate)
             elif euler is not None:
                 meas["euler"] = np.stack([np.interp(grid, log.time, euler[:, i]) for i in range(3)], axis=-1)
                 for i, s in enumerate(ANGLES):
@@ -839,6 +858,9 @@ def _additive_scale(params: Params, name: str) -> Array:
         return 0.01 * params.mass * params.gravity * params.arm_length
     if name in COM:
         return 1e-3 * jnp.ones_like(params.mass)  # 1 mm
+    if name == "rotor_inertia":  # 1e-7 kg m² (a Crazyflie rotor and propeller: about 4e-8), per count in PWM
+        per_count = 1.0 if params.command_unit in RAD_S_PER_UNIT else RPM_PER_PWM * RAD_S_PER_UNIT["rpm"]
+        return 1e-7 * per_count * jnp.ones_like(params.mass)
     u_h = hover_command(params)
     f_h = params.mass * params.gravity / 4.0
     return f_h if name == "thrust_const" else f_h / u_h
@@ -1193,6 +1215,7 @@ def identify(
                 "layout": model.layout.name,
                 "aero_moments": model.aero_moments,
                 "com_offset": model.com_offset,
+                "gyroscopic": model.gyroscopic,
             },
             "command_unit": params.command_unit,
             "uses_measured_rotor_speed": the_plan.use_rotor_speed,
@@ -1322,6 +1345,8 @@ def plan(
             f"or pose to compare with (found {sorted(set().union(*have))})"
         )
     sees_velocity = any(s in signals for s in ("pos", "vel"))
+    # A velocity moment needs a start velocity: measured, or dead-reckoned from the IMU (logs.dead_reckoning).
+    starts_with_velocity = sees_velocity or all(log.vel_estimate is not None for log in logs)
     if model.drag and not sees_velocity:
         model = model.replace(drag=False)
         notes.append("drag not modelled: the logs have no velocity or pose, so it cannot be seen")
@@ -1366,10 +1391,13 @@ def plan(
         model = model.replace(aero_moments=True)
     if any(f in COM for f in fit) or has_com_offset(start):
         model = model.replace(com_offset=True)
-    if any(f.startswith("velocity_moment") for f in fit) and not sees_velocity:
+    if "rotor_inertia" in fit or float(start.rotor_inertia) != 0.0:
+        model = model.replace(gyroscopic=True)
+    if any(f.startswith("velocity_moment") for f in fit) and not starts_with_velocity:
         raise ValueError(
             "fit: velocity_moment_* needs velocity or pose in the logs (the moment is linear in the "
-            "body-frame velocity, which an IMU-only log does not give)"
+            "body-frame velocity, which an IMU-only log does not give), or a velocity dead-reckoned from "
+            "the IMU (quadjax.sysid.logs.dead_reckoning, identify --dead-reckoning)"
         )
     if per_log_nuisance and len(logs) > 1:
         fit = [g for f in fit for g in ([f"{f}[{k + 1}]" for k in range(len(logs))] if nuisance_of(f) else [f])]
@@ -1456,6 +1484,8 @@ def plan(
             if name in AERO and not model.aero_moments:
                 continue
             if name in COM and not model.com_offset:
+                continue
+            if name == "rotor_inertia" and not model.gyroscopic:
                 continue
             if name.startswith("tau") and not model.motor_lag:
                 continue
@@ -1883,7 +1913,7 @@ def what_to_fly(name: str) -> str:
             "fly roll and pitch excitation: attitude or rate set-point doublets / chirps of 10-30 deg at "
             "1-8 Hz, away from hover trim" + (design if name in ("Ixx", "Iyy") else "")
         )
-    if name in ("Izz", "C_M", RATIO) or name == "rate_damping_z":
+    if name in ("Izz", "C_M", RATIO, "rotor_inertia") or name == "rate_damping_z":
         return "fly yaw excitation: yaw-rate set-point steps or chirps of 1-3 rad/s with the vehicle level" + (
             design if name in ("Izz", "C_M") else ""
         )

@@ -88,6 +88,7 @@ from typing import Any, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
+from quadjax import rotations as rot
 from quadjax.params import COMMAND_UNITS, RAD_S_PER_UNIT
 
 __all__ = [
@@ -110,6 +111,7 @@ __all__ = [
     "TIME_UNITS",
     "VECTOR_SIGNALS",
     "check_log",
+    "dead_reckoning",
     "describe_variables",
     "euler_estimate",
     "from_channels",
@@ -211,6 +213,11 @@ class FlightLog:
         but no quaternion (any subset), or None.
       acc_world: (N, 3) m/s², world-frame acceleration (``dv/dt``, zero in
         hover), as the on-board estimator reports it, or None.
+      quat_estimate, vel_estimate: (N, 4) attitude and (N, 3) m/s world-frame
+        velocity *estimated* from the log's own IMU (:func:`dead_reckoning`),
+        or None: the start state of identification and evaluation windows
+        where the log has no attitude or velocity, never compared as a
+        measurement.
       source: where it came from (a path, or a description).
       meta: anything else the reader found (format version, truncation, ...).
     """
@@ -229,6 +236,8 @@ class FlightLog:
     pitch: Optional[np.ndarray] = None
     yaw: Optional[np.ndarray] = None
     acc_world: Optional[np.ndarray] = None
+    quat_estimate: Optional[np.ndarray] = None
+    vel_estimate: Optional[np.ndarray] = None
     source: str = "<memory>"
     meta: dict = dataclasses.field(default_factory=dict)
 
@@ -271,8 +280,24 @@ class FlightLog:
         )
 
 
-OPTIONAL_FIELDS = ("rotor_speed", "pos", "vel", "quat", "gyro", "accel", "vbat", "roll", "pitch", "yaw", "acc_world")
+OPTIONAL_FIELDS = (
+    "rotor_speed",
+    "pos",
+    "vel",
+    "quat",
+    "gyro",
+    "accel",
+    "vbat",
+    "roll",
+    "pitch",
+    "yaw",
+    "acc_world",
+    "quat_estimate",
+    "vel_estimate",
+)
 _TRAILING = {
+    "quat_estimate": 4,
+    "vel_estimate": 3,
     "pos": 3,
     "vel": 3,
     "quat": 4,
@@ -315,11 +340,14 @@ def check_log(log: FlightLog) -> None:
         if a.shape != expected:
             raise LogError(f"{src}: {name} has shape {a.shape}, expected {expected}")
         _check_finite(src, name, a)
-    if log.quat is not None:
-        norm = np.linalg.norm(log.quat, axis=-1)
+    for name in ("quat", "quat_estimate"):
+        q = getattr(log, name)
+        if q is None:
+            continue
+        norm = np.linalg.norm(q, axis=-1)
         worst = int(np.argmax(np.abs(norm - 1.0)))
         if abs(norm[worst] - 1.0) > 1e-2:
-            raise LogError(f"{src}: quat at sample {worst} has norm {norm[worst]:.4f}, expected unit quaternions")
+            raise LogError(f"{src}: {name} at sample {worst} has norm {norm[worst]:.4f}, expected unit quaternions")
 
 
 def _check_finite(src: str, name: str, a: np.ndarray) -> None:
@@ -1057,3 +1085,79 @@ def euler_estimate(log: FlightLog, *, gravity: float = STANDARD_GRAVITY) -> tupl
         if angles[k] is None:
             angles[k] = derived[k]
     return np.stack([angles["roll"], angles["pitch"], yaw], axis=-1), {k: how[k] for k in ("roll", "pitch", "yaw")}
+
+
+def dead_reckoning(log: FlightLog, *, leak: float = 1.5, rest: float = 0.3) -> FlightLog:
+    """``log`` with an attitude and a velocity estimated from its own gyro and accelerometer.
+
+    For IMU-only logs (IMU and commands, no pose), whose windows would
+    otherwise start level and at rest: the velocity makes a moment linear in
+    the body velocity (``velocity_moment``: rotor drag, blade flapping)
+    fittable and predictable, the attitude points gravity the right way.
+    The log must start with the vehicle at rest, motors off, for ``rest``
+    seconds: the gyro's bias and the initial roll and pitch (from the
+    accelerometer's direction; yaw is taken as 0) come from there. Then the
+    gyro is integrated into the attitude, and the world-frame acceleration
+    ``R f − g ẑ`` (``g`` the at-rest reading's magnitude, so that the
+    accelerometer's scale error cancels) into the velocity through a leaky integrator with time
+    constant ``leak`` seconds: ``v̇ = a − v / leak``, a first-order
+    high-pass of the integrated acceleration that keeps the drift of an IMU
+    bounded and forgets the slow part of the motion (in hover, where the
+    mean velocity is zero, little is lost). Both use only the past of each
+    sample (causal), so an evaluation window's start state never sees its
+    future. The results go into ``quat_estimate`` and ``vel_estimate``; no
+    measured signal changes.
+
+    Raises:
+      LogError: no gyro or accelerometer, a log that already has velocity
+        or pose, or no rest at the start.
+    """
+    if log.gyro is None or log.accel is None:
+        raise LogError(f"{log.source}: dead reckoning needs a gyro and an accelerometer")
+    if log.vel is not None or log.pos is not None:
+        raise LogError(f"{log.source}: the log has measured {'velocity' if log.vel is not None else 'pose'}: use it")
+    if not (math.isfinite(leak) and leak > 0):
+        raise ValueError(f"leak = {leak!r} s: expected > 0")
+    t = np.asarray(log.time, float)
+    cmd = np.asarray(log.commands, float)
+    off = cmd.max(axis=1) <= 1e-3 * max(float(cmd.max()), 1e-12)
+    n = int(np.argmin(off)) if not off.all() else off.size
+    if n < 2 or t[n - 1] - t[0] < rest:
+        raise LogError(
+            f"{log.source}: dead reckoning needs the log to start with the vehicle at rest, motors off, for "
+            f"{rest:g} s (the gyro bias and the initial attitude come from there); the commands are off for "
+            f"{max(0.0, t[max(n, 1) - 1] - t[0]):.3g} s"
+        )
+    gyro = np.asarray(log.gyro, float)
+    acc = np.asarray(log.accel, float)
+    bias = gyro[:n].mean(axis=0)
+    f0 = acc[:n].mean(axis=0)
+    roll, pitch = math.atan2(f0[1], f0[2]), math.atan2(-f0[0], math.hypot(f0[1], f0[2]))
+    q = np.empty((t.size, 4))
+    q[:n] = np.asarray(rot.euler_to_quat(np.array([roll, pitch, 0.0])), float)
+    w = gyro - bias
+    for k in range(n, t.size):  # exact rotation per step at the trapezoidal rate
+        h = 0.25 * (t[k] - t[k - 1]) * (w[k - 1] + w[k])
+        a = math.sqrt(h @ h)
+        s = math.sin(a) / a if a > 1e-12 else 1.0
+        dw, dx, dy, dz = math.cos(a), s * h[0], s * h[1], s * h[2]
+        qw, qx, qy, qz = q[k - 1]
+        qk = (
+            qw * dw - qx * dx - qy * dy - qz * dz,
+            qw * dx + qx * dw + qy * dz - qz * dy,
+            qw * dy - qx * dz + qy * dw + qz * dx,
+            qw * dz + qx * dy - qy * dx + qz * dw,
+        )
+        q[k] = np.asarray(qk) / math.sqrt(sum(c * c for c in qk))
+    a_world = np.array(rot.quat_rotate(q, acc), float)
+    a_world[:, 2] -= float(np.linalg.norm(f0))  # the at-rest reading is 1 g: its scale error cancels
+    v = np.zeros((t.size, 3))
+    for k in range(n, t.size):
+        d = t[k] - t[k - 1]
+        e = math.exp(-d / leak)
+        v[k] = e * v[k - 1] + leak * (1.0 - e) * 0.5 * (a_world[k - 1] + a_world[k])
+    meta = {
+        **log.meta,
+        "dead_reckoning": {"leak_s": leak, "rest_s": float(t[n - 1] - t[0]), "gyro_bias": bias.tolist()},
+    }
+    return log.replace(quat_estimate=q, vel_estimate=v, meta=meta)
