@@ -150,9 +150,10 @@ def test_identify_starts_from_a_json_and_holds_the_rest(tmp_path, flight, capsys
     from quadjax.cli import main
 
     first = TRUE.replace(moment_coef=NOMINAL.moment_coef)  # a vehicle known except for its yaw moment
-    report = I.identify(flight, first, ("C_F",), fix={"delay": 0.004}, progress=False, max_iterations=1, optax_steps=0)
-    start = tmp_path / "first.json"
-    start.write_text(report[1].to_json())
+    start = tmp_path / "first.json"  # what identify --json writes: the vehicle block and the delay
+    start.write_text(
+        json.dumps({"vehicle": qj.params.params_to_dict(first), "fixed": {"delay": {"value": 0.004, "unit": "s"}}})
+    )
     log = tmp_path / "flight.npz"
     L.save_npz(log, flight)
     out = tmp_path / "yaw.json"
@@ -162,7 +163,7 @@ def test_identify_starts_from_a_json_and_holds_the_rest(tmp_path, flight, capsys
     assert f"start: every parameter from {start}; its delay 0.004 s held" in text
     data = json.loads(out.read_text())
     assert data["fixed"]["delay"]["value"] == pytest.approx(0.004)
-    assert data["fixed"]["Ixx"]["value"] == pytest.approx(float(report[0].inertia[0]), rel=1e-12)
+    assert data["fixed"]["Ixx"]["value"] == pytest.approx(float(first.inertia[0]), rel=1e-12)
     assert data["params"]["C_M"]["value"] == pytest.approx(float(TRUE.moment_coef), rel=0.03)
     assert main(argv[:-1] + [str(tmp_path / "missing.json"), "--fit", "C_M"]) == 2
     assert "--preset '" in capsys.readouterr().err

@@ -229,20 +229,26 @@ def test_bad_model_options_are_reported():
         qj.layouts.custom([(1, 0), (-1, 0)], [1, 0])
 
 
-def test_gyroscopic_needs_a_rotor_speed_unit():
+def test_gyroscopic_in_pwm_needs_balanced_spins():
+    # In PWM, rotor_inertia is the angular momentum per count (tests/test_dynamics.py checks it against rpm);
+    # the affine law's offset cancels only over balanced spins, so an unbalanced layout is refused.
     params = qj.make_params(
         mass=0.03,
         inertia=(1e-5, 1e-5, 2e-5),
         arm_length=0.04,
         thrust_coef=3e-11,
         moment_coef=2e-13,
+        rotor_inertia=1e-9,
         command_unit="pwm",
         dtype=F64,
     )
     model = qj.Model(gyroscopic=True)
-    s = qj.initial_state(model, params)
-    with pytest.raises(ValueError, match="command_unit = 'pwm'"):
-        qj.step(model, params, s, s.rotor, 0.01)
+    s = qj.initial_state(model, params, omega=(1.0, 0.0, 0.0))
+    s1 = qj.step(model, params, s, s.rotor + 1000.0, 0.01)
+    assert np.all(np.isfinite(np.asarray(s1.omega)))
+    odd = model.replace(layout=qj.layouts.custom([(1, 0), (0, 1), (-1, 0), (0, -1)], spin=(1, 1, 1, -1)))
+    with pytest.raises(ValueError, match="command_unit = 'pwm' needs a layout whose spins cancel"):
+        qj.step(odd, params, qj.initial_state(odd, params), s.rotor, 0.01)
 
 
 def test_initial_state_checks():
