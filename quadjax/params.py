@@ -43,6 +43,7 @@ __all__ = [
     "eschmann2024",
     "has_aero_moments",
     "has_com_offset",
+    "with_terms_of",
     "hover_command",
     "in_command_unit",
     "luis2016",
@@ -327,6 +328,16 @@ def has_aero_moments(params: Params) -> bool:
 def has_com_offset(params: Params) -> bool:
     """Whether concrete ``params`` have a non-zero ``com_offset`` (Model(com_offset=True))."""
     return bool(np.asarray(params.com_offset).any())
+
+
+def with_terms_of(model: Any, params: Params) -> Any:
+    """``model`` with every flag switched on that concrete ``params`` need: aerodynamic moments, a centre of
+    mass, rotor gyroscopics (a non-zero ``rotor_inertia``). Flags already on stay on."""
+    return model.replace(
+        aero_moments=model.aero_moments or has_aero_moments(params),
+        com_offset=model.com_offset or has_com_offset(params),
+        gyroscopic=model.gyroscopic or bool(np.asarray(params.rotor_inertia).any()),
+    )
 
 
 def params_to_dict(params: Params) -> dict:

@@ -34,7 +34,7 @@ import numpy as np
 from quadjax import dynamics
 from quadjax import rotations as rot
 from quadjax.model import Model
-from quadjax.params import RAD_S_PER_UNIT, Params, has_aero_moments, has_com_offset, hover_command
+from quadjax.params import RAD_S_PER_UNIT, Params, hover_command, with_terms_of
 from quadjax.sysid.logs import FlightLog, interp_quat, ranges_of
 
 __all__ = [
@@ -240,12 +240,7 @@ def torque_response(
 
     logs = [logs] if isinstance(logs, FlightLog) else list(logs)
     model = Model() if model is None else model
-    # Every term the set carries acts: a centre of mass or aerodynamic moments switch their model flags on.
-    model = model.replace(
-        aero_moments=model.aero_moments or has_aero_moments(params),
-        com_offset=model.com_offset or has_com_offset(params),
-        gyroscopic=model.gyroscopic or float(params.rotor_inertia) != 0.0,
-    )
+    model = with_terms_of(model, params)  # every term the set carries acts
     if use_rotor_speed:
         model = model.replace(motor_lag=False)
     if not (math.isfinite(segment) and segment > 0):

@@ -49,13 +49,12 @@ from quadjax.model import Model
 from quadjax.params import (
     PRESETS,
     Params,
-    has_aero_moments,
-    has_com_offset,
     hover_command,
     in_command_unit,
     params_from_dict,
     preset,
     validate_params,
+    with_terms_of,
 )
 from quadjax.sysid.identification import DELAY, jsonable, make_windows, simulate_windows
 from quadjax.sysid.logs import FlightLog, LogError
@@ -351,11 +350,7 @@ def evaluate(
     )
     predictions: dict[str, dict] = {}
     for s in sets:
-        m = model.replace(
-            aero_moments=has_aero_moments(s.params) or model.aero_moments,
-            com_offset=has_com_offset(s.params) or model.com_offset,
-            gyroscopic=float(s.params.rotor_inertia) != 0.0 or model.gyroscopic,
-        )
+        m = with_terms_of(model, s.params)
         delay = jnp.asarray(s.delay, dtype) if s.delay else None
         bias = None
         if lead:  # the constant torque that would have closed the body-rate gap over the lead
