@@ -12,7 +12,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -1027,9 +1027,9 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     unit = args.command_unit or args.motor_unit
     try:
         logs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.logs]
-        if args.dead_reckoning:
-            logs = _dead_reckon(logs)
         sets = [ev.load_param_set(p, mass=args.mass, command_unit=unit) for p in args.params]
+        if args.dead_reckoning:
+            logs, _ = _dead_reckon(logs, next((s.imu_drag for s in sets if s.imu_drag), None), ranges)
         report = ev.evaluate(
             logs, sets, horizon=args.horizon, preroll=args.preroll, time_ranges=ranges or None, observer=args.observer
         )
@@ -1047,21 +1047,48 @@ def evaluate_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     return 0
 
 
-def _dead_reckon(logs: list) -> list:
-    """``--dead-reckoning``: :func:`quadjax.sysid.logs.dead_reckoning` on every log without velocity or pose."""
-    from quadjax.sysid.logs import dead_reckoning
+def _dead_reckon(logs: list, drag: Optional[dict] = None, ranges: Optional[list] = None) -> tuple[list, Optional[dict]]:
+    """``--dead-reckoning``: :func:`quadjax.sysid.logs.dead_reckoning` on every log without velocity or pose.
 
-    out = []
-    for log in logs:
-        if log.vel is None and log.pos is None:
-            log = dead_reckoning(log)
-            info = log.meta["dead_reckoning"]
+    The horizontal velocity is drag-aided with ``drag`` (a calibration from an identification JSON) or, where
+    none is given, with :func:`quadjax.sysid.logs.imu_drag` calibrated on the first log (in its time ranges);
+    where that log shows no drag to calibrate on, the velocity stays leaky, as said. Returns the logs and the
+    calibration used (None for leaky)."""
+    from quadjax.sysid.logs import LogError, dead_reckoning, imu_drag, ranges_of
+
+    todo = [i for i, log in enumerate(logs) if log.vel is None and log.pos is None]
+    if not todo:
+        return logs, None
+    out = list(logs)
+    if drag is None:
+        first = logs[todo[0]]
+        own = ranges_of(ranges, todo[0]) if ranges else None
+        try:
+            drag = imu_drag(dead_reckoning(first), time_ranges=own)
             print(
-                f"dead reckoning: {log.source}: attitude and velocity from the gyro and accelerometer "
-                f"(at rest for the first {info['rest_s']:.2f} s, leak {info['leak_s']:g} s)"
+                f"dead reckoning: rotor drag calibrated on {first.source}: {drag['drag_per_mass'][0]:.3g} / "
+                f"{drag['drag_per_mass'][1]:.3g} 1/s per unit mass (x / y), accelerometer offset "
+                f"{drag['accel_bias'][0]:.3g} / {drag['accel_bias'][1]:.3g} m/s² (R² {drag['r2'][0]:.2f} / "
+                f"{drag['r2'][1]:.2f})"
             )
-        out.append(log)
-    return out
+        except LogError as e:
+            print(f"dead reckoning: no drag calibration, the horizontal velocity is leaky: {e}")
+    else:
+        print(
+            f"dead reckoning: rotor drag from {drag.get('source', 'the parameter set')}: "
+            f"{drag['drag_per_mass'][0]:.3g} / {drag['drag_per_mass'][1]:.3g} 1/s per unit mass, accelerometer "
+            f"offset {drag['accel_bias'][0]:.3g} / {drag['accel_bias'][1]:.3g} m/s²"
+        )
+    for i in todo:
+        log = dead_reckoning(logs[i], drag=drag)
+        info = log.meta["dead_reckoning"]
+        how = f"drag-aided horizontal velocity (time constant {info['drag_tau_s']:g} s)" if drag else "leaky velocity"
+        print(
+            f"dead reckoning: {log.source}: attitude and velocity from the gyro and accelerometer "
+            f"(at rest for the first {info['rest_s']:.2f} s; {how}, leak {info['leak_s']:g} s)"
+        )
+        out[i] = log
+    return out, drag
 
 
 RESPONSE_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)
@@ -1155,9 +1182,10 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
                     quat_order=args.quat_order,
                 )
             logs.append(load_log(path, **kw))
-        if args.dead_reckoning:
-            logs = _dead_reckon(logs)
         start_set = load_param_set(args.preset, mass=args.mass, command_unit=unit, flag="--preset")
+        drag = None
+        if args.dead_reckoning:
+            logs, drag = _dead_reckon(logs, start_set.imu_drag, ranges)
         start = start_set.params
         if args.arm_length:
             start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
@@ -1209,6 +1237,8 @@ def identify_command(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         data = report.to_dict()
         if consistency is not None:
             data["consistency"] = consistency.to_dict()
+        if drag is not None:  # evaluate --dead-reckoning reads it back: the vehicle's accelerometer calibration
+            data["dead_reckoning"] = {"drag": drag}
         args.json.write_text(json.dumps(data, indent=2))
         print(f"wrote {args.json}")
     if args.plot:

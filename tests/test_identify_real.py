@@ -98,21 +98,32 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
             assert rep.best == "id15"
         obs = E.evaluate(flight, sets, horizon=0.2, observer=0.05)
         assert obs.best == "id15" and obs.sets["id15"]["gyro_rmse"] < 0.9 * obs.sets["persistence"]["gyro_rmse"]
-    # Second stage on the same flight, dead-reckoned: the rotor-drag moment, linear in the body velocity, with
-    # everything else held (measured +2.3e-4 / -2.0e-4 N m per m/s, held-out gyro RMSE 0.53 -> 0.37 rad/s).
+    # Second stage on the same flight, dead-reckoned with the horizontal velocity drag-aided (the accelerometer's
+    # x/y reading calibrated against the dead-reckoned velocity: measured 0.42 / 0.48 1/s, R² 0.79): the
+    # rotor-drag moment, linear in the body velocity, with everything else held (measured +2.5e-4 / -2.5e-4 N m
+    # per m/s).
     delay = report.params["delay"]["value"]
-    log_dr = L.dead_reckoning(log)
+    cal = L.imu_drag(L.dead_reckoning(log), time_ranges=[(55.0, 90.0)])
+    assert 0.35 < cal["drag_per_mass"][0] < 0.5 and 0.4 < cal["drag_per_mass"][1] < 0.55 and min(cal["r2"]) > 0.7
     drag_set, drag_report = I.identify(
-        log_dr, fitted, ("velocity_moment",), fix={"delay": delay}, time_ranges=[(55.0, 90.0)], progress=False
+        L.dead_reckoning(log, drag=cal),
+        fitted,
+        ("velocity_moment",),
+        fix={"delay": delay},
+        time_ranges=[(55.0, 90.0)],
+        progress=False,
     )
     vm = np.asarray(drag_set.velocity_moment)
     assert 1.5e-4 < vm[0, 1] < 3.5e-4 and -3.5e-4 < vm[1, 0] < -1.5e-4  # roll from lateral, pitch from forward
     assert drag_report.fit["validation"]["gyro"]["rmse"] < 0.8 * report.fit["validation"]["gyro"]["rmse"]
-    # It carries to the other flights (measured 0.2 s ahead: log10 1.20 against 1.58, log16 2.41 against 2.53).
+    # It carries to the other flights, dead-reckoned with the log15 calibration, and beats persistence open loop
+    # on both (measured 0.2 s ahead: log10 1.04 against persistence 1.11, log16 2.04 against 2.50).
     both = sets + [E.ParamSet("id15_drag", drag_set, delay=delay)]
     for name in ("log10", "log16"):
-        rep = E.evaluate(L.dead_reckoning(L.load_log(shared_data / "arpl-cf21-imu-pwm" / name)), both, horizon=0.2)
-        assert rep.sets["id15_drag"]["gyro_rmse"] < 0.97 * rep.sets["id15"]["gyro_rmse"], name
+        flight = L.dead_reckoning(L.load_log(shared_data / "arpl-cf21-imu-pwm" / name), drag=cal)
+        rep = E.evaluate(flight, both, horizon=0.2)
+        assert rep.best == "id15_drag", (name, rep.sets)
+        assert rep.sets["id15_drag"]["gyro_rmse"] < 0.97 * rep.sets["persistence"]["gyro_rmse"], name
 
 
 def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_data):

@@ -85,12 +85,17 @@ RANKING = ("gyro_rmse", "attitude_rmse_deg", "velocity_rmse", "position_rmse", "
 
 @dataclasses.dataclass
 class ParamSet:
-    """A labelled parameter set to evaluate, with the transport delay of its commands (s)."""
+    """A labelled parameter set to evaluate, with the transport delay of its commands (s).
+
+    ``imu_drag``: the drag calibration of the vehicle's accelerometer the set was identified with
+    (:func:`quadjax.sysid.logs.imu_drag`, from an identification JSON's ``dead_reckoning`` block), or None.
+    """
 
     label: str
     params: Params
     delay: float = 0.0
     source: str = ""
+    imu_drag: Optional[dict] = None
 
 
 def load_param_set(
@@ -112,7 +117,7 @@ def load_param_set(
     if not mass > 0:
         raise ValueError(f"mass = {mass!r} kg: expected > 0")
     path = Path(spec)
-    delay = 0.0
+    delay, imu_drag = 0.0, None
     if spec in PRESETS:
         params, label, source = preset(spec, dtype=dtype), spec, f"preset {spec}"
     elif path.suffix.lower() == ".json" or path.exists():
@@ -128,6 +133,9 @@ def load_param_set(
         fixed = data.get("fixed", {}) if isinstance(data, dict) else {}
         d = (fitted.get(DELAY) or fixed.get(DELAY) or {}).get("value")
         delay = float(d) if d is not None else 0.0
+        dr = data.get("dead_reckoning") if isinstance(data, dict) else None
+        if isinstance(dr, dict) and isinstance(dr.get("drag"), dict):
+            imu_drag = dr["drag"]
     else:
         raise ValueError(
             f"{flag} {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
@@ -139,7 +147,7 @@ def load_param_set(
     except ValueError as e:
         raise ValueError(f"{flag} {spec}: cannot be evaluated with commands in {command_unit}: {e}") from None
     validate_params(params)
-    return ParamSet(label, params, delay, source)
+    return ParamSet(label, params, delay, source, imu_drag)
 
 
 def params_from_json(data: Any, *, source: str = "<json>", dtype: Any = jnp.float64) -> Params:
@@ -326,7 +334,7 @@ def evaluate(
     if contact:
         notes.append(
             f"{contact} window(s) dropped: the measured specific force exceeds what the rotors can give "
-            f"(a contact: an impact, a landing); no free-flight model predicts those"
+            f"(a contact: an impact, a landing, the ground under rotors spinning up); no free-flight model predicts those"
         )
     steps = windows.targets[signals[0]].shape[1]
     dtype = ref.mass.dtype

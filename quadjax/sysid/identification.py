@@ -104,6 +104,7 @@ __all__ = [
     "ANGLES",
     "COM",
     "CONTACT_FACTOR",
+    "SUPPORT_FACTOR",
     "DEFAULT_FIT",
     "DELAY",
     "DELAY_START",
@@ -121,6 +122,7 @@ __all__ = [
     "SIGNAL_UNITS",
     "Windows",
     "contact_threshold",
+    "supported",
     "example_traces",
     "expand_names",
     "fit_quality",
@@ -450,6 +452,51 @@ def _state_at(
 CONTACT_FACTOR = 2.0
 
 
+#: A measured specific force (about 1 g or more) above this many times the rotors' thrust over the mass, relative to
+#: the same ratio's median in flight, shows a support carrying part of the weight: the ground before take-off.
+SUPPORT_FACTOR = 1.3
+
+
+def supported(
+    params: Params, commands: np.ndarray, accel: np.ndarray, dt: float, flying: np.ndarray, lag: bool = True
+) -> np.ndarray:
+    """Samples where something carries part of the vehicle's weight (the ground while the rotors spin up).
+
+    In free flight the accelerometer reads the rotors' thrust over the mass
+    (plus drag); resting on the ground with the rotors below hover it reads
+    1 g regardless. A sample is supported where the measured specific force
+    (its norm, averaged over 0.05 s) is at least 0.8 g and more than
+    :data:`SUPPORT_FACTOR` times the thrust of ``params`` at the rotor speeds
+    its motor model gives (a first-order lag, ``tau_up`` / ``tau_down``; ``lag=False``
+    for measured rotor speeds), relative to
+    the median of that ratio over the ``flying`` samples (so that an error
+    in the thrust coefficient cancels), for 0.1 s or longer (a rest lasts;
+    shorter stretches are transients of the motor model, such as a cut).
+    """
+    u = np.asarray(commands, float)
+    if lag and len(u):  # the motor model's first-order lag, tau_up spinning up and tau_down spinning down
+        a_up, a_down = (math.exp(-dt / max(float(t), 1e-9)) for t in (params.tau_up, params.tau_down))
+        r = np.empty_like(u)
+        r[0] = u[0]
+        for k in range(1, len(u)):
+            a = np.where(u[k] >= r[k - 1], a_up, a_down)
+            r[k] = a * r[k - 1] + (1.0 - a) * u[k]
+        u = r
+    thrust = np.sum(np.maximum(np.asarray(dynamics.rotor_forces(params, jnp.asarray(u)), float), 0.0), axis=1)
+    weight = float(params.mass * params.gravity)
+    h = max(1, int(round(0.05 / dt)))
+    f = np.convolve(np.linalg.norm(accel, axis=-1), np.ones(h) / h, mode="same")
+    ratio = f / np.maximum(thrust / float(params.mass), 1e-3 * float(params.gravity))
+    ref = float(np.median(ratio[flying])) if np.any(flying) else 1.0
+    on = (f * float(params.mass) >= 0.8 * weight) & (ratio > SUPPORT_FACTOR * ref)
+    # a rest lasts: stretches shorter than 0.1 s are a transient of the motor model (a motor cut), not a support
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        if (b - a) * dt < 0.1:
+            on[a:b] = False
+    return on
+
+
 def contact_threshold(params: Params, commands: np.ndarray, num_rotors: int) -> float:
     """Specific force (m/s²) above which a measurement shows a contact force: :data:`CONTACT_FACTOR` times the
     thrust of all rotors at the highest of ``commands`` over the mass (margin for vibration and drag)."""
@@ -484,7 +531,10 @@ def make_windows(
     are dropped too: no rotor thrust gives that, a contact force (an impact
     with the ground, a wall, a net) acted. The default is
     :data:`CONTACT_FACTOR` times the specific force of all rotors at the
-    highest command in the log (``contact_threshold``). ``valid``: per log,
+    highest command in the log (``contact_threshold``), and so are windows
+    touching a sample where a support carries part of the weight (the
+    ground while the rotors spin up for take-off: :func:`supported`).
+    ``valid``: per log,
     an (N,) or (N, n) mask of usable samples (e.g. rotor speeds that are not
     outliers); windows touching an unusable one are dropped. ``lead`` (s):
     every window also carries the measured state that long before its start
@@ -568,6 +618,9 @@ def make_windows(
                 if limit is None:
                     limit = contact_threshold(params, cmds[cmds.mean(axis=1) >= min_command], log.num_rotors)
                 contact = np.linalg.norm(meas["accel"], axis=-1) > limit
+                if max_specific_force is None:
+                    flying = cmds.mean(axis=1) >= min_command
+                    contact |= supported(params, cmds, meas["accel"], dt, flying, lag=not use_rotor_speed)
 
             for k0 in range(pre + lead_steps, len(grid) - num_steps, num_steps):
                 first = k0 - pre - lead_steps
