@@ -476,13 +476,17 @@ def supported(
     u = np.asarray(commands, float)
     if lag and len(u):  # the motor model's first-order lag, tau_up spinning up and tau_down spinning down
         a_up, a_down = (math.exp(-dt / max(float(t), 1e-9)) for t in (params.tau_up, params.tau_down))
-        r = np.empty_like(u)
-        r[0] = u[0]
-        for k in range(1, len(u)):
-            a = np.where(u[k] >= r[k - 1], a_up, a_down)
-            r[k] = a * r[k - 1] + (1.0 - a) * u[k]
-        u = r
-    thrust = np.sum(np.maximum(np.asarray(dynamics.rotor_forces(params, jnp.asarray(u)), float), 0.0), axis=1)
+        lagged = []
+        for column in u.T.tolist():  # plain floats: a scalar recursion per rotor
+            r, out = column[0], []
+            for c in column:
+                a = a_up if c >= r else a_down
+                r = a * r + (1.0 - a) * c
+                out.append(r)
+            lagged.append(out)
+        u = np.asarray(lagged).T
+    c0, c1, c2 = (float(params.thrust_const), float(params.thrust_lin), float(params.thrust_coef))
+    thrust = np.sum(np.maximum(c0 + u * (c1 + c2 * u), 0.0), axis=1)  # dynamics.rotor_forces, in numpy
     weight = float(params.mass * params.gravity)
     h = max(1, int(round(0.05 / dt)))
     f = np.convolve(np.linalg.norm(accel, axis=-1), np.ones(h) / h, mode="same")
