@@ -1143,7 +1143,7 @@ def identify(
         if info["windows_dropped_contact"]:
             notes.append(
                 f"{info['file']}: {info['windows_dropped_contact']} window(s) dropped: the measured specific force "
-                f"exceeds what the rotors can give (a contact: an impact, a landing)"
+                f"exceeds what the rotors can give (a contact: an impact, a landing, the ground under rotors spinning up)"
             )
     val_mask = validation_mask(windows.num, validation_every, notes)
     idx = np.arange(windows.num)
