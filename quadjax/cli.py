@@ -1065,20 +1065,12 @@ def _dead_reckon(logs: list, drag: Optional[dict] = None, ranges: Optional[list]
         own = ranges_of(ranges, todo[0]) if ranges else None
         try:
             drag = imu_drag(dead_reckoning(first), time_ranges=own)
-            print(
-                f"dead reckoning: rotor drag calibrated on {first.source}: {drag['drag_per_mass'][0]:.3g} / "
-                f"{drag['drag_per_mass'][1]:.3g} 1/s per unit mass (x / y), accelerometer offset "
-                f"{drag['accel_bias'][0]:.3g} / {drag['accel_bias'][1]:.3g} m/s² (R² {drag['r2'][0]:.2f} / "
-                f"{drag['r2'][1]:.2f})"
-            )
+            fit = f" (R² {drag['r2'][0]:.2f} / {drag['r2'][1]:.2f})"
+            print(f"dead reckoning: rotor drag calibrated on {first.source}: {_drag_text(drag)}{fit}")
         except LogError as e:
             print(f"dead reckoning: no drag calibration, the horizontal velocity is leaky: {e}")
     else:
-        print(
-            f"dead reckoning: rotor drag from {drag.get('source', 'the parameter set')}: "
-            f"{drag['drag_per_mass'][0]:.3g} / {drag['drag_per_mass'][1]:.3g} 1/s per unit mass, accelerometer "
-            f"offset {drag['accel_bias'][0]:.3g} / {drag['accel_bias'][1]:.3g} m/s²"
-        )
+        print(f"dead reckoning: rotor drag from {drag.get('source', 'the parameter set')}: {_drag_text(drag)}")
     for i in todo:
         log = dead_reckoning(logs[i], drag=drag)
         info = log.meta["dead_reckoning"]
@@ -1089,6 +1081,12 @@ def _dead_reckon(logs: list, drag: Optional[dict] = None, ranges: Optional[list]
         )
         out[i] = log
     return out, drag
+
+
+def _drag_text(drag: dict) -> str:
+    """An accelerometer drag calibration (:func:`quadjax.sysid.logs.imu_drag`) in words."""
+    (kx, ky), (bx, by) = drag["drag_per_mass"], drag["accel_bias"]
+    return f"{kx:.3g} / {ky:.3g} 1/s per unit mass (x / y), accelerometer offset {bx:.3g} / {by:.3g} m/s²"
 
 
 RESPONSE_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)

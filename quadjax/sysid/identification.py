@@ -485,8 +485,8 @@ def supported(
                 out.append(r)
             lagged.append(out)
         u = np.asarray(lagged).T
-    c0, c1, c2 = (float(params.thrust_const), float(params.thrust_lin), float(params.thrust_coef))
-    thrust = np.sum(np.maximum(c0 + u * (c1 + c2 * u), 0.0), axis=1)  # dynamics.rotor_forces, in numpy
+    on_host = jax.tree.map(np.asarray, params)  # the thrust law in numpy: no eager JAX op per log length
+    thrust = np.sum(np.maximum(dynamics.rotor_forces(on_host, u), 0.0), axis=1)
     weight = float(params.mass * params.gravity)
     h = max(1, int(round(0.05 / dt)))
     f = np.convolve(np.linalg.norm(accel, axis=-1), np.ones(h) / h, mode="same")
@@ -619,11 +619,11 @@ def make_windows(
             contact = None
             if "accel" in meas:
                 limit = max_specific_force
+                flying = cmds.mean(axis=1) >= min_command
                 if limit is None:
-                    limit = contact_threshold(params, cmds[cmds.mean(axis=1) >= min_command], log.num_rotors)
+                    limit = contact_threshold(params, cmds[flying], log.num_rotors)
                 contact = np.linalg.norm(meas["accel"], axis=-1) > limit
                 if max_specific_force is None:
-                    flying = cmds.mean(axis=1) >= min_command
                     contact |= supported(params, cmds, meas["accel"], dt, flying, lag=not use_rotor_speed)
 
             for k0 in range(pre + lead_steps, len(grid) - num_steps, num_steps):
