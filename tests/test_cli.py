@@ -255,7 +255,7 @@ def test_the_persistent_compilation_cache_is_used_and_can_be_turned_off(tmp_path
 def test_thrust_law_auto_follows_the_log_format_and_the_hover_command():
     import jax.numpy as jnp
 
-    from quadjax.cli import _thrust_law, hover_command_of
+    from quadjax.cli.identify import hover_command_of, thrust_law
     from quadjax.params import preset, pwm_params
     from quadjax.sysid.logs import FlightLog
 
@@ -265,10 +265,10 @@ def test_thrust_law_auto_follows_the_log_format_and_the_hover_command():
     plain = FlightLog(time=t, commands=cmd, command_unit="pwm", source="<a>")
     thrust = plain.replace(meta={"command_law": "linear"})
     pwm = pwm_params(preset("crazyflie21", dtype=jnp.float64))
-    assert _thrust_law("auto", [thrust], pwm) == "linear"
-    assert _thrust_law("auto", [thrust, plain], pwm) == "quadratic"  # not every log's commands are thrusts
-    assert _thrust_law("linear", [plain], pwm) == "linear"
-    assert _thrust_law("auto", [thrust], preset("crazyflie21")) == "quadratic"  # rotor speeds
+    assert thrust_law("auto", [thrust], pwm) == "linear"
+    assert thrust_law("auto", [thrust, plain], pwm) == "quadratic"  # not every log's commands are thrusts
+    assert thrust_law("linear", [plain], pwm) == "linear"
+    assert thrust_law("auto", [thrust], preset("crazyflie21")) == "quadratic"  # rotor speeds
     with pytest.raises(ValueError, match=r"--thrust-law linear: the commands are in rpm"):
-        _thrust_law("linear", [plain], preset("crazyflie21"))
+        thrust_law("linear", [plain], preset("crazyflie21"))
     assert hover_command_of([plain]) == pytest.approx(np.median(mean[t >= 1.0]))  # the ground left out

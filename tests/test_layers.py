@@ -92,7 +92,7 @@ def test_no_import_cycle_and_no_private_cross_import():
 
     wrong = []
     for n, deps in graph.items():
-        if n in ("quadjax", "quadjax.cli"):  # the curated top level and the command line sit on top
+        if n == "quadjax" or n == "quadjax.cli" or n.startswith("quadjax.cli."):  # the top level and the CLI sit on top
             continue
         own = package(n)
         allowed = above.get(own, set())
@@ -118,8 +118,6 @@ def test_every_module_declares_its_public_names_and_no_function_hides_a_module()
     missing, absent, hidden = [], [], []
     for name in names:
         mod = importlib.import_module(name)
-        if name in ("quadjax.cli",):
-            continue
         if not hasattr(mod, "__all__"):
             missing.append(name)
             continue

@@ -1,0 +1,171 @@
+"""``quadjax evaluate``: which parameter set predicts a flight best (open-loop prediction over a horizon,
+against persistence)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from quadjax.cli.arguments import add_outputs, in_range, pairs, positive, time_ranges, write_outputs
+from quadjax.cli.plots import plot_evaluation
+from quadjax.cli.reading import (
+    add_command_unit,
+    add_dead_reckoning,
+    add_logs,
+    add_map,
+    add_mass,
+    add_motor_unit,
+    add_time,
+    dead_reckon,
+)
+
+__all__ = ["DESCRIPTION", "HELP", "RESPONSE_HZ", "RESPONSE_SEGMENTS", "add_arguments", "run"]
+
+HELP = "which parameter set predicts a flight best (open-loop prediction over a horizon)"
+DESCRIPTION = (
+    "Simulate every flight open loop from the measured state at regularly spaced starts, with "
+    "each parameter set, and report the RMSE of body rates, attitude, velocity and position over "
+    "the horizon, against the persistence baseline (rates and velocity held)."
+)
+
+
+def add_arguments(ev: argparse.ArgumentParser) -> None:
+    from quadjax.params import PRESETS
+
+    add_logs(ev)
+    add_mass(ev, "vehicle mass in kg (overrides every set's)")
+    ev.add_argument(
+        "--params",
+        action="append",
+        required=True,
+        metavar="P",
+        help=f"a preset ({', '.join(sorted(PRESETS))}) or a JSON from quadjax identify --json (repeatable)",
+    )
+    add_motor_unit(ev)
+    add_command_unit(
+        ev, "unit to simulate in (default: --motor-unit); rpm with PWM logs uses the measured rotor speeds"
+    )
+    ev.add_argument(
+        "--horizon", type=positive(float), default=0.2, help="prediction horizon in s (default: %(default)s)"
+    )
+    ev.add_argument(
+        "--preroll",
+        type=in_range(0.0, 10.0, hi_open=False),
+        default=0.5,
+        help="motor-model pre-roll before each start in s (default: %(default)s)",
+    )
+    ev.add_argument(
+        "--observer",
+        type=in_range(0.0, 2.0, hi_open=False),
+        default=0.0,
+        metavar="S",
+        help="disturbance observer: every set holds the torque that closes its body-rate error over the S "
+        "seconds before each window (default: 0, off; 0.05 is a good choice)",
+    )
+    add_time(ev, "use only this range of log time, of every log or of log K (repeatable)")
+    add_map(ev)
+    add_dead_reckoning(ev, "(causal: past samples only; the log must start at rest)")
+    ev.add_argument(
+        "--response",
+        action="store_true",
+        help="also print how each set's rotor torque reaches the body per frequency (gain and coherence, "
+        "roll/pitch/yaw): why a set predicts worse than holding the rates",
+    )
+    add_outputs(
+        ev,
+        json="write the results to this JSON file",
+        plot="save the error against horizon length to this image",
+    )
+
+
+def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from quadjax.sysid import evaluation as ev
+    from quadjax.sysid.logs import LogError, describe_variables, load_log
+
+    mapping = pairs(parser, args.map, "--map", number=False)
+    ranges = time_ranges(parser, args.time, len(args.logs))
+    unit = args.command_unit or args.motor_unit
+    try:
+        logs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.logs]
+        sets = [ev.load_param_set(p, mass=args.mass, command_unit=unit) for p in args.params]
+        if args.dead_reckoning:
+            logs, _ = dead_reckon(logs, next((s.imu_drag for s in sets if s.imu_drag), None), ranges)
+        report = ev.evaluate(
+            logs, sets, horizon=args.horizon, preroll=args.preroll, time_ranges=ranges or None, observer=args.observer
+        )
+    except (LogError, ValueError) as e:
+        print(f"quadjax evaluate: error: {e}", file=sys.stderr)
+        return 2
+    for log in logs:
+        print(f"signals: {describe_variables(log)}")
+    print(f"quadjax evaluate: {len(logs)} log(s), {len(sets)} parameter set(s) + persistence, horizon {args.horizon} s")
+    print(report.summary())
+    data = report.to_dict()
+    if args.response:
+        data["torque_response"] = _torque_responses(logs, sets, ranges, unit)
+    write_outputs(args, data, lambda path: plot_evaluation(path, report))
+    return 0
+
+
+RESPONSE_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)
+RESPONSE_SEGMENTS = (2.0, 1.0, 0.5)  # s; the frequency resolution is 1 / segment
+
+
+def _torque_responses(logs: list, sets: list, ranges: list, unit: str) -> dict:
+    """``evaluate --response``: :func:`quadjax.sysid.equation_error.torque_response` of every set, printed at
+    :data:`RESPONSE_HZ` and returned for the JSON (a set it cannot check gets its reason)."""
+    import numpy as np
+
+    from quadjax.sysid.equation_error import torque_response
+
+    use_rpm = any(log.command_unit != unit for log in logs)
+    print(
+        "\ntorque response: each set's rotor torque (commands through its motor model) against the torque the body "
+        "shows (I dω/dt + ω × Iω), gain / coherence per frequency; 1 / 1 where the set describes the vehicle, "
+        "gain below 1 at low frequency: a moment the commands cancel that the set lacks"
+    )
+    print(f"{'set':<22} {'axis':<6}" + "".join(f"{f:>12g} Hz" for f in RESPONSE_HZ))
+    out: dict = {}
+    for s in sets:
+        resp = error = None
+        for segment in RESPONSE_SEGMENTS:  # the longest Welch segment the flying stretches allow
+            try:
+                resp = torque_response(
+                    logs,
+                    s.params,
+                    delay=s.delay or 0.0,
+                    segment=segment,
+                    time_ranges=ranges or None,
+                    use_rotor_speed=use_rpm,
+                )
+                break
+            except ValueError as e:
+                error = str(e)
+                if "no flying stretch" not in error:
+                    break
+        if resp is None:
+            print(f"{s.label:<22} not checked: {error}")
+            out[s.label] = {"error": error}
+            continue
+        f = resp["frequency"]
+        df = float(f[1] - f[0])
+        # The bin at each frequency of the table; None below the resolution (1 / segment) or between bins.
+        idx = [int(np.argmin(np.abs(f - hz))) for hz in RESPONSE_HZ]
+        idx = [i if f[i] > 0 and abs(f[i] - hz) < 0.25 * df else None for i, hz in zip(idx, RESPONSE_HZ)]
+        row: dict = {"frequency_hz": list(RESPONSE_HZ), "seconds": resp["seconds"], "segment_s": segment}
+        for axis in ("roll", "pitch", "yaw"):
+            a = resp[axis]
+            row[axis] = {
+                k: [None if i is None else float(a[k][i]) for i in idx] for k in ("gain", "phase_deg", "coherence")
+            }
+            cells = "".join(
+                f"{'-':>15}" if i is None else f"{a['gain'][i]:>8.2f} / {a['coherence'][i]:.2f}" for i in idx
+            )
+            print(f"{s.label:<22} {axis:<6}{cells}")
+        if segment != RESPONSE_SEGMENTS[0]:
+            print(f"{'':<22} (flying stretches of {segment:g} s at most: the lowest frequency resolved is {df:g} Hz)")
+        out[s.label] = row
+    return out

@@ -1,0 +1,371 @@
+"""``quadjax simulate``: fly a batch of vehicles to a set-point with the cascaded PID (or open loop)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import numpy as np
+
+from quadjax.cli.arguments import add_outputs, floats, in_range, positive
+from quadjax.cli.plots import plot_fleet
+
+__all__ = ["HELP", "add_arguments", "run", "simulate_command"]
+
+HELP = "fly a batch of vehicles to a set-point with the cascaded PID (or open loop)"
+DESCRIPTION = None
+
+
+def add_arguments(sim: argparse.ArgumentParser) -> None:
+    from quadjax.integrators import INTEGRATORS
+    from quadjax.layouts import LAYOUTS
+    from quadjax.model import FORMULATIONS
+    from quadjax.params import PRESETS
+
+    sim.add_argument(
+        "--preset", default="crazyflie21", choices=sorted(PRESETS), help="vehicle parameters (default: %(default)s)"
+    )
+    sim.add_argument("--num", "-n", type=positive(int), default=256, help="number of vehicles (default: %(default)s)")
+    sim.add_argument("--duration", type=positive(float), default=4.0, help="seconds to simulate (default: %(default)s)")
+    sim.add_argument("--dt", type=positive(float), default=0.002, help="time step in seconds (default: %(default)s)")
+    sim.add_argument("--integrator", default="rk4", choices=INTEGRATORS, help="(default: %(default)s)")
+    sim.add_argument("--formulation", default="quaternion", choices=FORMULATIONS, help="(default: %(default)s)")
+    sim.add_argument("--layout", default="x", choices=sorted(LAYOUTS), help="rotor layout (default: %(default)s)")
+    sim.add_argument(
+        "--controller-setpoint",
+        default="0,0,1",
+        metavar="X,Y,Z",
+        help="set-point in metres, world frame, z up (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--open-loop", action="store_true", help="hold the hover command instead of running the controller"
+    )
+    sim.add_argument(
+        "--ground",
+        action="store_true",
+        help="a ground plane at z = 0 (spring-damper contact with friction): vehicles land, slide and rest "
+        "instead of falling through; needs --dt <= 0.003",
+    )
+    sim.add_argument(
+        "--spread",
+        type=in_range(0.0, math.inf),
+        default=0.5,
+        help="initial position spread around the set-point, m (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--tilt",
+        type=in_range(0.0, 90.0),
+        default=20.0,
+        help="initial attitude spread, degrees (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--param-spread",
+        type=in_range(0.0, 1.0),
+        default=0.1,
+        help="relative per-vehicle spread of mass, C_F, C_M, inertia (default: %(default)s)",
+    )
+    sim.add_argument("--no-motor-lag", action="store_true", help="rotors follow commands instantly")
+    sim.add_argument("--no-drag", action="store_true", help="no linear drag")
+    sim.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    sim.add_argument(
+        "--devices",
+        type=positive(int),
+        default=1,
+        help="split the CPU into this many XLA devices and shard the vehicles over them; "
+        "on a multi-core CPU, one per core is fastest (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--record-every",
+        type=positive(int),
+        default=10,
+        help="keep every k-th step in the output (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--tolerance",
+        type=positive(float),
+        default=0.05,
+        help="closed loop: the run fails (exit 1) when the median final distance to the set-point is larger, "
+        "m (default: %(default)s)",
+    )
+    add_outputs(
+        sim,
+        out="write the trajectories to this NPZ file",
+        plot="save a plot of the trajectories to this image file",
+    )
+
+
+def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    try:
+        setpoint = floats(args.controller_setpoint, 3, "--controller-setpoint")
+    except argparse.ArgumentTypeError as e:
+        parser.error(str(e))
+    return simulate_command(args, setpoint)
+
+
+def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, float]) -> int:
+    from quadjax import tune_cpu
+
+    tune_cpu(host_devices=args.devices if args.devices > 1 else None)  # before the first computation
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    import quadjax as qj
+
+    total = int(round(args.duration / args.dt))
+    num_steps = total - total % args.record_every
+    if num_steps < args.record_every:
+        raise SystemExit(
+            f"quadjax simulate: --duration {args.duration:g} s at --dt {args.dt:g} s is {total} step(s), fewer than "
+            f"--record-every {args.record_every}: lower --record-every or --dt, or fly longer"
+        )
+    if args.devices > 1 and args.num % args.devices:
+        raise SystemExit(
+            f"quadjax simulate: --num {args.num} vehicles cannot be split evenly over --devices {args.devices}; "
+            f"use a multiple of {args.devices}"
+        )
+    need = _trajectory_bytes(args.num, num_steps // args.record_every, 8 if args.x64 else 4)
+    have = _available_memory()
+    if have is not None and need > 0.8 * have:
+        fits = int(args.num * 0.8 * have / need)
+        raise SystemExit(
+            f"quadjax simulate: recording {args.num} vehicles x {num_steps // args.record_every} samples needs about "
+            f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB is available: about {fits} vehicles fit; "
+            f"raise --record-every, lower --num or --duration"
+        )
+    dtype = jnp.float64 if args.x64 else jnp.float32
+    # The default contact's stable RK4 step (3.3 ms), rounded down to whole milliseconds.
+    max_dt = math.floor(qj.model.Ground().max_stable_dt * 1e3) / 1e3
+    if args.ground and args.dt > max_dt:
+        raise SystemExit(
+            f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
+            f"--dt <= {max_dt:g} s to integrate stably"
+        )
+    model = qj.Model(
+        layout=args.layout,
+        formulation=args.formulation,
+        integrator=args.integrator,
+        motor_lag=not args.no_motor_lag,
+        drag=not args.no_drag,
+        ground=True if args.ground else None,
+    )
+    nominal = qj.preset(args.preset, dtype=dtype)
+    n = args.num
+    rng = np.random.default_rng(args.seed)
+
+    def jitter(x, shape=()):
+        return x * (1.0 + args.param_spread * rng.uniform(-1.0, 1.0, (n,) + shape)).astype(np.asarray(x).dtype)
+
+    params = qj.broadcast_params(nominal, n)
+    params = params.replace(
+        mass=jitter(params.mass[0]),
+        thrust_coef=jitter(params.thrust_coef[0]),
+        moment_coef=jitter(params.moment_coef[0]),
+        inertia=jnp.asarray(jitter(np.asarray(nominal.inertia), (3,))),
+    )
+    qj.validate_params(params)
+    model = qj.specialize(model, params)  # the presets' zero thrust terms / off-diagonal drag: cheaper paths
+
+    sp = np.asarray(setpoint)
+    pos0 = sp + args.spread * rng.uniform(-1, 1, (n, 3))
+    if args.ground and (pos0[:, 2] < 0).any():
+        raise SystemExit(
+            f"quadjax simulate: --ground: set-point z {sp[2]:g} m with --spread {args.spread:g} m starts "
+            f"{int((pos0[:, 2] < 0).sum())} vehicle(s) below the ground; raise the set-point or lower --spread"
+        )
+    euler0 = np.radians(args.tilt) * rng.uniform(-1, 1, (n, 3))
+    states = jax.vmap(lambda p, e, prm: qj.initial_state(model, prm, pos=p, euler=e, dtype=dtype))(
+        jnp.asarray(pos0, dtype), jnp.asarray(euler0, dtype), params
+    )
+    target = qj.setpoint(pos=setpoint, dtype=dtype)
+
+    if args.open_loop:
+        hover = qj.hover_command(nominal, model.num_rotors)
+        commands = jnp.full((n, model.num_rotors), hover, dtype)
+
+        def run(params, states):
+            def one(p, s, u):
+                def chunk(s, _):
+                    s = qj.rollout(model, p, s, u, args.dt, num_steps=args.record_every, trajectory=False)
+                    return s, s
+
+                _, traj = jax.lax.scan(chunk, s, None, length=num_steps // args.record_every)
+                return traj, jnp.broadcast_to(u, (num_steps // args.record_every, model.num_rotors))
+
+            return jax.vmap(one)(params, states, commands)
+    else:
+        controller = qj.cascaded_pid(model)
+
+        def run(params, states):
+            def one(p, s):
+                traj, u, _ = qj.rollout_controlled(
+                    model,
+                    p,
+                    s,
+                    controller,
+                    target,
+                    args.dt,
+                    num_steps,
+                    controller_params=nominal,
+                    record_every=args.record_every,
+                )
+                return traj, u
+
+            return jax.vmap(one)(params, states)
+
+    run = jax.jit(run)
+    ndev = len(jax.devices())
+    if ndev > 1 and n % ndev == 0:
+        mesh = qj.vehicle_mesh()
+        params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
+    # the batched open-loop rollout is simulate's workload: compile it with simulate's options
+    options = qj.compiler_options(model) if args.open_loop else {}
+    t0 = time.perf_counter()
+    compiled = run.lower(params, states).compile(compiler_options=options or None)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    traj, cmds = jax.block_until_ready(compiled(params, states))
+    run_s = time.perf_counter() - t0
+
+    traj = qj.to_quaternion_state(traj)
+    pos = np.asarray(traj.pos)  # (n, T, 3)
+    err = np.linalg.norm(pos - sp, axis=-1)
+    t = args.dt * args.record_every * np.arange(1, pos.shape[1] + 1)
+    final = err[:, -1]
+    print(
+        f"quadjax simulate: {n} x {args.preset} ({model.layout.name} layout, {model.formulation}, {args.integrator}, "
+        f"dt={args.dt:g} s, {num_steps} steps, {'open loop' if args.open_loop else 'cascaded PID'})"
+    )
+    print(
+        f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s "
+        f"on {len(states.pos.sharding.device_set)} device(s)"
+    )
+    print(
+        f"  distance to set-point {tuple(setpoint)} m: start mean {np.linalg.norm(pos0 - sp, axis=-1).mean():.3f}, "
+        f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}"
+    )
+    print(f"  within 5 cm at the end: {np.mean(final < 0.05) * 100:.1f} %; any NaN: {bool(np.isnan(pos).any())}")
+    failure = _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype)
+    print(
+        f"  rotor commands: min {np.asarray(cmds).min():.0f}, max {np.asarray(cmds).max():.0f} {nominal.command_unit} "
+        f"(limits {float(nominal.u_min):.0f}..{float(nominal.u_max):.0f})"
+    )
+
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            args.out,
+            t=t,
+            pos=pos,
+            vel=np.asarray(traj.vel),
+            quat=np.asarray(traj.quat),
+            omega=np.asarray(traj.omega),
+            rotor=np.asarray(traj.rotor),
+            commands=np.asarray(cmds),
+            setpoint=sp,
+            **{f"params_{k}": np.asarray(getattr(params, k)) for k in qj.params.FIELD_SHAPES},
+        )
+        print(f"  wrote {args.out}")
+    if args.plot:
+        plot_fleet(
+            args.plot,
+            t,
+            pos,
+            err,
+            sp,
+            title=f"{n} x {args.preset}, {model.formulation}/{args.integrator}",
+            tolerance=args.tolerance,
+        )
+        print(f"  wrote {args.plot}")
+    if failure:
+        print(f"quadjax simulate: {failure}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _trajectory_bytes(num: int, samples: int, itemsize: int) -> int:
+    """Memory for the recorded fleet: 17 state and 4 command values per sample, about three copies
+    (the device result, the host arrays, the quaternion view for the report)."""
+    return 3 * num * samples * 21 * itemsize
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available now (Linux ``MemAvailable``), or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype) -> str | None:
+    """A sentence saying what went wrong with a fleet run (None when nothing did): a state that is not
+    finite (when, how many vehicles, the likely cause) or, in closed loop, a fleet that did not reach
+    the set-point within ``--tolerance``."""
+    leaves = [np.asarray(x) for x in (traj.pos, traj.vel, traj.quat, traj.omega)]
+    bad = np.zeros(err.shape, bool)
+    for x in leaves:
+        bad |= ~np.isfinite(x).reshape(err.shape + (-1,)).all(axis=-1)
+    if bad.any():
+        first = int(np.argmax(bad.any(axis=0)))
+        cause = _divergence_cause(args, qj, model, nominal, target, sp, dtype)
+        return (
+            f"the simulation diverged: {int(bad.any(axis=1).sum())} of {err.shape[0]} vehicles have a state "
+            f"that is not finite, the first at t = {t[first]:.4g} s; {cause}"
+        )
+    if args.open_loop:
+        return None
+    median = float(np.median(err[:, -1]))
+    if median > args.tolerance:
+        beyond = int((err[:, -1] > args.tolerance).sum())
+        cause = _divergence_cause(args, qj, model, nominal, target, sp, dtype)
+        return (
+            f"the fleet did not reach the set-point: median final distance {median:.3g} m > --tolerance "
+            f"{args.tolerance:g} m after {args.duration:g} s ({beyond} of {err.shape[0]} vehicles beyond it); {cause}"
+        )
+    return None
+
+
+def _divergence_cause(args, qj, model, nominal, target, sp, dtype) -> str:
+    """The likely cause of a failed closed-loop run: a step above the largest stable one (probed on the
+    nominal vehicle over 0.4 s, one compilation for every candidate step), else the flight itself."""
+    import jax
+    import jax.numpy as jnp
+
+    controller = qj.cascaded_pid(model)
+    s0 = qj.initial_state(model, nominal, pos=tuple(sp + 0.1), euler=(0.1, -0.1, 0.1), dtype=dtype)
+    candidates = args.dt * 0.5 ** np.arange(0, 12)
+
+    def settles(dt):
+        steps = 200
+        final, _, _ = qj.rollout_controlled(
+            model, nominal, s0, controller, target, dt, steps, trajectory=False, controller_params=nominal
+        )
+        fine = jnp.all(jnp.isfinite(final.pos)) & jnp.all(jnp.isfinite(final.omega))
+        return (
+            fine & (jnp.linalg.norm(final.omega) < 20.0) & (jnp.linalg.norm(final.pos - jnp.asarray(sp, dtype)) < 1.0)
+        )
+
+    ok = np.asarray(jax.jit(jax.vmap(settles))(jnp.asarray(candidates, dtype)))
+    if ok[0]:
+        if args.open_loop:
+            return "the commands or parameters drive it there (open loop)"
+        return (
+            "the nominal vehicle is stable at this step, so the fleet's spread is the likely cause: fly longer "
+            "(--duration) or start closer (--spread, --tilt, --param-spread)"
+        )
+    stable = candidates[np.argmax(ok)] if ok.any() else None
+    if stable is None:
+        return f"--dt {args.dt:g} s and every step down to {candidates[-1]:.2g} s diverge on the nominal vehicle"
+    return (
+        f"--dt {args.dt:g} s is above the stable step of the {args.integrator} integrator with the cascaded PID on "
+        f"this vehicle (it settles at {stable * 1e3:.3g} ms, not at {2 * stable * 1e3:.3g} ms); try --dt {stable:g}"
+    )
