@@ -113,7 +113,7 @@ def test_unexcited_thrust_polynomial_is_reported_unidentifiable():
 
 def test_delay_commands_interpolates_between_samples():
     c = jnp.asarray(np.arange(20.0)[None, :, None] * np.ones((2, 1, 4)))
-    out = I.delay_commands(c, jnp.asarray(0.0035), dt=0.001, max_delay=0.01)
+    out = qj.dynamics.delay_commands(c, jnp.asarray(0.0035), dt=0.001, max_delay=0.01)
     np.testing.assert_allclose(np.asarray(out)[0, 10:, 0], np.arange(10.0, 20.0) - 3.5)
     np.testing.assert_allclose(np.asarray(out)[0, :3, 0], 0.0)  # before the start: the first sample
 
@@ -121,7 +121,7 @@ def test_delay_commands_interpolates_between_samples():
 def test_specific_force_reads_plus_g_in_hover():
     model = qj.Model()
     s = qj.initial_state(model, NOMINAL, vel=(0.0, 0.0, 0.0))
-    np.testing.assert_allclose(I.specific_force(model, NOMINAL, s), [0, 0, 9.81], rtol=1e-12)
+    np.testing.assert_allclose(qj.dynamics.specific_force(model, NOMINAL, s), [0, 0, 9.81], rtol=1e-12)
 
 
 def test_bad_requests_raise_clear_errors(flight):
@@ -228,7 +228,7 @@ def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
     def no_svd(*a, **k):
         raise np.linalg.LinAlgError("SVD did not converge")
 
-    monkeypatch.setattr(I.np.linalg, "pinv", no_svd)
+    monkeypatch.setattr(np.linalg, "pinv", no_svd)
     fitted, report = I.identify(
         flight, NOMINAL, ("C_F", "Ixx", "Iyy"), progress=False, optax_steps=0, max_iterations=10
     )
@@ -246,4 +246,4 @@ def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
         ValueError,
         match=r"not finite \(gyro\) in 1 of .* windows, first at t = 0.800 s of <synthetic>; start from values closer to the vehicle \(--preset, --fix\)",
     ):
-        I._check_finite_start(res, windows, [flight])
+        I.fit.check_finite_start(res, windows, [flight])

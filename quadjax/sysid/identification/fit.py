@@ -1,0 +1,476 @@
+""":func:`identify`: the driver over the stages (plan, windows, equation-error start, Adam, Levenberg-Marquardt, noise re-weighting, covariance), and the refit on the triangle inequality."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Mapping, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from quadjax.model import Model
+from quadjax.params import (
+    Params,
+    params_to_dict,
+    validate_params,
+)
+from quadjax.sysid import least_squares
+from quadjax.sysid.identification.parameters import DEFAULT_FIT, INERTIA_NAMES, SIGNAL_UNITS, motor_index, set_value
+from quadjax.sysid.identification.problem import Problem, linearise_jit, residuals_jit
+from quadjax.sysid.identification.report import IdentificationReport, example_traces, fit_quality, parameter_table
+from quadjax.sysid.identification.request import Plan, plan
+from quadjax.sysid.identification.windows import Windows, make_windows, validation_mask, windows_to_jax
+from quadjax.sysid.least_squares import WeightedResiduals, covariance
+from quadjax.sysid.logs import FlightLog, rotor_speed_outliers
+
+__all__ = [
+    "Settings",
+    "binding_inertia",
+    "build_objective",
+    "check_finite_start",
+    "cut_windows",
+    "fit_once",
+    "identify",
+    "step_of",
+]
+
+Array = jax.Array
+
+
+def identify(
+    logs: FlightLog | Sequence[FlightLog],
+    params: Params,
+    fit: Sequence[str] = DEFAULT_FIT,
+    *,
+    fix: Optional[Mapping[str, float]] = None,
+    model: Optional[Model] = None,
+    dt: Optional[float] = None,
+    window: float = 0.1,
+    preroll: float = 0.5,
+    time_ranges: Optional[Sequence[tuple[float, float]]] = None,
+    validation_every: int = 5,
+    min_command: Optional[float] = None,
+    noise: Optional[Mapping[str, float]] = None,
+    optimizer: Optional[optax.GradientTransformation] = None,
+    optax_steps: int = 20,
+    max_iterations: int = 50,
+    tol: float = 1e-9,
+    poor_std: float = 0.1,
+    poor_correlation: float = 0.99,
+    per_log_nuisance: bool = True,
+    progress: bool = True,
+) -> tuple[Params, IdentificationReport]:
+    """Fit named parameters of ``params`` to flight logs.
+
+    Args:
+      logs: one :class:`~quadjax.sysid.logs.FlightLog` or several (same rotors and units).
+      params: the starting point and every parameter not fitted (mass, arm
+        length, layout-dependent values...). Its ``command_unit`` must match
+        the logs' commands, or be rpm / rad_s for logs that hold measured
+        rotor speeds (then those are the commands and the motor lag is off).
+      fit: names from :data:`FITTABLE` (default :data:`DEFAULT_FIT`).
+      fix: name -> value set before fitting (e.g. ``{"Izz": 2.2e-5}``); a
+        fixed name is not fitted.
+      model: the structure to simulate (default ``Model()``: quaternion, RK4,
+        motor lag, drag; drag is switched off when the logs have no velocity
+        or position, since it could not be seen).
+      dt: simulation and comparison step (default: the first log's median
+        sample interval).
+      window: window length in seconds.
+      preroll: motor pre-roll length in seconds.
+      time_ranges: (start, stop) pairs in log time to use in every log, and/or
+        (k, start, stop) triples for log k alone (0-based; a log with triples
+        uses only those); default: all of every log.
+      validation_every: every k-th window is held out for validation.
+      min_command: windows with a lower mean command are dropped (ground).
+      noise: signal -> noise level to use as a fixed weight instead of the
+        residual-based estimate.
+      optimizer: optax transformation for the first stage (default
+        ``optax.adam(0.02)``); ``optax_steps`` steps of it (0 to skip).
+      max_iterations: Levenberg–Marquardt iteration limit.
+      tol: Levenberg–Marquardt stopping tolerance (relative cost change).
+      poor_std: relative standard error above which a parameter is poorly identified.
+      poor_correlation: correlation above which a parameter is poorly identified.
+      per_log_nuisance: with several logs, fit the torque and accelerometer
+        biases of each flight on their own (``torque_bias_x[2]``: the second
+        log's), since trim, battery and deck placement change between flights;
+        False fits one bias shared by every log.
+      progress: print a progress bar to stderr.
+
+    Returns:
+      ``(fitted params, report)``.
+
+    Raises:
+      ValueError: unknown names, bad values, incompatible logs or units.
+      LogError: no usable window in the logs.
+
+    The inertia stays physical: when a fit ends with principal moments that break the triangle
+    inequality (one larger than the sum of the other two, which :func:`quadjax.params.validate_params`
+    and so ``quadjax evaluate`` refuse), the constraint is binding, and the fit is repeated on it, from
+    where it ended: the moment that breaks it (or, when that one is fixed, the less determined of the
+    other two) is fixed at the boundary, and the report says so (``fixed[name]["why"]`` and a note). The returned set is
+    always one that :func:`quadjax.params.validate_params` accepts as far as the inertia goes.
+    """
+    settings = Settings(
+        model=model,
+        dt=dt,
+        window=window,
+        preroll=preroll,
+        time_ranges=time_ranges,
+        validation_every=validation_every,
+        min_command=min_command,
+        noise=noise,
+        optimizer=optimizer,
+        optax_steps=optax_steps,
+        max_iterations=max_iterations,
+        tol=tol,
+        poor_std=poor_std,
+        poor_correlation=poor_correlation,
+        per_log_nuisance=per_log_nuisance,
+        progress=progress,
+    )
+    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    fix = dict(fix or {})
+    bound: list[str] = []
+    start = params
+    for _ in range(4):  # each pass can bind one more moment, and the last refits with it bound
+        fitted, report = fit_once(logs, start, fit, fix, settings)
+        binding = binding_inertia(fitted, fit, fix, report)
+        if binding is None:
+            break
+        name, value, why = binding
+        fix[name] = value
+        start = set_value(fitted, name, value)  # the refit starts where the fit ended, on the boundary
+        fit = tuple(n for n in fit if n not in fix)  # DEFAULT_FIT gave way to fix by identity; now explicitly
+        bound.append(why)
+    for why in bound:
+        name = why.split(" ", 1)[0]
+        if name in report.fixed:
+            report.fixed[name]["why"] = why
+    report.identifiability["notes"] = [*bound, *report.identifiability.get("notes", [])]
+    return fitted, report
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """:func:`identify`'s keyword arguments other than ``fix`` (their meaning is documented there)."""
+
+    model: Optional[Model] = None
+    dt: Optional[float] = None
+    window: float = 0.1
+    preroll: float = 0.5
+    time_ranges: Optional[Sequence[tuple[float, float]]] = None
+    validation_every: int = 5
+    min_command: Optional[float] = None
+    noise: Optional[Mapping[str, float]] = None
+    optimizer: Optional[optax.GradientTransformation] = None
+    optax_steps: int = 20
+    max_iterations: int = 50
+    tol: float = 1e-9
+    poor_std: float = 0.1
+    poor_correlation: float = 0.99
+    per_log_nuisance: bool = True
+    progress: bool = True
+
+
+def fit_once(
+    logs: list[FlightLog], params: Params, fit: Sequence[str], fix: Mapping[str, float], settings: Settings
+) -> tuple[Params, IdentificationReport]:
+    """One fit of :func:`identify`, without the inertia constraint's refit: the request planned, the
+    windows cut, the objective built, the fit, its uncertainty and its report."""
+    t_start = time.perf_counter()
+    s = settings
+    the_plan = plan(logs, params, fit, fix=fix, model=s.model, per_log_nuisance=s.per_log_nuisance)
+    notes = the_plan.notes
+    dt = step_of(logs, s.dt)
+    windows, log_info, val_mask = cut_windows(logs, the_plan, dt, s)
+    idx = np.arange(windows.num)
+    train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
+    for li, info in enumerate(log_info):
+        info["windows_train"] = int((train.log_index == li).sum())
+        info["windows_validation"] = int((val.log_index == li).sum())
+
+    problem, objective = build_objective(the_plan, train, dt, len(logs), s)
+    dtype = the_plan.start.mass.dtype
+    theta0 = jnp.zeros(len(the_plan.names), dtype)
+    res0 = objective.residuals(theta0)
+    check_finite_start(res0, train, logs)
+    objective.reweight(res0)
+
+    # Fit: optax, Levenberg–Marquardt, noise re-weighted, Levenberg–Marquardt.
+    result = least_squares.fit(
+        objective,
+        theta0,
+        optimizer=s.optimizer,
+        optax_steps=s.optax_steps,
+        max_iterations=s.max_iterations,
+        tol=s.tol,
+        progress=s.progress,
+        desc="identify",
+    )
+    theta = result.theta
+
+    # Uncertainty and verdicts.
+    names, signals = the_plan.names, the_plan.signals
+    r, jac = objective.linearise(theta)
+    unc = covariance(r, jac, train.num, objective.block_sizes(res0), names, notes, poor_correlation=s.poor_correlation)
+    table, verdicts, fitted, nuis = parameter_table(
+        the_plan,
+        problem,
+        theta,
+        unc,
+        nonfinite=[names[i] for i in objective.nonfinite],
+        dt=dt,
+        poor_std=s.poor_std,
+        poor_correlation=s.poor_correlation,
+    )
+    if any(motor_index(x) is not None for x in names) and not ({"gyro", "quat", "yaw"} & set(signals)):
+        if the_plan.model.num_rotors == 4:
+            notes.append(
+                "the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
+                "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
+                "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it"
+            )
+    notes.append(
+        "standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
+        "residuals correlated within each window; the verdict uses the larger"
+    )
+    verdicts["notes"] = notes
+
+    # Fit quality on every window (one batch, one more compilation), split afterwards; plots; cross-check.
+    start = the_plan.start
+    all_j = windows_to_jax(windows, dtype)
+    raw_fit = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta, start, all_j).items()}
+    raw_start = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta0, start, all_j).items()}
+    quality = fit_quality(windows.targets, raw_fit, raw_start, val_mask)
+    traces = example_traces(windows, val_mask, raw_fit, raw_start, dt, logs)
+    try:
+        validate_params(fitted)
+    except ValueError as e:
+        notes.append(f"the fitted parameters are not physical: {e}")
+    eq_err: dict = {}
+    if "gyro" in signals:
+        eq_err = _equation_error_check(
+            logs,
+            fitted,
+            the_plan,
+            table,
+            notes,
+            dt=dt,
+            delay=float(nuis["delay"] or 0.0),
+            time_ranges=s.time_ranges,
+            min_command=s.min_command,
+        )
+    report = IdentificationReport(
+        params=table,
+        fixed=the_plan.fixed,
+        fit=quality,
+        identifiability=verdicts,
+        correlation={"names": list(names), "matrix": unc.corr},
+        logs=log_info,
+        noise={sig: {"value": result.sigma[sig], "unit": SIGNAL_UNITS[sig]} for sig in signals},
+        optimizer={
+            "iterations_lm": result.iterations,
+            "converged": result.converged,
+            "cost_history": result.history,
+            "wall_time_s": time.perf_counter() - t_start,
+        },
+        settings=_settings_of(the_plan, params, dt, s, train.num, val.num),
+        traces=traces,
+        vehicle=params_to_dict(fitted),
+        equation_error=eq_err,
+    )
+    return fitted, report
+
+
+def step_of(logs: Sequence[FlightLog], dt: Optional[float]) -> float:
+    """The simulation step: ``dt``, or the first log's median sample interval (to the microsecond)."""
+    if dt is None:
+        dt = float(np.median(np.diff(logs[0].time)))
+        dt = float(np.round(dt, 6)) or dt
+    if not dt > 0:
+        raise ValueError(f"dt = {dt!r}: expected a positive step in seconds")
+    return dt
+
+
+def cut_windows(logs: Sequence[FlightLog], the_plan: Plan, dt: float, s: Settings) -> tuple[Windows, list, np.ndarray]:
+    """The windows of every log (with the samples a misread rotor speed spoils left out), their per-log
+    information and the held-out mask; what was dropped goes to the plan's notes."""
+    notes = the_plan.notes
+    valid = None
+    if the_plan.use_rotor_speed or the_plan.compare_rpm:  # a misread rotor speed would drive or pull the fit
+        valid = []
+        for log in logs:
+            bad = rotor_speed_outliers(log)
+            valid.append(~bad)
+            for i in np.flatnonzero(bad.any(axis=0)):
+                notes.append(
+                    f"{log.source}: rpm.m{i + 1} disagrees with its command in {bad[:, i].mean():.1%} of "
+                    f"the samples (an RPM deck misreading); windows touching them are dropped"
+                )
+    windows, log_info = make_windows(
+        logs,
+        the_plan.start,
+        dt=dt,
+        window=s.window,
+        preroll=s.preroll,
+        signals=the_plan.signals,
+        use_rotor_speed=the_plan.use_rotor_speed,
+        time_ranges=s.time_ranges,
+        min_command=s.min_command,
+        valid=valid,
+    )
+    for info in log_info:
+        if info["windows_dropped_contact"]:
+            notes.append(
+                f"{info['file']}: {info['windows_dropped_contact']} window(s) dropped: the measured specific force "
+                f"exceeds what the rotors can give (a contact: an impact, a landing, the ground under rotors spinning up)"
+            )
+    return windows, log_info, validation_mask(windows.num, s.validation_every, notes)
+
+
+def build_objective(
+    the_plan: Plan, train: Windows, dt: float, num_logs: int, s: Settings
+) -> tuple[Problem, WeightedResiduals]:
+    """The residual model and the weighted residuals of the training windows, compiled once per problem
+    structure and shapes (a second :func:`identify` of the same kind reuses them)."""
+    start, names = the_plan.start, the_plan.names
+    problem = Problem(
+        model=the_plan.model,
+        names=tuple(names),
+        dt=dt,
+        preroll_steps=0 if the_plan.use_rotor_speed else int(round(s.preroll / dt)),
+        signals=tuple(the_plan.signals),
+        fixed_delay=the_plan.fixed_delay,
+        symmetric_lag=(
+            "tau_up" not in names and "tau_down" not in names and float(start.tau_up) == float(start.tau_down)
+        ),
+        fixed_nuisance=the_plan.fixed_nuisance,
+        num_logs=num_logs,
+        rotor_speed=the_plan.compare_rpm,
+    )
+    train_j = windows_to_jax(train, start.mass.dtype)
+    objective = WeightedResiduals(
+        lambda th: residuals_jit(problem, th, start, train_j),
+        lambda th: linearise_jit(problem, th, start, train_j),
+        the_plan.signals,
+        s.noise,
+    )
+    return problem, objective
+
+
+def _settings_of(the_plan: Plan, params: Params, dt: float, s: Settings, num_train: int, num_val: int) -> dict:
+    """The report's ``settings``: the step, windows, signals and model structure the fit used."""
+    model = the_plan.model
+    return {
+        "dt": dt,
+        "window": s.window,
+        "preroll": s.preroll,
+        "signals": list(the_plan.signals),
+        "windows_train": num_train,
+        "windows_validation": num_val,
+        "model": {
+            "formulation": model.formulation,
+            "integrator": str(model.integrator),
+            "motor_lag": model.motor_lag,
+            "drag": model.drag,
+            "layout": model.layout.name,
+            "aero_moments": model.aero_moments,
+            "com_offset": model.com_offset,
+            "gyroscopic": model.gyroscopic,
+        },
+        "command_unit": params.command_unit,
+        "uses_measured_rotor_speed": the_plan.use_rotor_speed,
+    }
+
+
+def binding_inertia(
+    params: Params, fit: Sequence[str], fix: Mapping[str, float], report: "IdentificationReport"
+) -> Optional[tuple[str, float, str]]:
+    """The triangle inequality the fitted inertia breaks, as ``(name to fix, value on the boundary, why)``.
+
+    None when the principal moments satisfy it (to :func:`quadjax.params.validate_params`'s tolerance),
+    when no fitted moment could move to satisfy it, or when a moment is not identified at all (it ran off:
+    a value on the boundary would look like a measurement; its verdict says what to fly instead). The moment that exceeds the sum of the other two is
+    fixed at that sum when it was fitted; else the other two can only grow, and the one of them with the
+    larger relative (robust) standard error is fixed at what closes the gap.
+    """
+    i = np.asarray(params.inertia, dtype=float)
+    excess = [i[k] - (i.sum() - i[k]) for k in range(3)]
+    k = int(np.argmax(excess))
+    if not excess[k] > 1e-9 * i.max():
+        return None
+    undetermined = [n for n in INERTIA_NAMES if "not identified" in str(report.identifiability.get(n, ""))]
+    if undetermined:  # a moment running off has no boundary value worth reporting: its verdict says what to fly
+        return None
+    fitted = [n for n in INERTIA_NAMES if n in fit and n not in fix and n in report.params]
+    over = INERTIA_NAMES[k]
+    others = [n for n in INERTIA_NAMES if n != over]
+    if over in fitted:
+        name, value = over, float(i.sum() - i[k])
+    else:
+        movable = [n for n in others if n in fitted]
+        if not movable:
+            return None
+
+        def rel(n: str) -> float:
+            e = report.params[n]
+            return max(e.get("std") or 0.0, e.get("std_robust") or 0.0) / abs(e["value"])
+
+        name = max(movable, key=rel)
+        other = next(n for n in others if n != name)
+        value = float(i[k] - i[INERTIA_NAMES.index(other)])
+    a, b = others
+    return (
+        name,
+        value,
+        f"{name} fixed at {value:.4g} kg m^2 on the triangle inequality {over} <= {a} + {b}: the fit ended "
+        f"at {over} = {i[k]:.4g} > {a} + {b} = {i.sum() - i[k]:.4g} kg m^2, which no rigid body has; the "
+        "constraint binds, so the data ask for more than the physics allows (often a torque the model lacks)",
+    )
+
+
+def _equation_error_check(
+    logs: Sequence[FlightLog],
+    fitted: Params,
+    the_plan: Plan,
+    table: dict,
+    notes: list,
+    **kwargs: Any,
+) -> dict:
+    """The equation-error estimates beside the fit (:func:`quadjax.sysid.equation_error.estimate`), with notes where
+    its two regression directions disagree by more than a factor 2."""
+    from quadjax.sysid.equation_error import estimate
+
+    try:
+        out = estimate(logs, fitted, model=the_plan.model, use_rotor_speed=the_plan.use_rotor_speed, **kwargs)
+    except ValueError as e:
+        notes.append(f"no equation-error cross-check: {e}")
+        return {}
+    for name, e in out.items():
+        lo, hi = e["bracket"]
+        if name in table and math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi > 2 * lo:
+            notes.append(
+                f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
+                f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
+                f"measured angular acceleration"
+            )
+    return out
+
+
+def check_finite_start(res: dict, windows: "Windows", logs: Sequence[FlightLog]) -> None:
+    """Raise a clear error when the starting parameters already simulate to NaN or inf."""
+    for sig, r in res.items():
+        r = np.asarray(r)
+        bad = ~np.isfinite(r).reshape(r.shape[0], -1).all(axis=1)
+        if bad.any():
+            w = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"identify: the simulation with the starting parameters is not finite ({sig}) in {int(bad.sum())} of "
+                f"{r.shape[0]} windows, first at t = {windows.t0[w]:.3f} s of {logs[windows.log_index[w]].source}; "
+                f"start from values closer to the vehicle (--preset, --fix), check --command-unit, or shorten --window"
+            )
