@@ -1,4 +1,6 @@
-""":func:`identify`: the driver over the stages (plan, windows, equation-error start, Adam, Levenberg-Marquardt, noise re-weighting, covariance), and the refit on the triangle inequality."""
+""":func:`identify`: the driver over the stages (plan, windows, equation-error start, Adam,
+Levenberg-Marquardt, noise re-weighting, covariance), and the refit on the triangle inequality.
+"""
 
 from __future__ import annotations
 

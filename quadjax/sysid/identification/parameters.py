@@ -1,4 +1,6 @@
-"""The names identify fits and fixes: fittable parameters and their units, nuisances, groups, and reading or setting one named value of a :class:`~quadjax.params.Params`."""
+"""The names identify fits and fixes: fittable parameters and their units, nuisances, groups, and reading
+or setting one named value of a :class:`~quadjax.params.Params`.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""The residual model: windows simulated with a parameter vector in scaled coordinates, compared with every measured signal; its jitted residuals and forward-mode linearisation."""
+"""The residual model: windows simulated with a parameter vector in scaled coordinates, compared with every
+measured signal; its jitted residuals and forward-mode linearisation.
+"""
 
 from __future__ import annotations
 

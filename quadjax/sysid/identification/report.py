@@ -1,4 +1,6 @@
-"""The report of an identification: tables, JSON, summary, the fit quality and the example traces of held-out windows."""
+"""The report of an identification: tables, JSON, summary, the fit quality and the example traces of
+held-out windows.
+"""
 
 from __future__ import annotations
 

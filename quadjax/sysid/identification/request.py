@@ -1,4 +1,6 @@
-"""The request checked against the logs: the fitted coordinates, the compared signals, the model structure and the notes the report carries."""
+"""The request checked against the logs: the fitted coordinates, the compared signals, the model structure
+and the notes the report carries.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Identifiability: run-away and implausible parameters, the verdict of each, and what to fly to determine one the data does not."""
+"""Identifiability: run-away and implausible parameters, the verdict of each, and what to fly to determine
+one the data does not.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Data: flight logs resampled and cut into batched windows, each starting from the measured state, with the samples the model supports (airborne, rotor speeds plausible)."""
+"""Data: flight logs resampled and cut into batched windows, each starting from the measured state, with
+the samples the model supports (airborne, rotor speeds plausible).
+"""
 
 from __future__ import annotations
 
