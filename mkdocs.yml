@@ -17,7 +17,9 @@ nav:
   - Conventions: conventions.md
   - Physics: physics.md
   - System identification:
-      - From flight logs: sysid.md
+      - "Fit my flight log": sysid-howto.md
+      - Reference: sysid.md
+      - "IMU-only flights (ARPL)": arpl.md
       - "Which parameters predict a flight": evaluate.md
       - "Motion-capture flights (NanoBench)": nanobench.md
       - "Which flight to fly": design.md

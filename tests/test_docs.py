@@ -37,6 +37,17 @@ def test_readme_is_short_and_its_links_resolve():
     assert _ten_lines((DOCS / "getting-started.md").read_text()) == _ten_lines(text)
 
 
+def test_the_identification_how_to_stays_short():
+    """The page most users need first: the three commands and what their output means, under 6 KB; the rest
+    is in the reference it links to."""
+    page = DOCS / "sysid-howto.md"
+    assert len(page.read_bytes()) < 6_000
+    text = page.read_text()
+    for command in ("quadjax identify", "quadjax evaluate", "--each"):
+        assert command in text, command
+    assert "(sysid.md)" in text
+
+
 def test_every_page_is_in_the_navigation():
     yaml = pytest.importorskip("yaml")
     config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
