@@ -11,6 +11,20 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 # The CLI's persistent compilation cache stays off in the tests run in-process (tests/test_cli.py checks it
 # in a subprocess with its own folder): nothing is written to the user's cache.
 os.environ["QUADJAX_NO_CACHE"] = "1"
+# The test processes share one persistent compilation cache of their own, in this checkout's .pytest_cache (both
+# xdist workers and the next run load a program another has compiled instead of compiling it again: most of the
+# suite's time is compilation). QUADJAX_TEST_CACHE=0 turns it off; QUADJAX_TEST_CACHE=DIR puts it elsewhere.
+_TEST_CACHE = os.environ.get("QUADJAX_TEST_CACHE", "")
+if _TEST_CACHE != "0":
+    jax.config.update(
+        "jax_compilation_cache_dir",
+        _TEST_CACHE or str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"),
+    )
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    try:  # least recently used programs go first beyond 1 GiB
+        jax.config.update("jax_compilation_cache_max_size", 2**30)
+    except AttributeError:  # pragma: no cover - older jax
+        pass
 
 SHARED = Path(os.environ.get("QUADJAX_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 
