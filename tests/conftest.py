@@ -21,10 +21,6 @@ if _TEST_CACHE != "0":
         _TEST_CACHE or str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"),
     )
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    try:  # least recently used programs go first beyond 1 GiB
-        jax.config.update("jax_compilation_cache_max_size", 2**30)
-    except AttributeError:  # pragma: no cover - older jax
-        pass
 
 SHARED = Path(os.environ.get("QUADJAX_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 
