@@ -59,6 +59,19 @@ def test_true_parameters_rank_first_and_beat_persistence(flight):
     assert c.shape == (50,) and c[-1] > 3 * c[0]
     d = rep.to_dict()
     assert json.loads(json.dumps(d))["best"] == "truth"
+    # The RMSE over the first h seconds, h = 0.01 ... 0.2 s: the RMSE of the first k steps of the curve, the last
+    # column the table's number; in the JSON and the summary.
+    over = d["over_horizon"]
+    assert len(over["horizon_s"]) == 5  # the steps of 4 ms nearest 0.01, 0.02, 0.05, 0.1 and 0.2 s
+    np.testing.assert_allclose(over["horizon_s"], [0.01, 0.02, 0.05, 0.1, 0.2], atol=0.002 + 1e-12)
+    for label in rows:
+        for k in ("gyro_rmse", "position_rmse"):
+            first = [int(round(h / 0.004)) for h in over["horizon_s"]]
+            want = [np.sqrt(np.mean(np.asarray(rep.curve[label][k])[:n] ** 2)) for n in first]
+            np.testing.assert_allclose(over[label][k], want, rtol=1e-12)
+            assert over[label][k][-1] == pytest.approx(rows[label][k], rel=1e-9)
+    text = rep.summary()
+    assert "gyro over the first h s" in text and "h = 0.1 " in text, text
 
 
 def test_persistence_is_exact_for_constant_rates():

@@ -60,6 +60,7 @@ from quadjax.sysid.identification import DELAY, jsonable, make_windows, simulate
 from quadjax.sysid.logs import FlightLog, LogError
 
 __all__ = [
+    "HORIZONS",
     "EvaluationReport",
     "METRICS",
     "PERSISTENCE",
@@ -79,6 +80,9 @@ METRICS = {
     "position_rmse": ("m", "pos"),
     "accel_rmse": ("m/s^2", "accel"),
 }
+#: The horizons (s) of the RMSE-against-horizon table (``EvaluationReport.over_horizons``): those up to the
+#: evaluated horizon, which is always included.
+HORIZONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
 #: The metric that ranks the sets, first available in this order.
 RANKING = ("gyro_rmse", "attitude_rmse_deg", "velocity_rmse", "position_rmse", "accel_rmse")
 
@@ -190,8 +194,26 @@ class EvaluationReport:
                 "logs": self.logs,
                 "notes": self.notes,
                 "curve": self.curve,
+                "over_horizon": self.over_horizons(),
             }
         )
+
+    def over_horizons(self) -> dict:
+        """The RMSE over the first ``h`` seconds of every window, for ``h`` in :data:`HORIZONS` up to the
+        evaluated horizon (and that horizon): ``{"horizon_s": [...], label: {metric: [...]}}``. The last
+        column is the table's RMSE; the shorter ones say up to which horizon a set beats persistence."""
+        t = np.asarray(self.curve["time"], float)
+        if not len(t):
+            return {"horizon_s": []}
+        hs = [h for h in HORIZONS if h < t[-1] - 0.5 * (t[1] - t[0] if len(t) > 1 else t[0])] + [float(t[-1])]
+        steps = [max(1, int(np.argmin(np.abs(t - h))) + 1) for h in hs]
+        out: dict = {"horizon_s": [float(t[k - 1]) for k in steps]}
+        for label in self.sets:
+            curves = self.curve.get(label, {})
+            out[label] = {
+                m: [float(np.sqrt(np.mean(np.asarray(c, float)[:k] ** 2))) for k in steps] for m, c in curves.items()
+            }
+        return out
 
     def summary(self) -> str:
         keys = [k for k in METRICS if any(s.get(k) is not None for s in self.sets.values())]
@@ -213,6 +235,16 @@ class EvaluationReport:
             f"RMSE over {any_set['windows']} windows of {any_set['horizon_s']:.3g} s (vector norms); "
             f"ranked by {self.ranked_by}"
         )
+        table = self.over_horizons()
+        if len(table["horizon_s"]) > 1:  # where a set stops beating persistence
+            name = self.ranked_by.replace("_rmse", "").replace("_deg", "")
+            lines.append(
+                f"{name + ' over the first h s':<22}" + "".join(f"{f'h = {h:g}':>11}" for h in table["horizon_s"])
+            )
+            for label in order:
+                vals = table.get(label, {}).get(self.ranked_by)
+                if vals is not None:
+                    lines.append(f"{label:<22}" + "".join(f"{v:>11.4g}" for v in vals))
         lines.extend(f"note: {n}" for n in self.notes)
         return "\n".join(lines)
 
