@@ -8,8 +8,9 @@ A refactoring that should change nothing is checked by running this before and a
 Each case runs one ``quadjax`` subcommand in-process (``identify``, ``evaluate``, ``diagnose``,
 ``design``, kept short: a few minutes in all on 2 cores) and keeps every number of its JSON
 output except wall times. ``--compare`` lists every number that differs by more than ``--rtol``
-(relative, default 1e-9: the same code on the same machine gives the same floats) and exits 1
-when any does. The logs are read from ``../shared/data`` (or ``$QUADJAX_SHARED/data``); a case
+(relative, default 1e-9: the same code on the same machine gives the same floats) or that the new
+run lacks, and exits 1 when any does; numbers only the new run has (new output) are counted apart.
+``--no-run`` compares the ``--out`` JSON of an earlier run. The logs are read from ``../shared/data`` (or ``$QUADJAX_SHARED/data``); a case
 whose logs are absent is skipped and said.
 """
 
@@ -133,22 +134,24 @@ def run() -> dict:
     return results
 
 
-def compare(new: dict, old: dict, rtol: float) -> list[str]:
-    diffs = []
+def compare(new: dict, old: dict, rtol: float) -> tuple[list[str], list[str]]:
+    """The numbers that differ (or that the new run lacks), and those only the new run has (new output)."""
+    diffs, added = [], []
     for case in sorted(set(new) | set(old)):
         a, b = new.get(case), old.get(case)
         if a is None or b is None:
             diffs.append(f"{case}: only in {'the old' if a is None else 'the new'} run")
             continue
-        for key in sorted(set(a) | set(b)):
-            x, y = a.get(key, "<absent>"), b.get(key, "<absent>")
+        added += [f"{case}: {key}" for key in sorted(set(a) - set(b))]
+        for key in sorted(b):
+            x, y = a.get(key, "<absent>"), b[key]
             if isinstance(x, float) and isinstance(y, float):
                 same = (math.isnan(x) and math.isnan(y)) or abs(x - y) <= rtol * max(abs(x), abs(y), 1e-300)
             else:
                 same = x == y
             if not same:
                 diffs.append(f"{case}: {key}: {y!r} -> {x!r}")
-    return diffs
+    return diffs, added
 
 
 if __name__ == "__main__":
@@ -156,15 +159,21 @@ if __name__ == "__main__":
     ap.add_argument("--out", type=Path, required=True, help="write the numbers to this JSON")
     ap.add_argument("--compare", type=Path, help="a JSON from an earlier run to compare with")
     ap.add_argument("--rtol", type=float, default=1e-9, help="relative tolerance (default: %(default)s)")
+    ap.add_argument("--no-run", action="store_true", help="compare the --out JSON of an earlier run, run nothing")
     args = ap.parse_args()
-    results = run()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=1))
+    if args.no_run:
+        results = json.loads(args.out.read_text())
+    else:
+        results = run()
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=1))
     count = sum(len(v) for v in results.values())
     print(f"{len(results)} case(s), {count} numbers -> {args.out}")
     if args.compare:
-        diffs = compare(results, json.loads(args.compare.read_text()), args.rtol)
+        diffs, added = compare(results, json.loads(args.compare.read_text()), args.rtol)
         for line in diffs[:50]:
             print(line)
+        if added:
+            print(f"{len(added)} number(s) only in the new run (new output), e.g. {added[0]}")
         print(f"{len(diffs)} difference(s) from {args.compare} (rtol {args.rtol:g})")
         sys.exit(1 if diffs else 0)
