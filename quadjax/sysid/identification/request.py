@@ -99,33 +99,92 @@ def plan(
     C_M/Izz fitted in place of both, biases per flight). See :func:`identify` for the arguments.
     """
     logs = list(logs)
+    model = _checked_inputs(logs, params, model)
+    notes: list[str] = []
+    use_rotor_speed, model = _command_source(logs, params, model, notes)
+    signals, have = _compared_signals(logs, notes)
+    sees_velocity = any(s in signals for s in ("pos", "vel"))
+    # A velocity moment needs a start velocity: measured, or dead-reckoned from the IMU (logs.dead_reckoning).
+    starts_with_velocity = sees_velocity or all(log.vel_estimate is not None for log in logs)
+    if model.drag and not sees_velocity:
+        model = model.replace(drag=False)
+        notes.append("drag not modelled: the logs have no velocity or pose, so it cannot be seen")
+    fix = dict(fix or {})
+    start, fixed, fixed_delay = _apply_fix(params, fix)
+    fit, model = _fitted_names(
+        fit,
+        fix,
+        start,
+        model,
+        logs,
+        signals,
+        have,
+        notes,
+        use_rotor_speed=use_rotor_speed,
+        sees_velocity=sees_velocity,
+        starts_with_velocity=starts_with_velocity,
+        per_log_nuisance=per_log_nuisance,
+    )
+    compare_rpm = _compares_rotor_speed(fit, fix, params, logs, signals, notes, use_rotor_speed)
+    if not fit:
+        raise ValueError("fit: nothing left to fit")
+    names, both, identifiability = _coordinates(fit, start, params.command_unit, notes)
+    if not use_rotor_speed and model.motor_lag and not any(x in names for x in ("tau", "tau_up", "tau_down")):
+        notes.append("the motor time constant is held fixed; inertia estimates depend on it strongly")
+    _not_fitted(fixed, names, start, model, params.command_unit)
+    return Plan(
+        model=model,
+        start=start,
+        names=names,
+        signals=signals,
+        fixed=fixed,
+        fixed_delay=fixed_delay,
+        fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE),
+        use_rotor_speed=use_rotor_speed,
+        compare_rpm=compare_rpm,
+        cm_and_izz=both,
+        verdicts=identifiability,
+        notes=notes,
+    )
+
+
+def _checked_inputs(logs: list, params: Params, model: Optional[Model]) -> Model:
+    """The logs (at least one, no two the same, each with the model's rotors) and the parameters (one
+    physical vehicle) checked; the model (``Model()`` by default)."""
     if not logs:
         raise ValueError("identify: no logs given")
     check_distinct(logs)
     validate_params(params)
     if jnp.ndim(params.mass) != 0:
         raise ValueError("identify: params must describe one vehicle (no batch axis)")
-    notes: list[str] = []
     model = Model() if model is None else model
     n = model.num_rotors
     for log in logs:
         if log.num_rotors != n:
             raise ValueError(f"{log.source}: {log.num_rotors} rotor commands, but the model's layout has {n} rotors")
-    # Commands: logged commands, or measured rotor speeds.
-    use_rotor_speed = False
+    return model
+
+
+def _command_source(logs: list, params: Params, model: Model, notes: list) -> tuple[bool, Model]:
+    """Whether the measured rotor speeds are the commands (parameters in rpm or rad/s for PWM logs), and the
+    model (no motor lag then)."""
     units = {log.command_unit for log in logs}
-    if params.command_unit not in units or len(units) > 1:
-        if params.command_unit in ("rpm", "rad_s") and all(log.rotor_speed is not None for log in logs):
-            use_rotor_speed = True
-            model = model.replace(motor_lag=False)
-            notes.append(f"commands are the measured rotor speeds (in {params.command_unit}); motor lag not modelled")
-        else:
-            raise ValueError(
-                f"identify: params.command_unit = {params.command_unit!r} but the logs' commands are in {sorted(units)}"
-                + ("" if params.command_unit == "pwm" else " and not every log has measured rotor speeds")
-                + "; start from parameters in the logs' unit (e.g. quadjax.params.pwm_params(preset))"
-            )
-    # Signals common to all logs.
+    if params.command_unit in units and len(units) == 1:
+        return False, model
+    if params.command_unit in ("rpm", "rad_s") and all(log.rotor_speed is not None for log in logs):
+        notes.append(f"commands are the measured rotor speeds (in {params.command_unit}); motor lag not modelled")
+        return True, model.replace(motor_lag=False)
+    raise ValueError(
+        f"identify: params.command_unit = {params.command_unit!r} but the logs' commands are in {sorted(units)}"
+        + ("" if params.command_unit == "pwm" else " and not every log has measured rotor speeds")
+        + "; start from parameters in the logs' unit (e.g. quadjax.params.pwm_params(preset))"
+    )
+
+
+def _compared_signals(logs: list, notes: list) -> tuple[list, list]:
+    """The signals every log has that the windows can be compared on (Euler angles only without a
+    quaternion; pose, velocity and world acceleration only with an attitude to start from), and the
+    signals each log has."""
     have = [set(log.signals) for log in logs]
     signals = [s for s in SIGNALS if all(s in h for h in have)]
     if "quat" in signals:
@@ -150,14 +209,11 @@ def plan(
             f"{', '.join(l.source for l in logs)}: missing required signals: need gyro, accelerometer "
             f"or pose to compare with (found {sorted(set().union(*have))})"
         )
-    sees_velocity = any(s in signals for s in ("pos", "vel"))
-    # A velocity moment needs a start velocity: measured, or dead-reckoned from the IMU (logs.dead_reckoning).
-    starts_with_velocity = sees_velocity or all(log.vel_estimate is not None for log in logs)
-    if model.drag and not sees_velocity:
-        model = model.replace(drag=False)
-        notes.append("drag not modelled: the logs have no velocity or pose, so it cannot be seen")
-    # Names to fit / fix.
-    fix = dict(fix or {})
+    return signals, have
+
+
+def _apply_fix(params: Params, fix: dict) -> tuple[Params, dict, Optional[float]]:
+    """The starting parameters with the fixed values set, the fixed table, and the fixed delay (or None)."""
     start = params
     fixed: dict[str, dict] = {}
     fixed_delay = None
@@ -178,6 +234,27 @@ def plan(
         start = set_value(start, name, float(value))
         fixed[name] = {"value": float(value), "unit": unit_of(name, params.command_unit), "why": "fixed by the user"}
     validate_params(start)
+    return start, fixed, fixed_delay
+
+
+def _fitted_names(
+    fit: Sequence[str],
+    fix: dict,
+    start: Params,
+    model: Model,
+    logs: list,
+    signals: list,
+    have: list,
+    notes: list,
+    *,
+    use_rotor_speed: bool,
+    sees_velocity: bool,
+    starts_with_velocity: bool,
+    per_log_nuisance: bool,
+) -> tuple[list, Model]:
+    """The names to fit (groups expanded, the fixed ones out, nuisances per flight), each checked against the
+    logs and the model, and the model with the structure they need switched on."""
+    n = model.num_rotors
     if fit is not DEFAULT_FIT:  # the default set gives way to --fix; an explicit fit and fix must not overlap
         both_ways = [f for f in expand_names(fit, n) if f in fix]
         if both_ways:
@@ -230,6 +307,14 @@ def plan(
             raise ValueError(f"fit: {name!r} needs an accelerometer in the logs")
         if name.startswith("torque_bias") and not ({"gyro", "quat", *ANGLES} & set(signals)):
             raise ValueError(f"fit: {name!r} needs gyro or attitude in the logs")
+    return fit, model
+
+
+def _compares_rotor_speed(
+    fit: list, fix: dict, params: Params, logs: list, signals: list, notes: list, use_rotor_speed: bool
+) -> bool:
+    """Whether the measured rotor speeds are compared with the motor model (``rpm_gain``/``rpm_offset`` fitted
+    or fixed); then ``rotor_speed`` joins the compared signals."""
     compare_rpm = any(nuisance_of(f) and nuisance_of(f)[0] == "rpm_map" for f in [*fit, *fix])
     if compare_rpm:
         if params.command_unit != "pwm" or use_rotor_speed:
@@ -245,8 +330,12 @@ def plan(
             "measured rotor speeds compared with the motor model (rpm = rpm_gain * rotor + rpm_offset); the PWM "
             "commands drive the simulation, so rotor-speed noise does not"
         )
-    if not fit:
-        raise ValueError("fit: nothing left to fit")
+    return compare_rpm
+
+
+def _coordinates(fit: list, start: Params, command_unit: str, notes: list) -> tuple[list, bool, dict]:
+    """The fitted coordinates: C_M/Izz in place of C_M when both C_M and Izz are asked for (and the verdict
+    that says so), with the notes on what the yaw terms are identified through."""
     identifiability: dict[str, Any] = {}
     names = list(fit)
     both = "C_M" in names and "Izz" in names
@@ -267,15 +356,19 @@ def plan(
             other = "Izz" if name == "C_M" else "C_M"
             notes.append(
                 f"{name} identified through C_M/Izz, given {other} = {float(get_value(start, other)):.6g} "
-                f"{unit_of(other, params.command_unit)}"
+                f"{unit_of(other, command_unit)}"
             )
-    if not use_rotor_speed and model.motor_lag and not any(x in names for x in ("tau", "tau_up", "tau_down")):
-        notes.append("the motor time constant is held fixed; inertia estimates depend on it strongly")
+    return names, both, identifiability
+
+
+def _not_fitted(fixed: dict, names: list, start: Params, model: Model, command_unit: str) -> None:
+    """Every parameter of the model that is neither fitted nor fixed by the user, into the fixed table with
+    its value: the inputs (mass, arm length, gravity), then the fittable ones left at their start."""
     for name in sorted(FIXABLE_ONLY):
         if name not in fixed:
             fixed[name] = {
                 "value": float(get_value(start, name)),
-                "unit": unit_of(name, params.command_unit),
+                "unit": unit_of(name, command_unit),
                 "why": "input (not fitted)",
             }
     for name in FITTABLE:
@@ -297,21 +390,6 @@ def plan(
                 continue
             fixed[name] = {
                 "value": float(get_value(start, name)),
-                "unit": unit_of(name, params.command_unit),
+                "unit": unit_of(name, command_unit),
                 "why": "not fitted (starting value)",
             }
-
-    return Plan(
-        model=model,
-        start=start,
-        names=names,
-        signals=signals,
-        fixed=fixed,
-        fixed_delay=fixed_delay,
-        fixed_nuisance=tuple((k, float(v)) for k, v in fix.items() if k in NUISANCE),
-        use_rotor_speed=use_rotor_speed,
-        compare_rpm=compare_rpm,
-        cm_and_izz=both,
-        verdicts=identifiability,
-        notes=notes,
-    )

@@ -279,41 +279,8 @@ def make_windows(
                 continue
             grid = lo + dt * np.arange(int(math.floor((hi - lo) / dt)) + 1)
             held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
-            if use_rotor_speed:
-                cmds = log.rotor_speed[held] / RAD_S_PER_UNIT[params.command_unit]
-            else:
-                cmds = log.commands[held]
-            meas = {}
-            for s in (
-                "gyro",
-                "accel",
-                "pos",
-                "vel",
-                "acc_world",
-                "vel_estimate",
-                *(("rotor_speed",) if "rotor_speed" in signals else ()),
-            ):
-                if getattr(log, s) is not None:
-                    a = getattr(log, s)
-                    meas[s] = np.stack([np.interp(grid, log.time, a[:, i]) for i in range(a.shape[1])], axis=-1)
-            if log.quat is not None:
-                meas["quat"] = interp_quat(grid, log.time, log.quat)
-            elif log.quat_estimate is not None and euler is None:
-                meas["quat_estimate"] = interp_quat(grid, log.time, log.quat_estimate)
-            elif euler is not None:
-                meas["euler"] = np.stack([np.interp(grid, log.time, euler[:, i]) for i in range(3)], axis=-1)
-                for i, s in enumerate(ANGLES):
-                    if getattr(log, s) is not None:
-                        meas[s] = np.interp(grid, log.time, euler[:, i])[:, None]
-            contact = None
-            if "accel" in meas:
-                limit = max_specific_force
-                flying = cmds.mean(axis=1) >= min_command
-                if limit is None:
-                    limit = contact_threshold(params, cmds[flying], log.num_rotors)
-                contact = np.linalg.norm(meas["accel"], axis=-1) > limit
-                if max_specific_force is None:
-                    contact |= supported(params, cmds, meas["accel"], dt, flying, lag=not use_rotor_speed)
+            cmds, meas = _resampled(log, grid, held, params, signals, euler, use_rotor_speed)
+            contact = _contact(meas, cmds, params, dt, min_command, max_specific_force, log.num_rotors, use_rotor_speed)
 
             for k0 in range(pre + lead_steps, len(grid) - num_steps, num_steps):
                 first = k0 - pre - lead_steps
@@ -355,19 +322,8 @@ def make_windows(
                 **({"windows_dropped_invalid": dropped_invalid} if valid is not None else {}),
             }
         )
-    if not rows["commands"] and (outside or short) and not sum(i["windows_dropped_on_ground"] for i in info):
-        raise LogError("no window to fit: " + "; ".join(outside + short))
-    if not rows["commands"] and sum(i["windows_dropped_contact"] for i in info):
-        raise LogError(
-            f"{', '.join(l.source for l in logs)}: every flying window of {window} s shows a contact force (a "
-            f"measured specific force above {CONTACT_FACTOR:g}x what the rotors give: an impact or the vehicle "
-            f"held); pass time ranges where it flies freely"
-        )
     if not rows["commands"]:
-        raise LogError(
-            f"{', '.join(l.source for l in logs)}: no window of {window} s (+ {preroll} s pre-roll) with mean command "
-            f">= {min_command:.6g} {params.command_unit} (the vehicle flying); check time ranges and --command-unit"
-        )
+        _no_window(logs, info, outside + short, window, preroll, min_command, params.command_unit)
     w = Windows(
         commands=np.asarray(rows["commands"]),
         start={k: np.asarray(v) for k, v in start.items()},
@@ -377,6 +333,96 @@ def make_windows(
         lead_start={k: np.asarray(v) for k, v in lead_start.items()} if lead_steps else None,
     )
     return w, info
+
+
+def _resampled(
+    log: FlightLog,
+    grid: np.ndarray,
+    held: np.ndarray,
+    params: Params,
+    signals: Sequence[str],
+    euler: Optional[np.ndarray],
+    use_rotor_speed: bool,
+) -> tuple[np.ndarray, dict]:
+    """One time range of a log on the uniform ``grid``: the commands held (sample index ``held``), or the
+    measured rotor speeds in the parameters' unit, and every measurement interpolated (quaternions by
+    normalised interpolation, the estimated angles where the log has no quaternion)."""
+    if use_rotor_speed:
+        cmds = log.rotor_speed[held] / RAD_S_PER_UNIT[params.command_unit]
+    else:
+        cmds = log.commands[held]
+    meas = {}
+    for s in (
+        "gyro",
+        "accel",
+        "pos",
+        "vel",
+        "acc_world",
+        "vel_estimate",
+        *(("rotor_speed",) if "rotor_speed" in signals else ()),
+    ):
+        if getattr(log, s) is not None:
+            a = getattr(log, s)
+            meas[s] = np.stack([np.interp(grid, log.time, a[:, i]) for i in range(a.shape[1])], axis=-1)
+    if log.quat is not None:
+        meas["quat"] = interp_quat(grid, log.time, log.quat)
+    elif log.quat_estimate is not None and euler is None:
+        meas["quat_estimate"] = interp_quat(grid, log.time, log.quat_estimate)
+    elif euler is not None:
+        meas["euler"] = np.stack([np.interp(grid, log.time, euler[:, i]) for i in range(3)], axis=-1)
+        for i, s in enumerate(ANGLES):
+            if getattr(log, s) is not None:
+                meas[s] = np.interp(grid, log.time, euler[:, i])[:, None]
+    return cmds, meas
+
+
+def _contact(
+    meas: dict,
+    cmds: np.ndarray,
+    params: Params,
+    dt: float,
+    min_command: float,
+    max_specific_force: Optional[float],
+    num_rotors: int,
+    use_rotor_speed: bool,
+) -> Optional[np.ndarray]:
+    """The grid samples with a contact force (a specific force above what the rotors give, or a support
+    carrying part of the weight), None without an accelerometer."""
+    if "accel" not in meas:
+        return None
+    limit = max_specific_force
+    flying = cmds.mean(axis=1) >= min_command
+    if limit is None:
+        limit = contact_threshold(params, cmds[flying], num_rotors)
+    contact = np.linalg.norm(meas["accel"], axis=-1) > limit
+    if max_specific_force is None:
+        contact |= supported(params, cmds, meas["accel"], dt, flying, lag=not use_rotor_speed)
+    return contact
+
+
+def _no_window(
+    logs: Sequence[FlightLog],
+    info: list,
+    problems: list,
+    window: float,
+    preroll: float,
+    min_command: float,
+    command_unit: str,
+) -> None:
+    """Raise the error that says why no window was kept: ranges outside the logs or too short, contacts
+    everywhere, or the vehicle never flying."""
+    if problems and not sum(i["windows_dropped_on_ground"] for i in info):
+        raise LogError("no window to fit: " + "; ".join(problems))
+    if sum(i["windows_dropped_contact"] for i in info):
+        raise LogError(
+            f"{', '.join(l.source for l in logs)}: every flying window of {window} s shows a contact force (a "
+            f"measured specific force above {CONTACT_FACTOR:g}x what the rotors give: an impact or the vehicle "
+            f"held); pass time ranges where it flies freely"
+        )
+    raise LogError(
+        f"{', '.join(l.source for l in logs)}: no window of {window} s (+ {preroll} s pre-roll) with mean command "
+        f">= {min_command:.6g} {command_unit} (the vehicle flying); check time ranges and --command-unit"
+    )
 
 
 def windows_to_jax(w: Windows, dtype: Any) -> dict:
