@@ -117,6 +117,65 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
 
     import quadjax as qj
 
+    num_steps = _checked_steps(args)
+    dtype = jnp.float64 if args.x64 else jnp.float32
+    # The default contact's stable RK4 step (3.3 ms), rounded down to whole milliseconds.
+    max_dt = math.floor(qj.model.Ground().max_stable_dt * 1e3) / 1e3
+    if args.ground and args.dt > max_dt:
+        raise SystemExit(
+            f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
+            f"--dt <= {max_dt:g} s to integrate stably"
+        )
+    model, nominal, params, states, pos0 = _fleet(args, qj, setpoint, dtype)
+    sp = np.asarray(setpoint)
+    target = qj.setpoint(pos=setpoint, dtype=dtype)
+    run = jax.jit(_runner(args, qj, model, nominal, target, num_steps, dtype))
+    ndev = len(jax.devices())
+    if ndev > 1 and args.num % ndev == 0:
+        mesh = qj.vehicle_mesh()
+        params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
+    # the batched open-loop rollout is simulate's workload: compile it with simulate's options
+    options = qj.compiler_options(model) if args.open_loop else {}
+    t0 = time.perf_counter()
+    compiled = run.lower(params, states).compile(compiler_options=options or None)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    traj, cmds = jax.block_until_ready(compiled(params, states))
+    run_s = time.perf_counter() - t0
+
+    traj = qj.to_quaternion_state(traj)
+    pos = np.asarray(traj.pos)  # (n, T, 3)
+    err = np.linalg.norm(pos - sp, axis=-1)
+    t = args.dt * args.record_every * np.arange(1, pos.shape[1] + 1)
+    n, final = args.num, err[:, -1]
+    print(
+        f"quadjax simulate: {n} x {args.preset} ({model.layout.name} layout, {model.formulation}, {args.integrator}, "
+        f"dt={args.dt:g} s, {num_steps} steps, {'open loop' if args.open_loop else 'cascaded PID'})"
+    )
+    print(
+        f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s "
+        f"on {len(states.pos.sharding.device_set)} device(s)"
+    )
+    print(
+        f"  distance to set-point {tuple(setpoint)} m: start mean {np.linalg.norm(pos0 - sp, axis=-1).mean():.3f}, "
+        f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}"
+    )
+    print(f"  within 5 cm at the end: {np.mean(final < 0.05) * 100:.1f} %; any NaN: {bool(np.isnan(pos).any())}")
+    failure = _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype)
+    print(
+        f"  rotor commands: min {np.asarray(cmds).min():.0f}, max {np.asarray(cmds).max():.0f} {nominal.command_unit} "
+        f"(limits {float(nominal.u_min):.0f}..{float(nominal.u_max):.0f})"
+    )
+    _write(args, qj, model, params, t, pos, err, sp, traj, cmds)
+    if failure:
+        print(f"quadjax simulate: {failure}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _checked_steps(args: argparse.Namespace) -> int:
+    """The number of steps to simulate (a whole number of recorded samples), after checking that the
+    request can run: at least one recorded sample, vehicles that divide over the devices, memory."""
     total = int(round(args.duration / args.dt))
     num_steps = total - total % args.record_every
     if num_steps < args.record_every:
@@ -138,14 +197,15 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
             f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB is available: about {fits} vehicles fit; "
             f"raise --record-every, lower --num or --duration"
         )
-    dtype = jnp.float64 if args.x64 else jnp.float32
-    # The default contact's stable RK4 step (3.3 ms), rounded down to whole milliseconds.
-    max_dt = math.floor(qj.model.Ground().max_stable_dt * 1e3) / 1e3
-    if args.ground and args.dt > max_dt:
-        raise SystemExit(
-            f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
-            f"--dt <= {max_dt:g} s to integrate stably"
-        )
+    return num_steps
+
+
+def _fleet(args: argparse.Namespace, qj, setpoint: tuple[float, float, float], dtype):
+    """The model, the nominal vehicle, the fleet's jittered parameters and its initial states around the
+    set-point (and their positions)."""
+    import jax
+    import jax.numpy as jnp
+
     model = qj.Model(
         layout=args.layout,
         formulation=args.formulation,
@@ -182,11 +242,18 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     states = jax.vmap(lambda p, e, prm: qj.initial_state(model, prm, pos=p, euler=e, dtype=dtype))(
         jnp.asarray(pos0, dtype), jnp.asarray(euler0, dtype), params
     )
-    target = qj.setpoint(pos=setpoint, dtype=dtype)
+    return model, nominal, params, states, pos0
+
+
+def _runner(args: argparse.Namespace, qj, model, nominal, target, num_steps: int, dtype):
+    """The fleet's flight as a function of (params, states) -> (recorded states, commands): the hover
+    command held (open loop) or the cascaded PID to the set-point."""
+    import jax
+    import jax.numpy as jnp
 
     if args.open_loop:
         hover = qj.hover_command(nominal, model.num_rotors)
-        commands = jnp.full((n, model.num_rotors), hover, dtype)
+        commands = jnp.full((args.num, model.num_rotors), hover, dtype)
 
         def run(params, states):
             def one(p, s, u):
@@ -198,64 +265,32 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
                 return traj, jnp.broadcast_to(u, (num_steps // args.record_every, model.num_rotors))
 
             return jax.vmap(one)(params, states, commands)
-    else:
-        controller = qj.cascaded_pid(model)
 
-        def run(params, states):
-            def one(p, s):
-                traj, u, _ = qj.rollout_controlled(
-                    model,
-                    p,
-                    s,
-                    controller,
-                    target,
-                    args.dt,
-                    num_steps,
-                    controller_params=nominal,
-                    record_every=args.record_every,
-                )
-                return traj, u
+        return run
+    controller = qj.cascaded_pid(model)
 
-            return jax.vmap(one)(params, states)
+    def run(params, states):
+        def one(p, s):
+            traj, u, _ = qj.rollout_controlled(
+                model,
+                p,
+                s,
+                controller,
+                target,
+                args.dt,
+                num_steps,
+                controller_params=nominal,
+                record_every=args.record_every,
+            )
+            return traj, u
 
-    run = jax.jit(run)
-    ndev = len(jax.devices())
-    if ndev > 1 and n % ndev == 0:
-        mesh = qj.vehicle_mesh()
-        params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
-    # the batched open-loop rollout is simulate's workload: compile it with simulate's options
-    options = qj.compiler_options(model) if args.open_loop else {}
-    t0 = time.perf_counter()
-    compiled = run.lower(params, states).compile(compiler_options=options or None)
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    traj, cmds = jax.block_until_ready(compiled(params, states))
-    run_s = time.perf_counter() - t0
+        return jax.vmap(one)(params, states)
 
-    traj = qj.to_quaternion_state(traj)
-    pos = np.asarray(traj.pos)  # (n, T, 3)
-    err = np.linalg.norm(pos - sp, axis=-1)
-    t = args.dt * args.record_every * np.arange(1, pos.shape[1] + 1)
-    final = err[:, -1]
-    print(
-        f"quadjax simulate: {n} x {args.preset} ({model.layout.name} layout, {model.formulation}, {args.integrator}, "
-        f"dt={args.dt:g} s, {num_steps} steps, {'open loop' if args.open_loop else 'cascaded PID'})"
-    )
-    print(
-        f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s "
-        f"on {len(states.pos.sharding.device_set)} device(s)"
-    )
-    print(
-        f"  distance to set-point {tuple(setpoint)} m: start mean {np.linalg.norm(pos0 - sp, axis=-1).mean():.3f}, "
-        f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}"
-    )
-    print(f"  within 5 cm at the end: {np.mean(final < 0.05) * 100:.1f} %; any NaN: {bool(np.isnan(pos).any())}")
-    failure = _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype)
-    print(
-        f"  rotor commands: min {np.asarray(cmds).min():.0f}, max {np.asarray(cmds).max():.0f} {nominal.command_unit} "
-        f"(limits {float(nominal.u_min):.0f}..{float(nominal.u_max):.0f})"
-    )
+    return run
 
+
+def _write(args: argparse.Namespace, qj, model, params, t, pos, err, sp, traj, cmds) -> None:
+    """``--out`` (the trajectories, commands and per-vehicle parameters as NPZ) and ``--plot``."""
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(
@@ -278,14 +313,10 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
             pos,
             err,
             sp,
-            title=f"{n} x {args.preset}, {model.formulation}/{args.integrator}",
+            title=f"{args.num} x {args.preset}, {model.formulation}/{args.integrator}",
             tolerance=args.tolerance,
         )
         print(f"  wrote {args.plot}")
-    if failure:
-        print(f"quadjax simulate: {failure}", file=sys.stderr)
-        return 1
-    return 0
 
 
 def _trajectory_bytes(num: int, samples: int, itemsize: int) -> int:
