@@ -90,28 +90,8 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         total=total, desc=f"optimize {args.task} ({args.solver})", file=sys.stderr, leave=False, disable=args.quiet
     )
 
-    # The library's numbers: iLQR in chunks that carry the solver's whole state (trajopt.ilqr_start /
-    # ilqr_continue / ilqr_result), exactly one ilqr call of --iterations; the other solvers in one call with
-    # progress from inside their loop. Compiled once per process for a problem's shapes; the iLQR pieces hold
-    # no host callback, so the persistent cache keeps them between runs.
-    _PROGRESS["bar"] = bar
-    try:
-        if args.solver == "ilqr":
-            chunk = max(d for d in range(1, 11) if args.iterations % d == 0)
-            start_fn, continue_fn = _ilqr_jit()
-            state, costs = start_fn(model, params, prob, us), []
-            for k in range(args.iterations // chunk):
-                state, hist = continue_fn(model, params, prob, state, chunk)
-                costs.append(hist)
-                _report_progress((k + 1) * chunk - 1, state.cost)
-            sol = T.ilqr_result(prob, state, jnp.concatenate(costs))[0]
-        else:
-            sol = _solve_jit()(
-                model, params, prob, us, args.solver, args.iterations, options.get("states0"), options.get("inner")
-            )
-        sol = jax.block_until_ready(sol)
-    finally:
-        _PROGRESS["bar"] = None
+    # The library's numbers (see _solve).
+    sol = _solve(args, T, model, params, prob, us, options, bar)
     history = [start_cost] + [float(c) for c in np.asarray(sol.cost_history)]
     done = total
     converged = bool(sol.converged)
@@ -151,6 +131,64 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         f"{100 * held['hold_drift_m']:.2f} cm, attitude change {held['hold_attitude_change_deg']:.2f} deg"
         + ("" if asks_hover else f" (the {args.task} task does not ask for a hover at the end)")
     )
+    missed = _missed(args, T, prob, sol, final, held, asks_hover)
+    if args.json:
+        _write_json(args, prob, sol, start_cost, history, done, wall, viol, final, xs)
+    if args.plot:
+        plot_trajectory(
+            args.plot,
+            xs,
+            np.asarray(sol.commands),
+            float(prob.dt),
+            title=f"{args.task} ({args.solver}): cost {float(sol.cost):.4g}",
+            waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0],
+            command_unit=params.command_unit,
+        )
+        print(f"wrote {args.plot}")
+    if missed:
+        advice = [] if converged else ["more --iterations"]
+        if args.task == "goto":
+            advice.append("a longer --duration or a nearer --goal")
+        print(
+            f"quadjax optimize: the solution does not reach the goal: {'; '.join(missed)}"
+            + (f"; try {', or '.join(advice)}" if advice else ""),
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _solve(args: argparse.Namespace, T: Any, model: Any, params: Any, prob: Any, us: Any, options: dict, bar: Any):
+    """The solution, with progress on ``bar``: iLQR in chunks that carry the solver's whole state
+    (trajopt.ilqr_start / ilqr_continue / ilqr_result), exactly one ilqr call of --iterations; the other
+    solvers in one call with progress from inside their loop. Compiled once per process for a problem's
+    shapes; the iLQR pieces hold no host callback, so the persistent cache keeps them between runs."""
+    import jax
+    import jax.numpy as jnp
+
+    _PROGRESS["bar"] = bar
+    try:
+        if args.solver == "ilqr":
+            chunk = max(d for d in range(1, 11) if args.iterations % d == 0)
+            start_fn, continue_fn = _ilqr_jit()
+            state, costs = start_fn(model, params, prob, us), []
+            for k in range(args.iterations // chunk):
+                state, hist = continue_fn(model, params, prob, state, chunk)
+                costs.append(hist)
+                _report_progress((k + 1) * chunk - 1, state.cost)
+            sol = T.ilqr_result(prob, state, jnp.concatenate(costs))[0]
+        else:
+            sol = _solve_jit()(
+                model, params, prob, us, args.solver, args.iterations, options.get("states0"), options.get("inner")
+            )
+        sol = jax.block_until_ready(sol)
+    finally:
+        _PROGRESS["bar"] = None
+    return sol
+
+
+def _missed(args: argparse.Namespace, T: Any, prob: Any, sol: Any, final: dict, held: dict, asks_hover: bool) -> list:
+    """What the solution misses, each as a sentence (a landing's touchdown printed and put in ``final``)."""
     missed = []
     if args.task == "land":
         td = T.touchdown(prob, sol)
@@ -178,53 +216,35 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         )
     if args.task == "flip" and final["attitude_error_deg"] > 5.0:
         missed.append(f"the final attitude is {final['attitude_error_deg']:.3g} deg off level (> 5 deg)")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(
-            json.dumps(
-                {
-                    "task": args.task,
-                    "solver": args.solver,
-                    "dt": float(prob.dt),
-                    "horizon": prob.horizon,
-                    "cost_start": start_cost,
-                    "cost": float(sol.cost),
-                    "cost_history": history,
-                    "iterations": done,
-                    "wall_time_s": wall,
-                    "violations": viol,
-                    "final": final,
-                    "defect": float(sol.defect),
-                    "commands": np.asarray(sol.commands).tolist(),
-                    "states": xs.tolist(),
-                    "state_layout": "pos(3) vel(3) quat wxyz(4) omega(3) rotor(4)",
-                },
-                indent=1,
-            )
+    return missed
+
+
+def _write_json(args, prob, sol, start_cost, history, done, wall, viol, final, xs) -> None:
+    """``--json``: the solution (commands, states, costs, violations, what the end holds)."""
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(
+        json.dumps(
+            {
+                "task": args.task,
+                "solver": args.solver,
+                "dt": float(prob.dt),
+                "horizon": prob.horizon,
+                "cost_start": start_cost,
+                "cost": float(sol.cost),
+                "cost_history": history,
+                "iterations": done,
+                "wall_time_s": wall,
+                "violations": viol,
+                "final": final,
+                "defect": float(sol.defect),
+                "commands": np.asarray(sol.commands).tolist(),
+                "states": xs.tolist(),
+                "state_layout": "pos(3) vel(3) quat wxyz(4) omega(3) rotor(4)",
+            },
+            indent=1,
         )
-        print(f"wrote {args.json}")
-    if args.plot:
-        plot_trajectory(
-            args.plot,
-            xs,
-            np.asarray(sol.commands),
-            float(prob.dt),
-            title=f"{args.task} ({args.solver}): cost {float(sol.cost):.4g}",
-            waypoints=np.asarray(prob.waypoint_pos)[np.asarray(prob.waypoint_pos_w) > 0],
-            command_unit=params.command_unit,
-        )
-        print(f"wrote {args.plot}")
-    if missed:
-        advice = [] if converged else ["more --iterations"]
-        if args.task == "goto":
-            advice.append("a longer --duration or a nearer --goal")
-        print(
-            f"quadjax optimize: the solution does not reach the goal: {'; '.join(missed)}"
-            + (f"; try {', or '.join(advice)}" if advice else ""),
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+    )
+    print(f"wrote {args.json}")
 
 
 _PROGRESS: dict = {"bar": None}
