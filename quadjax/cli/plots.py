@@ -31,12 +31,12 @@ def pyplot():
     return plt
 
 
-def save_figure(fig: Any, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
+def save_figure(fig: Any, path: Path, dpi: int = 120) -> None:
+    """Lay the figure out, write it (creating the folder) and close it."""
+    plt = pyplot()
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
 
 
@@ -78,10 +78,7 @@ def plot_fleet(
     ax2.legend()
     ax2.grid(True, which="both", alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_trajectory(
@@ -126,10 +123,7 @@ def plot_trajectory(
         ax3.grid(alpha=0.3),
     )
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_identification(path: Path, report: Any) -> None:
@@ -178,10 +172,7 @@ def plot_identification(path: Path, report: Any) -> None:
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle("dots: measured (x red, y green, z blue); solid: identified; dashed: starting parameters", fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_evaluation(path: Path, report: Any) -> None:
@@ -203,18 +194,11 @@ def plot_evaluation(path: Path, report: Any) -> None:
         ax.grid(alpha=0.3, which="both")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("open-loop prediction error from the measured state", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_diagnosis(path: Path, result: Any, arm_length: float) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     m = result.motors
     x = np.arange(len(m))
@@ -247,11 +231,7 @@ def plot_diagnosis(path: Path, result: Any, arm_length: float) -> None:
 
 
 def plot_design(path: Path, result: Any) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     axes[0].plot(result.pos[:, 0], result.pos[:, 1], lw=0.8)
     axes[0].set(xlabel="x [m]", ylabel="y [m]", title="designed path (top view)", aspect="equal")
