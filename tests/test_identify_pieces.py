@@ -163,3 +163,18 @@ def test_binding_inertia_names_the_moment_to_fix_on_the_triangle_inequality():
     ran_off = Report()
     ran_off.identifiability = {"Iyy": "not identified by these data: moved by a factor 80 towards infinity"}
     assert I.binding_inertia(at([3e-5, 9e-5, 2e-5]), ("Ixx", "Iyy"), {}, ran_off) is None
+    # ... and held at its starting value instead, so the written set is one evaluate accepts.
+    name, value, why = I.runaway_inertia(at([3e-5, 9e-5, 2e-5]), START, ("Ixx", "Iyy"), {}, ran_off)
+    assert name == "Iyy" and value == pytest.approx(float(START.inertia[1]), rel=1e-12)
+    assert why.startswith("Iyy held at its starting value") and "not identified" in why
+    # Of several moments that ran off, the one furthest from its start (in ratio) goes first.
+    both = Report()
+    both.identifiability = {
+        n: "not identified: the simulation's sensitivity to it overflowed" for n in ("Ixx", "Iyy", "Izz")
+    }
+    name, _, _ = I.runaway_inertia(at([3.7e-4, 1.4e-5, 2.2e-5]), START, ("Ixx", "Iyy", "Izz"), {}, both)
+    assert name == "Ixx"
+    # A physical inertia, a moment held by the user, or a run-off that is not fitted: nothing to hold.
+    assert I.runaway_inertia(at([1.4e-5, 1.4e-5, 2.2e-5]), START, ("Ixx", "Iyy"), {}, ran_off) is None
+    assert I.runaway_inertia(at([3e-5, 9e-5, 2e-5]), START, ("Ixx", "Iyy"), {"Iyy": 9e-5}, ran_off) is None
+    assert I.runaway_inertia(at([3e-5, 9e-5, 2e-5]), START, ("Ixx",), {}, ran_off) is None

@@ -65,7 +65,7 @@ Example (real Crazyflie log, PWM commands, IMU only)::
     print(report.summary())
 """
 
-from quadjax.sysid.identification.fit import binding_inertia, identify
+from quadjax.sysid.identification.fit import binding_inertia, identify, runaway_inertia
 from quadjax.sysid.identification.parameters import (
     AERO,
     ANGLES,
@@ -143,6 +143,7 @@ __all__ = [
     "plan",
     "quat_error",
     "residuals",
+    "runaway_inertia",
     "runaway_parameters",
     "set_value",
     "simulate_windows",

@@ -37,6 +37,7 @@ __all__ = [
     "cut_windows",
     "fit_once",
     "identify",
+    "runaway_inertia",
     "step_of",
 ]
 
@@ -114,8 +115,11 @@ def identify(
     inequality (one larger than the sum of the other two, which :func:`quadjax.params.validate_params`
     and so ``quadjax evaluate`` refuse), the constraint is binding, and the fit is repeated on it, from
     where it ended: the moment that breaks it (or, when that one is fixed, the less determined of the
-    other two) is fixed at the boundary, and the report says so (``fixed[name]["why"]`` and a note). The returned set is
-    always one that :func:`quadjax.params.validate_params` accepts as far as the inertia goes.
+    other two) is fixed at the boundary, and the report says so (``fixed[name]["why"]`` and a note). When a moment that breaks it is
+    not identified at all (it ran off, or the fit diverged), no boundary value is a measurement: that moment
+    is held at its starting value instead and the fit repeated from the start, and the report says why
+    (:func:`runaway_inertia`). The returned set is always one that :func:`quadjax.params.validate_params`
+    accepts as far as the inertia goes.
     """
     settings = Settings(
         model=model,
@@ -142,11 +146,13 @@ def identify(
     for _ in range(4):  # each pass can bind one more moment, and the last refits with it bound
         fitted, report = fit_once(logs, start, fit, fix, settings)
         binding = binding_inertia(fitted, fit, fix, report)
-        if binding is None:
+        held = None if binding is not None else runaway_inertia(fitted, params, fit, fix, report)
+        if binding is None and held is None:
             break
-        name, value, why = binding
+        name, value, why = binding or held
         fix[name] = value
-        start = set_value(fitted, name, value)  # the refit starts where the fit ended, on the boundary
+        # The refit starts where the fit ended, on the boundary; after a run-off, from the start again.
+        start = set_value(fitted if held is None else params, name, value)
         fit = tuple(n for n in fit if n not in fix)  # DEFAULT_FIT gave way to fix by identity; now explicitly
         bound.append(why)
     for why in bound:
@@ -433,6 +439,45 @@ def binding_inertia(
         f"{name} fixed at {value:.4g} kg m^2 on the triangle inequality {over} <= {a} + {b}: the fit ended "
         f"at {over} = {i[k]:.4g} > {a} + {b} = {i.sum() - i[k]:.4g} kg m^2, which no rigid body has; the "
         "constraint binds, so the data ask for more than the physics allows (often a torque the model lacks)",
+    )
+
+
+def runaway_inertia(
+    params: Params, start: Params, fit: Sequence[str], fix: Mapping[str, float], report: "IdentificationReport"
+) -> Optional[tuple[str, float, str]]:
+    """The fitted moment to hold at its starting value when the inertia breaks the triangle inequality and
+    :func:`binding_inertia` has no boundary to offer, as ``(name, starting value, why)``.
+
+    That happens when a moment is not identified at all (its verdict says "not identified": it ran off
+    towards infinity, or the fit's sensitivities overflowed): a value on the boundary would look like a
+    measurement, and the set as fitted is one that ``quadjax evaluate`` refuses. The not-identified moment
+    that is furthest from its start (in ratio) is held there, so the set stays physical and its verdict
+    still says what to fly instead. None when the inertia is physical or no fitted moment ran off.
+    """
+    i = np.asarray(params.inertia, dtype=float)
+    if np.all(i > 0) and max(i[k] - (i.sum() - i[k]) for k in range(3)) <= 1e-9 * i.max():
+        return None
+    i0 = np.asarray(start.inertia, dtype=float)
+    runaway = [
+        n
+        for n in INERTIA_NAMES
+        if n in fit and n not in fix and "not identified" in str(report.identifiability.get(n, ""))
+    ]
+    if not runaway:
+        return None
+
+    def off(n: str) -> float:
+        k = INERTIA_NAMES.index(n)
+        return abs(math.log(max(i[k], 1e-300) / i0[k]))
+
+    name = max(runaway, key=off)
+    k = INERTIA_NAMES.index(name)
+    return (
+        name,
+        float(i0[k]),
+        f"{name} held at its starting value {i0[k]:.4g} kg m^2: the fit ended at {name} = {i[k]:.4g} kg m^2, "
+        f"not identified, with principal moments {', '.join(f'{v:.4g}' for v in i)} kg m^2 that no rigid body "
+        "has (triangle inequality); it was refitted with the rest from the start",
     )
 
 
