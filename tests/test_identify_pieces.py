@@ -178,3 +178,19 @@ def test_binding_inertia_names_the_moment_to_fix_on_the_triangle_inequality():
     assert I.runaway_inertia(at([1.4e-5, 1.4e-5, 2.2e-5]), START, ("Ixx", "Iyy"), {}, ran_off) is None
     assert I.runaway_inertia(at([3e-5, 9e-5, 2e-5]), START, ("Ixx", "Iyy"), {"Iyy": 9e-5}, ran_off) is None
     assert I.runaway_inertia(at([3e-5, 9e-5, 2e-5]), START, ("Ixx",), {}, ran_off) is None
+
+
+def test_binding_sign_fixes_a_negative_damping_on_its_bound():
+    from quadjax.params import validate_params
+
+    damped = START.replace(rate_damping=jnp.asarray([1.8e-4, -4e-6, -3e-5], jnp.float64))
+    with pytest.raises(ValueError, match="rate_damping"):
+        validate_params(damped)  # what evaluate would refuse
+    fit = ("Ixx", "rate_damping_x", "rate_damping_y", "rate_damping_z")
+    name, value, why = I.binding_sign(damped, fit, {})
+    # The most negative relative to its scale (I / 0.1 s: Izz's is larger, but -3e-5 is still the most).
+    assert (name, value) == ("rate_damping_z", 0.0)
+    assert why.startswith("rate_damping_z fixed at 0 N m s/rad on its bound") and "-3e-05" in why
+    assert I.binding_sign(damped, fit, {"rate_damping_z": 0.0})[0] == "rate_damping_y"
+    assert I.binding_sign(damped, ("Ixx", "rate_damping_x"), {}) is None  # the negative ones were not fitted
+    assert I.binding_sign(START, fit, {}) is None

@@ -65,7 +65,7 @@ Example (real Crazyflie log, PWM commands, IMU only)::
     print(report.summary())
 """
 
-from quadjax.sysid.identification.fit import binding_inertia, identify, runaway_inertia
+from quadjax.sysid.identification.fit import binding_inertia, binding_sign, identify, runaway_inertia
 from quadjax.sysid.identification.parameters import (
     AERO,
     ANGLES,
@@ -129,6 +129,7 @@ __all__ = [
     "THRUST_LIN",
     "Windows",
     "binding_inertia",
+    "binding_sign",
     "contact_threshold",
     "example_traces",
     "expand_names",

@@ -21,8 +21,16 @@ from quadjax.params import (
     validate_params,
 )
 from quadjax.sysid import least_squares
-from quadjax.sysid.identification.parameters import DEFAULT_FIT, INERTIA_NAMES, SIGNAL_UNITS, motor_index, set_value
-from quadjax.sysid.identification.problem import Problem, linearise_jit, residuals_jit
+from quadjax.sysid.identification.parameters import (
+    DEFAULT_FIT,
+    FITTABLE,
+    INERTIA_NAMES,
+    SIGNAL_UNITS,
+    get_value,
+    motor_index,
+    set_value,
+)
+from quadjax.sysid.identification.problem import Problem, additive_scale, linearise_jit, residuals_jit
 from quadjax.sysid.identification.report import IdentificationReport, example_traces, fit_quality, parameter_table
 from quadjax.sysid.identification.request import Plan, plan
 from quadjax.sysid.identification.windows import Windows, make_windows, validation_mask, windows_to_jax
@@ -32,6 +40,7 @@ from quadjax.sysid.logs import FlightLog, rotor_speed_outliers
 __all__ = [
     "Settings",
     "binding_inertia",
+    "binding_sign",
     "build_objective",
     "check_finite_start",
     "cut_windows",
@@ -118,8 +127,9 @@ def identify(
     other two) is fixed at the boundary, and the report says so (``fixed[name]["why"]`` and a note). When a moment that breaks it is
     not identified at all (it ran off, or the fit diverged), no boundary value is a measurement: that moment
     is held at its starting value instead and the fit repeated from the start, and the report says why
-    (:func:`runaway_inertia`). The returned set is always one that :func:`quadjax.params.validate_params`
-    accepts as far as the inertia goes.
+    (:func:`runaway_inertia`). A rate damping or rotor inertia that ends below zero is fixed at 0 the
+    same way (:func:`binding_sign`). The returned set is always one that
+    :func:`quadjax.params.validate_params` accepts as far as these bounds go.
     """
     settings = Settings(
         model=model,
@@ -143,9 +153,9 @@ def identify(
     fix = dict(fix or {})
     bound: list[str] = []
     start = params
-    for _ in range(4):  # each pass can bind one more moment, and the last refits with it bound
+    for _ in range(6):  # each pass can bind one more parameter, and the last refits with it bound
         fitted, report = fit_once(logs, start, fit, fix, settings)
-        binding = binding_inertia(fitted, fit, fix, report)
+        binding = binding_inertia(fitted, fit, fix, report) or binding_sign(fitted, fit, fix)
         held = None if binding is not None else runaway_inertia(fitted, params, fit, fix, report)
         if binding is None and held is None:
             break
@@ -439,6 +449,35 @@ def binding_inertia(
         f"{name} fixed at {value:.4g} kg m^2 on the triangle inequality {over} <= {a} + {b}: the fit ended "
         f"at {over} = {i[k]:.4g} > {a} + {b} = {i.sum() - i[k]:.4g} kg m^2, which no rigid body has; the "
         "constraint binds, so the data ask for more than the physics allows (often a torque the model lacks)",
+    )
+
+
+#: Fitted parameters that are signed in the fit (they start at 0) but that a physical set holds >= 0
+#: (:func:`quadjax.params.validate_params`): a passive damping, a rotor's inertia.
+NONNEGATIVE = ("rate_damping_x", "rate_damping_y", "rate_damping_z", "rotor_inertia")
+
+
+def binding_sign(params: Params, fit: Sequence[str], fix: Mapping[str, float]) -> Optional[tuple[str, float, str]]:
+    """The fitted parameter of :data:`NONNEGATIVE` that ended below zero, as ``(name, 0.0, why)``: it is fixed on
+    its bound and the fit repeated, as an inertia on the triangle inequality (the most negative first, relative
+    to its scale). None when every one of them is >= 0 or was not fitted.
+    """
+    below = []
+    for name in NONNEGATIVE:
+        if name in fit and name not in fix:
+            value = float(get_value(params, name))
+            if value < 0:
+                below.append((value / float(additive_scale(params, name)), name, value))
+    if not below:
+        return None
+    _, name, value = min(below)
+    unit = FITTABLE[name].unit
+    return (
+        name,
+        0.0,
+        f"{name} fixed at 0 {unit} on its bound ({name} >= 0): the fit ended at {value:.4g} {unit}, which would "
+        "feed energy into the motion and which no passive vehicle has; the constraint binds, so the data ask for "
+        "more than the physics allows (often a torque the model lacks)",
     )
 
 
