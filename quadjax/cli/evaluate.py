@@ -9,6 +9,7 @@ import sys
 from quadjax.cli.arguments import add_outputs, in_range, pairs, positive, time_ranges, write_outputs
 from quadjax.cli.plots import plot_evaluation
 from quadjax.cli.reading import (
+    add_battery,
     add_command_unit,
     add_dead_reckoning,
     add_logs,
@@ -19,7 +20,7 @@ from quadjax.cli.reading import (
     dead_reckon,
 )
 
-__all__ = ["DESCRIPTION", "HELP", "RESPONSE_HZ", "RESPONSE_SEGMENTS", "add_arguments", "run"]
+__all__ = ["DESCRIPTION", "HELP", "RESPONSE_HZ", "RESPONSE_SEGMENTS", "add_arguments", "check_battery", "run"]
 
 HELP = "which parameter set predicts a flight best (open-loop prediction over a horizon)"
 DESCRIPTION = (
@@ -62,6 +63,7 @@ def add_arguments(ev: argparse.ArgumentParser) -> None:
         help="disturbance observer: every set holds the torque that closes its body-rate error over the S "
         "seconds before each window (default: 0, off; 0.05 is a good choice)",
     )
+    add_battery(ev, "; needed by a set identified with identify --battery, refused by one identified without")
     add_time(ev, "use only this range of log time, of every log or of log K (repeatable)")
     add_map(ev)
     add_dead_reckoning(ev, "(causal: past samples only; the log must start at rest)")
@@ -83,6 +85,7 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     jax.config.update("jax_enable_x64", True)
     from quadjax.sysid import evaluation as ev
+    from quadjax.sysid.battery import battery_scaled
     from quadjax.sysid.logs import LogError, describe_variables, load_log
 
     mapping = pairs(parser, args.map, "--map", number=False)
@@ -91,6 +94,9 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     try:
         logs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.logs]
         sets = [ev.load_param_set(p, mass=args.mass, command_unit=unit) for p in args.params]
+        check_battery(sets, args.battery)
+        if args.battery:
+            logs = [battery_scaled(log) for log in logs]
         if args.dead_reckoning:
             logs, _ = dead_reckon(logs, next((s.imu_drag for s in sets if s.imu_drag), None), ranges)
         report = ev.evaluate(
@@ -108,6 +114,24 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         data["torque_response"] = _torque_responses(logs, sets, ranges, unit)
     write_outputs(args, data, lambda path: plot_evaluation(path, report))
     return 0
+
+
+def check_battery(sets: list, battery: bool) -> None:
+    """Every identified set was fitted to commands scaled the way ``--battery`` scales them (presets are per
+    command on a full battery, so either way); ValueError naming the first that was not."""
+    for s in sets:
+        if s.source.startswith("preset "):
+            continue
+        if s.battery_reference and not battery:
+            raise ValueError(
+                f"--params {s.source}: identified with --battery (C_F per command at {s.battery_reference:g} V); "
+                f"evaluate it with --battery"
+            )
+        if battery and not s.battery_reference:
+            raise ValueError(
+                f"--params {s.source}: identified without --battery (C_F per raw PWM command); "
+                f"evaluate it without --battery, in a run of its own"
+            )
 
 
 RESPONSE_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)

@@ -9,6 +9,7 @@ from typing import Any
 from quadjax.cli.arguments import add_outputs, count, in_range, pairs, positive, time_ranges
 from quadjax.cli.plots import plot_identification
 from quadjax.cli.reading import (
+    add_battery,
     add_command_unit,
     add_dead_reckoning,
     add_logs,
@@ -121,6 +122,7 @@ def add_arguments(ide: argparse.ArgumentParser) -> None:
         ide,
         "(the log must start at rest, motors off); makes velocity_moment fittable from IMU-only logs",
     )
+    add_battery(ide, " (C_F and C_M are then per command at 4.2 V; the JSON records it; implies a quadratic law)")
     add_outputs(
         ide,
         json="write the report to this JSON file",
@@ -137,6 +139,7 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     import quadjax as qj
     from quadjax.sysid import identification as ident
+    from quadjax.sysid.battery import BATTERY_REFERENCE, battery_scaled
     from quadjax.sysid.evaluation import load_param_set
     from quadjax.sysid.logs import LogError, describe_variables, load_log
 
@@ -159,6 +162,8 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
                     quat_order=args.quat_order,
                 )
             logs.append(load_log(path, **kw))
+        if args.battery:
+            logs = [battery_scaled(log) for log in logs]
         start_set = load_param_set(args.preset, mass=args.mass, command_unit=unit, flag="--preset")
         drag = None
         if args.dead_reckoning:
@@ -166,7 +171,7 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         start = start_set.params
         if args.arm_length:
             start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
-        law = thrust_law(args.thrust_law, logs, start)
+        law = thrust_law("quadratic" if args.battery and args.thrust_law == "auto" else args.thrust_law, logs, start)
         if law == "linear":
             hover = hover_command_of(logs)
             start = qj.params.linear_thrust(start, hover)
@@ -224,6 +229,8 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             data["consistency"] = consistency.to_dict()
         if drag is not None:  # evaluate --dead-reckoning reads it back: the vehicle's accelerometer calibration
             data["dead_reckoning"] = {"drag": drag}
+        if args.battery:  # evaluate asks for --battery with this set: its C_F is per command at the reference
+            data["battery"] = {"reference_v": BATTERY_REFERENCE, "commands": "PWM x vbat / reference_v"}
         args.json.write_text(json.dumps(data, indent=2))
         print(f"wrote {args.json}")
     if args.plot:

@@ -11,6 +11,7 @@ from quadjax.cli.arguments import positive
 
 __all__ = [
     "UNITS",
+    "add_battery",
     "add_command_unit",
     "add_dead_reckoning",
     "add_logs",
@@ -52,6 +53,15 @@ def add_time(parser: argparse.ArgumentParser, help: str) -> None:
 
 def add_map(parser: argparse.ArgumentParser, help: str = "as for identify (repeatable)") -> None:
     parser.add_argument("--map", action="append", default=[], metavar="SIGNAL=COLUMN", help=help)
+
+
+def add_battery(parser: argparse.ArgumentParser, help: str = "") -> None:
+    parser.add_argument(
+        "--battery",
+        action="store_true",
+        help="multiply every PWM command by the logged battery voltage / 4.2 V: the motor sees the duty cycle "
+        f"times the battery voltage, so the thrust law holds across a draining battery{help}",
+    )
 
 
 def add_dead_reckoning(parser: argparse.ArgumentParser, help: str) -> None:

@@ -93,6 +93,9 @@ class ParamSet:
 
     ``imu_drag``: the drag calibration of the vehicle's accelerometer the set was identified with
     (:func:`quadjax.sysid.logs.imu_drag`, from an identification JSON's ``dead_reckoning`` block), or None.
+    ``battery_reference``: volts, for a set identified on commands scaled by the battery voltage
+    (:func:`quadjax.sysid.battery.battery_scaled`, a JSON's ``battery`` block): it predicts logs scaled the
+    same way; None for a set of raw commands.
     """
 
     label: str
@@ -100,6 +103,7 @@ class ParamSet:
     delay: float = 0.0
     source: str = ""
     imu_drag: Optional[dict] = None
+    battery_reference: Optional[float] = None
 
 
 def load_param_set(
@@ -121,7 +125,7 @@ def load_param_set(
     if not mass > 0:
         raise ValueError(f"mass = {mass!r} kg: expected > 0")
     path = Path(spec)
-    delay, imu_drag = 0.0, None
+    delay, imu_drag, battery = 0.0, None, None
     if spec in PRESETS:
         params, label, source = preset(spec, dtype=dtype), spec, f"preset {spec}"
     elif path.suffix.lower() == ".json" or path.exists():
@@ -140,6 +144,12 @@ def load_param_set(
         dr = data.get("dead_reckoning") if isinstance(data, dict) else None
         if isinstance(dr, dict) and isinstance(dr.get("drag"), dict):
             imu_drag = dr["drag"]
+        bat = data.get("battery") if isinstance(data, dict) else None
+        if bat is not None:
+            ref = bat.get("reference_v") if isinstance(bat, dict) else None
+            if not (isinstance(ref, (int, float)) and math.isfinite(ref) and ref > 0):
+                raise ValueError(f"{flag} {spec}: battery.reference_v = {ref!r}: expected a positive voltage")
+            battery = float(ref)
     else:
         raise ValueError(
             f"{flag} {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
@@ -151,7 +161,7 @@ def load_param_set(
     except ValueError as e:
         raise ValueError(f"{flag} {spec}: cannot be evaluated with commands in {command_unit}: {e}") from None
     validate_params(params)
-    return ParamSet(label, params, delay, source, imu_drag)
+    return ParamSet(label, params, delay, source, imu_drag, battery)
 
 
 def params_from_json(data: Any, *, source: str = "<json>", dtype: Any = jnp.float64) -> Params:
