@@ -8,9 +8,10 @@ default). ``C_F`` and ``C_M`` of a set identified that way are per such *referen
 full battery and an empty one; ``quadjax identify --battery`` records the reference in its JSON, and ``quadjax
 evaluate`` asks for ``--battery`` with such a set.
 
-On the NanoBench flights the hover duty rises from 0.78 to 0.92 as the battery drops from 3.74 to 3.05 V, while
-``duty × vbat`` stays within ±1.4 % (2.76–3.00 V): the logged commands are duty cycles, and the thrust follows the
-motor voltage (``docs/nanobench.md``).
+On the ten NanoBench flights the hover duty rises from 0.80 to 0.91 as the battery drops from 3.68 to 3.05 V
+(relative standard deviation 3.7 % across the flights), while ``duty × vbat`` varies by 2.1 %; the slope of log
+duty on log vbat is −0.79 (−1 when the thrust follows ``duty × vbat`` alone): the logged commands are duty
+cycles, and the thrust follows the motor voltage (``docs/nanobench.md``).
 
     log = battery_scaled(load_log("flight.csv"))   # commands × vbat / 4.2 V
 """
