@@ -1,4 +1,6 @@
-"""Which propeller is damaged? Hover trim of a flight against reference flights of the same vehicle.
+"""Which propeller is damaged? Hover trim of a flight against reference flights of the same vehicle, each rotor's
+change in absolute terms (the collective thrust fixes the common factor; the real logs' PWM duty cycles scaled by
+their battery voltage).
 
 With the real CrazyPAD flights (``../shared/data/crazypad-cf21-defects``, or ``--data``): vehicle E8
 with M3's propeller cut by 3 mm and by 1 mm against its three normal flights, vehicle E9 with both
@@ -17,6 +19,7 @@ from pathlib import Path
 
 from quadjax.cli import plot_diagnosis
 from quadjax.sysid import diagnosis as G
+from quadjax.sysid.battery import battery_scaled
 from quadjax.sysid.logs import load_log
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "crazypad-cf21-defects"
@@ -68,14 +71,15 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.data.is_dir() and not args.synthetic:
-        cases = {f: (load_log(args.data / f), [load_log(args.data / r) for r in refs]) for f, refs in CASES.items()}
+        read = lambda name: battery_scaled(load_log(args.data / name))  # noqa: E731 (pwm.m*_pwm: duty cycles)
+        cases = {f: (read(f), [read(r) for r in refs]) for f, refs in CASES.items()}
         arm = 0.046
     else:
         print(f"{args.data} not found: synthetic flights instead")
         cases, arm = synthetic_cases()
     results = {}
     for name, (flight, refs) in cases.items():
-        d = G.diagnose(flight, refs, arm_length=arm)
+        d = G.diagnose(flight, refs, arm_length=arm, absolute=True)
         print(f"\n== {name}\n{d.summary()}")
         stem = name.replace("/", "_").replace(" ", "_").replace("%", "pct")
         plot_diagnosis(args.out / f"diagnose_{stem}.png", d, arm)

@@ -69,6 +69,63 @@ def test_a_centre_of_mass_offset_is_found(healthy):
     assert "cannot tell" in d.com_shift["note"]
 
 
+def moving(seed, **imp):
+    """20 s at 100 Hz, a new set-point within ±0.5 m every second: almost no steady hover (under 160 samples)."""
+    return excitation_flight(
+        NOMINAL,
+        duration=20.0,
+        rate=100.0,
+        excitation=0.0,
+        box=0.5,
+        setpoint_every=1.0,
+        max_yaw=0.1,
+        noise=NOISE,
+        imperfections=Imperfections(**imp),
+        seed=seed,
+        source=f"moving{seed}",
+    )
+
+
+def flagged(d):
+    return {m["motor"]: m["change"] < 0 for m in d.motors if m["significant"]}
+
+
+def test_a_flight_with_little_hover_is_diagnosed_from_its_manoeuvres(healthy):
+    """Not refused: every airborne sample, its command² scaled to 1 g by the thrust its acceleration needs,
+    gives the verdicts a long hover of the same vehicle gives (M3 10 % weak; a healthy one: nothing)."""
+    still = G.diagnose(hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0)), healthy, absolute=True)
+    busy = moving(12, motor_scale=(1.0, 1.0, 0.9, 1.0))
+    with pytest.raises(LogError, match="hover samples"):  # what the hover-only rule would have said
+        _hover_only(busy)
+    d = G.diagnose(busy, healthy, absolute=True)
+    assert d.flight["trim"] == "flying" and any("too little steady hover" in n for n in d.notes)
+    assert flagged(d) == flagged(still) == {3: True}
+    assert d.motors[2]["change"] == pytest.approx(-0.10, abs=0.01)
+    assert d.motors[2]["std"] > still.motors[2]["std"]  # the manoeuvres widen the uncertainty
+    assert flagged(G.diagnose(moving(15), healthy, absolute=True)) == {}
+
+
+def _hover_only(log):
+    """The rule before manoeuvres were used: 160 hover samples or a refusal."""
+    t = G.hover_trim(log)
+    if t.kind != "hover":
+        raise LogError(f"{log.source}: only {t.samples} hover samples")
+    return t
+
+
+def test_two_weak_rotors_read_absolute_with_the_others_unchanged(healthy):
+    """M1 and M2 10 % weak: against the references' own thrust per command² both read -10 % and M3, M4
+    unchanged; against the median rotor (the relative view) M3 and M4 would read 5 % "stronger"."""
+    for log in (hover(13, motor_scale=(0.9, 0.9, 1.0, 1.0)), moving(14, motor_scale=(0.9, 0.9, 1.0, 1.0))):
+        d = G.diagnose(log, healthy, absolute=True)
+        change = np.array([m["change"] for m in d.motors])
+        np.testing.assert_allclose(change, [-0.10, -0.10, 0.0, 0.0], atol=0.01)
+        assert flagged(d) == {1: True, 2: True} and d.absolute and "absolute" in d.summary()
+        np.testing.assert_allclose([m["change_relative"] for m in d.motors], [-0.053, -0.053, 0.053, 0.053], atol=0.01)
+    rel = G.diagnose(hover(13, motor_scale=(0.9, 0.9, 1.0, 1.0)), healthy)
+    assert flagged(rel) == {1: True, 2: True, 3: False, 4: False} and "median rotor" in rel.summary()
+
+
 def without_imu(log, yaw=True):
     """What a CrazyPAD-style log holds: position, the estimator's roll (and yaw) and world-frame acceleration."""
     e = np.asarray(rot.quat_to_euler(log.quat))
@@ -117,6 +174,30 @@ def test_crazypad_e9_two_cut_propellers_and_a_weight(shared_data):
     w = G.diagnose(real(shared_data, "weight_W1_near_M3/E9_log04"), refs)
     assert w.com_shift["towards"] == "towards M3 (back-left)" and w.com_shift["significant"]
     assert "cannot tell" in w.com_shift["note"]  # hover alone: confounded with per-motor changes, and said so
+
+
+def test_crazypad_every_flight_is_diagnosed_in_absolute_terms(shared_data):
+    """Every visible flight against the other healthy flights of its vehicle, duty cycles scaled by the battery:
+    none refused; E8's cut M3 weaker by more than 8 % in absolute terms, the weakest; E9's cut M1 and M2 both
+    weaker, M4 unchanged (M3 reads 11 % weaker too: a yaw-moment change of the cut propellers moves thrust
+    between the diagonal pairs, which hover cannot tell from a thrust change; docs/diagnose.md)."""
+    from quadjax.sysid.battery import battery_scaled
+
+    root = shared_data / "crazypad-cf21-defects"
+    logs = {f"{p.parent.name}/{p.name}": battery_scaled(load_log(p)) for p in sorted(root.glob("*/E*"))}
+    assert len(logs) == 9
+    found = {}
+    for name, log in logs.items():
+        refs = [l for n, l in logs.items() if n.startswith(f"normal/{name.split('/')[1][:2]}") and n != name]
+        found[name] = G.diagnose(log, refs, absolute=True)
+    m3 = found["cut_M3_3mm/E8_log01"].motors
+    assert m3[2]["change"] < -0.08 and m3[2]["significant"] and "the weakest" in m3[2]["verdict"]
+    assert not any(m["significant"] for m in found["cut_M3_1mm/E8_log01"].motors)
+    two = found["cut_M1_M2_3mm_each_blade/E9_log04"].motors
+    assert all(two[k]["significant"] and two[k]["change"] < -0.15 for k in (0, 1))
+    assert abs(two[3]["change"]) < 0.03 and not two[3]["significant"]
+    # Relative to the median rotor, the same flight made the healthy M4 "stronger" by 16 %.
+    assert two[3]["change_relative"] > 0.10
 
 
 def test_identify_without_imu_on_crazypad(shared_data, capsys):
@@ -188,8 +269,10 @@ def test_cli_json_plot_and_errors(tmp_path, healthy, capsys):
     assert main(["diagnose", str(bare), "--reference", paths[1], "--mass", "0.027", "--motor-unit", "rpm"]) == 2
     assert "no position or velocity" in capsys.readouterr().err
     short = healthy[0]
-    with pytest.raises(LogError, match=r"only \d+ hover samples"):
-        G.hover_trim(short, max_speed=1e-4)
+    # Too little steady hover is not refused: the trim comes from the airborne samples, and says so.
+    assert G.hover_trim(short, max_speed=1e-4).kind == "flying" and G.hover_trim(short).kind == "hover"
+    with pytest.raises(LogError, match=r"only \d+ airborne samples .* and \d+ of hover"):
+        G.hover_trim(short, time_range=(5.0, 6.0))
     with pytest.raises(ValueError, match=r"no reference flight"):
         G.diagnose(short, [])
     with pytest.raises(SystemExit):

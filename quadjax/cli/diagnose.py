@@ -9,15 +9,17 @@ from pathlib import Path
 
 from quadjax.cli.arguments import add_outputs, pairs, positive, write_outputs
 from quadjax.cli.plots import plot_diagnosis
-from quadjax.cli.reading import add_map, add_mass, add_motor_unit
+from quadjax.cli.reading import add_battery, add_map, add_mass, add_motor_unit
 
 __all__ = ["DESCRIPTION", "HELP", "add_arguments", "run"]
 
 HELP = "find a damaged propeller or a moved centre of mass: hover trim against reference flights"
 DESCRIPTION = (
     "Compare the hover trim of a flight with reference flights of the same vehicle: per rotor the "
-    "change of thrust per command² (with the healthy spread between the references), and the "
-    "centre-of-mass shift that would explain the same trim with the motors unchanged."
+    "change of thrust per command² against the references' own (absolute: the vehicle's weight and "
+    "each flight's acceleration fix the common factor; with the healthy spread between the references), "
+    "and the centre-of-mass shift that would explain the same trim with the motors unchanged. A flight "
+    "with too little steady hover is trimmed from all its airborne samples instead of refused."
 )
 
 
@@ -48,6 +50,7 @@ def add_arguments(dia: argparse.ArgumentParser) -> None:
         help="a change is significant beyond this many standard deviations (default: %(default)s)",
     )
     add_motor_unit(dia)
+    add_battery(dia, " (for PWM duty-cycle commands such as pwm.m1_pwm: the rotors' changes are absolute)")
     add_map(dia)
     add_outputs(
         dia,
@@ -58,19 +61,30 @@ def add_arguments(dia: argparse.ArgumentParser) -> None:
 
 def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     from quadjax.sysid import diagnosis as dg
+    from quadjax.sysid.battery import battery_scaled
     from quadjax.sysid.logs import LogError, describe_variables, load_log
 
     mapping = pairs(parser, args.map, "--map", number=False)
     try:
         flight = load_log(args.log, command_unit=args.motor_unit, mapping=mapping or None)
         refs = [load_log(p, command_unit=args.motor_unit, mapping=mapping or None) for p in args.reference]
-        result = dg.diagnose(flight, refs, layout=args.layout, arm_length=args.arm_length, threshold=args.threshold)
+        if args.battery:
+            flight, refs = battery_scaled(flight), [battery_scaled(r) for r in refs]
+        result = dg.diagnose(
+            flight, refs, layout=args.layout, arm_length=args.arm_length, threshold=args.threshold, absolute=True
+        )
     except (LogError, ValueError) as e:
         print(f"quadjax diagnose: error: {e}", file=sys.stderr)
         return 2
     for log in [flight, *refs]:
         print(f"signals: {describe_variables(log)}")
     print(result.summary())
+    logs = [flight, *refs]
+    if not args.battery and all(l.vbat is not None and l.command_unit == "pwm" for l in logs):
+        print(
+            "note: the logs carry the battery voltage and PWM commands; if these are duty cycles (pwm.m1_pwm, "
+            "NanoBench's motor columns), pass --battery, or the battery's state shows as a change of every rotor"
+        )
     quarter = 1000.0 * args.mass / 4.0  # grams each rotor carries in hover
     print(
         f"thrust at the hover command (mass {args.mass:g} kg, {quarter:.2f} g per rotor): "

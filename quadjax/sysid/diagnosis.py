@@ -50,7 +50,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from quadjax.layouts import get_layout
-from quadjax.sysid.logs import FlightLog, LogError, lagged
+from quadjax.sysid.logs import STANDARD_GRAVITY, FlightLog, LogError, lagged
 
 __all__ = [
     "Diagnosis",
@@ -74,6 +74,9 @@ class Trim:
     block_u2: np.ndarray  # (blocks, n)
     scale: np.ndarray  # (n,) 1/mean(u²), normalised to mean 1
     scale_std: np.ndarray  # (n,)
+    kind: str = "hover"  # or "flying": every airborne sample, its command² at the thrust 1 g needs
+    halves: Optional[np.ndarray] = None  # (2, n) flying: mean u² of the steadier half of the samples, and the rest
+    lags: Optional[np.ndarray] = None  # (2, n) flying: mean u² with half and twice the motor lag
 
 
 def hover_trim(
@@ -87,9 +90,19 @@ def hover_trim(
 ) -> Trim:
     """The hover trim of ``log`` (see the module docstring).
 
+    A flight with fewer than ``20 * blocks`` hover samples (a damaged vehicle hovers less) is not refused: the
+    trim then comes from every airborne sample (above ``min_height``, commands above a quarter of the largest)
+    whose thrust is 0.5–1.5 times the weight, each rotor's command² scaled by ``g / |a + g|``, the share of the thrust its acceleration needs that 1 g
+    would (``|a + g|`` the accelerometer's specific force where the log has one, else from the log's
+    world-frame acceleration, else from the derivative of its velocity), and
+    ``Trim.kind`` is ``"flying"``. The manoeuvres' torques average out over a flight; their scatter shows in
+    the block spread, and :func:`diagnose` widens the flight's standard errors by half the difference between
+    the trims of its steadier and its busier half of the samples (``Trim.halves``) and by half the difference
+    that half and twice ``motor_tau`` make (``Trim.lags``: manoeuvres feel the lag, hover does not).
+
     Raises:
-      LogError: the log has no position or velocity to find hover by, or fewer
-        than ``20 * blocks`` hover samples.
+      LogError: the log has no position or velocity to find hover by, or fewer than ``20 * blocks``
+        airborne samples (then nothing flies long enough to tell; fly 10 s or more).
     """
     t = log.time
     keep = np.ones(len(t), bool)
@@ -105,22 +118,46 @@ def hover_trim(
             f"stateEstimate.x..z or .vx..vz, or motion capture)"
         )
     u = lagged(log.commands, t, motor_tau)
-    ok = keep & (np.linalg.norm(vel, axis=1) < max_speed) & (u.mean(axis=1) > 0.25 * u.mean(axis=1).max())
+    airborne = keep & (u.mean(axis=1) > 0.25 * u.mean(axis=1).max())
     if log.pos is not None and np.ptp(log.pos[:, 2]) > 2 * min_height:  # the log takes off or lands
-        ok &= log.pos[:, 2] > log.pos[:, 2].min() + min_height
+        airborne &= log.pos[:, 2] > log.pos[:, 2].min() + min_height
+    ok = airborne & (np.linalg.norm(vel, axis=1) < max_speed)
+    kind = "hover"
+    u2 = u**2
     if ok.sum() < 20 * blocks:
-        raise LogError(
-            f"{log.source}: only {int(ok.sum())} hover samples (|v| < {max_speed} m/s, at least "
-            f"{min_height} m up); need {20 * blocks}: fly 10 s or more of steady hover"
+        if airborne.sum() < 20 * blocks:
+            raise LogError(
+                f"{log.source}: only {int(airborne.sum())} airborne samples (at least {min_height} m up, "
+                f"commands above a quarter of the largest) and {int(ok.sum())} of hover (|v| < {max_speed} m/s); "
+                f"need {20 * blocks}: fly 10 s or more"
+            )
+        need = _thrust_needed(log, vel)
+        steady = airborne & (need > 0.5) & (need < 1.5)  # the hardest manoeuvres, where the lag model is weakest
+        if steady.sum() < 20 * blocks:
+            raise LogError(
+                f"{log.source}: {int(airborne.sum())} airborne samples, but only {int(steady.sum())} with a thrust "
+                f"between 0.5 and 1.5 times the weight (from the log's acceleration) and {int(ok.sum())} of hover "
+                f"(|v| < {max_speed} m/s); need {20 * blocks}: fly 10 s or more, or check the acceleration's unit"
+            )
+        u2 = u2 / need[:, None]
+        ok, kind = steady, "flying"
+    u2 = u2[ok]
+    halves = lags = None
+    if kind == "flying":  # the manoeuvres' model error: the steadier half of the samples against the rest,
+        off = np.abs(need[ok] - 1.0) + np.linalg.norm(vel[ok], axis=1)  # and the motor lag, which they feel
+        calm = off <= np.median(off)
+        halves = np.stack([u2[calm].mean(axis=0), u2[~calm].mean(axis=0)])
+        lags = np.stack(
+            [(lagged(log.commands, t, f * motor_tau)[ok] ** 2 / need[ok, None]).mean(axis=0) for f in (0.5, 2.0)]
         )
-    u2 = u[ok] ** 2
     parts = np.array([p.mean(axis=0) for p in np.array_split(u2, blocks)])
     mean = u2.mean(axis=0)
     if not np.all(mean > 0) or not np.all(np.isfinite(mean)):
         raise LogError(f"{log.source}: a rotor's hover command is zero or not finite ({mean}); check the commands")
     scale = (1.0 / mean) / np.mean(1.0 / mean)
     part_scale = (1.0 / parts) / np.mean(1.0 / parts, axis=1, keepdims=True)
-    return Trim(log.source, int(ok.sum()), mean, parts, scale, part_scale.std(axis=0, ddof=1) / math.sqrt(blocks))
+    std = part_scale.std(axis=0, ddof=1) / math.sqrt(blocks)
+    return Trim(log.source, int(ok.sum()), mean, parts, scale, std, kind, halves, lags)
 
 
 @dataclasses.dataclass
@@ -132,6 +169,7 @@ class Diagnosis:
     reference: list  # [{"file", "samples", "scale"}]
     flight: dict  # {"file", "samples", "scale"}
     notes: list
+    absolute: bool = False  # changes against the references' own thrust per command², not the median rotor
 
     def to_dict(self) -> dict:
         from quadjax.sysid.identification import jsonable
@@ -142,7 +180,10 @@ class Diagnosis:
         lines = [
             f"flight {self.flight['file']} ({self.flight['samples']} hover samples) against "
             f"{len(self.reference)} reference flight(s)",
-            "thrust per command² of each rotor, change against the reference (median rotor = 0):",
+            "thrust per command² of each rotor, change against the reference "
+            + (
+                "(absolute: the collective thrust fixes the common factor):" if self.absolute else "(median rotor = 0):"
+            ),
         ]
         for m in self.motors:
             lines.append(
@@ -174,8 +215,16 @@ def diagnose(
     max_speed: float = 0.1,
     blocks: int = 8,
     motor_tau: float = 0.05,
+    absolute: bool = False,
 ) -> Diagnosis:
     """Compare the hover trim of ``flight`` with reference flights of the same vehicle (module docstring).
+
+    ``absolute``: report each rotor's change against the references' own thrust per command² (the vehicle's
+    weight, the same in every flight, and its acceleration fix the common factor), instead of against the
+    median rotor: with two rotors damaged the healthy ones then read unchanged rather than "stronger". It
+    needs the commands to mean the same thrust in every flight: a battery-compensated command, or PWM duty
+    cycles scaled by the battery voltage (:func:`quadjax.sysid.battery.battery_scaled`). The relative change
+    stays in each motor's ``change_relative``; the centre-of-mass view is the same either way.
 
     Raises:
       ValueError: no reference, logs with different rotor counts, a bad threshold.
@@ -195,20 +244,21 @@ def diagnose(
     tf = hover_trim(flight, **kw)
     tr = [hover_trim(r, **kw) for r in references]
     notes: list[str] = []
-    ref_u2 = np.mean([t.mean_u2 / np.mean(t.mean_u2) for t in tr], axis=0)  # each reference's level normalised
-    # Change of thrust per command²: r_i / median(r) - 1, with its block standard error.
-    ratio = ref_u2 / (tf.mean_u2 / np.mean(tf.mean_u2))
-    change = ratio / np.median(ratio) - 1.0
-    block_ratio = ref_u2[None] / (tf.block_u2 / tf.block_u2.mean(axis=1, keepdims=True))
-    block_change = block_ratio / np.median(block_ratio, axis=1, keepdims=True) - 1.0
+    for t in [tf, *tr]:
+        if t.kind == "flying":
+            notes.append(
+                f"{t.source}: too little steady hover; its trim is from all {t.samples} airborne samples, each "
+                f"command² scaled to the thrust 1 g needs (the standard errors include the manoeuvres' scatter)"
+            )
+    change, block_change, ratio, block_ratio = _changes(tf, tr, absolute)
     std_flight = block_change.std(axis=0, ddof=1) / math.sqrt(blocks)
+    for alt in (tf.halves, tf.lags):  # a trim from manoeuvres: widen by how much its steadier and its busier
+        if alt is not None:  # half differ, and by what half or twice the motor lag would change
+            a, b = (_changes(dataclasses.replace(tf, mean_u2=h), tr, absolute)[0] for h in alt)
+            std_flight = np.sqrt(std_flight**2 + (0.5 * (a - b)) ** 2)
     # Healthy spread: each reference against the others' mean, the same statistic.
     if len(tr) >= 2:
-        ref_changes = []
-        for k, t in enumerate(tr):
-            others = np.mean([o.mean_u2 / np.mean(o.mean_u2) for j, o in enumerate(tr) if j != k], axis=0)
-            r = others / (t.mean_u2 / np.mean(t.mean_u2))
-            ref_changes.append(r / np.median(r) - 1.0)
+        ref_changes = [_changes(t, [o for j, o in enumerate(tr) if j != k], absolute)[0] for k, t in enumerate(tr)]
         # A reference against the mean of the other K - 1 varies by sigma^2 K / (K - 1): undo the factor. Pooled
         # over the rotors: from two or three flights one rotor's own spread is too uncertain to judge by.
         spread = np.full(n, math.sqrt(np.mean(np.square(ref_changes)) * (len(tr) - 1) / len(tr)))
@@ -217,6 +267,14 @@ def diagnose(
         notes.append(
             "one reference flight: the healthy spread between flights is unknown, only this flight's own "
             "noise is; give two or more references"
+        )
+    if absolute:
+        notes.append(
+            "changes are absolute: each rotor's thrust per command² against the references', the collective "
+            "thrust the flights need fixing the common factor (the same mass and the same battery law in "
+            "every flight: pass --battery for PWM duty-cycle commands); a yaw-moment change of a damaged "
+            "propeller moves thrust between the diagonal pairs (M1+M3 against M2+M4), which hover cannot tell "
+            "from thrust changes"
         )
     sigma = np.sqrt(std_flight**2 + spread**2)
     names = POSITIONS_X if lay.name == "x" and n == 4 else {}
@@ -228,6 +286,8 @@ def diagnose(
             verdict = "within the healthy spread" if len(tr) >= 2 else "no change beyond this flight's noise"
         elif change[i] < 0:
             verdict = "weaker, outside the healthy spread: damaged propeller or motor?"
+        elif absolute:
+            verdict = "stronger than in the reference flights, outside the healthy spread (a lighter vehicle?)"
         else:
             verdict = (
                 "stronger than the median rotor, outside the healthy spread (the scales are relative: "
@@ -247,7 +307,12 @@ def diagnose(
                 "verdict": verdict,
             }
         )
-    # Centre-of-mass shift if the motors are unchanged: thrust shares w_i ∝ 1/r_i.
+    if absolute:
+        relative = _changes(tf, tr, False)[0]
+        for m, c in zip(motors, relative):
+            m["change_relative"] = float(c)  # against the median rotor, as without the collective thrust
+    # Centre-of-mass shift if the motors are unchanged: thrust shares w_i ∝ 1/r_i (free of the common factor).
+    ratio, block_ratio = _changes(tf, tr, False)[2:]
     xy = np.asarray(lay.xy, float) * arm_length
     spin = np.asarray(lay.spin, float)
 
@@ -297,10 +362,36 @@ def diagnose(
     return Diagnosis(
         motors,
         com,
-        [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist()} for t in tr],
-        {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist()},
+        [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist(), "trim": t.kind} for t in tr],
+        {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist(), "trim": tf.kind},
         notes,
+        absolute,
     )
+
+
+def _thrust_needed(log: FlightLog, vel: np.ndarray) -> np.ndarray:
+    """Per sample, the rotors' collective thrust over the weight: ``|a + g| / g``, from the accelerometer's
+    specific force, the world-frame acceleration or the velocity's derivative, the first the log has."""
+    g = STANDARD_GRAVITY
+    if log.accel is not None:
+        return np.linalg.norm(log.accel, axis=1) / g
+    acc = log.acc_world if log.acc_world is not None else np.gradient(vel, log.time, axis=0)
+    return np.linalg.norm(acc + np.array([0.0, 0.0, g]), axis=1) / g
+
+
+def _changes(tf: Trim, tr: Sequence[Trim], absolute: bool) -> tuple:
+    """``(change, block changes, ratio, block ratios)`` of ``tf``'s thrust per command² against the mean of
+    ``tr``: ``ratio_i = mean(u_i²)_ref / mean(u_i²)_flight``, relative (each flight's level normalised, the median
+    rotor the yardstick) or absolute (``ratio - 1``)."""
+    if absolute:
+        ref = np.mean([t.mean_u2 for t in tr], axis=0)
+        ratio, block_ratio = ref / tf.mean_u2, ref[None] / tf.block_u2
+        return ratio - 1.0, block_ratio - 1.0, ratio, block_ratio
+    ref = np.mean([t.mean_u2 / np.mean(t.mean_u2) for t in tr], axis=0)  # each reference's level normalised
+    ratio = ref / (tf.mean_u2 / np.mean(tf.mean_u2))
+    block_ratio = ref[None] / (tf.block_u2 / tf.block_u2.mean(axis=1, keepdims=True))
+    change = ratio / np.median(ratio) - 1.0
+    return change, block_ratio / np.median(block_ratio, axis=1, keepdims=True) - 1.0, ratio, block_ratio
 
 
 def _direction(cx: float, cy: float, xy: np.ndarray, names: dict) -> str:
