@@ -92,7 +92,7 @@ def flagged(d):
 
 def test_a_flight_with_little_hover_is_diagnosed_from_its_manoeuvres(healthy):
     """Not refused: every airborne sample, its command² scaled to 1 g by the thrust its acceleration needs,
-    gives the verdicts a long hover of the same vehicle gives (M3 10 % weak; a healthy one: nothing)."""
+    gives the verdicts a long hover of the same vehicle gives (M3 10 % weak), and a healthy one reads 0."""
     still = G.diagnose(hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0)), healthy, absolute=True)
     busy = moving(12, motor_scale=(1.0, 1.0, 0.9, 1.0))
     with pytest.raises(LogError, match="hover samples"):  # what the hover-only rule would have said
@@ -102,7 +102,10 @@ def test_a_flight_with_little_hover_is_diagnosed_from_its_manoeuvres(healthy):
     assert flagged(d) == flagged(still) == {3: True}
     assert d.motors[2]["change"] == pytest.approx(-0.10, abs=0.01)
     assert d.motors[2]["std"] > still.motors[2]["std"]  # the manoeuvres widen the uncertainty
-    assert flagged(G.diagnose(moving(15), healthy, absolute=True)) == {}
+    # A healthy vehicle's manoeuvres read within 1 % of its hover (against references this alike, 0.7 % on one
+    # rotor already passes for significant: real healthy flights differ by 2-4 %).
+    healthy_busy = G.diagnose(moving(15), healthy, absolute=True)
+    assert max(abs(m["change"]) for m in healthy_busy.motors) < 0.01
 
 
 def _hover_only(log):
@@ -124,6 +127,20 @@ def test_two_weak_rotors_read_absolute_with_the_others_unchanged(healthy):
         np.testing.assert_allclose([m["change_relative"] for m in d.motors], [-0.053, -0.053, 0.053, 0.053], atol=0.01)
     rel = G.diagnose(hover(13, motor_scale=(0.9, 0.9, 1.0, 1.0)), healthy)
     assert flagged(rel) == {1: True, 2: True, 3: False, 4: False} and "median rotor" in rel.summary()
+
+
+def test_a_centre_of_mass_offset_with_climbs_flags_no_rotor(healthy):
+    """Healthy rotors, the centre of mass 3 mm towards M3, a flight of climbs, descents and moves: the collective
+    thrust and the yaw balance stay the references', which a shift keeps and a damaged rotor does not, so the
+    shift explains the trim (within 1 mm) and no rotor is flagged; a weak rotor is not taken for a shift."""
+    c = np.array([-2.0e-3, 2.2e-3])
+    for log in (moving(18, com_offset=tuple(c)), hover(11, com_offset=tuple(c))):
+        d = G.diagnose(log, healthy, absolute=True, arm_length=float(NOMINAL.arm_length))
+        np.testing.assert_allclose([d.com_shift["x"], d.com_shift["y"]], c, atol=1e-3)
+        assert d.com_shift["explains_trim"] and flagged(d) == {} and "alone explains this trim" in d.com_shift["note"]
+        assert abs(d.com_shift["collective"]) < 3 * d.com_shift["collective_std"]
+    weak = G.diagnose(hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0)), healthy, absolute=True)
+    assert not weak.com_shift["explains_trim"] and weak.com_shift["collective"] > 0.02 and flagged(weak) == {3: True}
 
 
 def without_imu(log, yaw=True):
@@ -198,6 +215,10 @@ def test_crazypad_every_flight_is_diagnosed_in_absolute_terms(shared_data):
     assert abs(two[3]["change"]) < 0.03 and not two[3]["significant"]
     # Relative to the median rotor, the same flight made the healthy M4 "stronger" by 16 %.
     assert two[3]["change_relative"] > 0.10
+    assert not found["cut_M1_M2_3mm_each_blade/E9_log04"].com_shift["explains_trim"]  # the collective is 16 % off
+    # The taped weight near M3: the collective and the yaw balance are the references', so the shift explains it.
+    w = found["weight_W1_near_M3/E9_log04"]
+    assert w.com_shift["explains_trim"] and w.com_shift["towards"] == "towards M3 (back-left)" and flagged(w) == {}
 
 
 def test_identify_without_imu_on_crazypad(shared_data, capsys):

@@ -77,6 +77,7 @@ class Trim:
     kind: str = "hover"  # or "flying": every airborne sample, its command² at the thrust 1 g needs
     halves: Optional[np.ndarray] = None  # (2, n) flying: mean u² of the steadier half of the samples, and the rest
     lags: Optional[np.ndarray] = None  # (2, n) flying: mean u² with half and twice the motor lag
+    need: Optional[np.ndarray] = None  # (blocks,) hover: mean thrust the blocks' accelerations needed, in weights
 
 
 def hover_trim(
@@ -142,7 +143,9 @@ def hover_trim(
         u2 = u2 / need[:, None]
         ok, kind = steady, "flying"
     u2 = u2[ok]
-    halves = lags = None
+    halves = lags = block_need = None
+    if kind == "hover":  # the absolute comparison divides by the thrust the hover samples needed (near 1 g)
+        block_need = np.array([p.mean() for p in np.array_split(_thrust_needed(log, vel)[ok], blocks)])
     if kind == "flying":  # the manoeuvres' model error: the steadier half of the samples against the rest,
         off = np.abs(need[ok] - 1.0) + np.linalg.norm(vel[ok], axis=1)  # and the motor lag, which they feel
         calm = off <= np.median(off)
@@ -157,7 +160,7 @@ def hover_trim(
     scale = (1.0 / mean) / np.mean(1.0 / mean)
     part_scale = (1.0 / parts) / np.mean(1.0 / parts, axis=1, keepdims=True)
     std = part_scale.std(axis=0, ddof=1) / math.sqrt(blocks)
-    return Trim(log.source, int(ok.sum()), mean, parts, scale, std, kind, halves, lags)
+    return Trim(log.source, int(ok.sum()), mean, parts, scale, std, kind, halves, lags, block_need)
 
 
 @dataclasses.dataclass
@@ -359,6 +362,10 @@ def diagnose(
         "yaw_balance_healthy": yaw_healthy,
         "note": note,
     }
+    if absolute and len(tr) >= 2:
+        yaw_blocks = np.array([com_of(b)[1] for b in block_ratio])
+        yaw_sigma = math.sqrt(yaw_blocks.var(ddof=1) / blocks + yaw_healthy**2)
+        _shift_explains(com, motors, tf, tr, threshold, yaw_sigma, blocks)
     return Diagnosis(
         motors,
         com,
@@ -367,6 +374,37 @@ def diagnose(
         notes,
         absolute,
     )
+
+
+def _shift_explains(com: dict, motors: list, tf: Trim, tr: Sequence[Trim], threshold: float, yaw_sigma, blocks) -> None:
+    """With absolute changes: does a centre-of-mass shift alone explain the trim? It moves thrust between the
+    rotors but keeps their sum (the weight: ``mean(1 / r_i) = 1`` with ``r_i`` the absolute ratios, the thrust
+    shares near 1/4) and the yaw balance. Where both stay within ``threshold`` standard deviations (the flight's
+    blocks and the references' spread) and the shift is significant, the rotors' changes are its pattern, not
+    damage: none is flagged, and ``com`` says so (``collective``, ``collective_std``, ``explains_trim``)."""
+    _, _, ratio, block_ratio = _changes(tf, tr, True)
+    coll = float(np.mean(1.0 / ratio) - 1.0)
+    ref = []
+    for k, t in enumerate(tr):
+        r = _changes(t, [o for j, o in enumerate(tr) if j != k], True)[2]
+        ref.append(float(np.mean(1.0 / r) - 1.0))
+    spread = np.mean(np.square(ref)) * (len(tr) - 1) / len(tr)
+    sigma = math.sqrt(np.var(np.mean(1.0 / block_ratio, axis=1) - 1.0, ddof=1) / blocks + spread)
+    explains = bool(
+        com["significant"] and abs(coll) <= threshold * sigma and abs(com["yaw_balance"]) <= threshold * yaw_sigma
+    )
+    com.update(collective=coll, collective_std=sigma, explains_trim=explains)
+    if explains:
+        com["note"] = (
+            "a centre-of-mass shift alone explains this trim: the collective thrust and the yaw balance are the "
+            "references' (within their spread), as a shift keeps them and a damaged rotor does not; the rotors' "
+            "changes are the shift's pattern, so none is flagged (hover cannot exclude rotor changes that mimic a "
+            "shift exactly)"
+        )
+        for m in motors:
+            if m["significant"]:
+                m["significant"] = False
+                m["verdict"] = "the centre-of-mass shift's pattern, not damage (see the centre of mass)"
 
 
 def _thrust_needed(log: FlightLog, vel: np.ndarray) -> np.ndarray:
@@ -383,9 +421,14 @@ def _changes(tf: Trim, tr: Sequence[Trim], absolute: bool) -> tuple:
     """``(change, block changes, ratio, block ratios)`` of ``tf``'s thrust per command² against the mean of
     ``tr``: ``ratio_i = mean(u_i²)_ref / mean(u_i²)_flight``, relative (each flight's level normalised, the median
     rotor the yardstick) or absolute (``ratio - 1``)."""
-    if absolute:
-        ref = np.mean([t.mean_u2 for t in tr], axis=0)
-        ratio, block_ratio = ref / tf.mean_u2, ref[None] / tf.block_u2
+    if absolute:  # per unit of the thrust each flight needed (hover trims; flying ones are per 1 g already)
+
+        def per_weight(t: Trim, blocks: np.ndarray) -> np.ndarray:
+            return blocks if t.need is None else blocks / t.need[:, None]
+
+        ref = np.mean([per_weight(t, t.block_u2).mean(axis=0) for t in tr], axis=0)
+        block = per_weight(tf, tf.block_u2)
+        ratio, block_ratio = ref / block.mean(axis=0), ref[None] / block
         return ratio - 1.0, block_ratio - 1.0, ratio, block_ratio
     ref = np.mean([t.mean_u2 / np.mean(t.mean_u2) for t in tr], axis=0)  # each reference's level normalised
     ratio = ref / (tf.mean_u2 / np.mean(tf.mean_u2))
