@@ -21,20 +21,20 @@ from quadjax.sysid.synthetic import Imperfections, SensorNoise, excitation_fligh
 NOISE = SensorNoise(gyro=0.02, accel=0.2, pos=5e-4, quat=5e-3)
 
 
-def hover(seed, **imp):
+def hover(seed, box=0.05, setpoint_every=5.0, name="hover", **imp):
     """20 s at 100 Hz, set-points within ±5 cm held 5 s, no excitation: a hover flight."""
     return excitation_flight(
         NOMINAL,
         duration=20.0,
         rate=100.0,
         excitation=0.0,
-        box=0.05,
-        setpoint_every=5.0,
+        box=box,
+        setpoint_every=setpoint_every,
         max_yaw=0.1,
         noise=NOISE,
         imperfections=Imperfections(**imp),
         seed=seed,
-        source=f"hover{seed}",
+        source=f"{name}{seed}",
     )
 
 
@@ -71,19 +71,7 @@ def test_a_centre_of_mass_offset_is_found(healthy):
 
 def moving(seed, **imp):
     """20 s at 100 Hz, a new set-point within ±0.5 m every second: almost no steady hover (under 160 samples)."""
-    return excitation_flight(
-        NOMINAL,
-        duration=20.0,
-        rate=100.0,
-        excitation=0.0,
-        box=0.5,
-        setpoint_every=1.0,
-        max_yaw=0.1,
-        noise=NOISE,
-        imperfections=Imperfections(**imp),
-        seed=seed,
-        source=f"moving{seed}",
-    )
+    return hover(seed, box=0.5, setpoint_every=1.0, name="moving", **imp)
 
 
 def flagged(d):
