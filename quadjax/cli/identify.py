@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from typing import Any, Optional
 
 from quadjax.cli.arguments import add_outputs, count, in_range, pairs, positive, time_ranges
 from quadjax.cli.plots import plot_identification
@@ -31,7 +31,7 @@ DESCRIPTION = None  # set in add_arguments: it names the fittable parameters
 def add_arguments(ide: argparse.ArgumentParser) -> None:
     from quadjax.layouts import LAYOUTS
     from quadjax.params import PRESETS
-    from quadjax.sysid.identification import DEFAULT_FIT, FITTABLE, GROUPS, NUISANCE
+    from quadjax.sysid.identification import FITTABLE, GROUPS, NUISANCE
 
     ide.description = (
         "Identify physical parameters from flight logs by multiple shooting through the simulator. "
@@ -56,6 +56,15 @@ def add_arguments(ide: argparse.ArgumentParser) -> None:
         "unit to identify in (default: --motor-unit); rpm or rad_s with PWM logs uses the "
         "measured rotor speeds (rpm.m*) as the commands",
     )
+    _add_model_flags(ide)
+    _add_data_flags(ide)
+    _add_fit_flags(ide)
+
+
+def _add_model_flags(ide: argparse.ArgumentParser) -> None:
+    """What to fit and how the thrust follows the command."""
+    from quadjax.sysid.identification import DEFAULT_FIT
+
     ide.add_argument("--fit", default=",".join(DEFAULT_FIT), help="comma-separated names to fit (default: %(default)s)")
     ide.add_argument(
         "--fix", action="append", default=[], metavar="NAME=VALUE", help="hold a parameter at a value (repeatable)"
@@ -69,6 +78,10 @@ def add_arguments(ide: argparse.ArgumentParser) -> None:
         "hover command and fits thrust_lin in place of C_F); auto: linear where every log's format says "
         "its commands are thrusts (NanoBench), else quadratic (default: %(default)s)",
     )
+
+
+def _add_data_flags(ide: argparse.ArgumentParser) -> None:
+    """The windows, the time ranges and the CSV columns and units."""
     ide.add_argument(
         "--window", type=positive(float), default=0.1, help="multiple-shooting window in s (default: %(default)s)"
     )
@@ -93,6 +106,10 @@ def add_arguments(ide: argparse.ArgumentParser) -> None:
     ide.add_argument(
         "--quat-order", choices=("wxyz", "xyzw"), help=f"CSV quaternion order (default: wxyz{profile_note})"
     )
+
+
+def _add_fit_flags(ide: argparse.ArgumentParser) -> None:
+    """The optimiser, the per-log and dead-reckoning options, the battery, and the outputs."""
     ide.add_argument(
         "--validation-every",
         type=positive(int),
@@ -135,13 +152,8 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # identification is done in float64
-    import jax.numpy as jnp
-
-    import quadjax as qj
     from quadjax.sysid import identification as ident
-    from quadjax.sysid.battery import BATTERY_REFERENCE, battery_scaled
-    from quadjax.sysid.evaluation import load_param_set
-    from quadjax.sysid.logs import LogError, describe_variables, load_log
+    from quadjax.sysid.logs import LogError, describe_variables
 
     fix = pairs(parser, args.fix, "--fix", number=True)
     mapping = pairs(parser, args.map, "--map", number=False)
@@ -149,52 +161,14 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     fit = [f.strip() for f in args.fit.split(",") if f.strip()]
     if fit == list(ident.DEFAULT_FIT):
         fit = ident.DEFAULT_FIT  # the default set gives way to --fix; an explicit --fit must not overlap it
-    unit = args.command_unit or args.motor_unit
     try:
-        logs = []
-        for path in args.logs:
-            kw = dict(command_unit=args.motor_unit, mapping=mapping or None)
-            if path.suffix.lower() == ".csv":
-                kw.update(
-                    time_unit=args.time_unit,
-                    gyro_unit=args.gyro_unit,
-                    acc_unit=args.acc_unit,
-                    quat_order=args.quat_order,
-                )
-            logs.append(load_log(path, **kw))
-        if args.battery:
-            logs = [battery_scaled(log) for log in logs]
-        start_set = load_param_set(args.preset, mass=args.mass, command_unit=unit, flag="--preset")
+        logs = _read_logs(args, mapping)
+        start_set = _start_set(args)
         drag = None
         if args.dead_reckoning:
             logs, drag = dead_reckon(logs, start_set.imu_drag, ranges)
-        start = start_set.params
-        if args.arm_length:
-            start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
-        law = thrust_law("quadratic" if args.battery and args.thrust_law == "auto" else args.thrust_law, logs, start)
-        if law == "linear":
-            hover = hover_command_of(logs)
-            start = qj.params.linear_thrust(start, hover)
-            if fit is ident.DEFAULT_FIT:  # a new tuple loses the default's giving way to --fix: do it here
-                fit = tuple(n for n in fit if n not in fix)
-            fit = tuple(ident.THRUST_LIN if n == "C_F" else n for n in fit)
-            print(f"thrust law: linear in the command (hover at {hover:.0f} from the logs), thrust_lin fitted for C_F")
-        if start_set.delay and ident.DELAY not in fit and ident.DELAY not in fix:
-            fix[ident.DELAY] = start_set.delay  # the command path's delay travels with the vehicle
-        model = qj.Model(layout=args.layout)
-        kw = dict(
-            fix=fix,
-            model=model,
-            dt=args.dt,
-            window=args.window,
-            preroll=args.preroll,
-            time_ranges=ranges or None,
-            validation_every=args.validation_every,
-            optax_steps=args.optax_steps,
-            max_iterations=args.max_iterations,
-            per_log_nuisance=not args.shared_nuisance,
-            progress=not args.quiet,
-        )
+        start, fit = _start_and_fit(args, logs, start_set, fit, fix)
+        kw = _settings(args, fix, ranges)
         consistency = None
         if args.each and len(logs) > 1:
             from quadjax.sysid.consistency import identify_each
@@ -221,22 +195,96 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if consistency is not None:
         print(consistency.summary())
     if args.json:
-        import json
-
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        data = report.to_dict()
-        if consistency is not None:
-            data["consistency"] = consistency.to_dict()
-        if drag is not None:  # evaluate --dead-reckoning reads it back: the vehicle's accelerometer calibration
-            data["dead_reckoning"] = {"drag": drag}
-        if args.battery:  # evaluate asks for --battery with this set: its C_F is per command at the reference
-            data["battery"] = {"reference_v": BATTERY_REFERENCE, "commands": "PWM x vbat / reference_v"}
-        args.json.write_text(json.dumps(data, indent=2))
-        print(f"wrote {args.json}")
+        _write_json(args, report, consistency, drag)
     if args.plot:
         plot_identification(args.plot, report)
         print(f"wrote {args.plot}")
     return 0
+
+
+def _read_logs(args: argparse.Namespace, mapping: dict) -> list:
+    """The logs, in their units and column names, scaled by the battery voltage with ``--battery``."""
+    from quadjax.sysid.battery import battery_scaled
+    from quadjax.sysid.logs import load_log
+
+    logs = []
+    for path in args.logs:
+        kw = dict(command_unit=args.motor_unit, mapping=mapping or None)
+        if path.suffix.lower() == ".csv":
+            kw.update(
+                time_unit=args.time_unit, gyro_unit=args.gyro_unit, acc_unit=args.acc_unit, quat_order=args.quat_order
+            )
+        logs.append(load_log(path, **kw))
+    return [battery_scaled(log) for log in logs] if args.battery else logs
+
+
+def _start_set(args: argparse.Namespace) -> Any:
+    from quadjax.sysid.evaluation import load_param_set
+
+    unit = args.command_unit or args.motor_unit
+    return load_param_set(args.preset, mass=args.mass, command_unit=unit, flag="--preset")
+
+
+def _start_and_fit(args: argparse.Namespace, logs: list, start_set: Any, fit: Any, fix: dict) -> tuple:
+    """The start parameters (arm length, thrust law) and the names to fit with that law; the start set's delay
+    goes into ``fix`` unless fitted (the command path's delay travels with the vehicle)."""
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax.sysid import identification as ident
+
+    start = start_set.params
+    if args.arm_length:
+        start = start.replace(arm_length=jnp.asarray(args.arm_length, jnp.float64))
+    law = thrust_law("quadratic" if args.battery and args.thrust_law == "auto" else args.thrust_law, logs, start)
+    if law == "linear":
+        hover = hover_command_of(logs)
+        start = qj.params.linear_thrust(start, hover)
+        if fit is ident.DEFAULT_FIT:  # a new tuple loses the default's giving way to --fix: do it here
+            fit = tuple(n for n in fit if n not in fix)
+        fit = tuple(ident.THRUST_LIN if n == "C_F" else n for n in fit)
+        print(f"thrust law: linear in the command (hover at {hover:.0f} from the logs), thrust_lin fitted for C_F")
+    if start_set.delay and ident.DELAY not in fit and ident.DELAY not in fix:
+        fix[ident.DELAY] = start_set.delay
+    return start, fit
+
+
+def _settings(args: argparse.Namespace, fix: dict, ranges: list) -> dict:
+    """identify()'s keyword arguments from the flags."""
+    import quadjax as qj
+
+    return dict(
+        fix=fix,
+        model=qj.Model(layout=args.layout),
+        dt=args.dt,
+        window=args.window,
+        preroll=args.preroll,
+        time_ranges=ranges or None,
+        validation_every=args.validation_every,
+        optax_steps=args.optax_steps,
+        max_iterations=args.max_iterations,
+        per_log_nuisance=not args.shared_nuisance,
+        progress=not args.quiet,
+    )
+
+
+def _write_json(args: argparse.Namespace, report: Any, consistency: Any, drag: Optional[dict]) -> None:
+    """The report's JSON, with what evaluate reads back: the accelerometer's drag calibration of
+    ``--dead-reckoning`` and the battery reference of ``--battery`` (evaluate then asks for --battery)."""
+    import json
+
+    from quadjax.sysid.battery import BATTERY_REFERENCE
+
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    data = report.to_dict()
+    if consistency is not None:
+        data["consistency"] = consistency.to_dict()
+    if drag is not None:
+        data["dead_reckoning"] = {"drag": drag}
+    if args.battery:
+        data["battery"] = {"reference_v": BATTERY_REFERENCE, "commands": "PWM x vbat / reference_v"}
+    args.json.write_text(json.dumps(data, indent=2))
+    print(f"wrote {args.json}")
 
 
 def thrust_law(choice: str, logs: list, start: Any) -> str:
