@@ -206,11 +206,7 @@ def fit_once(
     notes = the_plan.notes
     dt = step_of(logs, s.dt)
     windows, log_info, val_mask = cut_windows(logs, the_plan, dt, s)
-    idx = np.arange(windows.num)
-    train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
-    for li, info in enumerate(log_info):
-        info["windows_train"] = int((train.log_index == li).sum())
-        info["windows_validation"] = int((val.log_index == li).sum())
+    train, val = _split(windows, val_mask, log_info)
 
     problem, objective = build_objective(the_plan, train, dt, len(logs), s)
     dtype = the_plan.start.mass.dtype
@@ -232,40 +228,10 @@ def fit_once(
     )
     theta = result.theta
 
-    # Uncertainty and verdicts.
     names, signals = the_plan.names, the_plan.signals
-    r, jac = objective.linearise(theta)
-    unc = covariance(r, jac, train.num, objective.block_sizes(res0), names, notes, poor_correlation=s.poor_correlation)
-    table, verdicts, fitted, nuis = parameter_table(
-        the_plan,
-        problem,
-        theta,
-        unc,
-        nonfinite=[names[i] for i in objective.nonfinite],
-        dt=dt,
-        poor_std=s.poor_std,
-        poor_correlation=s.poor_correlation,
-    )
-    if any(motor_index(x) is not None for x in names) and not ({"gyro", "quat", "yaw"} & set(signals)):
-        if the_plan.model.num_rotors == 4:
-            notes.append(
-                "the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
-                "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
-                "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it"
-            )
-    notes.append(
-        "standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
-        "residuals correlated within each window; the verdict uses the larger"
-    )
-    verdicts["notes"] = notes
-
+    unc, table, verdicts, fitted, nuis = _uncertainty(the_plan, problem, objective, theta, res0, train.num, dt, s)
     # Fit quality on every window (one batch, one more compilation), split afterwards; plots; cross-check.
-    start = the_plan.start
-    all_j = windows_to_jax(windows, dtype)
-    raw_fit = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta, start, all_j).items()}
-    raw_start = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta0, start, all_j).items()}
-    quality = fit_quality(windows.targets, raw_fit, raw_start, val_mask)
-    traces = example_traces(windows, val_mask, raw_fit, raw_start, dt, logs)
+    quality, traces = _quality(problem, theta, theta0, the_plan.start, windows, val_mask, dt, logs)
     try:
         validate_params(fitted)
     except ValueError as e:
@@ -303,6 +269,56 @@ def fit_once(
         equation_error=eq_err,
     )
     return fitted, report
+
+
+def _split(windows: Windows, val_mask: np.ndarray, log_info: list) -> tuple[Windows, Windows]:
+    """The training and the held-out windows; each log's count of both goes into its ``log_info`` entry."""
+    idx = np.arange(windows.num)
+    train, val = windows.take(idx[~val_mask]), windows.take(idx[val_mask])
+    for li, info in enumerate(log_info):
+        info["windows_train"] = int((train.log_index == li).sum())
+        info["windows_validation"] = int((val.log_index == li).sum())
+    return train, val
+
+
+def _uncertainty(the_plan: Plan, problem: Problem, objective, theta, res0, num_train: int, dt: float, s: Settings):
+    """``(covariance, parameter table, verdicts, fitted params, nuisances)`` at the fit's end, the plan's notes
+    completed (what the logs cannot see, how the standard errors are meant)."""
+    names, signals, notes = the_plan.names, the_plan.signals, the_plan.notes
+    r, jac = objective.linearise(theta)
+    unc = covariance(r, jac, num_train, objective.block_sizes(res0), names, notes, poor_correlation=s.poor_correlation)
+    table, verdicts, fitted, nuis = parameter_table(
+        the_plan,
+        problem,
+        theta,
+        unc,
+        nonfinite=[names[i] for i in objective.nonfinite],
+        dt=dt,
+        poor_std=s.poor_std,
+        poor_correlation=s.poor_correlation,
+    )
+    if any(motor_index(x) is not None for x in names) and not ({"gyro", "quat", "yaw"} & set(signals)):
+        if the_plan.model.num_rotors == 4:
+            notes.append(
+                "the logs show no yaw (no gyro, attitude quaternion or yaw angle): the difference between the "
+                "diagonal rotor pairs (M1 + M3 against M2 + M4) acts only on yaw, so that part of the motor "
+                "scales is not seen; log stateEstimate.yaw (or the gyro) to determine it"
+            )
+    notes.append(
+        "standard errors: 'std' from the Gauss-Newton information matrix, 'std_robust' allowing for "
+        "residuals correlated within each window; the verdict uses the larger"
+    )
+    verdicts["notes"] = notes
+    return unc, table, verdicts, fitted, nuis
+
+
+def _quality(problem: Problem, theta, theta0, start: Params, windows: Windows, val_mask, dt: float, logs) -> tuple:
+    """``(fit quality, example traces)`` of the fit and of its start on every window, split afterwards."""
+    all_j = windows_to_jax(windows, start.mass.dtype)
+    raw_fit = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta, start, all_j).items()}
+    raw_start = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta0, start, all_j).items()}
+    quality = fit_quality(windows.targets, raw_fit, raw_start, val_mask)
+    return quality, example_traces(windows, val_mask, raw_fit, raw_start, dt, logs)
 
 
 def step_of(logs: Sequence[FlightLog], dt: Optional[float]) -> float:
