@@ -264,64 +264,34 @@ def make_windows(
             # an angle taken from the (noisy) acceleration direction is smoothed over 0.05 s or more
             h_angle = np.array([h_fast if how[k] == "logged" else max(h_pos, int(round(0.05 / dt))) for k in ANGLES])
         for lo0, hi0 in ranges:
-            lo, hi = max(lo0, log.time[0]), min(hi0, log.time[-1])
-            if hi <= lo:
-                outside.append(
-                    f"{log.source}: time range [{lo0:g}, {hi0:g}] s is outside the log, which covers "
-                    f"[{log.time[0]:.3f}, {log.time[-1]:.3f}] s"
-                )
+            span = _usable(log, lo0, hi0, (num_steps + pre + lead_steps + 1) * dt, window, (pre + lead_steps) * dt)
+            if isinstance(span, str):
+                (outside if "outside" in span else short).append(span)
                 continue
-            if hi - lo < (num_steps + pre + lead_steps + 1) * dt:
-                short.append(
-                    f"{log.source}: [{lo:.3f}, {hi:.3f}] s is {hi - lo:.3g} s, shorter than one window "
-                    f"of {window:g} s plus the {(pre + lead_steps) * dt:g} s pre-roll"
-                )
-                continue
+            lo, hi = span
             grid = lo + dt * np.arange(int(math.floor((hi - lo) / dt)) + 1)
             held = np.clip(np.searchsorted(log.time, grid, side="right") - 1, 0, log.num_samples - 1)
             cmds, meas = _resampled(log, grid, held, params, signals, euler, use_rotor_speed)
             contact = _contact(meas, cmds, params, dt, min_command, max_specific_force, log.num_rotors, use_rotor_speed)
 
-            for k0 in range(pre + lead_steps, len(grid) - num_steps, num_steps):
-                first = k0 - pre - lead_steps
-                c = cmds[first : k0 + num_steps]
-                if c.mean() < min_command:
-                    dropped += 1
-                    continue
-                if bad is not None and bad[held[first] : held[min(k0 + num_steps, len(grid) - 1)] + 1].any():
-                    dropped_invalid += 1
-                    continue
-                if contact is not None and contact[k0 - lead_steps : k0 + num_steps + 1].any():
-                    dropped_contact += 1
-                    continue
-                kept += 1
-                rows["commands"].append(c)
-                rows["log_index"].append(li)
-                rows["t0"].append(grid[k0])
-                for key, v in _state_at(
-                    meas, grid, k0, h_angle, h_fast, h_pos, cmds if use_rotor_speed else None
-                ).items():
-                    start[key].append(v)
-                if lead_steps:
-                    for key, v in _state_at(
-                        meas, grid, k0 - lead_steps, h_angle, h_fast, h_pos, cmds if use_rotor_speed else None
-                    ).items():
-                        lead_start[key].append(v)
-                for s in signals:
-                    targets[s].append(meas[s][k0 + 1 : k0 + 1 + num_steps])
-        info.append(
-            {
-                "file": log.source,
-                "duration_s": round(log.duration, 6),
-                "samples": log.num_samples,
-                "signals": log.signals,
-                "command_unit": log.command_unit,
-                "windows": kept,
-                "windows_dropped_on_ground": dropped,
-                "windows_dropped_contact": dropped_contact,
-                **({"windows_dropped_invalid": dropped_invalid} if valid is not None else {}),
-            }
-        )
+            n = _cut_range(
+                (rows, start, lead_start, targets),
+                li,
+                grid,
+                held,
+                cmds,
+                meas,
+                contact,
+                bad,
+                (num_steps, pre, lead_steps),
+                min_command,
+                (h_angle, h_fast, h_pos),
+                use_rotor_speed,
+            )
+            kept, dropped, dropped_invalid, dropped_contact = (
+                a + b for a, b in zip((kept, dropped, dropped_invalid, dropped_contact), n)
+            )
+        info.append(_log_info(log, kept, dropped, dropped_contact, dropped_invalid if valid is not None else None))
     if not rows["commands"]:
         _no_window(logs, info, outside + short, window, preroll, min_command, params.command_unit)
     w = Windows(
@@ -333,6 +303,75 @@ def make_windows(
         lead_start={k: np.asarray(v) for k, v in lead_start.items()} if lead_steps else None,
     )
     return w, info
+
+
+def _usable(log: FlightLog, lo0: float, hi0: float, need: float, window: float, preroll: float):
+    """``(lo, hi)``: the part of ``[lo0, hi0]`` inside the log, or why none is usable (a sentence naming
+    "outside" when the range misses the log, else one saying it is shorter than ``need`` seconds)."""
+    lo, hi = max(lo0, log.time[0]), min(hi0, log.time[-1])
+    if hi <= lo:
+        return (
+            f"{log.source}: time range [{lo0:g}, {hi0:g}] s is outside the log, which covers "
+            f"[{log.time[0]:.3f}, {log.time[-1]:.3f}] s"
+        )
+    if hi - lo < need:
+        return (
+            f"{log.source}: [{lo:.3f}, {hi:.3f}] s is {hi - lo:.3g} s, shorter than one window "
+            f"of {window:g} s plus the {preroll:g} s pre-roll"
+        )
+    return lo, hi
+
+
+def _log_info(log: FlightLog, kept: int, dropped: int, contact: int, invalid: Optional[int]) -> dict:
+    """A log's entry of ``make_windows``' info: its file, length, signals and window counts."""
+    return {
+        "file": log.source,
+        "duration_s": round(log.duration, 6),
+        "samples": log.num_samples,
+        "signals": log.signals,
+        "command_unit": log.command_unit,
+        "windows": kept,
+        "windows_dropped_on_ground": dropped,
+        "windows_dropped_contact": contact,
+        **({"windows_dropped_invalid": invalid} if invalid is not None else {}),
+    }
+
+
+def _cut_range(acc, li, grid, held, cmds, meas, contact, bad, steps, min_command, smoothing, use_rotor_speed) -> tuple:
+    """Cut one resampled time range of log ``li`` into windows, appending each kept one's commands, start
+    state (and lead state), and targets to the accumulators ``acc = (rows, start, lead_start, targets)``.
+
+    Returns the counts ``(kept, dropped on the ground, dropped invalid, dropped for a contact)``.
+    """
+    rows, start, lead_start, targets = acc
+    num_steps, pre, lead_steps = steps
+    h_angle, h_fast, h_pos = smoothing
+    rotor = cmds if use_rotor_speed else None
+    kept = dropped = dropped_invalid = dropped_contact = 0
+    for k0 in range(pre + lead_steps, len(grid) - num_steps, num_steps):
+        first = k0 - pre - lead_steps
+        c = cmds[first : k0 + num_steps]
+        if c.mean() < min_command:
+            dropped += 1
+            continue
+        if bad is not None and bad[held[first] : held[min(k0 + num_steps, len(grid) - 1)] + 1].any():
+            dropped_invalid += 1
+            continue
+        if contact is not None and contact[k0 - lead_steps : k0 + num_steps + 1].any():
+            dropped_contact += 1
+            continue
+        kept += 1
+        rows["commands"].append(c)
+        rows["log_index"].append(li)
+        rows["t0"].append(grid[k0])
+        for key, v in _state_at(meas, grid, k0, h_angle, h_fast, h_pos, rotor).items():
+            start[key].append(v)
+        if lead_steps:
+            for key, v in _state_at(meas, grid, k0 - lead_steps, h_angle, h_fast, h_pos, rotor).items():
+                lead_start[key].append(v)
+        for s in targets:
+            targets[s].append(meas[s][k0 + 1 : k0 + 1 + num_steps])
+    return kept, dropped, dropped_invalid, dropped_contact
 
 
 def _resampled(
