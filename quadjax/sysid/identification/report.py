@@ -186,33 +186,9 @@ def parameter_table(
         if motor_index(name) is not None:
             continue  # reported below, all n of them
         if nuisance_of(name):
-            group, axis, log = nuisance_of(name)
-            scale = float(nuisance_scale(start, name))
-            table[name] = {
-                "value": float(nuis[group][0 if log is None else log, axis]),
-                "std": scale * unc.std[i],
-                "std_robust": scale * unc.std_robust[i],
-                "unit": unit_of(name, ""),
-                "start": RPM_MAP_START[axis] if group == "rpm_map" else 0.0,
-            }
-            verdicts[name] = (
-                "rotor-speed sensor law (not a vehicle parameter)"
-                if group == "rpm_map"
-                else "nuisance (not a vehicle parameter)"
-            )
+            table[name], verdicts[name] = _nuisance_row(start, name, nuis, unc.std[i], unc.std_robust[i])
             continue
-        if name == DELAY:
-            v = float(nuis["delay"])
-            sd, sdr, s0, rel = v * unc.std[i], v * unc.std_robust[i], DELAY_START, unc.std_robust[i]
-        else:
-            v = float(get_value(fitted, name))
-            if name == RATIO or FITTABLE[name].positive:
-                sd, sdr = v * unc.std[i], v * unc.std_robust[i]  # delta method from log space
-            else:
-                scale = float(additive_scale(start, name))
-                sd, sdr = scale * unc.std[i], scale * unc.std_robust[i]
-            s0 = float(get_value(start, name))
-            rel = max(sd, sdr) / abs(v) if v else float("inf")
+        v, sd, sdr, s0, rel = _value_and_std(name, fitted, start, nuis, unc.std[i], unc.std_robust[i])
         table[name] = {
             "value": v,
             "std": sd,
@@ -244,6 +220,36 @@ def parameter_table(
             + (f"; to determine it, {what_to_fly(name)}" if what_to_fly(name) else "")
         )
     return table, verdicts, fitted, nuis
+
+
+def _nuisance_row(start: Params, name: str, nuis: dict, std: float, std_robust: float) -> tuple[dict, str]:
+    """A per-flight bias's (or the rotor-speed sensor law's) table row and verdict."""
+    group, axis, log = nuisance_of(name)
+    scale = float(nuisance_scale(start, name))
+    row = {
+        "value": float(nuis[group][0 if log is None else log, axis]),
+        "std": scale * std,
+        "std_robust": scale * std_robust,
+        "unit": unit_of(name, ""),
+        "start": RPM_MAP_START[axis] if group == "rpm_map" else 0.0,
+    }
+    what = "rotor-speed sensor law" if group == "rpm_map" else "nuisance"
+    return row, f"{what} (not a vehicle parameter)"
+
+
+def _value_and_std(name: str, fitted: Params, start: Params, nuis: dict, std: float, std_robust: float) -> tuple:
+    """``(value, std, robust std, start, relative std)`` of a fitted vehicle parameter: the coordinate's
+    standard errors through the delta method from log space (positive ones) or its additive scale."""
+    if name == DELAY:
+        v = float(nuis["delay"])
+        return v, v * std, v * std_robust, DELAY_START, std_robust
+    v = float(get_value(fitted, name))
+    if name == RATIO or FITTABLE[name].positive:
+        sd, sdr = v * std, v * std_robust
+    else:
+        scale = float(additive_scale(start, name))
+        sd, sdr = scale * std, scale * std_robust
+    return v, sd, sdr, float(get_value(start, name)), max(sd, sdr) / abs(v) if v else float("inf")
 
 
 def example_traces(
