@@ -123,31 +123,17 @@ def hover_trim(
     if log.pos is not None and np.ptp(log.pos[:, 2]) > 2 * min_height:  # the log takes off or lands
         airborne &= log.pos[:, 2] > log.pos[:, 2].min() + min_height
     ok = airborne & (np.linalg.norm(vel, axis=1) < max_speed)
-    kind = "hover"
-    u2 = u**2
-    if ok.sum() < 20 * blocks:
-        if airborne.sum() < 20 * blocks:
-            raise LogError(
-                f"{log.source}: only {int(airborne.sum())} airborne samples (at least {min_height} m up, "
-                f"commands above a quarter of the largest) and {int(ok.sum())} of hover (|v| < {max_speed} m/s); "
-                f"need {20 * blocks}: fly 10 s or more"
-            )
-        need = _thrust_needed(log, vel)
-        steady = airborne & (need > 0.5) & (need < 1.5)  # the hardest manoeuvres, where the lag model is weakest
-        if steady.sum() < 20 * blocks:
-            raise LogError(
-                f"{log.source}: {int(airborne.sum())} airborne samples, but only {int(steady.sum())} with a thrust "
-                f"between 0.5 and 1.5 times the weight (from the log's acceleration) and {int(ok.sum())} of hover "
-                f"(|v| < {max_speed} m/s); need {20 * blocks}: fly 10 s or more, or check the acceleration's unit"
-            )
-        u2 = u2 / need[:, None]
-        ok, kind = steady, "flying"
-    u2 = u2[ok]
     halves = lags = block_need = None
-    if kind == "hover":  # the absolute comparison divides by the thrust the hover samples needed (near 1 g)
+    if ok.sum() >= 20 * blocks:
+        kind, u2 = "hover", u[ok] ** 2
+        # the absolute comparison divides by the thrust the hover samples needed (near 1 g)
         block_need = np.array([p.mean() for p in np.array_split(_thrust_needed(log, vel)[ok], blocks)])
-    if kind == "flying":  # the manoeuvres' model error: the steadier half of the samples against the rest,
-        off = np.abs(need[ok] - 1.0) + np.linalg.norm(vel[ok], axis=1)  # and the motor lag, which they feel
+    else:
+        kind = "flying"
+        ok, need = _flying(log, vel, airborne, ok, blocks, min_height, max_speed)
+        u2 = u[ok] ** 2 / need[ok, None]
+        # the manoeuvres' model error: the steadier half of the samples against the rest, and the motor lag
+        off = np.abs(need[ok] - 1.0) + np.linalg.norm(vel[ok], axis=1)
         calm = off <= np.median(off)
         halves = np.stack([u2[calm].mean(axis=0), u2[~calm].mean(axis=0)])
         lags = np.stack(
@@ -253,7 +239,7 @@ def diagnose(
                 f"{t.source}: too little steady hover; its trim is from all {t.samples} airborne samples, each "
                 f"command² scaled to the thrust 1 g needs (the standard errors include the manoeuvres' scatter)"
             )
-    change, block_change, ratio, block_ratio = _changes(tf, tr, absolute)
+    change, block_change = _changes(tf, tr, absolute)[:2]
     std_flight = block_change.std(axis=0, ddof=1) / math.sqrt(blocks)
     for alt in (tf.halves, tf.lags):  # a trim from manoeuvres: widen by how much its steadier and its busier
         if alt is not None:  # half differ, and by what half or twice the motor lag would change
@@ -281,12 +267,30 @@ def diagnose(
         )
     sigma = np.sqrt(std_flight**2 + spread**2)
     names = POSITIONS_X if lay.name == "x" and n == 4 else {}
+    motors = _motor_rows(change, sigma, std_flight, spread, threshold, names, len(tr), absolute)
+    if absolute:
+        relative = _changes(tf, tr, False)[0]
+        for m, c in zip(motors, relative):
+            m["change_relative"] = float(c)  # against the median rotor, as without the collective thrust
+    com = _com_reading(tf, tr, lay, arm_length, names, threshold, blocks, motors if absolute else None)
+    return Diagnosis(
+        motors,
+        com,
+        [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist(), "trim": t.kind} for t in tr],
+        {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist(), "trim": tf.kind},
+        notes,
+        absolute,
+    )
+
+
+def _motor_rows(change, sigma, std_flight, spread, threshold: float, names: dict, refs: int, absolute: bool) -> list:
+    """Each rotor's entry of :attr:`Diagnosis.motors`: its change, standard deviations and verdict."""
     motors = []
-    order = np.argsort(change)
-    for i in range(n):
+    weakest = int(np.argmin(change))
+    for i in range(len(change)):
         sig = abs(change[i]) > threshold * sigma[i]
         if not sig:
-            verdict = "within the healthy spread" if len(tr) >= 2 else "no change beyond this flight's noise"
+            verdict = "within the healthy spread" if refs >= 2 else "no change beyond this flight's noise"
         elif change[i] < 0:
             verdict = "weaker, outside the healthy spread: damaged propeller or motor?"
         elif absolute:
@@ -296,7 +300,7 @@ def diagnose(
                 "stronger than the median rotor, outside the healthy spread (the scales are relative: "
                 "others may have weakened)"
             )
-        if sig and i == order[0] and change[i] < 0:
+        if sig and i == weakest and change[i] < 0:
             verdict += " (the weakest)"
         motors.append(
             {
@@ -310,11 +314,13 @@ def diagnose(
                 "verdict": verdict,
             }
         )
-    if absolute:
-        relative = _changes(tf, tr, False)[0]
-        for m, c in zip(motors, relative):
-            m["change_relative"] = float(c)  # against the median rotor, as without the collective thrust
-    # Centre-of-mass shift if the motors are unchanged: thrust shares w_i ∝ 1/r_i (free of the common factor).
+    return motors
+
+
+def _com_reading(tf: Trim, tr: list, lay, arm_length: float, names: dict, threshold: float, blocks: int, motors):
+    """The centre-of-mass shift that explains the trim with the motors unchanged (thrust shares ``w_i ∝ 1/r_i``,
+    free of the common factor), its yaw balance and their healthy spreads; with absolute changes (``motors``
+    given) whether the shift alone explains the trim (:func:`_shift_explains`)."""
     ratio, block_ratio = _changes(tf, tr, False)[2:]
     xy = np.asarray(lay.xy, float) * arm_length
     spin = np.asarray(lay.spin, float)
@@ -326,6 +332,7 @@ def diagnose(
     (cx, cy), yaw_bal = com_of(ratio)
     blocks_c = np.array([com_of(b)[0] for b in block_ratio])
     std_c = float(np.sqrt(np.sum(blocks_c.std(axis=0, ddof=1) ** 2) / blocks))
+    yaw_healthy = 0.0
     if len(tr) >= 2:
         ref_c, ref_yaw = [], []
         for k, t in enumerate(tr):
@@ -336,10 +343,7 @@ def diagnose(
         scale = (len(tr) - 1) / len(tr)
         std_c = float(math.sqrt(std_c**2 + np.mean(np.sum(np.square(ref_c), axis=1)) * scale))
         yaw_healthy = float(math.sqrt(np.mean(np.square(ref_yaw)) * scale))
-    else:
-        yaw_healthy = 0.0
     dist = float(math.hypot(cx, cy))
-    towards = _direction(cx, cy, xy, names) if dist > 0 else "nowhere"
     if abs(yaw_bal) > threshold * max(yaw_healthy, 1e-12) and len(tr) >= 2:
         note = (
             "hover alone cannot tell a centre-of-mass shift from per-motor changes; here the yaw balance is "
@@ -356,24 +360,17 @@ def diagnose(
         "y": float(cy),
         "std": std_c,
         "distance": dist,
-        "towards": towards,
+        "towards": _direction(cx, cy, xy, names) if dist > 0 else "nowhere",
         "significant": bool(dist > threshold * std_c),
         "yaw_balance": yaw_bal,
         "yaw_balance_healthy": yaw_healthy,
         "note": note,
     }
-    if absolute and len(tr) >= 2:
+    if motors is not None and len(tr) >= 2:
         yaw_blocks = np.array([com_of(b)[1] for b in block_ratio])
         yaw_sigma = math.sqrt(yaw_blocks.var(ddof=1) / blocks + yaw_healthy**2)
         _shift_explains(com, motors, tf, tr, threshold, yaw_sigma, blocks)
-    return Diagnosis(
-        motors,
-        com,
-        [{"file": t.source, "samples": t.samples, "scale": t.scale.tolist(), "trim": t.kind} for t in tr],
-        {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist(), "trim": tf.kind},
-        notes,
-        absolute,
-    )
+    return com
 
 
 def _shift_explains(com: dict, motors: list, tf: Trim, tr: Sequence[Trim], threshold: float, yaw_sigma, blocks) -> None:
@@ -405,6 +402,27 @@ def _shift_explains(com: dict, motors: list, tf: Trim, tr: Sequence[Trim], thres
             if m["significant"]:
                 m["significant"] = False
                 m["verdict"] = "the centre-of-mass shift's pattern, not damage (see the centre of mass)"
+
+
+def _flying(log: FlightLog, vel, airborne, hover, blocks: int, min_height: float, max_speed: float) -> tuple:
+    """``(samples, thrust needed)`` for a trim from manoeuvres: the airborne samples whose thrust is 0.5-1.5 times
+    the weight (the hardest manoeuvres, where the lag model is weakest, left out), or a LogError saying why there
+    are not ``20 * blocks`` of them."""
+    few = f"and {int(hover.sum())} of hover (|v| < {max_speed} m/s); need {20 * blocks}: fly 10 s or more"
+    if airborne.sum() < 20 * blocks:
+        raise LogError(
+            f"{log.source}: only {int(airborne.sum())} airborne samples (at least {min_height} m up, "
+            f"commands above a quarter of the largest) {few}"
+        )
+    need = _thrust_needed(log, vel)
+    steady = airborne & (need > 0.5) & (need < 1.5)
+    if steady.sum() < 20 * blocks:
+        raise LogError(
+            f"{log.source}: {int(airborne.sum())} airborne samples, but only {int(steady.sum())} with a thrust "
+            f"between 0.5 and 1.5 times the weight (from the log's acceleration) {few}, or check the "
+            f"acceleration's unit"
+        )
+    return steady, need
 
 
 def _thrust_needed(log: FlightLog, vel: np.ndarray) -> np.ndarray:
