@@ -114,8 +114,19 @@ def identify_each(
             {
                 "file": log.source,
                 "params": {
-                    n: {"value": p["value"], "std_robust": p["std_robust"], "verdict": rep.identifiability.get(n, "")}
-                    for n, p in rep.params.items()
+                    **{
+                        n: {
+                            "value": p["value"],
+                            "std_robust": p["std_robust"],
+                            "verdict": rep.identifiability.get(n, ""),
+                        }
+                        for n, p in rep.params.items()
+                    },
+                    **{  # a moment the fit held at its start or bound on a constraint, with the verdict that made it so
+                        n: {"value": p["value"], "std_robust": None, "verdict": rep.identifiability.get(n) or p["why"]}
+                        for n, p in rep.fixed.items()
+                        if str(p.get("why", "")).startswith((f"{n} held at", f"{n} fixed at"))
+                    },
                 },
                 "gyro_rmse_validation": rep.fit["validation"].get("gyro", {}).get("rmse"),
             }
@@ -145,6 +156,8 @@ def identify_each(
                 values.append(None)
                 if got is not None:
                     bad[p["file"]] = verdict
+                elif rep is not None and rep.fixed.get(n, {}).get("why"):  # held or bound by that log's fit
+                    bad[p["file"]] = verdict or rep.fixed[n]["why"]
         vals = np.asarray([v for v in values if v is not None], float)
         mean = float(vals.mean()) if vals.size else None
         std = float(vals.std(ddof=1)) if vals.size > 1 else None
@@ -188,6 +201,9 @@ def _median_rel_std(per_log: list, name: str) -> float:
     rel = [
         p["params"][name]["std_robust"] / abs(p["params"][name]["value"])
         for p in per_log
-        if "params" in p and name in p["params"] and p["params"][name]["value"]
+        if "params" in p
+        and name in p["params"]
+        and p["params"][name]["value"]
+        and p["params"][name]["std_robust"] is not None  # a moment that log's fit held has no standard error
     ]
     return float(np.median(rel)) if rel else float("nan")

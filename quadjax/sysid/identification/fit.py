@@ -153,6 +153,7 @@ def identify(
     fix = dict(fix or {})
     bound: list[str] = []
     start = params
+    earlier: dict = {}  # what the fit that freed a bound or held name found about it: its cross-check and notes
     for _ in range(6):  # each pass can bind one more parameter, and the last refits with it bound
         fitted, report = fit_once(logs, start, fit, fix, settings)
         binding = binding_inertia(fitted, fit, fix, report) or binding_sign(fitted, fit, fix)
@@ -160,6 +161,11 @@ def identify(
         if binding is None and held is None:
             break
         name, value, why = binding or held
+        earlier[name] = (
+            report.identifiability.get(name),
+            report.equation_error.get(name),
+            [n for n in report.identifiability.get("notes", []) if n.startswith(f"{name}: ")],
+        )
         fix[name] = value
         # The refit starts where the fit ended, on the boundary; after a run-off, from the start again.
         start = set_value(fitted if held is None else params, name, value)
@@ -169,7 +175,14 @@ def identify(
         name = why.split(" ", 1)[0]
         if name in report.fixed:
             report.fixed[name]["why"] = why
-    report.identifiability["notes"] = [*bound, *report.identifiability.get("notes", [])]
+    carried = []
+    for name, (verdict, cross_check, notes) in earlier.items():  # the final report still says why a name was held
+        if verdict is not None and name not in report.identifiability:
+            report.identifiability[name] = verdict
+        if cross_check is not None and name not in report.equation_error:
+            report.equation_error[name] = cross_check
+        carried += [n for n in notes if n not in report.identifiability.get("notes", [])]
+    report.identifiability["notes"] = [*bound, *carried, *report.identifiability.get("notes", [])]
     return fitted, report
 
 
