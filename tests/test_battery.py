@@ -2,7 +2,6 @@
 battery (a synthetic flight whose thrust per command falls with the voltage squared, and the NanoBench hovers)."""
 
 import json
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -10,8 +9,6 @@ import pytest
 
 from quadjax.sysid import logs as L
 from quadjax.sysid.battery import BATTERY_REFERENCE, battery_scaled, hover_duty_and_voltage
-
-NANOBENCH = Path(__file__).resolve().parents[2] / "shared" / "data" / "nanobench-cf21-vicon"
 
 
 def _log(**kw) -> L.FlightLog:
@@ -87,11 +84,13 @@ def test_evaluate_asks_every_identified_set_for_the_scaling_it_was_fitted_with()
     check_battery([raw, ParamSet("preset", p, source="preset crazyflie21")], False)
 
 
-@pytest.mark.skipif(not NANOBENCH.is_dir(), reason=f"real data not present: {NANOBENCH}")
-def test_nanobench_hover_commands_are_duty_cycles_of_the_battery():
+def test_nanobench_hover_commands_are_duty_cycles_of_the_battery(shared_data):
     """Across the ten flights' hovers the duty rises as the battery drops, and duty × vbat stays far closer to
     constant: the logged commands are PWM duty cycles, which is what --battery assumes."""
-    rows = np.array([hover_duty_and_voltage(L.load_log(p)) for p in sorted(NANOBENCH.glob("*.csv"))])
+    rows = np.array(
+        [hover_duty_and_voltage(L.load_log(p)) for p in sorted((shared_data / "nanobench-cf21-vicon").glob("*.csv"))]
+    )
+    assert len(rows) == 10
     duty, vbat, product = rows.T
     rel = lambda a: a.std() / a.mean()  # noqa: E731
     assert vbat.max() / vbat.min() > 1.15  # 3.05 .. 3.68 V

@@ -125,7 +125,7 @@ def identify_each(
                     **{  # a moment the fit held at its start or bound on a constraint, with the verdict that made it so
                         n: {"value": p["value"], "std_robust": None, "verdict": rep.identifiability.get(n) or p["why"]}
                         for n, p in rep.fixed.items()
-                        if str(p.get("why", "")).startswith((f"{n} held at", f"{n} fixed at"))
+                        if p.get("by_fit")
                     },
                 },
                 "gyro_rmse_validation": rep.fit["validation"].get("gyro", {}).get("rmse"),
@@ -156,7 +156,7 @@ def identify_each(
                 values.append(None)
                 if got is not None:
                     bad[p["file"]] = verdict
-                elif rep is not None and rep.fixed.get(n, {}).get("why"):  # held or bound by that log's fit
+                elif rep is not None and rep.fixed.get(n, {}).get("by_fit"):  # held or bound by that log's fit
                     bad[p["file"]] = verdict or rep.fixed[n]["why"]
         vals = np.asarray([v for v in values if v is not None], float)
         mean = float(vals.mean()) if vals.size else None

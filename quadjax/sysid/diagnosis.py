@@ -247,7 +247,7 @@ def diagnose(
             std_flight = np.sqrt(std_flight**2 + (0.5 * (a - b)) ** 2)
     # Healthy spread: each reference against the others' mean, the same statistic.
     if len(tr) >= 2:
-        ref_changes = [_changes(t, [o for j, o in enumerate(tr) if j != k], absolute)[0] for k, t in enumerate(tr)]
+        ref_changes = [_changes(t, others, absolute)[0] for t, others in _each_against_the_others(tr)]
         # A reference against the mean of the other K - 1 varies by sigma^2 K / (K - 1): undo the factor. Pooled
         # over the rotors: from two or three flights one rotor's own spread is too uncertain to judge by.
         spread = np.full(n, math.sqrt(np.mean(np.square(ref_changes)) * (len(tr) - 1) / len(tr)))
@@ -268,11 +268,13 @@ def diagnose(
     sigma = np.sqrt(std_flight**2 + spread**2)
     names = POSITIONS_X if lay.name == "x" and n == 4 else {}
     motors = _motor_rows(change, sigma, std_flight, spread, threshold, names, len(tr), absolute)
+    relative = _changes(tf, tr, False)
     if absolute:
-        relative = _changes(tf, tr, False)[0]
-        for m, c in zip(motors, relative):
+        for m, c in zip(motors, relative[0]):
             m["change_relative"] = float(c)  # against the median rotor, as without the collective thrust
-    com = _com_reading(tf, tr, lay, arm_length, names, threshold, blocks, motors if absolute else None)
+    com = _com_reading(relative[2:], tr, lay, arm_length, names, threshold, blocks)
+    if absolute and len(tr) >= 2:
+        _shift_explains(com, motors, (change, block_change), tr, threshold, blocks)
     return Diagnosis(
         motors,
         com,
@@ -317,11 +319,11 @@ def _motor_rows(change, sigma, std_flight, spread, threshold: float, names: dict
     return motors
 
 
-def _com_reading(tf: Trim, tr: list, lay, arm_length: float, names: dict, threshold: float, blocks: int, motors):
+def _com_reading(ratios: tuple, tr: list, lay, arm_length: float, names: dict, threshold: float, blocks: int):
     """The centre-of-mass shift that explains the trim with the motors unchanged (thrust shares ``w_i ∝ 1/r_i``,
-    free of the common factor), its yaw balance and their healthy spreads; with absolute changes (``motors``
-    given) whether the shift alone explains the trim (:func:`_shift_explains`)."""
-    ratio, block_ratio = _changes(tf, tr, False)[2:]
+    free of the common factor; ``ratios`` the relative ratio and block ratios), its yaw balance and their healthy
+    spreads (``yaw_sigma`` with the flight's blocks, for :func:`_shift_explains`)."""
+    ratio, block_ratio = ratios
     xy = np.asarray(lay.xy, float) * arm_length
     spin = np.asarray(lay.spin, float)
 
@@ -334,12 +336,7 @@ def _com_reading(tf: Trim, tr: list, lay, arm_length: float, names: dict, thresh
     std_c = float(np.sqrt(np.sum(blocks_c.std(axis=0, ddof=1) ** 2) / blocks))
     yaw_healthy = 0.0
     if len(tr) >= 2:
-        ref_c, ref_yaw = [], []
-        for k, t in enumerate(tr):
-            others = np.mean([o.mean_u2 / np.mean(o.mean_u2) for j, o in enumerate(tr) if j != k], axis=0)
-            c, y = com_of(others / (t.mean_u2 / np.mean(t.mean_u2)))
-            ref_c.append(c)
-            ref_yaw.append(y)
+        ref_c, ref_yaw = zip(*(com_of(_changes(t, others, False)[2]) for t, others in _each_against_the_others(tr)))
         scale = (len(tr) - 1) / len(tr)
         std_c = float(math.sqrt(std_c**2 + np.mean(np.sum(np.square(ref_c), axis=1)) * scale))
         yaw_healthy = float(math.sqrt(np.mean(np.square(ref_yaw)) * scale))
@@ -366,29 +363,27 @@ def _com_reading(tf: Trim, tr: list, lay, arm_length: float, names: dict, thresh
         "yaw_balance_healthy": yaw_healthy,
         "note": note,
     }
-    if motors is not None and len(tr) >= 2:
+    if len(tr) >= 2:
         yaw_blocks = np.array([com_of(b)[1] for b in block_ratio])
-        yaw_sigma = math.sqrt(yaw_blocks.var(ddof=1) / blocks + yaw_healthy**2)
-        _shift_explains(com, motors, tf, tr, threshold, yaw_sigma, blocks)
+        com["yaw_sigma"] = math.sqrt(yaw_blocks.var(ddof=1) / blocks + yaw_healthy**2)
     return com
 
 
-def _shift_explains(com: dict, motors: list, tf: Trim, tr: Sequence[Trim], threshold: float, yaw_sigma, blocks) -> None:
+def _shift_explains(com: dict, motors: list, absolute: tuple, tr: Sequence[Trim], threshold: float, blocks) -> None:
     """With absolute changes: does a centre-of-mass shift alone explain the trim? It moves thrust between the
     rotors but keeps their sum (the weight: ``mean(1 / r_i) = 1`` with ``r_i`` the absolute ratios, the thrust
     shares near 1/4) and the yaw balance. Where both stay within ``threshold`` standard deviations (the flight's
     blocks and the references' spread) and the shift is significant, the rotors' changes are its pattern, not
     damage: none is flagged, and ``com`` says so (``collective``, ``collective_std``, ``explains_trim``)."""
-    _, _, ratio, block_ratio = _changes(tf, tr, True)
+    ratio, block_ratio = absolute[0] + 1.0, absolute[1] + 1.0  # the absolute changes are ratio - 1
     coll = float(np.mean(1.0 / ratio) - 1.0)
-    ref = []
-    for k, t in enumerate(tr):
-        r = _changes(t, [o for j, o in enumerate(tr) if j != k], True)[2]
-        ref.append(float(np.mean(1.0 / r) - 1.0))
+    ref = [float(np.mean(1.0 / _changes(t, others, True)[2]) - 1.0) for t, others in _each_against_the_others(tr)]
     spread = np.mean(np.square(ref)) * (len(tr) - 1) / len(tr)
     sigma = math.sqrt(np.var(np.mean(1.0 / block_ratio, axis=1) - 1.0, ddof=1) / blocks + spread)
     explains = bool(
-        com["significant"] and abs(coll) <= threshold * sigma and abs(com["yaw_balance"]) <= threshold * yaw_sigma
+        com["significant"]
+        and abs(coll) <= threshold * sigma
+        and abs(com["yaw_balance"]) <= threshold * com["yaw_sigma"]
     )
     com.update(collective=coll, collective_std=sigma, explains_trim=explains)
     if explains:
@@ -433,6 +428,11 @@ def _thrust_needed(log: FlightLog, vel: np.ndarray) -> np.ndarray:
         return np.linalg.norm(log.accel, axis=1) / g
     acc = log.acc_world if log.acc_world is not None else np.gradient(vel, log.time, axis=0)
     return np.linalg.norm(acc + np.array([0.0, 0.0, g]), axis=1) / g
+
+
+def _each_against_the_others(tr: Sequence[Trim]) -> list[tuple[Trim, list]]:
+    """``(reference, the other references)`` for each reference: the healthy spread's leave-one-out pairs."""
+    return [(t, [o for j, o in enumerate(tr) if j != k]) for k, t in enumerate(tr)]
 
 
 def _changes(tf: Trim, tr: Sequence[Trim], absolute: bool) -> tuple:

@@ -174,7 +174,7 @@ def identify(
     for why in bound:
         name = why.split(" ", 1)[0]
         if name in report.fixed:
-            report.fixed[name]["why"] = why
+            report.fixed[name].update(why=why, by_fit=True)  # held or bound by the fit, not by the request
     carried = []
     for name, (verdict, cross_check, notes) in earlier.items():  # the final report still says why a name was held
         if verdict is not None and name not in report.identifiability:
