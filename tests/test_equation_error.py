@@ -46,7 +46,8 @@ def test_pure_figure8_replica_gives_a_wide_bracket_and_identify_says_so():
         progress=False,
         max_iterations=10,
     )
-    assert set(rep.equation_error) == {"Ixx", "Iyy", "C_M/Izz"}
+    assert set(rep.equation_error) == {"Ixx", "Iyy", "C_M/Izz", "Ixx (band)", "Iyy (band)"}
+    assert rep.equation_error["Iyy (band)"]["band"] == EE.BAND
     assert any("Iyy: the equation-error regressions disagree" in n for n in rep.identifiability["notes"])
     assert "equation error Iyy:" in rep.summary() and "(output error:" in rep.summary()
 
@@ -103,3 +104,58 @@ def test_torque_response_is_one_for_the_true_set_and_shows_a_moment_the_set_lack
         EE.torque_response(log, plant, segment=20.0)
     with pytest.raises(ValueError, match="segment = -1"):
         EE.torque_response(log, plant, segment=-1.0)
+
+
+def test_band_estimate_recovers_the_inertia_and_the_delay_of_a_synthetic_flight():
+    """The band-limited regression with the plant's lag and the log's commands 30 ms ahead of what the rotors
+    got: the 30 ms delay is the one picked, and Ixx, Iyy come within 3 % (gyro noise, 10 s at 500 Hz)."""
+    log = excitation_flight(TRUE, duration=10.0, controller_params=NOMINAL, seed=1)
+    shift = 15  # samples at 500 Hz: the logged commands lead the applied ones by 30 ms
+    ahead = log.replace(commands=np.concatenate([log.commands[shift:], np.repeat(log.commands[-1:], shift, 0)]))
+    lag = float(TRUE.tau_up)
+    est = EE.band_estimate(ahead, TRUE, delays=(0.0, 0.02, 0.03, 0.04), lags=(lag,))
+    for name, want in (("Ixx", float(TRUE.inertia[0])), ("Iyy", float(TRUE.inertia[1]))):
+        e = est[name]
+        assert e["delay"] == 0.03 and e["lag"] == lag, name
+        assert abs(e["value"] / want - 1) < 0.03 and e["correlation"] > 0.95, (name, e)
+        assert e["bracket"][0] <= e["value"] <= e["bracket"][1] and 0 < e["std"] < 0.03 * want
+        assert e["band"] == EE.BAND and e["unit"] == "kg m^2"
+    # The default lags: the one that leaves the gain flat is the plant's (0.05 s), interpolated within 5 ms.
+    est = EE.band_estimate(log, TRUE)
+    for name, want in (("Ixx", float(TRUE.inertia[0])), ("Iyy", float(TRUE.inertia[1]))):
+        e = est[name]
+        assert abs(e["lag"] - lag) < 0.005 and e["delay"] == 0.0, (name, e)
+        assert abs(e["value"] / want - 1) < 0.03, (name, e)  # measured: 1.58e-5 / 1.27e-5 against 1.60 / 1.26
+        assert abs(e["halves"][1] / e["halves"][0] - 1) < 0.05
+    with pytest.raises(ValueError, match="expected 0 < low < high"):
+        EE.band_estimate(log, TRUE, band=(8.0, 1.5))
+    with pytest.raises(ValueError, match="below the Nyquist"):
+        EE.band_estimate(log, TRUE, band=(1.5, 300.0))
+    with pytest.raises(ValueError, match="at least one value each"):
+        EE.band_estimate(log, TRUE, delays=())
+
+
+def test_band_estimate_gives_one_inertia_on_the_three_nanobench_figure8s(shared_data):
+    """Each NanoBench figure-8 alone (``--battery``, the quadratic law carrying the weight at the flight's hover
+    command): Ixx and Iyy in 1–3e-5 kg m² and within 35 % of each other across slow, medium and fast, the
+    commands' torque explaining at least 70 % of the band's angular acceleration, and the lag that leaves the
+    gain flat under 30 ms (measured: 2.26–2.92e-5, a spread of 29 %; correlations 0.87–0.90; lags 0–22 ms)."""
+    from quadjax.cli.identify import hover_command_of
+    from quadjax.params import preset, pwm_params
+    from quadjax.sysid.battery import battery_scaled
+
+    folder = shared_data / "nanobench-cf21-vicon"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    values = []
+    for speed in ("slow", "medium", "fast"):
+        log = battery_scaled(qj.sysid.load_log(folder / f"B3_figure8_{speed}_rep1.csv"))
+        start = pwm_params(preset("crazyflie21")).replace(arm_length=np.float64(0.046))
+        f_h = float(start.mass * start.gravity) / 4
+        params = start.replace(thrust_coef=np.float64(f_h / hover_command_of([log]) ** 2))
+        est = EE.band_estimate(log, params)
+        for name in ("Ixx", "Iyy"):
+            assert 1.0e-5 < est[name]["value"] < 3.0e-5, (speed, name, est[name])
+            assert est[name]["correlation"] ** 2 > 0.7 and est[name]["lag"] < 0.03, (speed, name, est[name])
+            values.append(est[name]["value"])
+    assert max(values) / min(values) < 1.35, values

@@ -38,6 +38,11 @@ from quadjax.params import RAD_S_PER_UNIT, Params, hover_command, with_terms_of
 from quadjax.sysid.logs import FlightLog, interp_quat, ranges_of
 
 __all__ = [
+    "BAND",
+    "BAND_DELAYS",
+    "BAND_LAGS",
+    "BAND_SPLIT",
+    "band_estimate",
     "estimate",
     "rotor_speeds",
     "savgol_kernel",
@@ -194,6 +199,209 @@ def estimate(
             "unit": units[name],
         }
     return out
+
+
+#: Hz: the band :func:`band_estimate` regresses in (above the aerodynamic moments, below the streams' misalignment).
+BAND = (1.5, 8.0)
+
+#: s: the command delays :func:`band_estimate` tries (the pair of delay and lag that explains the most is kept).
+BAND_DELAYS = tuple(0.01 * k for k in range(9))
+
+#: s: the motor time constants :func:`band_estimate` tries; the estimate interpolates between them.
+BAND_LAGS = tuple(0.02 * k for k in range(6))
+
+#: Hz: where :func:`band_estimate` splits its band to see which lag leaves the gain flat.
+BAND_SPLIT = 4.0
+
+
+def band_estimate(
+    logs: FlightLog | Sequence[FlightLog],
+    params: Params,
+    *,
+    model: Optional[Model] = None,
+    dt: Optional[float] = None,
+    band: tuple[float, float] = BAND,
+    delays: Sequence[float] = BAND_DELAYS,
+    lags: Sequence[float] = BAND_LAGS,
+    time_ranges: Optional[Sequence[tuple]] = None,
+    min_command: Optional[float] = None,
+) -> dict:
+    """Roll and pitch inertia from the band where the commands' torque drives the body: equation error in ``band``.
+
+    The estimate for closed-loop flights whose streams come from different clocks (motion-capture flights that
+    log the motors and the IMU in separate blocks sent over the radio). Euler's equation per axis,
+    ``I ω̇ − (I ω) × ω = τ(commands) + V · v_body``, with the rotor torque from the commands through the set's
+    thrust law behind a first-order motor lag and a delay, a rotor-drag moment with the body velocity
+    ``v_body`` where the log has velocity and attitude (its coefficients fitted alongside), and both sides
+    band-passed with the same zero-phase Butterworth filter (:func:`scipy.signal.sosfiltfilt`, order 2). Below
+    the band the moments the model lacks and the controller's integral hold dominate; above it the motor and
+    gyro streams no longer line up.
+
+    Over the band a lag and a delay explain the data almost equally well (the correlation moves by a few
+    hundredths), but only the right lag leaves the gain flat: a lag the model lacks makes the inertia from the
+    upper half of the band (above :data:`BAND_SPLIT`) larger than from the lower half, one it has too much of
+    smaller. So for each lag in ``lags`` the delay is the one in ``delays`` that correlates best, and the lag is
+    where the two halves' inertias agree (interpolated between the grid's lags; the end of the grid when they
+    never cross). On the NanoBench flights that is no lag and a 40 ms delay, and the inertia comes out the same
+    on every trajectory; on ARPL's micro-SD logs a lag near 60 ms, the authors' 70 ms (``docs/nanobench.md``).
+
+    Returns ``{"Ixx": e, "Iyy": e}`` with ``e = {"value", "bracket": (low, high), "std", "correlation",
+    "samples", "delay", "band", "unit"}``: ``value`` regresses the torque on the angular acceleration (its noise
+    is the smaller, the gyro being clean in the band), ``bracket`` the two regression directions, ``std`` the
+    value's standard error over the band's independent samples (``2 × bandwidth × seconds``), ``delay`` and
+    ``lag`` the command delay and motor time constant (s), ``halves`` the inertias of the lower and upper half
+    of the band at that lag.
+
+    Raises:
+      ValueError: a band that is not ``0 < low < high`` below the Nyquist frequency, no delays or lags, or no flying
+        stretch of a log with a gyro at least four times the band's lowest period long.
+    """
+
+    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    model = Model() if model is None else model
+    lo, hi = (float(b) for b in band)
+    if not (0 < lo < hi):
+        raise ValueError(f"band = {band!r} Hz: expected 0 < low < high")
+    if not len(delays) or not len(lags):
+        raise ValueError("band_estimate: delays and lags need at least one value each (s)")
+    if min(lags) < 0 or min(delays) < 0:
+        raise ValueError(f"band_estimate: lags {tuple(lags)!r} and delays {tuple(delays)!r} s: expected >= 0")
+    hover = float(np.max(np.asarray(hover_command(params, model.layout.num_rotors))))
+    thr = 0.25 * hover if min_command is None else min_command
+    split = min(max(BAND_SPLIT, lo * 1.5), hi / 1.5)
+    bands = ((lo, hi), (lo, split), (split, hi))
+    grid = []  # per lag: (delay, full-band fits, lower-half fits, upper-half fits)
+    for lag in sorted(float(x) for x in lags):
+        lagged = params.replace(tau_up=jnp.full_like(params.tau_up, lag), tau_down=jnp.full_like(params.tau_down, lag))
+        m = model.replace(motor_lag=lag > 0)
+        best = None
+        for delay, rows in zip(delays, _band_rows(logs, m, lagged, dt, delays, time_ranges, thr, bands)):
+            if rows is None:
+                continue
+            fits = [{name: _band_fit(*parts) for name, parts in r.items()} for r in rows]
+            score = sum(f["correlation"] ** 2 for f in fits[0].values())
+            if best is None or score > best[0]:
+                best = (score, float(delay), fits)
+        if best is not None:
+            grid.append((lag, best[1], *best[2]))
+    if not grid:
+        raise ValueError(
+            f"band_estimate: no flying stretch of at least {4.0 / lo:g} s in a log with a gyro (commands above "
+            f"{thr:.4g} {params.command_unit}); the band starts at {lo:g} Hz"
+        )
+    return _flat_gain(grid, (lo, hi))
+
+
+def _flat_gain(grid: list, band: tuple) -> dict:
+    """The estimate at the lag where the lower and upper halves of the band give the same inertia (both axes'
+    log ratios averaged), interpolated linearly between the two grid lags around it."""
+
+    def tilt(row):  # mean log(upper / lower) of the two axes; nan where a half has no positive inertia
+        r = [row[4][n]["value"] / row[3][n]["value"] for n in ("Ixx", "Iyy")]
+        return float(np.mean(np.log(r))) if all(x > 0 and math.isfinite(x) for x in r) else float("nan")
+
+    tilts = [tilt(row) for row in grid]
+    pick, w = 0, 0.0  # grid index and weight towards the next one
+    for k in range(len(grid) - 1):
+        a, b = tilts[k], tilts[k + 1]
+        if math.isfinite(a) and math.isfinite(b) and a >= 0 >= b and a != b:
+            pick, w = k, a / (a - b)
+            break
+    else:
+        finite = [k for k, t in enumerate(tilts) if math.isfinite(t)]
+        pick = min(finite, key=lambda k: abs(tilts[k])) if finite else 0
+    near = grid[pick] if w <= 0.5 or pick + 1 >= len(grid) else grid[pick + 1]
+    nxt = grid[min(pick + 1, len(grid) - 1)]
+    out = {}
+    for name in ("Ixx", "Iyy"):
+        f0, f1 = grid[pick][2][name], nxt[2][name]
+        mix = lambda x0, x1: (1 - w) * x0 + w * x1  # noqa: E731
+        out[name] = {
+            **near[2][name],
+            "value": mix(f0["value"], f1["value"]),
+            "bracket": tuple(mix(a, b) for a, b in zip(f0["bracket"], f1["bracket"])),
+            "std": mix(f0["std"], f1["std"]),
+            "correlation": mix(f0["correlation"], f1["correlation"]),
+            "delay": near[1],
+            "lag": mix(grid[pick][0], nxt[0]),
+            "halves": (
+                mix(grid[pick][3][name]["value"], nxt[3][name]["value"]),
+                mix(grid[pick][4][name]["value"], nxt[4][name]["value"]),
+            ),
+            "band": band,
+            "unit": "kg m^2",
+        }
+    return out
+
+
+def _band_rows(logs, model, params, dt, delays, time_ranges, thr, bands):
+    """Per delay, per band, per axis: band-passed angular acceleration, torque (with the gyroscopic term of the
+    set's inertia) and body velocity of every flying stretch; None where no stretch is long enough. The rotor
+    torque is computed once and delayed by shifting it in time (the model is time-invariant)."""
+    from scipy import signal
+
+    lo = min(b[0] for b in bands)
+    ixx, iyy, izz = (float(v) for v in np.asarray(params.inertia))
+    out = [[{"Ixx": [], "Iyy": []} for _ in bands] for _ in delays]
+    seconds = [0.0 for _ in bands]
+    for _, log, step, grid, cmds, w, rotor in _segments(logs, model, params, dt, 0.0, time_ranges, False):
+        if max(b[1] for b in bands) >= 0.5 / step:
+            raise ValueError(f"band = {bands[0]!r} Hz: the high edge must be below the Nyquist {0.5 / step:g} Hz")
+        edge = int(round(1.0 / (lo * step)))  # one lowest period at each end, where the filters ring
+        torque = _rotor_torque(model, params, rotor, w, step)
+        has_vel = log.vel is not None and log.quat is not None
+        if has_vel:
+            v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
+            v = np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, log.time, log.quat)), v))[:, :2]
+        wdot = np.gradient(w, step, axis=0)
+        sos = [signal.butter(2, band, btype="band", fs=1.0 / step, output="sos") for band in bands]
+        runs = [(a, b) for a, b in _runs(cmds.min(axis=1) >= thr) if b - a >= 4 * edge]
+        for k, sk in enumerate(sos):
+            for a, b in runs:
+                wf, wd = (_band_pass(sk, x[a:b], edge) for x in (w, wdot))
+                p, q, r = wf.T
+                vf = _band_pass(sk, v[a:b], edge) if has_vel else np.zeros((len(wf), 0))
+                seconds[k] += len(wf) * step
+                for j, delay in enumerate(delays):
+                    tau = np.stack([np.interp(grid - delay, grid, torque[:, i]) for i in range(2)], axis=-1)
+                    tf = _band_pass(sk, tau[a:b], edge)
+                    out[j][k]["Ixx"].append((wd[:, 0], tf[:, 0] + (iyy - izz) * q * r, vf))
+                    out[j][k]["Iyy"].append((wd[:, 1], tf[:, 1] + (izz - ixx) * p * r, vf))
+    return [
+        None
+        if not o[0]["Ixx"]
+        else [
+            {name: (parts, max(3.0, 2.0 * (band[1] - band[0]) * sec)) for name, parts in ob.items()}
+            for ob, band, sec in zip(o, bands, seconds)
+        ]
+        for o in out
+    ]
+
+
+def _band_pass(sos: np.ndarray, x: np.ndarray, edge: int) -> np.ndarray:
+    """``x`` filtered forwards and backwards (zero phase) along time, ``edge`` samples dropped at each end."""
+    from scipy import signal
+
+    return signal.sosfiltfilt(sos, x, axis=0)[edge:-edge]
+
+
+def _band_fit(parts: list, n_eff: float) -> dict:
+    """``torque = I · ω̇ − V · v`` by least squares both ways (the velocity moment taken out first)."""
+    x = np.concatenate([p[0] for p in parts])  # angular acceleration
+    y = np.concatenate([p[1] for p in parts])  # rotor torque
+    widths = {p[2].shape[1] for p in parts}
+    if widths != {0}:
+        v = np.concatenate([p[2] if p[2].shape[1] else np.zeros((len(p[0]), 2)) for p in parts])
+        proj = lambda z: z - v @ np.linalg.lstsq(v, z, rcond=None)[0]  # noqa: E731
+        x, y = proj(x), proj(y)
+    sxx, syy, sxy = float(x @ x), float(y @ y), float(x @ y)
+    if not (sxx > 0 and syy > 0 and sxy != 0):
+        nan = float("nan")
+        return {"value": nan, "bracket": (nan, nan), "std": nan, "correlation": nan, "samples": int(x.size)}
+    corr = sxy / math.sqrt(sxx * syy)
+    a, b = sxy / sxx, syy / sxy
+    std = abs(a) * math.sqrt(max(0.0, 1.0 - corr * corr) / (corr * corr * max(1.0, n_eff - 3.0)))
+    return {"value": a, "bracket": tuple(sorted((a, b))), "std": std, "correlation": corr, "samples": int(x.size)}
 
 
 def torque_response(

@@ -183,7 +183,42 @@ def identify(
             report.equation_error[name] = cross_check
         carried += [n for n in notes if n not in report.identifiability.get("notes", [])]
     report.identifiability["notes"] = [*bound, *carried, *report.identifiability.get("notes", [])]
+    _band_check(logs, fitted, settings, report)
     return fitted, report
+
+
+#: How far the fitted roll or pitch inertia may be from the band estimate before the report says so.
+BAND_DISAGREES = 1.5
+
+
+def _band_check(logs: Sequence[FlightLog], fitted: Params, settings: "Settings", report: IdentificationReport) -> None:
+    """The band-limited equation error of the roll and pitch inertia (:func:`quadjax.sysid.equation_error.
+    band_estimate`, with the fitted thrust law) as ``"Ixx (band)"``, ``"Iyy (band)"`` beside the other
+    cross-checks, and a note where the fitted moment is more than :data:`BAND_DISAGREES` times off it."""
+    from quadjax.sysid.equation_error import band_estimate
+
+    if not any(log.gyro is not None for log in logs):
+        return
+    try:
+        out = band_estimate(logs, fitted, model=settings.model, dt=settings.dt, time_ranges=settings.time_ranges)
+    except ValueError:
+        return  # too short for the band: the other cross-checks stand
+    notes = report.identifiability.setdefault("notes", [])
+    for name, e in out.items():
+        if not math.isfinite(e["value"]) or e["value"] <= 0:
+            continue
+        report.equation_error[f"{name} (band)"] = e
+        got = float(get_value(fitted, name))
+        ratio = got / e["value"]
+        if ratio > BAND_DISAGREES or ratio < 1 / BAND_DISAGREES:
+            lo, hi = e["band"]
+            notes.append(
+                f"{name}: the fit gives {got:.3g} kg m^2, {ratio:.2g} times the {lo:g}-{hi:g} Hz band's "
+                f"{e['value']:.3g} ± {e['std']:.2g} (correlation {e['correlation']:.2f}, commands {1e3 * e['delay']:.0f} "
+                f"ms late); where the motor and IMU streams are logged apart (motion capture over the radio) the "
+                f"band's is the inertia to report (--fix {name}={e['value']:.3g} holds it), while the fit's may "
+                f"still predict better: it absorbs what the model lacks"
+            )
 
 
 @dataclasses.dataclass(frozen=True)

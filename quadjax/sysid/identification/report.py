@@ -71,7 +71,10 @@ class IdentificationReport:
         ``measured``, ``fitted``, ``start`` (k, L, 3) -- for plots.
       equation_error: the equation-error cross-check
         (:func:`quadjax.sysid.equation_error.estimate` with the fitted thrust law,
-        lag and delay): name -> {"value", "bracket", "correlation", "samples", "unit"}.
+        lag and delay): name -> {"value", "bracket", "correlation", "samples", "unit"};
+        and ``"Ixx (band)"``, ``"Iyy (band)"``: the band-limited estimate
+        (:func:`quadjax.sysid.equation_error.band_estimate`, with ``"std"``, ``"delay"``,
+        ``"lag"`` and ``"band"`` too).
       vehicle: every field of the fitted :class:`Params`
         (:func:`quadjax.params.params_to_dict`): what ``quadjax evaluate
         --params FILE.json`` simulates.
@@ -120,7 +123,8 @@ class IdentificationReport:
         for note in self.identifiability.get("notes", []):
             lines.append(f"note: {note}")
         for name, e in self.equation_error.items():
-            fitted = self.params.get(name, self.fixed.get(name, {})).get("value")
+            base = name.split(" ", 1)[0]  # "Ixx (band)": the band-limited estimate of Ixx
+            fitted = self.params.get(base, self.fixed.get(base, {})).get("value")
             vs = f" (output error: {fitted:.4g})" if fitted is not None else ""
             lines.append(
                 f"equation error {name}: {e['value']:.4g} {e['unit']}, the two regression directions "
