@@ -24,6 +24,7 @@ nav:
       - "Motion-capture flights (NanoBench)": nanobench.md
       - "Which flight to fly": design.md
       - "Which propeller is damaged": diagnose.md
+      - "What the uncertainty means for a flight": uncertainty.md
   - Trajectory optimisation: trajopt.md
   - Reinforcement learning: rl.md
   - Performance and benchmarks: performance.md

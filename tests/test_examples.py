@@ -64,3 +64,14 @@ def test_diagnose_propeller_synthetic(tmp_path):
     assert min(weak.motors, key=lambda m: m["change"])["motor"] == 3 and weak.motors[2]["significant"]
     assert out["CoM 3 mm towards M3"].com_shift["towards"] == "towards M3 (back-left)"
     assert len(list(tmp_path.glob("diagnose_*.png"))) == 2
+
+
+def test_uncertainty_flight_example(tmp_path):
+    """The drawn sets land around the identified vehicle: millimetres after a 1 s open-loop doublet, most in z
+    (C_F), none in x (the doublet rolls about x)."""
+    out = load("uncertainty_flight").main(["--samples", "64", "--plot", str(tmp_path / "u.png")])
+    s = out["summary"]
+    assert out["names"] == ("C_F", "Ixx", "Iyy", "tau") and out["accepted"] == 1.0
+    assert 0.5e-3 < s["distance_m"]["p50"] < s["distance_m"]["p95"] < 0.05  # measured 3.9 / 12 mm with 512
+    assert s["std_m"][2] > 5 * s["std_m"][1] > 0 and s["std_m"][0] < 1e-9
+    assert (tmp_path / "u.png").stat().st_size > 10_000

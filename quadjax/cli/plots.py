@@ -11,6 +11,7 @@ import numpy as np
 __all__ = [
     "plot_design",
     "plot_diagnosis",
+    "plot_dispersion",
     "plot_evaluation",
     "plot_fleet",
     "plot_identification",
@@ -77,6 +78,32 @@ def plot_fleet(
     ax2.set_title(f"all {pos.shape[0]} vehicles")
     ax2.legend()
     ax2.grid(True, which="both", alpha=0.3)
+    fig.suptitle(title)
+    save_figure(fig, path, dpi=110)
+
+
+def plot_dispersion(path: Path, t: np.ndarray, pos: np.ndarray, title: str = "") -> None:
+    """Where sets drawn from an identification end against the identified vehicle (``pos[0]``): their final
+    positions relative to its, seen from above and from the side, and the distance from its path over time
+    (percentiles of the drawn sets)."""
+    plt = pyplot()
+    rel = pos[1:] - pos[:1]  # (n, T, 3) from the identified vehicle's path
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.5))
+    for ax, (i, j), name in zip(axes[:2], [(0, 1), (0, 2)], ("from above", "from the side")):
+        ax.scatter(1e3 * rel[:, -1, i], 1e3 * rel[:, -1, j], s=6, alpha=0.6)
+        ax.scatter([0.0], [0.0], s=60, marker="*", color="r", label="identified vehicle")
+        ax.set_xlabel(f"{'xyz'[i]} [mm]"), ax.set_ylabel(f"{'xyz'[j]} [mm]")
+        ax.set_title(f"final positions, {name}")
+        ax.axis("equal")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right")
+    dist = np.linalg.norm(rel, axis=-1)
+    for q, style in [(50, "-"), (95, "--"), (100, ":")]:
+        axes[2].plot(t, 1e3 * np.nanpercentile(dist, q, axis=0), style, label=f"{q}th percentile" if q < 100 else "max")
+    axes[2].set_xlabel("time [s]"), axes[2].set_ylabel("distance from the identified vehicle [mm]")
+    axes[2].set_title(f"{rel.shape[0]} drawn sets")
+    axes[2].legend()
+    axes[2].grid(True, alpha=0.3)
     fig.suptitle(title)
     save_figure(fig, path, dpi=110)
 

@@ -9,8 +9,9 @@ import time
 
 import numpy as np
 
+from quadjax.cli import simulate_samples
 from quadjax.cli.arguments import add_outputs, floats, in_range, positive
-from quadjax.cli.plots import plot_fleet
+from quadjax.cli.plots import plot_dispersion, plot_fleet
 
 __all__ = ["HELP", "add_arguments", "run", "simulate_command"]
 
@@ -90,9 +91,11 @@ def add_arguments(sim: argparse.ArgumentParser) -> None:
         help="closed loop: the run fails (exit 1) when the median final distance to the set-point is larger, "
         "m (default: %(default)s)",
     )
+    simulate_samples.add_arguments(sim)
     add_outputs(
         sim,
         out="write the trajectories to this NPZ file",
+        json="with --samples: write where the drawn sets end (the dispersion summary) to this JSON file",
         plot="save a plot of the trajectories to this image file",
     )
 
@@ -102,6 +105,12 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         setpoint = floats(args.controller_setpoint, 3, "--controller-setpoint")
     except argparse.ArgumentTypeError as e:
         parser.error(str(e))
+    if args.samples and args.params is None:
+        parser.error("--samples draws from an identified estimate: give it with --params ID.json")
+    if args.json and not args.samples:
+        parser.error("--json writes the dispersion of --samples; without --samples there is none")
+    if args.commands and args.open_loop:
+        parser.error("--commands flies a solution open loop already; leave out --open-loop")
     return simulate_command(args, setpoint)
 
 
@@ -117,6 +126,9 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
 
     import quadjax as qj
 
+    solution = simulate_samples.load_solution(args) if args.commands else None
+    if args.samples:
+        args.num = args.samples + 1  # the identified vehicle first, then the drawn sets
     num_steps = _checked_steps(args)
     dtype = jnp.float64 if args.x64 else jnp.float32
     # The default contact's stable RK4 step (3.3 ms), rounded down to whole milliseconds.
@@ -126,10 +138,13 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
             f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
             f"--dt <= {max_dt:g} s to integrate stably"
         )
-    model, nominal, params, states, pos0 = _fleet(args, qj, setpoint, dtype)
+    model, nominal, params, states, pos0 = _fleet(args, qj, setpoint, dtype, solution)
     sp = np.asarray(setpoint)
     target = qj.setpoint(pos=setpoint, dtype=dtype)
-    run = jax.jit(_runner(args, qj, model, nominal, target, num_steps, dtype))
+    if solution is not None:
+        run = jax.jit(simulate_samples.solution_runner(qj, model, solution, dtype))
+    else:
+        run = jax.jit(_runner(args, qj, model, nominal, target, num_steps, dtype))
     ndev = len(jax.devices())
     if ndev > 1 and args.num % ndev == 0:
         mesh = qj.vehicle_mesh()
@@ -148,9 +163,10 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     err = np.linalg.norm(pos - sp, axis=-1)
     t = args.dt * args.record_every * np.arange(1, pos.shape[1] + 1)
     n, final = args.num, err[:, -1]
+    flown = "open loop" if args.open_loop else ("the solution's commands" if solution is not None else "cascaded PID")
     print(
-        f"quadjax simulate: {n} x {args.preset} ({model.layout.name} layout, {model.formulation}, {args.integrator}, "
-        f"dt={args.dt:g} s, {num_steps} steps, {'open loop' if args.open_loop else 'cascaded PID'})"
+        f"quadjax simulate: {n} x {args.params or args.preset} ({model.layout.name} layout, {model.formulation}, "
+        f"{args.integrator}, dt={args.dt:g} s, {num_steps} steps, {flown})"
     )
     print(
         f"  compile {compile_s:.2f} s, run {run_s:.3f} s: {n * num_steps / run_s / 1e6:.2f} M vehicle-steps/s "
@@ -161,7 +177,11 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         f"final mean {final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f}"
     )
     print(f"  within 5 cm at the end: {np.mean(final < 0.05) * 100:.1f} %; any NaN: {bool(np.isnan(pos).any())}")
-    failure = _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype)
+    if args.samples:  # crashes of drawn sets are the answer, not a failure of the run
+        simulate_samples.report(args, traj, sp)
+        failure = None
+    else:
+        failure = _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype, solution is not None)
     print(
         f"  rotor commands: min {np.asarray(cmds).min():.0f}, max {np.asarray(cmds).max():.0f} {nominal.command_unit} "
         f"(limits {float(nominal.u_min):.0f}..{float(nominal.u_max):.0f})"
@@ -200,9 +220,10 @@ def _checked_steps(args: argparse.Namespace) -> int:
     return num_steps
 
 
-def _fleet(args: argparse.Namespace, qj, setpoint: tuple[float, float, float], dtype):
-    """The model, the nominal vehicle, the fleet's jittered parameters and its initial states around the
-    set-point (and their positions)."""
+def _fleet(args: argparse.Namespace, qj, setpoint: tuple[float, float, float], dtype, solution=None):
+    """The model, the nominal vehicle (the preset or ``--params``), the fleet's parameters (jittered, or with
+    ``--samples`` drawn from the identification) and its initial states (around the set-point, one shared
+    start with ``--samples``, the solution's first state with ``--commands``) and their positions."""
     import jax
     import jax.numpy as jnp
 
@@ -214,7 +235,7 @@ def _fleet(args: argparse.Namespace, qj, setpoint: tuple[float, float, float], d
         drag=not args.no_drag,
         ground=True if args.ground else None,
     )
-    nominal = qj.preset(args.preset, dtype=dtype)
+    nominal = simulate_samples.nominal_vehicle(args, qj, dtype)
     n = args.num
     rng = np.random.default_rng(args.seed)
 
@@ -228,8 +249,32 @@ def _fleet(args: argparse.Namespace, qj, setpoint: tuple[float, float, float], d
         moment_coef=jitter(params.moment_coef[0]),
         inertia=jnp.asarray(jitter(np.asarray(nominal.inertia), (3,))),
     )
+    if args.samples or solution is not None:
+        one = (
+            simulate_samples.solution_state(qj, model, nominal, solution, dtype)
+            if solution is not None
+            else _starts(args, qj, model, nominal, setpoint, 1, rng, dtype)[0]
+        )
+        one = jax.tree_util.tree_map(lambda a: a[0] if a.ndim and solution is None else a, one)
+        if args.samples:
+            params, states = simulate_samples.fleet(args, qj, model, nominal, one, dtype)
+        else:
+            states = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), one)
+        qj.validate_params(params)
+        model = qj.specialize(model, params)
+        return model, nominal, params, states, np.asarray(states.pos)
     qj.validate_params(params)
     model = qj.specialize(model, params)  # the presets' zero thrust terms / off-diagonal drag: cheaper paths
+
+    states, pos0 = _starts(args, qj, model, params, setpoint, n, rng, dtype)
+    return model, nominal, params, states, pos0
+
+
+def _starts(args: argparse.Namespace, qj, model, params, setpoint, n: int, rng, dtype) -> tuple:
+    """``n`` initial states around the set-point (``--spread``, ``--tilt``), rotors at each vehicle's hover, and
+    their positions; ``params`` batched over ``n`` or a single vehicle."""
+    import jax
+    import jax.numpy as jnp
 
     sp = np.asarray(setpoint)
     pos0 = sp + args.spread * rng.uniform(-1, 1, (n, 3))
@@ -239,10 +284,12 @@ def _fleet(args: argparse.Namespace, qj, setpoint: tuple[float, float, float], d
             f"{int((pos0[:, 2] < 0).sum())} vehicle(s) below the ground; raise the set-point or lower --spread"
         )
     euler0 = np.radians(args.tilt) * rng.uniform(-1, 1, (n, 3))
-    states = jax.vmap(lambda p, e, prm: qj.initial_state(model, prm, pos=p, euler=e, dtype=dtype))(
-        jnp.asarray(pos0, dtype), jnp.asarray(euler0, dtype), params
-    )
-    return model, nominal, params, states, pos0
+    batched = np.ndim(params.mass) > 0
+    states = jax.vmap(
+        lambda p, e, prm: qj.initial_state(model, prm, pos=p, euler=e, dtype=dtype),
+        in_axes=(0, 0, 0 if batched else None),
+    )(jnp.asarray(pos0, dtype), jnp.asarray(euler0, dtype), params)
+    return states, pos0
 
 
 def _runner(args: argparse.Namespace, qj, model, nominal, target, num_steps: int, dtype):
@@ -306,7 +353,10 @@ def _write(args: argparse.Namespace, qj, model, params, t, pos, err, sp, traj, c
             **{f"params_{k}": np.asarray(getattr(params, k)) for k in qj.params.FIELD_SHAPES},
         )
         print(f"  wrote {args.out}")
-    if args.plot:
+    if args.plot and args.samples:
+        plot_dispersion(args.plot, t, pos, title=f"{args.samples} sets drawn from {args.params}")
+        print(f"  wrote {args.plot}")
+    elif args.plot:
         plot_fleet(
             args.plot,
             t,
@@ -337,7 +387,7 @@ def _available_memory() -> int | None:
     return None
 
 
-def _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype) -> str | None:
+def _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype, open_loop=False) -> str | None:
     """A sentence saying what went wrong with a fleet run (None when nothing did): a state that is not
     finite (when, how many vehicles, the likely cause) or, in closed loop, a fleet that did not reach
     the set-point within ``--tolerance``."""
@@ -352,7 +402,7 @@ def _fleet_failure(args, qj, model, nominal, target, sp, traj, err, t, dtype) ->
             f"the simulation diverged: {int(bad.any(axis=1).sum())} of {err.shape[0]} vehicles have a state "
             f"that is not finite, the first at t = {t[first]:.4g} s; {cause}"
         )
-    if args.open_loop:
+    if args.open_loop or open_loop:
         return None
     median = float(np.median(err[:, -1]))
     if median > args.tolerance:

@@ -3,7 +3,8 @@
 Read a log (:func:`load_log`), fit parameters to it (:func:`identify`, each
 log alone and together with :func:`identify_each`), judge parameter sets on
 flights (:func:`evaluate`), compute a flight that determines what a log could
-not (:func:`design`), find a damaged propeller (:func:`diagnose`), and make
+not (:func:`design`), find a damaged propeller (:func:`diagnose`), draw parameter
+sets from an identified estimate to fly its uncertainty (:func:`parameter_samples`), and make
 synthetic flights with the imperfections of real vehicles
 (:func:`replica`, :func:`excitation_flight`).
 
@@ -13,7 +14,7 @@ report), :mod:`~quadjax.sysid.least_squares` (weighted Gauss-Newton /
 Levenberg-Marquardt and covariances), :mod:`~quadjax.sysid.equation_error`
 (the regression cross-check), :mod:`~quadjax.sysid.consistency`,
 :mod:`~quadjax.sysid.evaluation`, :mod:`~quadjax.sysid.experiment_design`,
-:mod:`~quadjax.sysid.diagnosis`, :mod:`~quadjax.sysid.synthetic`.
+:mod:`~quadjax.sysid.diagnosis`, :mod:`~quadjax.sysid.sampling`, :mod:`~quadjax.sysid.synthetic`.
 """
 
 from quadjax.sysid import (
@@ -25,6 +26,7 @@ from quadjax.sysid import (
     identification,
     least_squares,
     logs,
+    sampling,
     synthetic,
 )
 from quadjax.sysid.consistency import ConsistencyReport, identify_each
@@ -33,6 +35,7 @@ from quadjax.sysid.evaluation import EvaluationReport, ParamSet, evaluate, load_
 from quadjax.sysid.experiment_design import Design, Limits, design
 from quadjax.sysid.identification import DEFAULT_FIT, FITTABLE, IdentificationReport, identify
 from quadjax.sysid.logs import FlightLog, LogError, LogWarning, describe_variables, from_channels, load_log
+from quadjax.sysid.sampling import Draw, parameter_samples
 from quadjax.sysid.synthetic import Imperfections, SensorNoise, excitation_flight, replica
 
 __all__ = [
@@ -41,6 +44,7 @@ __all__ = [
     "ConsistencyReport",
     "Design",
     "Diagnosis",
+    "Draw",
     "EvaluationReport",
     "FlightLog",
     "IdentificationReport",
@@ -68,6 +72,8 @@ __all__ = [
     "load_log",
     "load_param_set",
     "logs",
+    "parameter_samples",
     "replica",
+    "sampling",
     "synthetic",
 ]
