@@ -7,6 +7,7 @@ except rotor commands, whose unit is ``params.command_unit``.
 
 from quadjax import (
     control,
+    distributed,
     dynamics,
     integrators,
     layouts,
@@ -74,6 +75,7 @@ __all__ = [
     "compiler_options",
     "cascaded_pid",
     "control",
+    "distributed",
     "dynamics",
     "sysid",
     "trajopt",

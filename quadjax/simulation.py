@@ -626,5 +626,16 @@ def shard_vehicles(tree: Any, mesh: jax.sharding.Mesh, axis: str | None = None) 
     :func:`vehicle_mesh`. :func:`simulate` and any
     ``jit(vmap(...))`` then run each device on its own share of the fleet;
     results equal the unsharded run.
+
+    Across processes (after :func:`quadjax.distributed.initialize`, the mesh over every process's devices),
+    each process passes the same whole fleet and keeps only the vehicles of its own devices
+    (:func:`jax.make_array_from_callback`); :func:`quadjax.distributed.local_part` reads them back.
     """
-    return _shard_leading_axis(jax.tree.map(jnp.asarray, tree), mesh, axis, jax.device_put)
+    if not mesh.is_multi_process:
+        return _shard_leading_axis(jax.tree.map(jnp.asarray, tree), mesh, axis, jax.device_put)
+
+    def place(x, sharding):
+        host = np.asarray(x)
+        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+    return _shard_leading_axis(tree, mesh, axis, place)

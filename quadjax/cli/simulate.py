@@ -79,6 +79,20 @@ def add_arguments(sim: argparse.ArgumentParser) -> None:
         "on a multi-core CPU, one per core is fastest (default: %(default)s)",
     )
     sim.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="one process of a multi-process run (one per host): process 0's address, the same on every "
+        "process; with --num-processes and --process-id. Every process builds the same fleet (--seed) and "
+        "flies its share of it on its own devices",
+    )
+    sim.add_argument("--num-processes", type=positive(int), help="with --coordinator: how many processes")
+    sim.add_argument("--process-id", type=int, help="with --coordinator: this process's id, 0 .. N-1")
+    sim.add_argument(
+        "--distributed",
+        action="store_true",
+        help="a multi-process run whose coordinator, size and id JAX reads from the launcher (SLURM's srun, Open MPI)",
+    )
+    sim.add_argument(
         "--record-every",
         type=positive(int),
         default=10,
@@ -111,6 +125,15 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         parser.error("--json writes the dispersion of --samples; without --samples there is none")
     if args.commands and args.open_loop:
         parser.error("--commands flies a solution open loop already; leave out --open-loop")
+    joined = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
+    if any(joined) and not all(joined):
+        parser.error("--coordinator, --num-processes and --process-id go together (or --distributed alone)")
+    if args.samples and (any(joined) or args.distributed):
+        parser.error("--samples runs in one process (the drawn sets are compared with vehicle 0 there)")
+    if all(joined) and args.distributed:
+        parser.error("--distributed reads the coordinator from the launcher; leave out --coordinator")
+    if all(joined) and not 0 <= args.process_id < args.num_processes:
+        parser.error(f"--process-id {args.process_id}: expected 0 .. {args.num_processes - 1}")
     return simulate_command(args, setpoint)
 
 
@@ -125,6 +148,9 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     import jax.numpy as jnp
 
     import quadjax as qj
+
+    if args.coordinator or args.distributed:  # before the first computation
+        qj.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
 
     solution = simulate_samples.load_solution(args) if args.commands else None
     if args.samples:
@@ -146,6 +172,11 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     else:
         run = jax.jit(_runner(args, qj, model, nominal, target, num_steps, dtype))
     ndev = len(jax.devices())
+    if jax.process_count() > 1 and args.num % ndev:
+        raise SystemExit(
+            f"quadjax simulate: --num {args.num} vehicles cannot be split evenly over the {ndev} devices of the "
+            f"{jax.process_count()} processes; use a multiple of {ndev}"
+        )
     if ndev > 1 and args.num % ndev == 0:
         mesh = qj.vehicle_mesh()
         params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
@@ -159,10 +190,12 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     run_s = time.perf_counter() - t0
 
     traj = qj.to_quaternion_state(traj)
+    if jax.process_count() > 1:  # the whole fleet's final distances here; the trajectories where they lie
+        traj, cmds, params, pos0 = _this_process(args, qj, jnp, traj, cmds, params, pos0, setpoint, dtype)
     pos = np.asarray(traj.pos)  # (n, T, 3)
     err = np.linalg.norm(pos - sp, axis=-1)
     t = args.dt * args.record_every * np.arange(1, pos.shape[1] + 1)
-    n, final = args.num, err[:, -1]
+    n, final = len(pos), err[:, -1]
     flown = "open loop" if args.open_loop else ("the solution's commands" if solution is not None else "cascaded PID")
     print(
         f"quadjax simulate: {n} x {args.params or args.preset} ({model.layout.name} layout, {model.formulation}, "
@@ -193,6 +226,25 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
     return 0
 
 
+def _this_process(args, qj, jnp, traj, cmds, params, pos0, setpoint, dtype) -> tuple:
+    """A multi-process run: print the whole fleet's final distances (gathered), and return this process's
+    vehicles (trajectories, commands, parameters and starts, numpy), which it reports on and writes."""
+    import jax
+
+    final = qj.distributed.gather(jnp.linalg.norm(traj.pos[:, -1] - jnp.asarray(setpoint, dtype), axis=-1))
+    index, (traj, cmds, params) = qj.distributed.local_part((traj, cmds, params))
+    pid, count = jax.process_index(), jax.process_count()
+    if pid == 0:
+        print(
+            f"quadjax simulate: {len(final)} vehicles over {count} processes: final distance to the set-point mean "
+            f"{final.mean():.4f}, median {np.median(final):.4f}, max {final.max():.4f} m; within 5 cm "
+            f"{np.mean(final < 0.05) * 100:.1f} %"
+        )
+    print(f"process {pid} of {count}: vehicles {index.min()}..{index.max()} (reported below)")
+    args.vehicle_index = index
+    return traj, cmds, params, np.asarray(pos0)[index]
+
+
 def _checked_steps(args: argparse.Namespace) -> int:
     """The number of steps to simulate (a whole number of recorded samples), after checking that the
     request can run: at least one recorded sample, vehicles that divide over the devices, memory."""
@@ -208,7 +260,10 @@ def _checked_steps(args: argparse.Namespace) -> int:
             f"quadjax simulate: --num {args.num} vehicles cannot be split evenly over --devices {args.devices}; "
             f"use a multiple of {args.devices}"
         )
-    need = _trajectory_bytes(args.num, num_steps // args.record_every, 8 if args.x64 else 4)
+    import jax
+
+    # In a multi-process run each process records only its own share of the fleet.
+    need = _trajectory_bytes(args.num, num_steps // args.record_every, 8 if args.x64 else 4) // jax.process_count()
     have = _available_memory()
     if have is not None and need > 0.8 * have:
         fits = int(args.num * 0.8 * have / need)
@@ -339,9 +394,18 @@ def _runner(args: argparse.Namespace, qj, model, nominal, target, num_steps: int
 def _write(args: argparse.Namespace, qj, model, params, t, pos, err, sp, traj, cmds) -> None:
     """``--out`` (the trajectories, commands and per-vehicle parameters as NPZ) and ``--plot``."""
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
+        out = args.out
+        extra = {}
+        index = getattr(args, "vehicle_index", None)
+        if index is not None:  # a multi-process run: each process writes its own vehicles, with their indices
+            import jax
+
+            out = out.with_name(f"{out.stem}.p{jax.process_index()}of{jax.process_count()}{out.suffix}")
+            extra["vehicle_index"] = index
+        out.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(
-            args.out,
+            out,
+            **extra,
             t=t,
             pos=pos,
             vel=np.asarray(traj.vel),
@@ -352,7 +416,7 @@ def _write(args: argparse.Namespace, qj, model, params, t, pos, err, sp, traj, c
             setpoint=sp,
             **{f"params_{k}": np.asarray(getattr(params, k)) for k in qj.params.FIELD_SHAPES},
         )
-        print(f"  wrote {args.out}")
+        print(f"  wrote {out}")
     if args.plot and args.samples:
         plot_dispersion(args.plot, t, pos, title=f"{args.samples} sets drawn from {args.params}")
         print(f"  wrote {args.plot}")
