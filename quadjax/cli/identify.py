@@ -126,6 +126,13 @@ def _add_fit_flags(ide: argparse.ArgumentParser) -> None:
         help="Levenberg-Marquardt iterations (default: %(default)s)",
     )
     ide.add_argument(
+        "--select",
+        metavar="TERMS",
+        help="comma-separated terms to try beyond --fit (names or groups: velocity_moment, rate_damping, delay, "
+        "com, ...): each is kept only if it lowers the held-out windows' error by 2 %% or more, chosen "
+        "greedily; the report says what was tried and kept (one fit per try)",
+    )
+    ide.add_argument(
         "--each",
         action="store_true",
         help="also fit every log alone and print the spread across logs (the honest uncertainty)",
@@ -170,7 +177,12 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         start, fit = _start_and_fit(args, logs, start_set, fit, fix)
         kw = _settings(args, fix, ranges)
         consistency = None
-        if args.each and len(logs) > 1:
+        if args.select and args.each:
+            raise ValueError("--select and --each: select the terms first, then run --each with --fit of the kept ones")
+        if args.select:
+            candidates = [c.strip() for c in args.select.split(",") if c.strip()]
+            fitted, report = ident.select_terms(logs, start, fit, candidates, **kw)
+        elif args.each and len(logs) > 1:
             from quadjax.sysid.consistency import identify_each
 
             fitted, consistency = identify_each(logs, start, fit, **kw)

@@ -75,6 +75,8 @@ class IdentificationReport:
         and ``"Ixx (band)"``, ``"Iyy (band)"``: the band-limited estimate
         (:func:`quadjax.sysid.equation_error.band_estimate`, with ``"std"``, ``"delay"``,
         ``"lag"`` and ``"band"`` too).
+      selection: what :func:`quadjax.sysid.identification.selection.select_terms` tried and kept (empty
+        when no selection ran).
       vehicle: every field of the fitted :class:`Params`
         (:func:`quadjax.params.params_to_dict`): what ``quadjax evaluate
         --params FILE.json`` simulates.
@@ -92,6 +94,7 @@ class IdentificationReport:
     traces: dict = dataclasses.field(default_factory=dict, repr=False)
     vehicle: dict = dataclasses.field(default_factory=dict)
     equation_error: dict = dataclasses.field(default_factory=dict)
+    selection: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """Everything but ``traces`` (the plotted held-out windows), as JSON-ready values."""

@@ -1,0 +1,93 @@
+"""Which terms the data ask for: forward selection on the held-out windows.
+
+:func:`select_terms` fits the base structure, then each candidate term added to it, and keeps the candidate
+that lowers the held-out windows' error the most, as long as it lowers it by at least ``min_gain``; then it
+tries the remaining candidates on top, and so on. A term that does not predict the held-out windows better
+is not kept, however well it fits the training windows. The error compared is the held-out RMSE of every
+signal divided by the base fit's noise level of that signal, squared and summed (the base fit's weights, so
+that fits with re-estimated noise levels are compared on one scale).
+
+The report of the selected fit says what was tried and kept (``selection`` in its JSON, and a note).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Optional, Sequence
+
+from quadjax.params import Params
+from quadjax.sysid.identification.fit import identify
+from quadjax.sysid.identification.parameters import DEFAULT_FIT, GROUPS, expand_names
+from quadjax.sysid.identification.report import IdentificationReport
+from quadjax.sysid.logs import FlightLog
+
+__all__ = ["MIN_GAIN", "held_out_error", "select_terms"]
+
+#: The least relative drop of the held-out error that keeps a term.
+MIN_GAIN = 0.02
+
+
+def held_out_error(report: IdentificationReport, noise: Mapping[str, float]) -> float:
+    """Σ over signals of (held-out RMSE / noise level)², ``noise`` the reference fit's (its report's ``noise``)."""
+    val = report.fit["validation"]
+    if not val:
+        raise ValueError("select_terms: the fit has no held-out windows (validation_every too large for the logs)")
+    level = {s: (n["value"] if isinstance(n, Mapping) else n) for s, n in noise.items()}
+    return float(sum((q["rmse"] / level[s]) ** 2 for s, q in val.items() if level.get(s)))
+
+
+def select_terms(
+    logs: FlightLog | Sequence[FlightLog],
+    params: Params,
+    fit: Sequence[str],
+    candidates: Sequence[str],
+    *,
+    min_gain: float = MIN_GAIN,
+    fix: Optional[Mapping[str, float]] = None,
+    **kwargs: Any,
+) -> tuple[Params, IdentificationReport]:
+    """:func:`~quadjax.sysid.identification.identify` with ``fit`` and the ``candidates`` (names or groups such as
+    ``velocity_moment``, ``rate_damping``, ``delay``) that lower the held-out error by at least ``min_gain``
+    each, chosen greedily; ``kwargs`` go to every fit.
+
+    Returns the selected fit and its report, whose ``selection`` holds ``{"base", "tried": [{"term", "added_to",
+    "held_out_error", "gain"}], "kept", "dropped", "min_gain"}`` and whose notes say the same.
+
+    Raises:
+      ValueError: a candidate that is already fitted or fixed, or unknown (as identify does), or no held-out
+        windows.
+    """
+    fix = dict(fix or {})
+    fit = tuple(n for n in fit if n not in fix) if fit is DEFAULT_FIT else tuple(fit)  # the default gives way to fix
+    for c in candidates:
+        names = GROUPS.get(c, (c,))
+        expand_names(names)  # unknown names are refused here, before any fit
+        if any(n in fit or n in fix for n in names) or c in fit:
+            raise ValueError(f"select_terms: candidate {c!r} is already in the fit or fixed; leave it out of --select")
+    fitted, report = identify(logs, params, fit, fix=fix, **kwargs)
+    noise = dict(report.noise)
+    best_err = held_out_error(report, noise)
+    selection: dict = {"base": list(fit), "base_held_out_error": best_err, "tried": [], "min_gain": min_gain}
+    kept: list[str] = []
+    remaining = list(candidates)
+    while remaining:
+        trials = []
+        for c in remaining:
+            f, r = identify(logs, params, fit + tuple(kept) + (c,), fix=fix, **kwargs)
+            err = held_out_error(r, noise)
+            gain = (best_err - err) / best_err
+            selection["tried"].append({"term": c, "added_to": [*fit, *kept], "held_out_error": err, "gain": gain})
+            trials.append((gain, c, f, r, err))
+        gain, c, f, r, err = max(trials, key=lambda t: t[0])
+        if gain < min_gain:
+            break
+        kept.append(c)
+        remaining.remove(c)
+        fitted, report, best_err = f, r, err
+    selection.update(kept=kept, dropped=[c for c in candidates if c not in kept], held_out_error=best_err)
+    report.selection = selection
+    tried = ", ".join(f"{t['term']} {100 * t['gain']:+.1f} %" for t in selection["tried"])
+    report.identifiability.setdefault("notes", []).append(
+        f"term selection on the held-out windows (a term stays if it lowers their error by {100 * min_gain:g} % "
+        f"or more): tried {tried}; kept {', '.join(kept) or 'none'}"
+    )
+    return fitted, report

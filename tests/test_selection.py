@@ -1,0 +1,44 @@
+"""Term selection on the held-out windows keeps the term the vehicle has and drops the one it lacks."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _vehicles import NOMINAL, TRUE
+
+import quadjax as qj
+from quadjax.sysid import identification as I
+from quadjax.sysid.synthetic import excitation_flight
+
+
+def test_selection_keeps_the_rotor_drag_moment_and_drops_a_rate_damping_the_vehicle_lacks():
+    """A motion-capture flight of a vehicle with a rotor-drag moment (±5e-4 N s, NanoBench's size) and no rate
+    damping: the moment lowers the held-out error most and is kept; the damping, which alone stands in for part
+    of the moment, adds nothing on top of it and is dropped (measured: the moment alone −53 %, the damping alone
+    −11 %, the damping on top of the moment +0.04 %; the moment recovered within 1.2 %), and the report says so."""
+    vm = jnp.array([[0.0, 5e-4, 0.0], [-5e-4, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    true = TRUE.replace(velocity_moment=vm)
+    log = excitation_flight(true, duration=3.0, model=qj.Model(aero_moments=True), controller_params=NOMINAL, seed=5)
+    fitted, rep = I.select_terms(
+        log,
+        NOMINAL,
+        ("C_F", "Ixx", "Iyy", "tau"),
+        ["velocity_moment", "rate_damping"],
+        fix={"Izz": float(TRUE.inertia[2])},
+        progress=False,
+    )
+    sel = rep.selection
+    assert sel["kept"] == ["velocity_moment"] and sel["dropped"] == ["rate_damping"], sel
+    first = {t["term"]: t["gain"] for t in sel["tried"] if t["added_to"] == sel["base"]}
+    assert first["velocity_moment"] > 0.3 and first["rate_damping"] < first["velocity_moment"], sel
+    on_top = [t for t in sel["tried"] if t["term"] == "rate_damping" and "velocity_moment" in t["added_to"]]
+    assert len(on_top) == 1 and on_top[0]["gain"] < sel["min_gain"], sel
+    np.testing.assert_allclose(np.asarray(fitted.velocity_moment)[[0, 1], [1, 0]], [5e-4, -5e-4], rtol=0.03)
+    assert any(
+        "term selection on the held-out windows" in n and "kept velocity_moment" in n
+        for n in rep.identifiability["notes"]
+    )
+    assert rep.to_dict()["selection"]["kept"] == ["velocity_moment"]
+    with pytest.raises(ValueError, match="already in the fit"):
+        I.select_terms(log, NOMINAL, ("C_F", "tau"), ["tau"], progress=False)
+    with pytest.raises(ValueError, match="not fittable"):
+        I.select_terms(log, NOMINAL, ("C_F", "tau"), ["wobble"], progress=False)
