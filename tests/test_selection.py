@@ -6,7 +6,7 @@ import pytest
 from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
-from quadjax.sysid import identification as I
+from quadjax.sysid import selection as S
 from quadjax.sysid.synthetic import excitation_flight
 
 
@@ -18,7 +18,7 @@ def test_selection_keeps_the_rotor_drag_moment_and_drops_a_rate_damping_the_vehi
     vm = jnp.array([[0.0, 5e-4, 0.0], [-5e-4, 0.0, 0.0], [0.0, 0.0, 0.0]])
     true = TRUE.replace(velocity_moment=vm)
     log = excitation_flight(true, duration=3.0, model=qj.Model(aero_moments=True), controller_params=NOMINAL, seed=5)
-    fitted, rep = I.select_terms(
+    fitted, rep = S.select_terms(
         log,
         NOMINAL,
         ("C_F", "Ixx", "Iyy", "tau"),
@@ -38,7 +38,16 @@ def test_selection_keeps_the_rotor_drag_moment_and_drops_a_rate_damping_the_vehi
         for n in rep.identifiability["notes"]
     )
     assert rep.to_dict()["selection"]["kept"] == ["velocity_moment"]
+    # Judged on another flight of the same vehicle instead: the selected set's body rates 0.2 s ahead there,
+    # better than persistence's (the score --select-on uses).
+    other = excitation_flight(true, duration=2.0, model=qj.Model(aero_moments=True), controller_params=NOMINAL, seed=6)
+    err = S.other_flights_error(fitted, rep, [other], 0.2, 0.0)
+    from quadjax.sysid.evaluation import ParamSet, evaluate
+
+    ev = evaluate(other, [ParamSet("selected", fitted)], horizon=0.2)
+    assert err == pytest.approx(ev.sets["selected"]["gyro_rmse"], rel=1e-9)
+    assert err < 0.5 * ev.sets["persistence"]["gyro_rmse"], ev.sets
     with pytest.raises(ValueError, match="already in the fit"):
-        I.select_terms(log, NOMINAL, ("C_F", "tau"), ["tau"], progress=False)
+        S.select_terms(log, NOMINAL, ("C_F", "tau"), ["tau"], progress=False)
     with pytest.raises(ValueError, match="not fittable"):
-        I.select_terms(log, NOMINAL, ("C_F", "tau"), ["wobble"], progress=False)
+        S.select_terms(log, NOMINAL, ("C_F", "tau"), ["wobble"], progress=False)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any, Optional
 
 from quadjax.cli.arguments import add_outputs, count, in_range, pairs, positive, time_ranges
@@ -133,6 +134,26 @@ def _add_fit_flags(ide: argparse.ArgumentParser) -> None:
         "greedily; the report says what was tried and kept (one fit per try)",
     )
     ide.add_argument(
+        "--select-on",
+        nargs="+",
+        type=Path,
+        metavar="LOG",
+        help="with --select: judge each try by the body-rate error on these other flights (read as the fitted "
+        "ones) instead of the held-out windows: what a set that is to predict other flights should be judged on",
+    )
+    ide.add_argument(
+        "--select-horizon",
+        type=positive(float),
+        default=0.2,
+        help="with --select-on: the prediction horizon in s (default: %(default)s)",
+    )
+    ide.add_argument(
+        "--select-observer",
+        type=in_range(0.0, 10.0),
+        default=0.0,
+        help="with --select-on: evaluate's disturbance observer in s, 0 for none (default: %(default)s)",
+    )
+    ide.add_argument(
         "--each",
         action="store_true",
         help="also fit every log alone and print the spread across logs (the honest uncertainty)",
@@ -179,9 +200,27 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         consistency = None
         if args.select and args.each:
             raise ValueError("--select and --each: select the terms first, then run --each with --fit of the kept ones")
+        if args.select_on and not args.select:
+            raise ValueError("--select-on judges the terms of --select; give the terms to try with --select")
         if args.select:
+            from quadjax.sysid.selection import select_terms
+
             candidates = [c.strip() for c in args.select.split(",") if c.strip()]
-            fitted, report = ident.select_terms(logs, start, fit, candidates, **kw)
+            judge = None
+            if args.select_on:
+                if args.dead_reckoning:
+                    raise ValueError("--select-on with --dead-reckoning: judge on logs with attitude and velocity")
+                judge = _read_logs(argparse.Namespace(**{**vars(args), "logs": args.select_on}), mapping)
+            fitted, report = select_terms(
+                logs,
+                start,
+                fit,
+                candidates,
+                judge=judge,
+                horizon=args.select_horizon,
+                observer=args.select_observer,
+                **kw,
+            )
         elif args.each and len(logs) > 1:
             from quadjax.sysid.consistency import identify_each
 

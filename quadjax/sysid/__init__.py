@@ -14,7 +14,7 @@ report), :mod:`~quadjax.sysid.least_squares` (weighted Gauss-Newton /
 Levenberg-Marquardt and covariances), :mod:`~quadjax.sysid.equation_error`
 (the regression cross-check), :mod:`~quadjax.sysid.consistency`,
 :mod:`~quadjax.sysid.evaluation`, :mod:`~quadjax.sysid.experiment_design`,
-:mod:`~quadjax.sysid.diagnosis`, :mod:`~quadjax.sysid.sampling`, :mod:`~quadjax.sysid.synthetic`.
+:mod:`~quadjax.sysid.diagnosis`, :mod:`~quadjax.sysid.selection`, :mod:`~quadjax.sysid.sampling`, :mod:`~quadjax.sysid.synthetic`.
 """
 
 from quadjax.sysid import (
@@ -27,6 +27,7 @@ from quadjax.sysid import (
     least_squares,
     logs,
     sampling,
+    selection,
     synthetic,
 )
 from quadjax.sysid.consistency import ConsistencyReport, identify_each
@@ -36,6 +37,7 @@ from quadjax.sysid.experiment_design import Design, Limits, design
 from quadjax.sysid.identification import DEFAULT_FIT, FITTABLE, IdentificationReport, identify
 from quadjax.sysid.logs import FlightLog, LogError, LogWarning, describe_variables, from_channels, load_log
 from quadjax.sysid.sampling import Draw, parameter_samples
+from quadjax.sysid.selection import select_terms
 from quadjax.sysid.synthetic import Imperfections, SensorNoise, excitation_flight, replica
 
 __all__ = [
@@ -75,5 +77,7 @@ __all__ = [
     "parameter_samples",
     "replica",
     "sampling",
+    "select_terms",
+    "selection",
     "synthetic",
 ]

@@ -94,7 +94,6 @@ from quadjax.sysid.identification.parameters import (
 from quadjax.sysid.identification.problem import quat_error, residuals, simulate_windows
 from quadjax.sysid.identification.report import IdentificationReport, example_traces, fit_quality, jsonable
 from quadjax.sysid.identification.request import Plan, plan
-from quadjax.sysid.identification.selection import held_out_error, select_terms
 from quadjax.sysid.identification.uncertainty import implausible_parameters, runaway_parameters, verdict, what_to_fly
 from quadjax.sysid.identification.windows import (
     CONTACT_FACTOR,
@@ -136,7 +135,6 @@ __all__ = [
     "expand_names",
     "fit_quality",
     "get_value",
-    "held_out_error",
     "identify",
     "implausible_parameters",
     "jsonable",
@@ -148,7 +146,6 @@ __all__ = [
     "residuals",
     "runaway_inertia",
     "runaway_parameters",
-    "select_terms",
     "set_value",
     "simulate_windows",
     "supported",

@@ -75,7 +75,7 @@ class IdentificationReport:
         and ``"Ixx (band)"``, ``"Iyy (band)"``: the band-limited estimate
         (:func:`quadjax.sysid.equation_error.band_estimate`, with ``"std"``, ``"delay"``,
         ``"lag"`` and ``"band"`` too).
-      selection: what :func:`quadjax.sysid.identification.selection.select_terms` tried and kept (empty
+      selection: what :func:`quadjax.sysid.selection.select_terms` tried and kept (empty
         when no selection ran).
       vehicle: every field of the fitted :class:`Params`
         (:func:`quadjax.params.params_to_dict`): what ``quadjax evaluate
