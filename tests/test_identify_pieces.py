@@ -103,6 +103,9 @@ def test_verdict_order_and_what_to_fly():
     assert "quadjax design --for Ixx" in v
     v = I.verdict("Ixx", 1.6e-5, 0.02, coordinate=np.log(5e3), runaway=True, partners=["Iyy"], **kw)
     assert v.startswith("not identified by these data: moved by a factor 5e+03 from its start towards infinity")
+    # A coordinate past the float range (a rate damping that ran off in a real fit) is said, not an overflow.
+    v = I.verdict("rate_damping_x", 1e300, 0.02, coordinate=800.0, runaway=True, **kw)
+    assert v.startswith("not identified by these data: moved by a factor more than 1e300 from its start towards")
     assert I.verdict("Ixx", 1.6e-5, 0.02, partners=["Iyy", "tau"], **kw).startswith(
         "poorly identified by these data: correlation > 0.99 with Iyy, tau"
     )

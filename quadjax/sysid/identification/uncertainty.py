@@ -117,8 +117,10 @@ def verdict(
     if implausible:
         out = implausible
     elif runaway:
+        # A coordinate past ~709 (e^709 is the largest float) reads as "more than 1e300", not an overflow.
+        factor = f"{math.exp(abs(coordinate)):.3g}" if abs(coordinate) < 690 else "more than 1e300"
         out = (
-            f"not identified by these data: moved by a factor {math.exp(abs(coordinate)):.3g} "
+            f"not identified by these data: moved by a factor {factor} "
             f"from its start towards {'infinity' if coordinate > 0 else 'zero'}"
         )
     elif not np.isfinite(rel_std) or rel_std > poor_std:
