@@ -154,6 +154,7 @@ def identify(
     bound: list[str] = []
     start = params
     earlier: dict = {}  # what the fit that freed a bound or held name found about it: its cross-check and notes
+    ran_off: dict = {}  # names that ran off in a fit the next one started from where it ended: their verdicts
     for _ in range(6):  # each pass can bind one more parameter, and the last refits with it bound
         fitted, report = fit_once(logs, start, fit, fix, settings)
         binding = binding_inertia(fitted, fit, fix, report) or binding_sign(fitted, fit, fix)
@@ -167,6 +168,8 @@ def identify(
             [n for n in report.identifiability.get("notes", []) if n.startswith(f"{name}: ")],
         )
         fix[name] = value
+        if held is None:  # the refit starts where this fit ended, run-off values too: remember which ran off
+            ran_off.update(_ran_off(report, exclude=name))
         # The refit starts where the fit ended, on the boundary; after a run-off, from the start again.
         start = set_value(fitted if held is None else params, name, value)
         fit = tuple(n for n in fit if n not in fix)  # DEFAULT_FIT gave way to fix by identity; now explicitly
@@ -183,8 +186,20 @@ def identify(
             report.equation_error[name] = cross_check
         carried += [n for n in notes if n not in report.identifiability.get("notes", [])]
     report.identifiability["notes"] = [*bound, *carried, *report.identifiability.get("notes", [])]
+    for name, verdict in ran_off.items():  # a refit from a run-off value sees it as its start, not as a run-off
+        if name in report.params and not str(report.identifiability.get(name, "")).startswith("not identified"):
+            report.identifiability[name] = f"{verdict} (in the fit before the refit on the bound, which started there)"
     _band_check(logs, fitted, settings, report)
     return fitted, report
+
+
+def _ran_off(report: IdentificationReport, exclude: str) -> dict:
+    """The fitted names whose verdict says they ran off (moved by orders of magnitude from the start)."""
+    return {
+        n: v
+        for n, v in report.identifiability.items()
+        if n in report.params and n != exclude and str(v).startswith("not identified by these data: moved by")
+    }
 
 
 #: How far the fitted roll or pitch inertia may be from the band estimate before the report says so.
