@@ -122,9 +122,9 @@ def select_terms(
         fitted, report, best_err = f, r, err
     selection.update(kept=kept, dropped=[c for c in candidates if c not in kept], error=best_err)
     report.selection = selection
-    tried = ", ".join(f"{t['term']} {100 * t['gain']:+.1f} %" for t in selection["tried"])
+    tried = ", ".join(f"{t['term']} {-100 * t['gain']:+.1f} %" for t in selection["tried"])  # the error's change
     report.identifiability.setdefault("notes", []).append(
         f"term selection on the {judged} (a term stays if it lowers the error by {100 * min_gain:g} % "
-        f"or more): tried {tried}; kept {', '.join(kept) or 'none'}"
+        f"or more): the error changed by {tried}; kept {', '.join(kept) or 'none'}"
     )
     return fitted, report
