@@ -242,8 +242,9 @@ def band_estimate(
     upper half of the band (above :data:`BAND_SPLIT`) larger than from the lower half, one it has too much of
     smaller. So for each lag in ``lags`` the delay is the one in ``delays`` that correlates best, and the lag is
     where the two halves' inertias agree (interpolated between the grid's lags; the end of the grid when they
-    never cross). On the NanoBench flights that is no lag and a 40 ms delay, and the inertia comes out the same
-    on every trajectory; on ARPL's micro-SD logs a lag near 60 ms, the authors' 70 ms (``docs/nanobench.md``).
+    never cross). On the NanoBench flights that is a lag of 0–27 ms with a 10–40 ms delay, and the inertia comes
+    out within ±19 % on every trajectory; on ARPL's micro-SD logs a lag of 37–51 ms (the authors give 70 ms;
+    ``docs/nanobench.md``).
 
     Returns ``{"Ixx": e, "Iyy": e}`` with ``e = {"value", "bracket": (low, high), "std", "correlation",
     "samples", "delay", "band", "unit"}``: ``value`` regresses the torque on the angular acceleration (its noise
@@ -354,6 +355,7 @@ def _band_rows(logs, model, params, dt, delays, time_ranges, thr, bands):
             v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
             v = np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, log.time, log.quat)), v))[:, :2]
         wdot = np.gradient(w, step, axis=0)
+        shifted = [np.stack([np.interp(grid - d, grid, torque[:, i]) for i in range(2)], axis=-1) for d in delays]
         sos = [signal.butter(2, band, btype="band", fs=1.0 / step, output="sos") for band in bands]
         runs = [(a, b) for a, b in _runs(cmds.min(axis=1) >= thr) if b - a >= 4 * edge]
         for k, sk in enumerate(sos):
@@ -362,8 +364,7 @@ def _band_rows(logs, model, params, dt, delays, time_ranges, thr, bands):
                 p, q, r = wf.T
                 vf = _band_pass(sk, v[a:b], edge) if has_vel else np.zeros((len(wf), 0))
                 seconds[k] += len(wf) * step
-                for j, delay in enumerate(delays):
-                    tau = np.stack([np.interp(grid - delay, grid, torque[:, i]) for i in range(2)], axis=-1)
+                for j, tau in enumerate(shifted):
                     tf = _band_pass(sk, tau[a:b], edge)
                     out[j][k]["Ixx"].append((wd[:, 0], tf[:, 0] + (iyy - izz) * q * r, vf))
                     out[j][k]["Iyy"].append((wd[:, 1], tf[:, 1] + (izz - ixx) * p * r, vf))

@@ -107,7 +107,7 @@ def parameter_samples(
             f"describe it; fix {worst} (identify --fix) or fly what its verdict asks for"
         )
     x = np.concatenate(kept)[:num]
-    params = jax.vmap(lambda v: _with_values(nominal, names, v))(jnp.asarray(x, nominal.mass.dtype))
+    params = _batch(nominal, names, x)
     return Draw(params, nominal, names, mean, cov, float(accepted), robust, left_out)
 
 
@@ -178,6 +178,11 @@ def _factor(cov: np.ndarray, names: tuple, label: str) -> np.ndarray:
     return scale[:, None] * (v * np.sqrt(np.clip(w, 0.0, None)))
 
 
+def _batch(nominal: Params, names: tuple, x: np.ndarray) -> Params:
+    """``nominal`` with ``names`` set to each row of ``x``: a batched set."""
+    return jax.vmap(lambda v: _with_values(nominal, names, v))(jnp.asarray(x, nominal.mass.dtype))
+
+
 def _with_values(nominal: Params, names: tuple, values: jax.Array) -> Params:
     p = nominal
     for k, n in enumerate(names):
@@ -188,7 +193,7 @@ def _with_values(nominal: Params, names: tuple, values: jax.Array) -> Params:
 def _physical(nominal: Params, names: tuple, x: np.ndarray, faults: dict) -> np.ndarray:
     """Which rows of ``x`` give a vehicle :func:`quadjax.params.validate_params` accepts, with every
     sign-constrained name non-negative; counts the first fault of each rejected row in ``faults``."""
-    batch = jax.vmap(lambda v: _with_values(nominal, names, v))(jnp.asarray(x, nominal.mass.dtype))
+    batch = _batch(nominal, names, x)
     fields = {k: np.asarray(getattr(batch, k)) for k in FIELD_SHAPES}
     ok = np.ones(len(x), bool)
     for k, n in enumerate(names):
