@@ -32,3 +32,26 @@ def shared_data() -> Path:
     if not path.is_dir():
         pytest.skip(f"real-data folder {path} is absent (it ships beside the repository, not in it)")
     return path
+
+
+# QUADJAX_COMPILE_REPORT=FILE: each test's time spent compiling (tracing, lowering and XLA backend compiles),
+# appended to FILE as "seconds<TAB>compiles<TAB>test id" lines, to see which tests pay for compilation.
+_COMPILE_REPORT = os.environ.get("QUADJAX_COMPILE_REPORT")
+_compile_time = [0.0, 0]
+
+
+def _on_duration(event: str, duration: float, **_) -> None:
+    if event.startswith("/jax/core/compile/"):
+        _compile_time[0] += duration
+        _compile_time[1] += event.endswith("backend_compile_duration")
+
+
+if _COMPILE_REPORT:
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _compile_time[:] = [0.0, 0]
+        yield
+        with open(_COMPILE_REPORT, "a") as f:
+            f.write(f"{_compile_time[0]:.2f}\t{_compile_time[1]}\t{item.nodeid}\n")

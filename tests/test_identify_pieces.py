@@ -197,3 +197,87 @@ def test_binding_sign_fixes_a_negative_damping_on_its_bound():
     assert I.binding_sign(damped, fit, {"rate_damping_z": 0.0})[0] == "rate_damping_y"
     assert I.binding_sign(damped, ("Ixx", "rate_damping_x"), {}) is None  # the negative ones were not fitted
     assert I.binding_sign(START, fit, {}) is None
+
+
+def test_problems_differing_in_names_share_one_program_and_meet_their_definition():
+    """Which names are fitted, fixed nuisances and a fixed delay are data, not part of the compiled program: a
+    refit with one name held (or a term selection's next try) reuses it. The residuals equal the windows
+    simulated with the parameters θ stands for, set one by one (the definition), and the Jacobian equals
+    central differences (float64, relative 1e-6)."""
+    from quadjax.sysid.identification import problem as P
+
+    model = Model(integrator="euler", drag=False)
+    rng = np.random.default_rng(0)
+    w, steps, pre = 3, 12, 5
+    win = {
+        "commands": jnp.asarray(40000.0 + 3000.0 * rng.standard_normal((w, pre + steps, 4))),
+        "log_index": jnp.asarray([0, 1, 1]),
+        "start": {
+            "pos": jnp.zeros((w, 3)),
+            "vel": jnp.asarray(0.1 * rng.standard_normal((w, 3))),
+            "quat": jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (w, 1)),
+            "omega": jnp.asarray(0.5 * rng.standard_normal((w, 3))),
+        },
+        "targets": {"gyro": jnp.zeros((w, steps, 3)), "accel": jnp.zeros((w, steps, 3))},
+    }
+    common = dict(model=model, dt=0.002, preroll_steps=pre, signals=("gyro", "accel"), num_logs=2, width=8)
+    a = P.Problem(
+        names=("C_F", "Izz", "C_M/Izz", "tau", "delay", "torque_bias_x[1]", "torque_bias_y[2]", "motor_scale_1"),
+        fixed_nuisance=(("acc_bias_z", 0.3),),
+        **common,
+    )
+    b = P.Problem(
+        names=("C_F", "Ixx", "torque_bias_z", "motor_scale_2"),
+        fixed_delay=0.004,
+        fixed_nuisance=(("acc_bias_x", -0.2),),
+        **common,
+    )
+    assert a.structure == b.structure
+    before = P._linearise_jit._cache_size()
+    theta = {a: np.array([0.1, -0.2, 0.3, 0.2, 0.1, 0.5, -0.4, 0.05]), b: np.array([-0.1, 0.2, 0.3, -0.05])}
+    for prob in (a, b):
+        res, jac = P.linearise_jit(prob, jnp.asarray(theta[prob]), START, win)
+        # The definition: each name's value set on the start in turn, the nuisances as arrays, one simulation.
+        th = dict(zip(prob.names, theta[prob]))
+        p = START
+        for name in ("C_F", "Ixx", "Izz", "tau"):
+            if name in th:
+                p = I.set_value(p, name, I.get_value(START, name) * np.exp(th[name]))
+        if "C_M/Izz" in th:
+            p = I.set_value(p, "C_M/Izz", I.get_value(START, "C_M/Izz") * np.exp(th["C_M/Izz"]))
+        bias = np.zeros((2, 3))
+        for name, value in th.items():
+            if name.startswith("torque_bias"):
+                rows = slice(None) if "[" not in name else int(name[-2]) - 1
+                bias[rows, "xyz".index(name[12])] += float(P.nuisance_scale(START, name)) * value
+        acc = np.zeros(3)
+        for name, value in prob.fixed_nuisance:
+            acc["xyz".index(name[-1])] = value
+        delay = 0.01 * np.exp(th["delay"]) if "delay" in th else prob.fixed_delay
+        e = np.exp([th.get(f"motor_scale_{k}", 0.0) for k in (1, 2, 3)] + [0.0])
+        root = np.sqrt(e / e.mean())
+        pred = P.simulate_windows(
+            model,
+            p,
+            win["commands"] * jnp.asarray(root)[None, None, :],
+            win["start"],
+            0.002,
+            pre,
+            torque_bias=jnp.asarray(bias)[win["log_index"]],
+            acc_bias=jnp.asarray(np.tile(acc, (w, 1))),
+            delay=jnp.asarray(delay),
+        )
+        for s in ("gyro", "accel"):
+            np.testing.assert_allclose(res[s], pred[s], rtol=1e-12, atol=1e-12)
+        assert jac["gyro"].shape == (w, steps, 3, len(prob.names))
+        h = 1e-6
+        for j in range(len(prob.names)):
+            step = np.zeros(len(prob.names))
+            step[j] = h
+            up = P.residuals_jit(prob, jnp.asarray(theta[prob] + step), START, win)
+            down = P.residuals_jit(prob, jnp.asarray(theta[prob] - step), START, win)
+            for s in ("gyro", "accel"):
+                fd = (np.asarray(up[s]) - np.asarray(down[s])) / (2 * h)
+                scale = np.abs(fd).max() + 1e-12
+                np.testing.assert_allclose(jac[s][..., j] / scale, fd / scale, atol=1e-6, err_msg=prob.names[j])
+    assert P._linearise_jit._cache_size() == before + 1  # one program for both problems

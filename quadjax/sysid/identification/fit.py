@@ -157,6 +157,7 @@ def identify(
     ran_off: dict = {}  # names that ran off in a fit the next one started from where it ended: their verdicts
     for _ in range(6):  # each pass can bind one more parameter, and the last refits with it bound
         fitted, report = fit_once(logs, start, fit, fix, settings)
+        settings = dataclasses.replace(settings, width=columns(len(report.correlation["names"]), settings))
         binding = binding_inertia(fitted, fit, fix, report) or binding_sign(fitted, fit, fix)
         held = None if binding is not None else runaway_inertia(fitted, params, fit, fix, report)
         if binding is None and held is None:
@@ -256,6 +257,7 @@ class Settings:
     poor_correlation: float = 0.99
     per_log_nuisance: bool = True
     progress: bool = True
+    width: int = 0  # the compiled parameter vector's entries at least (see :func:`columns`)
 
 
 def fit_once(
@@ -294,7 +296,9 @@ def fit_once(
     names, signals = the_plan.names, the_plan.signals
     unc, table, verdicts, fitted, nuis = _uncertainty(the_plan, problem, objective, theta, res0, train.num, dt, s)
     # Fit quality on every window (one batch, one more compilation), split afterwards; plots; cross-check.
-    quality, traces = _quality(problem, theta, theta0, the_plan.start, windows, val_mask, dt, logs)
+    quality, traces = _quality(
+        problem, theta, theta0, the_plan.start, windows, val_mask, dt, logs, batch_size(train.num)
+    )
     try:
         validate_params(fitted)
     except ValueError as e:
@@ -375,11 +379,13 @@ def _uncertainty(the_plan: Plan, problem: Problem, objective, theta, res0, num_t
     return unc, table, verdicts, fitted, nuis
 
 
-def _quality(problem: Problem, theta, theta0, start: Params, windows: Windows, val_mask, dt: float, logs) -> tuple:
-    """``(fit quality, example traces)`` of the fit and of its start on every window, split afterwards."""
-    all_j = windows_to_jax(windows, start.mass.dtype)
-    raw_fit = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta, start, all_j).items()}
-    raw_start = {k: np.asarray(v, float) for k, v in residuals_jit(problem, theta0, start, all_j).items()}
+def _quality(
+    problem: Problem, theta, theta0, start: Params, windows: Windows, val_mask, dt: float, logs, size: int
+) -> tuple:
+    """``(fit quality, example traces)`` of the fit and of its start on every window (in batches of the
+    training windows' padded ``size``: the same compiled program), split afterwards."""
+    raw_fit = batched_residuals(problem, theta, start, windows, size)
+    raw_start = batched_residuals(problem, theta0, start, windows, size)
     quality = fit_quality(windows.targets, raw_fit, raw_start, val_mask)
     return quality, example_traces(windows, val_mask, raw_fit, raw_start, dt, logs)
 
@@ -437,6 +443,7 @@ def build_objective(
     structure and shapes (a second :func:`identify` of the same kind reuses them)."""
     start, names = the_plan.start, the_plan.names
     problem = Problem(
+        width=columns(len(names), s),
         model=the_plan.model,
         names=tuple(names),
         dt=dt,
@@ -450,14 +457,51 @@ def build_objective(
         num_logs=num_logs,
         rotor_speed=the_plan.compare_rpm,
     )
-    train_j = windows_to_jax(train, start.mass.dtype)
+    n = train.num
+    train_j = windows_to_jax(padded(train, batch_size(n)), start.mass.dtype)
+
+    def linearise(th):
+        res, jac = linearise_jit(problem, th, start, train_j)
+        return _first(res, n), _first(jac, n)
+
     objective = WeightedResiduals(
-        lambda th: residuals_jit(problem, th, start, train_j),
-        lambda th: linearise_jit(problem, th, start, train_j),
-        the_plan.signals,
-        s.noise,
+        lambda th: _first(residuals_jit(problem, th, start, train_j), n), linearise, the_plan.signals, s.noise
     )
     return problem, objective
+
+
+def columns(num_names: int, s: Settings) -> int:
+    """Entries of the compiled parameter vector: the names rounded up to a multiple of 4, and at least the
+    first pass's (:func:`identify`'s refits, one name fewer each, then share its compiled programs)."""
+    return max(s.width, -(-num_names // 4) * 4)
+
+
+def batch_size(num_windows: int) -> int:
+    """Windows per compiled batch: ``num_windows`` rounded up to within 12.5 % (so that fits of similar
+    flights share a program)."""
+    step = 2 ** max(0, int(num_windows).bit_length() - 4)
+    return -(-num_windows // step) * step
+
+
+def padded(windows: Windows, size: int) -> Windows:
+    """``windows`` with its last window repeated up to ``size`` (the repeats' residuals are dropped)."""
+    idx = np.arange(windows.num)
+    return windows.take(np.concatenate([idx, np.full(size - windows.num, windows.num - 1)]))
+
+
+def _first(res: dict, n: int) -> dict:
+    """The first ``n`` windows of every signal, as numpy arrays."""
+    return {k: np.asarray(v)[:n] for k, v in res.items()}
+
+
+def batched_residuals(problem: Problem, theta, start: Params, windows: Windows, size: int) -> dict:
+    """Residuals of every window, ``size`` windows per call (the last batch padded)."""
+    parts = []
+    for lo in range(0, windows.num, size):
+        part = windows.take(np.arange(lo, min(lo + size, windows.num)))
+        res = residuals_jit(problem, theta, start, windows_to_jax(padded(part, size), start.mass.dtype))
+        parts.append(_first(res, part.num))
+    return {k: np.concatenate([p[k] for p in parts]).astype(float) for k in parts[0]}
 
 
 def _settings_of(the_plan: Plan, params: Params, dt: float, s: Settings, num_train: int, num_val: int) -> dict:
