@@ -246,4 +246,4 @@ def test_numerical_failures_are_explained_not_raised(flight, monkeypatch):
         ValueError,
         match=r"not finite \(gyro\) in 1 of .* windows, first at t = 0.800 s of <synthetic>; start from values closer to the vehicle \(--preset, --fix\)",
     ):
-        I.fit.check_finite_start(res, windows, [flight])
+        I.checks.check_finite_start(res, windows, [flight])

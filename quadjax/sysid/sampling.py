@@ -41,7 +41,7 @@ __all__ = ["MIN_ACCEPTED", "Draw", "dispersion_summary", "parameter_samples"]
 #: too far into unphysical values for a Gaussian to describe it.
 MIN_ACCEPTED = 0.05
 
-#: Fitted names whose identify constraint is a sign (:func:`quadjax.sysid.identification.fit.binding_sign`).
+#: Fitted names whose identify constraint is a sign (:func:`quadjax.sysid.identification.bounds.binding_sign`).
 NON_NEGATIVE = ("rate_damping_x", "rate_damping_y", "rate_damping_z", "rotor_inertia")
 
 

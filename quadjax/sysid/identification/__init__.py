@@ -65,7 +65,8 @@ Example (real Crazyflie log, PWM commands, IMU only)::
     print(report.summary())
 """
 
-from quadjax.sysid.identification.fit import binding_inertia, binding_sign, identify, runaway_inertia
+from quadjax.sysid.identification.bounds import binding_inertia, binding_sign, runaway_inertia
+from quadjax.sysid.identification.fit import identify
 from quadjax.sysid.identification.parameters import (
     AERO,
     ANGLES,

@@ -5,9 +5,8 @@ Levenberg-Marquardt, noise re-weighting, covariance), and the refit on the trian
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
-from typing import Any, Mapping, Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -21,16 +20,15 @@ from quadjax.params import (
     validate_params,
 )
 from quadjax.sysid import least_squares
+from quadjax.sysid.identification.bounds import binding_inertia, binding_sign, runaway_inertia
+from quadjax.sysid.identification.checks import band_check, check_finite_start, equation_error_check
 from quadjax.sysid.identification.parameters import (
     DEFAULT_FIT,
-    FITTABLE,
-    INERTIA_NAMES,
     SIGNAL_UNITS,
-    get_value,
     motor_index,
     set_value,
 )
-from quadjax.sysid.identification.problem import Problem, additive_scale, linearise_jit, residuals_jit
+from quadjax.sysid.identification.problem import Problem, linearise_jit, residuals_jit
 from quadjax.sysid.identification.report import IdentificationReport, example_traces, fit_quality, parameter_table
 from quadjax.sysid.identification.request import Plan, plan
 from quadjax.sysid.identification.windows import Windows, make_windows, validation_mask, windows_to_jax
@@ -39,14 +37,14 @@ from quadjax.sysid.logs import FlightLog, rotor_speed_outliers
 
 __all__ = [
     "Settings",
-    "binding_inertia",
-    "binding_sign",
+    "batch_size",
+    "batched_residuals",
     "build_objective",
-    "check_finite_start",
+    "columns",
     "cut_windows",
     "fit_once",
     "identify",
-    "runaway_inertia",
+    "padded",
     "step_of",
 ]
 
@@ -190,7 +188,7 @@ def identify(
     for name, verdict in ran_off.items():  # a refit from a run-off value sees it as its start, not as a run-off
         if name in report.params and not str(report.identifiability.get(name, "")).startswith("not identified"):
             report.identifiability[name] = f"{verdict} (in the fit before the refit on the bound, which started there)"
-    _band_check(logs, fitted, settings, report)
+    band_check(logs, fitted, report, model=settings.model, dt=settings.dt, time_ranges=settings.time_ranges)
     return fitted, report
 
 
@@ -201,40 +199,6 @@ def _ran_off(report: IdentificationReport, exclude: str) -> dict:
         for n, v in report.identifiability.items()
         if n in report.params and n != exclude and str(v).startswith("not identified by these data: moved by")
     }
-
-
-#: How far the fitted roll or pitch inertia may be from the band estimate before the report says so.
-BAND_DISAGREES = 1.5
-
-
-def _band_check(logs: Sequence[FlightLog], fitted: Params, settings: "Settings", report: IdentificationReport) -> None:
-    """The band-limited equation error of the roll and pitch inertia (:func:`quadjax.sysid.equation_error.
-    band_estimate`, with the fitted thrust law) as ``"Ixx (band)"``, ``"Iyy (band)"`` beside the other
-    cross-checks, and a note where the fitted moment is more than :data:`BAND_DISAGREES` times off it."""
-    from quadjax.sysid.equation_error import band_estimate
-
-    if not any(log.gyro is not None for log in logs):
-        return
-    try:
-        out = band_estimate(logs, fitted, model=settings.model, dt=settings.dt, time_ranges=settings.time_ranges)
-    except ValueError:
-        return  # too short for the band: the other cross-checks stand
-    notes = report.identifiability.setdefault("notes", [])
-    for name, e in out.items():
-        if not math.isfinite(e["value"]) or e["value"] <= 0:
-            continue
-        report.equation_error[f"{name} (band)"] = e
-        got = float(get_value(fitted, name))
-        ratio = got / e["value"]
-        if ratio > BAND_DISAGREES or ratio < 1 / BAND_DISAGREES:
-            lo, hi = e["band"]
-            notes.append(
-                f"{name}: the fit gives {got:.3g} kg m^2, {ratio:.2g} times the {lo:g}-{hi:g} Hz band's "
-                f"{e['value']:.3g} ± {e['std']:.2g} (correlation {e['correlation']:.2f}, commands {1e3 * e['delay']:.0f} "
-                f"ms late); where the motor and IMU streams are logged apart (motion capture over the radio) the "
-                f"band's is the inertia to report (--fix {name}={e['value']:.3g} holds it), while the fit's may "
-                f"still predict better: it absorbs what the model lacks"
-            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -305,7 +269,7 @@ def fit_once(
         notes.append(f"the fitted parameters are not physical: {e}")
     eq_err: dict = {}
     if "gyro" in signals:
-        eq_err = _equation_error_check(
+        eq_err = equation_error_check(
             logs,
             fitted,
             the_plan,
@@ -527,159 +491,3 @@ def _settings_of(the_plan: Plan, params: Params, dt: float, s: Settings, num_tra
         "command_unit": params.command_unit,
         "uses_measured_rotor_speed": the_plan.use_rotor_speed,
     }
-
-
-def binding_inertia(
-    params: Params, fit: Sequence[str], fix: Mapping[str, float], report: "IdentificationReport"
-) -> Optional[tuple[str, float, str]]:
-    """The triangle inequality the fitted inertia breaks, as ``(name to fix, value on the boundary, why)``.
-
-    None when the principal moments satisfy it (to :func:`quadjax.params.validate_params`'s tolerance),
-    when no fitted moment could move to satisfy it, or when a moment is not identified at all (it ran off:
-    a value on the boundary would look like a measurement; its verdict says what to fly instead). The moment that exceeds the sum of the other two is
-    fixed at that sum when it was fitted; else the other two can only grow, and the one of them with the
-    larger relative (robust) standard error is fixed at what closes the gap.
-    """
-    i = np.asarray(params.inertia, dtype=float)
-    excess = [i[k] - (i.sum() - i[k]) for k in range(3)]
-    k = int(np.argmax(excess))
-    if not excess[k] > 1e-9 * i.max():
-        return None
-    undetermined = [n for n in INERTIA_NAMES if "not identified" in str(report.identifiability.get(n, ""))]
-    if undetermined:  # a moment running off has no boundary value worth reporting: its verdict says what to fly
-        return None
-    fitted = [n for n in INERTIA_NAMES if n in fit and n not in fix and n in report.params]
-    over = INERTIA_NAMES[k]
-    others = [n for n in INERTIA_NAMES if n != over]
-    if over in fitted:
-        name, value = over, float(i.sum() - i[k])
-    else:
-        movable = [n for n in others if n in fitted]
-        if not movable:
-            return None
-
-        def rel(n: str) -> float:
-            e = report.params[n]
-            return max(e.get("std") or 0.0, e.get("std_robust") or 0.0) / abs(e["value"])
-
-        name = max(movable, key=rel)
-        other = next(n for n in others if n != name)
-        value = float(i[k] - i[INERTIA_NAMES.index(other)])
-    a, b = others
-    return (
-        name,
-        value,
-        f"{name} fixed at {value:.4g} kg m^2 on the triangle inequality {over} <= {a} + {b}: the fit ended "
-        f"at {over} = {i[k]:.4g} > {a} + {b} = {i.sum() - i[k]:.4g} kg m^2, which no rigid body has; the "
-        "constraint binds, so the data ask for more than the physics allows (often a torque the model lacks)",
-    )
-
-
-#: Fitted parameters that are signed in the fit (they start at 0) but that a physical set holds >= 0
-#: (:func:`quadjax.params.validate_params`): a passive damping, a rotor's inertia.
-NONNEGATIVE = ("rate_damping_x", "rate_damping_y", "rate_damping_z", "rotor_inertia")
-
-
-def binding_sign(params: Params, fit: Sequence[str], fix: Mapping[str, float]) -> Optional[tuple[str, float, str]]:
-    """The fitted parameter of :data:`NONNEGATIVE` that ended below zero, as ``(name, 0.0, why)``: it is fixed on
-    its bound and the fit repeated, as an inertia on the triangle inequality (the most negative first, relative
-    to its scale). None when every one of them is >= 0 or was not fitted.
-    """
-    below = []
-    for name in NONNEGATIVE:
-        if name in fit and name not in fix:
-            value = float(get_value(params, name))
-            if value < 0:
-                below.append((value / float(additive_scale(params, name)), name, value))
-    if not below:
-        return None
-    _, name, value = min(below)
-    unit = FITTABLE[name].unit
-    return (
-        name,
-        0.0,
-        f"{name} fixed at 0 {unit} on its bound ({name} >= 0): the fit ended at {value:.4g} {unit}, which would "
-        "feed energy into the motion and which no passive vehicle has; the constraint binds, so the data ask for "
-        "more than the physics allows (often a torque the model lacks)",
-    )
-
-
-def runaway_inertia(
-    params: Params, start: Params, fit: Sequence[str], fix: Mapping[str, float], report: "IdentificationReport"
-) -> Optional[tuple[str, float, str]]:
-    """The fitted moment to hold at its starting value when the inertia breaks the triangle inequality and
-    :func:`binding_inertia` has no boundary to offer, as ``(name, starting value, why)``.
-
-    That happens when a moment is not identified at all (its verdict says "not identified": it ran off
-    towards infinity, or the fit's sensitivities overflowed): a value on the boundary would look like a
-    measurement, and the set as fitted is one that ``quadjax evaluate`` refuses. The not-identified moment
-    that is furthest from its start (in ratio) is held there, so the set stays physical and its verdict
-    still says what to fly instead. None when the inertia is physical or no fitted moment ran off.
-    """
-    i = np.asarray(params.inertia, dtype=float)
-    if np.all(i > 0) and max(i[k] - (i.sum() - i[k]) for k in range(3)) <= 1e-9 * i.max():
-        return None
-    i0 = np.asarray(start.inertia, dtype=float)
-    runaway = [
-        n
-        for n in INERTIA_NAMES
-        if n in fit and n not in fix and "not identified" in str(report.identifiability.get(n, ""))
-    ]
-    if not runaway:
-        return None
-
-    def off(n: str) -> float:
-        k = INERTIA_NAMES.index(n)
-        return abs(math.log(max(i[k], 1e-300) / i0[k]))
-
-    name = max(runaway, key=off)
-    k = INERTIA_NAMES.index(name)
-    return (
-        name,
-        float(i0[k]),
-        f"{name} held at its starting value {i0[k]:.4g} kg m^2: the fit ended at {name} = {i[k]:.4g} kg m^2, "
-        f"not identified, with principal moments {', '.join(f'{v:.4g}' for v in i)} kg m^2 that no rigid body "
-        "has (triangle inequality); it was refitted with the rest from the start",
-    )
-
-
-def _equation_error_check(
-    logs: Sequence[FlightLog],
-    fitted: Params,
-    the_plan: Plan,
-    table: dict,
-    notes: list,
-    **kwargs: Any,
-) -> dict:
-    """The equation-error estimates beside the fit (:func:`quadjax.sysid.equation_error.estimate`), with notes where
-    its two regression directions disagree by more than a factor 2."""
-    from quadjax.sysid.equation_error import estimate
-
-    try:
-        out = estimate(logs, fitted, model=the_plan.model, use_rotor_speed=the_plan.use_rotor_speed, **kwargs)
-    except ValueError as e:
-        notes.append(f"no equation-error cross-check: {e}")
-        return {}
-    for name, e in out.items():
-        lo, hi = e["bracket"]
-        if name in table and math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi > 2 * lo:
-            notes.append(
-                f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
-                f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
-                f"measured angular acceleration"
-            )
-    return out
-
-
-def check_finite_start(res: dict, windows: "Windows", logs: Sequence[FlightLog]) -> None:
-    """Raise a clear error when the starting parameters already simulate to NaN or inf."""
-    for sig, r in res.items():
-        r = np.asarray(r)
-        bad = ~np.isfinite(r).reshape(r.shape[0], -1).all(axis=1)
-        if bad.any():
-            w = int(np.flatnonzero(bad)[0])
-            raise ValueError(
-                f"identify: the simulation with the starting parameters is not finite ({sig}) in {int(bad.sum())} of "
-                f"{r.shape[0]} windows, first at t = {windows.t0[w]:.3f} s of {logs[windows.log_index[w]].source}; "
-                f"start from values closer to the vehicle (--preset, --fix), check --command-unit, or shorten --window"
-            )

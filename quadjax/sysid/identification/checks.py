@@ -1,0 +1,103 @@
+"""The cross-checks beside a fit: the equation-error estimates and the band-limited inertia, and the check
+that the starting parameters simulate to finite numbers."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from quadjax.model import Model
+from quadjax.params import Params
+from quadjax.sysid.identification.parameters import get_value
+from quadjax.sysid.identification.report import IdentificationReport
+from quadjax.sysid.identification.request import Plan
+from quadjax.sysid.identification.windows import Windows
+from quadjax.sysid.logs import FlightLog
+
+__all__ = ["BAND_DISAGREES", "band_check", "check_finite_start", "equation_error_check"]
+
+
+#: How far the fitted roll or pitch inertia may be from the band estimate before the report says so.
+BAND_DISAGREES = 1.5
+
+
+def band_check(
+    logs: Sequence[FlightLog],
+    fitted: Params,
+    report: IdentificationReport,
+    *,
+    model: Optional[Model],
+    dt: Optional[float],
+    time_ranges: Optional[Sequence[tuple]],
+) -> None:
+    """The band-limited equation error of the roll and pitch inertia (:func:`quadjax.sysid.equation_error.
+    band_estimate`, with the fitted thrust law) as ``"Ixx (band)"``, ``"Iyy (band)"`` beside the other
+    cross-checks, and a note where the fitted moment is more than :data:`BAND_DISAGREES` times off it."""
+    from quadjax.sysid.equation_error import band_estimate
+
+    if not any(log.gyro is not None for log in logs):
+        return
+    try:
+        out = band_estimate(logs, fitted, model=model, dt=dt, time_ranges=time_ranges)
+    except ValueError:
+        return  # too short for the band: the other cross-checks stand
+    notes = report.identifiability.setdefault("notes", [])
+    for name, e in out.items():
+        if not math.isfinite(e["value"]) or e["value"] <= 0:
+            continue
+        report.equation_error[f"{name} (band)"] = e
+        got = float(get_value(fitted, name))
+        ratio = got / e["value"]
+        if ratio > BAND_DISAGREES or ratio < 1 / BAND_DISAGREES:
+            lo, hi = e["band"]
+            notes.append(
+                f"{name}: the fit gives {got:.3g} kg m^2, {ratio:.2g} times the {lo:g}-{hi:g} Hz band's "
+                f"{e['value']:.3g} ± {e['std']:.2g} (correlation {e['correlation']:.2f}, commands {1e3 * e['delay']:.0f} "
+                f"ms late); where the motor and IMU streams are logged apart (motion capture over the radio) the "
+                f"band's is the inertia to report (--fix {name}={e['value']:.3g} holds it), while the fit's may "
+                f"still predict better: it absorbs what the model lacks"
+            )
+
+
+def equation_error_check(
+    logs: Sequence[FlightLog],
+    fitted: Params,
+    the_plan: Plan,
+    table: dict,
+    notes: list,
+    **kwargs: Any,
+) -> dict:
+    """The equation-error estimates beside the fit (:func:`quadjax.sysid.equation_error.estimate`), with notes where
+    its two regression directions disagree by more than a factor 2."""
+    from quadjax.sysid.equation_error import estimate
+
+    try:
+        out = estimate(logs, fitted, model=the_plan.model, use_rotor_speed=the_plan.use_rotor_speed, **kwargs)
+    except ValueError as e:
+        notes.append(f"no equation-error cross-check: {e}")
+        return {}
+    for name, e in out.items():
+        lo, hi = e["bracket"]
+        if name in table and math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi > 2 * lo:
+            notes.append(
+                f"{name}: the equation-error regressions disagree by a factor {hi / lo:.2g} "
+                f"(correlation {e['correlation']:.2f}): the commanded torque explains little of the "
+                f"measured angular acceleration"
+            )
+    return out
+
+
+def check_finite_start(res: dict, windows: "Windows", logs: Sequence[FlightLog]) -> None:
+    """Raise a clear error when the starting parameters already simulate to NaN or inf."""
+    for sig, r in res.items():
+        r = np.asarray(r)
+        bad = ~np.isfinite(r).reshape(r.shape[0], -1).all(axis=1)
+        if bad.any():
+            w = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"identify: the simulation with the starting parameters is not finite ({sig}) in {int(bad.sum())} of "
+                f"{r.shape[0]} windows, first at t = {windows.t0[w]:.3f} s of {logs[windows.log_index[w]].source}; "
+                f"start from values closer to the vehicle (--preset, --fix), check --command-unit, or shorten --window"
+            )
