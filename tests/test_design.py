@@ -139,7 +139,7 @@ def test_information_against_finite_differences():
     dt = 1.0 / 250.0
     t = jnp.arange(100) * dt
     coef = jnp.zeros((4, 2, 2)).at[0, 0, 0].set(0.05).at[1, 1, 1].set(0.04).at[3, 0, 0].set(0.3)
-    r = D._reference(coef, t, 0.4, 0.05, float(t[-1]), jnp.asarray([0.0, 0.0, 1.0]))
+    r = D.multisine.reference_at(coef, t, 0.4, 0.05, float(t[-1]), jnp.asarray([0.0, 0.0, 1.0]))
     states, cmds = D.fly(model, NOMINAL, r, dt)
     names = ["Ixx", "C_M", "tau", "torque_bias_x", "motor_scale_1"]
     noise = SensorNoise(gyro=0.02, accel=0.2)
