@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -75,3 +76,18 @@ def test_uncertainty_flight_example(tmp_path):
     assert 0.5e-3 < s["distance_m"]["p50"] < s["distance_m"]["p95"] < 0.05  # measured 3.9 / 12 mm with 512
     assert s["std_m"][2] > 5 * s["std_m"][1] > 0 and s["std_m"][0] < 1e-9
     assert (tmp_path / "u.png").stat().st_size > 10_000
+
+
+def test_closed_loop_inertia_example(shared_data):
+    """One NanoBench figure-8 as the example prints it: the prediction error below least squares (the grid
+    narrowed to the lag the default picks on it, 30 ms)."""
+    folder = shared_data / "nanobench-cf21-vicon"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    out = load("closed_loop_inertia").main(
+        ["--data", str(folder), "--flights", "B3_figure8_medium_rep1", "--lags", "0.03"]
+    )
+    pem = out["B3_figure8_medium_rep1"]["prediction_error"]
+    for name in ("Ixx", "Iyy"):
+        assert pem[name]["value"] < 0.6 * pem[name]["least_squares"]  # measured 2.79 vs 6.10, 3.03 vs 8.06
+        assert 1.0e-5 < out["B3_figure8_medium_rep1"]["band"][name]["value"] < pem[name]["value"]

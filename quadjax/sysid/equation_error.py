@@ -45,7 +45,10 @@ __all__ = [
     "band_estimate",
     "estimate",
     "rotor_speeds",
+    "rotor_torque",
+    "runs_of",
     "savgol_kernel",
+    "segments",
     "torque_response",
 ]
 
@@ -76,7 +79,7 @@ def rotor_speeds(model: Model, params: Params, commands: np.ndarray, dt: float, 
     return np.asarray(r)
 
 
-def _segments(logs, model: Model, params: Params, dt, delay: float, time_ranges, use_rotor_speed: bool):
+def segments(logs, model: Model, params: Params, dt, delay: float, time_ranges, use_rotor_speed: bool):
     """Each used time range of each log with a gyro on a regular grid: ``(log index, log, dt, grid, held commands,
     body rates, rotor speeds through the motor model)``."""
     for li, log in enumerate(logs):
@@ -97,7 +100,7 @@ def _segments(logs, model: Model, params: Params, dt, delay: float, time_ranges,
             yield li, log, step, grid, cmds, w, rotor_speeds(model, params, cmds, step, delay)
 
 
-def _rotor_torque(model: Model, params: Params, rotor: np.ndarray, w: np.ndarray, step: float) -> np.ndarray:
+def rotor_torque(model: Model, params: Params, rotor: np.ndarray, w: np.ndarray, step: float) -> np.ndarray:
     """Body torque (N m) of the rotors at the given speeds and body rates, the rotor acceleration (for the
     reaction torque of ``Model(gyroscopic=True)``) from their central differences."""
     rate = np.gradient(np.asarray(rotor, float), step, axis=0)
@@ -137,12 +140,12 @@ def estimate(
     hover = float(np.max(np.asarray(hover_command(params, layout.num_rotors))))
     thr = 0.25 * hover if min_command is None else min_command
     used = 0
-    for li, _, step, grid, cmds, w, rotor in _segments(logs, model, params, dt, delay, time_ranges, use_rotor_speed):
+    for li, _, step, grid, cmds, w, rotor in segments(logs, model, params, dt, delay, time_ranges, use_rotor_speed):
         half = max(1, int(round(smooth / step)))
         ks = savgol_kernel(half)
         if len(grid) < 4 * half + 3:
             continue
-        tau = _rotor_torque(model, params, rotor, w, step)
+        tau = rotor_torque(model, params, rotor, w, step)
         spin = np.asarray(rotor, float) ** 2 @ np.asarray(layout.spin, float)  # Σ spin_i u_i²
         # One smoothing for both sides; the acceleration is the central difference of the smoothed rates
         # (a matched pair: a separate derivative kernel attenuates differently and biases the slope).
@@ -345,11 +348,11 @@ def _band_rows(logs, model, params, dt, delays, time_ranges, thr, bands):
     ixx, iyy, izz = (float(v) for v in np.asarray(params.inertia))
     out = [[{"Ixx": [], "Iyy": []} for _ in bands] for _ in delays]
     seconds = [0.0 for _ in bands]
-    for _, log, step, grid, cmds, w, rotor in _segments(logs, model, params, dt, 0.0, time_ranges, False):
+    for _, log, step, grid, cmds, w, rotor in segments(logs, model, params, dt, 0.0, time_ranges, False):
         if max(b[1] for b in bands) >= 0.5 / step:
             raise ValueError(f"band = {bands[0]!r} Hz: the high edge must be below the Nyquist {0.5 / step:g} Hz")
         edge = int(round(1.0 / (lo * step)))  # one lowest period at each end, where the filters ring
-        torque = _rotor_torque(model, params, rotor, w, step)
+        torque = rotor_torque(model, params, rotor, w, step)
         has_vel = log.vel is not None and log.quat is not None
         if has_vel:
             v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
@@ -357,7 +360,7 @@ def _band_rows(logs, model, params, dt, delays, time_ranges, thr, bands):
         wdot = np.gradient(w, step, axis=0)
         shifted = [np.stack([np.interp(grid - d, grid, torque[:, i]) for i in range(2)], axis=-1) for d in delays]
         sos = [signal.butter(2, band, btype="band", fs=1.0 / step, output="sos") for band in bands]
-        runs = [(a, b) for a, b in _runs(cmds.min(axis=1) >= thr) if b - a >= 4 * edge]
+        runs = [(a, b) for a, b in runs_of(cmds.min(axis=1) >= thr) if b - a >= 4 * edge]
         for k, sk in enumerate(sos):
             for a, b in runs:
                 wf, wd = (_band_pass(sk, x[a:b], edge) for x in (w, wdot))
@@ -463,13 +466,13 @@ def torque_response(
     seconds = 0.0
     step0 = None
     vel_moment = np.asarray(params.velocity_moment, float) if model.aero_moments else np.zeros((3, 3))
-    for _, log, step, grid, cmds, w, rotor in _segments(logs, model, params, dt, delay, time_ranges, use_rotor_speed):
+    for _, log, step, grid, cmds, w, rotor in segments(logs, model, params, dt, delay, time_ranges, use_rotor_speed):
         if step0 is None:
             step0 = step
         elif abs(step - step0) > 1e-9 * step0:
             raise ValueError(f"torque_response: logs sampled at {step0:g} s and {step:g} s; pass dt to resample")
         n = max(8, int(round(segment / step)))
-        tau = _rotor_torque(model, params, rotor, w, step)
+        tau = rotor_torque(model, params, rotor, w, step)
         if model.aero_moments:  # the simulator's aerodynamic moments: rate damping, and rotor drag with the velocity
             tau = tau - np.asarray(params.rate_damping, float) * w
             if vel_moment.any():
@@ -484,7 +487,7 @@ def torque_response(
                 tau = tau + v_body @ vel_moment.T
         wd = np.gradient(w, step, axis=0)
         body = wd * inertia - np.cross(inertia * w, w)  # the torque Euler's equations say acted
-        for a, b in _runs(cmds.min(axis=1) >= thr):
+        for a, b in runs_of(cmds.min(axis=1) >= thr):
             if b - a < n:
                 continue
             k = (b - a) // n  # Welch segments of this stretch (half-overlapped: about 2k - 1)
@@ -519,7 +522,7 @@ def torque_response(
     return out
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
     """The ``[start, stop)`` index ranges where ``mask`` is true."""
     edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
     return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
