@@ -7,6 +7,7 @@ from scipy.signal import savgol_filter
 
 import quadjax as qj
 from quadjax.sysid import equation_error as EE
+from quadjax.sysid import frequency_response as FR
 from quadjax.sysid import identification as I
 from quadjax.sysid.synthetic import excitation_flight, replica
 
@@ -77,10 +78,10 @@ def test_torque_response_is_one_for_the_true_set_and_shows_a_moment_the_set_lack
     plant = TRUE.replace(velocity_moment=np.array([[0.0, k, 0.0], [-k, 0.0, 0.0], [0.0, 0.0, 0.0]]))
     log = excitation_flight(plant, duration=12.0, controller_params=NOMINAL, model=qj.Model(aero_moments=True), seed=3)
     with pytest.raises(ValueError, match="has a velocity_moment, which needs the body velocity"):
-        EE.torque_response(log, plant)  # the log has positions only
+        FR.torque_response(log, plant)  # the log has positions only
     dt = float(log.time[1] - log.time[0])
     log = log.replace(vel=savgol_filter(log.pos, 51, 2, deriv=1, delta=dt, axis=0))
-    true = EE.torque_response(log, plant, segment=2.0)
+    true = FR.torque_response(log, plant, segment=2.0)
     f = true["frequency"]
     assert f[1] == pytest.approx(0.5) and true["seconds"] > 6.0
     for axis in ("roll", "pitch"):
@@ -91,19 +92,19 @@ def test_torque_response_is_one_for_the_true_set_and_shows_a_moment_the_set_lack
         assert np.all(_band(true, axis, "coherence", 0.5, 10.0) > 0.99), axis
     # A set without the moment: at low frequency its commands carry torque the body does not feel (the
     # controller cancels the moment), the signature the real ARPL logs show (docs/evaluate.md).
-    lacking = EE.torque_response(log, TRUE, segment=2.0)
+    lacking = FR.torque_response(log, TRUE, segment=2.0)
     for axis in ("roll", "pitch"):
         at = lacking[axis]
         assert at["gain"][1] < 0.6 and at["phase_deg"][1] < -10.0, axis
         assert at["model_psd"][1] > 2.0 * at["body_psd"][1], axis
         np.testing.assert_allclose(_band(lacking, axis, "gain", 4.0, 10.0), 1.0, atol=0.05, err_msg=axis)
     # 30 % more inertia: 30 % more body torque from the same rates, at every frequency.
-    heavy = EE.torque_response(log, plant.replace(inertia=plant.inertia * 1.3), segment=2.0)
+    heavy = FR.torque_response(log, plant.replace(inertia=plant.inertia * 1.3), segment=2.0)
     np.testing.assert_allclose(_band(heavy, "roll", "gain", 0.5, 10.0), 1.3, rtol=0.02)
     with pytest.raises(ValueError, match="no flying stretch of at least 20 s"):
-        EE.torque_response(log, plant, segment=20.0)
+        FR.torque_response(log, plant, segment=20.0)
     with pytest.raises(ValueError, match="segment = -1"):
-        EE.torque_response(log, plant, segment=-1.0)
+        FR.torque_response(log, plant, segment=-1.0)
 
 
 def test_band_estimate_recovers_the_inertia_and_the_delay_of_a_synthetic_flight():

@@ -139,11 +139,11 @@ RESPONSE_SEGMENTS = (2.0, 1.0, 0.5)  # s; the frequency resolution is 1 / segmen
 
 
 def _torque_responses(logs: list, sets: list, ranges: list, unit: str) -> dict:
-    """``evaluate --response``: :func:`quadjax.sysid.equation_error.torque_response` of every set, printed at
+    """``evaluate --response``: :func:`quadjax.sysid.frequency_response.torque_response` of every set, printed at
     :data:`RESPONSE_HZ` and returned for the JSON (a set it cannot check gets its reason)."""
     import numpy as np
 
-    from quadjax.sysid.equation_error import torque_response
+    from quadjax.sysid.frequency_response import torque_response
 
     use_rpm = any(log.command_unit != unit for log in logs)
     print(
