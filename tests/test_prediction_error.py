@@ -79,8 +79,22 @@ def test_nanobench_figure8s_each_alone(shared_data):
             assert 2.0e-5 < e["value"] < 4.0e-5 and e["value"] < e["least_squares"], (speed, name, e)
             assert e["delay"] == pytest.approx(0.01) and 0.02 <= e["lag"] <= 0.03, (speed, name, e)
             assert e["std"] < 0.1 * e["value"]
+            assert e["verdict"] == "identified"
             pem.append(e["value"])
             ls.append(e["least_squares"])
     assert max(pem) / min(pem) < 1.45 and max(ls) / min(ls) > 1.9, (pem, ls)
+    # The straight ramp barely excites roll and pitch: the whitened fit climbs above least squares (measured
+    # Ixx 37.8e-5 against 7.3e-5, Iyy 8.3e-5 against 5.9e-5, 15 and 3 times the band estimate) and says so.
+    ramp = battery_scaled(qj.sysid.load_log(folder / "B6_linear_ramp_rep1.csv"))
+    f_h = float(start.mass * start.gravity) / 4
+    est = PE.prediction_error_estimate(
+        ramp,
+        start.replace(thrust_coef=np.float64(f_h / hover_command_of([ramp]) ** 2)),
+        lags=(0.0, 0.03),
+        delays=(1, 2),
+    )
+    for name in ("Ixx", "Iyy"):
+        assert est[name]["value"] > est[name]["least_squares"], est[name]
+        assert est[name]["verdict"].startswith("not identified") and "quadjax design" in est[name]["verdict"]
     with pytest.raises(ValueError, match="whole numbers >= 1"):
         PE.prediction_error_estimate(log, params, delays=(0,))

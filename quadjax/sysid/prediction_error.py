@@ -155,10 +155,15 @@ def prediction_error_estimate(
     alongside. Only flying stretches (every command at least ``min_command``, default a quarter of the hover
     command) of at least ``min_stretch`` seconds are used.
 
-    Returns ``{"Ixx": e, "Iyy": e}`` with ``e = {"value", "std", "least_squares", "lag", "delay",
+    Returns ``{"Ixx": e, "Iyy": e}`` with ``e = {"value", "verdict", "std", "least_squares", "lag", "delay",
     "innovation_rms", "order", "samples", "unit"}``: ``value`` from the whitened fit at the (lag, delay) with the
     smallest innovations (one pair for both axes: the product of their innovations' RMS), ``std`` its standard error, ``least_squares`` the unwhitened fit's value at the same
-    lag and delay (the closed-loop bias is their difference), ``delay`` in seconds.
+    lag and delay (the closed-loop bias is their difference), ``delay`` in seconds. ``verdict`` is
+    ``"identified"``, or says why not and what to fly: a whitened value above least squares' (feedback biases
+    least squares upwards, so the noise model then explains the torque's share away; measured on NanoBench's
+    straight ramp, the one flight of ten where this happens and the estimate is 15 times the band estimate's).
+    A flight with too little excitation can also fail without that sign (``tests/test_prediction_error.py``):
+    compare with :func:`quadjax.sysid.equation_error.band_estimate`.
 
     Raises:
       ValueError: empty grids, a delay below one sample, or no flying stretch long enough in a log with a gyro.
@@ -225,10 +230,19 @@ def prediction_error_estimate(
     for name, fit in best["fits"].items():
         g, sg = float(fit["beta"][0]), float(fit["std"][0])
         value = 1.0 / g if g > 0 else float("inf")
+        ls = 1.0 / float(fit["ols"][0]) if fit["ols"][0] > 0 else float("inf")
+        verdict = "identified"
+        if not (0 < value <= ls):
+            verdict = (
+                f"not identified: the whitened fit puts {name} at {value:.3g} kg m^2, above least squares' {ls:.3g}; "
+                "feedback biases least squares upwards, so the noise model has taken the torque's share (as on a "
+                "flight that barely excites roll and pitch): fly a manoeuvre that does (quadjax design)"
+            )
         out[name] = {
             "value": value,
+            "verdict": verdict,
             "std": value * sg / abs(g) if g > 0 else float("inf"),
-            "least_squares": 1.0 / float(fit["ols"][0]) if fit["ols"][0] > 0 else float("inf"),
+            "least_squares": ls,
             "lag": lag,
             "delay": delay,
             "innovation_rms": fit["innovation_rms"],
