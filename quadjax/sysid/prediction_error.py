@@ -186,30 +186,27 @@ def prediction_error_estimate(
     for lag in sorted(float(x) for x in lags):
         lagged = params.replace(tau_up=jnp.full_like(params.tau_up, lag), tau_down=jnp.full_like(params.tau_down, lag))
         m = model.replace(motor_lag=lag > 0)
-        data = list(segments(logs, m, lagged, dt, 0.0, time_ranges, False))
+        stretches = []  # per flying stretch: (step, rates, rotor torque, body velocity (n, 0 or 2)), once per lag
+        for _, log, step, grid, cmds, w, rotor in segments(logs, m, lagged, dt, 0.0, time_ranges, False):
+            tau = rotor_torque(m, lagged, rotor, w, step)
+            v = np.zeros((len(grid), 0))
+            if log.vel is not None and log.quat is not None:
+                v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
+                q = jnp.asarray(interp_quat(grid, log.time, log.quat))
+                v = np.asarray(rot.quat_rotate_inverse(q, v))[:, :2]
+            for a, b in runs_of(cmds.min(axis=1) >= thr):
+                if (b - a) * step >= min_stretch:
+                    stretches.append((step, w[a:b], tau[a:b], v[a:b]))
         for d in (int(x) for x in delays):
             rows = {"Ixx": ([], []), "Iyy": ([], [])}
-            for _, log, step, grid, cmds, w, rotor in data:
-                tau = rotor_torque(m, lagged, rotor, w, step)
-                has_vel = log.vel is not None and log.quat is not None
-                if has_vel:
-                    v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
-                    q = jnp.asarray(interp_quat(grid, log.time, log.quat))
-                    v = np.asarray(rot.quat_rotate_inverse(q, v))[:, :2]
-                for a, b in runs_of(cmds.min(axis=1) >= thr):
-                    if (b - a) * step < min_stretch:
-                        continue
-                    wa = w[a:b]
-                    acc = np.diff(wa, axis=0)[d - 1 :] / step  # ω̇ at t = a + d ... b - 1, backward differences
-                    p_, q_, r_ = wa[d - 1 : -1].T  # rates one sample before
-                    extra = v[a + d : b] if has_vel else np.zeros((len(acc), 0))
-                    ones = np.ones((len(acc), 1))
-                    for ax, (name, coupling) in enumerate(
-                        (("Ixx", (iyy - izz) * q_ * r_), ("Iyy", (izz - ixx) * p_ * r_))
-                    ):
-                        torque = tau[a : b - d, ax] + coupling
-                        rows[name][0].append(acc[:, ax])
-                        rows[name][1].append(np.column_stack([torque, extra, ones]))
+            for step, wa, ta, va in stretches:
+                acc = np.diff(wa, axis=0)[d - 1 :] / step  # ω̇ at t = d ... n - 1 of the stretch, backward differences
+                p_, q_, r_ = wa[d - 1 : -1].T  # rates one sample before
+                ones = np.ones((len(acc), 1))
+                for ax, (name, coupling) in enumerate((("Ixx", (iyy - izz) * q_ * r_), ("Iyy", (izz - ixx) * p_ * r_))):
+                    torque = ta[: len(ta) - d, ax] + coupling
+                    rows[name][0].append(acc[:, ax])
+                    rows[name][1].append(np.column_stack([torque, va[d:], ones]))
             try:
                 fits = {name: ar_least_squares(ys, xs, order, iterations) for name, (ys, xs) in rows.items() if ys}
             except ValueError:
@@ -219,7 +216,7 @@ def prediction_error_estimate(
             # One lag and delay for both axes (the same motors and streams): the smallest innovations of the two.
             score = sum(math.log(f["innovation_rms"]) for f in fits.values())
             if not best or score < best["score"]:
-                best = {"score": score, "fits": fits, "lag": lag, "delay": d * data[0][2]}
+                best = {"score": score, "fits": fits, "lag": lag, "delay": d * stretches[0][0]}
     if not best:
         raise ValueError(
             f"prediction_error_estimate: no flying stretch of at least {min_stretch:g} s (commands above "
