@@ -315,6 +315,13 @@ class Problem:
 
     def layout(self, dtype: Any) -> dict:
         """The names' slots (padding: one past the last) and the fixed delay and nuisances, as arrays."""
+        cache = self.__dict__.setdefault("_layouts", {})  # per dtype: identify asks for it at every step
+        key = jnp.dtype(dtype)
+        if key not in cache:
+            cache[key] = self._layout(key)
+        return cache[key]
+
+    def _layout(self, dtype: Any) -> dict:
         st = self.structure
         at = {n: i for i, n in enumerate(st.slots)}
         unknown = [n for n in self.names if n not in at]
@@ -343,23 +350,24 @@ class Problem:
         return jnp.asarray(np.concatenate([theta, np.zeros(self.structure.width - theta.shape[0], theta.dtype)]))
 
     def _expanded(self, theta: Array) -> tuple:
-        st = self.structure
-        full, active = _expand(st, self.layout(jnp.asarray(theta).dtype), self.pad(theta))
-        return st, full, active
+        """``(layout, full, active)`` of ``theta`` (see :func:`_expand`)."""
+        layout = self.layout(jnp.asarray(theta).dtype)
+        return (layout, *_expand(self.structure, layout, self.pad(theta)))
 
     def to_params(self, theta: Array, start: Params) -> Params:
         _, full, active = self._expanded(theta)
         return _vehicle(full, active, start)
 
     def nuisance(self, theta: Array, start: Params) -> dict:
-        """``torque_bias`` and ``acc_bias`` as (num_logs, 3) arrays, one row per log (None when not fitted)."""
-        st, full, active = self._expanded(theta)
-        return _nuisance(st, self.layout(full.dtype), full, active, start)
+        """``torque_bias``, ``acc_bias`` and ``rpm_map`` as (num_logs, 3) arrays, one row per log (None when not
+        fitted), and the ``delay``."""
+        layout, full, active = self._expanded(theta)
+        return _nuisance(self.structure, layout, full, active, start)
 
     def motor_scales(self, theta: Array) -> Optional[Array]:
         """(n,) per-rotor thrust scales with mean 1 (None when not fitted)."""
-        st, full, _ = self._expanded(theta)
-        return _motor_scales(st, full)
+        _, full, _ = self._expanded(theta)
+        return _motor_scales(self.structure, full)
 
     def residuals(self, theta: Array, start: Params, win: dict) -> dict:
         return structure_residuals(self.structure, self.layout(jnp.asarray(theta).dtype), self.pad(theta), start, win)
