@@ -41,7 +41,7 @@ def test_true_parameters_rank_first_and_beat_persistence(flight):
     rep = E.evaluate(flight, sets, horizon=0.2)
     assert rep.best == "truth" and rep.ranked_by == "gyro_rmse"
     rows = rep.sets
-    assert set(rows) == {"nominal", "truth", "heavy_inertia", "persistence"}
+    assert set(rows) == {"nominal", "truth", "heavy_inertia", "persistence", "zero_rates"}
     # The true model predicts 0.2 s ahead to about the gyro noise (0.02 rad/s per axis, 0.035 as a norm);
     # every other set is worse, and persistence (rates held) much worse on this excited flight.
     assert rows["truth"]["gyro_rmse"] < 0.06
@@ -92,6 +92,42 @@ def test_persistence_is_exact_for_constant_rates():
     assert rep.sets["persistence"]["attitude_rmse_deg"] < 1e-9
     assert rep.sets["persistence"]["velocity_rmse"] is None and rep.sets["persistence"]["position_rmse"] is None
     assert any("gyro integrated" in n for n in rep.notes)
+    # Zero rates: the gyro error is |w| at every step, the attitude error the angle turned, |w| k dt after k steps.
+    zero = rep.sets["zero_rates"]
+    steps = np.arange(1, 21)
+    assert zero["gyro_rmse"] == pytest.approx(np.linalg.norm(w), rel=1e-12)
+    want = np.degrees(np.linalg.norm(w) / 200.0 * np.sqrt(np.mean(steps**2)))
+    assert zero["attitude_rmse_deg"] == pytest.approx(want, rel=1e-9)
+    assert zero["source"].startswith("baseline: body rates zero")
+
+
+def test_zero_rates_baseline_on_oscillating_rates_and_the_note_for_a_set_between_the_baselines():
+    """Body rates ω_x = A sin(2π f t) with the horizon 0.8 of a period: over the windows (starts 0.8 periods apart,
+    so five phases evenly spread), a prediction ω̂(s) = ω(t) g(s) from the window's start t has the mean square
+    error (A²/2) (1 + g² − 2 g cos 2πfs) at s: persistence (g = 1), zero rates (g = 0) and a set whose only
+    torque is a rate damping, g = exp(−s D / Ixx). That set beats persistence but not zero rates, and a note says
+    so."""
+    rate, amp, f, horizon = 200.0, 0.5, 4.0, 0.2
+    t = np.arange(int(5.3 * rate)) / rate
+    phi = -amp / (2 * np.pi * f) * np.cos(2 * np.pi * f * t)
+    u_h = float(qj.hover_command(NOMINAL))
+    log = L.FlightLog(
+        time=t,
+        commands=np.full((len(t), 4), u_h),
+        command_unit="rpm",
+        gyro=np.stack([amp * np.sin(2 * np.pi * f * t), 0 * t, 0 * t], axis=-1),
+        quat=np.stack([np.cos(phi / 2), np.sin(phi / 2), 0 * t, 0 * t], axis=-1),
+    )
+    decay = 10.0  # 1/s: 0.38 rad/s, between zero rates (0.35) and persistence (0.55)
+    damped = NOMINAL.replace(rate_damping=jnp.array([decay, decay, decay]) * NOMINAL.inertia)
+    rep = E.evaluate(log, [E.ParamSet("damped", damped)], horizon=horizon, preroll=0.1)
+    assert rep.sets["damped"]["windows"] % 5 == 0
+    s = np.arange(1, int(horizon * rate) + 1) / rate
+    for label, g in (("persistence", 1.0), ("zero_rates", 0.0), ("damped", np.exp(-decay * s))):
+        want = np.sqrt(np.mean(0.5 * amp**2 * (1 + g**2 - 2 * g * np.cos(2 * np.pi * f * s))))
+        assert rep.sets[label]["gyro_rmse"] == pytest.approx(want, rel=1e-3), label
+    assert rep.best == "zero_rates"
+    assert any(n.startswith("damped: better than persistence but not than zero body rates") for n in rep.notes)
 
 
 def test_disturbance_observer_recovers_a_torque_the_model_lacks(flight):
@@ -206,6 +242,8 @@ def test_bad_input_is_a_clear_error(tmp_path, flight):
         E.evaluate(accel_only, [E.ParamSet("n", NOMINAL)])
     with pytest.raises(ValueError, match=r"labels \['persistence'\] used twice \(or reserved"):
         E.evaluate(flight, [E.ParamSet("persistence", NOMINAL)])
+    with pytest.raises(ValueError, match=r"labels \['zero_rates'\] used twice \(or reserved"):
+        E.evaluate(flight, [E.ParamSet("zero_rates", NOMINAL)])
 
 
 def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
@@ -246,7 +284,7 @@ def test_cli_evaluate_on_a_firmware_named_log(tmp_path, flight, capsys):
         and "persistence" in text
     )
     data = json.loads(out.read_text())
-    assert set(data["sets"]) == {"crazyflie21", "luis2016", "persistence"}
+    assert set(data["sets"]) == {"crazyflie21", "luis2016", "persistence", "zero_rates"}
     for row in data["sets"].values():
         assert {"gyro_rmse", "attitude_rmse_deg", "velocity_rmse", "position_rmse", "windows", "horizon_s"} <= set(row)
     assert data["best"] in data["sets"] and (tmp_path / "eval.png").stat().st_size > 1000

@@ -26,7 +26,8 @@ HELP = "which parameter set predicts a flight best (open-loop prediction over a 
 DESCRIPTION = (
     "Simulate every flight open loop from the measured state at regularly spaced starts, with "
     "each parameter set, and report the RMSE of body rates, attitude, velocity and position over "
-    "the horizon, against the persistence baseline (rates and velocity held)."
+    "the horizon, against two baselines: persistence (rates and velocity held) and zero rates (body rates zero, "
+    "attitude held: what a closed-loop flight's rate controller tends to)."
 )
 
 
@@ -107,7 +108,9 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         return 2
     for log in logs:
         print(f"signals: {describe_variables(log)}")
-    print(f"quadjax evaluate: {len(logs)} log(s), {len(sets)} parameter set(s) + persistence, horizon {args.horizon} s")
+    print(
+        f"quadjax evaluate: {len(logs)} log(s), {len(sets)} parameter set(s) + persistence and zero rates, horizon {args.horizon} s"
+    )
     print(report.summary())
     data = report.to_dict()
     if args.response:

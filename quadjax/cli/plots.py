@@ -203,8 +203,9 @@ def plot_identification(path: Path, report: Any) -> None:
 
 
 def plot_evaluation(path: Path, report: Any) -> None:
-    """RMSE against horizon length, one panel per metric, one line per set (persistence dashed)."""
-    from quadjax.sysid.evaluation import METRICS, PERSISTENCE
+    """RMSE against horizon length, one panel per metric, one line per set (the baselines black: persistence
+    dashed, zero rates dotted)."""
+    from quadjax.sysid.evaluation import METRICS, PERSISTENCE, ZERO_RATES
 
     plt = pyplot()
     keys = [k for k in METRICS if report.sets[PERSISTENCE][k] is not None]
@@ -213,7 +214,8 @@ def plot_evaluation(path: Path, report: Any) -> None:
     for ax, k in zip(axes[0], keys):
         for label in report.sets:
             y = np.asarray(report.curve[label][k])
-            style = dict(color="k", ls="--", lw=1.5) if label == PERSISTENCE else dict(lw=1.2)
+            style = {PERSISTENCE: dict(color="k", ls="--", lw=1.5), ZERO_RATES: dict(color="k", ls=":", lw=1.5)}
+            style = style.get(label, dict(lw=1.2))
             ax.plot(t, y, label=label + (" (best)" if label == report.best else ""), **style)
         ax.set_xlabel("horizon [s]")
         ax.set_ylabel(f"{k} [{METRICS[k][0]}]")

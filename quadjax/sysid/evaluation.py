@@ -25,7 +25,13 @@ identification benchmarks, e.g. Busetto et al. 2025):
 4. The **persistence baseline** holds the measured body rates and velocity
    (and the specific force) over the horizon: attitude turns at the held rate,
    position moves at the held velocity. A model that does not beat it
-   predicts nothing the last sample did not already say.
+   predicts nothing the last sample did not already say. The **zero-rates
+   baseline** predicts the body rates at zero over the horizon (the attitude
+   held), the rest as persistence: what a closed-loop flight's rate controller
+   tends to. On a tracking flight whose rates change sign within the horizon it
+   catches up with persistence by itself (on NanoBench's seven held-out flights
+   0.466 against 0.473 rad/s over 0.2 s, 0.467 against 0.580 over 0.5 s), so a
+   model's rotational prediction is worth something only where it beats both.
 
 ``RMSE`` is ``sqrt(mean |e|²)`` over every window and step of the horizon;
 ``curve`` gives the same at each step (error against horizon length).
@@ -60,18 +66,26 @@ from quadjax.sysid.identification import DELAY, jsonable, make_windows, simulate
 from quadjax.sysid.logs import FlightLog, LogError
 
 __all__ = [
+    "BASELINES",
     "HORIZONS",
     "EvaluationReport",
     "METRICS",
     "PERSISTENCE",
     "ParamSet",
     "RANKING",
+    "ZERO_RATES",
     "evaluate",
     "load_param_set",
     "params_from_json",
 ]
 
 PERSISTENCE = "persistence"
+ZERO_RATES = "zero_rates"
+#: The baselines every evaluation reports beside the sets: label -> what it predicts.
+BASELINES = {
+    PERSISTENCE: "baseline: rates and velocity held",
+    ZERO_RATES: "baseline: body rates zero (attitude held), velocity held",
+}
 #: Reported metrics: JSON key, unit, the log signal it needs.
 METRICS = {
     "gyro_rmse": ("rad/s", "gyro"),
@@ -309,9 +323,11 @@ def evaluate(
     if not sets:
         raise ValueError("evaluate: no parameter sets given")
     labels = [s.label for s in sets]
-    dup = sorted({l for l in labels if labels.count(l) > 1} | ({PERSISTENCE} & set(labels)))
+    dup = sorted({l for l in labels if labels.count(l) > 1} | (set(BASELINES) & set(labels)))
     if dup:
-        raise ValueError(f"evaluate: labels {dup} used twice (or reserved: {PERSISTENCE!r}); rename the JSON files")
+        raise ValueError(
+            f"evaluate: labels {dup} used twice (or reserved: {', '.join(map(repr, BASELINES))}); rename the JSON files"
+        )
     units = {s.params.command_unit for s in sets}
     if len(units) > 1:
         raise ValueError(f"evaluate: parameter sets in different command units {sorted(units)}; convert them to one")
@@ -410,6 +426,7 @@ def evaluate(
         out = _simulate(m, s.params, cmds[:, lead:], start, dt, pre, delay, bias)
         predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
     predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)
+    predictions[ZERO_RATES] = dict(predictions[PERSISTENCE], **_zero_rates(windows, steps))
     out_sets: dict[str, dict] = {}
     curve: dict[str, Any] = {"time": dt * np.arange(1, steps + 1)}
     for label, pred in predictions.items():
@@ -427,15 +444,17 @@ def evaluate(
         row.update(
             windows=windows.num,
             horizon_s=steps * dt,
-            source=next((s.source for s in sets if s.label == label), "baseline: rates and velocity held"),
+            source=next((s.source for s in sets if s.label == label), BASELINES.get(label, "")),
         )
         out_sets[label] = row
         curve[label] = {k: np.sqrt(np.mean(e**2, axis=0)) for k, e in errs.items()}
     ranked_by = next(k for k in RANKING if out_sets[PERSISTENCE][k] is not None)
     best = min(out_sets, key=lambda l: _rank_value(out_sets[l], ranked_by))
     for label, row in out_sets.items():
-        if label != PERSISTENCE and not math.isfinite(_rank_value(row, ranked_by)):
+        if label not in BASELINES and not math.isfinite(_rank_value(row, ranked_by)):
             notes.append(f"{label}: the prediction diverged (NaN or inf) in some window")
+    if ranked_by in ("gyro_rmse", "attitude_rmse_deg"):
+        notes.extend(_against_baselines(out_sets, ranked_by))
     log_info = [{"file": i["file"], "windows": i["windows"]} for i in info]
     return EvaluationReport(out_sets, best, ranked_by, curve, log_info, notes)
 
@@ -464,6 +483,31 @@ def _persistence(windows, meas: dict, signals: Sequence[str], dt: float, steps: 
     if "accel" in meas:
         out["accel"] = np.broadcast_to(meas["accel"][:, :1, :], meas["accel"].shape)  # first sample after the start
     return out
+
+
+def _zero_rates(windows, steps: int) -> dict:
+    """Body rates zero over the horizon and the attitude held at its start."""
+    return {
+        "gyro": np.zeros((windows.num, steps, 3)),
+        "quat": np.broadcast_to(windows.start["quat"][:, None, :], (windows.num, steps, 4)),
+    }
+
+
+def _against_baselines(rows: dict, key: str) -> list[str]:
+    """Notes for the sets that beat persistence but not the zero-rates baseline (their rotational prediction is
+    no better than predicting no rotation)."""
+    zero = _rank_value(rows[ZERO_RATES], key)
+    held = _rank_value(rows[PERSISTENCE], key)
+    if not zero < held:
+        return []
+    worse = [l for l, r in rows.items() if l not in BASELINES and zero <= _rank_value(r, key) < held]
+    if not worse:
+        return []
+    return [
+        f"{', '.join(worse)}: better than persistence but not than zero body rates ({key} {zero:.4g}): on this "
+        f"flight the rates change within the horizon and holding none of them beats holding them; a model's "
+        f"rotational prediction is worth something where it beats both"
+    ]
 
 
 def _integrate_gyro(q0: np.ndarray, w0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
