@@ -91,3 +91,15 @@ def test_closed_loop_inertia_example(shared_data):
     for name in ("Ixx", "Iyy"):
         assert pem[name]["value"] < 0.6 * pem[name]["least_squares"]  # measured 2.79 vs 6.10, 3.03 vs 8.06
         assert 1.0e-5 < out["B3_figure8_medium_rep1"]["band"][name]["value"] < pem[name]["value"]
+
+
+def test_rate_predictability_example(shared_data):
+    """NanoBench, fitted on the figure-8s, judged on the seven other flights over 0.2 s (measured: persistence
+    0.482, zero rates 0.460, the rates alone 0.395, the rates and the commands' torque 0.331 rad/s)."""
+    folder = shared_data / "nanobench-cf21-vicon"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    r = load("rate_predictability").main(["--data", str(folder), "--horizons", "0.2"])[0.2]["rmse"]
+    assert r["rates_and_torque"] < 0.75 * r["persistence"]
+    assert r["rates_and_torque"] < 0.9 * r["rates"]  # the commands add a tenth and more to the rates' own memory
+    assert r["rates"] < r["zero_rates"] < r["persistence"]
