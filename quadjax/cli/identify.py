@@ -270,7 +270,7 @@ def _read_logs(args: argparse.Namespace, mapping: dict) -> list:
 
 
 def _start_set(args: argparse.Namespace) -> Any:
-    from quadjax.sysid.evaluation import load_param_set
+    from quadjax.sysid.param_sets import load_param_set
 
     unit = args.command_unit or args.motor_unit
     return load_param_set(args.preset, mass=args.mass, command_unit=unit, flag="--preset")

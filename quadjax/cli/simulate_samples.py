@@ -54,7 +54,7 @@ def nominal_vehicle(args: argparse.Namespace, qj: Any, dtype: Any) -> Any:
     """The preset, or the vehicle of ``--params``."""
     if args.params is None:
         return qj.preset(args.preset, dtype=dtype)
-    from quadjax.sysid.evaluation import params_from_json
+    from quadjax.sysid.param_sets import params_from_json
 
     try:
         data = json.loads(Path(args.params).read_text())

@@ -13,7 +13,8 @@ Modules: :mod:`~quadjax.sysid.logs` (readers, :class:`FlightLog`),
 report), :mod:`~quadjax.sysid.least_squares` (weighted Gauss-Newton /
 Levenberg-Marquardt and covariances), :mod:`~quadjax.sysid.equation_error`
 (the regression cross-check), :mod:`~quadjax.sysid.consistency`,
-:mod:`~quadjax.sysid.evaluation`, :mod:`~quadjax.sysid.experiment_design`,
+:mod:`~quadjax.sysid.evaluation` (with :mod:`~quadjax.sysid.param_sets`, the sets it compares),
+:mod:`~quadjax.sysid.experiment_design`,
 :mod:`~quadjax.sysid.diagnosis`, :mod:`~quadjax.sysid.selection`, :mod:`~quadjax.sysid.sampling`, :mod:`~quadjax.sysid.synthetic`.
 """
 
@@ -26,16 +27,18 @@ from quadjax.sysid import (
     identification,
     least_squares,
     logs,
+    param_sets,
     sampling,
     selection,
     synthetic,
 )
 from quadjax.sysid.consistency import ConsistencyReport, identify_each
 from quadjax.sysid.diagnosis import Diagnosis, diagnose
-from quadjax.sysid.evaluation import EvaluationReport, ParamSet, evaluate, load_param_set
+from quadjax.sysid.evaluation import EvaluationReport, evaluate
 from quadjax.sysid.experiment_design import Design, Limits, design
 from quadjax.sysid.identification import DEFAULT_FIT, FITTABLE, IdentificationReport, identify
 from quadjax.sysid.logs import FlightLog, LogError, LogWarning, describe_variables, from_channels, load_log
+from quadjax.sysid.param_sets import ParamSet, load_param_set
 from quadjax.sysid.sampling import Draw, parameter_samples
 from quadjax.sysid.selection import select_terms
 from quadjax.sysid.synthetic import Imperfections, SensorNoise, excitation_flight, replica
@@ -74,6 +77,7 @@ __all__ = [
     "load_log",
     "load_param_set",
     "logs",
+    "param_sets",
     "parameter_samples",
     "replica",
     "sampling",

@@ -32,8 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from quadjax.params import FIELD_SHAPES, Params, validate_params
-from quadjax.sysid.evaluation import params_from_json
 from quadjax.sysid.identification.parameters import FITTABLE, FIXABLE_ONLY, RATIO, set_value
+from quadjax.sysid.param_sets import params_from_json
 
 __all__ = ["MIN_ACCEPTED", "Draw", "dispersion_summary", "parameter_samples"]
 
