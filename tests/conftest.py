@@ -1,6 +1,8 @@
 """Strict defaults for the test suite: float64 and no implicit rank promotion."""
 
+import logging
 import os
+import re
 from pathlib import Path
 
 import jax
@@ -35,9 +37,11 @@ def shared_data() -> Path:
 
 
 # QUADJAX_COMPILE_REPORT=FILE: each test's time spent compiling (tracing, lowering and XLA backend compiles),
-# appended to FILE as "seconds<TAB>compiles<TAB>test id" lines, to see which tests pay for compilation.
+# appended to FILE as "seconds<TAB>compiles<TAB>test id" lines, to see which tests pay for compilation; and each
+# XLA compilation as "seconds<TAB>program<TAB>test id" in FILE.programs, to see which programs do.
 _COMPILE_REPORT = os.environ.get("QUADJAX_COMPILE_REPORT")
 _compile_time = [0.0, 0]
+_programs: list = []
 
 
 def _on_duration(event: str, duration: float, **_) -> None:
@@ -46,12 +50,28 @@ def _on_duration(event: str, duration: float, **_) -> None:
         _compile_time[1] += event.endswith("backend_compile_duration")
 
 
+class _ProgramLog(logging.Handler):
+    """Collects jax's "Finished XLA compilation of NAME in S sec" records (jax_log_compiles)."""
+
+    PATTERN = re.compile(r"Finished XLA compilation of (\S+) in ([0-9.eE+-]+) sec")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        m = self.PATTERN.search(record.getMessage())
+        if m:
+            _programs.append((float(m.group(2)), m.group(1)))
+
+
 if _COMPILE_REPORT:
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
+    jax.config.update("jax_log_compiles", True)
+    logging.getLogger("jax").addHandler(_ProgramLog(level=logging.DEBUG))
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
         _compile_time[:] = [0.0, 0]
+        _programs.clear()
         yield
         with open(_COMPILE_REPORT, "a") as f:
             f.write(f"{_compile_time[0]:.2f}\t{_compile_time[1]}\t{item.nodeid}\n")
+        with open(_COMPILE_REPORT + ".programs", "a") as f:
+            f.writelines(f"{sec:.3f}\t{name}\t{item.nodeid}\n" for sec, name in _programs)

@@ -36,7 +36,8 @@ from quadjax.sysid.identification.parameters import (
     set_value,
     unit_of,
 )
-from quadjax.sysid.identification.windows import check_distinct, starts_from_angles
+from quadjax.sysid.identification.starts import starts_from_angles
+from quadjax.sysid.identification.windows import check_distinct
 from quadjax.sysid.logs import FlightLog, LogError, euler_estimate
 
 __all__ = [
