@@ -103,3 +103,20 @@ def test_rate_predictability_example(shared_data):
     assert r["rates_and_torque"] < 0.75 * r["persistence"]
     assert r["rates_and_torque"] < 0.9 * r["rates"]  # the commands add a tenth and more to the rates' own memory
     assert r["rates"] < r["zero_rates"] < r["persistence"]
+
+
+def test_torque_budget_example(shared_data):
+    """NanoBench with the band's inertia: the rotor-drag moment fitted on the figure-8s explains the commands'
+    low-frequency torque there but not on the other flights (measured R² 0.83-0.85 against 0.47-0.48); a trim per
+    flying stretch explains most of the rest (0.87-0.90) and leaves 6-8e-5 N m, above the 2.5e-5 a 0.2 s prediction
+    needs; and no trim from before the window makes that rigid body beat persistence (4-13 % worse)."""
+    folder = shared_data / "nanobench-cf21-vicon"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    out = load("torque_budget").main(["--data", str(folder)])
+    fitted, held_out = out["r2"]["one_constant"]
+    assert min(fitted) > 0.75 and max(held_out) < 0.6
+    assert min(out["r2"]["per_stretch_trim"][1]) > 0.8
+    assert min(out["rms"]["per_stretch_trim"]) > 2 * 2.5e-5
+    for row in out["prediction"].values():
+        assert row["model"] > row["persistence"]
