@@ -14,18 +14,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 from scipy import signal
 
 import quadjax as qj
-from quadjax import rotations as rot
 from quadjax.cli.identify import hover_command_of
 from quadjax.model import Model
 from quadjax.params import preset, pwm_params
 from quadjax.sysid.battery import battery_scaled
-from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
-from quadjax.sysid.logs import interp_quat
+from quadjax.sysid.equation_error import body_velocity, rotor_torque, runs_of, segments
 
 DELAY = 3  # samples (30 ms: the band estimate's and the cross-correlation's on these flights)
 HORIZON = 20  # samples (0.2 s)
@@ -37,8 +34,7 @@ def stretches(log, params, min_samples: int = 600) -> list:
     out = []
     for _, lg, step, grid, cmds, w, rotor in segments([log], model, params, None, 0.0, None, False):
         tau = rotor_torque(model, params, rotor, w, step)
-        v = np.stack([np.interp(grid, lg.time, lg.vel[:, i]) for i in range(3)], axis=-1)
-        vb = np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, lg.time, lg.quat)), v))[:, :2]
+        vb = body_velocity(lg, grid)[:, :2]
         for a, b in runs_of(cmds.min(axis=1) >= 0.25 * hover_command_of([log])):
             if b - a >= min_samples:
                 out.append((tau[a:b, :2], w[a:b, :2], vb[a:b], step))

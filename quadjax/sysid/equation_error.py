@@ -43,6 +43,7 @@ __all__ = [
     "BAND_LAGS",
     "BAND_SPLIT",
     "band_estimate",
+    "body_velocity",
     "estimate",
     "rotor_speeds",
     "rotor_torque",
@@ -97,6 +98,15 @@ def segments(logs, model: Model, params: Params, dt, delay: float, time_ranges, 
                 cmds = log.commands[held]
             w = np.stack([np.interp(grid, log.time, log.gyro[:, i]) for i in range(3)], axis=-1)
             yield li, log, step, grid, cmds, w, rotor_speeds(model, params, cmds, step, delay)
+
+
+def body_velocity(log: FlightLog, grid: np.ndarray) -> Optional[np.ndarray]:
+    """The log's velocity in the body frame on ``grid`` (n, 3), both interpolated (the attitude by slerp); None
+    where the log has no velocity or no attitude."""
+    if log.vel is None or log.quat is None:
+        return None
+    v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
+    return np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, log.time, log.quat)), v))
 
 
 def rotor_torque(model: Model, params: Params, rotor: np.ndarray, w: np.ndarray, step: float) -> np.ndarray:
@@ -352,10 +362,10 @@ def _band_rows(logs, model, params, dt, delays, time_ranges, thr, bands):
             raise ValueError(f"band = {bands[0]!r} Hz: the high edge must be below the Nyquist {0.5 / step:g} Hz")
         edge = int(round(1.0 / (lo * step)))  # one lowest period at each end, where the filters ring
         torque = rotor_torque(model, params, rotor, w, step)
-        has_vel = log.vel is not None and log.quat is not None
+        v = body_velocity(log, grid)
+        has_vel = v is not None
         if has_vel:
-            v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
-            v = np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, log.time, log.quat)), v))[:, :2]
+            v = v[:, :2]
         wdot = np.gradient(w, step, axis=0)
         shifted = [np.stack([np.interp(grid - d, grid, torque[:, i]) for i in range(2)], axis=-1) for d in delays]
         sos = [signal.butter(2, band, btype="band", fs=1.0 / step, output="sos") for band in bands]

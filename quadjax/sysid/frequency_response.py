@@ -6,14 +6,12 @@ from __future__ import annotations
 import math
 from typing import Optional, Sequence
 
-import jax.numpy as jnp
 import numpy as np
 
-from quadjax import rotations as rot
 from quadjax.model import Model
 from quadjax.params import Params, hover_command, with_terms_of
-from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
-from quadjax.sysid.logs import FlightLog, interp_quat
+from quadjax.sysid.equation_error import body_velocity, rotor_torque, runs_of, segments
+from quadjax.sysid.logs import FlightLog
 
 __all__ = ["torque_response"]
 
@@ -92,9 +90,7 @@ def torque_response(
                         f"but the log has no {'velocity' if log.vel is None else 'attitude'}; "
                         f"set velocity_moment to 0 to check the rest"
                     )
-                v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
-                v_body = np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, log.time, log.quat)), v))
-                tau = tau + v_body @ vel_moment.T
+                tau = tau + body_velocity(log, grid) @ vel_moment.T
         wd = np.gradient(w, step, axis=0)
         body = wd * inertia - np.cross(inertia * w, w)  # the torque Euler's equations say acted
         for a, b in runs_of(cmds.min(axis=1) >= thr):

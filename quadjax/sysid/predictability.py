@@ -28,14 +28,12 @@ from __future__ import annotations
 
 from typing import Optional, Sequence
 
-import jax.numpy as jnp
 import numpy as np
 
-from quadjax import rotations as rot
 from quadjax.model import Model
 from quadjax.params import Params, hover_command
-from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
-from quadjax.sysid.logs import FlightLog, interp_quat
+from quadjax.sysid.equation_error import body_velocity, rotor_torque, runs_of, segments
+from quadjax.sysid.logs import FlightLog
 
 __all__ = ["PREDICTORS", "rate_predictability"]
 
@@ -133,10 +131,8 @@ def _windows(logs, model, params, dt, H, P, stride, thr, name) -> dict:
     rates, torque, vel, target = [], [], [], []
     for _, log, step, grid, cmds, w, rotor in segments(logs, model, params, dt, 0.0, None, False):
         tau = rotor_torque(model, params, rotor, w, step)
-        v = np.zeros((len(grid), 2))
-        if log.vel is not None and log.quat is not None:
-            v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
-            v = np.asarray(rot.quat_rotate_inverse(jnp.asarray(interp_quat(grid, log.time, log.quat)), v))[:, :2]
+        v = body_velocity(log, grid)
+        v = np.zeros((len(grid), 2)) if v is None else v[:, :2]
         for a, b in runs_of(cmds.min(axis=1) >= thr):
             for t in range(a + P, b - H, stride or max(1, H // 4)):
                 rates.append(w[t - P + 1 : t + 1][::-1])

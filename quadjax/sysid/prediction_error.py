@@ -31,11 +31,10 @@ from typing import Optional, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from quadjax import rotations as rot
 from quadjax.model import Model
 from quadjax.params import Params, hover_command
-from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
-from quadjax.sysid.logs import FlightLog, interp_quat
+from quadjax.sysid.equation_error import body_velocity, rotor_torque, runs_of, segments
+from quadjax.sysid.logs import FlightLog
 
 __all__ = [
     "PEM_DELAYS",
@@ -189,11 +188,8 @@ def prediction_error_estimate(
         stretches = []  # per flying stretch: (step, rates, rotor torque, body velocity (n, 0 or 2)), once per lag
         for _, log, step, grid, cmds, w, rotor in segments(logs, m, lagged, dt, 0.0, time_ranges, False):
             tau = rotor_torque(m, lagged, rotor, w, step)
-            v = np.zeros((len(grid), 0))
-            if log.vel is not None and log.quat is not None:
-                v = np.stack([np.interp(grid, log.time, log.vel[:, i]) for i in range(3)], axis=-1)
-                q = jnp.asarray(interp_quat(grid, log.time, log.quat))
-                v = np.asarray(rot.quat_rotate_inverse(q, v))[:, :2]
+            v = body_velocity(log, grid)
+            v = np.zeros((len(grid), 0)) if v is None else v[:, :2]
             for a, b in runs_of(cmds.min(axis=1) >= thr):
                 if (b - a) * step >= min_stretch:
                     stretches.append((step, w[a:b], tau[a:b], v[a:b]))
