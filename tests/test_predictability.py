@@ -66,5 +66,7 @@ def test_bad_input_is_named():
         rate_predictability(flight, flight, PARAMS, horizon=0.001)
     with pytest.raises(ValueError, match=r"no window in the training flights .* at least history \+ horizon = 3 s"):
         rate_predictability(flight, flight, PARAMS, horizon=2.9)
+    with pytest.raises(ValueError, match=r"ridge = 0.0: expected > 0"):
+        rate_predictability(flight, flight, PARAMS, ridge=0.0)
     with pytest.raises(ValueError, match=r"needs at least one training and one test log"):
         rate_predictability([], flight, PARAMS)

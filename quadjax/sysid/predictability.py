@@ -26,6 +26,7 @@ than the physical models take from them.
 
 from __future__ import annotations
 
+import math
 from typing import Optional, Sequence
 
 import numpy as np
@@ -68,7 +69,8 @@ def rate_predictability(
     ``gyro_rmse``; ``curve`` the same at each step.
 
     Raises:
-      ValueError: a horizon or history shorter than one sample, no training or test log, or no window
+      ValueError: a horizon or history shorter than one sample, a ridge that is not positive, no training or
+        test log, or no window
         (flying stretches shorter than ``history + horizon``) in the training or test flights.
     """
     train = [train] if isinstance(train, FlightLog) else list(train)
@@ -78,6 +80,10 @@ def rate_predictability(
     thr = 0.25 * hover if min_command is None else min_command
     if not train or not test:
         raise ValueError("rate_predictability: needs at least one training and one test log")
+    if not (math.isfinite(ridge) and ridge > 0):
+        raise ValueError(
+            f"rate_predictability: ridge = {ridge!r}: expected > 0 (it keeps the normal equations regular)"
+        )
     if dt is None:  # the first training log's sample interval, on one grid for every log
         dt = float(np.median(np.diff(train[0].time)))
         dt = float(np.round(dt, 6)) or dt
@@ -91,7 +97,6 @@ def rate_predictability(
         _windows(logs, model, params, dt, H, P, stride, thr, name)
         for name, logs in (("training", train), ("test", test))
     )
-    step = dt
     pred = {
         "persistence": np.broadcast_to(te["rates"][:, :1], te["target"].shape),
         "zero_rates": np.zeros_like(te["target"]),
@@ -113,7 +118,7 @@ def rate_predictability(
         out["rmse"][name] = float(np.sqrt(np.mean(e2.sum(axis=-1))))
         out["per_axis"][name] = [float(v) for v in np.sqrt(np.mean(e2, axis=(0, 1)))]
         out["curve"][name] = np.sqrt(np.mean(e2.sum(axis=-1), axis=0))
-    out.update(horizon_s=H * step, step_s=step, windows={"train": len(tr["vel"]), "test": len(te["vel"])})
+    out.update(horizon_s=H * dt, step_s=dt, windows={"train": len(tr["vel"]), "test": len(te["vel"])})
     return out
 
 
