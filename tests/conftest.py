@@ -36,6 +36,15 @@ def shared_data() -> Path:
     return path
 
 
+@pytest.fixture
+def nanobench(shared_data) -> Path:
+    """The folder of NanoBench's Crazyflie 2.1 flights under Vicon, or a skip when the shared data lack them."""
+    path = shared_data / "nanobench-cf21-vicon"
+    if not sorted(path.glob("*.csv")):
+        pytest.skip(f"{path} holds no NanoBench CSV (the flights ship beside the repository, not in it)")
+    return path
+
+
 # QUADJAX_COMPILE_REPORT=FILE: each test's time spent compiling (tracing, lowering and XLA backend compiles),
 # appended to FILE as "seconds<TAB>compiles<TAB>test id" lines, to see which tests pay for compilation; and each
 # XLA compilation as "seconds<TAB>program<TAB>test id" in FILE.programs, to see which programs do.

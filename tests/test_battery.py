@@ -84,12 +84,10 @@ def test_evaluate_asks_every_identified_set_for_the_scaling_it_was_fitted_with()
     check_battery([raw, ParamSet("preset", p, source="preset crazyflie21")], False)
 
 
-def test_nanobench_hover_commands_are_duty_cycles_of_the_battery(shared_data):
+def test_nanobench_hover_commands_are_duty_cycles_of_the_battery(nanobench):
     """Across the ten flights' hovers the duty rises as the battery drops, and duty × vbat stays far closer to
     constant: the logged commands are PWM duty cycles, which is what --battery assumes."""
-    rows = np.array(
-        [hover_duty_and_voltage(L.load_log(p)) for p in sorted((shared_data / "nanobench-cf21-vicon").glob("*.csv"))]
-    )
+    rows = np.array([hover_duty_and_voltage(L.load_log(p)) for p in sorted(nanobench.glob("*.csv"))])
     assert len(rows) == 10
     duty, vbat, product = rows.T
     rel = lambda a: a.std() / a.mean()  # noqa: E731

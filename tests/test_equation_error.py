@@ -136,7 +136,7 @@ def test_band_estimate_recovers_the_inertia_and_the_delay_of_a_synthetic_flight(
         EE.band_estimate(log, TRUE, delays=())
 
 
-def test_band_estimate_gives_one_inertia_on_the_three_nanobench_figure8s(shared_data):
+def test_band_estimate_gives_one_inertia_on_the_three_nanobench_figure8s(nanobench):
     """Each NanoBench figure-8 alone (``--battery``, the quadratic law carrying the weight at the flight's hover
     command): Ixx and Iyy in 1–3e-5 kg m² and within 35 % of each other across slow, medium and fast, the
     commands' torque explaining at least 70 % of the band's angular acceleration, and the lag that leaves the
@@ -145,9 +145,7 @@ def test_band_estimate_gives_one_inertia_on_the_three_nanobench_figure8s(shared_
     from quadjax.params import preset, pwm_params
     from quadjax.sysid.battery import battery_scaled
 
-    folder = shared_data / "nanobench-cf21-vicon"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
+    folder = nanobench
     values = []
     for speed in ("slow", "medium", "fast"):
         log = battery_scaled(qj.sysid.load_log(folder / f"B3_figure8_{speed}_rep1.csv"))

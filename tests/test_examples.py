@@ -4,7 +4,6 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -78,12 +77,10 @@ def test_uncertainty_flight_example(tmp_path):
     assert (tmp_path / "u.png").stat().st_size > 10_000
 
 
-def test_closed_loop_inertia_example(shared_data):
+def test_closed_loop_inertia_example(nanobench):
     """One NanoBench figure-8 as the example prints it: the prediction error below least squares (the grid
     narrowed to the lag the default picks on it, 30 ms)."""
-    folder = shared_data / "nanobench-cf21-vicon"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
+    folder = nanobench
     out = load("closed_loop_inertia").main(
         ["--data", str(folder), "--flights", "B3_figure8_medium_rep1", "--lags", "0.03"]
     )
@@ -93,26 +90,22 @@ def test_closed_loop_inertia_example(shared_data):
         assert 1.0e-5 < out["B3_figure8_medium_rep1"]["band"][name]["value"] < pem[name]["value"]
 
 
-def test_rate_predictability_example(shared_data):
+def test_rate_predictability_example(nanobench):
     """NanoBench, fitted on the figure-8s, judged on the seven other flights over 0.2 s (measured: persistence
     0.482, zero rates 0.460, the rates alone 0.395, the rates and the commands' torque 0.331 rad/s)."""
-    folder = shared_data / "nanobench-cf21-vicon"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
+    folder = nanobench
     r = load("rate_predictability").main(["--data", str(folder), "--horizons", "0.2"])[0.2]["rmse"]
     assert r["rates_and_torque"] < 0.75 * r["persistence"]
     assert r["rates_and_torque"] < 0.9 * r["rates"]  # the commands add a tenth and more to the rates' own memory
     assert r["rates"] < r["zero_rates"] < r["persistence"]
 
 
-def test_torque_budget_example(shared_data):
+def test_torque_budget_example(nanobench):
     """NanoBench with the band's inertia: the rotor-drag moment fitted on the figure-8s explains the commands'
     low-frequency torque there but not on the other flights (measured R² 0.83-0.85 against 0.47-0.48); a trim per
     flying stretch explains most of the rest (0.87-0.90) and leaves 6-8e-5 N m, above the 2.5e-5 a 0.2 s prediction
     needs; and no trim from before the window makes that rigid body beat persistence (4-13 % worse)."""
-    folder = shared_data / "nanobench-cf21-vicon"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
+    folder = nanobench
     out = load("torque_budget").main(["--data", str(folder)])
     fitted, held_out = out["r2"]["one_constant"]
     assert min(fitted) > 0.75 and max(held_out) < 0.6

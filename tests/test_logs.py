@@ -444,12 +444,9 @@ def test_csv_profiles_read_without_mapping(tmp_path):
         L.load_log(plain)  # no profile matches: read as canonical names, which it lacks
 
 
-def test_nanobench_flights_read_with_no_mapping(shared_data):
+def test_nanobench_flights_read_with_no_mapping(nanobench):
     """Every visible NanoBench flight: the profile, SI units, the firmware's thrust command."""
-    folder = shared_data / "nanobench-cf21-vicon"
-    paths = sorted(folder.glob("*.csv"))
-    if not paths:
-        pytest.skip(f"{folder} holds no NanoBench CSV")
+    paths = sorted(nanobench.glob("*.csv"))
     assert len(paths) == 10
     for path in paths:
         log = L.load_log(path)

@@ -53,7 +53,7 @@ def test_bad_input_is_a_clear_error():
         PE.ar_least_squares([y], [x], order=-1)
 
 
-def test_nanobench_figure8s_each_alone(shared_data):
+def test_nanobench_figure8s_each_alone(nanobench):
     """Each NanoBench figure-8 alone (``--battery``, the quadratic law carrying the weight at the flight's hover
     command, as the band estimate's test): the whitened fit takes away most of what least squares puts on top
     (measured: least squares 4.1-8.1e-5, spread a factor 2.0; prediction error 2.8-3.8e-5, spread 36 %), the
@@ -64,9 +64,7 @@ def test_nanobench_figure8s_each_alone(shared_data):
     from quadjax.params import preset, pwm_params
     from quadjax.sysid.battery import battery_scaled
 
-    folder = shared_data / "nanobench-cf21-vicon"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
+    folder = nanobench
     pem, ls = [], []
     for speed in ("slow", "medium", "fast"):
         log = battery_scaled(qj.sysid.load_log(folder / f"B3_figure8_{speed}_rep1.csv"))
