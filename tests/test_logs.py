@@ -451,7 +451,13 @@ def test_nanobench_flights_read_with_no_mapping(nanobench):
     for path in paths:
         log = L.load_log(path)
         assert log.meta["profile"] == "nanobench" and log.meta["command_law"] == "linear"
-        assert log.signals == ["pos", "vel", "quat", "gyro", "accel", "vbat", "acc_world"]
+        # B9_trefoil_medium holds zeros in every pid_controller column: its set-point was not recorded.
+        trefoil = path.stem.startswith("B9_")
+        assert log.signals == [
+            "pos", "vel", "quat", "gyro", "accel", "vbat", "acc_world", *([] if trefoil else ["att_setpoint"]),
+            "att_onboard",
+        ]  # fmt: skip
+        assert ("att_setpoint" in log.meta.get("not_recorded", {})) == trefoil
         assert log.time[0] == 0.0 and 10.0 < log.duration < 60.0
         on = log.commands.min(axis=1) > 1000
         # In flight: the accelerometer reads about g along body z (m/s^2, from g), the battery 2.7-4.2 V (it sags under load), the
@@ -460,3 +466,14 @@ def test_nanobench_flights_read_with_no_mapping(nanobench):
         assert 2.7 < log.vbat[on].min() and log.vbat[on].max() < 4.25, path.name
         assert 0.05 < np.sqrt(np.mean(log.gyro[on, :2] ** 2)) < 1.0, path.name
         assert 45000 < np.median(log.commands[on]) < 62000, path.name
+        # The on-board attitude is right-handed once read (the firmware's legacy pitch negated): its roll and
+        # pitch follow the gyro's x and y with a slope near 1 (0.9-1.0 measured; -1 were the sign left as logged),
+        # and the controller's set-point, in the same convention, tracks it (correlation 0.72-0.95 measured; 0.4-0.5
+        # on the straight ramp, which hardly tilts).
+        rate = np.gradient(log.att_onboard, log.time, axis=0)
+        for ax in (0, 1):
+            slope = np.polyfit(log.gyro[on, ax], rate[on, ax], 1)[0]
+            assert 0.8 < slope < 1.1, (path.name, ax, slope)
+            if not trefoil:
+                corr = np.corrcoef(log.att_setpoint[on, ax], log.att_onboard[on, ax])[0, 1]
+                assert corr > (0.3 if path.stem.startswith("B6_") else 0.7), (path.name, ax, corr)

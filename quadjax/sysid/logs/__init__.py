@@ -27,6 +27,8 @@ name               FlightLog field             unit once loaded
 ``yaw``            ``yaw``                     rad, ZYX Euler angle ψ
 ``acc_world.x/y/z`` ``acc_world``              m/s², world-frame acceleration (gravity not included)
 ``vbat``           ``vbat``                    V
+``att_setpoint.roll/pitch/yaw`` ``att_setpoint`` rad, the attitude controller's set-point (ZYX)
+``att_onboard.roll/pitch/yaw``  ``att_onboard``  rad, the on-board attitude that controller acts on
 =================  ==========================  =====================================
 
 ``roll``, ``pitch`` and ``yaw`` are for logs without a quaternion, which
@@ -59,6 +61,7 @@ world accel.   ``stateEstimate.ax/ay/az``                      g, gravity remove
 gyro           ``gyro.x/y/z``                                  deg/s
 accelerometer  ``acc.x/y/z``                                   g
 battery        ``pm.vbat``, then ``pm.vbatMV``                 V, mV
+att. set-point ``controller.roll``, ``.pitch``, ``.yaw``       deg (pitch negated)
 =============  ==============================================  ==============
 
 The firmware logs ``stateEstimate.pitch`` with the sign of the Crazyflie 1's
@@ -83,6 +86,7 @@ from quadjax.sysid.logs.estimates import dead_reckoning, euler_estimate, imu_dra
 from quadjax.sysid.logs.flight_log import (
     CRAZYFLIE_NAMES,
     CRAZYFLIE_SOURCES,
+    EULER,
     FIELD_OF,
     OPTIONAL_FIELDS,
     SCALAR_SIGNALS,
@@ -94,6 +98,7 @@ from quadjax.sysid.logs.flight_log import (
     PathLike,
     check_log,
     from_channels,
+    source_factor,
 )
 from quadjax.sysid.logs.readers import (
     ACC_UNITS,
@@ -128,6 +133,7 @@ __all__ = [
     "ACC_UNITS",
     "CRAZYFLIE_NAMES",
     "CRAZYFLIE_SOURCES",
+    "EULER",
     "EventStream",
     "FIELD_OF",
     "FlightLog",
@@ -154,6 +160,7 @@ __all__ = [
     "describe_variables",
     "euler_estimate",
     "from_channels",
+    "source_factor",
     "interp_quat",
     "lagged",
     "load_log",

@@ -15,6 +15,7 @@ from quadjax.params import COMMAND_UNITS, RAD_S_PER_UNIT
 __all__ = [
     "CRAZYFLIE_NAMES",
     "CRAZYFLIE_SOURCES",
+    "EULER",
     "FIELD_OF",
     "FlightLog",
     "LogError",
@@ -26,6 +27,7 @@ __all__ = [
     "VECTOR_SIGNALS",
     "check_log",
     "from_channels",
+    "source_factor",
 ]
 
 PathLike = Union[str, Path]
@@ -33,8 +35,29 @@ PathLike = Union[str, Path]
 #: Standard gravity, used to turn accelerometer readings in g into m/s².
 STANDARD_GRAVITY = 9.80665
 
-VECTOR_SIGNALS = {"pos": "xyz", "vel": "xyz", "quat": "wxyz", "gyro": "xyz", "acc": "xyz", "acc_world": "xyz"}
-FIELD_OF = {"pos": "pos", "vel": "vel", "quat": "quat", "gyro": "gyro", "acc": "accel", "acc_world": "acc_world"}
+#: Vector signals and their components: ``gyro.x``, ..., and for the attitude controller's set-point and the
+#: on-board attitude it acts on, ``att_setpoint.roll``, ``.pitch``, ``.yaw`` (ZYX Euler angles, rad).
+EULER = ("roll", "pitch", "yaw")
+VECTOR_SIGNALS = {
+    "pos": "xyz",
+    "vel": "xyz",
+    "quat": "wxyz",
+    "gyro": "xyz",
+    "acc": "xyz",
+    "acc_world": "xyz",
+    "att_setpoint": EULER,
+    "att_onboard": EULER,
+}
+FIELD_OF = {
+    "pos": "pos",
+    "vel": "vel",
+    "quat": "quat",
+    "gyro": "gyro",
+    "acc": "accel",
+    "acc_world": "acc_world",
+    "att_setpoint": "att_setpoint",
+    "att_onboard": "att_onboard",
+}
 #: Scalar signals other than time, each its own canonical name and FlightLog field.
 SCALAR_SIGNALS = ("vbat", "roll", "pitch", "yaw")
 
@@ -43,7 +66,9 @@ SCALAR_SIGNALS = ("vbat", "roll", "pitch", "yaw")
 #: stands for the axis (or the motor number). Commands: the PWM each motor receives
 #: (``pwm.m1_pwm``, after the firmware's battery compensation) before the controller's motor power
 #: (``motor.m1``); pose: motion capture (``locSrv``) before the on-board estimate (``stateEstimate``);
-#: battery: ``pm.vbat`` (V) before ``pm.vbatMV`` (mV).
+#: battery: ``pm.vbat`` (V) before ``pm.vbatMV`` (mV). The attitude set-point is the PID controller's
+#: ``controller.roll/pitch/yaw`` (deg; its pitch in the firmware's legacy sign, negated here like
+#: ``stateEstimate.pitch``).
 CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
     "motor.m{}": (("pwm.m{}_pwm", 1.0), ("motor.m{}", 1.0)),
     "rpm.m{}": (("rpm.m{}", RAD_S_PER_UNIT["rpm"]),),
@@ -57,6 +82,9 @@ CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
     "yaw": (("stateEstimate.yaw", math.pi / 180.0),),
     "acc_world.{}": (("stateEstimate.a{}", STANDARD_GRAVITY),),
     "vbat": (("pm.vbat", 1.0), ("pm.vbatMV", 1e-3)),
+    "att_setpoint.{}": (
+        ("controller.{}", {"roll": math.pi / 180.0, "pitch": -math.pi / 180.0, "yaw": math.pi / 180.0}),
+    ),
 }
 SOURCE_KEYS = {
     "motor.m{}": [str(i) for i in range(1, 9)],
@@ -71,10 +99,19 @@ SOURCE_KEYS = {
     "yaw": [""],
     "acc_world.{}": list("xyz"),
     "vbat": [""],
+    "att_setpoint.{}": list(EULER),
 }
+
+
+def source_factor(factor: Union[float, Mapping[str, float]], key: str) -> float:
+    """A :data:`CRAZYFLIE_SOURCES` family's factor to SI for one component (a mapping where the components
+    differ: the set-point's pitch is negated, its roll and yaw are not)."""
+    return float(factor[key]) if isinstance(factor, Mapping) else float(factor)
+
+
 #: Crazyflie log variable -> (canonical name, factor to SI), every variable of :data:`CRAZYFLIE_SOURCES`.
 CRAZYFLIE_NAMES: dict[str, tuple[str, float]] = {
-    var.format(k): (canon.format(k), factor)
+    var.format(k): (canon.format(k), source_factor(factor, k))
     for canon, families in CRAZYFLIE_SOURCES.items()
     for var, factor in families
     for k in SOURCE_KEYS[canon]
@@ -109,6 +146,10 @@ class FlightLog:
         but no quaternion (any subset), or None.
       acc_world: (N, 3) m/s², world-frame acceleration (``dv/dt``, zero in
         hover), as the on-board estimator reports it, or None.
+      att_setpoint: (N, 3) rad, the attitude controller's set-point (roll, pitch, yaw; ZYX Euler angles,
+        right-handed like ``quat``), or None.
+      att_onboard: (N, 3) rad, the on-board estimator's attitude that controller acts on (roll, pitch, yaw),
+        or None: what :mod:`quadjax.sysid.closed_loop` feeds back, never compared as a measurement.
       quat_estimate, vel_estimate: (N, 4) attitude and (N, 3) m/s world-frame
         velocity *estimated* from the log's own IMU (:func:`dead_reckoning`),
         or None: the start state of identification and evaluation windows
@@ -132,6 +173,8 @@ class FlightLog:
     pitch: Optional[np.ndarray] = None
     yaw: Optional[np.ndarray] = None
     acc_world: Optional[np.ndarray] = None
+    att_setpoint: Optional[np.ndarray] = None
+    att_onboard: Optional[np.ndarray] = None
     quat_estimate: Optional[np.ndarray] = None
     vel_estimate: Optional[np.ndarray] = None
     source: str = "<memory>"
@@ -188,6 +231,8 @@ OPTIONAL_FIELDS = (
     "pitch",
     "yaw",
     "acc_world",
+    "att_setpoint",
+    "att_onboard",
     "quat_estimate",
     "vel_estimate",
 )
@@ -204,6 +249,8 @@ _TRAILING = {
     "pitch": None,
     "yaw": None,
     "acc_world": 3,
+    "att_setpoint": 3,
+    "att_onboard": 3,
 }
 
 

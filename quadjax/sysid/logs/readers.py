@@ -13,6 +13,7 @@ import numpy as np
 from quadjax.params import RAD_S_PER_UNIT
 from quadjax.sysid.logs.flight_log import (
     CRAZYFLIE_SOURCES,
+    EULER,
     OPTIONAL_FIELDS,
     SCALAR_SIGNALS,
     SOURCE_KEYS,
@@ -22,6 +23,7 @@ from quadjax.sysid.logs.flight_log import (
     LogError,
     PathLike,
     from_channels,
+    source_factor,
 )
 from quadjax.sysid.logs.sdlog import MAGIC, read_sdlog
 
@@ -47,11 +49,16 @@ GYRO_UNITS = {"rad_s": 1.0, "deg_s": math.pi / 180.0}
 ACC_UNITS = {"m_s2": 1.0, "g": STANDARD_GRAVITY}
 ROTOR_UNITS = RAD_S_PER_UNIT
 
+#: Degrees to radians for the firmware's roll, pitch and yaw, its pitch in the legacy sign (nose up positive).
+_DEG_LEGACY = {"roll": math.pi / 180.0, "pitch": -math.pi / 180.0, "yaw": math.pi / 180.0}
 #: NanoBench CSV columns (Ullah & Baca 2026, one row per Vicon sample): ``canonical: (column, factor to SI)``.
 #: Its recorder converts the gyro to rad/s but keeps the accelerometer and the estimator's acceleration in g
 #: (checked: ``est_stateEstimate_a*`` times g matches the derivative of the Vicon velocity, slope 1.03 / 1.09);
 #: the quaternion's columns are named, so its scalar-last order needs no flag. Vicon's angular velocity
-#: (``wx_vicon``, world frame) is not read: the gyro gives body rates.
+#: (``wx_vicon``, world frame) is not read: the gyro gives body rates. The attitude controller's set-point
+#: (``pid_controller_*``, the firmware's ``controller.roll/pitch/yaw``) and the on-board attitude it acts on
+#: (``att_stateEstimate_*``) are in degrees, pitch in the firmware's legacy sign (checked: the negated
+#: on-board pitch's derivative follows the gyro's y with slope 0.92 on ``B3_figure8_medium``).
 NANOBENCH_COLUMNS: dict[str, tuple[str, float]] = {
     "time": ("t", 1.0),
     **{f"motor.m{i}": (f"motor_motor_m{i}", 1.0) for i in range(1, 5)},
@@ -62,6 +69,8 @@ NANOBENCH_COLUMNS: dict[str, tuple[str, float]] = {
     **{f"acc.{a}": (f"imu_acc_{a}", STANDARD_GRAVITY) for a in "xyz"},
     **{f"acc_world.{a}": (f"est_stateEstimate_a{a}", STANDARD_GRAVITY) for a in "xyz"},
     "vbat": ("pwr_pm_vbat", 1.0),
+    **{f"att_setpoint.{a}": (f"pid_controller_{a}", _DEG_LEGACY[a]) for a in EULER},
+    **{f"att_onboard.{a}": (f"att_stateEstimate_{a}", _DEG_LEGACY[a]) for a in EULER},
 }
 #: How thrust follows NanoBench's commands: ``motor_motor_m*`` is the firmware's ``motor.m*``, the commanded
 #: thrust before the motor driver's battery compensation (on by default in its firmware, 2025.12.1), so
@@ -94,7 +103,8 @@ def csv_profile(header: Sequence[str]) -> Optional[tuple[str, dict[str, tuple[st
     cols = [h.strip() for h in header]
     if "time" in cols and "motor.m1" in cols:
         return None  # canonical names
-    optional = {"vbat", *(f"acc_world.{a}" for a in "xyz")}
+    optional = {"vbat", *(f"{s}.{a}" for s in ("att_setpoint", "att_onboard") for a in EULER)}
+    optional |= {f"acc_world.{a}" for a in "xyz"}
     if all(name in cols for canon, (name, _) in NANOBENCH_COLUMNS.items() if canon not in optional):
         return "nanobench", {c: (n, f) for c, (n, f) in NANOBENCH_COLUMNS.items() if n in cols}
     time_col = next(((c, f) for c, f in PROFILE_TIME if c in cols), None)
@@ -114,7 +124,7 @@ def csv_profile(header: Sequence[str]) -> Optional[tuple[str, dict[str, tuple[st
             else:
                 present = keys if all(hits[k] is not None for k in keys) else []
             if present:
-                found.update({canon.format(k): (hits[k], factor) for k in present})
+                found.update({canon.format(k): (hits[k], source_factor(factor, k)) for k in present})
                 break
     return ("crazyflie", found) if "motor.m1" in found else None
 
@@ -198,9 +208,17 @@ def read_csv(
                 "read the columns by hand)"
             )
         channels = {canon: _column(body, col[name], name, src) * factor for canon, (name, factor) in profile[1].items()}
-        meta = {"format": "csv", "profile": profile[0], "variables": {c: n for c, (n, _) in profile[1].items()}}
+        meta = {"format": "csv", "profile": profile[0]}
         if profile[0] == "nanobench":
             meta["command_law"] = NANOBENCH_COMMAND_LAW
+        sp = [f"att_setpoint.{a}" for a in EULER]
+        if all(c in channels for c in sp) and all(np.ptp(channels[c]) == 0 for c in sp):
+            # A set-point that never moves over a whole flight is a stream that was not recorded (NanoBench's
+            # B9_trefoil_medium holds zeros in every pid_controller column): left out, and said so.
+            for c in sp:
+                channels.pop(c)
+            meta["not_recorded"] = {"att_setpoint": "constant over the whole file: the stream was not recorded"}
+        meta["variables"] = {c: n for c, (n, _) in profile[1].items() if c in channels}
         if channels["time"][0] > EPOCH_CLOCK_S:  # a host's Unix clock: time from the first sample instead
             meta["time_origin_s"] = float(channels["time"][0])
             channels["time"] = channels["time"] - channels["time"][0]
@@ -251,7 +269,7 @@ def _is_canonical(name: str) -> bool:
         if name.startswith(prefix) and name[len(prefix) :].isdigit():
             return True
     sig, _, axis = name.partition(".")
-    return sig in VECTOR_SIGNALS and len(axis) == 1 and axis in VECTOR_SIGNALS[sig]
+    return sig in VECTOR_SIGNALS and axis in tuple(VECTOR_SIGNALS[sig])
 
 
 def save_npz(path: PathLike, log: FlightLog) -> None:

@@ -23,6 +23,7 @@ from quadjax.sysid.logs.flight_log import (
     LogWarning,
     PathLike,
     from_channels,
+    source_factor,
 )
 
 __all__ = [
@@ -280,7 +281,7 @@ def select_variables(streams: Mapping[str, "EventStream"]) -> dict[str, tuple[st
                 complete = len(present) == len(keys)
             if complete:
                 for k in present:
-                    where[canon.format(k)] = (have[var.format(k)], var.format(k), factor)
+                    where[canon.format(k)] = (have[var.format(k)], var.format(k), source_factor(factor, k))
                 break
     return where
 
@@ -316,7 +317,22 @@ def _last_part(names: Sequence[str]) -> str:
 
 
 def _canon_order(canon: str) -> tuple[int, str]:
-    order = ("motor.m", "rpm.m", "pos.", "vel.", "quat.", "roll", "pitch", "yaw", "gyro.", "acc.", "acc_world.", "vbat")
+    order = (
+        "motor.m",
+        "rpm.m",
+        "pos.",
+        "vel.",
+        "quat.",
+        "roll",
+        "pitch",
+        "yaw",
+        "gyro.",
+        "acc.",
+        "acc_world.",
+        "vbat",
+        "att_setpoint.",
+        "att_onboard.",
+    )
     return next((i for i, p in enumerate(order) if canon.startswith(p)), len(order)), canon
 
 
