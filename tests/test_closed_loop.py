@@ -1,0 +1,189 @@
+"""quadjax.sysid.closed_loop: the attitude controller in the loop, against a closed loop integrated by scipy."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import quadjax as qj
+from quadjax.control.pid import mixer_matrix
+from quadjax.model import Model
+from quadjax.params import thrust_to_command
+from quadjax.sysid import closed_loop as cl
+from quadjax.sysid.equation_error import rotor_torque
+from quadjax.sysid.logs import FlightLog, LogError
+
+PARAMS = qj.preset("crazyflie21", dtype=jnp.float64)
+INERTIA = 2.0e-5  # kg m^2, roll and pitch of the simulated vehicle
+SCALE = 5.0e-8  # N m per firmware unit of the rate loop's output
+DT = 0.01
+PID = cl.CRAZYFLIE_PID
+
+
+def _flight(seed: int, seconds: float = 60.0, disturbance: float = 0.0) -> FlightLog:
+    """Roll and pitch under the firmware's cascade, written out here as a continuous system and integrated
+    by scipy: attitude error (deg) -> rate set-point ``kp e + ki ∫e`` (deg/s) -> torque ``SCALE · kp_r · (rate
+    set-point − ω)`` -> ``I ω̇ = torque + d(t)``. The set-point is a sum of sines (0.2-2 Hz, a few degrees);
+    ``d`` a torque the controller answers and the log does not show (sines of 0.3-3 Hz, ``disturbance`` N m
+    RMS). Logged at 100 Hz: the gyro, the on-board attitude, the set-point and the motor commands that give
+    the controller's torque through the preset's thrust law."""
+    rng = np.random.default_rng(seed)
+    f_sp, a_sp, p_sp = rng.uniform(0.2, 2.0, (2, 6)), rng.uniform(1.0, 3.0, (2, 6)), rng.uniform(0, 6.3, (2, 6))
+    f_d, p_d = rng.uniform(0.3, 3.0, (2, 5)), rng.uniform(0, 6.3, (2, 5))
+
+    def setpoint(t):  # rad
+        return np.radians(np.sum(a_sp * np.sin(2 * np.pi * f_sp * t + p_sp), axis=-1))
+
+    def dist(t):
+        return disturbance * np.sqrt(2 / 5) * np.sum(np.sin(2 * np.pi * f_d * t + p_d), axis=-1)
+
+    def torque(t, x):
+        w, att, i_att = x[0:2], x[2:4], x[4:6]
+        e = np.degrees(setpoint(t) - att)
+        rate_sp = PID.attitude_kp * e + PID.attitude_ki * i_att
+        return SCALE * PID.rate_kp * (rate_sp - np.degrees(w)), e
+
+    def rhs(t, x):
+        tau, e = torque(t, x)
+        return np.concatenate([(tau + dist(t)) / INERTIA, x[0:2], e])
+
+    t = DT * np.arange(int(seconds / DT))
+    sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(6), t_eval=t, rtol=1e-9, atol=1e-12, max_step=2e-3)
+    x = sol.y.T
+    tau = np.array([torque(tk, xk)[0] for tk, xk in zip(t, x)])
+    model = Model(motor_lag=False)
+    weight = np.full(len(t), float(PARAMS.mass * PARAMS.gravity))
+    wrench = np.column_stack([weight, tau / float(PARAMS.arm_length), np.zeros(len(t))])  # T, τx/L, τy/L, τz/κ
+    forces = wrench @ mixer_matrix(model).T
+    commands = np.asarray(thrust_to_command(PARAMS, jnp.asarray(forces)))
+    w3 = np.column_stack([x[:, 0:2], np.zeros(len(t))])
+    # The commands give the controller's torque back through the thrust law and the layout.
+    np.testing.assert_allclose(rotor_torque(model, PARAMS, commands, w3, DT)[:, :2], tau, rtol=1e-6, atol=1e-12)
+    zero = np.zeros((len(t), 1))
+    return FlightLog(
+        time=t,
+        commands=commands,
+        command_unit="rpm",
+        gyro=w3,
+        att_onboard=np.column_stack([x[:, 2:4], zero]),
+        att_setpoint=np.column_stack([setpoint(t[:, None, None]), zero]),
+        source=f"closed loop, seed {seed}",
+    )
+
+
+@pytest.fixture(scope="module")
+def flights():
+    return {"a": _flight(1), "b": _flight(2), "a_disturbed": _flight(1, disturbance=2e-5)}
+
+
+def test_controller_fit_recovers_the_rate_loop(flights):
+    """The logged torque is the rate loop's proportional term exactly: its gain comes back as SCALE within
+    1e-3 (the log's integrals are sums at 100 Hz), the derivative's as 0 within 1e-3 of the proportional
+    one's contribution, R^2 above 0.9999."""
+    fit = cl.fit_controller(flights["a"], PARAMS)
+    for axis in ("roll", "pitch"):
+        p, i, d = fit[axis]["gain"]
+        assert p == pytest.approx(SCALE, rel=1e-3), axis
+        assert i == 0.0 and abs(d * PID.rate_kd) < 1e-3 * SCALE * PID.rate_kp, axis
+        assert fit[axis]["r2"] > 0.9999
+    assert fit["terms"] == ["P", "D"] and fit["dt"] == pytest.approx(DT)
+    # With the integral term too, its gain comes back as 0 (the simulated rate loop has none).
+    with_i = cl.fit_controller(flights["a"], PARAMS, terms=("P", "I", "D"))
+    assert abs(with_i["roll"]["gain"][1] * PID.rate_ki) < 1e-3 * SCALE * PID.rate_kp
+
+
+def test_prediction_matches_scipy_on_another_flight(flights):
+    """Fitted on one flight, with the true inertia, the closed loop predicts a second flight's roll and pitch
+    rates 0.2 s ahead within 1 % of persistence's error (the controller updated at 2 kHz against scipy's
+    continuous one), within 2 % at the firmware's 500 Hz; a wrong inertia (5x) predicts worse; holding the
+    set-point, worse than following it."""
+    ctrl = cl.fit_controller(flights["a"], PARAMS)
+    params = PARAMS.replace(inertia=jnp.array([INERTIA, INERTIA, float(PARAMS.inertia[2])]))
+    fine = cl.closed_loop_prediction(flights["b"], params, ctrl, rate=2000.0)
+    for ax in range(2):
+        assert fine["per_axis"]["closed_loop"][ax] < 0.01 * fine["per_axis"]["persistence"][ax], ax
+    r = cl.closed_loop_prediction(flights["b"], params, ctrl)
+    roll, pitch, yaw = r["per_axis"]["closed_loop"]
+    for ax, got in enumerate((roll, pitch)):
+        assert got < 0.02 * r["per_axis"]["persistence"][ax], (ax, got)
+    assert yaw == 0.0 and list(r["rmse"]) == list(cl.PREDICTIONS)
+    assert r["horizon_s"] == pytest.approx(0.2) and r["windows"] > 1000
+    wrong = cl.closed_loop_prediction(flights["b"], params.replace(inertia=params.inertia * 5), ctrl)
+    assert wrong["rmse"]["closed_loop"] > 10 * r["rmse"]["closed_loop"]
+    held = cl.closed_loop_prediction(flights["b"], params, ctrl, hold_setpoint=True)
+    assert r["rmse"]["closed_loop"] < held["rmse"]["closed_loop"] < held["rmse"]["persistence"]
+
+
+def test_inertia_from_the_closed_loop(flights):
+    """The inertia whose closed loop predicts the flight best is the simulated one: within 2 % with nothing
+    the log does not show and the controller updated at 2 kHz (the simulated one runs in continuous time),
+    within 10 % with a disturbance torque of 2e-5 N m RMS (the controller answers it, which biases a
+    regression of the commands; the set-point does not see it), and its range brackets it. At the firmware's
+    500 Hz the sampling's half-update delay reads it 3-10 % high (measured 7 %)."""
+    clean = cl.closed_loop_inertia(flights["a"], PARAMS, rate=2000.0)
+    disturbed = cl.closed_loop_inertia(flights["a_disturbed"], PARAMS, rate=2000.0)
+    sampled = cl.closed_loop_inertia(flights["a"], PARAMS)
+    for name in ("Ixx", "Iyy"):
+        assert clean[name]["value"] == pytest.approx(INERTIA, rel=0.02), name
+        assert disturbed[name]["value"] == pytest.approx(INERTIA, rel=0.10), name
+        lo, hi = disturbed[name]["range"]
+        assert lo < INERTIA < hi and hi / lo < 3
+        assert disturbed[name]["verdict"] == "identified"
+        assert 1.03 < sampled[name]["value"] / INERTIA < 1.10, name
+    assert clean["controller"]["roll"]["r2"] > 0.9999
+
+
+def test_a_flight_that_does_not_determine_the_inertia_says_so(flights):
+    """Searched only far below the vehicle's inertia, the error falls towards the upper bound: not identified,
+    and the report says what to fly."""
+    r = cl.closed_loop_inertia(flights["a"], PARAMS, bounds=(1e-7, 2e-6), points=7)
+    assert r["Ixx"]["verdict"] == "not identified" and "excitation" in r["Ixx"]["why"]
+    assert r["Ixx"]["range"][1] == pytest.approx(2e-6)
+
+
+def test_bad_input_is_refused_by_name(flights):
+    log = flights["a"]
+    with pytest.raises(LogError, match="missing att_setpoint.*controller.roll"):
+        cl.fit_controller(log.replace(att_setpoint=None), PARAMS)
+    with pytest.raises(ValueError, match="terms = \\('D',\\)"):
+        cl.fit_controller(log, PARAMS, terms=("D",))
+    with pytest.raises(ValueError, match="AttitudePID.rate_kp = -1"):
+        dataclasses.replace(cl.CRAZYFLIE_PID, rate_kp=-1)
+    with pytest.raises(ValueError, match="bounds"):
+        cl.closed_loop_inertia(log, PARAMS, bounds=(1e-5, 1e-6))
+    ctrl = cl.fit_controller(log, PARAMS)
+    with pytest.raises(ValueError, match="lacks \\['pid'"):
+        cl.closed_loop_prediction(log, PARAMS, {k: v for k, v in ctrl.items() if k != "pid"})
+    # A controller whose torque has the wrong sign makes the loop run away: said, not returned as numbers.
+    flipped = {**ctrl, "roll": {**ctrl["roll"], "gain": [-g for g in ctrl["roll"]["gain"]]}}
+    params = PARAMS.replace(inertia=jnp.array([INERTIA, INERTIA, float(PARAMS.inertia[2])]))
+    with pytest.raises(ValueError, match="roll loop diverges"):
+        cl.closed_loop_prediction(log, params, flipped)
+
+
+def test_nanobench_closed_loop_predicts_held_out_flights(nanobench):
+    """Fitted on the three figure-8s, the inertia is 2.3-3.4e-5 kg m^2 (the preset's quadratic law carrying
+    the weight at the flights' hover command, arm 0.046 m; measured 3.0, 3.0e-5) and the closed loop predicts
+    the six other flights with a set-point (the trefoil's was not recorded) 0.2 s ahead 40 % better than
+    persistence at least (measured 0.269 against 0.504 rad/s) and better than zero rates; with the set-point
+    held at each window's start, nothing after it used, 15 % better (measured 0.393)."""
+    from quadjax.cli.identify import hover_command_of
+    from quadjax.params import preset, pwm_params
+
+    logs = {p.stem: qj.sysid.load_log(p) for p in sorted(nanobench.glob("*.csv"))}
+    train = [log for name, log in logs.items() if "figure8" in name]
+    test = [log for log in logs.values() if "figure8" not in log.source and log.att_setpoint is not None]
+    assert len(test) == 6
+    start = pwm_params(preset("crazyflie21")).replace(arm_length=np.float64(0.046))
+    params = start.replace(thrust_coef=np.float64(float(start.mass * start.gravity) / 4 / hover_command_of(train) ** 2))
+    ident = cl.closed_loop_inertia(train, params)
+    for name in ("Ixx", "Iyy"):
+        assert 2.3e-5 < ident[name]["value"] < 3.4e-5 and ident[name]["verdict"] == "identified", ident[name]
+    fitted = params.replace(inertia=np.array([ident["Ixx"]["value"], ident["Iyy"]["value"], float(params.inertia[2])]))
+    r = cl.closed_loop_prediction(test, fitted, ident["controller"])
+    assert r["rmse"]["closed_loop"] < 0.6 * r["rmse"]["persistence"]
+    assert r["rmse"]["closed_loop"] < r["rmse"]["zero_rates"]
+    held = cl.closed_loop_prediction(test, fitted, ident["controller"], hold_setpoint=True)
+    assert held["rmse"]["closed_loop"] < 0.85 * held["rmse"]["persistence"]
