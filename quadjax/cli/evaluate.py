@@ -69,6 +69,13 @@ def add_arguments(ev: argparse.ArgumentParser) -> None:
     add_map(ev)
     add_dead_reckoning(ev, "(causal: past samples only; the log must start at rest)")
     ev.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="also predict the body rates with the attitude controller in the loop, driven by the logged "
+        "set-point: every set identified on logs that carry it (its closed-loop inertia and controller), on the "
+        "logs that carry it",
+    )
+    ev.add_argument(
         "--response",
         action="store_true",
         help="also print how each set's rotor torque reaches the body per frequency (gain and coherence, "
@@ -113,6 +120,12 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     )
     print(report.summary())
     data = report.to_dict()
+    if args.closed_loop:
+        try:
+            data["closed_loop"] = _closed_loop(logs, sets, ranges, args.horizon)
+        except (LogError, ValueError) as e:
+            print(f"quadjax evaluate: error: --closed-loop: {e}", file=sys.stderr)
+            return 2
     if args.response:
         data["torque_response"] = _torque_responses(logs, sets, ranges, unit)
     write_outputs(args, data, lambda path: plot_evaluation(path, report))
@@ -135,6 +148,49 @@ def check_battery(sets: list, battery: bool) -> None:
                 f"--params {s.source}: identified without --battery (C_F per raw PWM command); "
                 f"evaluate it without --battery, in a run of its own"
             )
+
+
+def _closed_loop(logs: list, sets: list, ranges: list, horizon: float) -> dict:
+    """Each set with a closed-loop block predicts the logs that carry the attitude set-point; a printed table."""
+    import numpy as np
+
+    from quadjax.sysid.closed_loop import closed_loop_prediction, in_time_ranges
+
+    usable = [
+        log for log in in_time_ranges(logs, ranges) if log.att_setpoint is not None and log.att_onboard is not None
+    ]
+    for log in logs:
+        if log.att_setpoint is None or log.att_onboard is None:
+            why = log.meta.get("not_recorded", {}).get("att_setpoint", "not in the log")
+            print(f"closed loop: {log.source} left out: no attitude set-point or on-board attitude ({why})")
+    if not usable:
+        raise ValueError(
+            "no log carries the attitude controller's set-point and the on-board attitude (controller.roll/pitch/yaw, "
+            "stateEstimate.roll/pitch/yaw)"
+        )
+    out: dict = {}
+    print(
+        f"closed loop: the attitude controller in the loop, driven by the logged set-point; gyro RMSE over {horizon:g} s "
+        f"on {len(usable)} log(s), rad/s"
+    )
+    print(
+        f"{'set':<24} {'Ixx, Iyy (kg m^2)':<20} {'closed loop':>11} {'persistence':>11} {'zero rates':>10}  roll / pitch / yaw"
+    )
+    for s in sets:
+        if s.closed_loop is None:
+            print(f"{s.label:<24} no closed-loop block: identify it from logs with the attitude set-point")
+            continue
+        inertia = [s.closed_loop["Ixx"]["value"], s.closed_loop["Iyy"]["value"]]
+        izz = float(np.asarray(s.params.inertia)[2])
+        params = s.params.replace(inertia=np.asarray([*inertia, izz], dtype=np.asarray(s.params.inertia).dtype))
+        r = closed_loop_prediction(usable, params, s.closed_loop["controller"], horizon=horizon)
+        rm, axes = r["rmse"], r["per_axis"]["closed_loop"]
+        print(
+            f"{s.label:<24} {inertia[0]:.3g}, {inertia[1]:.3g}{'':<6} {rm['closed_loop']:>11.4f} {rm['persistence']:>11.4f} "
+            f"{rm['zero_rates']:>10.4f}  {axes[0]:.3f} / {axes[1]:.3f} / {axes[2]:.3f}"
+        )
+        out[s.label] = {**r, "curve": {k: [float(v) for v in c] for k, c in r["curve"].items()}}
+    return out
 
 
 RESPONSE_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)

@@ -49,7 +49,7 @@ import numpy as np
 from quadjax.model import Model
 from quadjax.params import Params, hover_command
 from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
-from quadjax.sysid.logs import FlightLog, LogError
+from quadjax.sysid.logs import FlightLog, LogError, ranges_of
 
 __all__ = [
     "AttitudePID",
@@ -61,6 +61,7 @@ __all__ = [
     "closed_loop_inertia",
     "closed_loop_prediction",
     "fit_controller",
+    "in_time_ranges",
 ]
 
 #: :func:`closed_loop_inertia` reports the inertia range whose own-flight error is within this fraction of the
@@ -351,6 +352,16 @@ def closed_loop_inertia(
             "why": why,
             "curve": {"inertia": [float(x) for x in grid], "rmse": [float(y) for y in curve[:, ax]]},
         }
+    return out
+
+
+def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tuple]]) -> list:
+    """The parts of ``logs`` inside ``time_ranges`` (``(lo, hi)`` or ``(log index, lo, hi)``, as identify's
+    and evaluate's ``--time``), one log per range; every log whole where a log has no range."""
+    out = []
+    for i, log in enumerate(logs):
+        spans = ranges_of(time_ranges, i) if time_ranges else None
+        out += [log.slice_time(lo, hi) for lo, hi in spans] if spans else [log]
     return out
 
 

@@ -29,6 +29,9 @@ class ParamSet:
     ``battery_reference``: volts, for a set identified on commands scaled by the battery voltage
     (:func:`quadjax.sysid.battery.battery_scaled`, a JSON's ``battery`` block): it predicts logs scaled the
     same way; None for a set of raw commands.
+    ``closed_loop``: the roll and pitch inertia and the attitude controller identified with the controller in
+    the loop (a JSON's ``closed_loop`` block, :func:`quadjax.sysid.closed_loop.closed_loop_inertia`), or None:
+    what ``quadjax evaluate --closed-loop`` predicts with.
     """
 
     label: str
@@ -37,6 +40,7 @@ class ParamSet:
     source: str = ""
     imu_drag: Optional[dict] = None
     battery_reference: Optional[float] = None
+    closed_loop: Optional[dict] = None
 
 
 def load_param_set(
@@ -58,7 +62,7 @@ def load_param_set(
     if not mass > 0:
         raise ValueError(f"mass = {mass!r} kg: expected > 0")
     path = Path(spec)
-    delay, imu_drag, battery = 0.0, None, None
+    delay, imu_drag, battery, closed = 0.0, None, None, None
     if spec in PRESETS:
         params, label, source = preset(spec, dtype=dtype), spec, f"preset {spec}"
     elif path.suffix.lower() == ".json" or path.exists():
@@ -83,6 +87,7 @@ def load_param_set(
             if not (isinstance(ref, (int, float)) and math.isfinite(ref) and ref > 0):
                 raise ValueError(f"{flag} {spec}: battery.reference_v = {ref!r}: expected a positive voltage")
             battery = float(ref)
+        closed = _closed_loop_block(data.get("closed_loop") if isinstance(data, dict) else None, f"{flag} {spec}")
     else:
         raise ValueError(
             f"{flag} {spec!r}: not a preset (expected one of {sorted(PRESETS)}) "
@@ -94,7 +99,23 @@ def load_param_set(
     except ValueError as e:
         raise ValueError(f"{flag} {spec}: cannot be evaluated with commands in {command_unit}: {e}") from None
     validate_params(params)
-    return ParamSet(label, params, delay, source, imu_drag, battery)
+    return ParamSet(label, params, delay, source, imu_drag, battery, closed)
+
+
+def _closed_loop_block(block: Any, where: str) -> Optional[dict]:
+    """An identification JSON's ``closed_loop`` block, checked: None where it has none (or an empty one)."""
+    if not block:
+        return None
+    ok = isinstance(block, dict) and isinstance(block.get("controller"), dict)
+    for name in ("Ixx", "Iyy"):
+        v = block.get(name, {}).get("value") if ok and isinstance(block.get(name), dict) else None
+        ok = ok and isinstance(v, (int, float)) and math.isfinite(v) and v > 0
+    if not ok:
+        raise ValueError(
+            f"{where}: closed_loop block without a positive Ixx and Iyy value and a controller: expected what "
+            "quadjax identify --json writes"
+        )
+    return block
 
 
 def params_from_json(data: Any, *, source: str = "<json>", dtype: Any = jnp.float64) -> Params:

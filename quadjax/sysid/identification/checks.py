@@ -16,7 +16,7 @@ from quadjax.sysid.identification.request import Plan
 from quadjax.sysid.identification.windows import Windows
 from quadjax.sysid.logs import FlightLog
 
-__all__ = ["BAND_DISAGREES", "band_check", "check_finite_start", "equation_error_check"]
+__all__ = ["BAND_DISAGREES", "band_check", "check_finite_start", "closed_loop_check", "equation_error_check"]
 
 
 #: How far the fitted roll or pitch inertia may be from the band estimate before the report says so.
@@ -58,6 +58,45 @@ def band_check(
                 f"ms late); where the motor and IMU streams are logged apart (motion capture over the radio) the "
                 f"band's is the inertia to report (--fix {name}={e['value']:.3g} holds it), while the fit's may "
                 f"still predict better: it absorbs what the model lacks"
+            )
+
+
+def closed_loop_check(
+    logs: Sequence[FlightLog],
+    fitted: Params,
+    report: IdentificationReport,
+    *,
+    model: Optional[Model],
+    dt: Optional[float],
+    time_ranges: Optional[Sequence[tuple]],
+) -> None:
+    """The roll and pitch inertia with the attitude controller in the loop (:func:`quadjax.sysid.closed_loop.
+    closed_loop_inertia`, with the fitted thrust law) as ``report.closed_loop``, where every log carries the
+    controller's set-point and the on-board attitude; a note where the fitted moment is more than
+    :data:`BAND_DISAGREES` times off it, and one saying why when the check cannot run."""
+    from quadjax.sysid.closed_loop import closed_loop_inertia, in_time_ranges
+
+    needed = ("gyro", "att_setpoint", "att_onboard")
+    if not logs or not all(getattr(log, f) is not None for log in logs for f in needed):
+        return
+    pieces = in_time_ranges(logs, time_ranges)
+    notes = report.identifiability.setdefault("notes", [])
+    try:
+        out = closed_loop_inertia(pieces, fitted, model=model, dt=dt)
+    except ValueError as e:
+        notes.append(f"no closed-loop inertia: {e}")
+        return
+    report.closed_loop = out
+    for name in ("Ixx", "Iyy"):
+        e = out[name]
+        got = float(get_value(fitted, name))
+        ratio = got / e["value"]
+        if e["verdict"] == "identified" and (ratio > BAND_DISAGREES or ratio < 1 / BAND_DISAGREES):
+            notes.append(
+                f"{name}: the fit gives {got:.3g} kg m^2, {ratio:.2g} times the {e['value']:.3g} whose closed loop "
+                f"(the attitude controller fitted on the logged commands, driven by the logged set-point) predicts "
+                f"these flights' rates best; that is the inertia to report (--fix {name}={e['value']:.3g} holds it), "
+                f"and quadjax evaluate --closed-loop predicts other flights with it"
             )
 
 

@@ -21,7 +21,12 @@ from quadjax.params import (
 )
 from quadjax.sysid import least_squares
 from quadjax.sysid.identification.bounds import binding_inertia, binding_sign, runaway_inertia
-from quadjax.sysid.identification.checks import band_check, check_finite_start, equation_error_check
+from quadjax.sysid.identification.checks import (
+    band_check,
+    check_finite_start,
+    closed_loop_check,
+    equation_error_check,
+)
 from quadjax.sysid.identification.parameters import (
     DEFAULT_FIT,
     SIGNAL_UNITS,
@@ -189,6 +194,7 @@ def identify(
         if name in report.params and not str(report.identifiability.get(name, "")).startswith("not identified"):
             report.identifiability[name] = f"{verdict} (in the fit before the refit on the bound, which started there)"
     band_check(logs, fitted, report, model=settings.model, dt=settings.dt, time_ranges=settings.time_ranges)
+    closed_loop_check(logs, fitted, report, model=settings.model, dt=settings.dt, time_ranges=settings.time_ranges)
     return fitted, report
 
 

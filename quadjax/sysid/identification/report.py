@@ -75,6 +75,11 @@ class IdentificationReport:
         and ``"Ixx (band)"``, ``"Iyy (band)"``: the band-limited estimate
         (:func:`quadjax.sysid.equation_error.band_estimate`, with ``"std"``, ``"delay"``,
         ``"lag"`` and ``"band"`` too).
+      closed_loop: the roll and pitch inertia with the attitude controller in the loop
+        (:func:`quadjax.sysid.closed_loop.closed_loop_inertia`: ``"Ixx"``, ``"Iyy"`` with ``"value"``,
+        ``"range"``, ``"verdict"``, ``"why"``, and the fitted ``"controller"``) where the logs carry the
+        controller's set-point and the on-board attitude; empty otherwise. ``quadjax evaluate --closed-loop``
+        predicts with it.
       selection: what :func:`quadjax.sysid.selection.select_terms` tried and kept (empty
         when no selection ran).
       vehicle: every field of the fitted :class:`Params`
@@ -94,6 +99,7 @@ class IdentificationReport:
     traces: dict = dataclasses.field(default_factory=dict, repr=False)
     vehicle: dict = dataclasses.field(default_factory=dict)
     equation_error: dict = dataclasses.field(default_factory=dict)
+    closed_loop: dict = dataclasses.field(default_factory=dict)
     selection: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -133,6 +139,11 @@ class IdentificationReport:
                 f"equation error {name}: {e['value']:.4g} {e['unit']}, the two regression directions "
                 f"{e['bracket'][0]:.4g} .. {e['bracket'][1]:.4g}, correlation {e['correlation']:.2f}{vs}"
             )
+        for name in ("Ixx", "Iyy") if self.closed_loop else ():
+            e = self.closed_loop[name]
+            fitted = self.params.get(name, self.fixed.get(name, {})).get("value")
+            vs = f" (output error: {fitted:.4g})" if fitted is not None else ""
+            lines.append(f"closed loop {name}: {e['value']:.4g} kg m^2, {e['verdict']}: {e['why']}{vs}")
         lines.append(f"{'fit':<12} {'signal':<7} {'RMSE':>11} {'R^2':>8}   {'RMSE start':>11} {'R^2 start':>9}")
         for split in ("train", "validation"):
             for s, q in self.fit[split].items():
