@@ -1,12 +1,14 @@
-"""The roll and pitch inertia of closed-loop motion-capture flights: least squares, prediction error, band.
+"""The roll and pitch inertia of closed-loop motion-capture flights: least squares, prediction error, band, loop.
 
-Three estimates from each NanoBench flight alone (the quadratic thrust law carrying the weight at the flight's
+Four estimates from each NanoBench flight alone (the quadratic thrust law carrying the weight at the flight's
 hover command, the battery voltage in the commands, arm 0.046 m; docs/nanobench.md):
 
 * least squares of Euler's equation, biased upwards by the feedback that answers every torque the model lacks;
 * the prediction-error estimate, the same regression with an autoregressive noise model, whitened
   (:func:`quadjax.sysid.prediction_error.prediction_error_estimate`);
-* the band estimate, the regression band-passed to 1.5-8 Hz (:func:`quadjax.sysid.equation_error.band_estimate`).
+* the band estimate, the regression band-passed to 1.5-8 Hz (:func:`quadjax.sysid.equation_error.band_estimate`);
+* the inertia whose closed loop, the attitude controller fitted on the logged commands and driven by the logged
+  set-point, predicts the flight's rates best (:func:`quadjax.sysid.closed_loop.closed_loop_inertia`).
 
     python examples/closed_loop_inertia.py [--data ../shared/data/nanobench-cf21-vicon] [--flights B3_figure8_slow_rep1 ...]
 """
@@ -22,6 +24,7 @@ import quadjax as qj
 from quadjax.cli.identify import hover_command_of
 from quadjax.params import preset, pwm_params
 from quadjax.sysid.battery import battery_scaled
+from quadjax.sysid.closed_loop import closed_loop_inertia
 from quadjax.sysid.equation_error import band_estimate
 from quadjax.sysid.prediction_error import PEM_LAGS, prediction_error_estimate
 
@@ -46,15 +49,20 @@ def main(argv=None) -> dict:
     if not args.data.is_dir():
         raise SystemExit(f"{args.data}: no such folder (NanoBench's CSVs; --data FOLDER)")
     rows = {}
-    print(f"{'flight':26s} {'least squares':>16s} {'prediction error':>18s} {'band':>14s}   (Ixx, Iyy in 1e-5 kg m^2)")
+    print(
+        f"{'flight':26s} {'least squares':>16s} {'prediction error':>18s} {'band':>14s} {'in the loop':>14s}   "
+        "(Ixx, Iyy in 1e-5 kg m^2)"
+    )
     for name in args.flights:
         log = battery_scaled(qj.sysid.load_log(args.data / f"{name}.csv"))
         params = start_for(log)
         pem = prediction_error_estimate(log, params, lags=args.lags)
         band = band_estimate(log, params)
-        rows[name] = {"prediction_error": pem, "band": band}
+        loop = closed_loop_inertia(log, params) if log.att_setpoint is not None else None
+        rows[name] = {"prediction_error": pem, "band": band, "closed_loop": loop}
         cell = lambda d, key="value": ", ".join(f"{1e5 * d[n][key]:.2f}" for n in ("Ixx", "Iyy"))  # noqa: E731
-        print(f"{name:26s} {cell(pem, 'least_squares'):>16s} {cell(pem):>18s} {cell(band):>14s}")
+        in_loop = cell(loop) if loop else "no set-point"
+        print(f"{name:26s} {cell(pem, 'least_squares'):>16s} {cell(pem):>18s} {cell(band):>14s} {in_loop:>14s}")
     return rows
 
 

@@ -187,3 +187,71 @@ def test_nanobench_closed_loop_predicts_held_out_flights(nanobench):
     assert r["rmse"]["closed_loop"] < r["rmse"]["zero_rates"]
     held = cl.closed_loop_prediction(test, fitted, ident["controller"], hold_setpoint=True)
     assert held["rmse"]["closed_loop"] < 0.85 * held["rmse"]["persistence"]
+
+
+def _report():
+    from quadjax.sysid.identification.report import IdentificationReport
+
+    return IdentificationReport(
+        params={"Ixx": {"value": 9e-5, "std": 1e-6, "std_robust": 1e-6, "unit": "kg m^2", "start": 1e-5}},
+        fixed={},
+        fit={"train": {}, "validation": {}},
+        identifiability={},
+        correlation={"names": [], "matrix": []},
+        logs=[],
+        noise={},
+        optimizer={},
+        settings={},
+    )
+
+
+def test_identify_reports_the_closed_loop_inertia(flights):
+    """identify's cross-check: the closed-loop inertia in the report, its summary lines, a note where the fit
+    is off it by more than 1.5x, and nothing where a log lacks the set-point."""
+    from quadjax.sysid.identification.checks import closed_loop_check
+
+    report = _report()
+    closed_loop_check([flights["a"]], PARAMS, report, model=None, dt=None, time_ranges=None)
+    assert report.closed_loop["Ixx"]["value"] == pytest.approx(INERTIA, rel=0.10)
+    text = report.summary()
+    assert "closed loop Ixx: 2.1" in text and "(output error: 9e-05)" in text
+    assert any("quadjax evaluate --closed-loop" in n for n in report.identifiability["notes"])
+    # A time range: the check runs on that part of the log only (fewer windows).
+    part = _report()
+    closed_loop_check([flights["a"]], PARAMS, part, model=None, dt=None, time_ranges=[(0.0, 30.0)])
+    assert part.closed_loop["windows"] < 0.6 * report.closed_loop["windows"]
+    none = _report()
+    closed_loop_check([flights["a"].replace(att_setpoint=None)], PARAMS, none, model=None, dt=None, time_ranges=None)
+    assert none.closed_loop == {} and "closed loop" not in none.summary()
+
+
+def test_evaluate_closed_loop_from_an_identification_json(flights, tmp_path, capsys):
+    """A JSON with a closed_loop block (as identify writes it) loads into the set, and evaluate --closed-loop's
+    table predicts a second flight with it: within 5 % of persistence's error (the block's inertia is the
+    500 Hz one, 7 % high); a set without the block, and a log without the set-point, are named and left out; a
+    malformed block is refused by name."""
+    import json
+
+    from quadjax.cli.evaluate import _closed_loop
+    from quadjax.params import params_to_dict
+    from quadjax.sysid.identification.report import jsonable
+    from quadjax.sysid.param_sets import load_param_set
+
+    block = cl.closed_loop_inertia(flights["a"], PARAMS)
+    path = tmp_path / "set.json"
+    path.write_text(json.dumps(jsonable({"vehicle": params_to_dict(PARAMS), "closed_loop": block})))
+    s = load_param_set(str(path), mass=float(PARAMS.mass), command_unit="rpm")
+    preset = load_param_set("crazyflie21", mass=float(PARAMS.mass), command_unit="rpm")
+    assert s.closed_loop["Ixx"]["value"] == pytest.approx(block["Ixx"]["value"]) and preset.closed_loop is None
+    no_sp = flights["b"].replace(att_setpoint=None, source="no set-point")
+    out = _closed_loop([flights["b"], no_sp], [s, preset], [], 0.2)
+    printed = capsys.readouterr().out
+    assert "no set-point left out" in printed and "no closed-loop block" in printed
+    r = out["set"]
+    assert r["rmse"]["closed_loop"] < 0.05 * r["rmse"]["persistence"] and list(out) == ["set"]
+    with pytest.raises(ValueError, match="no log carries"):
+        _closed_loop([no_sp], [s], [], 0.2)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"vehicle": jsonable(params_to_dict(PARAMS)), "closed_loop": {"Ixx": {"value": -1}}}))
+    with pytest.raises(ValueError, match="closed_loop block without a positive Ixx"):
+        load_param_set(str(bad), mass=0.027, command_unit="rpm")

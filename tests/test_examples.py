@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -87,7 +88,25 @@ def test_closed_loop_inertia_example(nanobench):
     pem = out["B3_figure8_medium_rep1"]["prediction_error"]
     for name in ("Ixx", "Iyy"):
         assert pem[name]["value"] < 0.6 * pem[name]["least_squares"]  # measured 2.79 vs 6.10, 3.03 vs 8.06
-        assert 1.0e-5 < out["B3_figure8_medium_rep1"]["band"][name]["value"] < pem[name]["value"]
+        band = out["B3_figure8_medium_rep1"]["band"][name]["value"]
+        assert 1.0e-5 < band < pem[name]["value"]
+        # The controller in the loop lands on the band's value within 15 % (measured 2.26 / 2.33 vs 2.26 / 2.28).
+        assert out["B3_figure8_medium_rep1"]["closed_loop"][name]["value"] == pytest.approx(band, rel=0.15)
+
+
+def test_controller_in_the_loop_example(nanobench):
+    """NanoBench, each figure-8 alone and the three together, the linear law: the inertia 1.0-2.0e-5 kg m^2
+    (measured 1.15-1.69e-5), and the six held-out flights with a set-point predicted 0.2 s ahead 40 % better
+    than persistence at least (measured 0.269-0.270 against 0.504 rad/s), better than zero rates (0.487), and
+    15 % better with the set-point held (0.393-0.395)."""
+    out = load("controller_in_the_loop").main(["--data", str(nanobench)])
+    assert list(out) == ["B3_figure8_fast_rep1", "B3_figure8_medium_rep1", "B3_figure8_slow_rep1", "all three"]
+    for name, row in out.items():
+        for axis in ("Ixx", "Iyy"):
+            assert 1.0e-5 < row["inertia"][axis]["value"] < 2.0e-5, (name, axis)
+        r, held = row["prediction"]["rmse"], row["held_setpoint"]["rmse"]
+        assert r["closed_loop"] < 0.6 * r["persistence"] and r["closed_loop"] < r["zero_rates"], name
+        assert held["closed_loop"] < 0.85 * held["persistence"], name
 
 
 def test_rate_predictability_example(nanobench):

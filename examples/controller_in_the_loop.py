@@ -1,0 +1,78 @@
+"""The body rates of held-out flights predicted with the attitude controller in the loop, and the inertia it gives.
+
+On NanoBench (docs/nanobench.md, *The attitude controller in the loop*): each figure-8 alone fits the controller
+(:func:`quadjax.sysid.closed_loop.fit_controller`) and the roll and pitch inertia whose closed loop predicts it
+best (:func:`quadjax.sysid.closed_loop.closed_loop_inertia`), then predicts the other flights that carry a
+set-point 0.2 s ahead (:func:`quadjax.sysid.closed_loop.closed_loop_prediction`), against persistence and zero
+rates, following the logged set-point and holding it at each window's start.
+
+    python examples/controller_in_the_loop.py [--data ../shared/data/nanobench-cf21-vicon] [--law linear|quadratic]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import quadjax as qj
+from quadjax.cli.identify import hover_command_of
+from quadjax.params import linear_thrust, preset, pwm_params
+from quadjax.sysid.closed_loop import closed_loop_inertia, closed_loop_prediction
+
+jax.config.update("jax_enable_x64", True)
+
+
+def vehicle(logs: list, law: str):
+    """The crazyflie21 preset in PWM with the NanoBench arm (0.046 m), its thrust law carrying the weight at the
+    logs' hover command: ``linear`` (what ``quadjax identify --thrust-law auto`` reads NanoBench's commands as)
+    or ``quadratic``."""
+    start = pwm_params(preset("crazyflie21")).replace(arm_length=np.float64(0.046), mass=np.float64(0.027))
+    hover = hover_command_of(logs)
+    if law == "linear":
+        return linear_thrust(start, hover)
+    return start.replace(thrust_coef=np.float64(float(start.mass * start.gravity) / 4 / hover**2))
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/nanobench-cf21-vicon"
+    )
+    ap.add_argument("--law", choices=("linear", "quadratic"), default="linear", help="thrust law of the commands")
+    ap.add_argument("--horizon", type=float, default=0.2, help="prediction horizon (s)")
+    args = ap.parse_args(argv)
+    if not args.data.is_dir():
+        raise SystemExit(f"{args.data}: no such folder (NanoBench's CSVs; --data FOLDER)")
+    logs = {p.stem: qj.sysid.load_log(p) for p in sorted(args.data.glob("*.csv"))}
+    fits = [n for n in logs if "figure8" in n]
+    held_out = [n for n in logs if n not in fits and logs[n].att_setpoint is not None]
+    skipped = [n for n in logs if n not in fits and n not in held_out]
+    print(f"held out: {', '.join(held_out)}" + (f" (no set-point: {', '.join(skipped)})" if skipped else ""))
+    print(
+        f"{'fitted on':24s} {'Ixx, Iyy (1e-5 kg m^2)':>24s} {'P gain':>9s}   gyro RMSE {args.horizon:g} s ahead (rad/s):"
+    )
+    print(f"{'':24s} {'':>24s} {'(N m/u)':>9s}   closed loop / held set-point / persistence / zero rates")
+    out = {}
+    for name in [*fits, "all three"]:
+        train = [logs[n] for n in fits] if name == "all three" else [logs[name]]
+        params = vehicle(train, args.law)
+        ident = closed_loop_inertia(train, params, horizon=args.horizon)
+        inertia = [ident["Ixx"]["value"], ident["Iyy"]["value"]]
+        fitted = params.replace(inertia=np.array([*inertia, float(params.inertia[2])]))
+        test = [logs[n] for n in held_out]
+        follow = closed_loop_prediction(test, fitted, ident["controller"], horizon=args.horizon)
+        held = closed_loop_prediction(test, fitted, ident["controller"], horizon=args.horizon, hold_setpoint=True)
+        r, p = follow["rmse"], ident["controller"]["roll"]["gain"][0]
+        print(
+            f"{name:24s} {1e5 * inertia[0]:>11.2f}, {1e5 * inertia[1]:<11.2f} {p:9.2e}   {r['closed_loop']:.3f} / "
+            f"{held['rmse']['closed_loop']:.3f} / {r['persistence']:.3f} / {r['zero_rates']:.3f}"
+        )
+        out[name] = {"inertia": ident, "prediction": follow, "held_setpoint": held}
+    return out
+
+
+if __name__ == "__main__":
+    main()
