@@ -36,7 +36,7 @@ from quadjax.params import Params, hover_command
 from quadjax.sysid.equation_error import body_velocity, rotor_torque, runs_of, segments
 from quadjax.sysid.logs import FlightLog
 
-__all__ = ["PREDICTORS", "rate_predictability"]
+__all__ = ["PREDICTORS", "rate_errors", "rate_predictability"]
 
 #: The reported predictions, baselines first.
 PREDICTORS = ("persistence", "zero_rates", "rates", "rates_and_torque")
@@ -112,13 +112,21 @@ def rate_predictability(
             xtr = np.column_stack([base_tr, tr["torque"][:, : P + h, ax]])
             xte = np.column_stack([base_te, te["torque"][:, : P + h, ax]])
             pred["rates_and_torque"][:, h - 1, ax] = xte @ _ridge(xtr, y, ridge)
+    out = rate_errors(pred, te["target"])
+    out.update(horizon_s=H * dt, step_s=dt, windows={"train": len(tr["vel"]), "test": len(te["vel"])})
+    return out
+
+
+def rate_errors(predictions: dict, target: np.ndarray) -> dict:
+    """Each prediction's error against ``target`` (windows, steps, 3 axes), as ``quadjax evaluate`` measures its
+    ``gyro_rmse``: ``{"rmse": {name: the vector norm over the axes, RMS over every window and step},
+    "per_axis": {name: [roll, pitch, yaw]}, "curve": {name: (steps,) the same per step}}``."""
     out: dict = {"rmse": {}, "per_axis": {}, "curve": {}}
-    for name in PREDICTORS:
-        e2 = (pred[name] - te["target"]) ** 2
+    for name, pred in predictions.items():
+        e2 = (pred - target) ** 2
         out["rmse"][name] = float(np.sqrt(np.mean(e2.sum(axis=-1))))
         out["per_axis"][name] = [float(v) for v in np.sqrt(np.mean(e2, axis=(0, 1)))]
         out["curve"][name] = np.sqrt(np.mean(e2.sum(axis=-1), axis=0))
-    out.update(horizon_s=H * dt, step_s=dt, windows={"train": len(tr["vel"]), "test": len(te["vel"])})
     return out
 
 
