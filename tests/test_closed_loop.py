@@ -50,7 +50,7 @@ def _flight(seed: int, seconds: float = 60.0, disturbance: float = 0.0) -> Fligh
         return np.concatenate([(tau + dist(t)) / INERTIA, x[0:2], e])
 
     t = DT * np.arange(int(seconds / DT))
-    sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(6), t_eval=t, rtol=1e-9, atol=1e-12, max_step=2e-3)
+    sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(6), method="DOP853", t_eval=t, rtol=1e-10, atol=1e-13)
     x = sol.y.T
     tau = np.array([torque(tk, xk)[0] for tk, xk in zip(t, x)])
     model = Model(motor_lag=False)
@@ -122,9 +122,10 @@ def test_inertia_from_the_closed_loop(flights):
     within 10 % with a disturbance torque of 2e-5 N m RMS (the controller answers it, which biases a
     regression of the commands; the set-point does not see it), and its range brackets it. At the firmware's
     500 Hz the sampling's half-update delay reads it 3-10 % high (measured 7 %)."""
-    clean = cl.closed_loop_inertia(flights["a"], PARAMS, rate=2000.0)
-    disturbed = cl.closed_loop_inertia(flights["a_disturbed"], PARAMS, rate=2000.0)
-    sampled = cl.closed_loop_inertia(flights["a"], PARAMS)
+    search = dict(bounds=(2e-6, 2e-4), points=17)  # the default spacing (a factor 1.33), over the part that matters
+    clean = cl.closed_loop_inertia(flights["a"], PARAMS, rate=2000.0, **search)
+    disturbed = cl.closed_loop_inertia(flights["a_disturbed"], PARAMS, rate=2000.0, **search)
+    sampled = cl.closed_loop_inertia(flights["a"], PARAMS, **search)
     for name in ("Ixx", "Iyy"):
         assert clean[name]["value"] == pytest.approx(INERTIA, rel=0.02), name
         assert disturbed[name]["value"] == pytest.approx(INERTIA, rel=0.10), name

@@ -329,7 +329,7 @@ def closed_loop_inertia(
                 on_bound = True
                 continue
             inside, outside = x_best, float(grid[over[-1] if side < 0 else over[0]])
-            for _ in range(20):
+            for _ in range(10):  # to a part in 1e3 of the grid's spacing
                 mid = math.sqrt(inside * outside)
                 inside, outside = (mid, outside) if errors(np.full(2, mid))[ax] <= limit else (inside, mid)
             rng.append(math.sqrt(inside * outside))
