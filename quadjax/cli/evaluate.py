@@ -71,9 +71,9 @@ def add_arguments(ev: argparse.ArgumentParser) -> None:
     ev.add_argument(
         "--closed-loop",
         action="store_true",
-        help="also predict the body rates with the attitude controller in the loop, driven by the logged "
+        help="predict the body rates with the attitude controller in the loop too, driven by the logged "
         "set-point: every set identified on logs that carry it (its closed-loop inertia and controller), on the "
-        "logs that carry it",
+        "logs that carry it. Done whenever a set and a log allow it; with this flag, an error where none does",
     )
     ev.add_argument(
         "--response",
@@ -120,12 +120,17 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     )
     print(report.summary())
     data = report.to_dict()
-    if args.closed_loop:
+    possible = any(s.closed_loop for s in sets) and any(
+        log.att_setpoint is not None and log.att_onboard is not None for log in logs
+    )
+    if args.closed_loop or possible:
         try:
             data["closed_loop"] = _closed_loop(logs, sets, ranges, args.horizon)
         except (LogError, ValueError) as e:
-            print(f"quadjax evaluate: error: --closed-loop: {e}", file=sys.stderr)
-            return 2
+            if args.closed_loop:
+                print(f"quadjax evaluate: error: --closed-loop: {e}", file=sys.stderr)
+                return 2
+            print(f"note: no closed-loop prediction: {e}")
     if args.response:
         data["torque_response"] = _torque_responses(logs, sets, ranges, unit)
     write_outputs(args, data, lambda path: plot_evaluation(path, report))
