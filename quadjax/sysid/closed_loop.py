@@ -308,51 +308,55 @@ def closed_loop_inertia(
     curve = np.array([errors(np.full(2, g)) for g in grid])  # (points, 2)
     out: dict = {"controller": fit, "windows": int(len(win["w"])), "horizon_s": H * step}
     for ax, name in enumerate(("Ixx", "Iyy")):
-        k = int(np.argmin(curve[:, ax]))
-        xs, ys = list(grid), list(curve[:, ax])
-        a, b = grid[max(k - 1, 0)], grid[min(k + 1, points - 1)]
-        for _ in range(12):  # golden-section search in log between the neighbours
-            m1, m2 = a * (b / a) ** 0.382, a * (b / a) ** 0.618
-            e1, e2 = (errors(np.full(2, m))[ax] for m in (m1, m2))
-            xs += [m1, m2]
-            ys += [e1, e2]
-            a, b = (a, m2) if e1 < e2 else (m1, b)
-        best = int(np.argmin(ys))
-        x_best, e_best = float(xs[best]), float(ys[best])
-        limit = e_best * (1 + INERTIA_TOLERANCE)
-        rng, on_bound = [], False
-        for side in (-1, 1):  # where the error crosses the limit on either side, by bisection in log
-            beyond = (grid < x_best) if side < 0 else (grid > x_best)
-            over = np.flatnonzero(beyond & (curve[:, ax] > limit))
-            if not over.size:
-                rng.append(lo if side < 0 else hi)
-                on_bound = True
-                continue
-            inside, outside = x_best, float(grid[over[-1] if side < 0 else over[0]])
-            for _ in range(10):  # to a part in 1e3 of the grid's spacing
-                mid = math.sqrt(inside * outside)
-                inside, outside = (mid, outside) if errors(np.full(2, mid))[ax] <= limit else (inside, mid)
-            rng.append(math.sqrt(inside * outside))
-        rng = (float(rng[0]), float(rng[1]))
-        spread = f"errors within {100 * INERTIA_TOLERANCE:g} % of the best from {rng[0]:.3g} to {rng[1]:.3g} kg m^2"
-        if on_bound:
-            verdict = "not identified"
-            why = (
-                f"{spread}, a bound of the search: the closed loop does not determine it; fly roll and pitch "
-                "excitation (rate set-point chirps, quadjax design)"
-            )
-        else:
-            verdict = "identified" if rng[1] / rng[0] <= 3 else "poorly determined"
-            why = spread
-        out[name] = {
-            "value": x_best,
-            "rmse": e_best,
-            "range": rng,
-            "verdict": verdict,
-            "why": why,
-            "curve": {"inertia": [float(x) for x in grid], "rmse": [float(y) for y in curve[:, ax]]},
-        }
+        out[name] = _search_axis(lambda i, ax=ax: errors(np.full(2, i))[ax], grid, curve[:, ax])
     return out
+
+
+def _search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:
+    """One axis's inertia: the best of ``grid`` refined by golden section between its neighbours, the range
+    whose ``error`` stays within :data:`INERTIA_TOLERANCE` of the best (bisection in log), and the verdict."""
+    lo, hi = float(grid[0]), float(grid[-1])
+    k = int(np.argmin(curve))
+    xs, ys = list(grid), list(curve)
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    for _ in range(12):  # golden-section search in log between the neighbours
+        m1, m2 = a * (b / a) ** 0.382, a * (b / a) ** 0.618
+        e1, e2 = error(m1), error(m2)
+        xs += [m1, m2]
+        ys += [e1, e2]
+        a, b = (a, m2) if e1 < e2 else (m1, b)
+    best = int(np.argmin(ys))
+    x_best, e_best = float(xs[best]), float(ys[best])
+    limit = e_best * (1 + INERTIA_TOLERANCE)
+    rng, on_bound = [], False
+    for side in (-1, 1):  # where the error crosses the limit on either side
+        over = np.flatnonzero(((grid < x_best) if side < 0 else (grid > x_best)) & (curve > limit))
+        if not over.size:
+            rng.append(lo if side < 0 else hi)
+            on_bound = True
+            continue
+        inside, outside = x_best, float(grid[over[-1] if side < 0 else over[0]])
+        for _ in range(10):  # to a part in 1e3 of the grid's spacing
+            mid = math.sqrt(inside * outside)
+            inside, outside = (mid, outside) if error(mid) <= limit else (inside, mid)
+        rng.append(math.sqrt(inside * outside))
+    spread = f"errors within {100 * INERTIA_TOLERANCE:g} % of the best from {rng[0]:.3g} to {rng[1]:.3g} kg m^2"
+    if on_bound:
+        verdict = "not identified"
+        why = (
+            f"{spread}, a bound of the search: the closed loop does not determine it; fly roll and pitch "
+            "excitation (rate set-point chirps, quadjax design)"
+        )
+    else:
+        verdict, why = ("identified" if rng[1] / rng[0] <= 3 else "poorly determined"), spread
+    return {
+        "value": x_best,
+        "rmse": e_best,
+        "range": (float(rng[0]), float(rng[1])),
+        "verdict": verdict,
+        "why": why,
+        "curve": {"inertia": [float(x) for x in grid], "rmse": [float(y) for y in curve]},
+    }
 
 
 def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tuple]]) -> list:
