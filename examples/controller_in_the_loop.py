@@ -7,6 +7,10 @@ set-point 0.2 s ahead (:func:`quadjax.sysid.closed_loop.closed_loop_prediction`)
 rates, following the logged set-point and holding it at each window's start.
 
     python examples/controller_in_the_loop.py [--data ../shared/data/nanobench-cf21-vicon] [--law linear|quadratic]
+        [--plot docs/img/closed_loop.png]
+
+``--plot`` draws, for the controller and inertia of the three figure-8s together, the error against the horizon
+on the held-out flights and a few seconds of one of them, measured against the predictions from each window.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ def main(argv=None) -> dict:
     )
     ap.add_argument("--law", choices=("linear", "quadratic"), default="linear", help="thrust law of the commands")
     ap.add_argument("--horizon", type=float, default=0.2, help="prediction horizon (s)")
+    ap.add_argument("--plot", type=Path, help="save the error against the horizon and a stretch of a flight here")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         raise SystemExit(f"{args.data}: no such folder (NanoBench's CSVs; --data FOLDER)")
@@ -61,7 +66,7 @@ def main(argv=None) -> dict:
         params = vehicle(train, args.law)
         ident = closed_loop_inertia(train, params, horizon=args.horizon)
         inertia = [ident["Ixx"]["value"], ident["Iyy"]["value"]]
-        fitted = params.replace(inertia=np.array([*inertia, float(params.inertia[2])]))
+        fitted = params.replace(inertia=np.array([*inertia, float(params.inertia[2])]))  # the last one is plotted
         test = [logs[n] for n in held_out]
         follow = closed_loop_prediction(test, fitted, ident["controller"], horizon=args.horizon)
         held = closed_loop_prediction(test, fitted, ident["controller"], horizon=args.horizon, hold_setpoint=True)
@@ -71,7 +76,44 @@ def main(argv=None) -> dict:
             f"{held['rmse']['closed_loop']:.3f} / {r['persistence']:.3f} / {r['zero_rates']:.3f}"
         )
         out[name] = {"inertia": ident, "prediction": follow, "held_setpoint": held}
+    if args.plot:
+        plot(args.plot, [logs[n] for n in held_out], out["all three"], fitted)
     return out
+
+
+def plot(path: Path, test: list, row: dict, params, flight: int = 1, start: float = 6.0, seconds: float = 4.0):
+    """Left: gyro RMSE h seconds ahead on the held-out flights (closed loop, set-point held, persistence,
+    zero rates). Right: ``seconds`` of held-out flight ``flight``'s roll rate from ``start``, with the closed
+    loop's 0.2 s predictions from every fourth window."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ctrl = row["inertia"]["controller"]
+    long = closed_loop_prediction(test, params, ctrl, horizon=0.5)
+    held = closed_loop_prediction(test, params, ctrl, horizon=0.5, hold_setpoint=True)
+    h = long["step_s"] * np.arange(1, len(long["curve"]["closed_loop"]) + 1)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
+    ax.plot(h, long["curve"]["closed_loop"], "C0", label="closed loop")
+    ax.plot(h, held["curve"]["closed_loop"], "C0--", label="closed loop, set-point held")
+    ax.plot(h, long["curve"]["persistence"], "k--", label="persistence")
+    ax.plot(h, long["curve"]["zero_rates"], "k:", label="zero rates")
+    ax.set(xlabel="h (s)", ylabel="gyro RMSE h seconds ahead (rad/s)", title=f"{len(test)} held-out flights")
+    ax.legend(frameon=False)
+    traj = closed_loop_prediction([test[flight]], params, ctrl, horizon=0.2, trajectories=True)
+    log, t0 = test[flight], traj["windows_at"]["t0"]
+    keep = np.flatnonzero((t0 >= start) & (t0 < start + seconds))[::4]
+    sel = (log.time >= start) & (log.time < start + seconds + 0.2)
+    bx.plot(log.time[sel], log.gyro[sel, 0], "k", lw=1, label="measured roll rate")
+    steps = traj["step_s"] * np.arange(1, traj["predicted"].shape[1] + 1)
+    for i, k in enumerate(keep):
+        bx.plot(t0[k] + steps, traj["predicted"][k, :, 0], "C0", lw=1.5, label="closed loop, 0.2 s" if i == 0 else None)
+    bx.set(xlabel="time (s)", ylabel="rad/s", title=Path(log.source).stem)
+    bx.legend(frameon=False, loc="upper right")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -196,6 +196,7 @@ def closed_loop_prediction(
     min_command: Optional[float] = None,
     hold_setpoint: bool = False,
     rate: float = 500.0,
+    trajectories: bool = False,
 ) -> dict:
     """Predict the body rates of ``logs`` in closed loop with ``controller`` (:func:`fit_controller`'s).
 
@@ -206,7 +207,9 @@ def closed_loop_prediction(
     Returns ``{"rmse": {name: rad/s}, "per_axis": {name: [roll, pitch, yaw]}, "curve": {name: (H,)},
     "inertia": [Ixx, Iyy], "horizon_s", "step_s", "windows", "hold_setpoint"}`` for ``name`` in
     :data:`PREDICTIONS`, the RMSE as ``quadjax evaluate``'s ``gyro_rmse`` (the vector norm over roll, pitch
-    and yaw, over every step of the horizon; yaw held in ``closed_loop``, see the module).
+    and yaw, over every step of the horizon; yaw held in ``closed_loop``, see the module). With
+    ``trajectories``, also ``"windows_at": {"log": (n,) index into logs, "t0": (n,) s}`` and the closed loop's
+    ``"predicted"`` and the ``"measured"`` rates, (n, H, 3) rad/s, at the steps after each start.
 
     Raises:
       LogError: a log with no gyro, attitude set-point or on-board attitude.
@@ -245,6 +248,8 @@ def closed_loop_prediction(
         windows=int(len(win["w"])),
         hold_setpoint=bool(hold_setpoint),
     )
+    if trajectories:
+        out.update(windows_at={"log": win["log"], "t0": win["t0"]}, predicted=loop, measured=win["target"])
     return out
 
 
@@ -478,6 +483,7 @@ def _stretches(log: FlightLog, model: Model, params: Params, step: float, thr: f
                     e_rate=e_rate,
                     i_rate=i_rate,
                     d_rate=d_rate,
+                    time=grid[a:b],
                 )  # fmt: skip
             )
     return out
@@ -497,11 +503,13 @@ def _terms(part: dict, ax: int, gains: AttitudePID) -> np.ndarray:
 def _windows(logs, model, params, step, thr, gains, H, keep, stride, who) -> dict:
     """Every window of the test logs: the state at its start, the set-point from its start to its end, the
     rates over it."""
-    names = ("w", "att", "i_att", "i_rate", "e_rate", "sp", "target")
+    names = ("w", "att", "i_att", "i_rate", "e_rate", "sp", "target", "t0", "log")
     win: dict = {k: [] for k in names}
-    for log in logs:
+    for li, log in enumerate(logs):
         for p in _stretches(log, model, params, step, thr, gains):
             for t in range(keep, len(p["w"]) - H, stride):
+                win["t0"].append(p["time"][t])
+                win["log"].append(li)
                 win["w"].append(p["w"][t])
                 win["att"].append(p["att"][t])
                 win["i_att"].append(p["i_att"][t])
