@@ -107,7 +107,10 @@ class AttitudePID:
 
 
 #: The Crazyflie firmware's defaults for roll and pitch (``platform_defaults_cf2.h``: ``PID_ROLL_KP`` 6,
-#: ``_KI`` 3, integration limit 20; ``PID_ROLL_RATE_KP`` 250, ``_KI`` 500, ``_KD`` 2.5, limit 33.3).
+#: ``_KI`` 3, integration limit 20; ``PID_ROLL_RATE_KP`` 250, ``_KI`` 500, ``_KD`` 2.5, limit 33.3). The rate
+#: loop's gains only scale the terms whose torque :func:`fit_controller` fits, so a vehicle with other rate gains
+#: (the Crazyflie 2.1 Brushless: 200, 400, 2.5) needs none of its own; the attitude loop's are assumed, and the
+#: Brushless has the same (6, 3, 20).
 CRAZYFLIE_PID = AttitudePID()
 
 
