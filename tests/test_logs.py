@@ -347,7 +347,8 @@ def test_estimator_angles_and_world_acceleration_in_firmware_units(tmp_path):
     codes = {k: ("H" if k.startswith("motor") else "f") for k in values}
     L.write_sdlog(tmp_path / "pad.bin", [("fixedFrequency", t, values, codes)], version=2)
     log = L.read_sdlog(tmp_path / "pad.bin")
-    assert log.signals == ["roll", "pitch", "yaw", "acc_world"]
+    assert log.signals == ["roll", "pitch", "yaw", "acc_world", "att_onboard"]
+    np.testing.assert_allclose(log.att_onboard, np.column_stack([log.roll, log.pitch, log.yaw]))  # the same angles
     np.testing.assert_allclose(log.roll, roll, atol=1e-6)
     np.testing.assert_allclose(log.pitch, pitch, atol=1e-6)  # nose up is positive here, negative in the file
     np.testing.assert_allclose(log.acc_world, np.c_[0.1 + 0 * t, 0 * t, -0.02 + 0 * t] * L.STANDARD_GRAVITY, rtol=1e-6)
@@ -438,6 +439,15 @@ def test_csv_profiles_read_without_mapping(tmp_path):
     np.testing.assert_allclose(log.time, [0.0, 0.01])  # cflib's timestamp is in ms
     np.testing.assert_allclose(log.gyro[0], [math.pi / 2, 0, 0])  # deg/s, the firmware's unit
     np.testing.assert_allclose(log.pitch[0], -math.radians(10))  # the firmware's pitch sign
+    assert log.att_setpoint is None and log.att_onboard is None  # no controller.*; the angles incomplete
+    # The attitude controller's set-point, named as cflib names it, in the same convention.
+    sp = tmp_path / "setpoint.csv"
+    header += ",stateEstimate.roll,stateEstimate.yaw,controller.roll,controller.pitch,controller.yaw"
+    sp.write_text(header + "\n0,1,2,3,4,90,0,0,0,0,1,10,5,30,6,12,45\n10,1,2,3,4,90,0,0,0,0,1,10,5,30,7,12,45\n")
+    log = L.load_log(sp)
+    np.testing.assert_allclose(log.att_setpoint[0], np.radians([6, -12, 45]))
+    np.testing.assert_allclose(log.att_onboard[0], np.radians([5, -10, 30]))
+    assert "att_setpoint <- controller.roll..yaw" in L.describe_variables(log)
     plain = tmp_path / "plain.csv"
     plain.write_text("stamp,m1\n0,1\n1,1\n")
     with pytest.raises(L.LogError, match=r"missing required signal 'time'"):

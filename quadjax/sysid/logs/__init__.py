@@ -62,6 +62,7 @@ gyro           ``gyro.x/y/z``                                  deg/s
 accelerometer  ``acc.x/y/z``                                   g
 battery        ``pm.vbat``, then ``pm.vbatMV``                 V, mV
 att. set-point ``controller.roll``, ``.pitch``, ``.yaw``       deg (pitch negated)
+on-board att.  ``stateEstimate.roll``, ``.pitch``, ``.yaw``    deg (pitch negated)
 =============  ==============================================  ==============
 
 The firmware logs ``stateEstimate.pitch`` with the sign of the Crazyflie 1's
@@ -86,6 +87,7 @@ from quadjax.sysid.logs.estimates import dead_reckoning, euler_estimate, imu_dra
 from quadjax.sysid.logs.flight_log import (
     CRAZYFLIE_NAMES,
     CRAZYFLIE_SOURCES,
+    DEG_LEGACY,
     EULER,
     FIELD_OF,
     OPTIONAL_FIELDS,
@@ -133,6 +135,7 @@ __all__ = [
     "ACC_UNITS",
     "CRAZYFLIE_NAMES",
     "CRAZYFLIE_SOURCES",
+    "DEG_LEGACY",
     "EULER",
     "EventStream",
     "FIELD_OF",

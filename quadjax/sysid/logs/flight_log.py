@@ -15,6 +15,7 @@ from quadjax.params import COMMAND_UNITS, RAD_S_PER_UNIT
 __all__ = [
     "CRAZYFLIE_NAMES",
     "CRAZYFLIE_SOURCES",
+    "DEG_LEGACY",
     "EULER",
     "FIELD_OF",
     "FlightLog",
@@ -61,6 +62,9 @@ FIELD_OF = {
 #: Scalar signals other than time, each its own canonical name and FlightLog field.
 SCALAR_SIGNALS = ("vbat", "roll", "pitch", "yaw")
 
+#: Degrees to radians for the firmware's roll, pitch and yaw, its pitch in the legacy sign (nose up positive).
+DEG_LEGACY = {"roll": math.pi / 180.0, "pitch": -math.pi / 180.0, "yaw": math.pi / 180.0}
+
 #: Crazyflie log variables that give each signal, in order of precedence (the first family whose
 #: variables are all in the log wins), with the factor that turns their values into SI units. ``{}``
 #: stands for the axis (or the motor number). Commands: the PWM each motor receives
@@ -68,7 +72,8 @@ SCALAR_SIGNALS = ("vbat", "roll", "pitch", "yaw")
 #: (``motor.m1``); pose: motion capture (``locSrv``) before the on-board estimate (``stateEstimate``);
 #: battery: ``pm.vbat`` (V) before ``pm.vbatMV`` (mV). The attitude set-point is the PID controller's
 #: ``controller.roll/pitch/yaw`` (deg; its pitch in the firmware's legacy sign, negated here like
-#: ``stateEstimate.pitch``).
+#: ``stateEstimate.pitch``); the on-board attitude it acts on is ``stateEstimate.roll/pitch/yaw``, the angles'
+#: variables read again.
 CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
     "motor.m{}": (("pwm.m{}_pwm", 1.0), ("motor.m{}", 1.0)),
     "rpm.m{}": (("rpm.m{}", RAD_S_PER_UNIT["rpm"]),),
@@ -82,9 +87,8 @@ CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
     "yaw": (("stateEstimate.yaw", math.pi / 180.0),),
     "acc_world.{}": (("stateEstimate.a{}", STANDARD_GRAVITY),),
     "vbat": (("pm.vbat", 1.0), ("pm.vbatMV", 1e-3)),
-    "att_setpoint.{}": (
-        ("controller.{}", {"roll": math.pi / 180.0, "pitch": -math.pi / 180.0, "yaw": math.pi / 180.0}),
-    ),
+    "att_setpoint.{}": (("controller.{}", DEG_LEGACY),),
+    "att_onboard.{}": (("stateEstimate.{}", DEG_LEGACY),),
 }
 SOURCE_KEYS = {
     "motor.m{}": [str(i) for i in range(1, 9)],
@@ -100,6 +104,7 @@ SOURCE_KEYS = {
     "acc_world.{}": list("xyz"),
     "vbat": [""],
     "att_setpoint.{}": list(EULER),
+    "att_onboard.{}": list(EULER),
 }
 
 

@@ -13,6 +13,7 @@ import numpy as np
 from quadjax.params import RAD_S_PER_UNIT
 from quadjax.sysid.logs.flight_log import (
     CRAZYFLIE_SOURCES,
+    DEG_LEGACY,
     EULER,
     OPTIONAL_FIELDS,
     SCALAR_SIGNALS,
@@ -49,8 +50,6 @@ GYRO_UNITS = {"rad_s": 1.0, "deg_s": math.pi / 180.0}
 ACC_UNITS = {"m_s2": 1.0, "g": STANDARD_GRAVITY}
 ROTOR_UNITS = RAD_S_PER_UNIT
 
-#: Degrees to radians for the firmware's roll, pitch and yaw, its pitch in the legacy sign (nose up positive).
-_DEG_LEGACY = {"roll": math.pi / 180.0, "pitch": -math.pi / 180.0, "yaw": math.pi / 180.0}
 #: NanoBench CSV columns (Ullah & Baca 2026, one row per Vicon sample): ``canonical: (column, factor to SI)``.
 #: Its recorder converts the gyro to rad/s but keeps the accelerometer and the estimator's acceleration in g
 #: (checked: ``est_stateEstimate_a*`` times g matches the derivative of the Vicon velocity, slope 1.03 / 1.09);
@@ -69,8 +68,8 @@ NANOBENCH_COLUMNS: dict[str, tuple[str, float]] = {
     **{f"acc.{a}": (f"imu_acc_{a}", STANDARD_GRAVITY) for a in "xyz"},
     **{f"acc_world.{a}": (f"est_stateEstimate_a{a}", STANDARD_GRAVITY) for a in "xyz"},
     "vbat": ("pwr_pm_vbat", 1.0),
-    **{f"att_setpoint.{a}": (f"pid_controller_{a}", _DEG_LEGACY[a]) for a in EULER},
-    **{f"att_onboard.{a}": (f"att_stateEstimate_{a}", _DEG_LEGACY[a]) for a in EULER},
+    **{f"att_setpoint.{a}": (f"pid_controller_{a}", DEG_LEGACY[a]) for a in EULER},
+    **{f"att_onboard.{a}": (f"att_stateEstimate_{a}", DEG_LEGACY[a]) for a in EULER},
 }
 #: How thrust follows NanoBench's commands: ``motor_motor_m*`` is the firmware's ``motor.m*``, the commanded
 #: thrust before the motor driver's battery compensation (on by default in its firmware, 2025.12.1), so
