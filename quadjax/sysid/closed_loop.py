@@ -436,8 +436,7 @@ def _model(model: Optional[Model]) -> Model:
 
 def _step(logs: list, dt: Optional[float]) -> float:
     if dt is None:
-        dt = float(np.median(np.diff(logs[0].time)))
-        dt = float(np.round(dt, 6)) or dt
+        dt = logs[0].sample_interval
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt = {dt!r} s: expected a positive sample interval")
     return dt

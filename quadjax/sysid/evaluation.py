@@ -274,8 +274,7 @@ def evaluate(
         model = model.replace(drag=False)
         notes.append("drag not modelled: no velocity in the logs")
     if dt is None:
-        dt = float(np.median(np.diff(logs[0].time)))
-        dt = float(np.round(dt, 6)) or dt
+        dt = logs[0].sample_interval
     ref = sets[0].params
     if min_command is None and use_rotor_speed:
         min_command = 0.25 * float(np.max(np.asarray(hover_command(ref, model.num_rotors))))

@@ -85,8 +85,7 @@ def rate_predictability(
             f"rate_predictability: ridge = {ridge!r}: expected > 0 (it keeps the normal equations regular)"
         )
     if dt is None:  # the first training log's sample interval, on one grid for every log
-        dt = float(np.median(np.diff(train[0].time)))
-        dt = float(np.round(dt, 6)) or dt
+        dt = train[0].sample_interval
     H, P = int(round(horizon / dt)), int(round(history / dt))
     if H < 1 or P < 1:
         raise ValueError(

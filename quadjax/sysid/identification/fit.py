@@ -363,8 +363,7 @@ def _quality(
 def step_of(logs: Sequence[FlightLog], dt: Optional[float]) -> float:
     """The simulation step: ``dt``, or the first log's median sample interval (to the microsecond)."""
     if dt is None:
-        dt = float(np.median(np.diff(logs[0].time)))
-        dt = float(np.round(dt, 6)) or dt
+        dt = logs[0].sample_interval
     if not dt > 0:
         raise ValueError(f"dt = {dt!r}: expected a positive step in seconds")
     return dt

@@ -201,6 +201,12 @@ class FlightLog:
         return float(self.time[-1] - self.time[0])
 
     @property
+    def sample_interval(self) -> float:
+        """The median interval between samples, s, to the microsecond (the grid a log is simulated on)."""
+        dt = float(np.median(np.diff(self.time)))
+        return float(np.round(dt, 6)) or dt
+
+    @property
     def signals(self) -> list[str]:
         """Names of the optional signals present."""
         return [f for f in OPTIONAL_FIELDS if getattr(self, f) is not None]
