@@ -66,10 +66,11 @@ def main(argv=None) -> dict:
         params = vehicle(train, args.law)
         ident = closed_loop_inertia(train, params, horizon=args.horizon)
         inertia = [ident["Ixx"]["value"], ident["Iyy"]["value"]]
-        fitted = params.replace(inertia=np.array([*inertia, float(params.inertia[2])]))  # the last one is plotted
         test = [logs[n] for n in held_out]
-        follow = closed_loop_prediction(test, fitted, ident["controller"], horizon=args.horizon)
-        held = closed_loop_prediction(test, fitted, ident["controller"], horizon=args.horizon, hold_setpoint=True)
+        follow = closed_loop_prediction(test, params, ident["controller"], horizon=args.horizon, inertia=inertia)
+        held = closed_loop_prediction(
+            test, params, ident["controller"], horizon=args.horizon, inertia=inertia, hold_setpoint=True
+        )
         r, p = follow["rmse"], ident["controller"]["roll"]["gain"][0]
         print(
             f"{name:24s} {1e5 * inertia[0]:>11.2f}, {1e5 * inertia[1]:<11.2f} {p:9.2e}   {r['closed_loop']:.3f} / "
@@ -77,7 +78,7 @@ def main(argv=None) -> dict:
         )
         out[name] = {"inertia": ident, "prediction": follow, "held_setpoint": held}
     if args.plot:
-        plot(args.plot, [logs[n] for n in held_out], out["all three"], fitted)
+        plot(args.plot, [logs[n] for n in held_out], out["all three"], params)  # the last one: all three
     return out
 
 
@@ -85,14 +86,15 @@ def plot(path: Path, test: list, row: dict, params, flight: int = 1, start: floa
     """Left: gyro RMSE h seconds ahead on the held-out flights (closed loop, set-point held, persistence,
     zero rates). Right: ``seconds`` of held-out flight ``flight``'s roll rate from ``start``, with the closed
     loop's 0.2 s predictions from every fourth window."""
+    inertia = [row["inertia"][n]["value"] for n in ("Ixx", "Iyy")]
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     ctrl = row["inertia"]["controller"]
-    long = closed_loop_prediction(test, params, ctrl, horizon=0.5)
-    held = closed_loop_prediction(test, params, ctrl, horizon=0.5, hold_setpoint=True)
+    long = closed_loop_prediction(test, params, ctrl, horizon=0.5, inertia=inertia)
+    held = closed_loop_prediction(test, params, ctrl, horizon=0.5, inertia=inertia, hold_setpoint=True)
     h = long["step_s"] * np.arange(1, len(long["curve"]["closed_loop"]) + 1)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
     ax.plot(h, long["curve"]["closed_loop"], "C0", label="closed loop")
@@ -101,7 +103,7 @@ def plot(path: Path, test: list, row: dict, params, flight: int = 1, start: floa
     ax.plot(h, long["curve"]["zero_rates"], "k:", label="zero rates")
     ax.set(xlabel="h (s)", ylabel="gyro RMSE h seconds ahead (rad/s)", title=f"{len(test)} held-out flights")
     ax.legend(frameon=False)
-    traj = closed_loop_prediction([test[flight]], params, ctrl, horizon=0.2, trajectories=True)
+    traj = closed_loop_prediction([test[flight]], params, ctrl, horizon=0.2, inertia=inertia, trajectories=True)
     log, t0 = test[flight], traj["windows_at"]["t0"]
     keep = np.flatnonzero((t0 >= start) & (t0 < start + seconds))[::4]
     sel = (log.time >= start) & (log.time < start + seconds + 0.2)

@@ -155,6 +155,8 @@ def test_bad_input_is_refused_by_name(flights):
     with pytest.raises(ValueError, match="bounds"):
         cl.closed_loop_inertia(log, PARAMS, bounds=(1e-5, 1e-6))
     ctrl = cl.fit_controller(log, PARAMS)
+    with pytest.raises(ValueError, match="inertia = .*expected \\(Ixx, Iyy\\) > 0"):
+        cl.closed_loop_prediction(log, PARAMS, ctrl, inertia=(2e-5, -1.0))
     with pytest.raises(ValueError, match="lacks \\['pid'"):
         cl.closed_loop_prediction(log, PARAMS, {k: v for k, v in ctrl.items() if k != "pid"})
     # A controller whose torque has the wrong sign makes the loop run away: said, not returned as numbers.
@@ -182,11 +184,11 @@ def test_nanobench_closed_loop_predicts_held_out_flights(nanobench):
     ident = cl.closed_loop_inertia(train, params)
     for name in ("Ixx", "Iyy"):
         assert 2.3e-5 < ident[name]["value"] < 3.4e-5 and ident[name]["verdict"] == "identified", ident[name]
-    fitted = params.replace(inertia=np.array([ident["Ixx"]["value"], ident["Iyy"]["value"], float(params.inertia[2])]))
-    r = cl.closed_loop_prediction(test, fitted, ident["controller"])
+    inertia = [ident["Ixx"]["value"], ident["Iyy"]["value"]]
+    r = cl.closed_loop_prediction(test, params, ident["controller"], inertia=inertia)
     assert r["rmse"]["closed_loop"] < 0.6 * r["rmse"]["persistence"]
     assert r["rmse"]["closed_loop"] < r["rmse"]["zero_rates"]
-    held = cl.closed_loop_prediction(test, fitted, ident["controller"], hold_setpoint=True)
+    held = cl.closed_loop_prediction(test, params, ident["controller"], inertia=inertia, hold_setpoint=True)
     assert held["rmse"]["closed_loop"] < 0.85 * held["rmse"]["persistence"]
 
 

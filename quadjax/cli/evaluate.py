@@ -120,9 +120,9 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     )
     print(report.summary())
     data = report.to_dict()
-    possible = any(s.closed_loop for s in sets) and any(
-        log.att_setpoint is not None and log.att_onboard is not None for log in logs
-    )
+    from quadjax.sysid.closed_loop import carries_closed_loop
+
+    possible = any(s.closed_loop for s in sets) and any(carries_closed_loop(log) for log in logs)
     if args.closed_loop or possible:
         try:
             data["closed_loop"] = _closed_loop(logs, sets, ranges, args.horizon)
@@ -157,15 +157,11 @@ def check_battery(sets: list, battery: bool) -> None:
 
 def _closed_loop(logs: list, sets: list, ranges: list, horizon: float) -> dict:
     """Each set with a closed-loop block predicts the logs that carry the attitude set-point; a printed table."""
-    import numpy as np
+    from quadjax.sysid.closed_loop import carries_closed_loop, closed_loop_prediction, in_time_ranges
 
-    from quadjax.sysid.closed_loop import closed_loop_prediction, in_time_ranges
-
-    usable = [
-        log for log in in_time_ranges(logs, ranges) if log.att_setpoint is not None and log.att_onboard is not None
-    ]
+    usable = [log for log in in_time_ranges(logs, ranges) if carries_closed_loop(log)]
     for log in logs:
-        if log.att_setpoint is None or log.att_onboard is None:
+        if not carries_closed_loop(log):
             why = log.meta.get("not_recorded", {}).get("att_setpoint", "not in the log")
             print(f"closed loop: {log.source} left out: no attitude set-point or on-board attitude ({why})")
     if not usable:
@@ -186,9 +182,7 @@ def _closed_loop(logs: list, sets: list, ranges: list, horizon: float) -> dict:
             print(f"{s.label:<24} no closed-loop block: identify it from logs with the attitude set-point")
             continue
         inertia = [s.closed_loop["Ixx"]["value"], s.closed_loop["Iyy"]["value"]]
-        izz = float(np.asarray(s.params.inertia)[2])
-        params = s.params.replace(inertia=np.asarray([*inertia, izz], dtype=np.asarray(s.params.inertia).dtype))
-        r = closed_loop_prediction(usable, params, s.closed_loop["controller"], horizon=horizon)
+        r = closed_loop_prediction(usable, s.params, s.closed_loop["controller"], horizon=horizon, inertia=inertia)
         rm, axes = r["rmse"], r["per_axis"]["closed_loop"]
         print(
             f"{s.label:<24} {inertia[0]:.3g}, {inertia[1]:.3g}{'':<6} {rm['closed_loop']:>11.4f} {rm['persistence']:>11.4f} "

@@ -58,11 +58,13 @@ from quadjax.sysid.predictability import rate_errors
 
 __all__ = [
     "AttitudePID",
+    "CLOSED_LOOP_SIGNALS",
     "CRAZYFLIE_PID",
     "DEFAULT_TERMS",
     "INERTIA_TOLERANCE",
     "PREDICTIONS",
     "TERMS",
+    "carries_closed_loop",
     "closed_loop_inertia",
     "closed_loop_prediction",
     "fit_controller",
@@ -76,6 +78,8 @@ INERTIA_TOLERANCE = 0.01
 TERMS = ("P", "I", "D")
 #: The terms :func:`fit_controller` fits unless told otherwise (the module's docstring says why not ``I``).
 DEFAULT_TERMS = ("P", "D")
+#: The log signals a closed-loop prediction needs.
+CLOSED_LOOP_SIGNALS = ("gyro", "att_setpoint", "att_onboard")
 #: The reported predictions, baselines first.
 PREDICTIONS = ("persistence", "zero_rates", "closed_loop")
 _AXES = ("roll", "pitch")
@@ -197,6 +201,7 @@ def closed_loop_prediction(
     stride: Optional[int] = None,
     model: Optional[Model] = None,
     min_command: Optional[float] = None,
+    inertia: Optional[Sequence[float]] = None,
     hold_setpoint: bool = False,
     rate: float = 500.0,
     trajectories: bool = False,
@@ -204,8 +209,8 @@ def closed_loop_prediction(
     """Predict the body rates of ``logs`` in closed loop with ``controller`` (:func:`fit_controller`'s).
 
     Windows start every ``stride`` samples (default a quarter of the horizon) inside each flying stretch,
-    from the controller's ``settle`` seconds after its start, on its grid; the inertia is ``params``'
-    ``Ixx`` and ``Iyy``. Judge a controller on flights it was not fitted to.
+    from the controller's ``settle`` seconds after its start, on its grid; the inertia is ``inertia`` (roll,
+    pitch; kg m²), or ``params``' ``Ixx`` and ``Iyy``. Judge a controller on flights it was not fitted to.
 
     Returns ``{"rmse": {name: rad/s}, "per_axis": {name: [roll, pitch, yaw]}, "curve": {name: (H,)},
     "inertia": [Ixx, Iyy], "horizon_s", "step_s", "windows", "hold_setpoint"}`` for ``name`` in
@@ -220,7 +225,9 @@ def closed_loop_prediction(
         window, or a closed loop that diverges (the gains and the inertia make an unstable loop: the
         message says which axis and what to check).
     """
-    inertia = np.array([float(params.inertia[0]), float(params.inertia[1])])
+    inertia = np.asarray(params.inertia[:2] if inertia is None else inertia, float)
+    if inertia.shape != (2,) or not np.all(np.isfinite(inertia) & (inertia > 0)):
+        raise ValueError(f"closed_loop_prediction: inertia = {inertia!r}: expected (Ixx, Iyy) > 0 in kg m^2")
     win, gains, step, H, substeps = _setup(
         logs, params, controller, horizon, stride, model, min_command, rate, "closed_loop_prediction"
     )
@@ -367,6 +374,11 @@ def _search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:
     }
 
 
+def carries_closed_loop(log: FlightLog) -> bool:
+    """Whether ``log`` has every signal of :data:`CLOSED_LOOP_SIGNALS`."""
+    return all(getattr(log, f) is not None for f in CLOSED_LOOP_SIGNALS)
+
+
 def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tuple]]) -> list:
     """The parts of ``logs`` inside ``time_ranges`` (``(lo, hi)`` or ``(log index, lo, hi)``, as identify's
     and evaluate's ``--time``), one log per range; every log whole where a log has no range."""
@@ -387,7 +399,7 @@ def _as_list(logs, who: str) -> list:
     if not logs:
         raise ValueError(f"{who}: no log given")
     for log in logs:
-        missing = [f for f in ("gyro", "att_setpoint", "att_onboard") if getattr(log, f) is None]
+        missing = [f for f in CLOSED_LOOP_SIGNALS if getattr(log, f) is None]
         if missing:
             raise LogError(
                 f"{log.source}: missing {', '.join(missing)} for a closed-loop prediction: it needs the gyro, the "

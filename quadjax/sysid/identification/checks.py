@@ -74,10 +74,9 @@ def closed_loop_check(
     closed_loop_inertia`, with the fitted thrust law) as ``report.closed_loop``, where every log carries the
     controller's set-point and the on-board attitude; a note where the fitted moment is more than
     :data:`BAND_DISAGREES` times off it, and one saying why when the check cannot run."""
-    from quadjax.sysid.closed_loop import closed_loop_inertia, in_time_ranges
+    from quadjax.sysid.closed_loop import carries_closed_loop, closed_loop_inertia, in_time_ranges
 
-    needed = ("gyro", "att_setpoint", "att_onboard")
-    if not logs or not all(getattr(log, f) is not None for log in logs for f in needed):
+    if not logs or not all(carries_closed_loop(log) for log in logs):
         return
     pieces = in_time_ranges(logs, time_ranges)
     notes = report.identifiability.setdefault("notes", [])
