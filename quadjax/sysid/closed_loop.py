@@ -151,7 +151,14 @@ def fit_controller(
     model = _model(model)
     step = _step(logs, dt)
     thr = _threshold(params, model, min_command)
-    parts = [p for log in logs for p in _stretches(log, model, params, step, thr, gains)]
+    return _fit(
+        logs, [_stretches(log, model, params, step, thr, gains) for log in logs], gains, terms, step, thr, settle
+    )
+
+
+def _fit(logs: list, stretches: list, gains: AttitudePID, terms: tuple, step: float, thr: float, settle: float) -> dict:
+    """:func:`fit_controller` on the logs' flying stretches (a list per log)."""
+    parts = [p for per_log in stretches for p in per_log]
     keep = int(round(settle / step))
     rows = [p for p in parts if len(p["tau"]) > keep + 1]
     if not rows:
@@ -306,11 +313,15 @@ def closed_loop_inertia(
         raise ValueError(f"closed_loop_inertia: bounds = {bounds!r} kg m^2: expected 0 < low < high")
     if not (isinstance(points, int) and points >= 5):
         raise ValueError(f"closed_loop_inertia: points = {points!r}: expected an integer >= 5")
-    fit = fit_controller(
-        logs, params, model=model, gains=gains, terms=terms, dt=dt, min_command=min_command, settle=settle
-    )
+    terms = _check_terms(terms)
+    logs = _as_list(logs, "closed_loop_inertia")
+    model = _model(model)
+    step = _step(logs, dt)
+    thr = _threshold(params, model, min_command)
+    stretches = [_stretches(log, model, params, step, thr, gains) for log in logs]  # once, for the fit and the windows
+    fit = _fit(logs, stretches, gains, terms, step, thr, settle)
     win, gains, step, H, substeps = _setup(
-        logs, params, fit, horizon, stride, model, min_command, rate, "closed_loop_inertia"
+        logs, params, fit, horizon, stride, model, min_command, rate, "closed_loop_inertia", stretches
     )
 
     def errors(inertia: np.ndarray) -> np.ndarray:
@@ -410,9 +421,9 @@ def _as_list(logs, who: str) -> list:
     return logs
 
 
-def _setup(logs, params, controller, horizon, stride, model, min_command, rate, who) -> tuple:
+def _setup(logs, params, controller, horizon, stride, model, min_command, rate, who, stretches=None) -> tuple:
     """The windows of ``logs`` on the controller's grid: ``(windows, gains, step, horizon in samples, controller
-    updates per sample)``."""
+    updates per sample)``; ``stretches`` (a list per log), where the caller has them on that grid already."""
     missing = [k for k in ("roll", "pitch", "trim", "pid", "dt", "settle") if k not in controller]
     if missing:
         raise ValueError(f"{who}: the controller lacks {missing}: pass what fit_controller returns")
@@ -428,7 +439,9 @@ def _setup(logs, params, controller, horizon, stride, model, min_command, rate, 
     substeps = max(1, int(round(rate * step)))
     thr = _threshold(params, model, min_command)
     keep = int(round(float(controller["settle"]) / step))
-    win = _windows(logs, model, params, step, thr, gains, H, keep, stride or max(1, H // 4), who)
+    if stretches is None:
+        stretches = [_stretches(log, model, params, step, thr, gains) for log in logs]
+    win = _windows(logs, stretches, thr, step, H, keep, stride or max(1, H // 4), who)
     return win, gains, step, H, substeps
 
 
@@ -514,13 +527,13 @@ def _terms(part: dict, ax: int, gains: AttitudePID) -> np.ndarray:
     )
 
 
-def _windows(logs, model, params, step, thr, gains, H, keep, stride, who) -> dict:
-    """Every window of the test logs: the state at its start, the set-point from its start to its end, the
-    rates over it."""
+def _windows(logs, stretches, thr, step, H, keep, stride, who) -> dict:
+    """Every window of the logs' flying stretches (a list per log): the state at its start, the set-point from its
+    start to its end, the rates over it."""
     names = ("w", "att", "i_att", "i_rate", "e_rate", "sp", "target", "t0", "log")
     win: dict = {k: [] for k in names}
-    for li, log in enumerate(logs):
-        for p in _stretches(log, model, params, step, thr, gains):
+    for li, per_log in enumerate(stretches):
+        for p in per_log:
             for t in range(keep, len(p["w"]) - H, stride):
                 win["t0"].append(p["time"][t])
                 win["log"].append(li)
