@@ -57,9 +57,11 @@ def main(argv=None) -> dict:
     skipped = [n for n in logs if n not in fits and n not in held_out]
     print(f"held out: {', '.join(held_out)}" + (f" (no set-point: {', '.join(skipped)})" if skipped else ""))
     print(
-        f"{'fitted on':24s} {'Ixx, Iyy (1e-5 kg m^2)':>24s} {'P gain':>9s}   gyro RMSE {args.horizon:g} s ahead (rad/s):"
+        f"{'fitted on':24s} {'Ixx, Iyy (1e-5 kg m^2)':>26s} {'P gain':>9s}   gyro RMSE {args.horizon:g} s ahead (rad/s):"
     )
-    print(f"{'':24s} {'':>24s} {'(N m/u)':>9s}   closed loop / held set-point / persistence / zero rates")
+    print(
+        f"{'':24s} {'± bootstrap std':>26s} {'(N m/u)':>9s}   closed loop / held set-point / persistence / zero rates"
+    )
     out = {}
     for name in [*fits, "all three"]:
         train = [logs[n] for n in fits] if name == "all three" else [logs[name]]
@@ -73,13 +75,19 @@ def main(argv=None) -> dict:
         )
         r, p = follow["rmse"], ident["controller"]["roll"]["gain"][0]
         print(
-            f"{name:24s} {1e5 * inertia[0]:>11.2f}, {1e5 * inertia[1]:<11.2f} {p:9.2e}   {r['closed_loop']:.3f} / "
+            f"{name:24s} {_with_std(ident['Ixx']):>12s}, {_with_std(ident['Iyy']):<12s} {p:9.2e}   {r['closed_loop']:.3f} / "
             f"{held['rmse']['closed_loop']:.3f} / {r['persistence']:.3f} / {r['zero_rates']:.3f}"
         )
         out[name] = {"inertia": ident, "prediction": follow, "held_setpoint": held}
     if args.plot:
         plot(args.plot, [logs[n] for n in held_out], out["all three"], params)  # the last one: all three
     return out
+
+
+def _with_std(axis: dict) -> str:
+    """An axis's inertia in 1e-5 kg m^2 with its bootstrap standard deviation (relative), where it has one."""
+    std = axis.get("rel_std")
+    return f"{1e5 * axis['value']:.2f}" + (f" ±{100 * std:.0f}%" if std is not None else "")
 
 
 def plot(path: Path, test: list, row: dict, params, flight: int = 1, start: float = 6.0, seconds: float = 4.0):

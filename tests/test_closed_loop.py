@@ -22,22 +22,22 @@ DT = 0.01
 PID = cl.CRAZYFLIE_PID
 
 
-def _flight(seed: int, seconds: float = 60.0, disturbance: float = 0.0) -> FlightLog:
+def _flight(seed: int, seconds: float = 60.0, disturbance: float = 0.0, tones: int = 5) -> FlightLog:
     """Roll and pitch under the firmware's cascade, written out here as a continuous system and integrated
     by scipy: attitude error (deg) -> rate set-point ``kp e + ki ∫e`` (deg/s) -> torque ``SCALE · kp_r · (rate
     set-point − ω)`` -> ``I ω̇ = torque + d(t)``. The set-point is a sum of sines (0.2-2 Hz, a few degrees);
-    ``d`` a torque the controller answers and the log does not show (sines of 0.3-3 Hz, ``disturbance`` N m
-    RMS). Logged at 100 Hz: the gyro, the on-board attitude, the set-point and the motor commands that give
+    ``d`` a torque the controller answers and the log does not show (``tones`` sines of 0.3-3 Hz, ``disturbance``
+    N m RMS; with many tones, a stationary random torque). Logged at 100 Hz: the gyro, the on-board attitude, the set-point and the motor commands that give
     the controller's torque through the preset's thrust law."""
     rng = np.random.default_rng(seed)
     f_sp, a_sp, p_sp = rng.uniform(0.2, 2.0, (2, 6)), rng.uniform(1.0, 3.0, (2, 6)), rng.uniform(0, 6.3, (2, 6))
-    f_d, p_d = rng.uniform(0.3, 3.0, (2, 5)), rng.uniform(0, 6.3, (2, 5))
+    f_d, p_d = rng.uniform(0.3, 3.0, (2, tones)), rng.uniform(0, 6.3, (2, tones))
 
     def setpoint(t):  # rad
         return np.radians(np.sum(a_sp * np.sin(2 * np.pi * f_sp * t + p_sp), axis=-1))
 
     def dist(t):
-        return disturbance * np.sqrt(2 / 5) * np.sum(np.sin(2 * np.pi * f_d * t + p_d), axis=-1)
+        return disturbance * np.sqrt(2 / tones) * np.sum(np.sin(2 * np.pi * f_d * t + p_d), axis=-1)
 
     def torque(t, x):
         w, att, i_att = x[0:2], x[2:4], x[4:6]
@@ -134,6 +134,33 @@ def test_inertia_from_the_closed_loop(flights):
         assert disturbed[name]["verdict"] == "identified"
         assert 1.03 < sampled[name]["value"] / INERTIA < 1.10, name
     assert clean["controller"]["roll"]["r2"] > 0.9999
+
+
+def test_bootstrap_interval_matches_the_spread_over_independent_flights():
+    """The block bootstrap's spread of the inertia (one flight) against the spread of the inertia identified
+    from independent flights of the same vehicle, each 30 s with a stationary random disturbance torque (60
+    tones, 2e-5 N m RMS): within a factor 2 of each other, pooled over roll and pitch of 6 flights (measured
+    2.4 % against 3.4 %). A flight too short for 5 blocks of 2 s gets no interval, and says why."""
+    values, stds = [], []
+    for seed in range(10, 16):
+        r = cl.closed_loop_inertia(
+            _flight(seed, seconds=30.0, disturbance=2e-5, tones=60), PARAMS, bounds=(2e-6, 2e-4), points=17
+        )
+        assert r["bootstrap"] == {"block_s": cl.BOOTSTRAP_BLOCK, "resamples": 400, "blocks": 15}
+        for name in ("Ixx", "Iyy"):
+            lo, hi = r[name]["interval"]
+            assert lo < r[name]["value"] < hi and r[name]["verdict"] == "identified"
+            assert "68 % interval" in r[name]["why"]
+        values.append([r[name]["value"] for name in ("Ixx", "Iyy")])
+        stds.append([r[name]["rel_std"] for name in ("Ixx", "Iyy")])
+    between = float(np.sqrt(np.mean(np.var(np.log(values), axis=0, ddof=1))))
+    bootstrap = float(np.sqrt(np.mean(np.square(stds))))
+    assert 0.5 < bootstrap / between < 2.0, (bootstrap, between)
+    short = cl.closed_loop_inertia(
+        _flight(10, seconds=8.0, disturbance=2e-5, tones=60), PARAMS, bounds=(2e-6, 2e-4), points=17
+    )
+    assert short["bootstrap"]["blocks"] == 4 and short["Ixx"]["interval"] is None
+    assert "no bootstrap interval: 4 block(s)" in short["Ixx"]["why"]
 
 
 def test_a_flight_that_does_not_determine_the_inertia_says_so(flights):

@@ -105,6 +105,8 @@ def test_controller_in_the_loop_example(nanobench, tmp_path):
     for name, row in out.items():
         for axis in ("Ixx", "Iyy"):
             assert 1.0e-5 < row["inertia"][axis]["value"] < 2.0e-5, (name, axis)
+            lo, hi = row["inertia"][axis]["interval"]  # the block bootstrap's 68 % (measured ±4-26 %)
+            assert lo < row["inertia"][axis]["value"] < hi and 0.02 < row["inertia"][axis]["rel_std"] < 0.35
         r, held = row["prediction"]["rmse"], row["held_setpoint"]["rmse"]
         assert r["closed_loop"] < 0.6 * r["persistence"] and r["closed_loop"] < r["zero_rates"], name
         assert held["closed_loop"] < 0.85 * held["persistence"], name

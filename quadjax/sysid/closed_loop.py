@@ -39,7 +39,8 @@ it is held at its value at the window's start, so nothing after the start is use
 
 Measured on NanoBench (``docs/nanobench.md``): each figure-8 alone gives 1.2-1.7e-5 kg m² (linear law), within
 0-17 % of the band estimate, and predicts the six other flights with a set-point 0.2 s ahead 46-47 % better
-than persistence (22 % with the set-point held).
+than persistence (22 % with the set-point held). The block bootstrap of :func:`closed_loop_inertia` gives the
+slow and medium figure-8s ±4-9 % and the fast one ±17-26 %.
 """
 
 from __future__ import annotations
@@ -60,8 +61,10 @@ __all__ = [
     "AttitudePID",
     "CLOSED_LOOP_SIGNALS",
     "CRAZYFLIE_PID",
+    "BOOTSTRAP_BLOCK",
     "DEFAULT_TERMS",
     "INERTIA_TOLERANCE",
+    "INTERVAL_FACTOR",
     "PREDICTIONS",
     "TERMS",
     "carries_closed_loop",
@@ -74,6 +77,17 @@ __all__ = [
 #: :func:`closed_loop_inertia` reports the inertia range whose own-flight error is within this fraction of the
 #: best one's: the values the logs cannot tell apart.
 INERTIA_TOLERANCE = 0.01
+#: :func:`closed_loop_inertia`'s uncertainty: a block bootstrap, the windows resampled in blocks of this many seconds
+#: of each flight (the torque the model lacks stays correlated over a second and more, so single windows are not
+#: independent), :data:`BOOTSTRAP_RESAMPLES` times, with a fixed seed (the same numbers on every run).
+BOOTSTRAP_BLOCK = 2.0
+BOOTSTRAP_RESAMPLES = 400
+#: A bootstrap needs at least this many blocks; with fewer the inertia's interval is not reported.
+BOOTSTRAP_MIN_BLOCKS = 5
+#: The inertia is "identified" only where its 68 % bootstrap interval spans at most this factor (about ±20 %).
+INTERVAL_FACTOR = 1.5
+#: The bootstrap's inertia values, as factors of the best one (a resample's best outside them is at an edge).
+_BOOT_FACTORS = np.geomspace(0.5, 2.0, 41)
 #: The rate loop's terms: proportional, integral, derivative.
 TERMS = ("P", "I", "D")
 #: The terms :func:`fit_controller` fits unless told otherwise (the module's docstring says why not ``I``).
@@ -296,12 +310,19 @@ def closed_loop_inertia(
     controller's answer to the noise does not bias the value as it biases a regression on the commands.
     The torque per command is ``params``' thrust law's: the inertia scales with it.
 
-    Returns ``{"Ixx": {...}, "Iyy": {...}, "controller", "windows", "horizon_s"}``, per axis ``"value"``
-    (kg m²), ``"rmse"`` (rad/s, that axis at the value), ``"range"`` (the inertia whose error is within
-    :data:`INERTIA_TOLERANCE` of the best: what the logs cannot tell apart), ``"curve"`` (the searched values
-    and their errors) and ``"verdict"``: ``"identified"`` (the range inside the bounds and within a factor
-    3), ``"poorly determined"`` (wider) or ``"not identified"`` (the range reaches a bound: fly roll and pitch
-    excitation), with ``"why"``.
+    How well the logs determine it: a block bootstrap (:data:`BOOTSTRAP_BLOCK` s of each flight resampled,
+    :data:`BOOTSTRAP_RESAMPLES` times, a fixed seed), whose spread matches that of the inertia identified from
+    independent flights (``tests/test_closed_loop.py``).
+
+    Returns ``{"Ixx": {...}, "Iyy": {...}, "controller", "windows", "horizon_s", "bootstrap"}``, per axis
+    ``"value"`` (kg m²), ``"rmse"`` (rad/s, that axis at the value), ``"interval"`` (the bootstrap's 68 %
+    interval, kg m², or None with fewer than :data:`BOOTSTRAP_MIN_BLOCKS` blocks), ``"rel_std"`` (its
+    standard deviation, relative), ``"range"`` (the inertia whose error is within :data:`INERTIA_TOLERANCE`
+    of the best: what the logs cannot tell apart), ``"curve"`` (the searched values and their errors) and
+    ``"verdict"``: ``"identified"`` (the range inside the bounds and within a factor 3, the interval within
+    :data:`INTERVAL_FACTOR`), ``"poorly determined"`` (wider: fly longer or with roll and pitch excitation)
+    or ``"not identified"`` (the range reaches a bound: fly roll and pitch excitation), with ``"why"``;
+    ``"bootstrap"`` its settings and the number of blocks.
 
     Raises:
       LogError: a log with no gyro, attitude set-point or on-board attitude.
@@ -335,7 +356,84 @@ def closed_loop_inertia(
     out: dict = {"controller": fit, "windows": int(len(win["w"])), "horizon_s": H * step}
     for ax, name in enumerate(("Ixx", "Iyy")):
         out[name] = _search_axis(lambda i, ax=ax: errors(np.full(2, i))[ax], grid, curve[:, ax])
+    best = np.array([out["Ixx"]["value"], out["Iyy"]["value"]])
+
+    def window_errors(inertia: np.ndarray) -> np.ndarray:  # (windows, 2): each window's squared error
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = _simulate(win, fit, gains, inertia, step, H, substeps, False) - win["target"][..., :2]
+            return np.sum(np.where(np.isfinite(e), e, np.inf) ** 2, axis=1)
+
+    boot = _bootstrap(win, window_errors, best)
+    out["bootstrap"] = boot["settings"]
+    for ax, name in enumerate(("Ixx", "Iyy")):
+        _add_interval(out[name], boot["interval"][ax], boot["rel_std"][ax], boot["settings"])
     return out
+
+
+def _bootstrap(win: dict, window_errors, best: np.ndarray) -> dict:
+    """A block bootstrap of each axis's inertia: every window's squared error at :data:`_BOOT_FACTORS` times
+    ``best`` (one closed loop per factor, both axes at once), summed per block of :data:`BOOTSTRAP_BLOCK` s of
+    each flight; each resample draws as many blocks with replacement, and its inertia is the minimum of its
+    error curve (a parabola through the best factor and its neighbours, in log). The 68 % interval is the
+    resamples' 16th and 84th percentiles, ``rel_std`` their standard deviation in log; the controller fit is
+    not resampled (its gain is the best determined number of the fit)."""
+    t0 = np.asarray(win["t0"], float)
+    which = np.asarray(win["log"], int)
+    first = np.array([t0[which == i].min() for i in which])
+    _, block = np.unique(
+        np.column_stack([which, np.floor((t0 - first) / BOOTSTRAP_BLOCK)]), axis=0, return_inverse=True
+    )
+    block = block.ravel()
+    nb = int(block.max()) + 1
+    settings = {"block_s": BOOTSTRAP_BLOCK, "resamples": BOOTSTRAP_RESAMPLES, "blocks": nb}
+    if nb < BOOTSTRAP_MIN_BLOCKS:
+        return {"settings": settings, "interval": [None, None], "rel_std": [None, None]}
+    sse = np.stack([window_errors(best * f) for f in _BOOT_FACTORS])  # (factors, windows, 2)
+    per_block = np.stack(
+        [np.bincount(block, weights=sse[g, :, a], minlength=nb) for g in range(len(sse)) for a in (0, 1)]
+    )
+    per_block = per_block.reshape(len(sse), 2, nb)
+    count = np.bincount(block, minlength=nb).astype(float)
+    draws = np.random.default_rng(0).integers(0, nb, (BOOTSTRAP_RESAMPLES, nb))
+    weights = np.zeros((BOOTSTRAP_RESAMPLES, nb))
+    np.add.at(weights, (np.repeat(np.arange(BOOTSTRAP_RESAMPLES), nb), draws.ravel()), 1.0)
+    curves = np.einsum("gab,rb->rag", per_block, weights) / (weights @ count)[:, None, None]  # (resamples, 2, factors)
+    k = np.clip(np.argmin(curves, axis=-1), 1, len(_BOOT_FACTORS) - 2)
+    y0, y1, y2 = (np.take_along_axis(curves, (k + d)[..., None], axis=-1)[..., 0] for d in (-1, 0, 1))
+    curvature = y0 - 2 * y1 + y2
+    shift = np.where(curvature > 0, 0.5 * (y0 - y2) / np.where(curvature > 0, curvature, 1.0), 0.0)
+    log_f = np.log(_BOOT_FACTORS)
+    est = log_f[k] + np.clip(shift, -1, 1) * (log_f[1] - log_f[0])
+    est = np.clip(est, log_f[0], log_f[-1])
+    interval = [tuple(float(best[a] * math.exp(q)) for q in np.percentile(est[:, a], [16, 84])) for a in (0, 1)]
+    return {"settings": settings, "interval": interval, "rel_std": [float(np.std(est[:, a])) for a in (0, 1)]}
+
+
+def _add_interval(axis: dict, interval, rel_std, settings: dict) -> None:
+    """One axis's bootstrap interval into its result, and the verdict it gives: "identified" needs the 68 %
+    interval within :data:`INTERVAL_FACTOR` (and inside the bootstrap's factors of the best)."""
+    axis["interval"], axis["rel_std"] = interval, rel_std
+    if interval is None or interval[0] is None:
+        axis["interval"] = None
+        axis["why"] += (
+            f"; no bootstrap interval: {settings['blocks']} block(s) of {settings['block_s']:g} s, "
+            f"fewer than {BOOTSTRAP_MIN_BLOCKS}"
+        )
+        return
+    lo, hi = interval
+    at_edge = lo <= axis["value"] * _BOOT_FACTORS[0] * 1.0001 or hi >= axis["value"] * _BOOT_FACTORS[-1] * 0.9999
+    text = (
+        f"68 % interval {lo:.3g} .. {hi:.3g} kg m^2 (±{100 * rel_std:.0f} %, block bootstrap over "
+        f"{settings['blocks']} blocks of {settings['block_s']:g} s)"
+    )
+    if axis["verdict"] == "identified" and (at_edge or hi / lo > INTERVAL_FACTOR):
+        axis["verdict"] = "poorly determined"
+        axis["why"] += (
+            f"; {text}: wider than a factor {INTERVAL_FACTOR:g}; fly longer, or roll and pitch excitation "
+            "(rate set-point steps or chirps, quadjax design)"
+        )
+    else:
+        axis["why"] += f"; {text}"
 
 
 def _search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:

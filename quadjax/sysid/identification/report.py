@@ -77,7 +77,8 @@ class IdentificationReport:
         ``"lag"`` and ``"band"`` too).
       closed_loop: the roll and pitch inertia with the attitude controller in the loop
         (:func:`quadjax.sysid.closed_loop.closed_loop_inertia`: ``"Ixx"``, ``"Iyy"`` with ``"value"``,
-        ``"range"``, ``"verdict"``, ``"why"``, and the fitted ``"controller"``) where the logs carry the
+        ``"interval"`` and ``"rel_std"`` (block bootstrap), ``"range"``, ``"verdict"``, ``"why"``, and the
+        fitted ``"controller"``) where the logs carry the
         controller's set-point and the on-board attitude; empty otherwise. ``quadjax evaluate --closed-loop``
         predicts with it.
       selection: what :func:`quadjax.sysid.selection.select_terms` tried and kept (empty
