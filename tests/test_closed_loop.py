@@ -253,6 +253,29 @@ def test_identify_reports_the_closed_loop_inertia(flights):
     none = _report()
     closed_loop_check([flights["a"].replace(att_setpoint=None)], PARAMS, none, model=None, dt=None, time_ranges=None)
     assert none.closed_loop == {} and "closed loop" not in none.summary()
+    # Two logs: each alone beside the pooled value; the same vehicle, so no disagreement note. Log 1's own time
+    # range applies to it alone.
+    two = _report()
+    closed_loop_check([flights["a"], flights["b"]], PARAMS, two, model=None, dt=None, time_ranges=[(1, 0.0, 30.0)])
+    each = two.closed_loop["per_log"]
+    assert [e["source"] for e in each] == ["closed loop, seed 1", "closed loop, seed 2"]
+    for e in each:
+        assert e["Ixx"]["value"] == pytest.approx(INERTIA, rel=0.10) and e["Ixx"]["verdict"] == "identified"
+    assert "closed loop Iyy, each log alone: 2.1" in two.summary()
+    assert not any("disagree beyond" in n for n in two.identifiability["notes"])
+
+
+def test_logs_that_disagree_beyond_their_intervals_are_named():
+    """The rule behind identify's note: per axis, the logs' 68 % intervals without a common point."""
+    from quadjax.sysid.identification.checks import _disagreement
+
+    def row(value, lo, hi):
+        return {"value": value, "interval": (lo, hi), "verdict": "identified"}
+
+    apart = [{"source": "a", "Ixx": row(1.0, 0.9, 1.1), "Iyy": row(1.0, 0.9, 1.1)},
+             {"source": "b", "Ixx": row(1.5, 1.3, 1.7), "Iyy": row(1.05, 0.95, 1.15)}]  # fmt: skip
+    notes = _disagreement(apart + [{"source": "c", "error": "no window"}])
+    assert len(notes) == 1 and notes[0].startswith("Ixx: ") and "1 .. 1.5 kg m^2, a factor 1.50" in notes[0]
 
 
 def test_evaluate_closed_loop_from_an_identification_json(flights, tmp_path, capsys):

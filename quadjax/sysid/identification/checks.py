@@ -86,6 +86,9 @@ def closed_loop_check(
         notes.append(f"no closed-loop inertia: {e}")
         return
     report.closed_loop = out
+    if len(logs) > 1:
+        out["per_log"] = _closed_loop_each(logs, fitted, model, dt, time_ranges)
+        notes.extend(_disagreement(out["per_log"]))
     for name in ("Ixx", "Iyy"):
         e = out[name]
         got = float(get_value(fitted, name))
@@ -97,6 +100,43 @@ def closed_loop_check(
                 f"these flights' rates best; that is the inertia to report (--fix {name}={e['value']:.3g} holds it), "
                 f"and quadjax evaluate --closed-loop predicts other flights with it"
             )
+
+
+def _closed_loop_each(logs, fitted, model, dt, time_ranges) -> list:
+    """Each log's closed-loop inertia alone (its own time ranges): ``{"source", "Ixx", "Iyy"}`` with each axis's
+    ``"value"``, ``"interval"`` and ``"verdict"``, or ``{"source", "error"}`` where that log alone has no window."""
+    from quadjax.sysid.closed_loop import closed_loop_inertia, in_time_ranges
+    from quadjax.sysid.logs import ranges_of
+
+    each = []
+    for i, log in enumerate(logs):
+        spans = ranges_of(time_ranges, i) if time_ranges else None
+        try:
+            r = closed_loop_inertia(in_time_ranges([log], spans), fitted, model=model, dt=dt)
+        except ValueError as e:
+            each.append({"source": log.source, "error": str(e)})
+            continue
+        each.append(
+            {"source": log.source} | {n: {k: r[n][k] for k in ("value", "interval", "verdict")} for n in ("Ixx", "Iyy")}
+        )
+    return each
+
+
+def _disagreement(each: list) -> list:
+    """A note per axis where the logs' closed-loop inertias, each alone, disagree beyond their 68 % intervals."""
+    notes = []
+    for name in ("Ixx", "Iyy"):
+        rows = [e[name] for e in each if name in e and e[name]["interval"] is not None]
+        if len(rows) < 2 or max(r["interval"][0] for r in rows) <= min(r["interval"][1] for r in rows):
+            continue
+        values = [r["value"] for r in rows]
+        notes.append(
+            f"{name}: the logs' closed-loop inertias, each alone, disagree beyond their 68 % intervals "
+            f"({min(values):.3g} .. {max(values):.3g} kg m^2, a factor {max(values) / min(values):.2f}): something "
+            "the closed loop lacks differs between the flights, so the pooled value's interval understates its "
+            "uncertainty; report the spread with it"
+        )
+    return notes
 
 
 def equation_error_check(

@@ -77,8 +77,8 @@ class IdentificationReport:
         ``"lag"`` and ``"band"`` too).
       closed_loop: the roll and pitch inertia with the attitude controller in the loop
         (:func:`quadjax.sysid.closed_loop.closed_loop_inertia`: ``"Ixx"``, ``"Iyy"`` with ``"value"``,
-        ``"interval"`` and ``"rel_std"`` (block bootstrap), ``"range"``, ``"verdict"``, ``"why"``, and the
-        fitted ``"controller"``) where the logs carry the
+        ``"interval"`` and ``"rel_std"`` (block bootstrap), ``"range"``, ``"verdict"``, ``"why"``, the
+        fitted ``"controller"``, and with several logs ``"per_log"``: each alone) where the logs carry the
         controller's set-point and the on-board attitude; empty otherwise. ``quadjax evaluate --closed-loop``
         predicts with it.
       selection: what :func:`quadjax.sysid.selection.select_terms` tried and kept (empty
@@ -145,6 +145,12 @@ class IdentificationReport:
             fitted = self.params.get(name, self.fixed.get(name, {})).get("value")
             vs = f" (output error: {fitted:.4g})" if fitted is not None else ""
             lines.append(f"closed loop {name}: {e['value']:.4g} kg m^2, {e['verdict']}: {e['why']}{vs}")
+            each = [p[name]["value"] for p in self.closed_loop.get("per_log", []) if name in p]
+            if len(each) > 1:
+                lines.append(
+                    f"closed loop {name}, each log alone: {', '.join(f'{v:.3g}' for v in each)} kg m^2 (a factor "
+                    f"{max(each) / min(each):.2f} apart)"
+                )
         lines.append(f"{'fit':<12} {'signal':<7} {'RMSE':>11} {'R^2':>8}   {'RMSE start':>11} {'R^2 start':>9}")
         for split in ("train", "validation"):
             for s, q in self.fit[split].items():
