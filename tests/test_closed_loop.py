@@ -265,6 +265,22 @@ def test_identify_reports_the_closed_loop_inertia(flights):
     assert not any("disagree beyond" in n for n in two.identifiability["notes"])
 
 
+def test_the_fit_off_the_closed_loop_is_named_unless_inside_its_interval():
+    """identify's note: a fit more than 1.5x off the closed loop's value and outside its interval is named, with
+    the interval where the closed loop only poorly determines it; none inside the interval, within 1.5x, or
+    where the closed loop does not identify the inertia."""
+    from quadjax.sysid.identification.checks import _closed_loop_note
+
+    e = {"value": 1.7e-5, "interval": (1.1e-5, 2.0e-5), "verdict": "poorly determined"}
+    note = _closed_loop_note("Ixx", 4.66e-3, e)
+    assert note.startswith("Ixx: the fit gives 0.00466 kg m^2, 2.7e+02 times the 1.7e-05 (poorly determined: its 68 %")
+    assert "--fix Ixx=1.7e-05" in note
+    assert _closed_loop_note("Ixx", 2.0e-5, e) is None  # within 1.5x
+    assert _closed_loop_note("Ixx", 4.66e-3, {**e, "interval": (1e-6, 1e-2)}) is None  # inside the interval
+    assert _closed_loop_note("Ixx", 4.66e-3, {**e, "verdict": "not identified"}) is None
+    assert "(" not in _closed_loop_note("Ixx", 9e-5, {**e, "verdict": "identified"}).split("closed loop")[0]
+
+
 def test_logs_that_disagree_beyond_their_intervals_are_named():
     """The rule behind identify's note: per axis, the logs' 68 % intervals without a common point."""
     from quadjax.sysid.identification.checks import _disagreement

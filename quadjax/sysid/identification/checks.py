@@ -90,16 +90,30 @@ def closed_loop_check(
         out["per_log"] = _closed_loop_each(logs, fitted, model, dt, time_ranges)
         notes.extend(_disagreement(out["per_log"]))
     for name in ("Ixx", "Iyy"):
-        e = out[name]
-        got = float(get_value(fitted, name))
-        ratio = got / e["value"]
-        if e["verdict"] == "identified" and (ratio > BAND_DISAGREES or ratio < 1 / BAND_DISAGREES):
-            notes.append(
-                f"{name}: the fit gives {got:.3g} kg m^2, {ratio:.2g} times the {e['value']:.3g} whose closed loop "
-                f"(the attitude controller fitted on the logged commands, driven by the logged set-point) predicts "
-                f"these flights' rates best; that is the inertia to report (--fix {name}={e['value']:.3g} holds it), "
-                f"and quadjax evaluate --closed-loop predicts other flights with it"
-            )
+        note = _closed_loop_note(name, float(get_value(fitted, name)), out[name])
+        if note:
+            notes.append(note)
+
+
+def _closed_loop_note(name: str, got: float, e: dict) -> Optional[str]:
+    """The note where the fitted ``got`` is more than :data:`BAND_DISAGREES` times off the closed loop's value
+    ``e`` and outside its 68 % interval (None otherwise, and where the closed loop does not identify it)."""
+    ratio = got / e["value"]
+    interval = e.get("interval")
+    inside = interval is not None and interval[0] <= got <= interval[1]
+    if e["verdict"] == "not identified" or inside or 1 / BAND_DISAGREES <= ratio <= BAND_DISAGREES:
+        return None
+    how = ""
+    if e["verdict"] != "identified":  # poorly determined, yet far closer than a fit many times off
+        how = f" ({e['verdict']}: " + (
+            f"its 68 % interval is {interval[0]:.3g} .. {interval[1]:.3g})" if interval else "no interval)"
+        )
+    return (
+        f"{name}: the fit gives {got:.3g} kg m^2, {ratio:.2g} times the {e['value']:.3g}{how} whose closed loop "
+        f"(the attitude controller fitted on the logged commands, driven by the logged set-point) predicts "
+        f"these flights' rates best; that is the inertia to report (--fix {name}={e['value']:.3g} holds it), "
+        f"and quadjax evaluate --closed-loop predicts other flights with it"
+    )
 
 
 def _closed_loop_each(logs, fitted, model, dt, time_ranges) -> list:
