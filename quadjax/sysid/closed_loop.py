@@ -59,9 +59,9 @@ from quadjax.sysid.predictability import rate_errors
 
 __all__ = [
     "AttitudePID",
+    "BOOTSTRAP_BLOCK",
     "CLOSED_LOOP_SIGNALS",
     "CRAZYFLIE_PID",
-    "BOOTSTRAP_BLOCK",
     "DEFAULT_TERMS",
     "INERTIA_TOLERANCE",
     "INTERVAL_FACTOR",
@@ -379,7 +379,9 @@ def _bootstrap(win: dict, window_errors, best: np.ndarray) -> dict:
     not resampled (its gain is the best determined number of the fit)."""
     t0 = np.asarray(win["t0"], float)
     which = np.asarray(win["log"], int)
-    first = np.array([t0[which == i].min() for i in which])
+    starts = np.full(int(which.max()) + 1, np.inf)
+    np.minimum.at(starts, which, t0)  # each log's first window
+    first = starts[which]
     _, block = np.unique(
         np.column_stack([which, np.floor((t0 - first) / BOOTSTRAP_BLOCK)]), axis=0, return_inverse=True
     )
