@@ -345,11 +345,13 @@ def closed_loop_inertia(
         logs, params, fit, horizon, stride, model, min_command, rate, "closed_loop_inertia", stretches
     )
 
-    def errors(inertia: np.ndarray) -> np.ndarray:
+    def window_errors(inertia: np.ndarray) -> np.ndarray:  # (windows, 2): each window's squared error, summed
         with np.errstate(over="ignore", invalid="ignore"):
             e = _simulate(win, fit, gains, inertia, step, H, substeps, False) - win["target"][..., :2]
-            r = np.sqrt(np.mean(e**2, axis=(0, 1)))
-        return np.where(np.isfinite(r), r, np.inf)
+            return np.sum(np.where(np.isfinite(e), e, np.inf) ** 2, axis=1)
+
+    def errors(inertia: np.ndarray) -> np.ndarray:  # (2,): the RMSE over every window and step
+        return np.sqrt(np.sum(window_errors(inertia), axis=0) / (len(win["w"]) * H))
 
     grid = np.geomspace(lo, hi, points)
     curve = np.array([errors(np.full(2, g)) for g in grid])  # (points, 2)
@@ -357,12 +359,6 @@ def closed_loop_inertia(
     for ax, name in enumerate(("Ixx", "Iyy")):
         out[name] = _search_axis(lambda i, ax=ax: errors(np.full(2, i))[ax], grid, curve[:, ax])
     best = np.array([out["Ixx"]["value"], out["Iyy"]["value"]])
-
-    def window_errors(inertia: np.ndarray) -> np.ndarray:  # (windows, 2): each window's squared error
-        with np.errstate(over="ignore", invalid="ignore"):
-            e = _simulate(win, fit, gains, inertia, step, H, substeps, False) - win["target"][..., :2]
-            return np.sum(np.where(np.isfinite(e), e, np.inf) ** 2, axis=1)
-
     boot = _bootstrap(win, window_errors, best)
     out["bootstrap"] = boot["settings"]
     for ax, name in enumerate(("Ixx", "Iyy")):
@@ -490,14 +486,15 @@ def carries_closed_loop(log: FlightLog) -> bool:
     return all(getattr(log, f) is not None for f in CLOSED_LOOP_SIGNALS)
 
 
-def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tuple]]) -> list:
+def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tuple]], *, per_log: bool = False) -> list:
     """The parts of ``logs`` inside ``time_ranges`` (``(lo, hi)`` or ``(log index, lo, hi)``, as identify's
-    and evaluate's ``--time``), one log per range; every log whole where a log has no range."""
+    and evaluate's ``--time``), one log per range; every log whole where a log has no range. With ``per_log``,
+    a list of parts for each log."""
     out = []
     for i, log in enumerate(logs):
         spans = ranges_of(time_ranges, i) if time_ranges else None
-        out += [log.slice_time(lo, hi) for lo, hi in spans] if spans else [log]
-    return out
+        out.append([log.slice_time(lo, hi) for lo, hi in spans] if spans else [log])
+    return out if per_log else [part for parts in out for part in parts]
 
 
 # --------------------------------------------------------------------------

@@ -78,7 +78,8 @@ def closed_loop_check(
 
     if not logs or not all(carries_closed_loop(log) for log in logs):
         return
-    pieces = in_time_ranges(logs, time_ranges)
+    per_log = in_time_ranges(logs, time_ranges, per_log=True)
+    pieces = [part for parts in per_log for part in parts]
     notes = report.identifiability.setdefault("notes", [])
     try:
         out = closed_loop_inertia(pieces, fitted, model=model, dt=dt)
@@ -87,7 +88,7 @@ def closed_loop_check(
         return
     report.closed_loop = out
     if len(logs) > 1:
-        out["per_log"] = _closed_loop_each(logs, fitted, model, dt, time_ranges)
+        out["per_log"] = _closed_loop_each(logs, per_log, fitted, model, dt)
         notes.extend(_disagreement(out["per_log"]))
     for name in ("Ixx", "Iyy"):
         note = _closed_loop_note(name, float(get_value(fitted, name)), out[name])
@@ -116,17 +117,16 @@ def _closed_loop_note(name: str, got: float, e: dict) -> Optional[str]:
     )
 
 
-def _closed_loop_each(logs, fitted, model, dt, time_ranges) -> list:
-    """Each log's closed-loop inertia alone (its own time ranges): ``{"source", "Ixx", "Iyy"}`` with each axis's
-    ``"value"``, ``"interval"`` and ``"verdict"``, or ``{"source", "error"}`` where that log alone has no window."""
-    from quadjax.sysid.closed_loop import closed_loop_inertia, in_time_ranges
-    from quadjax.sysid.logs import ranges_of
+def _closed_loop_each(logs, per_log, fitted, model, dt) -> list:
+    """Each log's closed-loop inertia alone (``per_log``: its parts inside the time ranges): ``{"source", "Ixx",
+    "Iyy"}`` with each axis's ``"value"``, ``"interval"`` and ``"verdict"``, or ``{"source", "error"}`` where that
+    log alone has no window."""
+    from quadjax.sysid.closed_loop import closed_loop_inertia
 
     each = []
-    for i, log in enumerate(logs):
-        spans = ranges_of(time_ranges, i) if time_ranges else None
+    for log, parts in zip(logs, per_log):
         try:
-            r = closed_loop_inertia(in_time_ranges([log], spans), fitted, model=model, dt=dt)
+            r = closed_loop_inertia(parts, fitted, model=model, dt=dt)
         except ValueError as e:
             each.append({"source": log.source, "error": str(e)})
             continue
