@@ -48,6 +48,7 @@ lint: $(STAMP)
 
 test-core: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 tests
+	QUADJAX_TEST_XLA_DEFAULTS=1 $(PY) -m pytest -q -n 2 --dist load tests/test_xla_cpu.py
 
 test-rl: $(RLSTAMP)
 	$(RLPY) -m pytest -q -n 2 --dist load tests/test_envs.py tests/test_sharding.py tests/test_export.py

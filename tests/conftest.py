@@ -8,6 +8,15 @@ from pathlib import Path
 import jax
 import pytest
 
+# XLA's classic CPU emitters for every program the tests compile: the backend compiles about a third faster with
+# them than with the MLIR fusion emitters, and most of the suite's time is compilation. Both emit the same IEEE
+# arithmetic (no fast-math); quadjax's own choice of emitter is tested under XLA's defaults, in a process of its
+# own (tests/test_xla_cpu.py, run so by `make test-core`). QUADJAX_TEST_XLA_DEFAULTS=1 keeps XLA's defaults.
+TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+_flags = os.environ.get("XLA_FLAGS", "")
+if os.environ.get("QUADJAX_TEST_XLA_DEFAULTS", "") != "1" and "xla_cpu_use_fusion_emitters" not in _flags:
+    os.environ["XLA_FLAGS"] = f"{_flags} {TEST_XLA_FLAG}".strip()
+
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 # The CLI's persistent compilation cache stays off in the tests run in-process (tests/test_cli.py checks it

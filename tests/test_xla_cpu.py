@@ -2,6 +2,8 @@
 step of multi-stage integrators, the per-compilation options, the paired loop of held commands, and the
 explicit choice Model(impl=...). Each trick must give the plain step's results and derivatives."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,6 +15,13 @@ import quadjax as qj
 from quadjax import _xla_cpu
 
 F64 = jnp.float64
+
+# XLA's defaults, not the classic emitters tests/conftest.py asks for elsewhere: the choice is what this file tests.
+pytestmark = pytest.mark.skipif(
+    "xla_cpu_use_fusion_emitters=false" in os.environ.get("XLA_FLAGS", ""),
+    reason="XLA_FLAGS asks for the classic emitters (tests/conftest.py); this file checks quadjax's emitter choice "
+    "under XLA's defaults: run it with QUADJAX_TEST_XLA_DEFAULTS=1 (make test-core does)",
+)
 
 
 def _has_cond(fn, *args):
