@@ -1,0 +1,200 @@
+"""The flights a closed loop is fitted to and predicts: the controller signals of each flying stretch, its
+windows, and the rigid body closed with the fitted controller over them."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+from quadjax.model import Model
+from quadjax.params import Params, hover_command
+from quadjax.sysid.closed_loop.pid import AXES, AttitudePID, clipped_integral
+from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
+from quadjax.sysid.logs import FlightLog, LogError, ranges_of
+
+__all__ = [
+    "CLOSED_LOOP_SIGNALS",
+    "as_list",
+    "carries_closed_loop",
+    "flying_stretches",
+    "flying_threshold",
+    "grid_step",
+    "in_time_ranges",
+    "loop_model",
+    "setup_windows",
+    "simulate",
+    "windows_of",
+]
+
+#: The log signals a closed-loop prediction needs.
+CLOSED_LOOP_SIGNALS = ("gyro", "att_setpoint", "att_onboard")
+
+
+def carries_closed_loop(log: FlightLog) -> bool:
+    """Whether ``log`` has every signal of :data:`CLOSED_LOOP_SIGNALS`."""
+    return all(getattr(log, f) is not None for f in CLOSED_LOOP_SIGNALS)
+
+
+def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tuple]], *, per_log: bool = False) -> list:
+    """The parts of ``logs`` inside ``time_ranges`` (``(lo, hi)`` or ``(log index, lo, hi)``, as identify's
+    and evaluate's ``--time``), one log per range; every log whole where a log has no range. With ``per_log``,
+    a list of parts for each log."""
+    out = []
+    for i, log in enumerate(logs):
+        spans = ranges_of(time_ranges, i) if time_ranges else None
+        out.append([log.slice_time(lo, hi) for lo, hi in spans] if spans else [log])
+    return out if per_log else [part for parts in out for part in parts]
+
+
+def as_list(logs, who: str) -> list:
+    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    if not logs:
+        raise ValueError(f"{who}: no log given")
+    for log in logs:
+        missing = [f for f in CLOSED_LOOP_SIGNALS if getattr(log, f) is None]
+        if missing:
+            raise LogError(
+                f"{log.source}: missing {', '.join(missing)} for a closed-loop prediction: it needs the gyro, the "
+                "attitude controller's set-point (controller.roll/pitch/yaw) and the on-board attitude it acts on "
+                "(stateEstimate.roll/pitch/yaw)"
+                + (f"; {log.meta['not_recorded']}" if log.meta.get("not_recorded") else "")
+            )
+    return logs
+
+
+def setup_windows(logs, params, controller, horizon, stride, model, min_command, rate, who, stretches=None) -> tuple:
+    """The windows of ``logs`` on the controller's grid: ``(windows, gains, step, horizon in samples, controller
+    updates per sample)``; ``stretches`` (a list per log), where the caller has them on that grid already."""
+    missing = [k for k in ("roll", "pitch", "trim", "pid", "dt", "settle") if k not in controller]
+    if missing:
+        raise ValueError(f"{who}: the controller lacks {missing}: pass what fit_controller returns")
+    logs = as_list(logs, who)
+    model = loop_model(model)
+    gains = AttitudePID(**controller["pid"])
+    step = float(controller["dt"])
+    H = int(round(horizon / step))
+    if H < 1:
+        raise ValueError(f"{who}: horizon = {horizon!r} s is shorter than one sample of {step:g} s")
+    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+        raise ValueError(f"{who}: rate = {rate!r} Hz: expected the controller's update rate, > 0")
+    substeps = max(1, int(round(rate * step)))
+    thr = flying_threshold(params, model, min_command)
+    keep = int(round(float(controller["settle"]) / step))
+    if stretches is None:
+        stretches = [flying_stretches(log, model, params, step, thr, gains) for log in logs]
+    win = windows_of(logs, stretches, thr, step, H, keep, stride or max(1, H // 4), who)
+    return win, gains, step, H, substeps
+
+
+def loop_model(model: Optional[Model]) -> Model:
+    return (Model() if model is None else model).replace(motor_lag=False)
+
+
+def grid_step(logs: list, dt: Optional[float]) -> float:
+    if dt is None:
+        dt = logs[0].sample_interval
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt = {dt!r} s: expected a positive sample interval")
+    return dt
+
+
+def flying_threshold(params: Params, model: Model, min_command: Optional[float]) -> float:
+    hover = float(np.max(np.asarray(hover_command(params, model.layout.num_rotors))))
+    return 0.25 * hover if min_command is None else float(min_command)
+
+
+def flying_stretches(log: FlightLog, model: Model, params: Params, step: float, thr: float, gains: AttitudePID) -> list:
+    """Each flying stretch of ``log`` on the grid: the commands' roll/pitch torque, body rates, set-point and
+    on-board attitude (rad), and the controller's states rebuilt from the stretch's start (deg, deg/s)."""
+    out = []
+    for _, lg, st, grid, cmds, w, rotor in segments([log], model, params, step, 0.0, None, False):
+        tau = rotor_torque(model, params, rotor, w, st)[:, :2]
+        sp = np.stack([np.interp(grid, lg.time, lg.att_setpoint[:, i]) for i in range(2)], axis=-1)
+        att = np.stack([np.interp(grid, lg.time, lg.att_onboard[:, i]) for i in range(2)], axis=-1)
+        for a, b in runs_of(cmds.min(axis=1) >= thr):
+            if b - a < 3:
+                continue
+            e_att = np.degrees(sp[a:b] - att[a:b])
+            i_att = clipped_integral(e_att, st, gains.attitude_ilimit)
+            e_rate = gains.attitude_kp * e_att + gains.attitude_ki * i_att - np.degrees(w[a:b, :2])
+            i_rate = clipped_integral(e_rate, st, gains.rate_ilimit)
+            d_rate = np.diff(e_rate, axis=0, prepend=e_rate[:1]) / st
+            out.append(
+                dict(
+                    tau=tau[a:b],
+                    w=w[a:b],
+                    sp=sp[a:b],
+                    att=att[a:b],
+                    i_att=i_att,
+                    e_rate=e_rate,
+                    i_rate=i_rate,
+                    d_rate=d_rate,
+                    time=grid[a:b],
+                )  # fmt: skip
+            )
+    return out
+
+
+def windows_of(logs, stretches, thr, step, H, keep, stride, who) -> dict:
+    """Every window of the logs' flying stretches (a list per log): the state at its start, the set-point from its
+    start to its end, the rates over it."""
+    names = ("w", "att", "i_att", "i_rate", "e_rate", "sp", "target", "t0", "log")
+    win: dict = {k: [] for k in names}
+    for li, per_log in enumerate(stretches):
+        for p in per_log:
+            for t in range(keep, len(p["w"]) - H, stride):
+                win["t0"].append(p["time"][t])
+                win["log"].append(li)
+                win["w"].append(p["w"][t])
+                win["att"].append(p["att"][t])
+                win["i_att"].append(p["i_att"][t])
+                win["i_rate"].append(p["i_rate"][t])
+                win["e_rate"].append(p["e_rate"][t])
+                win["sp"].append(p["sp"][t : t + H + 1])
+                win["target"].append(p["w"][t + 1 : t + H + 1])
+    if not win["w"]:
+        raise ValueError(
+            f"{who}: no window in {', '.join(log.source for log in logs)} (flying stretches with "
+            f"commands above {thr:.4g} of at least settle + horizon = {(keep + H) * step:g} s)"
+        )
+    return {k: np.asarray(v) for k, v in win.items()}
+
+
+def simulate(win, fit, gains: AttitudePID, inertia, step, H, substeps, hold) -> np.ndarray:
+    """Roll and pitch rates over each window: the rigid body closed with the fitted controller (n, H, 2)."""
+    h = step / substeps
+    gain = np.array([fit[a]["gain"] for a in AXES])  # (2, 3)
+    const = np.array([fit[a]["constant"] for a in AXES])
+    trim = np.asarray(fit["trim"])
+    w = win["w"][:, :2].copy()
+    att = win["att"].copy()
+    i_att, i_rate, e_prev = win["i_att"].copy(), win["i_rate"].copy(), win["e_rate"].copy()
+    sp_all = win["sp"]
+    out = np.empty((len(w), H, 2))
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(H):
+            for j in range(substeps):
+                if hold:
+                    sp = sp_all[:, 0]
+                else:
+                    f = (j + 1) / substeps
+                    sp = sp_all[:, k] + f * (sp_all[:, k + 1] - sp_all[:, k])
+                e_att = np.degrees(sp - att)
+                i_att = np.clip(i_att + e_att * h, -gains.attitude_ilimit, gains.attitude_ilimit)
+                e_rate = gains.attitude_kp * e_att + gains.attitude_ki * i_att - np.degrees(w)
+                i_rate = np.clip(i_rate + e_rate * h, -gains.rate_ilimit, gains.rate_ilimit)
+                d_rate = (e_rate - e_prev) / h
+                e_prev = e_rate
+                tau = (
+                    gain[:, 0] * gains.rate_kp * e_rate
+                    + gain[:, 1] * gains.rate_ki * i_rate
+                    + gain[:, 2] * gains.rate_kd * d_rate
+                    + const
+                )
+                acc = (tau - trim) / inertia  # held over the step, as the firmware's output is
+                att = att + w * h + 0.5 * acc * h * h
+                w = w + acc * h
+            out[:, k] = w
+    return out

@@ -1,0 +1,251 @@
+"""The roll and pitch inertia whose closed loop predicts a flight's own body rates best, and how well the flight
+determines it (a block bootstrap)."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+from quadjax.model import Model
+from quadjax.params import Params
+from quadjax.sysid.closed_loop.controller import fit_on_stretches
+from quadjax.sysid.closed_loop.flights import (
+    as_list,
+    flying_stretches,
+    flying_threshold,
+    grid_step,
+    loop_model,
+    setup_windows,
+    simulate,
+)
+from quadjax.sysid.closed_loop.pid import CRAZYFLIE_PID, DEFAULT_TERMS, AttitudePID, check_terms
+from quadjax.sysid.logs import FlightLog
+
+__all__ = [
+    "BOOTSTRAP_BLOCK",
+    "BOOTSTRAP_MIN_BLOCKS",
+    "BOOTSTRAP_RESAMPLES",
+    "BOOT_FACTORS",
+    "INERTIA_TOLERANCE",
+    "INTERVAL_FACTOR",
+    "add_interval",
+    "bootstrap",
+    "closed_loop_inertia",
+    "search_axis",
+]
+
+#: :func:`closed_loop_inertia` reports the inertia range whose own-flight error is within this fraction of the
+#: best one's: the values the logs cannot tell apart.
+INERTIA_TOLERANCE = 0.01
+#: :func:`closed_loop_inertia`'s uncertainty: a block bootstrap, the windows resampled in blocks of this many seconds
+#: of each flight (the torque the model lacks stays correlated over a second and more, so single windows are not
+#: independent), :data:`BOOTSTRAP_RESAMPLES` times, with a fixed seed (the same numbers on every run).
+BOOTSTRAP_BLOCK = 2.0
+BOOTSTRAP_RESAMPLES = 400
+#: A bootstrap needs at least this many blocks; with fewer the inertia's interval is not reported.
+BOOTSTRAP_MIN_BLOCKS = 5
+#: The inertia is "identified" only where its 68 % bootstrap interval spans at most this factor (about ±20 %).
+INTERVAL_FACTOR = 1.5
+#: The bootstrap's inertia values, as factors of the best one (a resample's best outside them is at an edge).
+BOOT_FACTORS = np.geomspace(0.5, 2.0, 41)
+
+
+def closed_loop_inertia(
+    logs: FlightLog | Sequence[FlightLog],
+    params: Params,
+    *,
+    horizon: float = 0.2,
+    bounds: tuple[float, float] = (1e-6, 1e-3),
+    points: int = 25,
+    stride: Optional[int] = None,
+    dt: Optional[float] = None,
+    model: Optional[Model] = None,
+    min_command: Optional[float] = None,
+    gains: AttitudePID = CRAZYFLIE_PID,
+    terms: Sequence[str] = DEFAULT_TERMS,
+    rate: float = 500.0,
+    settle: float = 0.5,
+) -> dict:
+    """The roll and pitch inertia whose closed loop predicts the logs' own body rates best.
+
+    The indirect approach to closed-loop identification: the controller is fitted on ``logs``
+    (:func:`fit_controller`), then each axis's inertia is the one that makes the rigid body closed with it
+    predict the measured rates ``horizon`` seconds ahead best (:func:`closed_loop_prediction`'s RMSE on
+    the same flights), searched on ``points`` values spaced evenly in log between ``bounds`` (kg m²) and
+    refined between the best one's neighbours. The set-point comes from outside the loop, so the
+    controller's answer to the noise does not bias the value as it biases a regression on the commands.
+    The torque per command is ``params``' thrust law's: the inertia scales with it.
+
+    How well the logs determine it: a block bootstrap (:data:`BOOTSTRAP_BLOCK` s of each flight resampled,
+    :data:`BOOTSTRAP_RESAMPLES` times, a fixed seed), whose spread matches that of the inertia identified from
+    independent flights (``tests/test_closed_loop.py``).
+
+    Returns ``{"Ixx": {...}, "Iyy": {...}, "controller", "windows", "horizon_s", "bootstrap"}``, per axis
+    ``"value"`` (kg m²), ``"rmse"`` (rad/s, that axis at the value), ``"interval"`` (the bootstrap's 68 %
+    interval, kg m², or None with fewer than :data:`BOOTSTRAP_MIN_BLOCKS` blocks), ``"rel_std"`` (its
+    standard deviation, relative), ``"range"`` (the inertia whose error is within :data:`INERTIA_TOLERANCE`
+    of the best: what the logs cannot tell apart), ``"curve"`` (the searched values and their errors) and
+    ``"verdict"``: ``"identified"`` (the range inside the bounds and within a factor 3, the interval within
+    :data:`INTERVAL_FACTOR`), ``"poorly determined"`` (wider: fly longer or with roll and pitch excitation)
+    or ``"not identified"`` (the range reaches a bound: fly roll and pitch excitation), with ``"why"``;
+    ``"bootstrap"`` its settings and the number of blocks.
+
+    Raises:
+      LogError: a log with no gyro, attitude set-point or on-board attitude.
+      ValueError: bounds that are not 0 < low < high, fewer than 5 points, or the conditions of
+        :func:`fit_controller` and :func:`closed_loop_prediction`.
+    """
+    lo, hi = (float(b) for b in bounds)
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(f"closed_loop_inertia: bounds = {bounds!r} kg m^2: expected 0 < low < high")
+    if not (isinstance(points, int) and points >= 5):
+        raise ValueError(f"closed_loop_inertia: points = {points!r}: expected an integer >= 5")
+    terms = check_terms(terms)
+    logs = as_list(logs, "closed_loop_inertia")
+    model = loop_model(model)
+    step = grid_step(logs, dt)
+    thr = flying_threshold(params, model, min_command)
+    stretches = [
+        flying_stretches(log, model, params, step, thr, gains) for log in logs
+    ]  # once, for the fit and the windows
+    fit = fit_on_stretches(logs, stretches, gains, terms, step, thr, settle)
+    win, gains, step, H, substeps = setup_windows(
+        logs, params, fit, horizon, stride, model, min_command, rate, "closed_loop_inertia", stretches
+    )
+
+    def window_errors(inertia: np.ndarray) -> np.ndarray:  # (windows, 2): each window's squared error, summed
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = simulate(win, fit, gains, inertia, step, H, substeps, False) - win["target"][..., :2]
+            return np.sum(np.where(np.isfinite(e), e, np.inf) ** 2, axis=1)
+
+    def errors(inertia: np.ndarray) -> np.ndarray:  # (2,): the RMSE over every window and step
+        return np.sqrt(np.sum(window_errors(inertia), axis=0) / (len(win["w"]) * H))
+
+    grid = np.geomspace(lo, hi, points)
+    curve = np.array([errors(np.full(2, g)) for g in grid])  # (points, 2)
+    out: dict = {"controller": fit, "windows": int(len(win["w"])), "horizon_s": H * step}
+    for ax, name in enumerate(("Ixx", "Iyy")):
+        out[name] = search_axis(lambda i, ax=ax: errors(np.full(2, i))[ax], grid, curve[:, ax])
+    best = np.array([out["Ixx"]["value"], out["Iyy"]["value"]])
+    boot = bootstrap(win, window_errors, best)
+    out["bootstrap"] = boot["settings"]
+    for ax, name in enumerate(("Ixx", "Iyy")):
+        add_interval(out[name], boot["interval"][ax], boot["rel_std"][ax], boot["settings"])
+    return out
+
+
+def bootstrap(win: dict, window_errors, best: np.ndarray) -> dict:
+    """A block bootstrap of each axis's inertia: every window's squared error at :data:`BOOT_FACTORS` times
+    ``best`` (one closed loop per factor, both axes at once), summed per block of :data:`BOOTSTRAP_BLOCK` s of
+    each flight; each resample draws as many blocks with replacement, and its inertia is the minimum of its
+    error curve (a parabola through the best factor and its neighbours, in log). The 68 % interval is the
+    resamples' 16th and 84th percentiles, ``rel_std`` their standard deviation in log; the controller fit is
+    not resampled (its gain is the best determined number of the fit)."""
+    t0 = np.asarray(win["t0"], float)
+    which = np.asarray(win["log"], int)
+    starts = np.full(int(which.max()) + 1, np.inf)
+    np.minimum.at(starts, which, t0)  # each log's first window
+    first = starts[which]
+    _, block = np.unique(
+        np.column_stack([which, np.floor((t0 - first) / BOOTSTRAP_BLOCK)]), axis=0, return_inverse=True
+    )
+    block = block.ravel()
+    nb = int(block.max()) + 1
+    settings = {"block_s": BOOTSTRAP_BLOCK, "resamples": BOOTSTRAP_RESAMPLES, "blocks": nb}
+    if nb < BOOTSTRAP_MIN_BLOCKS:
+        return {"settings": settings, "interval": [None, None], "rel_std": [None, None]}
+    sse = np.stack([window_errors(best * f) for f in BOOT_FACTORS])  # (factors, windows, 2)
+    per_block = np.stack(
+        [np.bincount(block, weights=sse[g, :, a], minlength=nb) for g in range(len(sse)) for a in (0, 1)]
+    )
+    per_block = per_block.reshape(len(sse), 2, nb)
+    count = np.bincount(block, minlength=nb).astype(float)
+    draws = np.random.default_rng(0).integers(0, nb, (BOOTSTRAP_RESAMPLES, nb))
+    weights = np.zeros((BOOTSTRAP_RESAMPLES, nb))
+    np.add.at(weights, (np.repeat(np.arange(BOOTSTRAP_RESAMPLES), nb), draws.ravel()), 1.0)
+    curves = np.einsum("gab,rb->rag", per_block, weights) / (weights @ count)[:, None, None]  # (resamples, 2, factors)
+    k = np.clip(np.argmin(curves, axis=-1), 1, len(BOOT_FACTORS) - 2)
+    y0, y1, y2 = (np.take_along_axis(curves, (k + d)[..., None], axis=-1)[..., 0] for d in (-1, 0, 1))
+    curvature = y0 - 2 * y1 + y2
+    shift = np.where(curvature > 0, 0.5 * (y0 - y2) / np.where(curvature > 0, curvature, 1.0), 0.0)
+    log_f = np.log(BOOT_FACTORS)
+    est = log_f[k] + np.clip(shift, -1, 1) * (log_f[1] - log_f[0])
+    est = np.clip(est, log_f[0], log_f[-1])
+    interval = [tuple(float(best[a] * math.exp(q)) for q in np.percentile(est[:, a], [16, 84])) for a in (0, 1)]
+    return {"settings": settings, "interval": interval, "rel_std": [float(np.std(est[:, a])) for a in (0, 1)]}
+
+
+def add_interval(axis: dict, interval, rel_std, settings: dict) -> None:
+    """One axis's bootstrap interval into its result, and the verdict it gives: "identified" needs the 68 %
+    interval within :data:`INTERVAL_FACTOR` (and inside the bootstrap's factors of the best)."""
+    axis["interval"], axis["rel_std"] = interval, rel_std
+    if interval is None or interval[0] is None:
+        axis["interval"] = None
+        axis["why"] += (
+            f"; no bootstrap interval: {settings['blocks']} block(s) of {settings['block_s']:g} s, "
+            f"fewer than {BOOTSTRAP_MIN_BLOCKS}"
+        )
+        return
+    lo, hi = interval
+    at_edge = lo <= axis["value"] * BOOT_FACTORS[0] * 1.0001 or hi >= axis["value"] * BOOT_FACTORS[-1] * 0.9999
+    text = (
+        f"68 % interval {lo:.3g} .. {hi:.3g} kg m^2 (±{100 * rel_std:.0f} %, block bootstrap over "
+        f"{settings['blocks']} blocks of {settings['block_s']:g} s)"
+    )
+    if axis["verdict"] == "identified" and (at_edge or hi / lo > INTERVAL_FACTOR):
+        axis["verdict"] = "poorly determined"
+        axis["why"] += (
+            f"; {text}: wider than a factor {INTERVAL_FACTOR:g}; fly longer, or roll and pitch excitation "
+            "(rate set-point steps or chirps, quadjax design)"
+        )
+    else:
+        axis["why"] += f"; {text}"
+
+
+def search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:
+    """One axis's inertia: the best of ``grid`` refined by golden section between its neighbours, the range
+    whose ``error`` stays within :data:`INERTIA_TOLERANCE` of the best (bisection in log), and the verdict."""
+    lo, hi = float(grid[0]), float(grid[-1])
+    k = int(np.argmin(curve))
+    xs, ys = list(grid), list(curve)
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    for _ in range(12):  # golden-section search in log between the neighbours
+        m1, m2 = a * (b / a) ** 0.382, a * (b / a) ** 0.618
+        e1, e2 = error(m1), error(m2)
+        xs += [m1, m2]
+        ys += [e1, e2]
+        a, b = (a, m2) if e1 < e2 else (m1, b)
+    best = int(np.argmin(ys))
+    x_best, e_best = float(xs[best]), float(ys[best])
+    limit = e_best * (1 + INERTIA_TOLERANCE)
+    rng, on_bound = [], False
+    for side in (-1, 1):  # where the error crosses the limit on either side
+        over = np.flatnonzero(((grid < x_best) if side < 0 else (grid > x_best)) & (curve > limit))
+        if not over.size:
+            rng.append(lo if side < 0 else hi)
+            on_bound = True
+            continue
+        inside, outside = x_best, float(grid[over[-1] if side < 0 else over[0]])
+        for _ in range(10):  # to a part in 1e3 of the grid's spacing
+            mid = math.sqrt(inside * outside)
+            inside, outside = (mid, outside) if error(mid) <= limit else (inside, mid)
+        rng.append(math.sqrt(inside * outside))
+    spread = f"errors within {100 * INERTIA_TOLERANCE:g} % of the best from {rng[0]:.3g} to {rng[1]:.3g} kg m^2"
+    if on_bound:
+        verdict = "not identified"
+        why = (
+            f"{spread}, a bound of the search: the closed loop does not determine it; fly roll and pitch "
+            "excitation (rate set-point chirps, quadjax design)"
+        )
+    else:
+        verdict, why = ("identified" if rng[1] / rng[0] <= 3 else "poorly determined"), spread
+    return {
+        "value": x_best,
+        "rmse": e_best,
+        "range": (float(rng[0]), float(rng[1])),
+        "verdict": verdict,
+        "why": why,
+        "curve": {"inertia": [float(x) for x in grid], "rmse": [float(y) for y in curve]},
+    }
