@@ -12,6 +12,9 @@ import numpy as np
 
 import quadjax as qj
 
+#: ``--max-isa`` values (XLA's names for ``--xla_cpu_max_isa``).
+ISAS = ("SSE4_2", "AVX", "AVX2", "AVX512", "AVX512_VNNI", "AVX512_BF16", "AMX")
+
 
 def add_xla_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -25,10 +28,19 @@ def add_xla_arguments(parser: argparse.ArgumentParser) -> None:
         default=1,
         help="split the CPU into this many XLA devices and shard the vehicles over them (default: %(default)s)",
     )
+    parser.add_argument(
+        "--max-isa",
+        choices=ISAS,
+        type=str.upper,
+        help="cap XLA's CPU code at this instruction set (--xla_cpu_max_isa): AVX2 on an AVX-512 CPU runs the "
+        "code an AVX2 CPU gets, and quadjax then does not ask for 512-bit vectors",
+    )
 
 
 def apply_xla_arguments(args: argparse.Namespace) -> None:
     """Set XLA_FLAGS from the arguments (before JAX's first computation) and print them."""
+    if args.max_isa and "xla_cpu_max_isa" not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_cpu_max_isa={args.max_isa}").strip()
     if not args.default_xla:
         qj.tune_cpu(host_devices=args.devices if args.devices > 1 else None)
     elif args.devices > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):

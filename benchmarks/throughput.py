@@ -10,8 +10,13 @@ quadratic thrust), as ``quadjax.simulate`` does at the top level; a second
 table times the general path (full 3x3 drag matrix, polynomial thrust) at
 N = 4096, then the public ``step`` inside a user's ``lax.scan`` and the
 closed loop (``rollout_controlled`` with the cascaded PID), also at N = 4096.
+The last two columns: XLA's count of one batched step's arithmetic operations
+per vehicle (``cost_analysis``) and the rate the row reaches in them, against
+the CPU's arithmetic limit (cores x vector lanes x pipes x clock; see
+docs/performance.md). ``--max-isa AVX2`` runs the code an AVX2 CPU gets.
 
-    python benchmarks/throughput.py [--n 1 256 4096 65536] [--integrators euler rk4] [--devices 2] [--json out.json]
+    python benchmarks/throughput.py [--n 1 256 4096 65536] [--integrators euler rk4] [--devices 2] [--max-isa AVX2]
+        [--json out.json]
 """
 
 from __future__ import annotations
@@ -50,6 +55,23 @@ def make_batch(n: int, seed: int = 0):
     return params, states, commands
 
 
+def step_ops(model, params, states, commands, options: dict) -> float | None:
+    """XLA's count of the arithmetic operations (``cost_analysis()["flops"]``: each add, multiply, divide
+    or compare one, transcendentals apart) of one batched ``step``, per vehicle; None where the backend
+    does not report it."""
+    try:
+        compiled = (
+            jax.jit(jax.vmap(lambda p, s, u: qj.step(model, p, s, u, 0.002)))
+            .lower(params, states, commands)
+            .compile(compiler_options=options or None)
+        )
+        cost = compiled.cost_analysis()
+        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+        return float(cost["flops"]) / params.mass.shape[0]
+    except Exception:  # a backend without a cost model
+        return None
+
+
 def bench(
     integrator: str,
     n: int,
@@ -78,7 +100,10 @@ def bench(
     t = compile_and_time(fn, (params, states, commands), repeats, options)
     out, best, compile_s = t["out"], t["run_s"], t["compile_s"]
     assert np.isfinite(np.asarray(out.pos)).all(), "simulation produced NaN"
+    ops = step_ops(model, params, states, commands, options) if devices == 1 else None
     return {
+        "ops_per_step": ops,
+        "gops_per_s": None if ops is None else n * steps / best * ops / 1e9,
         "integrator": integrator,
         "n": n,
         "steps": steps,
@@ -149,6 +174,7 @@ def main(argv=None) -> list[dict]:
     )
     print(
         f"{'integrator':>10} {'N':>8} {'steps':>7} {'M veh-steps/s':>14} {'compile s':>10} {'run s':>8} {'devices':>8}"
+        f" {'ops/step':>9} {'G ops/s':>8}"
     )
     records = []
 
@@ -156,7 +182,9 @@ def main(argv=None) -> list[dict]:
         records.append(r)
         print(
             f"{r['integrator']:>10} {r['n']:>8} {r['steps']:>7} {r['steps_per_s'] / 1e6:>14.2f} {r['compile_s']:>10.2f} "
-            f"{r['run_s']:>8.4f} {r['devices']:>8}{note}",
+            f"{r['run_s']:>8.4f} {r['devices']:>8}"
+            + (f" {r['ops_per_step']:>9.0f} {r['gops_per_s']:>8.1f}" if r.get("ops_per_step") else f" {'':>9} {'':>8}")
+            + note,
             flush=True,
         )
 

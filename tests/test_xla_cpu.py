@@ -83,6 +83,12 @@ def test_compiler_options_policy(monkeypatch):
     assert "xla_cpu_use_fusion_emitters" not in rk4  # the classic emitters are slower for multi-stage methods
     assert ("xla_cpu_prefer_vector_width" in rk4) == _xla_cpu.has_avx512()
     assert qj.compiler_options(qj.Model(integrator="euler"), "gpu") == {}
+    # XLA capped below AVX-512 (the code an AVX2 CPU gets): no 512-bit vectors asked for
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=avx2")
+    assert _xla_cpu.max_isa() == "AVX2" and not _xla_cpu.has_avx512()
+    assert "xla_cpu_prefer_vector_width" not in qj.compiler_options(qj.Model(integrator="rk4"), "cpu")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX512")
+    assert _xla_cpu.has_avx512() == _xla_cpu.cpu_has_avx512()
     # an option the user set in XLA_FLAGS is the user's
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
     assert "xla_cpu_use_fusion_emitters" not in qj.compiler_options(qj.Model(integrator="euler"), "cpu")

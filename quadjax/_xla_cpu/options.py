@@ -44,10 +44,13 @@ import os
 from typing import Any, Optional
 
 __all__ = [
+    "BELOW_AVX512",
     "FLAG",
     "backends_initialized",
     "compiler_options",
+    "cpu_has_avx512",
     "has_avx512",
+    "max_isa",
     "one_stage",
     "supported",
     "tune",
@@ -57,13 +60,32 @@ FLAG = "--xla_cpu_prefer_vector_width=512"
 
 
 @functools.lru_cache(maxsize=None)
-def has_avx512() -> bool:
+def cpu_has_avx512() -> bool:
     """True on Linux CPUs that report AVX-512F."""
     try:
         with open("/proc/cpuinfo") as f:
             return any(line.startswith("flags") and " avx512f" in line for line in f)
     except OSError:
         return False
+
+
+#: ``--xla_cpu_max_isa`` values below AVX-512 (XLA's names; matched case-insensitively).
+BELOW_AVX512 = ("SSE4_2", "AVX", "AVX2")
+
+
+def max_isa() -> Optional[str]:
+    """The instruction set ``XLA_FLAGS`` limits XLA's CPU code to (``--xla_cpu_max_isa=...``), or None."""
+    value = None
+    for flag in os.environ.get("XLA_FLAGS", "").split():
+        if flag.startswith("--xla_cpu_max_isa="):
+            value = flag.split("=", 1)[1].strip().upper()
+    return value or None
+
+
+def has_avx512() -> bool:
+    """True where XLA may emit AVX-512: the CPU reports AVX-512F and ``XLA_FLAGS`` does not cap the
+    instruction set below it (``--xla_cpu_max_isa=AVX2``, which runs the code an AVX2 CPU gets)."""
+    return cpu_has_avx512() and max_isa() not in BELOW_AVX512
 
 
 def backends_initialized() -> bool:
@@ -85,7 +107,8 @@ def tune(host_devices: int | None = None) -> bool:
     Returns True when the vector flag is (now) in effect. Nothing is changed
     when JAX's backends already exist (then it is too late), and a setting the
     user already made in ``XLA_FLAGS`` is never overridden. The vector flag is
-    only added on CPUs with AVX-512.
+    only added on CPUs with AVX-512, and not where ``XLA_FLAGS`` caps XLA's
+    instruction set below it (``--xla_cpu_max_isa=AVX2``).
     """
     if host_devices is not None and (not isinstance(host_devices, int) or host_devices < 1):
         raise ValueError(f"host_devices = {host_devices!r}, expected a positive integer")
