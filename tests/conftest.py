@@ -13,8 +13,29 @@ import pytest
 # arithmetic (no fast-math); quadjax's own choice of emitter is tested under XLA's defaults, in a process of its
 # own (tests/test_xla_cpu.py, run so by `make test-core`). QUADJAX_TEST_XLA_DEFAULTS=1 keeps XLA's defaults.
 TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _xla_knows(flag: str) -> bool:
+    """Whether this jaxlib's XLA accepts ``flag`` in XLA_FLAGS (it aborts on one it does not know): jaxlib 0.9
+    and later do; older ones are asked in a subprocess."""
+    import subprocess
+    import sys
+
+    import jaxlib
+
+    if tuple(int(x) for x in re.findall(r"\d+", jaxlib.__version__)[:2]) >= (0, 9):
+        return True
+    probe = [sys.executable, "-c", "import jax.numpy as jnp; jnp.ones(1).block_until_ready()"]
+    env = dict(os.environ, XLA_FLAGS=flag, JAX_PLATFORMS="cpu")
+    return subprocess.run(probe, env=env, capture_output=True).returncode == 0
+
+
 _flags = os.environ.get("XLA_FLAGS", "")
-if os.environ.get("QUADJAX_TEST_XLA_DEFAULTS", "") != "1" and "xla_cpu_use_fusion_emitters" not in _flags:
+if (
+    os.environ.get("QUADJAX_TEST_XLA_DEFAULTS", "") != "1"
+    and "xla_cpu_use_fusion_emitters" not in _flags
+    and _xla_knows(TEST_XLA_FLAG)
+):
     os.environ["XLA_FLAGS"] = f"{_flags} {TEST_XLA_FLAG}".strip()
 
 jax.config.update("jax_enable_x64", True)
