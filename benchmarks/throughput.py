@@ -59,17 +59,15 @@ def step_ops(model, params, states, commands, options: dict) -> float | None:
     """XLA's count of the arithmetic operations (``cost_analysis()["flops"]``: each add, multiply, divide
     or compare one, transcendentals apart) of one batched ``step``, per vehicle; None where the backend
     does not report it."""
-    try:
-        compiled = (
-            jax.jit(jax.vmap(lambda p, s, u: qj.step(model, p, s, u, 0.002)))
-            .lower(params, states, commands)
-            .compile(compiler_options=options or None)
-        )
-        cost = compiled.cost_analysis()
-        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-        return float(cost["flops"]) / params.mass.shape[0]
-    except Exception:  # a backend without a cost model
-        return None
+    compiled = (
+        jax.jit(jax.vmap(lambda p, s, u: qj.step(model, p, s, u, 0.002)))
+        .lower(params, states, commands)
+        .compile(compiler_options=options or None)
+    )
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) and cost else cost
+    flops = cost.get("flops") if isinstance(cost, dict) else None
+    return None if flops is None else float(flops) / params.mass.shape[0]
 
 
 def bench(
