@@ -120,18 +120,25 @@ def test_inertia_from_the_closed_loop(flights):
     """The inertia whose closed loop predicts the flight best is the simulated one: within 2 % with nothing
     the log does not show and the controller updated at 2 kHz (the simulated one runs in continuous time),
     within 10 % with a disturbance torque of 2e-5 N m RMS (the controller answers it, which biases a
-    regression of the commands; the set-point does not see it), and its range brackets it. At the firmware's
-    500 Hz the sampling's half-update delay reads it 3-10 % high (measured 7 %)."""
+    regression of the commands; the set-point does not see it), and its range brackets it (the l2 loss's; the
+    default l1 loss's to within 1 %: measured 6 % high, its range from 0.3 % above). At the firmware's 500 Hz the
+    sampling's half-update delay reads it 3-10 % high (measured 7 %)."""
     search = dict(bounds=(2e-6, 2e-4), points=17)  # the default spacing (a factor 1.33), over the part that matters
     clean = cl.closed_loop_inertia(flights["a"], PARAMS, rate=2000.0, **search)
     disturbed = cl.closed_loop_inertia(flights["a_disturbed"], PARAMS, rate=2000.0, **search)
+    disturbed_l2 = cl.closed_loop_inertia(flights["a_disturbed"], PARAMS, rate=2000.0, loss="l2", **search)
     sampled = cl.closed_loop_inertia(flights["a"], PARAMS, **search)
+    assert clean["loss"] == "l1" and disturbed_l2["loss"] == "l2"
     for name in ("Ixx", "Iyy"):
         assert clean[name]["value"] == pytest.approx(INERTIA, rel=0.02), name
-        assert disturbed[name]["value"] == pytest.approx(INERTIA, rel=0.10), name
-        lo, hi = disturbed[name]["range"]
-        assert lo < INERTIA < hi and hi / lo < 3
-        assert disturbed[name]["verdict"] == "identified"
+        for got, margin in ((disturbed, 1.01), (disturbed_l2, 1.0)):
+            assert got[name]["value"] == pytest.approx(INERTIA, rel=0.10), name
+            lo, hi = got[name]["range"]
+            assert lo < margin * INERTIA and INERTIA < hi and hi / lo < 3, (name, lo, hi)
+            assert got[name]["verdict"] == "identified"
+        # The mean of the windows' RMS is at most the RMSE over all of them; the l2 loss is that RMSE.
+        assert disturbed[name]["loss"] <= disturbed[name]["rmse"]
+        assert disturbed_l2[name]["loss"] == pytest.approx(disturbed_l2[name]["rmse"], rel=1e-12)
         assert 1.03 < sampled[name]["value"] / INERTIA < 1.10, name
     assert clean["controller"]["roll"]["r2"] > 0.9999
 
@@ -217,6 +224,30 @@ def test_nanobench_closed_loop_predicts_held_out_flights(nanobench):
     assert r["rmse"]["closed_loop"] < r["rmse"]["zero_rates"]
     held = cl.closed_loop_prediction(test, params, ident["controller"], inertia=inertia, hold_setpoint=True)
     assert held["rmse"]["closed_loop"] < 0.85 * held["rmse"]["persistence"]
+
+
+def test_nanobench_figure8s_each_alone_give_one_inertia(nanobench):
+    """Each figure-8 alone (the default command's linear law at its own hover command, arm 0.046 m): Ixx and Iyy
+    in 1.0-3.0e-5 kg m^2, each within 15 % of the three's mean and at most 1.3 times apart (measured 13 %, 1.25
+    and 1.20 with the default l1 loss). The l2 loss spreads them further (1.46 and 1.30: 7 of the fast figure-8's
+    412 windows, a motor at full command in each, carry its value), which the l1 loss does not."""
+    from quadjax.cli.identify import hover_command_of
+    from quadjax.params import linear_thrust, preset, pwm_params
+
+    values = {"l1": [], "l2": []}
+    for speed in ("slow", "medium", "fast"):
+        log = qj.sysid.load_log(nanobench / f"B3_figure8_{speed}_rep1.csv")
+        start = pwm_params(preset("crazyflie21")).replace(arm_length=np.float64(0.046), mass=np.float64(0.027))
+        params = linear_thrust(start, hover_command_of([log]))
+        for loss in values:
+            r = cl.closed_loop_inertia(log, params, loss=loss)
+            values[loss].append([r["Ixx"]["value"], r["Iyy"]["value"]])
+    l1, l2 = np.array(values["l1"]), np.array(values["l2"])
+    assert np.all((1.0e-5 < l1) & (l1 < 3.0e-5)), l1
+    assert np.all(np.abs(l1 / l1.mean(axis=0) - 1) < 0.15), l1
+    spread = l1.max(axis=0) / l1.min(axis=0)
+    assert np.all(spread < 1.3), spread
+    assert np.all(spread < l2.max(axis=0) / l2.min(axis=0)), (l1, l2)
 
 
 def _report():

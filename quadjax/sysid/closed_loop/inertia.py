@@ -24,6 +24,7 @@ from quadjax.sysid.closed_loop.pid import CRAZYFLIE_PID, DEFAULT_TERMS, Attitude
 from quadjax.sysid.logs import FlightLog
 
 __all__ = [
+    "LOSSES",
     "BOOTSTRAP_BLOCK",
     "BOOTSTRAP_MIN_BLOCKS",
     "BOOTSTRAP_RESAMPLES",
@@ -36,6 +37,12 @@ __all__ = [
     "search_axis",
 ]
 
+#: How :func:`closed_loop_inertia` weighs the windows. ``"l1"`` (the default): the mean over the windows of each
+#: window's RMS error over the horizon, so a window's weight does not grow with its own error; ``"l2"``: the RMSE
+#: over every window and step, where the few windows the model explains worst carry the value. On NanoBench's fast
+#: figure-8, 7 of its 412 windows (a motor at full command in each, the flight's most aggressive seconds) move
+#: the l2 inertia from 1.15e-5 to 1.68e-5; the l1 value is 1.36e-5 (``docs/nanobench.md``).
+LOSSES = ("l1", "l2")
 #: :func:`closed_loop_inertia` reports the inertia range whose own-flight error is within this fraction of the
 #: best one's: the values the logs cannot tell apart.
 INERTIA_TOLERANCE = 0.01
@@ -67,13 +74,15 @@ def closed_loop_inertia(
     terms: Sequence[str] = DEFAULT_TERMS,
     rate: float = 500.0,
     settle: float = 0.5,
+    loss: str = "l1",
 ) -> dict:
     """The roll and pitch inertia whose closed loop predicts the logs' own body rates best.
 
     The indirect approach to closed-loop identification: the controller is fitted on ``logs``
     (:func:`fit_controller`), then each axis's inertia is the one that makes the rigid body closed with it
-    predict the measured rates ``horizon`` seconds ahead best (:func:`closed_loop_prediction`'s RMSE on
-    the same flights), searched on ``points`` values spaced evenly in log between ``bounds`` (kg m²) and
+    predict the measured rates ``horizon`` seconds ahead best on the same flights (by ``loss``, one of
+    :data:`LOSSES`: the mean of each window's RMS error by default, the RMSE over all windows with ``"l2"``),
+    searched on ``points`` values spaced evenly in log between ``bounds`` (kg m²) and
     refined between the best one's neighbours. The set-point comes from outside the loop, so the
     controller's answer to the noise does not bias the value as it biases a regression on the commands.
     The torque per command is ``params``' thrust law's: the inertia scales with it.
@@ -83,18 +92,20 @@ def closed_loop_inertia(
     independent flights (``tests/test_closed_loop.py``).
 
     Returns ``{"Ixx": {...}, "Iyy": {...}, "controller", "windows", "horizon_s", "bootstrap"}``, per axis
-    ``"value"`` (kg m²), ``"rmse"`` (rad/s, that axis at the value), ``"interval"`` (the bootstrap's 68 %
+    ``"value"`` (kg m²), ``"rmse"`` (rad/s, that axis at the value, over every window and step), ``"loss"``
+    (the minimised ``loss`` there, rad/s), ``"interval"`` (the bootstrap's 68 %
     interval, kg m², or None with fewer than :data:`BOOTSTRAP_MIN_BLOCKS` blocks), ``"rel_std"`` (its
     standard deviation, relative), ``"range"`` (the inertia whose error is within :data:`INERTIA_TOLERANCE`
     of the best: what the logs cannot tell apart), ``"curve"`` (the searched values and their errors) and
     ``"verdict"``: ``"identified"`` (the range inside the bounds and within a factor 3, the interval within
     :data:`INTERVAL_FACTOR`), ``"poorly determined"`` (wider: fly longer or with roll and pitch excitation)
     or ``"not identified"`` (the range reaches a bound: fly roll and pitch excitation), with ``"why"``;
-    ``"bootstrap"`` its settings and the number of blocks.
+    ``"bootstrap"`` its settings and the number of blocks; ``"loss"`` the name of the loss.
 
     Raises:
       LogError: a log with no gyro, attitude set-point or on-board attitude.
-      ValueError: bounds that are not 0 < low < high, fewer than 5 points, or the conditions of
+      ValueError: bounds that are not 0 < low < high, fewer than 5 points, a ``loss`` not in :data:`LOSSES`, or the
+        conditions of
         :func:`fit_controller` and :func:`closed_loop_prediction`.
     """
     lo, hi = (float(b) for b in bounds)
@@ -102,6 +113,8 @@ def closed_loop_inertia(
         raise ValueError(f"closed_loop_inertia: bounds = {bounds!r} kg m^2: expected 0 < low < high")
     if not (isinstance(points, int) and points >= 5):
         raise ValueError(f"closed_loop_inertia: points = {points!r}: expected an integer >= 5")
+    if loss not in LOSSES:
+        raise ValueError(f"closed_loop_inertia: loss = {loss!r}: expected one of {LOSSES}")
     terms = check_terms(terms)
     logs = as_list(logs, "closed_loop_inertia")
     model = loop_model(model)
@@ -120,25 +133,34 @@ def closed_loop_inertia(
             e = simulate(win, fit, gains, inertia, step, H, substeps, False) - win["target"][..., :2]
             return np.sum(np.where(np.isfinite(e), e, np.inf) ** 2, axis=1)
 
-    def errors(inertia: np.ndarray) -> np.ndarray:  # (2,): the RMSE over every window and step
-        return np.sqrt(np.sum(window_errors(inertia), axis=0) / (len(win["w"]) * H))
+    def window_losses(inertia: np.ndarray) -> np.ndarray:  # (windows, 2): what the loss averages over windows
+        sse = window_errors(inertia)
+        return np.sqrt(sse / H) if loss == "l1" else sse
+
+    def errors(inertia: np.ndarray) -> np.ndarray:  # (2,): the loss, rad/s
+        mean = np.mean(window_losses(inertia), axis=0)
+        return mean if loss == "l1" else np.sqrt(mean / H)
 
     grid = np.geomspace(lo, hi, points)
     curve = np.array([errors(np.full(2, g)) for g in grid])  # (points, 2)
-    out: dict = {"controller": fit, "windows": int(len(win["w"])), "horizon_s": H * step}
+    out: dict = {"controller": fit, "windows": int(len(win["w"])), "horizon_s": H * step, "loss": loss}
     for ax, name in enumerate(("Ixx", "Iyy")):
         out[name] = search_axis(lambda i, ax=ax: errors(np.full(2, i))[ax], grid, curve[:, ax])
     best = np.array([out["Ixx"]["value"], out["Iyy"]["value"]])
-    boot = bootstrap(win, window_errors, best)
+    rmse = np.sqrt(np.mean(window_errors(best), axis=0) / H)
+    for ax, name in enumerate(("Ixx", "Iyy")):
+        out[name]["rmse"] = float(rmse[ax])
+    boot = bootstrap(win, window_losses, best)
     out["bootstrap"] = boot["settings"]
     for ax, name in enumerate(("Ixx", "Iyy")):
         add_interval(out[name], boot["interval"][ax], boot["rel_std"][ax], boot["settings"])
     return out
 
 
-def bootstrap(win: dict, window_errors, best: np.ndarray) -> dict:
-    """A block bootstrap of each axis's inertia: every window's squared error at :data:`BOOT_FACTORS` times
-    ``best`` (one closed loop per factor, both axes at once), summed per block of :data:`BOOTSTRAP_BLOCK` s of
+def bootstrap(win: dict, window_losses, best: np.ndarray) -> dict:
+    """A block bootstrap of each axis's inertia: every window's loss (``window_losses(inertia)``, (windows, 2),
+    whose mean the fit minimises) at :data:`BOOT_FACTORS` times ``best`` (one closed loop per factor, both axes
+    at once), summed per block of :data:`BOOTSTRAP_BLOCK` s of
     each flight; each resample draws as many blocks with replacement, and its inertia is the minimum of its
     error curve (a parabola through the best factor and its neighbours, in log). The 68 % interval is the
     resamples' 16th and 84th percentiles, ``rel_std`` their standard deviation in log; the controller fit is
@@ -156,7 +178,7 @@ def bootstrap(win: dict, window_errors, best: np.ndarray) -> dict:
     settings = {"block_s": BOOTSTRAP_BLOCK, "resamples": BOOTSTRAP_RESAMPLES, "blocks": nb}
     if nb < BOOTSTRAP_MIN_BLOCKS:
         return {"settings": settings, "interval": [None, None], "rel_std": [None, None]}
-    sse = np.stack([window_errors(best * f) for f in BOOT_FACTORS])  # (factors, windows, 2)
+    sse = np.stack([window_losses(best * f) for f in BOOT_FACTORS])  # (factors, windows, 2)
     per_block = np.stack(
         [np.bincount(block, weights=sse[g, :, a], minlength=nb) for g in range(len(sse)) for a in (0, 1)]
     )
@@ -243,9 +265,9 @@ def search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:
         verdict, why = ("identified" if rng[1] / rng[0] <= 3 else "poorly determined"), spread
     return {
         "value": x_best,
-        "rmse": e_best,
+        "loss": e_best,
         "range": (float(rng[0]), float(rng[1])),
         "verdict": verdict,
         "why": why,
-        "curve": {"inertia": [float(x) for x in grid], "rmse": [float(y) for y in curve]},
+        "curve": {"inertia": [float(x) for x in grid], "loss": [float(y) for y in curve]},
     }
