@@ -37,10 +37,12 @@ The attitude set-point over the horizon is the logged one (the firmware's positi
 the state, as the logged commands are computed from it in an open-loop prediction); with ``hold_setpoint=True``
 it is held at its value at the window's start, so nothing after the start is used.
 
-Measured on NanoBench (``docs/nanobench.md``): each figure-8 alone gives 1.2-1.7e-5 kg m² (linear law), within
-0-17 % of the band estimate, and predicts the six other flights with a set-point 0.2 s ahead 46-47 % better
+Measured on NanoBench (``docs/nanobench.md``): each figure-8 alone gives 1.15-1.54e-5 kg m² (linear law), within
+0-7 % of the band estimate, and predicts the six other flights with a set-point 0.2 s ahead 46-47 % better
 than persistence (22 % with the set-point held). The block bootstrap of :func:`closed_loop_inertia` gives the
-slow and medium figure-8s ±4-9 % and the fast one ±17-26 %.
+slow and medium figure-8s ±3-9 % and the fast one ±13-16 %. The inertia minimises the mean of each window's RMS
+error (``loss="l1"``), not the RMSE, which a few windows the model explains worst would carry
+(:data:`~quadjax.sysid.closed_loop.inertia.LOSSES`).
 
 Rooms: :mod:`~quadjax.sysid.closed_loop.pid` (the firmware's gains and the rate loop's terms),
 :mod:`~quadjax.sysid.closed_loop.flights` (each flight's controller signals, its windows and the closed loop
