@@ -619,9 +619,9 @@ def linear_thrust(params: Params, hover: Any) -> Params:
 
     ``F = thrust_lin · u`` with ``thrust_lin = m g / (4 hover)`` (``thrust_const = 0``; ``thrust_coef``
     kept at :data:`LINEAR_LAW_RESIDUAL` of the quadratic law's, so it stays positive). This is the law of a
-    command that *is* a thrust: the Crazyflie firmware's ``motor.m1..m4`` when battery compensation is on
-    (enabled by default on the Crazyflie 2.X in current firmware), where the motor driver turns the commanded
-    thrust into the PWM that gives it at the present battery voltage. The yaw moment keeps its quadratic law, rescaled
+    command that *is* a thrust: the Crazyflie firmware's mixer output before its battery compensation (on by
+    default on the Crazyflie 2.X in current firmware), which turns that thrust into the PWM that gives it at the
+    present battery voltage; it also serves a PWM log whose torque it fits better (NanoBench's). The yaw moment keeps its quadratic law, rescaled
     so that its ratio to thrust at hover is the one ``params`` has.
 
     Raises:

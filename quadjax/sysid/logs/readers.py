@@ -71,10 +71,10 @@ NANOBENCH_COLUMNS: dict[str, tuple[str, float]] = {
     **{f"att_setpoint.{a}": (f"pid_controller_{a}", DEG_LEGACY[a]) for a in EULER},
     **{f"att_onboard.{a}": (f"att_stateEstimate_{a}", DEG_LEGACY[a]) for a in EULER},
 }
-#: How thrust follows NanoBench's commands: ``motor_motor_m*`` is the firmware's ``motor.m*``, the commanded
-#: thrust before the motor driver's battery compensation (on by default in its firmware, 2025.12.1), so
-#: thrust is linear in it (:func:`quadjax.params.linear_thrust`). Measured on the ten flights: the
-#: equation-error fit of the roll and pitch torque is better with the linear law on every one.
+#: How thrust follows NanoBench's commands: linear (:func:`quadjax.params.linear_thrust`), because the
+#: equation-error fit of the roll and pitch torque is better with it on every one of the ten flights. The commands
+#: themselves (``motor_motor_m*``, the firmware's ``motor.m*``) are the PWM after its battery compensation: inverting
+#: it gives back the logged ``pid_controller_cmd_thrust`` within 2-3 % on every flight (docs/nanobench.md).
 NANOBENCH_COMMAND_LAW = "linear"
 #: Time columns of a CSV written with the Crazyflie's variable names, with the factor to seconds: ``time``
 #: (s) and cflib's ``timestamp`` (ms).
