@@ -74,7 +74,7 @@ NANOBENCH_COLUMNS: dict[str, tuple[str, float]] = {
 #: How thrust follows NanoBench's commands: linear (:func:`quadjax.params.linear_thrust`), because the
 #: equation-error fit of the roll and pitch torque is better with it on every one of the ten flights. The commands
 #: themselves (``motor_motor_m*``, the firmware's ``motor.m*``) are the PWM after its battery compensation: inverting
-#: it gives back the logged ``pid_controller_cmd_thrust`` within 2-3 % on every flight (docs/nanobench.md).
+#: it gives back the logged ``pid_controller_cmd_thrust`` within 4 % on the nine flights that log it (docs/nanobench.md).
 NANOBENCH_COMMAND_LAW = "linear"
 #: Time columns of a CSV written with the Crazyflie's variable names, with the factor to seconds: ``time``
 #: (s) and cflib's ``timestamp`` (ms).
