@@ -250,6 +250,42 @@ def test_nanobench_figure8s_each_alone_give_one_inertia(nanobench):
     assert np.all(spread < l2.max(axis=0) / l2.min(axis=0)), (l1, l2)
 
 
+def test_nanobench_attitude_setpoint_rebuilt_from_the_position_setpoint(nanobench):
+    """The firmware's position controller with its default gains (nothing fitted) gives the logged attitude
+    set-point of the nine NanoBench flights that log it from their position set-point and on-board estimate: R^2
+    above 0.93 on roll and pitch (measured 0.945-0.999). The trefoil logs no attitude set-point: it is rebuilt,
+    but the flight's commands do not follow the PID rate loop (its own proportional gain about a quarter of the
+    figure-8's), so the check that keeps it out of a closed-loop prediction says so; the others pass it."""
+    from quadjax.cli.identify import hover_command_of
+    from quadjax.params import linear_thrust, preset, pwm_params
+
+    logs = {p.stem: qj.sysid.load_log(p) for p in sorted(nanobench.glob("*.csv"))}
+    start = pwm_params(preset("crazyflie21")).replace(arm_length=np.float64(0.046), mass=np.float64(0.027))
+    medium = logs["B3_figure8_medium_rep1"]
+    params = linear_thrust(start, hover_command_of([medium]))
+    controller = cl.fit_controller(medium, params)
+    for name, log in logs.items():
+        assert log.pos_setpoint is not None and log.pos_onboard is not None and log.vel_onboard is not None, name
+        assert cl.carries_closed_loop(log), name
+        if name.startswith("B9_trefoil"):
+            assert log.att_setpoint is None
+            why = cl.controller_mismatch(log, params, controller)
+            assert why is not None and "do not follow the fitted rate loop" in why, why
+            continue
+        rebuilt = cl.attitude_setpoint_from_position(log.replace(att_setpoint=None))
+        assert "att_setpoint_rebuilt" in rebuilt.meta and log.att_setpoint is not None  # the input unchanged
+        flying = log.commands.min(axis=1) > 20000
+        for ax in (0, 1):
+            got, logged = rebuilt.att_setpoint[flying, ax], log.att_setpoint[flying, ax]
+            r2 = 1 - np.mean((got - logged) ** 2) / np.var(logged)
+            assert r2 > 0.93, (name, ax, r2)
+        assert cl.controller_mismatch(log, params, controller) is None, name
+    with pytest.raises(qj.sysid.LogError, match="missing pos_setpoint"):
+        cl.attitude_setpoint_from_position(medium.replace(pos_setpoint=None))
+    with pytest.raises(ValueError, match="velocity_kp"):
+        cl.PositionPID(velocity_kp=-1.0)
+
+
 def _report():
     from quadjax.sysid.identification.report import IdentificationReport
 

@@ -465,7 +465,7 @@ def test_nanobench_flights_read_with_no_mapping(nanobench):
         trefoil = path.stem.startswith("B9_")
         assert log.signals == [
             "pos", "vel", "quat", "gyro", "accel", "vbat", "acc_world", *([] if trefoil else ["att_setpoint"]),
-            "att_onboard",
+            "att_onboard", "pos_setpoint", "pos_onboard", "vel_onboard",
         ]  # fmt: skip
         assert ("att_setpoint" in log.meta.get("not_recorded", {})) == trefoil
         assert log.time[0] == 0.0 and 10.0 < log.duration < 60.0

@@ -159,11 +159,22 @@ def _closed_loop(logs: list, sets: list, ranges: list, horizon: float) -> dict:
     """Each set with a closed-loop block predicts the logs that carry the attitude set-point; a printed table."""
     from quadjax.sysid.closed_loop import carries_closed_loop, closed_loop_prediction, in_time_ranges
 
-    usable = [log for log in in_time_ranges(logs, ranges) if carries_closed_loop(log)]
-    for log in logs:
+    usable = []
+    for log, parts in zip(logs, in_time_ranges(logs, ranges, per_log=True)):
         if not carries_closed_loop(log):
             why = log.meta.get("not_recorded", {}).get("att_setpoint", "not in the log")
             print(f"closed loop: {log.source} left out: no attitude set-point or on-board attitude ({why})")
+            continue
+        why = _other_controller(log, sets)
+        if why:
+            print(f"closed loop: {log.source} left out: {why}")
+            continue
+        if log.att_setpoint is None:
+            print(
+                f"closed loop: {log.source}: the attitude set-point rebuilt from the position set-point by the "
+                "firmware's position controller (its default gains)"
+            )
+        usable.extend(parts)
     if not usable:
         raise ValueError(
             "no log carries the attitude controller's set-point and the on-board attitude (controller.roll/pitch/yaw, "
@@ -190,6 +201,18 @@ def _closed_loop(logs: list, sets: list, ranges: list, horizon: float) -> dict:
         )
         out[s.label] = {**r, "curve": {k: [float(v) for v in c] for k, c in r["curve"].items()}}
     return out
+
+
+def _other_controller(log, sets: list):
+    """Why a set's closed-loop controller does not fly ``log`` (the first set it fails), or None."""
+    from quadjax.sysid.closed_loop import controller_mismatch
+
+    for s in sets:
+        if s.closed_loop:
+            why = controller_mismatch(log, s.params, s.closed_loop["controller"])
+            if why:
+                return why
+    return None
 
 
 RESPONSE_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)

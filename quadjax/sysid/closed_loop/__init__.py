@@ -44,7 +44,11 @@ slow and medium figure-8s ±3-9 % and the fast one ±13-16 %. The inertia minimi
 error (``loss="l1"``), not the RMSE, which a few windows the model explains worst would carry
 (:data:`~quadjax.sysid.closed_loop.inertia.LOSSES`).
 
+Where a log lacks the attitude set-point but has the position set-point and the on-board position and velocity
+estimate, the set-point is rebuilt by the firmware's position controller (:mod:`~quadjax.sysid.closed_loop.position`).
+
 Rooms: :mod:`~quadjax.sysid.closed_loop.pid` (the firmware's gains and the rate loop's terms),
+:mod:`~quadjax.sysid.closed_loop.position` (the position loop that gives the attitude set-point),
 :mod:`~quadjax.sysid.closed_loop.flights` (each flight's controller signals, its windows and the closed loop
 over them), :mod:`~quadjax.sysid.closed_loop.controller` (:func:`fit_controller`),
 :mod:`~quadjax.sysid.closed_loop.prediction` (:func:`closed_loop_prediction`) and
@@ -53,25 +57,31 @@ over them), :mod:`~quadjax.sysid.closed_loop.controller` (:func:`fit_controller`
 
 from __future__ import annotations
 
-from quadjax.sysid.closed_loop.controller import fit_controller
+from quadjax.sysid.closed_loop.controller import CONTROLLER_FACTOR, controller_mismatch, fit_controller
 from quadjax.sysid.closed_loop.flights import CLOSED_LOOP_SIGNALS, carries_closed_loop, in_time_ranges
 from quadjax.sysid.closed_loop.inertia import BOOTSTRAP_BLOCK, INERTIA_TOLERANCE, INTERVAL_FACTOR, closed_loop_inertia
 from quadjax.sysid.closed_loop.pid import CRAZYFLIE_PID, DEFAULT_TERMS, TERMS, AttitudePID
+from quadjax.sysid.closed_loop.position import CRAZYFLIE_POSITION_PID, PositionPID, attitude_setpoint_from_position
 from quadjax.sysid.closed_loop.prediction import PREDICTIONS, closed_loop_prediction
 
 __all__ = [
     "AttitudePID",
     "BOOTSTRAP_BLOCK",
     "CLOSED_LOOP_SIGNALS",
+    "CONTROLLER_FACTOR",
     "CRAZYFLIE_PID",
+    "CRAZYFLIE_POSITION_PID",
     "DEFAULT_TERMS",
     "INERTIA_TOLERANCE",
     "INTERVAL_FACTOR",
     "PREDICTIONS",
+    "PositionPID",
     "TERMS",
+    "attitude_setpoint_from_position",
     "carries_closed_loop",
     "closed_loop_inertia",
     "closed_loop_prediction",
+    "controller_mismatch",
     "fit_controller",
     "in_time_ranges",
 ]

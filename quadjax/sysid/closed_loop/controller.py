@@ -21,7 +21,11 @@ from quadjax.sysid.closed_loop.pid import (
 )
 from quadjax.sysid.logs import FlightLog
 
-__all__ = ["fit_controller", "fit_on_stretches"]
+__all__ = ["CONTROLLER_FACTOR", "controller_mismatch", "fit_controller", "fit_on_stretches"]
+
+#: :func:`controller_mismatch`: a flight whose own proportional gain is more than this factor off the fitted
+#: controller's (or of the other sign) was flown by another controller or other gains.
+CONTROLLER_FACTOR = 2.0
 
 
 def fit_controller(
@@ -105,3 +109,38 @@ def fit_on_stretches(
         samples=int(sum(len(p["tau"]) - keep for p in rows)),
     )
     return out
+
+
+def controller_mismatch(
+    log: FlightLog, params: Params, controller: dict, *, model: Optional[Model] = None
+) -> Optional[str]:
+    """Why ``controller`` (:func:`fit_controller`'s, fitted on other flights) does not fly ``log``, or None.
+
+    The controller is fitted on ``log`` alone, with the same terms, grid and gains; where its proportional
+    gain on roll or pitch is more than :data:`CONTROLLER_FACTOR` off the given one, or of the other sign, the
+    logged commands do not follow the rate loop the closed loop models (another controller flew it, or other
+    gains), and a prediction with it would say nothing about the vehicle. NanoBench's trefoil, whose
+    ``controller.*`` stream holds zeros, is such a flight: its gains come out 7.6e-9 and 1.1e-8 N m per unit
+    against 2.7-2.9e-8 on every other flight, its derivative gain positive where theirs are negative.
+    """
+    try:
+        own = fit_controller(
+            log,
+            params,
+            model=model,
+            gains=AttitudePID(**controller["pid"]),
+            terms=controller["terms"],
+            dt=float(controller["dt"]),
+            settle=float(controller["settle"]),
+        )
+    except ValueError as e:
+        return f"its own controller cannot be fitted ({e})"
+    for axis in AXES:
+        got, want = own[axis]["gain"][0], controller[axis]["gain"][0]
+        ratio = got / want if want else float("inf")
+        if not (1 / CONTROLLER_FACTOR <= ratio <= CONTROLLER_FACTOR):
+            return (
+                f"its commands do not follow the fitted rate loop: the {axis} proportional gain fitted on it is "
+                f"{got:.3g} N m per unit against {want:.3g} (another controller flew it, or other gains)"
+            )
+    return None

@@ -11,6 +11,7 @@ import numpy as np
 from quadjax.model import Model
 from quadjax.params import Params, hover_command
 from quadjax.sysid.closed_loop.pid import AXES, AttitudePID, clipped_integral
+from quadjax.sysid.closed_loop.position import attitude_setpoint_from_position, can_rebuild_setpoint
 from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
 from quadjax.sysid.logs import FlightLog, LogError, ranges_of
 
@@ -26,6 +27,7 @@ __all__ = [
     "setup_windows",
     "simulate",
     "windows_of",
+    "with_setpoint",
 ]
 
 #: The log signals a closed-loop prediction needs.
@@ -33,8 +35,17 @@ CLOSED_LOOP_SIGNALS = ("gyro", "att_setpoint", "att_onboard")
 
 
 def carries_closed_loop(log: FlightLog) -> bool:
-    """Whether ``log`` has every signal of :data:`CLOSED_LOOP_SIGNALS`."""
-    return all(getattr(log, f) is not None for f in CLOSED_LOOP_SIGNALS)
+    """Whether ``log`` has every signal of :data:`CLOSED_LOOP_SIGNALS`, the attitude set-point logged or
+    rebuilt from the position set-point (:mod:`quadjax.sysid.closed_loop.position`)."""
+    return all(getattr(with_setpoint(log), f) is not None for f in CLOSED_LOOP_SIGNALS)
+
+
+def with_setpoint(log: FlightLog) -> FlightLog:
+    """``log`` itself where it has the attitude set-point or cannot rebuild it; otherwise with the set-point
+    rebuilt from the position set-point (:func:`~quadjax.sysid.closed_loop.position.attitude_setpoint_from_position`)."""
+    if log.att_setpoint is not None or not can_rebuild_setpoint(log):
+        return log
+    return attitude_setpoint_from_position(log)
 
 
 def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tuple]], *, per_log: bool = False) -> list:
@@ -43,13 +54,14 @@ def in_time_ranges(logs: Sequence[FlightLog], time_ranges: Optional[Sequence[tup
     a list of parts for each log."""
     out = []
     for i, log in enumerate(logs):
+        log = with_setpoint(log)  # on the whole flight: the position loop's integrators start at take-off
         spans = ranges_of(time_ranges, i) if time_ranges else None
         out.append([log.slice_time(lo, hi) for lo, hi in spans] if spans else [log])
     return out if per_log else [part for parts in out for part in parts]
 
 
 def as_list(logs, who: str) -> list:
-    logs = [logs] if isinstance(logs, FlightLog) else list(logs)
+    logs = [with_setpoint(log) for log in ([logs] if isinstance(logs, FlightLog) else list(logs))]
     if not logs:
         raise ValueError(f"{who}: no log given")
     for log in logs:
@@ -57,8 +69,9 @@ def as_list(logs, who: str) -> list:
         if missing:
             raise LogError(
                 f"{log.source}: missing {', '.join(missing)} for a closed-loop prediction: it needs the gyro, the "
-                "attitude controller's set-point (controller.roll/pitch/yaw) and the on-board attitude it acts on "
-                "(stateEstimate.roll/pitch/yaw)"
+                "attitude controller's set-point (controller.roll/pitch/yaw, or the position set-point ctrltarget.x/y/z "
+                "with the on-board stateEstimate.x/y/z and .vx/vy/vz to rebuild it) and the on-board attitude it acts "
+                "on (stateEstimate.roll/pitch/yaw)"
                 + (f"; {log.meta['not_recorded']}" if log.meta.get("not_recorded") else "")
             )
     return logs

@@ -29,6 +29,9 @@ name               FlightLog field             unit once loaded
 ``vbat``           ``vbat``                    V
 ``att_setpoint.roll/pitch/yaw`` ``att_setpoint`` rad, the attitude controller's set-point (ZYX)
 ``att_onboard.roll/pitch/yaw``  ``att_onboard``  rad, the on-board attitude that controller acts on
+``pos_setpoint.x/y/z`` ``pos_setpoint``        m, the position controller's set-point (world frame)
+``pos_onboard.x/y/z``  ``pos_onboard``         m, the on-board position estimate that controller acts on
+``vel_onboard.x/y/z``  ``vel_onboard``         m/s, the on-board velocity estimate that controller acts on
 =================  ==========================  =====================================
 
 ``roll``, ``pitch`` and ``yaw`` are for logs without a quaternion, which

@@ -48,6 +48,9 @@ VECTOR_SIGNALS = {
     "acc_world": "xyz",
     "att_setpoint": EULER,
     "att_onboard": EULER,
+    "pos_setpoint": "xyz",
+    "pos_onboard": "xyz",
+    "vel_onboard": "xyz",
 }
 FIELD_OF = {
     "pos": "pos",
@@ -58,6 +61,9 @@ FIELD_OF = {
     "acc_world": "acc_world",
     "att_setpoint": "att_setpoint",
     "att_onboard": "att_onboard",
+    "pos_setpoint": "pos_setpoint",
+    "pos_onboard": "pos_onboard",
+    "vel_onboard": "vel_onboard",
 }
 #: Scalar signals other than time, each its own canonical name and FlightLog field.
 SCALAR_SIGNALS = ("vbat", "roll", "pitch", "yaw")
@@ -89,6 +95,9 @@ CRAZYFLIE_SOURCES: dict[str, tuple[tuple[str, float], ...]] = {
     "vbat": (("pm.vbat", 1.0), ("pm.vbatMV", 1e-3)),
     "att_setpoint.{}": (("controller.{}", DEG_LEGACY),),
     "att_onboard.{}": (("stateEstimate.{}", DEG_LEGACY),),
+    "pos_setpoint.{}": (("ctrltarget.{}", 1.0),),
+    "pos_onboard.{}": (("stateEstimate.{}", 1.0),),
+    "vel_onboard.{}": (("stateEstimate.v{}", 1.0),),
 }
 SOURCE_KEYS = {
     "motor.m{}": [str(i) for i in range(1, 9)],
@@ -105,6 +114,9 @@ SOURCE_KEYS = {
     "vbat": [""],
     "att_setpoint.{}": list(EULER),
     "att_onboard.{}": list(EULER),
+    "pos_setpoint.{}": list("xyz"),
+    "pos_onboard.{}": list("xyz"),
+    "vel_onboard.{}": list("xyz"),
 }
 
 
@@ -155,6 +167,11 @@ class FlightLog:
         right-handed like ``quat``), or None.
       att_onboard: (N, 3) rad, the on-board estimator's attitude that controller acts on (roll, pitch, yaw),
         or None: what :mod:`quadjax.sysid.closed_loop` feeds back, never compared as a measurement.
+      pos_setpoint: (N, 3) m, world frame, the position controller's set-point, or None.
+      pos_onboard, vel_onboard: (N, 3) m and m/s, world frame, the on-board estimator's position and velocity
+        that the position controller acts on, or None: with ``pos_setpoint`` and ``att_onboard`` they give the
+        attitude set-point where the log lacks it (:mod:`quadjax.sysid.closed_loop.position`), never compared as
+        a measurement.
       quat_estimate, vel_estimate: (N, 4) attitude and (N, 3) m/s world-frame
         velocity *estimated* from the log's own IMU (:func:`dead_reckoning`),
         or None: the start state of identification and evaluation windows
@@ -180,6 +197,9 @@ class FlightLog:
     acc_world: Optional[np.ndarray] = None
     att_setpoint: Optional[np.ndarray] = None
     att_onboard: Optional[np.ndarray] = None
+    pos_setpoint: Optional[np.ndarray] = None
+    pos_onboard: Optional[np.ndarray] = None
+    vel_onboard: Optional[np.ndarray] = None
     quat_estimate: Optional[np.ndarray] = None
     vel_estimate: Optional[np.ndarray] = None
     source: str = "<memory>"
@@ -244,6 +264,9 @@ OPTIONAL_FIELDS = (
     "acc_world",
     "att_setpoint",
     "att_onboard",
+    "pos_setpoint",
+    "pos_onboard",
+    "vel_onboard",
     "quat_estimate",
     "vel_estimate",
 )
@@ -262,6 +285,9 @@ _TRAILING = {
     "acc_world": 3,
     "att_setpoint": 3,
     "att_onboard": 3,
+    "pos_setpoint": 3,
+    "pos_onboard": 3,
+    "vel_onboard": 3,
 }
 
 

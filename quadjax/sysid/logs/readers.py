@@ -70,6 +70,9 @@ NANOBENCH_COLUMNS: dict[str, tuple[str, float]] = {
     "vbat": ("pwr_pm_vbat", 1.0),
     **{f"att_setpoint.{a}": (f"pid_controller_{a}", DEG_LEGACY[a]) for a in EULER},
     **{f"att_onboard.{a}": (f"att_stateEstimate_{a}", DEG_LEGACY[a]) for a in EULER},
+    **{f"pos_setpoint.{a}": (f"sp_ctrltarget_{a}", 1.0) for a in "xyz"},
+    **{f"pos_onboard.{a}": (f"est_stateEstimate_{a}", 1.0) for a in "xyz"},
+    **{f"vel_onboard.{a}": (f"est_stateEstimate_v{a}", 1.0) for a in "xyz"},
 }
 #: How thrust follows NanoBench's commands: linear (:func:`quadjax.params.linear_thrust`), because the
 #: equation-error fit of the roll and pitch torque is better with it on every one of the ten flights. The commands
@@ -103,7 +106,7 @@ def csv_profile(header: Sequence[str]) -> Optional[tuple[str, dict[str, tuple[st
     if "time" in cols and "motor.m1" in cols:
         return None  # canonical names
     optional = {"vbat", *(f"{s}.{a}" for s in ("att_setpoint", "att_onboard") for a in EULER)}
-    optional |= {f"acc_world.{a}" for a in "xyz"}
+    optional |= {f"{s}.{a}" for s in ("acc_world", "pos_setpoint", "pos_onboard", "vel_onboard") for a in "xyz"}
     if all(name in cols for canon, (name, _) in NANOBENCH_COLUMNS.items() if canon not in optional):
         return "nanobench", {c: (n, f) for c, (n, f) in NANOBENCH_COLUMNS.items() if n in cols}
     time_col = next(((c, f) for c, f in PROFILE_TIME if c in cols), None)

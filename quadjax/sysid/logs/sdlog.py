@@ -332,6 +332,9 @@ def _canon_order(canon: str) -> tuple[int, str]:
         "vbat",
         "att_setpoint.",
         "att_onboard.",
+        "pos_setpoint.",
+        "pos_onboard.",
+        "vel_onboard.",
     )
     return next((i for i, p in enumerate(order) if canon.startswith(p)), len(order)), canon
 
