@@ -317,6 +317,18 @@ def test_firmware_log_names_need_no_mapping_and_are_reported(tmp_path):
     text = L.describe_variables(log)
     assert "commands <- pwm.m1_pwm..m4_pwm" in text and "vbat <- pm.vbatMV" in text
     assert "rotor_speed <- rpm.m1..m4" in text and "pos <- stateEstimate.x..z" in text
+    # The on-board estimate the position controller acts on is the same stateEstimate (m, m/s); no ctrltarget here.
+    np.testing.assert_allclose(log.pos_onboard[:, 0], est["stateEstimate.x"], rtol=1e-6)
+    np.testing.assert_allclose(log.vel_onboard[:, 2], est["stateEstimate.vz"], rtol=1e-6)
+    assert log.pos_setpoint is None
+    # The position controller's set-point, ctrltarget.x/y/z (m), read as pos_setpoint.
+    target = {f"ctrltarget.{a}": rng.normal(0, 1, n) for a in "xyz"}
+    L.write_sdlog(path, [("fixedFrequency", t, {**values, **target}, {**codes, **{k: "f" for k in target}})])
+    with_target = L.read_sdlog(path)
+    np.testing.assert_allclose(
+        with_target.pos_setpoint, np.column_stack([target[f"ctrltarget.{a}"] for a in "xyz"]), rtol=1e-6
+    )
+    assert "pos_setpoint <- ctrltarget.x..z" in L.describe_variables(with_target)
     # Without the PWM variables the controller's motor power is the command; --map still overrides.
     L.write_sdlog(path, [("fixedFrequency", t, {**power, **gyro}, codes)])
     np.testing.assert_array_equal(L.read_sdlog(path).commands[:, 0], power["motor.m1"])
