@@ -37,7 +37,9 @@ CLOSED_LOOP_SIGNALS = ("gyro", "att_setpoint", "att_onboard")
 def carries_closed_loop(log: FlightLog) -> bool:
     """Whether ``log`` has every signal of :data:`CLOSED_LOOP_SIGNALS`, the attitude set-point logged or
     rebuilt from the position set-point (:mod:`quadjax.sysid.closed_loop.position`)."""
-    return all(getattr(with_setpoint(log), f) is not None for f in CLOSED_LOOP_SIGNALS)
+    return all(
+        getattr(log, f) is not None or (f == "att_setpoint" and can_rebuild_setpoint(log)) for f in CLOSED_LOOP_SIGNALS
+    )
 
 
 def with_setpoint(log: FlightLog) -> FlightLog:

@@ -14,6 +14,7 @@ __all__ = [
     "CRAZYFLIE_PID",
     "DEFAULT_TERMS",
     "TERMS",
+    "check_gains",
     "check_terms",
     "clipped_integral",
     "rate_terms",
@@ -25,6 +26,14 @@ TERMS = ("P", "I", "D")
 DEFAULT_TERMS = ("P", "D")
 #: The axes the closed loop models (yaw is held).
 AXES = ("roll", "pitch")
+
+
+def check_gains(gains) -> None:
+    """ValueError naming the first field of the dataclass ``gains`` that is not a finite number >= 0."""
+    for f in dataclasses.fields(gains):
+        v = getattr(gains, f.name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{type(gains).__name__}.{f.name} = {v!r}: expected a finite number >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,10 +55,7 @@ class AttitudePID:
     rate_ilimit: float = 33.3
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"AttitudePID.{f.name} = {v!r}: expected a finite number >= 0")
+        check_gains(self)
 
 
 #: The Crazyflie firmware's defaults for roll and pitch (``platform_defaults_cf2.h``: ``PID_ROLL_KP`` 6,

@@ -9,8 +9,8 @@ the on-board estimate of position and velocity, not on the motion capture's. Its
 when the motors start.
 
 On NanoBench's nine flights that log both, :func:`attitude_setpoint_from_position` with the firmware's default
-gains (:data:`CRAZYFLIE_POSITION_PID`; nothing fitted) gives the logged attitude set-point with R² 0.95-0.995 in
-pitch and 0.97-0.999 in roll (``tests/test_closed_loop.py``); fitted on the figure-8s, the velocity gains come out
+gains (:data:`CRAZYFLIE_POSITION_PID`; nothing fitted) gives the logged attitude set-point with R² 0.96-0.995 in
+pitch and 0.945-0.999 in roll (``tests/test_closed_loop.py``); fitted on the figure-8s, the velocity gains come out
 24 and 25, the default. From the motion capture's position and velocity instead the same gives 0.30-0.93. So a
 flight that logged the position set-point and the on-board estimate but not the attitude set-point (NanoBench's
 trefoil) still has what the closed loop needs.
@@ -19,10 +19,11 @@ trefoil) still has what the closed loop needs.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
+from quadjax.sysid.closed_loop.pid import check_gains
+from quadjax.sysid.equation_error import runs_of
 from quadjax.sysid.logs import FlightLog, LogError
 
 __all__ = [
@@ -53,10 +54,7 @@ class PositionPID:
     attitude_limit: float = 20.0
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"PositionPID.{f.name} = {v!r}: expected a finite number >= 0")
+        check_gains(self)
         if self.velocity_max == 0 or self.attitude_limit == 0:
             raise ValueError("PositionPID: velocity_max and attitude_limit must be > 0")
 
@@ -98,12 +96,10 @@ def attitude_setpoint_from_position(log: FlightLog, gains: PositionPID = CRAZYFL
     e_pos = body(np.asarray(log.pos_setpoint, float)[:, :2] - np.asarray(log.pos_onboard, float)[:, :2])
     v_set = np.clip(gains.position_kp * e_pos, -gains.velocity_max, gains.velocity_max)
     e_vel = v_set - body(np.asarray(log.vel_onboard, float)[:, :2])
-    running = np.asarray(log.commands).max(axis=1) > 0
-    dt = np.diff(log.time)
     integral = np.zeros_like(e_vel)
-    for k in range(1, len(e_vel)):
-        if running[k] and running[k - 1]:
-            integral[k] = integral[k - 1] + 0.5 * (e_vel[k] + e_vel[k - 1]) * dt[k - 1]
+    for a, b in runs_of(np.asarray(log.commands).max(axis=1) > 0):  # from zero where the motors start
+        steps = 0.5 * (e_vel[a + 1 : b] + e_vel[a : b - 1]) * np.diff(log.time[a:b])[:, None]
+        integral[a + 1 : b] = np.cumsum(steps, axis=0)
     out = -(gains.velocity_kp * e_vel + gains.velocity_ki * integral)  # deg, the firmware's sign: (pitch, roll)
     out = np.clip(out, -gains.attitude_limit, gains.attitude_limit)
     # The firmware's pitch is nose-down positive (its legacy sign); the log's angles are right-handed.
