@@ -250,7 +250,15 @@ def windows_of(logs, stretches, thr, step, H, keep, stride, who) -> dict:
 
 
 def simulate(win, fit, gains: AttitudePID, inertia, step, H, substeps, hold) -> np.ndarray:
-    """Roll and pitch rates over each window: the rigid body closed with the fitted controller (n, H, 2)."""
+    """Roll and pitch rates over each window: the rigid body closed with the fitted controller (n, H, 2).
+
+    ``inertia`` (2,) (Ixx, Iyy), or (B, 2) for B loops at once, (B, n, H, 2): each loop is the same arithmetic
+    on its own rows, so every one equals its own call (a search over the inertia pays numpy's per-operation cost
+    once per step rather than once per value).
+    """
+    inertia = np.asarray(inertia, float)
+    lead = inertia.shape[:-1]
+    inertia = inertia[..., None, :]  # against the windows' axis
     h = step / substeps
     gain = np.array([fit[a]["gain"] for a in AXES])  # (2, 3)
     const = np.array([fit[a]["constant"] for a in AXES])
@@ -259,11 +267,12 @@ def simulate(win, fit, gains: AttitudePID, inertia, step, H, substeps, hold) -> 
     # error instead, which the flight's own set-point carries: the plant's balance is then the flight's, the mean
     # torque of its commands just before the window.
     trim = win["recent_torque"] if fit.get("firmware", "pid") == "mellinger" else np.asarray(fit["trim"])
-    w = win["w"][:, :2].copy()
-    att = win["att"].copy()
-    i_att, i_rate, e_prev = win["i_att"].copy(), win["i_rate"].copy(), win["e_rate"].copy()
+    w, att, i_att, i_rate, e_prev = (
+        np.broadcast_to(win[k][:, :2], lead + (len(win["w"]), 2)).copy()
+        for k in ("w", "att", "i_att", "i_rate", "e_rate")
+    )
     sp_all = win["sp"]
-    out = np.empty((len(w), H, 2))
+    out = np.empty(lead + (len(win["w"]), H, 2))
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(H):
             for j in range(substeps):
@@ -287,5 +296,5 @@ def simulate(win, fit, gains: AttitudePID, inertia, step, H, substeps, hold) -> 
                 acc = (tau - trim) / inertia  # held over the step, as the firmware's output is
                 att = att + w * h + 0.5 * acc * h * h
                 w = w + acc * h
-            out[:, k] = w
+            out[..., k, :] = w
     return out

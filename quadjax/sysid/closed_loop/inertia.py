@@ -37,6 +37,7 @@ __all__ = [
     "add_interval",
     "bootstrap",
     "closed_loop_inertia",
+    "search_axes",
     "search_axis",
 ]
 
@@ -142,26 +143,26 @@ def closed_loop_inertia(
         logs, params, fit, horizon, stride, model, min_command, rate, "closed_loop_inertia", stretches
     )
 
-    def window_errors(inertia: np.ndarray) -> np.ndarray:  # (windows, 2): each window's squared error, summed
+    def window_errors(inertia: np.ndarray) -> np.ndarray:
+        """(B, windows, 2) for (B, 2) inertias: each window's squared error, summed over the horizon."""
         with np.errstate(over="ignore", invalid="ignore"):
             e = simulate(win, fit, gains, inertia, step, H, substeps, False) - win["target"][..., :2]
-            return np.sum(np.where(np.isfinite(e), e, np.inf) ** 2, axis=1)
+            return np.stack([np.sum(np.where(np.isfinite(x), x, np.inf) ** 2, axis=1) for x in e])
 
-    def window_losses(inertia: np.ndarray) -> np.ndarray:  # (windows, 2): what the loss averages over windows
+    def window_losses(inertia: np.ndarray) -> np.ndarray:  # (B, windows, 2): what the loss averages over windows
         sse = window_errors(inertia)
         return np.sqrt(sse / H) if loss == "l1" else sse
 
-    def errors(inertia: np.ndarray) -> np.ndarray:  # (2,): the loss, rad/s
-        mean = np.mean(window_losses(inertia), axis=0)
+    def errors(inertia: np.ndarray) -> np.ndarray:  # (B, 2): the loss, rad/s
+        mean = np.stack([np.mean(x, axis=0) for x in window_losses(inertia)])
         return mean if loss == "l1" else np.sqrt(mean / H)
 
     grid = np.geomspace(lo, hi, points)
-    curve = np.array([errors(np.full(2, g)) for g in grid])  # (points, 2)
+    curve = errors(np.repeat(grid[:, None], 2, axis=1))  # (points, 2)
     out: dict = {"controller": fit, "windows": int(len(win["w"])), "horizon_s": H * step, "loss": loss}
-    for ax, name in enumerate(("Ixx", "Iyy")):
-        out[name] = search_axis(lambda i, ax=ax: errors(np.full(2, i))[ax], grid, curve[:, ax])
+    out["Ixx"], out["Iyy"] = search_axes(errors, grid, curve)
     best = np.array([out["Ixx"]["value"], out["Iyy"]["value"]])
-    rmse = np.sqrt(np.mean(window_errors(best), axis=0) / H)
+    rmse = np.sqrt(np.mean(window_errors(best[None])[0], axis=0) / H)
     for ax, name in enumerate(("Ixx", "Iyy")):
         out[name]["rmse"] = float(rmse[ax])
     boot = bootstrap(win, window_losses, best)
@@ -172,8 +173,8 @@ def closed_loop_inertia(
 
 
 def bootstrap(win: dict, window_losses, best: np.ndarray) -> dict:
-    """A block bootstrap of each axis's inertia: every window's loss (``window_losses(inertia)``, (windows, 2),
-    whose mean the fit minimises) at :data:`BOOT_FACTORS` times ``best`` (one closed loop per factor, both axes
+    """A block bootstrap of each axis's inertia: every window's loss (``window_losses(inertia)``, (B, windows, 2)
+    for (B, 2) inertias, whose mean the fit minimises) at :data:`BOOT_FACTORS` times ``best`` (one closed loop per factor, both axes
     at once), summed per block of :data:`BOOTSTRAP_BLOCK` s of
     each flight; each resample draws as many blocks with replacement, and its inertia is the minimum of its
     error curve (a parabola through the best factor and its neighbours, in log). The 68 % interval is the
@@ -192,7 +193,7 @@ def bootstrap(win: dict, window_losses, best: np.ndarray) -> dict:
     settings = {"block_s": BOOTSTRAP_BLOCK, "resamples": BOOTSTRAP_RESAMPLES, "blocks": nb}
     if nb < BOOTSTRAP_MIN_BLOCKS:
         return {"settings": settings, "interval": [None, None], "rel_std": [None, None]}
-    sse = np.stack([window_losses(best * f) for f in BOOT_FACTORS])  # (factors, windows, 2)
+    sse = window_losses(best[None, :] * BOOT_FACTORS[:, None])  # (factors, windows, 2)
     per_block = np.stack(
         [np.bincount(block, weights=sse[g, :, a], minlength=nb) for g in range(len(sse)) for a in (0, 1)]
     )
@@ -240,16 +241,53 @@ def add_interval(axis: dict, interval, rel_std, settings: dict) -> None:
         axis["why"] += f"; {text}"
 
 
+def search_axes(errors, grid: np.ndarray, curves: np.ndarray) -> list[dict]:
+    """Each axis's inertia (:func:`search_axis`), the two searched side by side: every step's values of both axes
+    go to one call of ``errors`` ((B, 2) inertias to their (B, 2) losses; each axis's loss depends on its own
+    inertia alone, so the result is each axis's search run by itself). ``curves`` (points, 2): ``grid``'s losses."""
+    searches = [_search(grid, curves[:, ax]) for ax in range(2)]
+    asks: list = [next(s) for s in searches]
+    results: list = [None, None]
+    idle = float(grid[len(grid) // 2])  # what an axis whose search has ended is simulated at, unread
+    while any(r is None for r in results):
+        batch = np.full((max(len(a) for a in asks if a is not None), 2), idle)
+        for ax, a in enumerate(asks):
+            if a is not None:
+                batch[: len(a), ax] = a
+        got = errors(batch)
+        for ax, a in enumerate(asks):
+            if a is None:
+                continue
+            try:
+                asks[ax] = searches[ax].send([got[i, ax] for i in range(len(a))])
+            except StopIteration as stop:
+                asks[ax], results[ax] = None, stop.value
+    return results
+
+
 def search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:
     """One axis's inertia: the best of ``grid`` refined by golden section between its neighbours, the range
-    whose ``error`` stays within :data:`INERTIA_TOLERANCE` of the best (bisection in log), and the verdict."""
+    whose ``error`` (of one inertia) stays within :data:`INERTIA_TOLERANCE` of the best (bisection in log), and
+    the verdict."""
+    search = _search(grid, curve)
+    ask = next(search)
+    while True:
+        try:
+            ask = search.send([error(x) for x in ask])
+        except StopIteration as stop:
+            return stop.value
+
+
+def _search(grid: np.ndarray, curve: np.ndarray):
+    """:func:`search_axis` as a generator: it yields the inertias whose errors it needs next (a list), is sent
+    their errors, and returns the result."""
     lo, hi = float(grid[0]), float(grid[-1])
     k = int(np.argmin(curve))
     xs, ys = list(grid), list(curve)
     a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
     for _ in range(12):  # golden-section search in log between the neighbours
         m1, m2 = a * (b / a) ** 0.382, a * (b / a) ** 0.618
-        e1, e2 = error(m1), error(m2)
+        e1, e2 = yield [m1, m2]
         xs += [m1, m2]
         ys += [e1, e2]
         a, b = (a, m2) if e1 < e2 else (m1, b)
@@ -266,7 +304,8 @@ def search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:
         inside, outside = x_best, float(grid[over[-1] if side < 0 else over[0]])
         for _ in range(10):  # to a part in 1e3 of the grid's spacing
             mid = math.sqrt(inside * outside)
-            inside, outside = (mid, outside) if error(mid) <= limit else (inside, mid)
+            (e_mid,) = yield [mid]
+            inside, outside = (mid, outside) if e_mid <= limit else (inside, mid)
         rng.append(math.sqrt(inside * outside))
     spread = f"errors within {100 * INERTIA_TOLERANCE:g} % of the best from {rng[0]:.3g} to {rng[1]:.3g} kg m^2"
     if on_bound:
