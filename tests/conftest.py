@@ -53,6 +53,10 @@ if _TEST_CACHE != "0":
         _TEST_CACHE or str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"),
     )
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    # The Python processes the tests start (brax PPO runs, the training example, the two-process fleet) read the
+    # same folder from the environment: PPO's reproducibility run loads what the first run compiled.
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = jax.config.jax_compilation_cache_dir
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
 
 SHARED = Path(os.environ.get("QUADJAX_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 
