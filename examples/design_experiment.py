@@ -14,11 +14,13 @@
    the errors against the truth are printed side by side.
 
     python examples/design_experiment.py --out out
+    python examples/design_experiment.py --design design.csv --seed 2   # fly a design you have (its JSON beside it)
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import jax
@@ -49,15 +51,31 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--duration", type=float, default=20.0, help="flight length in s (default: %(default)s)")
     ap.add_argument("--steps", type=int, default=150, help="Adam steps of the design (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0, help="replica and noise seed (default: %(default)s)")
+    ap.add_argument(
+        "--design",
+        type=Path,
+        help="fly this design instead of designing one: a CSV from `quadjax design --out X.csv --json X.json` "
+        "(the JSON beside it names the parameters to fit)",
+    )
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     nominal = qj.preset("crazyflie21", dtype=jnp.float64)
     truth = true_vehicle(nominal)
 
-    design = D.design(nominal, duration=args.duration, steps=args.steps)
-    print(design.summary())
-    csv = design.to_csv(args.out / "design.csv")
-    print(f"wrote {csv}; designed in {design.elapsed_s:.0f} s")
+    if args.design is None:
+        design = D.design(nominal, duration=args.duration, steps=args.steps)
+        print(design.summary())
+        csv = design.to_csv(args.out / "design.csv")
+        print(f"wrote {csv}; designed in {design.elapsed_s:.0f} s")
+        fit, peaks, std, pos = design.fit, design.peaks, design.std, design.pos
+    else:
+        csv, meta = args.design, args.design.with_suffix(".json")
+        if not meta.is_file():
+            ap.error(f"--design {csv}: no {meta.name} beside it (quadjax design --json writes it; it names the fit)")
+        info = json.loads(meta.read_text())
+        fit, peaks, std = tuple(info["fit"]), info["peaks"], info["std"]
+        pos = np.loadtxt(csv, delimiter=",", skiprows=1, ndmin=2)[:, 1:4]
+        print(f"flying {csv} (fit: {', '.join(fit)})")
 
     flights = {}
     common = dict(
@@ -70,7 +88,7 @@ def main(argv: list[str] | None = None) -> dict:
     )
     for label, path in (("designed", D.read_csv(csv)), ("figure-8", "figure8")):
         log = excitation_flight(truth, path=path, source=label, **common)
-        fitted, report = I.identify(log, nominal, design.fit, progress=False)
+        fitted, report = I.identify(log, nominal, fit, progress=False)
         flights[label] = {
             n: float(I.get_value(fitted, n)) / float(I.get_value(truth, n)) - 1.0
             for n in ("Ixx", "Iyy", "Izz", "C_M/Izz")
@@ -82,14 +100,14 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"  {n:<9} {flights['designed'][n]:>+10.2%} {flights['figure-8'][n]:>+10.2%}")
     print(f"  Ixx verdict, figure-8: {flights['figure-8']['verdict_Ixx']}")
     return {
-        "design": design,
+        "design": design if args.design is None else None,
         "errors": flights,
         "worst_designed": max(abs(flights["designed"][n]) for n in ("Ixx", "Iyy", "Izz")),
         "worst_figure8": max(abs(flights["figure-8"][n]) for n in ("Ixx", "Iyy")),
         "csv": csv,
-        "peaks": design.peaks,
-        "std": design.std,
-        "mean_pos": np.mean(design.pos, axis=0),
+        "peaks": peaks,
+        "std": std,
+        "mean_pos": np.mean(pos, axis=0),
     }
 
 

@@ -88,15 +88,23 @@ def test_designed_manoeuvre_identifies_the_inertia_where_a_figure8_does_not(desi
             assert any(rep8.identifiability[n] != "identified" for n in ("Ixx", "Iyy"))
 
 
-def test_design_experiment_example_on_a_third_replica(designed, tmp_path):
-    """examples/design_experiment.py as a user runs it (the same design, compiled once per process), on a third
-    replica vehicle: the designed flight within 5 % on Ixx, Iyy, Izz, the figure-8 not."""
+def test_design_experiment_example_on_a_third_replica(designed, tmp_path, capsys):
+    """examples/design_experiment.py as a user runs it, flying the design the command line wrote (``--design``;
+    designing is the fixture's part) on a third replica vehicle: the designed flight within 5 % on Ixx, Iyy,
+    Izz, the figure-8 not. Without the JSON beside the CSV it says what it needs."""
     spec = importlib.util.spec_from_file_location("design_experiment", EXAMPLES / "design_experiment.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    out = mod.main(["--out", str(tmp_path), "--duration", "20", "--steps", "150", "--seed", "2"])
-    assert out["csv"].exists()
+    out = mod.main(
+        ["--out", str(tmp_path), "--duration", "20", "--seed", "2", "--design", str(designed / "design.csv")]
+    )
+    assert out["csv"].exists() and out["design"] is None
     assert out["worst_designed"] < 0.05 < out["worst_figure8"]
+    lone = tmp_path / "lone.csv"
+    lone.write_text((designed / "design.csv").read_text())
+    with pytest.raises(SystemExit):
+        mod.main(["--out", str(tmp_path), "--design", str(lone)])
+    assert "no lone.json beside it" in capsys.readouterr().err
 
 
 def test_design_csv_json_and_limits(designed):
