@@ -38,7 +38,6 @@ __all__ = [
     "bootstrap",
     "closed_loop_inertia",
     "search_axes",
-    "search_axis",
 ]
 
 #: How :func:`closed_loop_inertia` weighs the windows. ``"l1"`` (the default): the mean over the windows of each
@@ -174,8 +173,8 @@ def closed_loop_inertia(
 
 def bootstrap(win: dict, window_losses, best: np.ndarray) -> dict:
     """A block bootstrap of each axis's inertia: every window's loss (``window_losses(inertia)``, (B, windows, 2)
-    for (B, 2) inertias, whose mean the fit minimises) at :data:`BOOT_FACTORS` times ``best`` (one closed loop per factor, both axes
-    at once), summed per block of :data:`BOOTSTRAP_BLOCK` s of
+    for (B, 2) inertias, whose mean the fit minimises) at :data:`BOOT_FACTORS` times ``best`` (every factor and
+    both axes in one pass), summed per block of :data:`BOOTSTRAP_BLOCK` s of
     each flight; each resample draws as many blocks with replacement, and its inertia is the minimum of its
     error curve (a parabola through the best factor and its neighbours, in log). The 68 % interval is the
     resamples' 16th and 84th percentiles, ``rel_std`` their standard deviation in log; the controller fit is
@@ -242,9 +241,11 @@ def add_interval(axis: dict, interval, rel_std, settings: dict) -> None:
 
 
 def search_axes(errors, grid: np.ndarray, curves: np.ndarray) -> list[dict]:
-    """Each axis's inertia (:func:`search_axis`), the two searched side by side: every step's values of both axes
-    go to one call of ``errors`` ((B, 2) inertias to their (B, 2) losses; each axis's loss depends on its own
-    inertia alone, so the result is each axis's search run by itself). ``curves`` (points, 2): ``grid``'s losses."""
+    """Each axis's inertia: the best of ``grid`` refined by golden section between its neighbours, the range whose
+    error stays within :data:`INERTIA_TOLERANCE` of the best (bisection in log), and the verdict (:func:`_search`).
+    The two axes are searched side by side: every step's values of both go to one call of ``errors`` ((B, 2)
+    inertias to their (B, 2) losses; each axis's loss depends on its own inertia alone, so the result is each
+    axis's search run by itself). ``curves`` (points, 2): ``grid``'s losses."""
     searches = [_search(grid, curves[:, ax]) for ax in range(2)]
     asks: list = [next(s) for s in searches]
     results: list = [None, None]
@@ -265,22 +266,9 @@ def search_axes(errors, grid: np.ndarray, curves: np.ndarray) -> list[dict]:
     return results
 
 
-def search_axis(error, grid: np.ndarray, curve: np.ndarray) -> dict:
-    """One axis's inertia: the best of ``grid`` refined by golden section between its neighbours, the range
-    whose ``error`` (of one inertia) stays within :data:`INERTIA_TOLERANCE` of the best (bisection in log), and
-    the verdict."""
-    search = _search(grid, curve)
-    ask = next(search)
-    while True:
-        try:
-            ask = search.send([error(x) for x in ask])
-        except StopIteration as stop:
-            return stop.value
-
-
 def _search(grid: np.ndarray, curve: np.ndarray):
-    """:func:`search_axis` as a generator: it yields the inertias whose errors it needs next (a list), is sent
-    their errors, and returns the result."""
+    """One axis's search (:func:`search_axes`) as a generator: it yields the inertias whose errors it needs next
+    (a list), is sent their errors, and returns the result."""
     lo, hi = float(grid[0]), float(grid[-1])
     k = int(np.argmin(curve))
     xs, ys = list(grid), list(curve)
