@@ -7,6 +7,7 @@ from _vehicles import NOMINAL, TRUE
 
 import quadjax as qj
 from quadjax.sysid import selection as S
+from quadjax.sysid.identification import problem as P
 from quadjax.sysid.synthetic import excitation_flight
 
 
@@ -18,6 +19,7 @@ def test_selection_keeps_the_rotor_drag_moment_and_drops_a_rate_damping_the_vehi
     vm = jnp.array([[0.0, 5e-4, 0.0], [-5e-4, 0.0, 0.0], [0.0, 0.0, 0.0]])
     true = TRUE.replace(velocity_moment=vm)
     log = excitation_flight(true, duration=3.0, model=qj.Model(aero_moments=True), controller_params=NOMINAL, seed=5)
+    compiled = P._linearise_jit._cache_size()
     fitted, rep = S.select_terms(
         log,
         NOMINAL,
@@ -26,6 +28,10 @@ def test_selection_keeps_the_rotor_drag_moment_and_drops_a_rate_damping_the_vehi
         fix={"Izz": float(TRUE.inertia[2])},
         progress=False,
     )
+    # The four tries (base, each term, the damping on top of the moment) share one compiled Jacobian: every try
+    # has the widest one's model terms and parameter-vector width (three programs before they did).
+    assert P._linearise_jit._cache_size() - compiled <= 1
+    assert rep.settings["model"]["aero_moments"]
     sel = rep.selection
     assert sel["kept"] == ["velocity_moment"] and sel["dropped"] == ["rate_damping"], sel
     first = {t["term"]: t["gain"] for t in sel["tried"] if t["added_to"] == sel["base"]}

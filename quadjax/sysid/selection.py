@@ -14,15 +14,29 @@ training windows and judge every signal; on the NanoBench figure-8s they keep a 
 other flights do (``docs/nanobench.md``).
 
 The report of the selected fit says what was tried and kept (``selection`` in its JSON, and a note).
+
+Every try is fitted with the model of the widest one (base and every candidate: the aerodynamic moments, centre
+of mass or rotor gyroscopics a candidate needs are in every try's model, at their starting values where not
+fitted) and with its width of the parameter vector, so that all tries share one compiled program instead of
+compiling one per structure; the values do not depend on it.
 """
 
 from __future__ import annotations
 
 from typing import Any, Mapping, Optional, Sequence
 
+from quadjax.model import Model
 from quadjax.params import Params
 from quadjax.sysid.evaluation import ParamSet, evaluate
-from quadjax.sysid.identification import DEFAULT_FIT, DELAY, GROUPS, IdentificationReport, expand_names, identify
+from quadjax.sysid.identification import (
+    DEFAULT_FIT,
+    DELAY,
+    GROUPS,
+    IdentificationReport,
+    expand_names,
+    identify,
+    plan,
+)
 from quadjax.sysid.logs import FlightLog
 
 __all__ = ["MIN_GAIN", "held_out_error", "other_flights_error", "select_terms"]
@@ -83,6 +97,7 @@ def select_terms(
         expand_names(names)  # unknown names are refused here, before any fit
         if any(n in fit or n in fix for n in names) or c in fit:
             raise ValueError(f"select_terms: candidate {c!r} is already in the fit or fixed; leave it out of --select")
+    kwargs.update(_shared_structure(logs, params, fit + tuple(candidates), fix, kwargs))
     fitted, report = identify(logs, params, fit, fix=fix, **kwargs)
     noise = dict(report.noise)
 
@@ -128,3 +143,29 @@ def select_terms(
         f"or more): the error changed by {tried}; kept {', '.join(kept) or 'none'}"
     )
     return fitted, report
+
+
+def _shared_structure(
+    logs: FlightLog | Sequence[FlightLog], params: Params, widest: tuple, fix: dict, kwargs: Mapping[str, Any]
+) -> dict:
+    """``model`` and ``width`` for every try: the terms and the parameter-vector width of the fit of ``widest``
+    (nothing shared where that fit is not a valid request, e.g. two candidates that exclude each other)."""
+    model = kwargs.get("model") or Model()
+    try:
+        widest_plan = plan(
+            [logs] if isinstance(logs, FlightLog) else list(logs),
+            params,
+            widest,
+            fix=fix,
+            model=model,
+            per_log_nuisance=kwargs.get("per_log_nuisance", True),
+        )
+    except ValueError:
+        return {}
+    terms = widest_plan.model
+    model = model.replace(
+        aero_moments=model.aero_moments or terms.aero_moments,
+        com_offset=model.com_offset or terms.com_offset,
+        gyroscopic=model.gyroscopic or terms.gyroscopic,
+    )
+    return {"model": model, "width": max(kwargs.get("width", 0), -(-len(widest_plan.names) // 4) * 4)}

@@ -62,6 +62,7 @@ def identify(
     per_log_nuisance: bool = True,
     inertia: str = "checked",
     progress: bool = True,
+    width: int = 0,
 ) -> tuple[Params, IdentificationReport]:
     """Fit named parameters of ``params`` to flight logs.
 
@@ -105,6 +106,10 @@ def identify(
         (:func:`~quadjax.sysid.identification.checks.checked_inertia`; the report says so, with the fit's own
         verdict in ``fixed[name]["fit_verdict"]``); ``"fitted"``: the fit's values, whatever they are.
       progress: print a progress bar to stderr.
+      width: entries of the compiled parameter vector, at least (0: the fitted coordinates rounded up to a
+        multiple of 4). Fits of different names on the same logs and model share one compiled program when
+        given a width that covers each (:func:`~quadjax.sysid.selection.select_terms` gives every try that of
+        the widest); the result does not depend on it.
 
     Returns:
       ``(fitted params, report)``.
@@ -141,7 +146,10 @@ def identify(
         poor_correlation=poor_correlation,
         per_log_nuisance=per_log_nuisance,
         progress=progress,
+        width=width,
     )
+    if isinstance(width, bool) or not isinstance(width, int) or width < 0:
+        raise ValueError(f"width = {width!r}: expected a non-negative integer (entries of the parameter vector)")
     if inertia not in INERTIA_SOURCES:
         raise ValueError(f"inertia = {inertia!r}: expected one of {INERTIA_SOURCES}")
     logs = [logs] if isinstance(logs, FlightLog) else list(logs)
