@@ -140,7 +140,7 @@ def test_design_csv_json_and_limits(designed):
     assert (designed / "design.png").stat().st_size > 0
 
 
-def test_information_against_finite_differences():
+def test_information_against_finite_differences(monkeypatch):
     """The Fisher information's sensitivities (forward-mode autodiff) against central differences (float64;
     explicit Euler: the check is of the derivatives, not of the integrator)."""
     model = Model(integrator="euler")
@@ -191,6 +191,12 @@ def test_information_against_finite_differences():
         axis=1,
     )
     np.testing.assert_allclose(info, jac.T @ jac, rtol=1e-5, atol=1e-6 * np.abs(info).max())
+    # In pieces of 3 windows, the last with 2 of zero weight (what design and its yardstick share), the same.
+    from quadjax.sysid.experiment_design import fisher
+
+    monkeypatch.setattr(fisher, "PIECE", 3)
+    pieces = np.asarray(fisher.information_jit(model, tuple(names), 20, noise, NOMINAL, states, cmds, dt, 2))
+    np.testing.assert_allclose(pieces, 2.0 * info, rtol=1e-12, atol=1e-14 * np.abs(info).max())
 
 
 def test_standard_errors_analytic_and_singular():

@@ -122,10 +122,30 @@ def information(
     in steps where ``dt`` is traced.
     """
     L = int(round(window / dt)) if window_steps is None else window_steps
-    W = (commands.shape[0] - 1) // L
-    idx = jnp.arange(W) * L
-    start = jax.tree.map(lambda x: x[idx], states)
-    cmds = commands[: W * L].reshape(W, L, -1)
+    start, cmds = _windows(states, commands, L)
+    return _gram(model, params, start, cmds, dt, names, noise, scale)
+
+
+def _windows(states: State, commands: Array, steps: int) -> tuple[State, Array]:
+    """The windows of ``steps`` commands each: their start states and (W, steps, n) commands."""
+    num = (commands.shape[0] - 1) // steps
+    start = jax.tree.map(lambda x: x[jnp.arange(num) * steps], states)
+    return start, commands[: num * steps].reshape(num, steps, -1)
+
+
+def _gram(
+    model: Model,
+    params: Params,
+    start: State,
+    cmds: Array,
+    dt: Any,
+    names: Sequence[str],
+    noise: SensorNoise,
+    scale: Any = 1.0,
+    weight: Optional[Array] = None,
+) -> Array:
+    """``scale JᵀJ`` of the windows' noise-weighted gyro and accelerometer samples, ``weight`` (W,) 0 or 1 per
+    window."""
     sig = [(s, getattr(noise, s)) for s in ("gyro", "accel") if getattr(noise, s)]
     if not sig:
         raise ValueError("information: the sensor noise has neither gyro nor accelerometer (nothing is measured)")
@@ -139,9 +159,10 @@ def information(
             out = {"gyro": traj.omega, "accel": specific_force(model, p, traj)}
             return jnp.concatenate([out[s].reshape(-1) / sd for s, sd in sig])
 
-        return jax.vmap(one)(start, cmds).reshape(-1)
+        out = jax.vmap(one)(start, cmds)
+        return (out if weight is None else out * weight[:, None]).reshape(-1)
 
-    theta0 = jnp.zeros(len(names), commands.dtype)
+    theta0 = jnp.zeros(len(names), cmds.dtype)
     jac = jax.jacfwd(outputs)(theta0)
     return scale * jac.T @ jac
 
@@ -181,11 +202,29 @@ def standard_errors(info: np.ndarray, names: Sequence[str]) -> dict:
     return out
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+#: Windows per compiled piece of :func:`information_jit`.
+PIECE = 64
+
+
 def information_jit(model, names, window_steps, noise, params, states, commands, dt, scale):
-    return information(
-        model, params, states, commands, dt, names, window_steps * dt, noise, scale=scale, window_steps=window_steps
-    )
+    """:func:`information` of a flight of concrete arrays, ``window_steps`` steps per window, compiled in pieces
+    of :data:`PIECE` windows (the last filled with windows of zero weight), so that flights of every length (the
+    design and its figure-8 yardstick) share one compiled program."""
+    start, cmds = _windows(states, commands, window_steps)
+    num = cmds.shape[0]
+    total = jnp.zeros((len(names), len(names)), cmds.dtype)
+    dt, scale = (jnp.asarray(x, cmds.dtype) for x in (dt, scale))  # Python numbers or arrays: one program
+    for lo in range(0, num, PIECE):
+        idx = np.minimum(np.arange(lo, lo + PIECE), num - 1)
+        weight = jnp.asarray(np.arange(lo, lo + PIECE) < num, cmds.dtype)
+        part = jax.tree.map(lambda x, idx=idx: x[idx], start)
+        total = total + _gram_jit(model, tuple(names), noise, params, part, cmds[idx], dt, scale, weight)
+    return total
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _gram_jit(model, names, noise, params, start, cmds, dt, scale, weight):
+    return _gram(model, params, start, cmds, dt, names, noise, scale, weight)
 
 
 def figure8_standard_errors(
