@@ -139,6 +139,8 @@ def test_bad_requests_raise_clear_errors(flight):
         I.identify(flight, NOMINAL, fix={"mas": 0.03}, progress=False)
     with pytest.raises(ValueError, match=r"width = -4: expected a non-negative integer"):
         I.identify(flight, NOMINAL, width=-4, progress=False)
+    with pytest.raises(ValueError, match=r"batch = 2.5: expected a non-negative integer \(windows\)"):
+        I.identify(flight, NOMINAL, batch=2.5, progress=False)
 
 
 # --------------------------------------------------------------------------

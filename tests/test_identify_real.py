@@ -135,7 +135,12 @@ def test_real_flights_each_alone_hover_log_does_not_determine_inertia(shared_dat
     start = pwm_params(NOMINAL).replace(arm_length=jnp.asarray(0.0396))
     ranges = [(0, 35, 65), (1, 55, 90)]  # the authors' windows, per log
     fit = ("C_F", "thrust_const", "Ixx", "Iyy", "tau", "delay", "torque_bias")
+    from quadjax.sysid.identification import problem as P
+
+    compiled = P._linearise_jit._cache_size()
     _, rep = identify_each(logs, start, fit, time_ranges=ranges, joint=False, progress=False)
+    # The shorter flight's windows batched as the longer one's (35 s, fitted first): one compiled Jacobian.
+    assert P._linearise_jit._cache_size() - compiled <= 1
     for name in ("Ixx", "Iyy"):
         row = rep.spread[name]
         assert row["identified_by"] == [str(folder / "log15")], name

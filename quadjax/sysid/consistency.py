@@ -23,6 +23,7 @@ import numpy as np
 
 from quadjax.params import Params
 from quadjax.sysid.identification import DEFAULT_FIT, DELAY, IdentificationReport, identify, jsonable, nuisance_of
+from quadjax.sysid.identification.once import batch_size
 from quadjax.sysid.logs import FlightLog, LogError, ranges_of
 
 __all__ = [
@@ -101,13 +102,12 @@ def identify_each(
     first: Optional[Params] = None
     errors = []
     ranges = kwargs.pop("time_ranges", None)
-    for k, log in enumerate(logs):
-        try:
-            fitted, rep = identify(log, params, fit, time_ranges=ranges_of(ranges, k) or None, **kwargs)
-        except (LogError, ValueError) as e:
-            per_log.append({"file": log.source, "error": str(e)})
+    alone = _each_alone(logs, params, fit, ranges, kwargs)
+    for log, (fitted, rep) in zip(logs, alone):
+        if rep is None:
+            per_log.append({"file": log.source, "error": str(fitted)})
             reports.append(None)
-            errors.append(e)
+            errors.append(fitted)
             continue
         first = first if first is not None else fitted
         per_log.append(
@@ -207,3 +207,27 @@ def _median_rel_std(per_log: list, name: str) -> float:
         and p["params"][name]["std_robust"] is not None  # a moment that log's fit held has no standard error
     ]
     return float(np.median(rel)) if rel else float("nan")
+
+
+def _each_alone(logs: list, params: Params, fit: Sequence[str], ranges, kwargs: dict) -> list[tuple[Any, Any]]:
+    """``(fitted, report)`` of each log fitted alone, or ``(error, None)``, in the logs' order. The longest
+    flight is fitted first and the others get its batch of windows (``identify(batch=...)``): one compiled
+    program for all of them where they share a structure, the results as each alone."""
+
+    def flown(k: int) -> float:
+        t = np.asarray(logs[k].time, float)
+        spans = ranges_of(ranges, k) or [(t[0], t[-1])]
+        return sum(max(0.0, min(b, t[-1]) - max(a, t[0])) for a, b in spans)
+
+    out: dict[int, tuple[Any, Any]] = {}
+    batch = kwargs.get("batch", 0)
+    for k in sorted(range(len(logs)), key=lambda k: -flown(k)):
+        own = {**kwargs, "batch": batch, "time_ranges": ranges_of(ranges, k) or None}
+        try:
+            fitted, rep = identify(logs[k], params, fit, **own)
+        except (LogError, ValueError) as e:
+            out[k] = (e, None)
+            continue
+        batch = max(batch, batch_size(rep.settings["windows_train"]))
+        out[k] = (fitted, rep)
+    return [out[k] for k in range(len(logs))]

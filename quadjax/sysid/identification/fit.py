@@ -63,6 +63,7 @@ def identify(
     inertia: str = "checked",
     progress: bool = True,
     width: int = 0,
+    batch: int = 0,
 ) -> tuple[Params, IdentificationReport]:
     """Fit named parameters of ``params`` to flight logs.
 
@@ -110,6 +111,10 @@ def identify(
         multiple of 4). Fits of different names on the same logs and model share one compiled program when
         given a width that covers each (:func:`~quadjax.sysid.selection.select_terms` gives every try that of
         the widest); the result does not depend on it.
+      batch: windows per compiled batch, at least (0: the training windows rounded up to within 12.5 %):
+        fits of shorter flights of the same structure share the program of a longer one when given its batch
+        (:func:`~quadjax.sysid.consistency.identify_each` gives every flight that of the longest); the
+        result does not depend on it.
 
     Returns:
       ``(fitted params, report)``.
@@ -147,9 +152,11 @@ def identify(
         per_log_nuisance=per_log_nuisance,
         progress=progress,
         width=width,
+        batch=batch,
     )
-    if isinstance(width, bool) or not isinstance(width, int) or width < 0:
-        raise ValueError(f"width = {width!r}: expected a non-negative integer (entries of the parameter vector)")
+    for name, value, what in (("width", width, "entries of the parameter vector"), ("batch", batch, "windows")):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"{name} = {value!r}: expected a non-negative integer ({what})")
     if inertia not in INERTIA_SOURCES:
         raise ValueError(f"inertia = {inertia!r}: expected one of {INERTIA_SOURCES}")
     logs = [logs] if isinstance(logs, FlightLog) else list(logs)

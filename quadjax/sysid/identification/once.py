@@ -71,6 +71,7 @@ class Settings:
     per_log_nuisance: bool = True
     progress: bool = True
     width: int = 0  # the compiled parameter vector's entries at least (see :func:`columns`)
+    batch: int = 0  # windows per compiled batch at least (see :func:`batch_size`)
 
 
 def fit_once(
@@ -110,7 +111,7 @@ def fit_once(
     unc, table, verdicts, fitted, nuis = _uncertainty(the_plan, problem, objective, theta, res0, train.num, dt, s)
     # Fit quality on every window (one batch, one more compilation), split afterwards; plots; cross-check.
     quality, traces = _quality(
-        problem, theta, theta0, the_plan.start, windows, val_mask, dt, logs, batch_size(train.num)
+        problem, theta, theta0, the_plan.start, windows, val_mask, dt, logs, batch_size(train.num, s.batch)
     )
     try:
         validate_params(fitted)
@@ -270,7 +271,7 @@ def build_objective(
         rotor_speed=the_plan.compare_rpm,
     )
     n = train.num
-    train_j = windows_to_jax(padded(train, batch_size(n)), start.mass.dtype)
+    train_j = windows_to_jax(padded(train, batch_size(n, s.batch)), start.mass.dtype)
 
     def linearise(th):
         res, jac = linearise_jit(problem, th, start, train_j)
@@ -288,11 +289,11 @@ def columns(num_names: int, s: Settings) -> int:
     return max(s.width, -(-num_names // 4) * 4)
 
 
-def batch_size(num_windows: int) -> int:
+def batch_size(num_windows: int, least: int = 0) -> int:
     """Windows per compiled batch: ``num_windows`` rounded up to within 12.5 % (so that fits of similar
-    flights share a program)."""
+    flights share a program), and at least ``least``."""
     step = 2 ** max(0, int(num_windows).bit_length() - 4)
-    return -(-num_windows // step) * step
+    return max(-(-num_windows // step) * step, int(least))
 
 
 def padded(windows: Windows, size: int) -> Windows:
