@@ -91,7 +91,10 @@ def test_real_flight_with_the_authors_thrust_structure(shared_data):
     presets = [E.load_param_set(p, mass=0.027, command_unit="pwm") for p in sorted(qj.PRESETS)]
     for name in ("log10", "log16"):
         flight = L.load_log(shared_data / "arpl-cf21-imu-pwm" / name)
+        compiled = E._simulate._cache_size()
         rep = E.evaluate(flight, sets + presets, horizon=0.2)
+        # The identified set (a delay, a centre of mass, a yaw damping) and the presets: one compiled program.
+        assert E._simulate._cache_size() - compiled <= 1
         assert rep.sets["id15"]["gyro_rmse"] < min(rep.sets[p]["gyro_rmse"] for p in qj.PRESETS), name
         assert any("contact" in n for n in rep.notes), name  # each ends in a crash
         if name == "log16":

@@ -316,10 +316,15 @@ def evaluate(
         if "quat" in meas
         else _integrate_gyro(windows.start["quat"], windows.start["omega"], meas["gyro"], dt)
     )
+    # Every set simulated with every term any set carries (zero in those that lack it) and, where one has a
+    # delay, a delay of its own (0 for none: the commands as they are): one compiled program for all the sets.
+    m = model
+    for s in sets:
+        m = with_terms_of(m, s.params)
+    any_delay = any(s.delay for s in sets)
     predictions: dict[str, dict] = {}
     for s in sets:
-        m = with_terms_of(model, s.params)
-        delay = jnp.asarray(s.delay, dtype) if s.delay else None
+        delay = jnp.asarray(s.delay or 0.0, dtype) if any_delay else None
         bias = None
         if lead:  # the constant torque that would have closed the body-rate gap over the lead
             before = _simulate(m, s.params, cmds[:, : pre + lead], lead_start, dt, pre, delay, None)
