@@ -59,6 +59,7 @@ def test_identify_battery_recovers_the_thrust_coefficient_of_a_draining_battery(
     argv = ["identify", str(tmp_path / "flight.npz"), "--mass", "0.027", "--fit", "C_F,Ixx,Iyy,tau"]
     argv += ["--fix", "Izz=2.173e-5", "--battery", "--quiet", "--json", str(tmp_path / "bat.json")]
     assert main(argv) == 0
+    assert "thrust law: quadratic in the command, F = C_F u^2 (--battery: " in capsys.readouterr().out
     rep = json.loads((tmp_path / "bat.json").read_text())
     assert rep["battery"]["reference_v"] == 4.2
     expected = float(true.thrust_coef) * (4.2 / v0) ** 2  # the command at 4.2 V gives (4.2 / 4.15)² the thrust
@@ -66,6 +67,22 @@ def test_identify_battery_recovers_the_thrust_coefficient_of_a_draining_battery(
     # evaluate: the set needs --battery; a raw-command set refuses it (no silent mis-scaling).
     code = main(["evaluate", str(tmp_path / "flight.npz"), "--mass", "0.027", "--params", str(tmp_path / "bat.json")])
     assert code == 2 and "evaluate it with --battery" in capsys.readouterr().err
+
+
+def test_identify_says_why_the_commands_are_read_with_the_quadratic_law():
+    """The quadratic law doubles every inertia against the linear one: identify says which chose it and how to read
+    the commands as linear instead (the first lines it prints)."""
+    import argparse
+
+    from quadjax.cli.identify import quadratic_law_reason
+
+    def reason(**kw):
+        return quadratic_law_reason(argparse.Namespace(**{"battery": False, "thrust_law": "auto", **kw}))
+
+    assert "(--thrust-law auto, from the logs' format: NanoBench's CSVs alone are read as linear)" in reason()
+    assert "(--thrust-law quadratic)" in reason(thrust_law="quadratic")
+    assert "(--battery: the commands times the battery voltage)" in reason(battery=True)
+    assert "twice the linear law's, and so is every inertia" in reason() and "--thrust-law linear reads" in reason()
 
 
 def test_evaluate_asks_every_identified_set_for_the_scaling_it_was_fitted_with():

@@ -303,6 +303,8 @@ def _start_and_fit(args: argparse.Namespace, logs: list, start_set: Any, fit: An
             fit = tuple(n for n in fit if n not in fix)
         fit = tuple(ident.THRUST_LIN if n == "C_F" else n for n in fit)
         print(f"thrust law: linear in the command (hover at {hover:.0f} from the logs), thrust_lin fitted for C_F")
+    elif start.command_unit == "pwm":
+        print(f"thrust law: {quadratic_law_reason(args)}")
     if start_set.delay and ident.DELAY not in fit and ident.DELAY not in fix:
         fix[ident.DELAY] = start_set.delay
     return start, fit
@@ -357,6 +359,24 @@ def thrust_law(choice: str, logs: list, start: Any) -> str:
         return choice
     laws = {log.meta.get("command_law", "quadratic") for log in logs}
     return "linear" if laws == {"linear"} else "quadratic"
+
+
+def quadratic_law_reason(args: argparse.Namespace) -> str:
+    """What ``identify`` prints when the PWM commands are read with the quadratic law: why, and what it does to the
+    inertia (at hover the quadratic law's torque per command difference is twice the linear law's, ``2F/u``
+    against ``F/u``, so every inertia comes out twice as large as under ``--thrust-law linear``)."""
+    if args.battery:
+        why = "--battery: the commands times the battery voltage"
+    elif args.thrust_law == "quadratic":
+        why = "--thrust-law quadratic"
+    else:
+        why = "--thrust-law auto, from the logs' format: NanoBench's CSVs alone are read as linear"
+    return (
+        f"quadratic in the command, F = C_F u^2 ({why}); at hover its torque per command difference is twice the "
+        "linear law's, and so is every inertia fitted with it: where the commands are the firmware's "
+        "battery-compensated motor.m* (a recent Crazyflie firmware), --thrust-law linear reads them as NanoBench's "
+        "are (docs/nanobench.md, the thrust law)"
+    )
 
 
 def hover_command_of(logs: list) -> float:
