@@ -113,8 +113,32 @@ def test_two_weak_rotors_read_absolute_with_the_others_unchanged(healthy):
         np.testing.assert_allclose(change, [-0.10, -0.10, 0.0, 0.0], atol=0.01)
         assert flagged(d) == {1: True, 2: True} and d.absolute and "absolute" in d.summary()
         np.testing.assert_allclose([m["change_relative"] for m in d.motors], [-0.053, -0.053, 0.053, 0.053], atol=0.01)
+        # Neighbours' sums, blind to a yaw-moment change: M1+M2 -20 %, M2+M3 and M4+M1 -10 %, M3+M4 unchanged.
+        assert [q["motors"] for q in d.pairs] == [[1, 2], [2, 3], [3, 4], [4, 1]]
+        np.testing.assert_allclose([q["change"] for q in d.pairs], [-0.20, -0.10, 0.0, -0.10], atol=0.015)
+        assert [q["significant"] for q in d.pairs] == [True, True, False, True]
+        assert "M3+M4: " in d.summary() and "however a yaw-moment change is split" in d.pairs[0]["verdict"]
     rel = G.diagnose(hover(13, motor_scale=(0.9, 0.9, 1.0, 1.0)), healthy)
+    assert rel.pairs == []  # relative changes carry the median rotor's normalisation: no sums
     assert flagged(rel) == {1: True, 2: True, 3: False, 4: False} and "median rotor" in rel.summary()
+
+
+def test_neighbour_sums_are_blind_to_thrust_moved_between_the_diagonal_pairs():
+    """Changes along the spins (a yaw-moment change) leave every neighbours' sum as it was; a layout that is not
+    four rotors of alternating spin gets no sums."""
+    from quadjax.layouts import get_layout, ring
+
+    change = np.array([-0.20, -0.15, -0.05, 0.01])
+    blocks = change + np.random.default_rng(0).normal(0, 0.01, (8, 4))
+    yaw = 0.07 * np.array([1.0, -1.0, 1.0, -1.0])
+    for name in ("x", "plus"):
+        a, b = (
+            G._yaw_free_pairs(get_layout(name), (c, blocks + (c - change)), [], [], 1, 8, 3.0)
+            for c in (change, change + yaw)
+        )
+        np.testing.assert_allclose([q["change"] for q in a], [q["change"] for q in b], atol=1e-15)
+        np.testing.assert_allclose([q["std"] for q in a], [q["std"] for q in b], rtol=1e-12)
+    assert G._yaw_free_pairs(ring(6), (np.zeros(6), np.zeros((8, 6))), [], [], 1, 8, 3.0) == []
 
 
 def test_a_centre_of_mass_offset_with_climbs_flags_no_rotor(healthy):
@@ -204,6 +228,11 @@ def test_crazypad_every_flight_is_diagnosed_in_absolute_terms(shared_data):
     # Relative to the median rotor, the same flight made the healthy M4 "stronger" by 16 %.
     assert two[3]["change_relative"] > 0.10
     assert not found["cut_M1_M2_3mm_each_blade/E9_log04"].com_shift["explains_trim"]  # the collective is 16 % off
+    # What hover fixes however the cut propellers' yaw moments split (measured M1+M2 -41.9 %, M3+M4 -11.3 % ± 3.3):
+    # M3 and M4 cannot both read unchanged against these references.
+    sums = {tuple(q["motors"]): q for q in found["cut_M1_M2_3mm_each_blade/E9_log04"].pairs}
+    assert sums[(1, 2)]["change"] < -0.35 and sums[(1, 2)]["significant"]
+    assert -0.14 < sums[(3, 4)]["change"] < -0.08 and sums[(3, 4)]["significant"]
     # The taped weight near M3: the collective and the yaw balance are the references', so the shift explains it.
     w = found["weight_W1_near_M3/E9_log04"]
     assert w.com_shift["explains_trim"] and w.com_shift["towards"] == "towards M3 (back-left)" and flagged(w) == {}

@@ -159,6 +159,7 @@ class Diagnosis:
     flight: dict  # {"file", "samples", "scale"}
     notes: list
     absolute: bool = False  # changes against the references' own thrust per command², not the median rotor
+    pairs: list = dataclasses.field(default_factory=list)  # absolute: neighbours' sums, see _yaw_free_pairs
 
     def to_dict(self) -> dict:
         from quadjax.sysid.identification import jsonable
@@ -189,6 +190,14 @@ class Diagnosis:
             f"(healthy ±{100 * c['yaw_balance_healthy']:.1f} %)"
         )
         lines.append(f"  {c['note']}")
+        if self.pairs:
+            lines.append(
+                "whatever a propeller's yaw moment does (it moves thrust between the diagonal pairs), hover fixes "
+                "each pair of neighbouring rotors' summed change:"
+            )
+            for q in self.pairs:
+                a, b = q["motors"]
+                lines.append(f"  M{a}+M{b}: {100 * q['change']:+.1f} % ± {100 * q['std']:.1f} % -- {q['verdict']}")
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -241,10 +250,12 @@ def diagnose(
             )
     change, block_change = _changes(tf, tr, absolute)[:2]
     std_flight = block_change.std(axis=0, ddof=1) / math.sqrt(blocks)
+    alternates = []  # (a, b): the changes from the two alternative trims of a flight that manoeuvres
     for alt in (tf.halves, tf.lags):  # a trim from manoeuvres: widen by how much its steadier and its busier
         if alt is not None:  # half differ, and by what half or twice the motor lag would change
             a, b = (_changes(dataclasses.replace(tf, mean_u2=h), tr, absolute)[0] for h in alt)
             std_flight = np.sqrt(std_flight**2 + (0.5 * (a - b)) ** 2)
+            alternates.append((a, b))
     # Healthy spread: each reference against the others' mean, the same statistic.
     if len(tr) >= 2:
         ref_changes = [_changes(t, others, absolute)[0] for t, others in _each_against_the_others(tr)]
@@ -252,6 +263,7 @@ def diagnose(
         # over the rotors: from two or three flights one rotor's own spread is too uncertain to judge by.
         spread = np.full(n, math.sqrt(np.mean(np.square(ref_changes)) * (len(tr) - 1) / len(tr)))
     else:
+        ref_changes = []
         spread = np.zeros(n)
         notes.append(
             "one reference flight: the healthy spread between flights is unknown, only this flight's own "
@@ -275,6 +287,9 @@ def diagnose(
     com = _com_reading(relative[2:], tr, lay, arm_length, names, threshold, blocks)
     if absolute and len(tr) >= 2:
         _shift_explains(com, motors, (change, block_change), tr, threshold, blocks)
+    pairs = []
+    if absolute:
+        pairs = _yaw_free_pairs(lay, (change, block_change), alternates, ref_changes, len(tr), blocks, threshold)
     return Diagnosis(
         motors,
         com,
@@ -282,7 +297,43 @@ def diagnose(
         {"file": tf.source, "samples": tf.samples, "scale": tf.scale.tolist(), "trim": tf.kind},
         notes,
         absolute,
+        pairs,
     )
+
+
+def _yaw_free_pairs(lay, changes: tuple, alternates: list, ref_changes: list, refs: int, blocks: int, threshold):
+    """Each pair of neighbouring rotors' summed change, its standard deviation and verdict, on four rotors of
+    alternating spin (else ``[]``). A propeller's yaw-moment change moves thrust along the spins, from one diagonal
+    pair to the other, with no force or roll and pitch torque: hover cannot tell it from thrust changes, but a sum
+    of two neighbours is blind to it. The standard deviation is a rotor's statistic on the sum (the flight's
+    blocks, its alternative trims, the references' spread pooled over the pairs)."""
+    spin = np.asarray(lay.spin)
+    n = len(spin)
+    if n != 4 or not np.all(spin == spin[0] * np.array([1, -1, 1, -1])):
+        return []
+    change, block_change = changes
+    idx = [(i, (i + 1) % n) for i in range(n)]
+    out = []
+    total = [float(change[i] + change[j]) for i, j in idx]
+    var = [np.var(block_change[:, i] + block_change[:, j], ddof=1) / blocks for i, j in idx]
+    for a, b in alternates:
+        var = [v + (0.5 * ((a[i] + a[j]) - (b[i] + b[j]))) ** 2 for v, (i, j) in zip(var, idx)]
+    spread = 0.0
+    if refs >= 2:
+        sums = [[r[i] + r[j] for i, j in idx] for r in ref_changes]
+        spread = math.sqrt(np.mean(np.square(sums)) * (refs - 1) / refs)
+    for (i, j), c, v in zip(idx, total, var):
+        std = math.sqrt(v + spread**2)
+        sig = abs(c) > threshold * std
+        if not sig:
+            verdict = "within the healthy spread" if refs >= 2 else "no change beyond this flight's noise"
+        else:
+            verdict = (
+                f"{'weaker' if c < 0 else 'stronger'}: M{i + 1} or M{j + 1} (or both) changed, however a yaw-moment "
+                "change is split between them"
+            )
+        out.append({"motors": [i + 1, j + 1], "change": c, "std": std, "significant": bool(sig), "verdict": verdict})
+    return out
 
 
 def _motor_rows(change, sigma, std_flight, spread, threshold: float, names: dict, refs: int, absolute: bool) -> list:
