@@ -2,43 +2,31 @@
 
 Method (steady-state trim, the first estimate of aircraft identification):
 
-1. **Hover samples** of each flight: the vehicle airborne (``z`` above
-   ``min_height`` over the flight's lowest point, where the log takes off or
-   lands), slow (``|v| < max_speed``), the mean command above a quarter of the
-   largest. Velocity comes from the log,
-   or from its positions by central differences.
-2. In steady hover the thrusts ``T_i = k_i u_i²`` (thrust per command² ``k_i``)
-   balance the weight and the three torques: with the centre of mass at
-   ``c`` and the yaw moment following each rotor's thrust (``M_i = κ T_i``,
-   the same ``κ = C_M/C_F`` for every rotor: the documented assumption),
-   ``Σ T_i = W``, ``Σ l y_i T_i = c_y W``, ``Σ l x_i T_i = c_x W``,
-   ``Σ spin_i T_i = 0``. The commands pass a first-order motor lag of
-   ``motor_tau`` s before they are squared: the rotors do not follow the
-   controller's fast jitter, and its variance in ``mean(u²)`` would dilute
-   every difference between rotors. Four equations, six unknowns (four ``k_i``, two
-   ``c``): hover alone cannot tell a centre-of-mass shift from per-motor
-   changes. A comparison with a reference flight of the same vehicle can,
-   under one assumption at a time:
-   - **motors changed, centre of mass not** (a chipped or cut propeller, a
-     worn motor): the thrusts are what they were, so ``k_i ∝ 1/mean(u_i²)``
-     up to a common factor, and the change of each rotor's thrust per
-     command² is ``r_i / median(r) - 1`` with ``r_i = mean(u_i²)_ref /
-     mean(u_i²)_flight``. The common factor (battery, mass, C_F) is not
-     observable; the median rotor is the yardstick, so with one rotor
-     changed the others read 0.
-   - **centre of mass moved, motors not** (a battery or deck shifted, a taped
-     weight): the thrust shares become ``w_i ∝ 1/r_i`` and the centre of mass
-     moved by ``l Σ (x_i, y_i) w_i`` (the reference's own offset cancels to
-     first order). Its yaw balance ``Σ spin_i w_i`` should then stay 0; the
-     report gives it as a check.
-3. **Uncertainty**: each flight's hover samples are cut into ``blocks``
-   contiguous blocks; the spread of the per-block estimates gives the standard
-   error of the flight. The **healthy spread** is the standard deviation of
-   the rotors' changes between the reference flights (each against the
-   others), pooled over the rotors (two or more references; with one, only
-   the flight's own noise is known, and the report says so). A change is
-   significant where it exceeds ``threshold`` times the combined standard
-   deviation.
+1. **Hover samples** of each flight: the vehicle airborne (``z`` above ``min_height`` over the flight's lowest point,
+   where the log takes off or lands), slow (``|v| < max_speed``), the mean command above a quarter of the largest.
+   Velocity comes from the log, or from its positions by central differences.
+2. In steady hover the thrusts ``T_i = k_i u_i²`` (thrust per command² ``k_i``) balance the weight and the three
+   torques: with the centre of mass at ``c`` and the yaw moment following each rotor's thrust (``M_i = κ T_i``, the
+   same ``κ = C_M/C_F`` for every rotor: the documented assumption), ``Σ T_i = W``, ``Σ l y_i T_i = c_y W``,
+   ``Σ l x_i T_i = c_x W``, ``Σ spin_i T_i = 0``. The commands pass a first-order motor lag of ``motor_tau`` s before
+   they are squared: the rotors do not follow the controller's fast jitter, and its variance in ``mean(u²)`` would
+   dilute every difference between rotors. Four equations, six unknowns (four ``k_i``, two ``c``): hover alone
+   cannot tell a centre-of-mass shift from per-motor changes. A comparison with a reference flight of the same
+   vehicle can, under one assumption at a time:
+   - **motors changed, centre of mass not** (a chipped or cut propeller, a worn motor): the thrusts are what they
+     were, so ``k_i ∝ 1/mean(u_i²)`` up to a common factor, and the change of each rotor's thrust per command² is
+     ``r_i / median(r) - 1`` with ``r_i = mean(u_i²)_ref / mean(u_i²)_flight``: the median rotor the yardstick, so
+     with one rotor changed the others read 0. With ``absolute=True`` the weight, the same in every flight, fixes
+     the common factor instead (``r_i - 1``), and each pair of neighbouring rotors' summed change is reported too:
+     a propeller's yaw-moment change moves thrust between the diagonal pairs, which no such sum sees.
+   - **centre of mass moved, motors not** (a battery or deck shifted, a taped weight): the thrust shares become
+     ``w_i ∝ 1/r_i`` and the centre of mass moved by ``l Σ (x_i, y_i) w_i`` (the reference's own offset cancels to
+     first order). Its yaw balance ``Σ spin_i w_i`` should then stay 0; the report gives it as a check.
+3. **Uncertainty**: each flight's hover samples are cut into ``blocks`` contiguous blocks; the spread of the
+   per-block estimates gives the standard error of the flight. The **healthy spread** is the standard deviation of
+   the rotors' changes between the reference flights (each against the others), pooled over the rotors (two or more
+   references; with one, only the flight's own noise is known, and the report says so). A change is significant
+   where it exceeds ``threshold`` times the combined standard deviation.
 """
 
 from __future__ import annotations
