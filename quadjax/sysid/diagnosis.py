@@ -237,22 +237,19 @@ def diagnose(
                 f"command² scaled to the thrust 1 g needs (the standard errors include the manoeuvres' scatter)"
             )
     change, block_change = _changes(tf, tr, absolute)[:2]
-    std_flight = block_change.std(axis=0, ddof=1) / math.sqrt(blocks)
-    alternates = []  # (a, b): the changes from the two alternative trims of a flight that manoeuvres
-    for alt in (tf.halves, tf.lags):  # a trim from manoeuvres: widen by how much its steadier and its busier
-        if alt is not None:  # half differ, and by what half or twice the motor lag would change
-            a, b = (_changes(dataclasses.replace(tf, mean_u2=h), tr, absolute)[0] for h in alt)
-            std_flight = np.sqrt(std_flight**2 + (0.5 * (a - b)) ** 2)
-            alternates.append((a, b))
+    # A trim from manoeuvres: its steadier and its busier half, and half and twice the motor lag, as alternatives.
+    alternates = [
+        tuple(_changes(dataclasses.replace(tf, mean_u2=h), tr, absolute)[0] for h in alt)
+        for alt in (tf.halves, tf.lags)
+        if alt is not None
+    ]
     # Healthy spread: each reference against the others' mean, the same statistic.
-    if len(tr) >= 2:
-        ref_changes = [_changes(t, others, absolute)[0] for t, others in _each_against_the_others(tr)]
-        # A reference against the mean of the other K - 1 varies by sigma^2 K / (K - 1): undo the factor. Pooled
-        # over the rotors: from two or three flights one rotor's own spread is too uncertain to judge by.
-        spread = np.full(n, math.sqrt(np.mean(np.square(ref_changes)) * (len(tr) - 1) / len(tr)))
-    else:
-        ref_changes = []
-        spread = np.zeros(n)
+    ref_changes = (
+        [_changes(t, others, absolute)[0] for t, others in _each_against_the_others(tr)] if len(tr) >= 2 else []
+    )
+    std_flight, pooled = _uncertainty(block_change, alternates, ref_changes, len(tr), blocks)
+    spread = np.full(n, pooled)
+    if len(tr) < 2:
         notes.append(
             "one reference flight: the healthy spread between flights is unknown, only this flight's own "
             "noise is; give two or more references"
@@ -301,17 +298,19 @@ def _yaw_free_pairs(lay, changes: tuple, alternates: list, ref_changes: list, re
         return []
     change, block_change = changes
     idx = [(i, (i + 1) % n) for i in range(n)]
+    pair = np.zeros((n, n))  # column k sums the changes of pair k
+    for k, (i, j) in enumerate(idx):
+        pair[[i, j], k] = 1.0
+    std_flight, spread = _uncertainty(
+        block_change @ pair,
+        [(a @ pair, b @ pair) for a, b in alternates],
+        [r @ pair for r in ref_changes],
+        refs,
+        blocks,
+    )
     out = []
-    total = [float(change[i] + change[j]) for i, j in idx]
-    var = [np.var(block_change[:, i] + block_change[:, j], ddof=1) / blocks for i, j in idx]
-    for a, b in alternates:
-        var = [v + (0.5 * ((a[i] + a[j]) - (b[i] + b[j]))) ** 2 for v, (i, j) in zip(var, idx)]
-    spread = 0.0
-    if refs >= 2:
-        sums = [[r[i] + r[j] for i, j in idx] for r in ref_changes]
-        spread = math.sqrt(np.mean(np.square(sums)) * (refs - 1) / refs)
-    for (i, j), c, v in zip(idx, total, var):
-        std = math.sqrt(v + spread**2)
+    for (i, j), c, sf in zip(idx, change @ pair, std_flight):
+        c, std = float(c), math.sqrt(sf**2 + spread**2)
         sig = abs(c) > threshold * std
         if not sig:
             verdict = "within the healthy spread" if refs >= 2 else "no change beyond this flight's noise"
@@ -322,6 +321,20 @@ def _yaw_free_pairs(lay, changes: tuple, alternates: list, ref_changes: list, re
             )
         out.append({"motors": [i + 1, j + 1], "change": c, "std": std, "significant": bool(sig), "verdict": verdict})
     return out
+
+
+def _uncertainty(block_change, alternates: list, ref_changes: list, refs: int, blocks: int) -> tuple:
+    """``(the flight's standard error per column, the healthy spread pooled over the columns)`` of changes (columns:
+    the rotors, or sums of them): the spread of the flight's blocks, widened by half the difference of each pair of
+    alternative trims; and the references' changes, each against the others (0 with fewer than two)."""
+    std_flight = block_change.std(axis=0, ddof=1) / math.sqrt(blocks)
+    for a, b in alternates:
+        std_flight = np.sqrt(std_flight**2 + (0.5 * (a - b)) ** 2)
+    if refs < 2:
+        return std_flight, 0.0
+    # A reference against the mean of the other K - 1 varies by sigma^2 K / (K - 1): undo the factor. Pooled over the
+    # columns: from two or three flights one rotor's own spread is too uncertain to judge by.
+    return std_flight, math.sqrt(np.mean(np.square(ref_changes)) * (refs - 1) / refs)
 
 
 def _motor_rows(change, sigma, std_flight, spread, threshold: float, names: dict, refs: int, absolute: bool) -> list:
