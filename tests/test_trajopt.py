@@ -13,6 +13,10 @@ from quadjax import control as K
 from quadjax import trajopt as T
 
 MODEL = qj.Model()
+# The solvers' own tests (iLQR against shooting, multiple shooting, batching) fly the midpoint integrator: what
+# they check does not depend on the integrator, and their programs compile about 2.7 times faster than with RK4
+# (shooting 4.2 against 11.5 s on 2 cores). The flip, the landing, the tracking and the examples fly the default.
+SOLVER_MODEL = qj.Model(integrator="midpoint")
 PARAMS = qj.preset("crazyflie21", dtype=jnp.float64)
 
 
@@ -51,11 +55,11 @@ def test_flip_ends_in_hover_after_one_full_turn_within_bounds(flip):
 
 
 def test_ilqr_and_shooting_reduce_the_cost_and_agree():
-    p, us0 = T.task("goto", MODEL, PARAMS, goal=(0.3, 0.0, 1.1), duration=0.6)
-    a = jax.jit(lambda p, u: T.ilqr(MODEL, PARAMS, p, u, iterations=50)[0])(p, us0)
-    b = jax.jit(lambda p, u: T.shooting(MODEL, PARAMS, p, u, iterations=150))(p, us0)
+    p, us0 = T.task("goto", SOLVER_MODEL, PARAMS, goal=(0.3, 0.0, 1.1), duration=0.6)
+    a = jax.jit(lambda p, u: T.ilqr(SOLVER_MODEL, PARAMS, p, u, iterations=50)[0])(p, us0)
+    b = jax.jit(lambda p, u: T.shooting(SOLVER_MODEL, PARAMS, p, u, iterations=150))(p, us0)
     c0 = float(a.cost_history[0]) if float(a.cost_history[0]) > 0 else 1.0
-    start = float(T.trajectory_cost(p, T.simulate_commands(MODEL, PARAMS, p, us0), us0))
+    start = float(T.trajectory_cost(p, T.simulate_commands(SOLVER_MODEL, PARAMS, p, us0), us0))
     assert float(a.cost) < 0.01 * start and float(b.cost) < 0.01 * start and c0 > 0
     assert float(a.cost) == pytest.approx(float(b.cost), rel=0.1)
     np.testing.assert_allclose(a.states[-1, :3], b.states[-1, :3], atol=1e-3)
@@ -64,13 +68,13 @@ def test_ilqr_and_shooting_reduce_the_cost_and_agree():
 
 
 def test_multiple_shooting_reduces_cost_with_bounded_defects():
-    p, us0 = T.task("goto", MODEL, PARAMS, goal=(0.3, 0.0, 1.1), duration=0.6)
+    p, us0 = T.task("goto", SOLVER_MODEL, PARAMS, goal=(0.3, 0.0, 1.1), duration=0.6)
     sol = jax.jit(
         lambda p, u: T.multiple_shooting(
-            MODEL, PARAMS, p, u, segments=3, iterations=300, states0=T.straight_line_states(p)
+            SOLVER_MODEL, PARAMS, p, u, segments=3, iterations=300, states0=T.straight_line_states(p)
         )
     )(p, us0)
-    start = float(T.trajectory_cost(p, T.simulate_commands(MODEL, PARAMS, p, us0), us0))
+    start = float(T.trajectory_cost(p, T.simulate_commands(SOLVER_MODEL, PARAMS, p, us0), us0))
     assert float(sol.cost) < 0.5 * start
     assert float(sol.defect) < 50.0  # largest defect below 50 units (0.5 m, 0.5 rad/s, 5 % of hover...)
     assert sol.states.shape == (p.horizon + 1, 17)
@@ -78,10 +82,10 @@ def test_multiple_shooting_reduces_cost_with_bounded_defects():
 
 def test_batched_solutions_equal_individual_ones():
     goals = np.array([[0.3, 0.0, 1.1], [-0.2, 0.2, 0.9], [0.0, -0.3, 1.0]])
-    probs = [T.task("goto", MODEL, PARAMS, goal=tuple(g), duration=0.4) for g in goals]
+    probs = [T.task("goto", SOLVER_MODEL, PARAMS, goal=tuple(g), duration=0.4) for g in goals]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *[p for p, _ in probs])
     us = jnp.stack([u for _, u in probs])
-    solve = lambda p, u: T.ilqr(MODEL, PARAMS, p, u, iterations=15)[0]
+    solve = lambda p, u: T.ilqr(SOLVER_MODEL, PARAMS, p, u, iterations=15)[0]
     together = jax.jit(jax.vmap(solve))(batch, us)
     for i, (p, u) in enumerate(probs):
         alone = jax.jit(solve)(p, u)
