@@ -11,17 +11,24 @@ import quadjax as qj
 from quadjax.sysid import identification as I
 from quadjax.sysid.synthetic import excitation_flight
 
+# These tests check what identification recovers, not the integrator: flights and fits use the midpoint rule,
+# whose Jacobian programs compile in about half RK4's time (tests/test_identify.py keeps the default).
+MID = qj.Model(integrator="midpoint")
+
 
 def test_each_log_alone_and_together_reports_the_spread():
     """Two excited flights agree; a hover with no excitation is said not to determine the inertia."""
     from quadjax.sysid.consistency import identify_each
 
     excited = [
-        excitation_flight(TRUE, duration=5.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}")
+        excitation_flight(
+            TRUE, model=MID, duration=5.0, controller_params=NOMINAL, seed=30 + k, source=f"excited{k + 1}"
+        )
         for k in range(2)
     ]
     hover = excitation_flight(
         TRUE,
+        model=MID,
         duration=5.0,
         controller_params=NOMINAL,
         seed=40,
@@ -32,7 +39,9 @@ def test_each_log_alone_and_together_reports_the_spread():
         source="hover",
     )
     fit = ("C_F", "Ixx", "Iyy", "tau")
-    fitted, rep = identify_each(excited + [hover], NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    fitted, rep = identify_each(
+        excited + [hover], NOMINAL, fit, model=MID, fix={"Izz": float(TRUE.inertia[2])}, progress=False
+    )
     ixx = rep.spread["Ixx"]
     assert ixx["identified_by"] == ["excited1", "excited2"] and "hover" in ixx["not_identified_by"]
     assert "roll and pitch excitation" in ixx["not_identified_by"]["hover"]
@@ -54,12 +63,18 @@ def test_torque_bias_is_fitted_per_flight():
     biases = (np.array([3e-5, -2e-5, 0.0]), np.array([-2e-5, 4e-5, 1e-5]))
     flights = [
         excitation_flight(
-            TRUE, duration=6.0, controller_params=NOMINAL, seed=10 + k, torque_bias=b, source=f"flight{k + 1}"
+            TRUE,
+            model=MID,
+            duration=6.0,
+            controller_params=NOMINAL,
+            seed=10 + k,
+            torque_bias=b,
+            source=f"flight{k + 1}",
         )
         for k, b in enumerate(biases)
     ]
     fit = ("C_F", "Ixx", "Iyy", "tau", "torque_bias")
-    fitted, report = I.identify(flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    fitted, report = I.identify(flights, NOMINAL, fit, model=MID, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
     for k, b in enumerate(biases):
         for i, a in enumerate("xyz"):
             est = report.params[f"torque_bias_{a}[{k + 1}]"]
@@ -69,7 +84,7 @@ def test_torque_bias_is_fitted_per_flight():
     assert any("per flight" in n for n in report.identifiability["notes"])
     # One bias for both flights (the old behaviour) cannot fit either: the shared value lies between them.
     _, shared = I.identify(
-        flights, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False, progress=False
+        flights, NOMINAL, fit, model=MID, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False, progress=False
     )
     assert "torque_bias_x[1]" not in shared.params
     assert min(biases[0][1], biases[1][1]) < shared.params["torque_bias_y"]["value"] < max(biases[0][1], biases[1][1])
@@ -81,10 +96,10 @@ def test_aerodynamic_moments_are_identified_with_the_inertia():
     vm = np.zeros((3, 3))
     vm[0, 1], vm[1, 0] = 4.6e-4, -6.3e-4  # roll from lateral, pitch from forward velocity (N m per m/s)
     true = TRUE.replace(rate_damping=jnp.asarray([3e-5, 4e-5, 0.0]), velocity_moment=jnp.asarray(vm))
-    model = qj.Model(aero_moments=True)
+    model = MID.replace(aero_moments=True)
     log = excitation_flight(true, model=model, duration=12.0, controller_params=NOMINAL, seed=21, box=1.0)
     fit = ("C_F", "Ixx", "Iyy", "tau", "rate_damping_x", "rate_damping_y", "velocity_moment")
-    fitted, report = I.identify(log, NOMINAL, fit, fix={"Izz": float(true.inertia[2])}, progress=False)
+    fitted, report = I.identify(log, NOMINAL, fit, model=model, fix={"Izz": float(true.inertia[2])}, progress=False)
     for name in ("C_F", "Ixx", "Iyy", "tau"):
         assert abs(float(I.get_value(fitted, name)) / float(I.get_value(true, name)) - 1) < 0.02, name
     for name, want in (
@@ -96,7 +111,7 @@ def test_aerodynamic_moments_are_identified_with_the_inertia():
         assert abs(report.params[name]["value"] / want - 1) < 0.1, name
     assert report.settings["model"]["aero_moments"] is True
     with pytest.raises(ValueError, match=r"velocity_moment_\* needs velocity or pose"):
-        I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), progress=False)
+        I.identify(log.replace(pos=None, quat=None), NOMINAL, ("Ixx", "velocity_moment"), model=model, progress=False)
 
 
 def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
@@ -105,10 +120,15 @@ def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
 
     scales = np.array([1.0, 1.0, 0.9, 1.0]) / 0.975
     log = excitation_flight(
-        TRUE, duration=10.0, controller_params=NOMINAL, seed=5, imperfections=Imperfections(motor_scale=tuple(scales))
+        TRUE,
+        model=MID,
+        duration=10.0,
+        controller_params=NOMINAL,
+        seed=5,
+        imperfections=Imperfections(motor_scale=tuple(scales)),
     )
     fit = ("C_F", "Ixx", "Iyy", "tau", "motor_scale", "torque_bias")
-    fitted, rep = I.identify(log, NOMINAL, fit, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
+    fitted, rep = I.identify(log, NOMINAL, fit, model=MID, fix={"Izz": float(TRUE.inertia[2])}, progress=False)
     got = np.array([rep.params[f"motor_scale_{k}"]["value"] for k in range(1, 5)])
     np.testing.assert_allclose(got, scales, rtol=2e-3)
     assert got.mean() == pytest.approx(1.0, abs=1e-12)
@@ -120,7 +140,7 @@ def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
         )
     assert abs(rel_err(fitted, "C_F")) < 0.01 and abs(rel_err(fitted, "Ixx")) < 0.01
     with pytest.raises(ValueError, match=r"motor_scale needs the pure quadratic thrust law .* \['thrust_const'\]"):
-        I.identify(log, NOMINAL, ("C_F", "thrust_const", "motor_scale"), progress=False)
+        I.identify(log, NOMINAL, ("C_F", "thrust_const", "motor_scale"), model=MID, progress=False)
     with pytest.raises(ValueError, match=r"fit the group 'motor_scale'"):
         I.expand_names(["motor_scale_4"])
 
@@ -128,10 +148,10 @@ def test_per_motor_thrust_scales_are_recovered_beside_the_trim():
 def test_rotor_inertia_is_identified_with_the_yaw_moment():
     """The yaw reaction to rotor acceleration (I_r Σ ±Ω̇) beside C_M: both recovered; in PWM its unit is N m s/pwm."""
     true = TRUE.replace(rotor_inertia=jnp.asarray(4e-8))  # kg m², a Crazyflie rotor with its propeller
-    model = qj.Model(gyroscopic=True)
+    model = MID.replace(gyroscopic=True)
     log = excitation_flight(true, model=model, duration=8.0, controller_params=NOMINAL, seed=23, max_yaw=2.0)
     fit = ("C_F", "C_M", "Ixx", "Iyy", "tau", "rotor_inertia")
-    fitted, report = I.identify(log, NOMINAL, fit, fix={"Izz": float(true.inertia[2])}, progress=False)
+    fitted, report = I.identify(log, NOMINAL, fit, model=model, fix={"Izz": float(true.inertia[2])}, progress=False)
     for name in ("C_F", "C_M", "Ixx", "Iyy", "tau"):
         assert abs(float(I.get_value(fitted, name)) / float(I.get_value(true, name)) - 1) < 0.02, name
     assert abs(report.params["rotor_inertia"]["value"] / 4e-8 - 1) < 0.1
