@@ -341,43 +341,6 @@ def test_mesh_wrapper_sharded_equals_unsharded():
     assert "MESH-OK" in out
 
 
-def test_ppo_improves_hover_reward_and_reproduces():
-    # A few brax PPO iterations (float32, fresh interpreter, fixed seed) raise the evaluation
-    # reward; a second run with the same seed gives the same rewards and policy bit for bit.
-    out = _run(
-        """
-        import functools
-        import jax, numpy as np
-        from brax.training.agents.ppo import networks, train as ppo
-        from quadjax import envs as qenvs
-
-        def once():
-            rewards = []
-            _, params, _ = ppo.train(
-                environment=qenvs.Hover(), wrap_env_fn=qenvs.wrap_for_training,
-                num_timesteps=300_000, episode_length=100, num_envs=256,
-                batch_size=256, num_minibatches=8, unroll_length=16, num_updates_per_batch=4,
-                discounting=0.97, learning_rate=1e-3, entropy_cost=3e-3, normalize_observations=True,
-                num_evals=4, num_eval_envs=128, seed=0,
-                network_factory=functools.partial(networks.make_ppo_networks,
-                                                  policy_hidden_layer_sizes=(32, 32),
-                                                  value_hidden_layer_sizes=(64, 64)),
-                progress_fn=lambda step, m: rewards.append(float(m["eval/episode_reward"])))
-            return rewards, params
-
-        r1, p1 = once()
-        r2, p2 = once()
-        same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(p1), jax.tree.leaves(p2)))
-        print("REWARDS", *r1)
-        print("SAME", r1 == r2 and same)
-        """
-    )
-    rewards = [float(x) for x in out.split("REWARDS")[1].split("\n")[0].split()]
-    assert len(rewards) == 4
-    assert rewards[-1] > rewards[0] + 5.0, rewards
-    assert "SAME True" in out, out
-
-
 def test_train_hover_example_runs(tmp_path):
     # The example end to end at a tiny budget: trains, evaluates, writes its three files.
     example = os.path.join(os.path.dirname(__file__), "..", "examples", "train_hover_ppo.py")
@@ -512,17 +475,38 @@ def test_example_evaluation_fails_a_policy_that_does_nothing():
     assert result["start_distance_m"]["max"] <= 0.5 + 1e-6
 
 
-def test_docs_ppo_block_runs():
-    # The RL page's brax block as written, at a small training budget, in a fresh float32 interpreter.
+def test_docs_ppo_block_improves_the_hover_reward_and_reproduces():
+    # The RL page's brax block as written, at a small training budget (600 k steps, four evaluations), in a
+    # fresh float32 interpreter, run twice: the evaluation reward rises (measured -8.3 to +87.8), and the same
+    # seed gives the same rewards and policy bit for bit (the second run reuses the first one's compilation).
     page = open(os.path.join(os.path.dirname(__file__), "..", "docs", "rl.md")).read()
     code = page.split("```python", 1)[1].split("```", 1)[0]
-    assert "num_timesteps=2_000_000" in code
-    code = code.replace("num_timesteps=2_000_000", "num_timesteps=100_000")
-    check = (
-        "\nimport jax\nprint('ACTION', policy(env.reset(jax.random.PRNGKey(0)).obs, jax.random.PRNGKey(1))[0].shape)\n"
+    assert "num_timesteps=2_000_000," in code
+    code = code.replace(
+        "num_timesteps=2_000_000,",
+        "num_timesteps=600_000, num_evals=4, progress_fn=lambda step, m: rewards.append(float(m['eval/episode_reward'])),",
     )
-    out = _run(code + check)
-    assert "ACTION (4,)" in out
+    out = _run(
+        f"""
+        import jax, numpy as np
+        runs = []
+        for _ in range(2):
+            scope = {{"rewards": []}}
+            exec({code!r}, scope)
+            runs.append(scope)
+        first, second = runs
+        same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(first["params"]), jax.tree.leaves(second["params"])))
+        print("REWARDS", *first["rewards"])
+        print("SAME", first["rewards"] == second["rewards"] and same)
+        policy, env = first["policy"], first["env"]
+        print("ACTION", policy(env.reset(jax.random.PRNGKey(0)).obs, jax.random.PRNGKey(1))[0].shape)
+        """
+    )
+    rewards = [float(x) for x in out.split("REWARDS")[1].split("\n")[0].split()]
+    assert len(rewards) == 4
+    assert rewards[-1] > rewards[0] + 5.0, rewards
+    assert "SAME True" in out, out
+    assert "ACTION (4,)" in out, out
 
 
 def test_takeoff_starts_at_rest_on_the_ground_and_can_leave_it():
