@@ -313,7 +313,7 @@ def _yaw_free_pairs(lay, changes: tuple, alternates: list, ref_changes: list, re
         c, std = float(c), math.sqrt(sf**2 + spread**2)
         sig = abs(c) > threshold * std
         if not sig:
-            verdict = "within the healthy spread" if refs >= 2 else "no change beyond this flight's noise"
+            verdict = _unchanged(refs)
         else:
             verdict = (
                 f"{'weaker' if c < 0 else 'stronger'}: M{i + 1} or M{j + 1} (or both) changed, however a yaw-moment "
@@ -337,6 +337,12 @@ def _uncertainty(block_change, alternates: list, ref_changes: list, refs: int, b
     return std_flight, math.sqrt(np.mean(np.square(ref_changes)) * (refs - 1) / refs)
 
 
+def _unchanged(refs: int) -> str:
+    """The verdict of a change within its standard deviation: against the healthy spread with two or more
+    references, against this flight's own noise with one."""
+    return "within the healthy spread" if refs >= 2 else "no change beyond this flight's noise"
+
+
 def _motor_rows(change, sigma, std_flight, spread, threshold: float, names: dict, refs: int, absolute: bool) -> list:
     """Each rotor's entry of :attr:`Diagnosis.motors`: its change, standard deviations and verdict."""
     motors = []
@@ -344,7 +350,7 @@ def _motor_rows(change, sigma, std_flight, spread, threshold: float, names: dict
     for i in range(len(change)):
         sig = abs(change[i]) > threshold * sigma[i]
         if not sig:
-            verdict = "within the healthy spread" if refs >= 2 else "no change beyond this flight's noise"
+            verdict = _unchanged(refs)
         elif change[i] < 0:
             verdict = "weaker, outside the healthy spread: damaged propeller or motor?"
         elif absolute:
