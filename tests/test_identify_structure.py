@@ -12,7 +12,8 @@ from quadjax.sysid import identification as I
 from quadjax.sysid.synthetic import excitation_flight
 
 # These tests check what identification recovers, not the integrator: flights and fits use the midpoint rule,
-# whose Jacobian programs compile in about half RK4's time (tests/test_identify.py keeps the default).
+# whose programs compile faster than RK4's (this file 36 s against 60 s from a cold cache; tests/test_identify.py
+# keeps the default).
 MID = qj.Model(integrator="midpoint")
 
 
