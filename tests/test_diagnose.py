@@ -15,6 +15,7 @@ from quadjax import rotations as rot
 from quadjax.cli import main
 from quadjax.sysid import diagnosis as G
 from quadjax.sysid import identification as I
+from quadjax.sysid import trim as T
 from quadjax.sysid.logs import LogError, load_log
 from quadjax.sysid.synthetic import Imperfections, SensorNoise, excitation_flight
 
@@ -98,7 +99,7 @@ def test_a_flight_with_little_hover_is_diagnosed_from_its_manoeuvres(healthy):
 
 def _hover_only(log):
     """The rule before manoeuvres were used: 160 hover samples or a refusal."""
-    t = G.hover_trim(log)
+    t = T.hover_trim(log)
     if t.kind != "hover":
         raise LogError(f"{log.source}: only {t.samples} hover samples")
     return t
@@ -251,7 +252,7 @@ def test_identify_without_imu_on_crazypad(shared_data, capsys):
     start = pwm_params(preset("crazyflie21", dtype=jnp.float64)).replace(mass=jnp.float64(0.033))
     _, rep = I.identify(log, start, ["C_F", "motor_scale"], progress=False)
     s = np.array([rep.params[f"motor_scale_{k}"]["value"] for k in range(1, 5)])
-    np.testing.assert_allclose(s, G.hover_trim(log).scale, atol=0.02)
+    np.testing.assert_allclose(s, T.hover_trim(log).scale, atol=0.02)
     path = shared_data / "crazypad-cf21-defects" / "cut_M3_3mm" / "E8_log01"
     assert main(["identify", str(path), "--mass", "0.033", "--fit", "motor_scale,com", "--quiet"]) == 0
     out = capsys.readouterr().out
@@ -308,9 +309,9 @@ def test_cli_json_plot_and_errors(tmp_path, healthy, capsys):
     assert "no position or velocity" in capsys.readouterr().err
     short = healthy[0]
     # Too little steady hover is not refused: the trim comes from the airborne samples, and says so.
-    assert G.hover_trim(short, max_speed=1e-4).kind == "flying" and G.hover_trim(short).kind == "hover"
+    assert T.hover_trim(short, max_speed=1e-4).kind == "flying" and T.hover_trim(short).kind == "hover"
     with pytest.raises(LogError, match=r"only \d+ airborne samples .* and \d+ of hover"):
-        G.hover_trim(short, time_range=(5.0, 6.0))
+        T.hover_trim(short, time_range=(5.0, 6.0))
     with pytest.raises(ValueError, match=r"no reference flight"):
         G.diagnose(short, [])
     with pytest.raises(SystemExit):
