@@ -485,7 +485,7 @@ def _report():
 def test_identify_reports_the_closed_loop_inertia(flights):
     """identify's cross-check: the closed-loop inertia in the report, its summary lines, a note where the fit
     is off it by more than 1.5x, and nothing where a log lacks the set-point."""
-    from quadjax.sysid.identification.checks import closed_loop_check
+    from quadjax.sysid.identification.checks import ONE_FLIGHT, closed_loop_check
 
     report = _report()
     closed_loop_check([flights["a"]], PARAMS, report, model=None, dt=None, time_ranges=None)
@@ -493,6 +493,7 @@ def test_identify_reports_the_closed_loop_inertia(flights):
     text = report.summary()
     assert "closed loop Ixx: 2.1" in text and "(output error: 9e-05)" in text
     assert any("quadjax evaluate --closed-loop" in n for n in report.identifiability["notes"])
+    assert ONE_FLIGHT in report.identifiability["notes"]  # one flight: its interval is not the flights' spread
     # A time range: the check runs on that part of the log only (fewer windows).
     part = _report()
     closed_loop_check([flights["a"]], PARAMS, part, model=None, dt=None, time_ranges=[(0.0, 30.0)])
@@ -510,6 +511,7 @@ def test_identify_reports_the_closed_loop_inertia(flights):
         assert e["Ixx"]["value"] == pytest.approx(INERTIA, rel=0.10) and e["Ixx"]["verdict"] == "identified"
     assert "closed loop Iyy, each log alone: 2.1" in two.summary()
     assert not any("disagree beyond" in n for n in two.identifiability["notes"])
+    assert ONE_FLIGHT not in two.identifiability["notes"]  # two: each alone is printed instead
 
 
 def test_the_fit_off_the_closed_loop_is_named_unless_inside_its_interval():
@@ -602,6 +604,7 @@ def test_the_default_identify_writes_the_closed_loop_inertia(nanobench, tmp_path
     assert d["fixed"]["Izz"]["why"].startswith("Izz held at its starting value")
     assert "C_M held at its starting value" in d["fixed"]["C_M"]["why"]
     assert "predict other flights with quadjax evaluate --closed-loop" in text
+    assert "note: closed loop, one flight: its 68 % interval is how far resampling this flight moves" in text
     vehicle = qj.sysid.evaluation.load_param_set(str(out), mass=0.027, command_unit="pwm").params
     validate_params(vehicle)
     np.testing.assert_allclose(np.asarray(vehicle.inertia)[:2], [loop["Ixx"]["value"], loop["Iyy"]["value"]])

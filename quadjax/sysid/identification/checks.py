@@ -205,10 +205,22 @@ def closed_loop_check(
     if len(logs) > 1:
         out["per_log"] = _closed_loop_each(logs, per_log, fitted, model, dt, firmware)
         notes.extend(_disagreement(out["per_log"]))
+    elif any(out[name].get("interval") for name in ("Ixx", "Iyy")):
+        notes.append(ONE_FLIGHT)
     for name in ("Ixx", "Iyy"):
         note = _closed_loop_note(name, float(get_value(fitted, name)), out[name])
         if note:
             notes.append(note)
+
+
+#: identify's note where the closed-loop inertia comes from one flight: its bootstrap interval is that flight's
+#: sampling error, and flights of one vehicle differ by more (docs/nanobench.md, the nine PID flights each alone).
+ONE_FLIGHT = (
+    "closed loop, one flight: its 68 % interval is how far resampling this flight moves the inertia, not how far "
+    "another flight of the vehicle would; on NanoBench's nine flights of one Crazyflie, each alone, the values "
+    "scatter +-14 % (Ixx) and +-12 % (Iyy) around their median, where most flights' own intervals are +-3-9 % "
+    "(docs/nanobench.md): identify two or more flights together to see their spread"
+)
 
 
 def _what_the_closed_loop_needs(logs: Sequence[FlightLog], report: IdentificationReport) -> Optional[str]:
