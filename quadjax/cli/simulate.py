@@ -71,6 +71,31 @@ def add_arguments(sim: argparse.ArgumentParser) -> None:
     sim.add_argument("--no-drag", action="store_true", help="no linear drag")
     sim.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    _add_processes(sim)
+    sim.add_argument(
+        "--record-every",
+        type=positive(int),
+        default=10,
+        help="keep every k-th step in the output (default: %(default)s)",
+    )
+    sim.add_argument(
+        "--tolerance",
+        type=positive(float),
+        default=0.05,
+        help="closed loop: the run fails (exit 1) when the median final distance to the set-point is larger, "
+        "m (default: %(default)s)",
+    )
+    simulate_samples.add_arguments(sim)
+    add_outputs(
+        sim,
+        out="write the trajectories to this NPZ file",
+        json="with --samples: write where the drawn sets end (the dispersion summary) to this JSON file",
+        plot="save a plot of the trajectories to this image file",
+    )
+
+
+def _add_processes(sim: argparse.ArgumentParser) -> None:
+    """The flags that split the fleet over devices and processes."""
     sim.add_argument(
         "--devices",
         type=positive(int),
@@ -91,26 +116,6 @@ def add_arguments(sim: argparse.ArgumentParser) -> None:
         "--distributed",
         action="store_true",
         help="a multi-process run whose coordinator, size and id JAX reads from the launcher (SLURM's srun, Open MPI)",
-    )
-    sim.add_argument(
-        "--record-every",
-        type=positive(int),
-        default=10,
-        help="keep every k-th step in the output (default: %(default)s)",
-    )
-    sim.add_argument(
-        "--tolerance",
-        type=positive(float),
-        default=0.05,
-        help="closed loop: the run fails (exit 1) when the median final distance to the set-point is larger, "
-        "m (default: %(default)s)",
-    )
-    simulate_samples.add_arguments(sim)
-    add_outputs(
-        sim,
-        out="write the trajectories to this NPZ file",
-        json="with --samples: write where the drawn sets end (the dispersion summary) to this JSON file",
-        plot="save a plot of the trajectories to this image file",
     )
 
 
@@ -157,13 +162,7 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         args.num = args.samples + 1  # the identified vehicle first, then the drawn sets
     num_steps = _checked_steps(args)
     dtype = jnp.float64 if args.x64 else jnp.float32
-    # The default contact's stable RK4 step (3.3 ms), rounded down to whole milliseconds.
-    max_dt = math.floor(qj.model.Ground().max_stable_dt * 1e3) / 1e3
-    if args.ground and args.dt > max_dt:
-        raise SystemExit(
-            f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
-            f"--dt <= {max_dt:g} s to integrate stably"
-        )
+    _check_ground(args, qj)
     model, nominal, params, states, pos0 = _fleet(args, qj, setpoint, dtype, solution)
     sp = np.asarray(setpoint)
     target = qj.setpoint(pos=setpoint, dtype=dtype)
@@ -171,15 +170,7 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         run = jax.jit(simulate_samples.solution_runner(qj, model, solution, dtype))
     else:
         run = jax.jit(_runner(args, qj, model, nominal, target, num_steps, dtype))
-    ndev = len(jax.devices())
-    if jax.process_count() > 1 and args.num % ndev:
-        raise SystemExit(
-            f"quadjax simulate: --num {args.num} vehicles cannot be split evenly over the {ndev} devices of the "
-            f"{jax.process_count()} processes; use a multiple of {ndev}"
-        )
-    if ndev > 1 and args.num % ndev == 0:
-        mesh = qj.vehicle_mesh()
-        params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
+    params, states = _shard(args, jax, qj, params, states)
     # the batched open-loop rollout is simulate's workload: compile it with simulate's options
     options = qj.compiler_options(model) if args.open_loop else {}
     t0 = time.perf_counter()
@@ -226,6 +217,31 @@ def simulate_command(args: argparse.Namespace, setpoint: tuple[float, float, flo
         print(f"quadjax simulate: {failure}", file=sys.stderr)
         return 1
     return 0
+
+
+def _check_ground(args: argparse.Namespace, qj) -> None:
+    """--ground needs a step the contact integrates stably."""
+    # The default contact's stable RK4 step (3.3 ms), rounded down to whole milliseconds.
+    max_dt = math.floor(qj.model.Ground().max_stable_dt * 1e3) / 1e3
+    if args.ground and args.dt > max_dt:
+        raise SystemExit(
+            f"quadjax simulate: --ground with --dt {args.dt:g} s: the contact (30 Hz, damping ratio 2) needs "
+            f"--dt <= {max_dt:g} s to integrate stably"
+        )
+
+
+def _shard(args: argparse.Namespace, jax, qj, params, states) -> tuple:
+    """The fleet sharded over the devices where it splits evenly (it must, over several processes)."""
+    ndev = len(jax.devices())
+    if jax.process_count() > 1 and args.num % ndev:
+        raise SystemExit(
+            f"quadjax simulate: --num {args.num} vehicles cannot be split evenly over the {ndev} devices of the "
+            f"{jax.process_count()} processes; use a multiple of {ndev}"
+        )
+    if ndev > 1 and args.num % ndev == 0:
+        mesh = qj.vehicle_mesh()
+        params, states = qj.shard_vehicles(params, mesh), qj.shard_vehicles(states, mesh)
+    return params, states
 
 
 def _this_process(args, qj, jnp, traj, cmds, params, pos0, setpoint, dtype) -> tuple:
