@@ -601,6 +601,10 @@ def test_the_default_identify_writes_the_closed_loop_inertia(nanobench, tmp_path
         ended = float(held["why"].split("the output-error fit ended at ")[1].split(" ")[0])
         assert ended > 5 * held["value"]  # what the free fit gave, said
         assert held["fit_verdict"] is not None  # and its verdict, kept
+        assert held["output_error"] == pytest.approx(ended, rel=1e-3)  # and its value
+        # The summary's cross-check lines set the closed loop beside the free fit's value, not the held one.
+        assert f"closed loop {name}: {loop[name]['value']:.4g} kg m^2" in text
+        assert f"(output error: {held['output_error']:.4g})" in text.split(f"closed loop {name}: ")[1].split("\n")[0]
     assert d["fixed"]["Izz"]["why"].startswith("Izz held at its starting value")
     assert "C_M held at its starting value" in d["fixed"]["C_M"]["why"]
     assert "predict other flights with quadjax evaluate --closed-loop" in text

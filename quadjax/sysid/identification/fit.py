@@ -180,7 +180,10 @@ def identify(
             logs, params, rest, {**fix, **{n: v for n, (v, _) in hold.items()}}, settings
         )
         for name, (_, why) in hold.items():
-            report.fixed[name].update(why=why, by_fit=True, fit_verdict=before.identifiability.get(name))
+            free = before.params.get(name, before.fixed.get(name, {})).get("value")  # the free fit's value
+            report.fixed[name].update(
+                why=why, by_fit=True, fit_verdict=before.identifiability.get(name), output_error=free
+            )
         # The cross-checks that determined the held values, not run again on the refit.
         report.equation_error.update({k: v for k, v in before.equation_error.items() if k.endswith("(band)")})
         report.closed_loop = before.closed_loop

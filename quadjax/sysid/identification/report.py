@@ -111,6 +111,13 @@ class IdentificationReport:
     def to_json(self, **kwargs: Any) -> str:
         return json.dumps(self.to_dict(), **kwargs)
 
+    def _output_error(self, name: str) -> str:
+        """The output-error fit's value of ``name`` beside a cross-check's: the free fit's where the set holds
+        another (``fixed[name]["output_error"]``), else the set's own."""
+        entry = self.params.get(name, self.fixed.get(name, {}))
+        value = entry.get("output_error", entry.get("value"))
+        return f" (output error: {value:.4g})" if value is not None else ""
+
     def summary(self) -> str:
         """A plain-text table of the estimates, verdicts and fit quality."""
         lines = [f"{'parameter':<12} {'value':>13} {'std':>11} {'std (robust)':>13} {'start':>13}  unit       verdict"]
@@ -134,16 +141,14 @@ class IdentificationReport:
             lines.append(f"note: {note}")
         for name, e in self.equation_error.items():
             base = name.split(" ", 1)[0]  # "Ixx (band)": the band-limited estimate of Ixx
-            fitted = self.params.get(base, self.fixed.get(base, {})).get("value")
-            vs = f" (output error: {fitted:.4g})" if fitted is not None else ""
+            vs = self._output_error(base)
             lines.append(
                 f"equation error {name}: {e['value']:.4g} {e['unit']}, the two regression directions "
                 f"{e['bracket'][0]:.4g} .. {e['bracket'][1]:.4g}, correlation {e['correlation']:.2f}{vs}"
             )
         for name in ("Ixx", "Iyy") if self.closed_loop else ():
             e = self.closed_loop[name]
-            fitted = self.params.get(name, self.fixed.get(name, {})).get("value")
-            vs = f" (output error: {fitted:.4g})" if fitted is not None else ""
+            vs = self._output_error(name)
             lines.append(f"closed loop {name}: {e['value']:.4g} kg m^2, {e['verdict']}: {e['why']}{vs}")
             each = [p[name]["value"] for p in self.closed_loop.get("per_log", []) if name in p]
             if len(each) > 1:
