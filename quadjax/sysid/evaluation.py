@@ -225,54 +225,11 @@ def evaluate(
         raise ValueError("evaluate: no logs given")
     if not sets:
         raise ValueError("evaluate: no parameter sets given")
-    labels = [s.label for s in sets]
-    dup = sorted({l for l in labels if labels.count(l) > 1} | (set(BASELINES) & set(labels)))
-    if dup:
-        raise ValueError(
-            f"evaluate: labels {dup} used twice (or reserved: {', '.join(map(repr, BASELINES))}); rename the JSON files"
-        )
-    units = {s.params.command_unit for s in sets}
-    if len(units) > 1:
-        raise ValueError(f"evaluate: parameter sets in different command units {sorted(units)}; convert them to one")
-    unit = units.pop()
-    if not horizon > 0:
-        raise ValueError(f"horizon = {horizon!r} s: expected > 0")
-    if not (math.isfinite(observer) and observer >= 0):
-        raise ValueError(f"observer = {observer!r} s: expected >= 0 (0: no disturbance observer)")
+    unit = _one_unit(sets, horizon, observer)
     notes: list[str] = []
     model = Model() if model is None else model
-    use_rotor_speed = False
-    for log in logs:
-        if log.num_rotors != model.num_rotors:
-            raise ValueError(f"{log.source}: {log.num_rotors} rotor commands, but the model has {model.num_rotors}")
-        if log.command_unit != unit:
-            if unit in ("rpm", "rad_s") and log.rotor_speed is not None:
-                use_rotor_speed = True
-            else:
-                raise ValueError(
-                    f"{log.source}: commands in {log.command_unit} and no measured rotor speed, but the parameter "
-                    f"sets are in {unit}; use --command-unit {log.command_unit}"
-                )
-    if use_rotor_speed:
-        model = model.replace(motor_lag=False)
-        notes.append(f"inputs are the measured rotor speeds (in {unit}); motor lag not modelled")
-    have = [set(log.signals) for log in logs]
-    signals = [s for s in ("gyro", "accel", "pos", "vel", "quat") if all(s in h for h in have)]
-    if "quat" not in signals:
-        for s in ("pos", "vel"):
-            if s in signals:
-                signals.remove(s)
-                notes.append(f"{s} not compared: the logs have no attitude to start the prediction from")
-    if not {"gyro", "quat", "pos", "vel"} & set(signals):
-        raise LogError(
-            f"{', '.join(l.source for l in logs)}: missing required signals for evaluate: need gyro, "
-            f"attitude, velocity or position to compare with (found {sorted(set().union(*have))})"
-        )
-    if "quat" not in signals:
-        notes.append("attitude reference: the measured gyro integrated from each window's start (no attitude logged)")
-    if model.drag and not {"pos", "vel"} & set(signals):
-        model = model.replace(drag=False)
-        notes.append("drag not modelled: no velocity in the logs")
+    model, use_rotor_speed = _inputs(logs, model, unit, notes)
+    model, signals = _signals(logs, model, notes)
     if dt is None:
         dt = logs[0].sample_interval
     ref = sets[0].params
@@ -316,12 +273,94 @@ def evaluate(
         if "quat" in meas
         else _integrate_gyro(windows.start["quat"], windows.start["omega"], meas["gyro"], dt)
     )
+    predictions = _predictions(sets, model, cmds, start, lead_start if lead else None, dt, pre, lead)
+    predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)
+    predictions[ZERO_RATES] = dict(predictions[PERSISTENCE], **_zero_rates(windows, steps))
+    out_sets, curve = _scores(predictions, meas, q_ref, sets, windows.num, steps, dt)
+    ranked_by = next(k for k in RANKING if out_sets[PERSISTENCE][k] is not None)
+    best = min(out_sets, key=lambda l: _rank_value(out_sets[l], ranked_by))
+    for label, row in out_sets.items():
+        if label not in BASELINES and not math.isfinite(_rank_value(row, ranked_by)):
+            notes.append(f"{label}: the prediction diverged (NaN or inf) in some window")
+    if ranked_by in ("gyro_rmse", "attitude_rmse_deg"):
+        notes.extend(_against_baselines(out_sets, ranked_by))
+    log_info = [{"file": i["file"], "windows": i["windows"]} for i in info]
+    return EvaluationReport(out_sets, best, ranked_by, curve, log_info, notes)
+
+
+def _one_unit(sets: Sequence[ParamSet], horizon: float, observer: float) -> str:
+    """The sets' one command unit, after checking their labels, ``horizon`` and ``observer``."""
+    labels = [s.label for s in sets]
+    dup = sorted({l for l in labels if labels.count(l) > 1} | (set(BASELINES) & set(labels)))
+    if dup:
+        raise ValueError(
+            f"evaluate: labels {dup} used twice (or reserved: {', '.join(map(repr, BASELINES))}); rename the JSON files"
+        )
+    units = {s.params.command_unit for s in sets}
+    if len(units) > 1:
+        raise ValueError(f"evaluate: parameter sets in different command units {sorted(units)}; convert them to one")
+    unit = units.pop()
+    if not horizon > 0:
+        raise ValueError(f"horizon = {horizon!r} s: expected > 0")
+    if not (math.isfinite(observer) and observer >= 0):
+        raise ValueError(f"observer = {observer!r} s: expected >= 0 (0: no disturbance observer)")
+    return unit
+
+
+def _inputs(logs: list, model: Model, unit: str, notes: list) -> tuple[Model, bool]:
+    """The model, and whether the logs' measured rotor speeds are its inputs: where the sets are in rotor speed
+    and a log's commands are not. Every log needs the sets' command unit or measured rotor speeds."""
+    use_rotor_speed = False
+    for log in logs:
+        if log.num_rotors != model.num_rotors:
+            raise ValueError(f"{log.source}: {log.num_rotors} rotor commands, but the model has {model.num_rotors}")
+        if log.command_unit != unit:
+            if unit in ("rpm", "rad_s") and log.rotor_speed is not None:
+                use_rotor_speed = True
+            else:
+                raise ValueError(
+                    f"{log.source}: commands in {log.command_unit} and no measured rotor speed, but the parameter "
+                    f"sets are in {unit}; use --command-unit {log.command_unit}"
+                )
+    if use_rotor_speed:
+        model = model.replace(motor_lag=False)
+        notes.append(f"inputs are the measured rotor speeds (in {unit}); motor lag not modelled")
+    return model, use_rotor_speed
+
+
+def _signals(logs: list, model: Model, notes: list) -> tuple[Model, list]:
+    """The signals every log has to compare with (position and velocity only beside an attitude), and the model
+    without drag where nothing measures the velocity."""
+    have = [set(log.signals) for log in logs]
+    signals = [s for s in ("gyro", "accel", "pos", "vel", "quat") if all(s in h for h in have)]
+    if "quat" not in signals:
+        for s in ("pos", "vel"):
+            if s in signals:
+                signals.remove(s)
+                notes.append(f"{s} not compared: the logs have no attitude to start the prediction from")
+    if not {"gyro", "quat", "pos", "vel"} & set(signals):
+        raise LogError(
+            f"{', '.join(l.source for l in logs)}: missing required signals for evaluate: need gyro, "
+            f"attitude, velocity or position to compare with (found {sorted(set().union(*have))})"
+        )
+    if "quat" not in signals:
+        notes.append("attitude reference: the measured gyro integrated from each window's start (no attitude logged)")
+    if model.drag and not {"pos", "vel"} & set(signals):
+        model = model.replace(drag=False)
+        notes.append("drag not modelled: no velocity in the logs")
+    return model, signals
+
+
+def _predictions(sets, model: Model, cmds, start: dict, lead_start: Optional[dict], dt: float, pre: int, lead: int):
+    """Every set's prediction of the windows (numpy arrays by signal), the disturbance observer's torque held
+    where ``lead`` > 0."""
     # Every set simulated with every term any set carries (zero in those that lack it) and, where one has a
     # delay, a delay of its own (0 for none: the commands as they are): one compiled program for all the sets.
     m = model
     for s in sets:
         m = with_terms_of(m, s.params)
     any_delay = any(s.delay for s in sets)
+    dtype = cmds.dtype
     predictions: dict[str, dict] = {}
     for s in sets:
         delay = jnp.asarray(s.delay or 0.0, dtype) if any_delay else None
@@ -332,8 +371,11 @@ def evaluate(
             bias = s.params.inertia[None, :] * gap / (lead * dt)
         out = _simulate(m, s.params, cmds[:, lead:], start, dt, pre, delay, bias)
         predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
-    predictions[PERSISTENCE] = _persistence(windows, meas, signals, dt, steps)
-    predictions[ZERO_RATES] = dict(predictions[PERSISTENCE], **_zero_rates(windows, steps))
+    return predictions
+
+
+def _scores(predictions: dict, meas: dict, q_ref, sets, num: int, steps: int, dt: float) -> tuple[dict, dict]:
+    """Each prediction's RMSE per metric over the windows, and its error against the horizon."""
     out_sets: dict[str, dict] = {}
     curve: dict[str, Any] = {"time": dt * np.arange(1, steps + 1)}
     for label, pred in predictions.items():
@@ -349,21 +391,13 @@ def evaluate(
             errs["accel_rmse"] = np.linalg.norm(pred["accel"] - meas["accel"], axis=-1)
         row: dict[str, Any] = {k: (float(np.sqrt(np.mean(errs[k] ** 2))) if k in errs else None) for k in METRICS}
         row.update(
-            windows=windows.num,
+            windows=num,
             horizon_s=steps * dt,
             source=next((s.source for s in sets if s.label == label), BASELINES.get(label, "")),
         )
         out_sets[label] = row
         curve[label] = {k: np.sqrt(np.mean(e**2, axis=0)) for k, e in errs.items()}
-    ranked_by = next(k for k in RANKING if out_sets[PERSISTENCE][k] is not None)
-    best = min(out_sets, key=lambda l: _rank_value(out_sets[l], ranked_by))
-    for label, row in out_sets.items():
-        if label not in BASELINES and not math.isfinite(_rank_value(row, ranked_by)):
-            notes.append(f"{label}: the prediction diverged (NaN or inf) in some window")
-    if ranked_by in ("gyro_rmse", "attitude_rmse_deg"):
-        notes.extend(_against_baselines(out_sets, ranked_by))
-    log_info = [{"file": i["file"], "windows": i["windows"]} for i in info]
-    return EvaluationReport(out_sets, best, ranked_by, curve, log_info, notes)
+    return out_sets, curve
 
 
 @functools.partial(jax.jit, static_argnums=(0, 4, 5))
