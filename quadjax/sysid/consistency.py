@@ -110,27 +110,7 @@ def identify_each(
             errors.append(fitted)
             continue
         first = first if first is not None else fitted
-        per_log.append(
-            {
-                "file": log.source,
-                "params": {
-                    **{
-                        n: {
-                            "value": p["value"],
-                            "std_robust": p["std_robust"],
-                            "verdict": rep.identifiability.get(n, ""),
-                        }
-                        for n, p in rep.params.items()
-                    },
-                    **{  # a moment the fit held at its start or bound on a constraint, with the verdict that made it so
-                        n: {"value": p["value"], "std_robust": None, "verdict": rep.identifiability.get(n) or p["why"]}
-                        for n, p in rep.fixed.items()
-                        if p.get("by_fit")
-                    },
-                },
-                "gyro_rmse_validation": rep.fit["validation"].get("gyro", {}).get("rmse"),
-            }
-        )
+        per_log.append(_row(log, rep))
         reports.append(rep)
     if first is None:
         raise errors[0]
@@ -143,44 +123,77 @@ def identify_each(
         for n in rep.params if rep is not None else {}:
             if not nuisance_of(n) and n not in names:
                 names.append(n)
-    spread: dict[str, dict] = {}
-    for n in names:
-        values, ok_files, bad = [], [], {}
-        for p, rep in zip(per_log, reports):
-            got = None if rep is None else rep.params.get(n)
-            verdict = "" if rep is None else rep.identifiability.get(n, "")
-            if got is not None and verdict == "identified" and math.isfinite(got["value"]):
-                values.append(got["value"])
-                ok_files.append(p["file"])
-            else:
-                values.append(None)
-                if got is not None:
-                    bad[p["file"]] = verdict
-                elif rep is not None and rep.fixed.get(n, {}).get("by_fit"):  # held or bound by that log's fit
-                    bad[p["file"]] = verdict or rep.fixed[n]["why"]
-        vals = np.asarray([v for v in values if v is not None], float)
-        mean = float(vals.mean()) if vals.size else None
-        std = float(vals.std(ddof=1)) if vals.size > 1 else None
-        unit = next(rep.params[n]["unit"] for rep in reports if rep is not None and n in rep.params)
-        spread[n] = {
-            "values": values,
-            "mean": mean,
-            "std": std,
-            "min": float(vals.min()) if vals.size else None,
-            "max": float(vals.max()) if vals.size else None,
-            "relative_spread": (std / abs(mean)) if std is not None and mean else None,
-            "identified_by": ok_files,
-            "not_identified_by": bad,
-            "joint": joint_rep.params[n]["value"] if joint_rep is not None and n in joint_rep.params else None,
-            "unit": unit,
-        }
+    spread = {n: _spread(n, per_log, reports, joint_rep) for n in names}
+    notes = _notes(spread, per_log, len(logs))
+    return result, ConsistencyReport(per_log, joint_rep, spread, notes)
+
+
+def _row(log: FlightLog, rep: IdentificationReport) -> dict:
+    """One log's entry of the report: its fitted values, robust errors and verdicts, and its held-out gyro error."""
+    return {
+        "file": log.source,
+        "params": {
+            **{
+                n: {
+                    "value": p["value"],
+                    "std_robust": p["std_robust"],
+                    "verdict": rep.identifiability.get(n, ""),
+                }
+                for n, p in rep.params.items()
+            },
+            **{  # a moment the fit held at its start or bound on a constraint, with the verdict that made it so
+                n: {"value": p["value"], "std_robust": None, "verdict": rep.identifiability.get(n) or p["why"]}
+                for n, p in rep.fixed.items()
+                if p.get("by_fit")
+            },
+        },
+        "gyro_rmse_validation": rep.fit["validation"].get("gyro", {}).get("rmse"),
+    }
+
+
+def _spread(n: str, per_log: list, reports: list, joint_rep: Optional[IdentificationReport]) -> dict:
+    """The spread of one parameter over the logs that identify it, and which do not and why."""
+    values, ok_files, bad = [], [], {}
+    for p, rep in zip(per_log, reports):
+        got = None if rep is None else rep.params.get(n)
+        verdict = "" if rep is None else rep.identifiability.get(n, "")
+        if got is not None and verdict == "identified" and math.isfinite(got["value"]):
+            values.append(got["value"])
+            ok_files.append(p["file"])
+        else:
+            values.append(None)
+            if got is not None:
+                bad[p["file"]] = verdict
+            elif rep is not None and rep.fixed.get(n, {}).get("by_fit"):  # held or bound by that log's fit
+                bad[p["file"]] = verdict or rep.fixed[n]["why"]
+    vals = np.asarray([v for v in values if v is not None], float)
+    mean = float(vals.mean()) if vals.size else None
+    std = float(vals.std(ddof=1)) if vals.size > 1 else None
+    unit = next(rep.params[n]["unit"] for rep in reports if rep is not None and n in rep.params)
+    return {
+        "values": values,
+        "mean": mean,
+        "std": std,
+        "min": float(vals.min()) if vals.size else None,
+        "max": float(vals.max()) if vals.size else None,
+        "relative_spread": (std / abs(mean)) if std is not None and mean else None,
+        "identified_by": ok_files,
+        "not_identified_by": bad,
+        "joint": joint_rep.params[n]["value"] if joint_rep is not None and n in joint_rep.params else None,
+        "unit": unit,
+    }
+
+
+def _notes(spread: dict, per_log: list, num_logs: int) -> list:
+    """What the spread says: the logs that do not determine a parameter, one alone that does, and each
+    parameter's spread against the formal error of one fit."""
     notes = []
     for n, row in spread.items():
         if row["not_identified_by"]:
             for f, v in row["not_identified_by"].items():
                 notes.append(f"{n}: {f.rsplit('/', 1)[-1]} does not determine it ({v})")
         rel = row["relative_spread"]
-        if len(row["identified_by"]) == 1 and len(logs) > 1:
+        if len(row["identified_by"]) == 1 and num_logs > 1:
             notes.append(
                 f"{n}: only {row['identified_by'][0].rsplit('/', 1)[-1]} determines it, so there is no spread "
                 f"across logs to judge it by; fly another flight that excites it"
@@ -194,7 +207,7 @@ def identify_each(
                 f"on real data, against a formal robust standard error of "
                 f"{_median_rel_std(per_log, n) * 100:.2g} % of one fit)"
             )
-    return result, ConsistencyReport(per_log, joint_rep, spread, notes)
+    return notes
 
 
 def _median_rel_std(per_log: list, name: str) -> float:
