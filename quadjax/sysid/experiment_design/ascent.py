@@ -88,43 +88,8 @@ def design(
     t_start = time.perf_counter()
     validate_params(params)
     model = Model() if model is None else model
-    names = I.expand_names(list(fit), model.num_rotors)
-    for n in names:
-        if n in (I.DELAY,) or n.startswith("acc_bias") or n in I.AERO or "[" in n:
-            raise ValueError(
-                f"design: fit name {n!r} is not supported (supported: inertia, C_F, C_M, thrust terms, "
-                f"tau, drag, torque_bias, motor_scale)"
-            )
-        if I.nuisance_of(n) is None and I.motor_index(n) is None:
-            I.get_value(params, n)  # raises a clear error for an unknown name
-    if any(n in I.COM for n in names):
-        model = model.replace(com_offset=True)
-    if any(I.motor_index(n) is not None for n in names) and (float(params.thrust_const) or float(params.thrust_lin)):
-        raise ValueError(
-            "design: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but the vehicle has "
-            "thrust_const/thrust_lin; leave motor_scale out of --fit or start from a quadratic preset"
-        )
-    interest = tuple(interest)
-    for n in interest:
-        if n not in names:
-            raise ValueError(f"design: interest {n!r} is not among the fitted parameters {names}")
-    if not duration >= period + 2 * ramp:
-        raise ValueError(
-            f"duration = {duration!r} s: expected at least one period ({period} s) plus two fades ({ramp} s each)"
-        )
-    for name, v in (
-        ("rate", rate),
-        ("design_rate", design_rate),
-        ("window", window),
-        ("period", period),
-        ("ramp", ramp),
-        ("max_frequency", max_frequency),
-    ):
-        if not v > 0:
-            raise ValueError(f"{name} = {v!r}: expected > 0")
-    K = int(math.floor(max_frequency * period + 1e-9))
-    if K < 1:
-        raise ValueError(f"max_frequency = {max_frequency} Hz: below the period's fundamental {1 / period:.3g} Hz")
+    model, names, interest = _checked_names(params, model, fit, interest)
+    K = _harmonics(duration, period, ramp, rate, design_rate, window, max_frequency)
     dtype = params.mass.dtype
     dt = 1.0 / design_rate
     centre_a = jnp.asarray(centre, dtype)
@@ -156,19 +121,7 @@ def design(
     )
     rng = np.random.default_rng(seed)
     coef_raw = jnp.asarray(0.1 * rng.standard_normal((4, K, 2)), dtype)
-    opt = optax.adam(learning_rate)
-    state = opt.init(coef_raw)
-    best = (math.inf, coef_raw)
-    for k in range(steps):
-        (val, ld), g = _ascent_step(plan, coef_raw, params, amp, t_sim, centre_a, **shape)
-        if debug:
-            print(f"step {k}: objective {float(val):.4g}, log det {float(ld):.4g}, |g| {float(jnp.linalg.norm(g)):.3g}")
-        if not np.isfinite(float(val)):
-            break
-        if float(val) < best[0]:
-            best = (float(val), coef_raw)
-        upd, state = opt.update(g, state)
-        coef_raw = optax.apply_updates(coef_raw, upd)
+    best = _ascent(plan, coef_raw, params, amp, t_sim, centre_a, shape, steps, learning_rate, debug)
     notes: list[str] = []
     if not math.isfinite(best[0]):
         raise FloatingPointError(
@@ -177,31 +130,8 @@ def design(
         )
     coef = np.asarray(best[1] * amp)
 
-    # The whole flight with the model itself, checked against the limits; scaled down where it exceeds one.
     t_all = jnp.asarray(dt * np.arange(int(round(duration / dt)) + 1), dtype)
-    check = plan.replace(model=model)
-    factor = 1.0
-    binding: list[str] = []
-    for _ in range(30):
-        ref, states, cmds, worst = _whole_flight(
-            check, jnp.asarray(coef * factor, dtype), params, t_all, centre_a, **shape
-        )
-        worst = {k: float(v) for k, v in worst.items()}
-        binding = binding or [k for k, v in worst.items() if v > 0.0]
-        if max(worst.values()) <= 0.0:
-            break
-        factor *= 0.93
-    else:
-        raise RuntimeError(
-            f"design: no scaling of the manoeuvre keeps within the limits ({worst}); "
-            f"relax the limits or check the vehicle parameters"
-        )
-    if factor < 1.0:
-        notes.append(
-            f"amplitudes scaled by {factor:.2f} after the ascent: at full amplitude the whole flight "
-            f"exceeded the {', '.join(binding)} limit{'s' if len(binding) > 1 else ''}"
-        )
-    coef = coef * factor
+    ref, states, cmds, coef = _within_limits(plan.replace(model=model), coef, params, t_all, centre_a, shape, notes)
     period_part = jax.tree.map(lambda x: x[skip : skip + len(t_sim)], (states, cmds))
     info = np.asarray(
         information_jit(
@@ -249,6 +179,102 @@ def design(
         notes=notes,
         elapsed_s=time.perf_counter() - t_start,
     )
+
+
+def _checked_names(params: Params, model: Model, fit: Sequence[str], interest: Sequence[str]) -> tuple:
+    """The fitted names expanded and checked, the model with a centre of mass where one is fitted, and the
+    interest, which must be among them."""
+    names = I.expand_names(list(fit), model.num_rotors)
+    for n in names:
+        if n in (I.DELAY,) or n.startswith("acc_bias") or n in I.AERO or "[" in n:
+            raise ValueError(
+                f"design: fit name {n!r} is not supported (supported: inertia, C_F, C_M, thrust terms, "
+                f"tau, drag, torque_bias, motor_scale)"
+            )
+        if I.nuisance_of(n) is None and I.motor_index(n) is None:
+            I.get_value(params, n)  # raises a clear error for an unknown name
+    if any(n in I.COM for n in names):
+        model = model.replace(com_offset=True)
+    if any(I.motor_index(n) is not None for n in names) and (float(params.thrust_const) or float(params.thrust_lin)):
+        raise ValueError(
+            "design: motor_scale needs the pure quadratic thrust law (F = C_F u^2), but the vehicle has "
+            "thrust_const/thrust_lin; leave motor_scale out of --fit or start from a quadratic preset"
+        )
+    interest = tuple(interest)
+    for n in interest:
+        if n not in names:
+            raise ValueError(f"design: interest {n!r} is not among the fitted parameters {names}")
+    return model, names, interest
+
+
+def _harmonics(duration, period, ramp, rate, design_rate, window, max_frequency) -> int:
+    """The multisine's number of harmonics, after checking the flight's times and rates."""
+    if not duration >= period + 2 * ramp:
+        raise ValueError(
+            f"duration = {duration!r} s: expected at least one period ({period} s) plus two fades ({ramp} s each)"
+        )
+    for name, v in (
+        ("rate", rate),
+        ("design_rate", design_rate),
+        ("window", window),
+        ("period", period),
+        ("ramp", ramp),
+        ("max_frequency", max_frequency),
+    ):
+        if not v > 0:
+            raise ValueError(f"{name} = {v!r}: expected > 0")
+    K = int(math.floor(max_frequency * period + 1e-9))
+    if K < 1:
+        raise ValueError(f"max_frequency = {max_frequency} Hz: below the period's fundamental {1 / period:.3g} Hz")
+    return K
+
+
+def _ascent(plan, coef_raw, params, amp, t_sim, centre_a, shape: dict, steps: int, learning_rate: float, debug):
+    """Adam on the criterion: the best (value, raw coefficients) of ``steps`` steps, or of those before the
+    criterion stopped being finite."""
+    opt = optax.adam(learning_rate)
+    state = opt.init(coef_raw)
+    best = (math.inf, coef_raw)
+    for k in range(steps):
+        (val, ld), g = _ascent_step(plan, coef_raw, params, amp, t_sim, centre_a, **shape)
+        if debug:
+            print(f"step {k}: objective {float(val):.4g}, log det {float(ld):.4g}, |g| {float(jnp.linalg.norm(g)):.3g}")
+        if not np.isfinite(float(val)):
+            break
+        if float(val) < best[0]:
+            best = (float(val), coef_raw)
+        upd, state = opt.update(g, state)
+        coef_raw = optax.apply_updates(coef_raw, upd)
+    return best
+
+
+def _within_limits(check, coef, params, t_all, centre_a, shape: dict, notes: list) -> tuple:
+    """The whole flight with the model itself, checked against the limits and scaled down (7 % a time) where it
+    exceeds one: its reference, states and commands, and the coefficients flown."""
+    dtype = params.mass.dtype
+    factor = 1.0
+    binding: list[str] = []
+    for _ in range(30):
+        ref, states, cmds, worst = _whole_flight(
+            check, jnp.asarray(coef * factor, dtype), params, t_all, centre_a, **shape
+        )
+        worst = {k: float(v) for k, v in worst.items()}
+        binding = binding or [k for k, v in worst.items() if v > 0.0]
+        if max(worst.values()) <= 0.0:
+            break
+        factor *= 0.93
+    else:
+        raise RuntimeError(
+            f"design: no scaling of the manoeuvre keeps within the limits ({worst}); "
+            f"relax the limits or check the vehicle parameters"
+        )
+    if factor < 1.0:
+        notes.append(
+            f"amplitudes scaled by {factor:.2f} after the ascent: at full amplitude the whole flight "
+            f"exceeded the {', '.join(binding)} limit{'s' if len(binding) > 1 else ''}"
+        )
+    coef = coef * factor
+    return ref, states, cmds, coef
 
 
 @dataclasses.dataclass(frozen=True)
