@@ -190,38 +190,8 @@ def excitation_flight(
     sp_idx = np.arange(num) // hold
     dtype = params.mass.dtype
     imp = imperfections or Imperfections()
-    if path == "figure8":
-        ref = figure_eight(jnp.asarray(t), size=(1.0, 0.5), period=8.0, height=1.0)
-        sp_p, sp_v = np.asarray(ref.pos), np.asarray(ref.vel)
-        sp_y = max_yaw * np.sin(2 * np.pi * t / 6.0)
-        s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
-    elif callable(path):
-        ref = path(t)
-        sp_p, sp_v, sp_y = (np.asarray(x, float) for x in (ref.pos, ref.vel, ref.yaw))
-        if sp_p.shape != (num, 3) or sp_v.shape != (num, 3) or sp_y.shape != (num,):
-            raise ValueError(
-                f"path: the reference at the log's {num} times has positions {sp_p.shape}, velocities "
-                f"{sp_v.shape}, yaw {sp_y.shape}; expected ({num}, 3), ({num}, 3), ({num},)"
-            )
-        s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
-    elif path == "setpoints":
-        sp_p, sp_v, sp_y = sp_pos[sp_idx], np.zeros((num, 3)), sp_yaw[sp_idx]
-        s0 = initial_state(model, params, pos=(0.0, 0.0, 1.0))
-    else:
-        raise ValueError(
-            f"path = {path!r}, expected 'setpoints', 'figure8' or a function of time returning a Reference"
-        )
-    scale = np.ones(n) if imp.motor_scale is None else np.asarray(imp.motor_scale, float)
-    if scale.shape != (n,) or not (scale > 0).all():
-        raise ValueError(f"imperfections.motor_scale = {imp.motor_scale!r}: expected {n} positive factors")
-    gain = 1.0 - imp.battery_sag * t / max(t[-1], dt)
-    plant_scale = np.sqrt(scale[None, :] * gain[:, None])  # (num, n): commands the ideal plant needs
-    if (imp.motor_scale is not None or imp.battery_sag) and (
-        np.any(np.asarray(params.thrust_const)) or np.any(np.asarray(params.thrust_lin))
-    ):
-        raise ValueError(
-            "imperfections.motor_scale / battery_sag need the pure quadratic thrust law (thrust_const = thrust_lin = 0)"
-        )
+    sp_p, sp_v, sp_y, s0 = _path(path, t, num, model, params, max_yaw, sp_pos[sp_idx], sp_yaw[sp_idx])
+    plant_scale = _plant_scale(imp, params, n, t, dt)
     tb = jnp.zeros(3, dtype) if torque_bias is None else jnp.asarray(torque_bias, dtype)
     plant = params.replace(com_offset=params.com_offset + jnp.asarray(imp.com_offset, dtype))
     plant_model = model.replace(com_offset=True) if has_com_offset(plant) else model
@@ -251,45 +221,7 @@ def excitation_flight(
         fields["commands"] = (fields["commands"] - float(pwm_map[1])) / float(pwm_map[0])
         unit = "pwm"
 
-    def noisy(x: np.ndarray, sigma: float) -> np.ndarray:
-        return x + sigma * rng.standard_normal(x.shape) if sigma else x.copy()
-
-    if noise.gyro is not None:
-        fields["gyro"] = noisy(truth.omega, noise.gyro)
-        if imp.gyro_vibration:  # first-order coloured noise with the stated standard deviation
-            a = math.exp(-dt / imp.vibration_time)
-            w = rng.standard_normal((num, 3)) * imp.gyro_vibration * math.sqrt(1 - a * a)
-            c = np.zeros((num, 3))
-            c[0] = imp.gyro_vibration * rng.standard_normal(3)
-            for k in range(1, num):
-                c[k] = a * c[k - 1] + w[k]
-            fields["gyro"] = fields["gyro"] + c
-    if noise.accel is not None:
-        fields["accel"] = noisy(accel, noise.accel)
-    if noise.pos is not None:
-        fields["pos"] = noisy(truth.pos, noise.pos)
-    if noise.rotor_speed is not None:
-        if params.command_unit == "pwm":
-            raise ValueError("excitation_flight: a rotor-speed sensor needs params in rpm or rad_s")
-        speed = truth.rotor / plant_scale * RAD_S_PER_UNIT[params.command_unit]  # the physical rotor speed
-        if imp.rpm_lag:
-            speed = np.concatenate([np.repeat(speed[:1], imp.rpm_lag, axis=0), speed[: -imp.rpm_lag]])
-        meas = noisy(speed, noise.rotor_speed)
-        if imp.rpm_fault is not None:
-            i, lo, hi, factor = imp.rpm_fault
-            bad = (speed[:, i] >= lo) & (speed[:, i] <= hi)
-            meas[bad, i] *= factor
-        if imp.rpm_quantum:
-            meas = np.round(meas / imp.rpm_quantum) * imp.rpm_quantum
-        fields["rotor_speed"] = meas
-    if noise.quat is not None:
-        q = truth.quat
-        if noise.quat:
-            axis = rng.standard_normal((num, 3))
-            axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-            dq = np.asarray(rot.quat_from_axis_angle(axis, noise.quat * rng.standard_normal(num)))
-            q = np.asarray(rot.quat_mul(q, dq))
-        fields["quat"] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    fields.update(_sensors(truth, accel, noise, imp, rng, dt, params, plant_scale))
     if imperfections is not None:
         fields["vbat"] = np.linspace(imp.vbat[0], imp.vbat[1], num)
     if not np.all(np.isfinite(truth.pos)) or np.abs(truth.pos - np.array([0, 0, 1.0])).max() > 5.0:
@@ -303,6 +235,97 @@ def excitation_flight(
     if imperfections is not None:
         meta["imperfections"] = dataclasses.asdict(imperfections)
     return FlightLog(command_unit=unit, source=source, meta=meta, **fields)
+
+
+def _path(path, t: np.ndarray, num: int, model: Model, params: Params, max_yaw: float, sp_pos, sp_yaw) -> tuple:
+    """The flight's position, velocity and yaw set-points at the log's times (``sp_pos``, ``sp_yaw``: the
+    random set-points held, for ``"setpoints"``), and the state it starts from."""
+    if path == "figure8":
+        ref = figure_eight(jnp.asarray(t), size=(1.0, 0.5), period=8.0, height=1.0)
+        sp_p, sp_v = np.asarray(ref.pos), np.asarray(ref.vel)
+        sp_y = max_yaw * np.sin(2 * np.pi * t / 6.0)
+        s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
+    elif callable(path):
+        ref = path(t)
+        sp_p, sp_v, sp_y = (np.asarray(x, float) for x in (ref.pos, ref.vel, ref.yaw))
+        if sp_p.shape != (num, 3) or sp_v.shape != (num, 3) or sp_y.shape != (num,):
+            raise ValueError(
+                f"path: the reference at the log's {num} times has positions {sp_p.shape}, velocities "
+                f"{sp_v.shape}, yaw {sp_y.shape}; expected ({num}, 3), ({num}, 3), ({num},)"
+            )
+        s0 = initial_state(model, params, pos=tuple(sp_p[0]), vel=tuple(sp_v[0]))
+    elif path == "setpoints":
+        sp_p, sp_v, sp_y = sp_pos, np.zeros((num, 3)), sp_yaw
+        s0 = initial_state(model, params, pos=(0.0, 0.0, 1.0))
+    else:
+        raise ValueError(
+            f"path = {path!r}, expected 'setpoints', 'figure8' or a function of time returning a Reference"
+        )
+    return sp_p, sp_v, sp_y, s0
+
+
+def _plant_scale(imp: Imperfections, params: Params, n: int, t: np.ndarray, dt: float) -> np.ndarray:
+    """(num, n): the factor on the commands the ideal plant needs for the imperfect rotors and the battery's sag."""
+    scale = np.ones(n) if imp.motor_scale is None else np.asarray(imp.motor_scale, float)
+    if scale.shape != (n,) or not (scale > 0).all():
+        raise ValueError(f"imperfections.motor_scale = {imp.motor_scale!r}: expected {n} positive factors")
+    gain = 1.0 - imp.battery_sag * t / max(t[-1], dt)
+    plant_scale = np.sqrt(scale[None, :] * gain[:, None])  # (num, n): commands the ideal plant needs
+    if (imp.motor_scale is not None or imp.battery_sag) and (
+        np.any(np.asarray(params.thrust_const)) or np.any(np.asarray(params.thrust_lin))
+    ):
+        raise ValueError(
+            "imperfections.motor_scale / battery_sag need the pure quadratic thrust law (thrust_const = thrust_lin = 0)"
+        )
+    return plant_scale
+
+
+def _sensors(truth, accel, noise: SensorNoise, imp: Imperfections, rng, dt: float, params: Params, plant_scale) -> dict:
+    """The measured signals, noise drawn from ``rng`` in a fixed order (gyro, its vibration, accelerometer,
+    position, rotor speed, attitude): those ``noise`` gives a level for."""
+    num = len(truth.pos)
+    out: dict[str, Any] = {}
+
+    def noisy(x: np.ndarray, sigma: float) -> np.ndarray:
+        return x + sigma * rng.standard_normal(x.shape) if sigma else x.copy()
+
+    if noise.gyro is not None:
+        out["gyro"] = noisy(truth.omega, noise.gyro)
+        if imp.gyro_vibration:  # first-order coloured noise with the stated standard deviation
+            a = math.exp(-dt / imp.vibration_time)
+            w = rng.standard_normal((num, 3)) * imp.gyro_vibration * math.sqrt(1 - a * a)
+            c = np.zeros((num, 3))
+            c[0] = imp.gyro_vibration * rng.standard_normal(3)
+            for k in range(1, num):
+                c[k] = a * c[k - 1] + w[k]
+            out["gyro"] = out["gyro"] + c
+    if noise.accel is not None:
+        out["accel"] = noisy(accel, noise.accel)
+    if noise.pos is not None:
+        out["pos"] = noisy(truth.pos, noise.pos)
+    if noise.rotor_speed is not None:
+        if params.command_unit == "pwm":
+            raise ValueError("excitation_flight: a rotor-speed sensor needs params in rpm or rad_s")
+        speed = truth.rotor / plant_scale * RAD_S_PER_UNIT[params.command_unit]  # the physical rotor speed
+        if imp.rpm_lag:
+            speed = np.concatenate([np.repeat(speed[:1], imp.rpm_lag, axis=0), speed[: -imp.rpm_lag]])
+        meas = noisy(speed, noise.rotor_speed)
+        if imp.rpm_fault is not None:
+            i, lo, hi, factor = imp.rpm_fault
+            bad = (speed[:, i] >= lo) & (speed[:, i] <= hi)
+            meas[bad, i] *= factor
+        if imp.rpm_quantum:
+            meas = np.round(meas / imp.rpm_quantum) * imp.rpm_quantum
+        out["rotor_speed"] = meas
+    if noise.quat is not None:
+        q = truth.quat
+        if noise.quat:
+            axis = rng.standard_normal((num, 3))
+            axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+            dq = np.asarray(rot.quat_from_axis_angle(axis, noise.quat * rng.standard_normal(num)))
+            q = np.asarray(rot.quat_mul(q, dq))
+        out["quat"] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return out
 
 
 @functools.partial(jax.jit, static_argnames=("model",))
