@@ -176,6 +176,19 @@ def read_csv(
     ):
         if value is not None and value not in table:
             raise ValueError(f"{name} = {value!r}, expected one of {sorted(table)}")
+    header, body = _rows(path, src)
+    col = {h: i for i, h in enumerate(header)}
+    profile = None if mapping else csv_profile(header)
+    units = dict(
+        time_unit=time_unit, gyro_unit=gyro_unit, acc_unit=acc_unit, rotor_unit=rotor_unit, quat_order=quat_order
+    )
+    if profile is not None:
+        return _read_profile(profile, body, col, src, command_unit, {k: v for k, v in units.items() if v is not None})
+    return _read_mapped(mapping, header, body, col, src, command_unit, units)
+
+
+def _rows(path: PathLike, src: str) -> tuple[list, list]:
+    """The header (names stripped) and the non-empty data rows of a CSV file."""
     try:
         with open(path, newline="") as f:
             rows = list(csv.reader(f))
@@ -189,44 +202,45 @@ def read_csv(
     body = [r for r in rows[1:] if any(c.strip() for c in r)]
     if not body:
         raise LogError(f"{src}: no data rows after the header")
-    col = {h: i for i, h in enumerate(header)}
-    profile = None if mapping else csv_profile(header)
-    if profile is not None:
-        given = {
-            k: v
-            for k, v in dict(
-                time_unit=time_unit,
-                gyro_unit=gyro_unit,
-                acc_unit=acc_unit,
-                rotor_unit=rotor_unit,
-                quat_order=quat_order,
-            ).items()
-            if v is not None
-        }
-        if given:
-            raise ValueError(
-                f"{src}: the columns are recognised as the {profile[0]!r} profile, which sets their units; "
-                f"{', '.join(f'{k} = {v!r}' for k, v in given.items())} would change them (pass a mapping to "
-                "read the columns by hand)"
-            )
-        channels = {canon: _column(body, col[name], name, src) * factor for canon, (name, factor) in profile[1].items()}
-        meta = {"format": "csv", "profile": profile[0]}
-        if profile[0] == "nanobench":
-            meta["command_law"] = NANOBENCH_COMMAND_LAW
-        sp = [f"att_setpoint.{a}" for a in EULER]
-        if all(c in channels for c in sp) and all(np.ptp(channels[c]) == 0 for c in sp):
-            # A set-point that never moves over a whole flight is a stream that was not recorded (NanoBench's
-            # B9_trefoil_medium holds zeros in every pid_controller column): left out, and said so.
-            for c in sp:
-                channels.pop(c)
-            meta["not_recorded"] = {"att_setpoint": "constant over the whole file: the stream was not recorded"}
-        meta["variables"] = {c: n for c, (n, _) in profile[1].items() if c in channels}
-        if channels["time"][0] > EPOCH_CLOCK_S:  # a host's Unix clock: time from the first sample instead
-            meta["time_origin_s"] = float(channels["time"][0])
-            channels["time"] = channels["time"] - channels["time"][0]
-        return from_channels(channels, command_unit=command_unit, source=src, meta=meta)
-    time_unit, gyro_unit, acc_unit = time_unit or "s", gyro_unit or "rad_s", acc_unit or "m_s2"
-    rotor_unit, quat_order = rotor_unit or "rpm", quat_order or "wxyz"
+    return header, body
+
+
+def _read_profile(profile: tuple, body: list, col: dict, src: str, command_unit: str, given: dict) -> FlightLog:
+    """A CSV whose columns a profile recognised, in the units it sets (``given``: units asked for besides,
+    which are refused)."""
+    if given:
+        raise ValueError(
+            f"{src}: the columns are recognised as the {profile[0]!r} profile, which sets their units; "
+            f"{', '.join(f'{k} = {v!r}' for k, v in given.items())} would change them (pass a mapping to "
+            "read the columns by hand)"
+        )
+    channels = {canon: _column(body, col[name], name, src) * factor for canon, (name, factor) in profile[1].items()}
+    meta = {"format": "csv", "profile": profile[0]}
+    if profile[0] == "nanobench":
+        meta["command_law"] = NANOBENCH_COMMAND_LAW
+    sp = [f"att_setpoint.{a}" for a in EULER]
+    if all(c in channels for c in sp) and all(np.ptp(channels[c]) == 0 for c in sp):
+        # A set-point that never moves over a whole flight is a stream that was not recorded (NanoBench's
+        # B9_trefoil_medium holds zeros in every pid_controller column): left out, and said so.
+        for c in sp:
+            channels.pop(c)
+        meta["not_recorded"] = {"att_setpoint": "constant over the whole file: the stream was not recorded"}
+    meta["variables"] = {c: n for c, (n, _) in profile[1].items() if c in channels}
+    if channels["time"][0] > EPOCH_CLOCK_S:  # a host's Unix clock: time from the first sample instead
+        meta["time_origin_s"] = float(channels["time"][0])
+        channels["time"] = channels["time"] - channels["time"][0]
+    return from_channels(channels, command_unit=command_unit, source=src, meta=meta)
+
+
+def _read_mapped(mapping, header: list, body: list, col: dict, src: str, command_unit: str, units: dict) -> FlightLog:
+    """A CSV of canonical column names, or renamed to them by ``mapping``, in the ``units`` given (read_csv's
+    arguments; SI, rpm and ``"wxyz"`` where None)."""
+    time_unit, gyro_unit, acc_unit = (
+        units["time_unit"] or "s",
+        units["gyro_unit"] or "rad_s",
+        units["acc_unit"] or "m_s2",
+    )
+    rotor_unit, quat_order = units["rotor_unit"] or "rpm", units["quat_order"] or "wxyz"
     mapping = dict(mapping or {})
     for canon, name in mapping.items():
         if name not in col:
