@@ -168,6 +168,33 @@ def dead_reckoning(
         raise ValueError(f"leak = {leak!r} s: expected > 0")
     if not (math.isfinite(drag_tau) and drag_tau > 0):
         raise ValueError(f"drag_tau = {drag_tau!r} s: expected > 0")
+    k_drag, b_drag = _drag_calibration(drag)
+    t = np.asarray(log.time, float)
+    n = _at_rest(log, t, rest)
+    gyro = np.asarray(log.gyro, float)
+    acc = np.asarray(log.accel, float)
+    bias = gyro[:n].mean(axis=0)
+    f0 = acc[:n].mean(axis=0)
+    w = gyro - bias
+    q = _attitude(t, n, w, f0)
+    g = float(np.linalg.norm(f0))  # the at-rest reading is 1 g: its scale error cancels
+    if k_drag is None:
+        v = _leaky_velocity(t, n, q, acc, g, leak)
+    else:
+        v = _drag_aided_velocity(t, n, q, w, acc, g, k_drag, b_drag, drag_tau, leak)
+    meta = {
+        **log.meta,
+        "dead_reckoning": {"leak_s": leak, "rest_s": float(t[n - 1] - t[0]), "gyro_bias": bias.tolist()},
+    }
+    if k_drag is not None:
+        meta["dead_reckoning"].update(
+            drag_per_mass=k_drag.tolist(), accel_bias=b_drag.tolist(), drag_tau_s=float(drag_tau)
+        )
+    return log.replace(quat_estimate=q, vel_estimate=v, meta=meta)
+
+
+def _drag_calibration(drag: Optional[Mapping[str, Any]]) -> tuple:
+    """``imu_drag``'s ``(drag_per_mass, accel_bias)`` as arrays, checked; (None, None) without one."""
     k_drag = b_drag = None
     if drag is not None:
         k_drag = np.asarray(drag.get("drag_per_mass", ()), float).reshape(-1)
@@ -176,7 +203,11 @@ def dead_reckoning(
             raise ValueError(f"drag['drag_per_mass'] = {drag.get('drag_per_mass')!r}: expected two positive 1/s values")
         if b_drag.shape != (2,) or not np.all(np.isfinite(b_drag)):
             raise ValueError(f"drag['accel_bias'] = {drag.get('accel_bias')!r}: expected two finite m/s² values")
-    t = np.asarray(log.time, float)
+    return k_drag, b_drag
+
+
+def _at_rest(log: FlightLog, t: np.ndarray, rest: float) -> int:
+    """The number of samples at the log's start with the motors off, at least ``rest`` seconds of them."""
     cmd = np.asarray(log.commands, float)
     off = cmd.max(axis=1) <= 1e-3 * max(float(cmd.max()), 1e-12)
     n = int(np.argmin(off)) if not off.all() else off.size
@@ -186,14 +217,15 @@ def dead_reckoning(
             f"{rest:g} s (the gyro bias and the initial attitude come from there); the commands are off for "
             f"{max(0.0, t[max(n, 1) - 1] - t[0]):.3g} s"
         )
-    gyro = np.asarray(log.gyro, float)
-    acc = np.asarray(log.accel, float)
-    bias = gyro[:n].mean(axis=0)
-    f0 = acc[:n].mean(axis=0)
+    return n
+
+
+def _attitude(t: np.ndarray, n: int, w: np.ndarray, f0: np.ndarray) -> np.ndarray:
+    """(N, 4): level from the at-rest accelerometer reading ``f0`` (yaw 0) for the first ``n`` samples, then the
+    bias-free gyro ``w`` integrated, an exact rotation per step at the trapezoidal rate."""
     roll, pitch = math.atan2(f0[1], f0[2]), math.atan2(-f0[0], math.hypot(f0[1], f0[2]))
     q = np.empty((t.size, 4))
     q[:n] = np.asarray(rot.euler_to_quat(np.array([roll, pitch, 0.0])), float)
-    w = gyro - bias
     for k in range(n, t.size):  # exact rotation per step at the trapezoidal rate
         h = 0.25 * (t[k] - t[k - 1]) * (w[k - 1] + w[k])
         a = math.sqrt(h @ h)
@@ -207,26 +239,19 @@ def dead_reckoning(
             qw * dz + qx * dy - qy * dx + qz * dw,
         )
         q[k] = np.asarray(qk) / math.sqrt(sum(c * c for c in qk))
-    g = float(np.linalg.norm(f0))  # the at-rest reading is 1 g: its scale error cancels
-    if k_drag is None:
-        a_world = np.array(rot.quat_rotate(q, acc), float)
-        a_world[:, 2] -= g
-        v = np.zeros((t.size, 3))
-        for k in range(n, t.size):
-            d = t[k] - t[k - 1]
-            e = math.exp(-d / leak)
-            v[k] = e * v[k - 1] + leak * (1.0 - e) * 0.5 * (a_world[k - 1] + a_world[k])
-    else:
-        v = _drag_aided_velocity(t, n, q, w, acc, g, k_drag, b_drag, drag_tau, leak)
-    meta = {
-        **log.meta,
-        "dead_reckoning": {"leak_s": leak, "rest_s": float(t[n - 1] - t[0]), "gyro_bias": bias.tolist()},
-    }
-    if k_drag is not None:
-        meta["dead_reckoning"].update(
-            drag_per_mass=k_drag.tolist(), accel_bias=b_drag.tolist(), drag_tau_s=float(drag_tau)
-        )
-    return log.replace(quat_estimate=q, vel_estimate=v, meta=meta)
+    return q
+
+
+def _leaky_velocity(t: np.ndarray, n: int, q: np.ndarray, acc: np.ndarray, g: float, leak: float) -> np.ndarray:
+    """(N, 3): the world-frame acceleration ``R f - g z`` through the leaky integrator ``v' = a - v / leak``."""
+    a_world = np.array(rot.quat_rotate(q, acc), float)
+    a_world[:, 2] -= g
+    v = np.zeros((t.size, 3))
+    for k in range(n, t.size):
+        d = t[k] - t[k - 1]
+        e = math.exp(-d / leak)
+        v[k] = e * v[k - 1] + leak * (1.0 - e) * 0.5 * (a_world[k - 1] + a_world[k])
+    return v
 
 
 def _drag_aided_velocity(t, n, q, w, acc, g, k, b, tau, leak) -> np.ndarray:
