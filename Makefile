@@ -47,7 +47,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 test-core: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --durations=15 tests
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 tests
 	QUADJAX_TEST_XLA_DEFAULTS=1 $(PY) -m pytest -q -n 2 --dist load tests/test_xla_cpu.py
 
 test-rl: $(RLSTAMP)

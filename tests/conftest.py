@@ -58,36 +58,6 @@ if _TEST_CACHE != "0":
     os.environ["JAX_COMPILATION_CACHE_DIR"] = jax.config.jax_compilation_cache_dir
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
 
-# The files that take longest (seconds of a cold `make test-core` on 2 cores, compilation included), run first:
-# `make test-core` hands whole files to its two xdist workers in collection order (`--dist loadfile
-# --no-loadscope-reorder`), so the long ones start at once and the run ends on short ones instead of one worker
-# finishing a long file alone (xdist's own order, by number of tests, put the files with few long tests last).
-LONGEST_FIRST = (
-    "test_identify_real.py",  # 114 s
-    "test_design.py",  # 98
-    "test_replica.py",  # 89
-    "test_trajopt.py",  # 86
-    "test_examples.py",  # 75
-    "test_closed_loop.py",  # 70
-    "test_simulate.py",  # 68
-    "test_identify.py",  # 67
-    "test_identify_structure.py",  # 58
-    "test_cli.py",  # 47
-    "test_diagnose.py",  # 32
-    "test_evaluate.py",  # 31
-    "test_dead_reckoning.py",  # 28
-    "test_dynamics.py",  # 27
-    "test_selection.py",  # 24
-)
-
-
-def pytest_collection_modifyitems(config, items):
-    """The files of :data:`LONGEST_FIRST` first, in its order, then the rest as collected; each file's tests keep
-    their order (a stable sort)."""
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
-
-
 SHARED = Path(os.environ.get("QUADJAX_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 
 
