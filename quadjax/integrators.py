@@ -16,6 +16,10 @@ Every integrator has one interface: ``integrator.step(system, y, dt)`` with
 ``system`` a :class:`VectorField` (the whole field and its two halves),
 ``name``, ``order`` and ``num_stages``. :func:`get_integrator` resolves a
 name to a :class:`Tableau` or to :data:`SEMI_IMPLICIT_EULER`.
+
+:func:`explicit_rk_scan` takes the same step with its stages in a ``lax.scan``, for the tableaus whose
+stages each use only the previous stage's derivative (midpoint, Heun, RK4): the compiled program then holds
+the vector field once instead of once per stage, and compiles faster for the same arithmetic.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import dataclasses
 from typing import Any, Callable, NamedTuple, Union
 
 import jax
+import jax.numpy as jnp
 
 __all__ = [
     "EULER",
@@ -39,6 +44,7 @@ __all__ = [
     "Tableau",
     "VectorField",
     "explicit_rk",
+    "explicit_rk_scan",
     "get_integrator",
 ]
 
@@ -105,6 +111,12 @@ class Tableau:
         """Evaluations of the vector field per step."""
         return len(self.b)
 
+    @property
+    def chained(self) -> bool:
+        """Whether each stage uses only the previous stage's derivative (``a[i][j] = 0`` for ``j < i - 1``),
+        as midpoint, Heun and RK4 do: what :func:`explicit_rk_scan` needs."""
+        return all(c == 0.0 for row in self.a for c in row[:-1])
+
     def step(self, system: VectorField, y: Pytree, dt: Any) -> Pytree:
         """One step of the explicit method on ``system.field`` (:func:`explicit_rk`)."""
         return explicit_rk(self, system.field, y, dt)
@@ -168,3 +180,43 @@ def explicit_rk(tableau: Tableau, vector_field: Callable[[float, Pytree], Pytree
         yi = _axpy(y, list(zip(tableau.a[i], ks)), dt)
         ks.append(vector_field(float(tableau.c[i]), yi))
     return _axpy(y, list(zip(tableau.b, ks)), dt)
+
+
+def explicit_rk_scan(
+    tableau: Tableau,
+    stage_input: Callable[[float], Pytree],
+    vector_field: Callable[[Pytree, Pytree], Pytree],
+    y: Pytree,
+    dt: Any,
+) -> Pytree:
+    """One step of an explicit RK method with its stages in a ``lax.scan`` (a :attr:`Tableau.chained` tableau).
+
+    The vector field is ``vector_field(stage_input(c), y)``: ``stage_input(c)`` is evaluated in Python at each
+    stage's fraction ``c`` of the step (what depends on time within the step, such as the rotor speeds of a
+    motor lag), the results are stacked, and the loop evaluates ``vector_field`` once per stage. The compiled
+    program then holds the vector field once instead of ``num_stages`` times. The arithmetic is
+    :func:`explicit_rk`'s: stage ``i`` evaluates at ``y + dt·(a[i][i-1]·k[i-1])`` and the step is
+    ``y + dt·(b[0]·k[0] + b[1]·k[1] + ...)`` summed in that order, the zero coefficients adding exact zeros;
+    XLA may still fuse the two forms differently, so results agree to rounding (tests: 1e-13 relative).
+    """
+    if not tableau.chained:
+        raise ValueError(
+            f"explicit_rk_scan: tableau {tableau.name!r} has a stage using derivatives before the previous "
+            "stage's; use explicit_rk"
+        )
+    inputs = [stage_input(float(c)) for c in tableau.c]
+    xs = jax.tree.map(lambda *leaves: jnp.stack(leaves), *inputs)
+    coef = (tuple(row[-1] if row else 0.0 for row in tableau.a), tuple(tableau.b))
+
+    def body(carry, step):
+        k_prev, acc = carry
+        i, x = step
+        a_i, b_i = (jnp.asarray(c)[i] for c in coef)
+        yi = jax.tree.map(lambda y0, k: y0 + dt * (a_i.astype(k.dtype) * k), y, k_prev)
+        k = vector_field(x, yi)
+        acc = jax.tree.map(lambda s, kk: s + b_i.astype(kk.dtype) * kk, acc, k)
+        return (k, acc), None
+
+    zero = jax.tree.map(jnp.zeros_like, y)
+    (_, acc), _ = jax.lax.scan(body, (zero, zero), (jnp.arange(tableau.num_stages), xs))
+    return jax.tree.map(lambda y0, s: y0 + dt * s, y, acc)

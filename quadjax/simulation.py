@@ -137,6 +137,7 @@ def rollout(
     unroll: int = 1,
     ext_force: Optional[Array] = None,
     ext_torque: Optional[Array] = None,
+    loop_stages: bool = False,
 ) -> AnyState:
     """Simulate one vehicle over a command sequence with ``lax.scan``.
 
@@ -155,6 +156,14 @@ def rollout(
       ext_force: optional (3,) N constant force in the world frame.
       ext_torque: optional (3,) N m constant torque in the body frame (a
         centre-of-mass offset or rotor imbalance, for instance).
+      loop_stages: run a midpoint, Heun or RK4 step's stages in an inner loop
+        (:func:`quadjax.integrators.explicit_rk_scan`): the compiled program
+        holds the dynamics once instead of once per stage and compiles
+        faster, with the same arithmetic to rounding, but runs slower (a
+        forward RK4 rollout on 2 CPU cores: 2.1 times at one vehicle, 2.9 at
+        64, 1.3 at 1024). For programs compiled often and run little, such as
+        system identification's Jacobians (their compilation 25-50 % shorter,
+        ``benchmarks/identify.py``).
 
     The loop carries the state as scalar components (one contiguous array per
     component once vmapped), which is what makes batched rollouts fast.
@@ -173,7 +182,7 @@ def rollout(
         if commands.shape[0] < 1:
             raise ValueError(f"commands has shape {commands.shape}: no time steps (T = 0)")
         _check_structure(model, params, state, commands[0])
-    one = stepper(model, params, dt, ext_force, ext_torque)
+    one = stepper(model, params, dt, ext_force, ext_torque, loop_stages)
     if checkpoint:
         one = jax.checkpoint(one)
     held = C.unpack(commands) if num_steps is not None else None

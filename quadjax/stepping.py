@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from quadjax import _components as C
 from quadjax import dynamics
-from quadjax.integrators import VectorField, get_integrator
+from quadjax.integrators import Tableau, VectorField, explicit_rk_scan, get_integrator
 from quadjax.model import Model
 from quadjax.params import Params
 
@@ -40,6 +40,7 @@ def step_components(
     ext_force=None,
     ext_torque=None,
     normalize_input: bool = True,
+    loop_stages: bool = False,
 ) -> Any:
     """One step on a state whose fields are tuples of scalars (see :mod:`quadjax._components`).
 
@@ -56,6 +57,10 @@ def step_components(
     whose output is always normalised, skips the entry normalisation (doing
     both would chain two normalisations per step, which XLA's CPU fusion
     emitters handle very badly inside user loops).
+
+    With ``loop_stages`` a chained tableau (midpoint, Heun, RK4) runs its stages in a loop
+    (:func:`quadjax.integrators.explicit_rk_scan`): the program holds the dynamics once instead of once
+    per stage and compiles faster, with the same arithmetic. Other integrators ignore it.
     """
     if normalize_input and hasattr(state, "quat"):
         state = state.replace(quat=C.normalize(state.quat))
@@ -69,8 +74,19 @@ def step_components(
         rotor, rotor_rate = profile(c, dt)
         return dynamics.rates_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
 
-    system = VectorField(field, rates, lambda y: dynamics.kinematics_components(model, y))
-    y = get_integrator(model.integrator).step(system, state.replace(rotor=None), dt)
+    integrator = get_integrator(model.integrator)
+    y = state.replace(rotor=None)
+    if loop_stages and isinstance(integrator, Tableau) and integrator.num_stages > 1 and integrator.chained:
+        y = explicit_rk_scan(
+            integrator,
+            lambda c: profile(c, dt),
+            lambda rotor, y: dynamics.vector_field_components(model, p, y, *rotor, ext_force, ext_torque),
+            y,
+            dt,
+        )
+    else:
+        system = VectorField(field, rates, lambda y: dynamics.kinematics_components(model, y))
+        y = integrator.step(system, y, dt)
     return y.replace(rotor=profile(1.0, dt)[0])
 
 
@@ -81,12 +97,12 @@ def finish(state: Any, stack: bool = False) -> Any:
     return C.pack_tree(state, stack=stack)
 
 
-def stepper(model: Model, params: Params, dt: Any, ext_force: Any, ext_torque: Any) -> Any:
+def stepper(model: Model, params: Params, dt: Any, ext_force: Any, ext_torque: Any, loop_stages: bool = False) -> Any:
     """``(component state, component command) -> component state``: one step of ``rollout``'s loop."""
     ef = None if ext_force is None else C.unpack(jnp.asarray(ext_force))
     et = None if ext_torque is None else C.unpack(jnp.asarray(ext_torque))
     p = dynamics.component_params(model, params)
-    return functools.partial(step_components, model, p, dt=dt, ext_force=ef, ext_torque=et)
+    return functools.partial(step_components, model, p, dt=dt, ext_force=ef, ext_torque=et, loop_stages=loop_stages)
 
 
 def plain_step(model, params, state, command, dt, ext_force, ext_torque):

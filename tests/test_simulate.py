@@ -333,6 +333,38 @@ def test_specialized_paths_equal_the_general_path(formulation, integrator):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "formulation, integrator", [("quaternion", "rk4"), ("euler", "rk4"), ("body", "midpoint"), ("quaternion", "heun")]
+)
+def test_stages_in_a_loop_equal_the_unrolled_step(formulation, integrator):
+    """``rollout(loop_stages=True)`` (the stages in a ``lax.scan``, as system identification compiles them) is
+    the unrolled step's arithmetic: a fleet with unequal motor lags (the rotors move within each step), drag and
+    a body torque, its states and their forward-mode derivative with respect to the inertia, float64, 1e-13
+    relative to each signal's largest value; a tableau whose stages reach further back is refused by the scan and
+    stepped unrolled by ``rollout``."""
+    model = qj.Model(formulation=formulation, integrator=integrator, motor_lag=True, drag=True)
+    params, states, commands = random_fleet(model, 3)
+    params = params.replace(tau_down=params.tau_up * 1.5)
+    torque = jnp.asarray([2e-6, -1e-6, 5e-7])
+
+    def run(scale, looped):
+        p = params.replace(inertia=params.inertia * scale)
+        fly = lambda p, s, u: qj.rollout(model, p, s, u, 0.005, ext_torque=torque, loop_stages=looped)
+        return jax.vmap(fly)(p, states, commands)
+
+    plain, plain_d = jax.jit(lambda x: jax.jvp(lambda y: run(y, False), (x,), (1.0,)))(1.0)
+    loop, loop_d = jax.jit(lambda x: jax.jvp(lambda y: run(y, True), (x,), (1.0,)))(1.0)
+    for a, b in zip(jax.tree.leaves((plain, plain_d)), jax.tree.leaves((loop, loop_d))):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-13 * float(np.abs(a).max()))
+    assert float(np.abs(plain_d.omega).max()) > 1e-3  # the derivative compared is not zero
+    with pytest.raises(ValueError, match="rk3.*explicit_rk"):
+        qj.integrators.explicit_rk_scan(qj.integrators.RK3, lambda c: (), lambda x, y: y, states, 0.01)
+    rk3 = model.replace(integrator="rk3")
+    s0, u = jax.tree.map(lambda x: x[0], states), commands[0]
+    a, b = (qj.rollout(rk3, jax.tree.map(lambda x: x[0], params), s0, u, 0.005, loop_stages=f) for f in (False, True))
+    np.testing.assert_array_equal(b.omega, a.omega)
+
+
 def test_closed_loop_gradient_is_finite_from_rest_at_the_setpoint():
     """Started exactly at its set-point (zero position and velocity errors), the cascaded PID's loop still has
     finite reverse-mode gradients (its norms are floored inside the square root), equal to central differences."""

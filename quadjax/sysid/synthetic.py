@@ -351,7 +351,15 @@ def _fly(
         u, cs = ctrl.update(cs, s, control.Setpoint(pos=p, vel=v, yaw=y), cparams, dt)
         u = jnp.clip(u + e, params.u_min, params.u_max)
         s_next = rollout(
-            model, params, s, u * k, dt / substeps, num_steps=substeps, trajectory=False, ext_torque=torque_bias
+            model,
+            params,
+            s,
+            u * k,
+            dt / substeps,
+            num_steps=substeps,
+            trajectory=False,
+            ext_torque=torque_bias,
+            loop_stages=True,
         )
         return (s_next, cs), (s, u)
 

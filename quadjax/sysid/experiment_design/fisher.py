@@ -72,7 +72,7 @@ def fly(model: Model, params: Params, ref: Reference, dt: float) -> tuple[State,
         p, v, y = xs
         u, cs = ctrl.update(cs, s, control.Setpoint(pos=p, vel=v, yaw=y), params, dt)
         u = jnp.clip(u, params.u_min, params.u_max)
-        s_next = rollout(model, params, s, u, dt, num_steps=1, trajectory=False)
+        s_next = rollout(model, params, s, u, dt, num_steps=1, trajectory=False, loop_stages=True)
         return (s_next, cs), (s, u)
 
     _, (states, commands) = jax.lax.scan(one, (s0, ctrl.init(params)), (ref.pos, ref.vel, ref.yaw))
@@ -155,7 +155,7 @@ def _gram(
 
         def one(s0, u):
             s0 = s0.replace(rotor=s0.rotor * root)
-            traj = rollout(model, p, s0, u * root[None, :], dt, ext_torque=bias)
+            traj = rollout(model, p, s0, u * root[None, :], dt, ext_torque=bias, loop_stages=True)
             out = {"gyro": traj.omega, "accel": specific_force(model, p, traj)}
             return jnp.concatenate([out[s].reshape(-1) / sd for s, sd in sig])
 

@@ -95,7 +95,7 @@ def simulate_windows(
         else:
             rotor = cmds[preroll_steps]
         state = State(pos=s0["pos"], vel=s0["vel"], quat=s0["quat"], omega=s0["omega"], rotor=rotor)
-        traj = rollout(model, params, state, cmds[preroll_steps:], dt, ext_torque=torque_bias)
+        traj = rollout(model, params, state, cmds[preroll_steps:], dt, ext_torque=torque_bias, loop_stages=True)
         acc = specific_force(model, params, traj)
         acc_world = rot.quat_rotate(traj.quat, acc) - params.gravity * jnp.array([0.0, 0.0, 1.0], acc.dtype)[None, :]
         if acc_bias is not None:
