@@ -139,7 +139,15 @@ def test_covariance_names_a_near_collinear_group_and_an_unseen_combination():
     x[:, 1] = x[:, 0]  # now the data see only a + b
     unc = LS.covariance(e, x, 20, (10,), ["a", "b", "c"], notes)
     assert len(notes) == 1 and "do not see a combination of a, b" in notes[0], notes
+    assert "singular to rounding" in notes[0], notes  # its value is rounding noise, not printed
     assert np.isfinite(unc.std).all()  # pseudo-inverse, no LinAlgError
+    x[:, 1] = x[:, 0] + 1e-6 * rng.standard_normal(n)  # nearly singular, above rounding: the ratio is given
+    notes.clear()
+    LS.covariance(e, x, 20, (10,), ["a", "b", "c"], notes)
+    eig = np.linalg.eigvalsh(x.T @ x)
+    assert len(notes) == 1 and f"nearly singular (its smallest eigenvalue {eig[0] / eig[-1]:.2g} times" in notes[0], (
+        notes
+    )
 
 
 def test_pseudo_inverse_of_a_non_finite_information_matrix():

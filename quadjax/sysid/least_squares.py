@@ -306,8 +306,14 @@ def covariance(
     if eig[0] <= 1e-10 * max(eig[-1], 1e-300):
         vec = vecs[:, 0]
         involved = [names[i] for i in np.argsort(-np.abs(vec)) if abs(vec[i]) > 0.3]
+        rounding = 100 * np.finfo(jtj.dtype).eps * max(eig[-1], 1e-300)  # eigh's error on a symmetric matrix
+        how = (
+            "singular to rounding (its smallest eigenvalue within 100 eps of the largest"
+            if abs(eig[0]) <= rounding
+            else f"nearly singular (its smallest eigenvalue {eig[0] / eig[-1]:.2g} times the largest"
+        )
         notes.append(
-            f"the information matrix is (nearly) singular (eigenvalues {eig[0]:.3g} ... {eig[-1]:.3g}): "
+            f"the information matrix is {how}, {eig[-1]:.3g}): "
             f"the data do not see a combination of {', '.join(involved)}"
         )
     # Window-clustered sandwich: g_w = J_wᵀ r_w summed over each window's residuals in every signal block.
