@@ -162,7 +162,7 @@ def rollout(
         faster, with the same arithmetic to rounding, but runs slower (a
         forward RK4 rollout on 2 CPU cores: 2.1 times at one vehicle, 2.9 at
         64, 1.3 at 1024). For programs compiled often and run little, such as
-        system identification's Jacobians (their compilation 25-50 % shorter,
+        system identification's Jacobians (their compilation 20-50 % shorter,
         ``benchmarks/identify.py``).
 
     The loop carries the state as scalar components (one contiguous array per
