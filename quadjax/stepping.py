@@ -66,9 +66,12 @@ def step_components(
         state = state.replace(quat=C.normalize(state.quat))
     profile = dynamics.motor_profile_components(model, p, state.rotor, command)
 
+    def field_at(rotors: tuple, y: Any) -> Any:
+        """The vector field with the rotors' speeds and rates ``rotors`` (``profile``'s at some point of the step)."""
+        return dynamics.vector_field_components(model, p, y, *rotors, ext_force, ext_torque)
+
     def field(c: float, y: Any) -> Any:
-        rotor, rotor_rate = profile(c, dt)
-        return dynamics.vector_field_components(model, p, y, rotor, rotor_rate, ext_force, ext_torque)
+        return field_at(profile(c, dt), y)
 
     def rates(c: float, y: Any) -> dict:
         rotor, rotor_rate = profile(c, dt)
@@ -77,13 +80,7 @@ def step_components(
     integrator = get_integrator(model.integrator)
     y = state.replace(rotor=None)
     if loop_stages and isinstance(integrator, Tableau) and integrator.num_stages > 1 and integrator.chained:
-        y = explicit_rk_scan(
-            integrator,
-            lambda c: profile(c, dt),
-            lambda rotor, y: dynamics.vector_field_components(model, p, y, *rotor, ext_force, ext_torque),
-            y,
-            dt,
-        )
+        y = explicit_rk_scan(integrator, lambda c: profile(c, dt), field_at, y, dt)
     else:
         system = VectorField(field, rates, lambda y: dynamics.kinematics_components(model, y))
         y = integrator.step(system, y, dt)
