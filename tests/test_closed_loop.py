@@ -1,11 +1,12 @@
 """quadjax.sysid.closed_loop: the attitude controller in the loop, against a closed loop integrated by scipy."""
 
+import bisect
 import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
+from scipy.integrate import DOP853, solve_ivp
 
 import quadjax as qj
 from quadjax.control.pid import mixer_matrix
@@ -23,14 +24,22 @@ PID = cl.CRAZYFLIE_PID
 
 
 def _flight(
-    seed: int, seconds: float = 60.0, disturbance: float = 0.0, tones: int = 5, loop: cl.AttitudePID = PID
+    seed: int,
+    seconds: float = 60.0,
+    disturbance: float = 0.0,
+    tones: int = 5,
+    loop: cl.AttitudePID = PID,
+    delay: float = cl.ACTUATION_DELAY,
 ) -> FlightLog:
     """Roll and pitch under the firmware's cascade, written out here as a continuous system and integrated
     by scipy: attitude error (deg) -> rate set-point ``kp e + ki ∫e`` (deg/s) -> torque ``SCALE · kp_r · (rate
-    set-point − ω)`` -> ``I ω̇ = torque + d(t)``. The set-point is a sum of sines (0.2-2 Hz, a few degrees);
-    ``d`` a torque the controller answers and the log does not show (``tones`` sines of 0.3-3 Hz, ``disturbance``
-    N m RMS; with many tones, a stationary random torque). Logged at 100 Hz: the gyro, the on-board attitude, the set-point and the motor commands that give
-    the controller's torque through the preset's thrust law."""
+    set-point − ω)`` -> ``I ω̇ = torque(t − delay) + d(t)``: the body feels the controller's torque ``delay``
+    seconds late (the motors' response; a delay differential equation, integrated by the method of steps, each
+    step no longer than the delay so that the state it needs lies in the steps already taken; at rest before
+    the start). The set-point is a sum of sines (0.2-2 Hz, a few degrees); ``d`` a torque the controller answers
+    and the log does not show (``tones`` sines of 0.3-3 Hz, ``disturbance`` N m RMS; with many tones, a
+    stationary random torque). Logged at 100 Hz: the gyro, the on-board attitude, the set-point and the motor
+    commands that give the controller's (undelayed) torque through the preset's thrust law."""
     rng = np.random.default_rng(seed)
     f_sp, a_sp, p_sp = rng.uniform(0.2, 2.0, (2, 6)), rng.uniform(1.0, 3.0, (2, 6)), rng.uniform(0, 6.3, (2, 6))
     f_d, p_d = rng.uniform(0.3, 3.0, (2, tones)), rng.uniform(0, 6.3, (2, tones))
@@ -47,13 +56,32 @@ def _flight(
         rate_sp = loop.attitude_kp * e + loop.attitude_ki * i_att
         return SCALE * loop.rate_kp * (rate_sp - np.degrees(w)), e
 
-    def rhs(t, x):
-        tau, e = torque(t, x)
-        return np.concatenate([(tau + dist(t)) / INERTIA, x[0:2], e])
-
     t = DT * np.arange(int(seconds / DT))
-    sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(6), method="DOP853", t_eval=t, rtol=1e-10, atol=1e-13)
-    x = sol.y.T
+    if delay == 0:
+
+        def rhs(t, x):
+            tau, e = torque(t, x)
+            return np.concatenate([(tau + dist(t)) / INERTIA, x[0:2], e])
+
+        sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(6), method="DOP853", t_eval=t, rtol=1e-10, atol=1e-13)
+        x = sol.y.T
+    else:
+        starts, pieces = [], []  # the steps taken: their start times and dense outputs
+
+        def state(s):
+            return np.zeros(6) if s <= 0 else pieces[bisect.bisect_right(starts, s) - 1](s)
+
+        def rhs(t, x):
+            tau = torque(t - delay, state(t - delay))[0]
+            return np.concatenate([(tau + dist(t)) / INERTIA, x[0:2], torque(t, x)[1]])
+
+        solver = DOP853(rhs, 0.0, np.zeros(6), t[-1], max_step=delay, rtol=1e-10, atol=1e-13)
+        while solver.status == "running":
+            solver.step()
+            starts.append(solver.t_old)
+            pieces.append(solver.dense_output())
+        assert solver.status == "finished"
+        x = np.array([state(tk) for tk in t])
     tau = np.array([torque(tk, xk)[0] for tk, xk in zip(t, x)])
     model = Model(motor_lag=False)
     weight = np.full(len(t), float(PARAMS.mass * PARAMS.gravity))
@@ -99,13 +127,17 @@ def test_controller_fit_recovers_the_rate_loop(flights):
 def test_prediction_matches_scipy_on_another_flight(flights):
     """Fitted on one flight, with the true inertia, the closed loop predicts a second flight's roll and pitch
     rates 0.2 s ahead within 1 % of persistence's error (the controller updated at 2 kHz against scipy's
-    continuous one), within 2 % at the firmware's 500 Hz; a wrong inertia (5x) predicts worse; holding the
-    set-point, worse than following it."""
+    continuous one; measured 0.4 %), within 2 % at the firmware's 500 Hz (1.6 %); without the body's 10 ms delay
+    behind the controller, at least twice as far off (1.5 % and 1.2 % at 2 kHz); a wrong inertia (5x) predicts
+    worse; holding the set-point, worse than following it."""
     ctrl = cl.fit_controller(flights["a"], PARAMS)
+    assert ctrl["delay"] == cl.ACTUATION_DELAY == 0.01
     params = PARAMS.replace(inertia=jnp.array([INERTIA, INERTIA, float(PARAMS.inertia[2])]))
     fine = cl.closed_loop_prediction(flights["b"], params, ctrl, rate=2000.0)
+    undelayed = cl.closed_loop_prediction(flights["b"], params, {**ctrl, "delay": 0.0}, rate=2000.0)
     for ax in range(2):
         assert fine["per_axis"]["closed_loop"][ax] < 0.01 * fine["per_axis"]["persistence"][ax], ax
+        assert undelayed["per_axis"]["closed_loop"][ax] > 2 * fine["per_axis"]["closed_loop"][ax], ax
     r = cl.closed_loop_prediction(flights["b"], params, ctrl)
     roll, pitch, yaw = r["per_axis"]["closed_loop"]
     for ax, got in enumerate((roll, pitch)):
@@ -120,11 +152,12 @@ def test_prediction_matches_scipy_on_another_flight(flights):
 
 def test_inertia_from_the_closed_loop(flights):
     """The inertia whose closed loop predicts the flight best is the simulated one: within 2 % with nothing
-    the log does not show and the controller updated at 2 kHz (the simulated one runs in continuous time),
-    within 10 % with a disturbance torque of 2e-5 N m RMS (the controller answers it, which biases a
-    regression of the commands; the set-point does not see it), and its range brackets it (the l2 loss's; the
-    default l1 loss's to within 1 %: measured 6 % high, its range from 0.3 % above). At the firmware's 500 Hz the
-    sampling's half-update delay reads it 3-10 % high (measured 7 %)."""
+    the log does not show and the controller updated at 2 kHz (the simulated one runs in continuous time; both
+    with the body 10 ms behind the controller, :data:`ACTUATION_DELAY`), within 10 % with a disturbance torque of
+    2e-5 N m RMS (the controller answers it, which biases a regression of the commands; the set-point does not see
+    it), and its range brackets it (the l2 loss's; the default l1 loss's to within 1 %: measured 8 % and 7 % high,
+    its ranges from 1.1 % below and 0.9 % above). At the firmware's 500 Hz the sampling's half-update delay reads
+    it 3-10 % high (measured 6 %)."""
     search = dict(bounds=(2e-6, 2e-4), points=17)  # the default spacing (a factor 1.33), over the part that matters
     clean = cl.closed_loop_inertia(flights["a"], PARAMS, rate=2000.0, **search)
     disturbed = cl.closed_loop_inertia(flights["a_disturbed"], PARAMS, rate=2000.0, **search)
@@ -152,8 +185,12 @@ def test_bootstrap_interval_matches_the_spread_over_independent_flights():
     2.4 % against 3.4 %). A flight too short for 5 blocks of 2 s gets no interval, and says why."""
     values, stds = [], []
     for seed in range(10, 16):
-        r = cl.closed_loop_inertia(
-            _flight(seed, seconds=30.0, disturbance=2e-5, tones=60), PARAMS, bounds=(2e-6, 2e-4), points=17
+        r = cl.closed_loop_inertia(  # (undelayed flights, a third of the delayed ones' integration time)
+            _flight(seed, seconds=30.0, disturbance=2e-5, tones=60, delay=0.0),
+            PARAMS,
+            bounds=(2e-6, 2e-4),
+            points=17,
+            delay=0.0,
         )
         assert r["bootstrap"] == {"block_s": cl.BOOTSTRAP_BLOCK, "resamples": 400, "blocks": 15}
         for name in ("Ixx", "Iyy"):
@@ -166,7 +203,7 @@ def test_bootstrap_interval_matches_the_spread_over_independent_flights():
     bootstrap = float(np.sqrt(np.mean(np.square(stds))))
     assert 0.5 < bootstrap / between < 2.0, (bootstrap, between)
     short = cl.closed_loop_inertia(
-        _flight(10, seconds=8.0, disturbance=2e-5, tones=60), PARAMS, bounds=(2e-6, 2e-4), points=17
+        _flight(10, seconds=8.0, disturbance=2e-5, tones=60, delay=0.0), PARAMS, bounds=(2e-6, 2e-4), points=17
     )
     assert short["bootstrap"]["blocks"] == 4 and short["Ixx"]["interval"] is None
     assert "no bootstrap interval: 4 block(s)" in short["Ixx"]["why"]
@@ -190,7 +227,13 @@ def test_bad_input_is_refused_by_name(flights):
         dataclasses.replace(cl.CRAZYFLIE_PID, rate_kp=-1)
     with pytest.raises(ValueError, match="bounds"):
         cl.closed_loop_inertia(log, PARAMS, bounds=(1e-5, 1e-6))
+    with pytest.raises(ValueError, match="delay = -0.01 s: expected the actuation delay, >= 0"):
+        cl.fit_controller(log, PARAMS, delay=-0.01)
     ctrl = cl.fit_controller(log, PARAMS)
+    with pytest.raises(ValueError, match="delay = 0.003 s is not a whole number of the controller's 0.002-s updates"):
+        cl.closed_loop_prediction(log, PARAMS, {**ctrl, "delay": 0.003})
+    with pytest.raises(ValueError, match="delay = nan s"):
+        cl.closed_loop_prediction(log, PARAMS, {**ctrl, "delay": float("nan")})
     with pytest.raises(ValueError, match="inertia = .*expected \\(Ixx, Iyy\\) > 0"):
         cl.closed_loop_prediction(log, PARAMS, ctrl, inertia=(2e-5, -1.0))
     with pytest.raises(ValueError, match="lacks \\['pid'"):
@@ -204,10 +247,10 @@ def test_bad_input_is_refused_by_name(flights):
 
 def test_nanobench_closed_loop_predicts_held_out_flights(nanobench):
     """Fitted on the three figure-8s, the inertia is 2.3-3.4e-5 kg m^2 (the preset's quadratic law carrying
-    the weight at the flights' hover command, arm 0.046 m; measured 3.0, 3.0e-5) and the closed loop predicts
+    the weight at the flights' hover command, arm 0.046 m; measured 2.97, 2.99e-5) and the closed loop predicts
     the six other flights with a set-point (the trefoil's was not recorded) 0.2 s ahead 40 % better than
-    persistence at least (measured 0.269 against 0.504 rad/s) and better than zero rates; with the set-point
-    held at each window's start, nothing after it used, 15 % better (measured 0.393)."""
+    persistence at least (measured 0.268 against 0.504 rad/s) and better than zero rates; with the set-point
+    held at each window's start, nothing after it used, 15 % better (measured 0.394)."""
     from quadjax.cli.identify import hover_command_of
     from quadjax.params import preset, pwm_params
 
@@ -230,9 +273,10 @@ def test_nanobench_closed_loop_predicts_held_out_flights(nanobench):
 
 def test_nanobench_figure8s_each_alone_give_one_inertia(nanobench):
     """Each figure-8 alone (the default command's linear law at its own hover command, arm 0.046 m): Ixx and Iyy
-    in 1.0-3.0e-5 kg m^2, each within 15 % of the three's mean and at most 1.3 times apart (measured 13 %, 1.25
-    and 1.20 with the default l1 loss). The l2 loss spreads them further (1.46 and 1.30: 7 of the fast figure-8's
-    412 windows, a motor at full command in each, carry its value), which the l1 loss does not."""
+    in 1.0-3.0e-5 kg m^2, each within 12 % of the three's mean and within 20 % of one another (at most 1.2 times
+    apart; measured 11 % and 10 %, 1.19 and 1.17 with the default l1 loss and the 10 ms actuation delay; 1.25 and
+    1.20 without the delay). The l2 loss spreads them further (1.40 and 1.27: 7 of the fast figure-8's 412
+    windows, a motor at full command in each, carry its value), which the l1 loss does not."""
     from quadjax.cli.identify import hover_command_of
     from quadjax.params import linear_thrust, preset, pwm_params
 
@@ -246,9 +290,9 @@ def test_nanobench_figure8s_each_alone_give_one_inertia(nanobench):
             values[loss].append([r["Ixx"]["value"], r["Iyy"]["value"]])
     l1, l2 = np.array(values["l1"]), np.array(values["l2"])
     assert np.all((1.0e-5 < l1) & (l1 < 3.0e-5)), l1
-    assert np.all(np.abs(l1 / l1.mean(axis=0) - 1) < 0.15), l1
+    assert np.all(np.abs(l1 / l1.mean(axis=0) - 1) < 0.12), l1
     spread = l1.max(axis=0) / l1.min(axis=0)
-    assert np.all(spread < 1.3), spread
+    assert np.all(spread < 1.2), spread
     assert np.all(spread < l2.max(axis=0) / l2.min(axis=0)), (l1, l2)
 
 
@@ -348,7 +392,7 @@ def test_mellinger_loop_in_closed_loop_against_scipy():
     """The Mellinger controller's roll and pitch law (``2 k_R e − k_ω ω``, its derivative term off) written as the
     cascade ``attitude_loop`` gives, closed around a rigid body and integrated by scipy: the controller fit gives
     its torque per unit back within 1 % and the closed loop at 2 kHz the inertia within 3 %; at the firmware's 500
-    Hz, whose half-update delay a larger inertia mimics, up to 15 % high (measured 10 %: this loop is stiffer than
+    Hz, whose half-update delay a larger inertia mimics, up to 15 % high (measured 9 %: this loop is stiffer than
     the PID's, 7 against 6 1/s on attitude and 349 against 250 per deg/s on the rate). ``for_firmware`` carries a controller between the firmware's loops and
     back: the same gains per unit, the PID's constant its balance torque, none for the Mellinger."""
     loop = cl.mellinger.attitude_loop(cl.MellingerGains(kd_omega_rp=0.0))
@@ -376,7 +420,7 @@ def test_nanobench_trefoil_flown_by_the_mellinger_controller(nanobench):
     3.0e-8 against 2.7e-8), and says "pid" for a PID flight; its take-off, where the high-level commander's
     feed-forward parts the law's thrust from the commands', is excluded. With the figure-8's controller and
     inertia the closed loop then predicts it 0.2 s ahead 40 % better than persistence at least and better than
-    zero rates (measured 0.157-0.162 against 0.361 and 0.310)."""
+    zero rates (measured 0.156 against 0.361 and 0.310)."""
     from quadjax.cli.identify import hover_command_of
     from quadjax.params import linear_thrust, preset, pwm_params
 
@@ -403,12 +447,12 @@ def test_nanobench_trefoil_flown_by_the_mellinger_controller(nanobench):
     assert 2.0 < take_off[0] < 2.6 and 3.3 < take_off[1] < 4.0, take_off
     assert cl.which_firmware([trefoil], params) == "mellinger" and cl.which_firmware([medium], params) == "pid"
     # Fitted on the trefoil alone, in its own controller's loop, the inertia agrees with the figure-8s' (measured
-    # 1.60, 1.66e-5 against 1.14-1.54e-5).
+    # 1.66, 1.79e-5 against 1.33-1.64e-5).
     alone = cl.closed_loop_inertia(trefoil, params, firmware="mellinger")
     assert alone["controller"]["firmware"] == "mellinger"
     for name in ("Ixx", "Iyy"):
         assert 1.2e-5 < alone[name]["value"] < 2.0e-5 and alone[name]["verdict"] == "identified", alone[name]
-    # ... and, carried over to the PID's loop, predicts the figure-8 (measured 0.22 against persistence's 0.44).
+    # ... and, carried over to the PID's loop, predicts the figure-8 (measured 0.225 against persistence's 0.437).
     inertia = [alone["Ixx"]["value"], alone["Iyy"]["value"]]
     back = cl.closed_loop_prediction(medium, params, alone["controller"], inertia=inertia)
     assert back["rmse"]["closed_loop"] < 0.6 * back["rmse"]["persistence"], back["rmse"]

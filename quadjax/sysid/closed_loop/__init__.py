@@ -72,6 +72,7 @@ from quadjax.sysid.closed_loop.controller import (
     which_firmware,
 )
 from quadjax.sysid.closed_loop.flights import (
+    ACTUATION_DELAY,
     CLOSED_LOOP_SIGNALS,
     FIRMWARE,
     TRIM_WINDOW,
@@ -90,6 +91,7 @@ from quadjax.sysid.closed_loop.position import CRAZYFLIE_POSITION_PID, PositionP
 from quadjax.sysid.closed_loop.prediction import PREDICTIONS, closed_loop_prediction
 
 __all__ = [
+    "ACTUATION_DELAY",
     "AttitudePID",
     "BOOTSTRAP_BLOCK",
     "CLOSED_LOOP_SIGNALS",

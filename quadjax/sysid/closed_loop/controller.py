@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional, Sequence
 
 import numpy as np
@@ -10,6 +11,7 @@ import numpy as np
 from quadjax.model import Model
 from quadjax.params import Params
 from quadjax.sysid.closed_loop.flights import (
+    ACTUATION_DELAY,
     as_list,
     check_firmware,
     flying_stretches,
@@ -62,6 +64,7 @@ def fit_controller(
     dt: Optional[float] = None,
     min_command: Optional[float] = None,
     settle: float = 0.5,
+    delay: float = ACTUATION_DELAY,
 ) -> dict:
     """The roll and pitch torque of the logged commands as the rate loop's ``terms`` and a constant.
 
@@ -70,10 +73,12 @@ def fit_controller(
     first log's median sample interval).
 
     Returns the controller :func:`closed_loop_prediction` simulates: ``{"roll": {...}, "pitch": {...},
-    "trim": [roll, pitch] (N m), "terms", "pid" (the gains, as a dict), "dt", "settle", "samples"}``, per
+    "trim": [roll, pitch] (N m), "terms", "pid" (the gains, as a dict), "dt", "settle", "delay", "samples"}``, per
     axis ``"gain"`` (N m per firmware unit of the proportional, integral and derivative terms, 0 for a term
     not fitted), ``"constant"`` (N m) and ``"r2"`` (the torque's variance explained). ``"trim"`` is the mean
-    torque, the plant's balance. Plain numbers: it goes into an identification JSON as it is.
+    torque, the plant's balance; ``"delay"`` the seconds between the controller's torque and the body's in the
+    loop (:data:`~quadjax.sysid.closed_loop.flights.ACTUATION_DELAY`; a controller without it has none). Plain
+    numbers: it goes into an identification JSON as it is.
 
     Raises:
       LogError: a log with no gyro, attitude set-point or on-board attitude (named, with what to log).
@@ -86,14 +91,30 @@ def fit_controller(
     step = grid_step(logs, dt)
     thr = flying_threshold(params, model, min_command)
     return fit_on_stretches(
-        logs, [flying_stretches(log, model, params, step, thr, gains) for log in logs], gains, terms, step, thr, settle
+        logs,
+        [flying_stretches(log, model, params, step, thr, gains) for log in logs],
+        gains,
+        terms,
+        step,
+        thr,
+        settle,
+        delay,
     )
 
 
 def fit_on_stretches(
-    logs: list, stretches: list, gains: AttitudePID, terms: tuple, step: float, thr: float, settle: float
+    logs: list,
+    stretches: list,
+    gains: AttitudePID,
+    terms: tuple,
+    step: float,
+    thr: float,
+    settle: float,
+    delay: float = ACTUATION_DELAY,
 ) -> dict:
     """:func:`fit_controller` on the logs' flying stretches (a list per log)."""
+    if not (isinstance(delay, (int, float)) and math.isfinite(delay) and delay >= 0):
+        raise ValueError(f"fit_controller: delay = {delay!r} s: expected the actuation delay, >= 0")
     parts = [p for per_log in stretches for p in per_log]
     keep = int(round(settle / step))
     rows = [p for p in parts if len(p["tau"]) > keep + 1]
@@ -130,6 +151,7 @@ def fit_on_stretches(
         pid=dataclasses.asdict(gains),
         dt=step,
         settle=float(settle),
+        delay=float(delay),
         samples=int(sum(len(p["tau"]) - keep for p in rows)),
     )
     return out

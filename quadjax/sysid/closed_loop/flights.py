@@ -11,12 +11,13 @@ import numpy as np
 from quadjax.model import Model
 from quadjax.params import Params, hover_command
 from quadjax.sysid.closed_loop.mellinger import attitude_setpoint_from_mellinger
-from quadjax.sysid.closed_loop.pid import AXES, AttitudePID, clipped_integral
+from quadjax.sysid.closed_loop.pid import AXES, AttitudePID, clipped_integral, rate_terms
 from quadjax.sysid.closed_loop.position import attitude_setpoint_from_position, can_rebuild_setpoint
 from quadjax.sysid.equation_error import rotor_torque, runs_of, segments
 from quadjax.sysid.logs import FlightLog, LogError, ranges_of
 
 __all__ = [
+    "ACTUATION_DELAY",
     "CLOSED_LOOP_SIGNALS",
     "FIRMWARE",
     "TRIM_WINDOW",
@@ -44,6 +45,14 @@ FIRMWARE = ("pid", "mellinger")
 #: Seconds of a flight's own commands before each window whose mean torque is the plant's balance where the
 #: controller has no integral to hold it (the Mellinger controller's).
 TRIM_WINDOW = 0.5
+#: Seconds between the controller's torque and the body's (the motors' response): the plant feels the torque the
+#: controller computed this long before. Measured on NanoBench's nine PID flights (``docs/nanobench.md``): the
+#: body's angular acceleration over 20 ms follows the fitted controller's torque one 10-ms sample earlier better
+#: than the torque at the start on 17 of the 18 roll and pitch axes (13 best at 10 ms, 4 at 20 ms), and with it in
+#: the loop the nine flights' closed-loop inertia scatters ±11 % (Ixx) and ±9 % (Iyy) instead of ±14 % and ±13 %,
+#: while the held-out flights are predicted as well. Before each window's start the plant's torque is the fitted
+#: controller's on the logged states, linear between the log's samples.
+ACTUATION_DELAY = 0.01
 
 
 def carries_closed_loop(log: FlightLog) -> bool:
@@ -165,8 +174,33 @@ def setup_windows(logs, params, controller, horizon, stride, model, min_command,
     keep = int(round(float(controller["settle"]) / step))
     if stretches is None:
         stretches = [flying_stretches(log, model, params, step, thr, gains) for log in logs]
-    win = windows_of(logs, stretches, thr, step, H, keep, stride or max(1, H // 4), who)
+    delay = check_delay(controller.get("delay", 0.0), step, substeps, who)
+    torques = [[controller_torque(p, controller, gains) for p in per_log] for per_log in stretches]
+    depth = int(math.ceil(delay / step - 1e-9))
+    win = windows_of(logs, stretches, thr, step, H, keep, stride or max(1, H // 4), who, torques, depth)
     return win, gains, step, H, substeps
+
+
+def check_delay(delay, step: float, substeps: int, who: str) -> float:
+    """``delay`` (s), a whole number of the controller's updates (``step / substeps``) to 1 % of one, or a clear
+    error."""
+    h = step / substeps
+    if not (isinstance(delay, (int, float)) and math.isfinite(delay) and delay >= 0):
+        raise ValueError(f"{who}: delay = {delay!r} s: expected the actuation delay, >= 0")
+    if abs(delay / h - round(delay / h)) > 0.01:  # (a log's median sample interval is not exactly 10 ms)
+        raise ValueError(
+            f"{who}: delay = {delay!r} s is not a whole number of the controller's {h:g}-s updates (rate {1 / h:g} Hz)"
+        )
+    return float(delay)
+
+
+def controller_torque(part: dict, controller: dict, gains: AttitudePID) -> np.ndarray:
+    """The fitted controller's roll and pitch torque (N m, (n, 2)) on a stretch's logged states."""
+    return np.stack(
+        [rate_terms(part, ax, gains) @ np.asarray(controller[a]["gain"]) + controller[a]["constant"] for ax, a in
+         enumerate(AXES)],
+        axis=-1,
+    )  # fmt: skip
 
 
 def loop_model(model: Optional[Model]) -> Model:
@@ -222,15 +256,19 @@ def flying_stretches(log: FlightLog, model: Model, params: Params, step: float, 
     return out
 
 
-def windows_of(logs, stretches, thr, step, H, keep, stride, who) -> dict:
+def windows_of(logs, stretches, thr, step, H, keep, stride, who, torques=None, depth=0) -> dict:
     """Every window of the logs' flying stretches (a list per log): the state at its start, the set-point from its
-    start to its end, the rates over it, and the commands' mean torque over the :data:`TRIM_WINDOW` before it."""
-    names = ("w", "att", "i_att", "i_rate", "e_rate", "sp", "target", "t0", "log", "recent_torque")
+    start to its end, the rates over it, and the commands' mean torque over the :data:`TRIM_WINDOW` before it;
+    with ``torques`` (the controller's torque on each stretch, as ``stretches``), ``"history"``: the torque at the
+    start and the ``depth`` samples before it, newest first (the stretch's first sample before its start)."""
+    names = ("w", "att", "i_att", "i_rate", "e_rate", "sp", "target", "t0", "log", "recent_torque", "history")
     win: dict = {k: [] for k in names}
     recent = max(1, int(round(TRIM_WINDOW / step)))
     for li, per_log in enumerate(stretches):
-        for p in per_log:
+        for si, p in enumerate(per_log):
             for t in range(keep, len(p["w"]) - H, stride):
+                if torques is not None:
+                    win["history"].append(torques[li][si][np.maximum(t - np.arange(depth + 1), 0)])
                 win["recent_torque"].append(p["tau"][max(0, t + 1 - recent) : t + 1].mean(axis=0))
                 win["t0"].append(p["time"][t])
                 win["log"].append(li)
@@ -254,7 +292,9 @@ def simulate(win, fit, gains: AttitudePID, inertia, step, H, substeps, hold) -> 
 
     ``inertia`` (2,) (Ixx, Iyy), or (B, 2) for B loops at once, (B, n, H, 2): each loop is the same arithmetic
     on its own rows, so every one equals its own call (a search over the inertia pays numpy's per-operation cost
-    once per step rather than once per value).
+    once per step rather than once per value). The body feels the controller's torque of ``fit["delay"]``
+    seconds before (:data:`ACTUATION_DELAY`); before the window's start, ``win["history"]``'s, linear between the
+    log's samples.
     """
     inertia = np.asarray(inertia, float)
     lead = inertia.shape[:-1]
@@ -272,6 +312,8 @@ def simulate(win, fit, gains: AttitudePID, inertia, step, H, substeps, hold) -> 
         for k in ("w", "att", "i_att", "i_rate", "e_rate")
     )
     sp_all = win["sp"]
+    late = int(round(float(fit.get("delay", 0.0)) / h))  # controller updates between its torque and the body's
+    sent = []  # the controller's torque at each update, oldest first
     out = np.empty(lead + (len(win["w"]), H, 2))
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(H):
@@ -293,6 +335,16 @@ def simulate(win, fit, gains: AttitudePID, inertia, step, H, substeps, hold) -> 
                     + gain[:, 2] * gains.rate_kd * d_rate
                     + const
                 )
+                if late:
+                    sent.append(tau)
+                    i = k * substeps + j - late  # the update whose torque the body feels now
+                    if i < 0:  # before the start: the logged states' torque, linear between the log's samples
+                        back, frac = divmod(-i, substeps)
+                        tau = win["history"][:, back]
+                        if frac:
+                            tau = tau + frac / substeps * (win["history"][:, back + 1] - tau)
+                    else:
+                        tau = sent[i]
                 acc = (tau - trim) / inertia  # held over the step, as the firmware's output is
                 att = att + w * h + 0.5 * acc * h * h
                 w = w + acc * h

@@ -12,6 +12,7 @@ from quadjax.model import Model
 from quadjax.params import Params
 from quadjax.sysid.closed_loop.controller import fit_on_stretches, for_firmware
 from quadjax.sysid.closed_loop.flights import (
+    ACTUATION_DELAY,
     as_list,
     check_firmware,
     flying_stretches,
@@ -79,6 +80,7 @@ def closed_loop_inertia(
     settle: float = 0.5,
     loss: str = "l1",
     firmware: str = "pid",
+    delay: float = ACTUATION_DELAY,
 ) -> dict:
     """The roll and pitch inertia whose closed loop predicts the logs' own body rates best.
 
@@ -93,7 +95,9 @@ def closed_loop_inertia(
     controller that flew the logs (:func:`~quadjax.sysid.closed_loop.controller.which_firmware` tells): with
     ``"mellinger"`` its set-point is rebuilt (:mod:`~quadjax.sysid.closed_loop.mellinger`) and its loop fitted
     and closed, the controller carrying ``"firmware"``. ``gains`` default to the firmware's own
-    (:data:`CRAZYFLIE_PID`, or :func:`~quadjax.sysid.closed_loop.mellinger.attitude_loop`).
+    (:data:`CRAZYFLIE_PID`, or :func:`~quadjax.sysid.closed_loop.mellinger.attitude_loop`). The body feels the
+    controller's torque ``delay`` seconds late (:data:`~quadjax.sysid.closed_loop.flights.ACTUATION_DELAY`, the
+    motors' response; a whole number of the controller's updates), which the controller carries.
 
     How well the logs determine it: a block bootstrap (:data:`BOOTSTRAP_BLOCK` s of each flight resampled,
     :data:`BOOTSTRAP_RESAMPLES` times, a fixed seed), whose spread matches that of the inertia identified from
@@ -135,7 +139,7 @@ def closed_loop_inertia(
     stretches = [
         flying_stretches(log, model, params, step, thr, gains) for log in logs
     ]  # once, for the fit and the windows
-    fit = fit_on_stretches(logs, stretches, gains, terms, step, thr, settle)
+    fit = fit_on_stretches(logs, stretches, gains, terms, step, thr, settle, delay)
     if firmware == "mellinger":  # no constant: the flight's own balance is the plant's (flights.simulate)
         fit = {**for_firmware(fit, "mellinger"), "pid": fit["pid"]}
     win, gains, step, H, substeps = setup_windows(
