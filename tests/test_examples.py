@@ -97,16 +97,16 @@ def test_closed_loop_inertia_example(nanobench):
 
 def test_controller_in_the_loop_example(nanobench, tmp_path):
     """NanoBench, each figure-8 alone and the three together, the linear law: the inertia 1.0-2.0e-5 kg m^2
-    (measured 1.14-1.53e-5), and the seven held-out flights (the trefoil in the Mellinger controller's loop, which
-    its commands follow) predicted 0.2 s ahead 40 % better than persistence at least (measured 0.254-0.255
-    against 0.484 rad/s), better than zero rates (0.464), and 15 % better with the set-point held (0.375-0.377)."""
+    (measured 1.33-1.64e-5), and the seven held-out flights (the trefoil in the Mellinger controller's loop, which
+    its commands follow) predicted 0.2 s ahead 40 % better than persistence at least (measured 0.253-0.254
+    against 0.484 rad/s), better than zero rates (0.464), and 15 % better with the set-point held (0.376-0.378)."""
     out = load("controller_in_the_loop").main(["--data", str(nanobench), "--plot", str(tmp_path / "loop.png")])
     assert (tmp_path / "loop.png").stat().st_size > 10_000
     assert list(out) == ["B3_figure8_fast_rep1", "B3_figure8_medium_rep1", "B3_figure8_slow_rep1", "all three"]
     for name, row in out.items():
         for axis in ("Ixx", "Iyy"):
             assert 1.0e-5 < row["inertia"][axis]["value"] < 2.0e-5, (name, axis)
-            lo, hi = row["inertia"][axis]["interval"]  # the block bootstrap's 68 % (measured ±4-26 %)
+            lo, hi = row["inertia"][axis]["interval"]  # the block bootstrap's 68 % (measured ±3-13 %)
             assert lo < row["inertia"][axis]["value"] < hi and 0.02 < row["inertia"][axis]["rel_std"] < 0.35
         r, held = row["prediction"]["rmse"], row["held_setpoint"]["rmse"]
         assert r["closed_loop"] < 0.6 * r["persistence"] and r["closed_loop"] < r["zero_rates"], name
