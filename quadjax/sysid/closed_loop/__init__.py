@@ -37,10 +37,14 @@ The attitude set-point over the horizon is the logged one (the firmware's positi
 the state, as the logged commands are computed from it in an open-loop prediction); with ``hold_setpoint=True``
 it is held at its value at the window's start, so nothing after the start is used.
 
-Measured on NanoBench (``docs/nanobench.md``): each figure-8 alone gives 1.15-1.54e-5 kg m² (linear law), within
-0-7 % of the band estimate, and predicts the seven other flights 0.2 s ahead 47 % better than persistence (22 %
-with the set-point held; the trefoil in the Mellinger controller's loop). The block bootstrap of :func:`closed_loop_inertia` gives the
-slow and medium figure-8s ±3-9 % and the fast one ±13-16 %. The inertia minimises the mean of each window's RMS
+The body feels the controller's torque :data:`ACTUATION_DELAY` (10 ms) after the controller computes it, the
+motors' response; before each window's start, the fitted controller's torque on the logged states.
+
+Measured on NanoBench (``docs/nanobench.md``): each figure-8 alone gives 1.34-1.64e-5 kg m² (linear law; 1.19 and
+1.16 times apart in Ixx and Iyy, 1.25 and 1.20 without the delay), between the band estimate's two regression
+directions, and predicts the seven other flights 0.2 s ahead 47 % better than persistence (22 % with the
+set-point held; the trefoil in the Mellinger controller's loop). The block bootstrap of
+:func:`closed_loop_inertia` gives the slow and medium figure-8s ±3-6 % and the fast one ±11-13 %. The inertia minimises the mean of each window's RMS
 error (``loss="l1"``), not the RMSE, which a few windows the model explains worst would carry
 (:data:`~quadjax.sysid.closed_loop.inertia.LOSSES`).
 

@@ -45,7 +45,8 @@ __all__ = [
 #: window's RMS error over the horizon, so a window's weight does not grow with its own error; ``"l2"``: the RMSE
 #: over every window and step, where the few windows the model explains worst carry the value. On NanoBench's fast
 #: figure-8, 7 of its 412 windows (a motor at full command in each, the flight's most aggressive seconds) move
-#: the l2 inertia from 1.15e-5 to 1.68e-5; the l1 value is 1.36e-5 (``docs/nanobench.md``).
+#: the l2 inertia from 1.15e-5 to 1.68e-5 (measured without the actuation delay, where the l1 value is 1.36e-5; with
+#: it, l2 1.83e-5 and l1 1.58e-5, ``docs/nanobench.md``).
 LOSSES = ("l1", "l2")
 #: :func:`closed_loop_inertia` reports the inertia range whose own-flight error is within this fraction of the
 #: best one's: the values the logs cannot tell apart.
