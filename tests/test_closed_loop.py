@@ -625,7 +625,9 @@ def test_evaluate_closed_loop_from_an_identification_json(flights, tmp_path, cap
 def test_the_default_identify_writes_the_closed_loop_inertia(nanobench, tmp_path, capsys):
     """`quadjax identify FLIGHT --mass 0.027` on a figure-8: the output-error fit runs the roll and pitch inertia
     off (measured 1.2e-4 and 3.9e-4 on the triangle inequality); the written set holds them at the closed loop's
-    (measured 1.15e-5, 1.29e-5), the yaw pair at its start, and evaluate accepts it. (Without the set-point
+    (measured 1.34e-5, 1.42e-5), the yaw pair at its start, and evaluate accepts it. The same command on each of
+    the three figure-8s writes Ixx and Iyy in 1.0-3.0e-5 kg m^2 and within 20 % of one another across the three
+    (measured 1.56 / 1.34 / 1.60 and 1.64 / 1.42 / 1.64e-5, 1.19 and 1.16 times apart). (Without the set-point
     nothing is held: the rule's test below; `--inertia fitted` is the code path before the hold.)"""
     import json
 
@@ -658,6 +660,17 @@ def test_the_default_identify_writes_the_closed_loop_inertia(nanobench, tmp_path
     np.testing.assert_allclose(np.asarray(vehicle.inertia)[:2], [loop["Ixx"]["value"], loop["Iyy"]["value"]])
     with pytest.raises(ValueError, match="inertia = 'band'"):
         qj.sysid.identify([], PARAMS, inertia="band")
+    written = [np.asarray(vehicle.inertia)[:2]]
+    for speed in ("slow", "fast"):
+        other = tmp_path / f"{speed}.json"
+        log = nanobench / f"B3_figure8_{speed}_rep1.csv"
+        assert main(["identify", str(log), "--mass", "0.027", "--json", str(other), "--quiet"]) == 0
+        params = qj.sysid.evaluation.load_param_set(str(other), mass=0.027, command_unit="pwm").params
+        validate_params(params)
+        written.append(np.asarray(params.inertia)[:2])
+    written = np.array(written)
+    assert np.all((1.0e-5 < written) & (written < 3.0e-5)), written
+    assert np.all(written.max(axis=0) / written.min(axis=0) < 1.2), written
 
 
 def test_checked_inertia_holds_only_what_the_fit_does_not_identify():
