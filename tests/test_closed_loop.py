@@ -655,6 +655,7 @@ def test_the_default_identify_writes_the_closed_loop_inertia(nanobench, tmp_path
     assert "C_M held at its starting value" in d["fixed"]["C_M"]["why"]
     assert "predict other flights with quadjax evaluate --closed-loop" in text
     assert "note: closed loop, one flight: its 68 % interval is how far resampling this flight moves" in text
+    assert "note: closed loop: the body 10 ms behind the controller (the motors' response" in text
     vehicle = qj.sysid.evaluation.load_param_set(str(out), mass=0.027, command_unit="pwm").params
     validate_params(vehicle)
     np.testing.assert_allclose(np.asarray(vehicle.inertia)[:2], [loop["Ixx"]["value"], loop["Iyy"]["value"]])

@@ -202,6 +202,7 @@ def closed_loop_check(
         notes.append(f"no closed-loop inertia: {e}")
         return
     report.closed_loop = out
+    notes.append(DELAY_NOTE.format(ms=1e3 * out["controller"]["delay"]))
     if len(logs) > 1:
         out["per_log"] = _closed_loop_each(logs, per_log, fitted, model, dt, firmware)
         notes.extend(_disagreement(out["per_log"]))
@@ -213,12 +214,19 @@ def closed_loop_check(
             notes.append(note)
 
 
+#: identify's note on the closed loop's actuation delay (:data:`quadjax.sysid.closed_loop.ACTUATION_DELAY`), which the
+#: inertia it reads depends on.
+DELAY_NOTE = (
+    "closed loop: the body {ms:g} ms behind the controller (the motors' response; quadjax.sysid.closed_loop."
+    "ACTUATION_DELAY, measured on NanoBench's Crazyflie 2.1, docs/nanobench.md); the inertia moves with that delay "
+    "(with none NanoBench's figure-8s read 9-15 % lower)"
+)
 #: identify's note where the closed-loop inertia comes from one flight: its bootstrap interval is that flight's
 #: sampling error, and flights of one vehicle differ by more (docs/nanobench.md, the nine PID flights each alone).
 ONE_FLIGHT = (
     "closed loop, one flight: its 68 % interval is how far resampling this flight moves the inertia, not how far "
     "another flight of the vehicle would; on NanoBench's nine flights of one Crazyflie, each alone, the values "
-    "scatter +-14 % (Ixx) and +-12 % (Iyy) around their median, where most flights' own intervals are +-3-9 % "
+    "scatter +-11 % (Ixx) and +-9 % (Iyy) around their median, where most flights' own intervals are +-2-6 % "
     "(docs/nanobench.md): identify two or more flights together to see their spread"
 )
 
