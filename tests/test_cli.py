@@ -57,6 +57,8 @@ def test_simulate_open_loop_hover_stays_put(tmp_path):
         (["simulate", "--preset", "nope"], "invalid choice: 'nope'"),
         (["simulate", "--controller-setpoint", "1,2"], "expected 3 comma-separated numbers, got 2"),
         (["simulate", "--integrator", "rk45"], "invalid choice: 'rk45'"),
+        (["identify", "x.csv", "--closed-loop-delay", "0.003"], "a whole number of the firmware's 2-ms updates"),
+        (["identify", "x.csv", "--closed-loop-delay", "-0.01"], "expected a number in [0, 0.1)"),
     ],
 )
 def test_bad_arguments_are_reported(argv, message, capsys):

@@ -556,6 +556,15 @@ def test_identify_reports_the_closed_loop_inertia(flights):
     assert "closed loop Iyy, each log alone: 2.1" in two.summary()
     assert not any("disagree beyond" in n for n in two.identifiability["notes"])
     assert ONE_FLIGHT not in two.identifiability["notes"]  # two: each alone is printed instead
+    # The actuation delay it assumed is said, and another one (identify's closed_loop_delay, the CLI's
+    # --closed-loop-delay) is what its loop and the controller it writes use.
+    assert "closed loop: the body 10 ms behind the controller" in text
+    assert report.closed_loop["controller"]["delay"] == cl.ACTUATION_DELAY
+    none_late = _report()
+    closed_loop_check([flights["a"]], PARAMS, none_late, model=None, dt=None, time_ranges=[(0.0, 30.0)], delay=0.0)
+    assert none_late.closed_loop["controller"]["delay"] == 0.0
+    assert "closed loop: the body 0 ms behind the controller" in none_late.summary()
+    assert none_late.closed_loop["Ixx"]["value"] != part.closed_loop["Ixx"]["value"]
 
 
 def test_the_fit_off_the_closed_loop_is_named_unless_inside_its_interval():

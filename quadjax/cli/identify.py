@@ -162,6 +162,15 @@ def _add_fit_flags(ide: argparse.ArgumentParser) -> None:
         "refitted; fitted: the fit's, whatever it is (default: %(default)s)",
     )
     ide.add_argument(
+        "--closed-loop-delay",
+        type=_delay,
+        default=None,
+        metavar="S",
+        help="seconds between the attitude controller's torque and the body's in the closed loop (the motors' "
+        "response; a whole number of the firmware's 2-ms updates; default 0.01, measured on NanoBench's "
+        "Crazyflie 2.1)",
+    )
+    ide.add_argument(
         "--each",
         action="store_true",
         help="also fit every log alone and print the spread across logs (the honest uncertainty)",
@@ -326,6 +335,7 @@ def _settings(args: argparse.Namespace, fix: dict, ranges: list) -> dict:
         max_iterations=args.max_iterations,
         per_log_nuisance=not args.shared_nuisance,
         inertia=args.inertia,
+        closed_loop_delay=args.closed_loop_delay,
         progress=not args.quiet,
     )
 
@@ -386,3 +396,11 @@ def hover_command_of(logs: list) -> float:
     mean = np.concatenate([log.commands.mean(axis=1) for log in logs])
     flying = mean[mean > 0.5 * np.percentile(mean, 95)]
     return float(np.median(flying))
+
+
+def _delay(text: str) -> float:
+    """``--closed-loop-delay``: seconds in [0, 0.1), a whole number of the firmware's 2-ms controller updates."""
+    v = in_range(0.0, 0.1)(text)
+    if abs(v / 0.002 - round(v / 0.002)) > 1e-6:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number of the firmware's 2-ms updates (0.002 s)")
+    return v

@@ -161,16 +161,25 @@ def closed_loop_check(
     model: Optional[Model],
     dt: Optional[float],
     time_ranges: Optional[Sequence[tuple]],
+    delay: Optional[float] = None,
 ) -> None:
     """The roll and pitch inertia with the attitude controller in the loop (:func:`quadjax.sysid.closed_loop.
     closed_loop_inertia`, with the fitted thrust law) as ``report.closed_loop``, where every log carries the
-    controller's set-point and the on-board attitude; a note where the fitted moment is more than
+    controller's set-point and the on-board attitude, the body ``delay`` seconds behind the controller (default
+    :data:`~quadjax.sysid.closed_loop.ACTUATION_DELAY`); a note where the fitted moment is more than
     :data:`BAND_DISAGREES` times off it, and one saying why when the check cannot run."""
-    from quadjax.sysid.closed_loop import carries_closed_loop, closed_loop_inertia, in_time_ranges, which_firmware
+    from quadjax.sysid.closed_loop import (
+        ACTUATION_DELAY,
+        carries_closed_loop,
+        closed_loop_inertia,
+        in_time_ranges,
+        which_firmware,
+    )
     from quadjax.sysid.closed_loop.controller import LABELS
 
     if not logs:
         return
+    delay = ACTUATION_DELAY if delay is None else delay
     notes = report.identifiability.setdefault("notes", [])
     if not all(carries_closed_loop(log) for log in logs):
         note = _what_the_closed_loop_needs(logs, report)
@@ -197,14 +206,14 @@ def closed_loop_check(
     logs, per_log = [logs[i] for i in keep], [split[i] for i in keep]
     pieces = [part for parts in per_log for part in parts]
     try:
-        out = closed_loop_inertia(pieces, fitted, model=model, dt=dt, firmware=firmware)
+        out = closed_loop_inertia(pieces, fitted, model=model, dt=dt, firmware=firmware, delay=delay)
     except ValueError as e:
         notes.append(f"no closed-loop inertia: {e}")
         return
     report.closed_loop = out
     notes.append(DELAY_NOTE.format(ms=1e3 * out["controller"]["delay"]))
     if len(logs) > 1:
-        out["per_log"] = _closed_loop_each(logs, per_log, fitted, model, dt, firmware)
+        out["per_log"] = _closed_loop_each(logs, per_log, fitted, model, dt, firmware, delay)
         notes.extend(_disagreement(out["per_log"]))
     elif any(out[name].get("interval") for name in ("Ixx", "Iyy")):
         notes.append(ONE_FLIGHT)
@@ -270,16 +279,18 @@ def _closed_loop_note(name: str, got: float, e: dict) -> Optional[str]:
     )
 
 
-def _closed_loop_each(logs, per_log, fitted, model, dt, firmware: str = "pid") -> list:
+def _closed_loop_each(logs, per_log, fitted, model, dt, firmware: str = "pid", delay: Optional[float] = None) -> list:
     """Each log's closed-loop inertia alone (``per_log``: its parts inside the time ranges): ``{"source", "Ixx",
     "Iyy"}`` with each axis's ``"value"``, ``"interval"`` and ``"verdict"``, or ``{"source", "error"}`` where that
     log alone has no window."""
-    from quadjax.sysid.closed_loop import closed_loop_inertia
+    from quadjax.sysid.closed_loop import ACTUATION_DELAY, closed_loop_inertia
 
     each = []
     for log, parts in zip(logs, per_log):
         try:
-            r = closed_loop_inertia(parts, fitted, model=model, dt=dt, firmware=firmware)
+            r = closed_loop_inertia(
+                parts, fitted, model=model, dt=dt, firmware=firmware, delay=ACTUATION_DELAY if delay is None else delay
+            )
         except ValueError as e:
             each.append({"source": log.source, "error": str(e)})
             continue

@@ -61,6 +61,7 @@ def identify(
     poor_correlation: float = 0.99,
     per_log_nuisance: bool = True,
     inertia: str = "checked",
+    closed_loop_delay: Optional[float] = None,
     progress: bool = True,
     width: int = 0,
     batch: int = 0,
@@ -106,6 +107,9 @@ def identify(
         the yaw pair at its start, and the rest refitted
         (:func:`~quadjax.sysid.identification.checks.checked_inertia`; the report says so, with the fit's own
         verdict in ``fixed[name]["fit_verdict"]``); ``"fitted"``: the fit's values, whatever they are.
+      closed_loop_delay: seconds between the attitude controller's torque and the body's in that closed loop
+        (default :data:`~quadjax.sysid.closed_loop.ACTUATION_DELAY`, 10 ms, measured on NanoBench's Crazyflie 2.1;
+        a whole number of the firmware's 2-ms updates).
       progress: print a progress bar to stderr.
       width: entries of the compiled parameter vector, at least (0: the fitted coordinates rounded up to a
         multiple of 4). Fits of different names on the same logs and model share one compiled program when
@@ -164,7 +168,7 @@ def identify(
     fitted, report, settings = _fit_within_bounds(logs, params, fit, fix, settings)
     checks = dict(model=settings.model, dt=settings.dt, time_ranges=settings.time_ranges)
     band_check(logs, fitted, report, **checks)
-    closed_loop_check(logs, fitted, report, **checks)
+    closed_loop_check(logs, fitted, report, delay=closed_loop_delay, **checks)
     hold = checked_inertia(fitted, report, fit, fix) if inertia == "checked" else {}
     hold.update(held_yaw(report, params, fit, fix, hold))
     if hold and not _physical_with(params, hold):
