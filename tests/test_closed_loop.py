@@ -563,7 +563,7 @@ def test_identify_reports_the_closed_loop_inertia(flights):
     none_late = _report()
     closed_loop_check([flights["a"]], PARAMS, none_late, model=None, dt=None, time_ranges=[(0.0, 30.0)], delay=0.0)
     assert none_late.closed_loop["controller"]["delay"] == 0.0
-    assert "closed loop: the body 0 ms behind the controller" in none_late.summary()
+    assert "closed loop: the body 0 ms behind the controller, as given (the default" in none_late.summary()
     assert none_late.closed_loop["Ixx"]["value"] != part.closed_loop["Ixx"]["value"]
 
 

@@ -211,7 +211,13 @@ def closed_loop_check(
         notes.append(f"no closed-loop inertia: {e}")
         return
     report.closed_loop = out
-    notes.append(DELAY_NOTE.format(ms=1e3 * out["controller"]["delay"]))
+    late = out["controller"]["delay"]
+    notes.append(
+        DELAY_NOTE.format(ms=1e3 * late)
+        if late == ACTUATION_DELAY
+        else f"closed loop: the body {1e3 * late:g} ms behind the controller, as given (the default, measured on "
+        f"NanoBench's Crazyflie 2.1, is {1e3 * ACTUATION_DELAY:g} ms; the inertia moves with that delay)"
+    )
     if len(logs) > 1:
         out["per_log"] = _closed_loop_each(logs, per_log, fitted, model, dt, firmware, delay)
         notes.extend(_disagreement(out["per_log"]))
