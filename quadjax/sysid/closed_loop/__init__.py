@@ -25,7 +25,7 @@ milliseconds, which a negative derivative describes. The torque that balances th
 mass, rotor-drag moments) is the training flights' mean torque of the commands, taken out of the plant.
 
 :func:`closed_loop_prediction` then predicts other flights with that controller: per window,
-``I ω̇ = τ_controller − τ_trim`` for roll and pitch, the on-board attitude ``φ̇, θ̇ = ω`` (small angles). The
+``I ω̇(t) = τ_controller(t − delay) − τ_trim`` for roll and pitch, the on-board attitude ``φ̇, θ̇ = ω`` (small angles). The
 controller runs at ``rate`` Hz (the firmware's 500 Hz by default: a log at 100 Hz is simulated in five steps per
 sample), its output held between its updates, over which the rigid body is integrated exactly; the set-point is
 interpolated linearly between the log's samples. Against a controller in continuous time the 500 Hz sampling
