@@ -175,7 +175,7 @@ def setup_windows(logs, params, controller, horizon, stride, model, min_command,
     if stretches is None:
         stretches = [flying_stretches(log, model, params, step, thr, gains) for log in logs]
     delay = check_delay(controller.get("delay", 0.0), step, substeps, who)
-    torques = [[controller_torque(p, controller, gains) for p in per_log] for per_log in stretches]
+    torques = [[controller_torque(p, controller, gains) for p in per_log] for per_log in stretches] if delay else None
     depth = int(math.ceil(delay / step - 1e-9))
     win = windows_of(logs, stretches, thr, step, H, keep, stride or max(1, H // 4), who, torques, depth)
     return win, gains, step, H, substeps
