@@ -73,7 +73,7 @@ def _flight(
 
         def rhs(t, x):
             tau = torque(t - delay, state(t - delay))[0]
-            return np.concatenate([(tau + dist(t)) / INERTIA, x[0:2], torque(t, x)[1]])
+            return np.concatenate([(tau + dist(t)) / INERTIA, x[0:2], np.degrees(setpoint(t) - x[2:4])])
 
         solver = DOP853(rhs, 0.0, np.zeros(6), t[-1], max_step=delay, rtol=1e-10, atol=1e-13)
         while solver.status == "running":
