@@ -50,8 +50,8 @@ TRIM_WINDOW = 0.5
 #: body's angular acceleration over 20 ms follows the fitted controller's torque one 10-ms sample earlier better
 #: than the torque at the start on 17 of the 18 roll and pitch axes (13 best at 10 ms, 4 at 20 ms), and with it in
 #: the loop the nine flights' closed-loop inertia scatters ±11 % (Ixx) and ±9 % (Iyy) instead of ±14 % and ±13 %,
-#: while the held-out flights are predicted within 0.2 % of the error without it. Before each window's start the plant's torque is the fitted
-#: controller's on the logged states, linear between the log's samples.
+#: while the held-out flights are predicted within 0.2 % of the error without it. Before each window's start the
+#: plant's torque is the fitted controller's on the logged states, linear between the log's samples.
 ACTUATION_DELAY = 0.01
 
 
