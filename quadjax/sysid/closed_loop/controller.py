@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Optional, Sequence
 
 import numpy as np
@@ -13,6 +12,7 @@ from quadjax.params import Params
 from quadjax.sysid.closed_loop.flights import (
     ACTUATION_DELAY,
     as_list,
+    check_delay,
     check_firmware,
     flying_stretches,
     flying_threshold,
@@ -113,8 +113,7 @@ def fit_on_stretches(
     delay: float = ACTUATION_DELAY,
 ) -> dict:
     """:func:`fit_controller` on the logs' flying stretches (a list per log)."""
-    if not (isinstance(delay, (int, float)) and math.isfinite(delay) and delay >= 0):
-        raise ValueError(f"fit_controller: delay = {delay!r} s: expected the actuation delay, >= 0")
+    delay = check_delay(delay, None, 1, "fit_controller")
     parts = [p for per_log in stretches for p in per_log]
     keep = int(round(settle / step))
     rows = [p for p in parts if len(p["tau"]) > keep + 1]
@@ -151,7 +150,7 @@ def fit_on_stretches(
         pid=dataclasses.asdict(gains),
         dt=step,
         settle=float(settle),
-        delay=float(delay),
+        delay=delay,
         samples=int(sum(len(p["tau"]) - keep for p in rows)),
     )
     return out

@@ -23,6 +23,7 @@ __all__ = [
     "TRIM_WINDOW",
     "as_list",
     "carries_closed_loop",
+    "check_delay",
     "check_firmware",
     "flying_stretches",
     "flying_threshold",
@@ -181,12 +182,14 @@ def setup_windows(logs, params, controller, horizon, stride, model, min_command,
     return win, gains, step, H, substeps
 
 
-def check_delay(delay, step: float, substeps: int, who: str) -> float:
-    """``delay`` (s), a whole number of the controller's updates (``step / substeps``) to 1 % of one, or a clear
-    error."""
-    h = step / substeps
+def check_delay(delay, step: Optional[float], substeps: int, who: str) -> float:
+    """``delay`` (s): finite and not negative, and with ``step`` a whole number of the controller's updates
+    (``step / substeps``) to 1 % of one, or a clear error."""
     if not (isinstance(delay, (int, float)) and math.isfinite(delay) and delay >= 0):
         raise ValueError(f"{who}: delay = {delay!r} s: expected the actuation delay, >= 0")
+    if step is None:
+        return float(delay)
+    h = step / substeps
     if abs(delay / h - round(delay / h)) > 0.01:  # (a log's median sample interval is not exactly 10 ms)
         raise ValueError(
             f"{who}: delay = {delay!r} s is not a whole number of the controller's {h:g}-s updates (rate {1 / h:g} Hz)"

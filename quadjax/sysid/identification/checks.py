@@ -285,18 +285,16 @@ def _closed_loop_note(name: str, got: float, e: dict) -> Optional[str]:
     )
 
 
-def _closed_loop_each(logs, per_log, fitted, model, dt, firmware: str = "pid", delay: Optional[float] = None) -> list:
+def _closed_loop_each(logs, per_log, fitted, model, dt, firmware: str, delay: float) -> list:
     """Each log's closed-loop inertia alone (``per_log``: its parts inside the time ranges): ``{"source", "Ixx",
     "Iyy"}`` with each axis's ``"value"``, ``"interval"`` and ``"verdict"``, or ``{"source", "error"}`` where that
     log alone has no window."""
-    from quadjax.sysid.closed_loop import ACTUATION_DELAY, closed_loop_inertia
+    from quadjax.sysid.closed_loop import closed_loop_inertia
 
     each = []
     for log, parts in zip(logs, per_log):
         try:
-            r = closed_loop_inertia(
-                parts, fitted, model=model, dt=dt, firmware=firmware, delay=ACTUATION_DELAY if delay is None else delay
-            )
+            r = closed_loop_inertia(parts, fitted, model=model, dt=dt, firmware=firmware, delay=delay)
         except ValueError as e:
             each.append({"source": log.source, "error": str(e)})
             continue
