@@ -322,7 +322,8 @@ def _com_reading(ratios: tuple, tr: list, lay, arm_length: float, names: dict, t
     else:
         note = (
             "hover alone cannot tell a centre-of-mass shift from per-motor changes: both explain this trim "
-            "(fly climbs and descents and roll/pitch manoeuvres, then quadjax identify --fit motor_scale,com)"
+            "(climbs alone do not separate them, roll and pitch manoeuvres do: quadjax design --for com_x,com_y "
+            "plans one, quadjax identify --fit motor_scale,com fits it)"
         )
     com = {
         "x": float(cx),
