@@ -87,10 +87,19 @@ def test_batched_solutions_equal_individual_ones():
     us = jnp.stack([u for _, u in probs])
     solve = lambda p, u: T.ilqr(SOLVER_MODEL, PARAMS, p, u, iterations=15)[0]
     together = jax.jit(jax.vmap(solve))(batch, us)
+    # trajopt.solve compiles once for the three goals (same shapes) and gives ilqr's solution.
+    compiled = T.solvers._solve_compiled._cache_size()
     for i, (p, u) in enumerate(probs):
-        alone = jax.jit(solve)(p, u)
+        alone = T.solve(SOLVER_MODEL, PARAMS, p, u, "ilqr", 15, stage_terms=list(T.STAGE_TERMS))
         np.testing.assert_allclose(together.commands[i], alone.commands, rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(together.cost[i], alone.cost, rtol=1e-9)
+    assert T.solvers._solve_compiled._cache_size() - compiled == 1
+    with pytest.raises(
+        ValueError, match=r"shooting: option optimizer = \{'lr': 0.1\} is neither an array nor hashable"
+    ):
+        T.solve(SOLVER_MODEL, PARAMS, *probs[0], "shooting", 5, optimizer={"lr": 0.1})
+    with pytest.raises(ValueError, match=r"solver = 'newton', expected one of"):
+        T.solve(SOLVER_MODEL, PARAMS, *probs[0], "newton")
 
 
 def test_min_snap_rest_to_rest_is_the_known_polynomial_and_waypoint_path_is_smooth():

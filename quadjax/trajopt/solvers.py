@@ -3,10 +3,12 @@ by name."""
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from quadjax.linearize import flat_step, from_command, state_to_vec, to_command, vec_to_state
@@ -480,11 +482,42 @@ SOLVERS = ("ilqr", "shooting", "multiple_shooting")
 def solve(
     model: Model, params: Params, p: Problem, us0: Array, solver: str = "ilqr", iterations: int = 100, **options: Any
 ) -> Solution:
-    """One of :data:`SOLVERS` by name, with its keyword ``options``; jit it (static ``solver``) or ``vmap`` it."""
+    """One of :data:`SOLVERS` by name, with its keyword ``options``, compiled once per model, solver, iterations,
+    option values and problem shapes: a second call with new problem data (a goal, a warm start, parameters) of
+    the same shapes reuses the program. Array options (``states0``) are traced, the others (``tol``, ``segments``,
+    an optax ``optimizer``, cost ``terms``, a ``progress`` callback) are part of the compiled program. ``vmap``
+    it over a batch of problems, or call it inside your own ``jit``."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver = {solver!r}, expected one of {SOLVERS}")
+    traced = {k: v for k, v in options.items() if _has_arrays(v)}
+    fixed = []
+    for k, v in sorted(options.items()):
+        if k in traced:
+            continue
+        v = tuple(v) if isinstance(v, list) else v
+        try:
+            hash(v)
+        except TypeError:
+            raise ValueError(
+                f"{solver}: option {k} = {v!r} is neither an array nor hashable; expected an array, a number, a "
+                f"tuple or a function"
+            ) from None
+        fixed.append((k, v))
+    return _solve_compiled(model, params, p, us0, solver, iterations, tuple(fixed), traced)
+
+
+def _has_arrays(value: Any) -> bool:
+    """Whether an option holds arrays (traced into the compiled solve) rather than settings (compiled in)."""
+    return any(isinstance(leaf, (jax.Array, np.ndarray)) for leaf in jax.tree.leaves(value))
+
+
+@functools.partial(jax.jit, static_argnames=("model", "solver", "iterations", "fixed"))
+def _solve_compiled(
+    model: Model, params: Params, p: Problem, us0: Array, solver: str, iterations: int, fixed: tuple, traced: dict
+) -> Solution:
+    options = {**dict(fixed), **traced}
     if solver == "ilqr":
         return ilqr(model, params, p, us0, iterations=iterations, **options)[0]
     if solver == "shooting":
         return shooting(model, params, p, us0, iterations=iterations, **options)
-    if solver == "multiple_shooting":
-        return multiple_shooting(model, params, p, us0, iterations=iterations, **options)
-    raise ValueError(f"solver = {solver!r}, expected one of {SOLVERS}")
+    return multiple_shooting(model, params, p, us0, iterations=iterations, **options)
