@@ -485,7 +485,7 @@ def solve(
     """One of :data:`SOLVERS` by name, with its keyword ``options``, compiled once per model, solver, iterations,
     option values and problem shapes: a second call with new problem data (a goal, a warm start, parameters) of
     the same shapes reuses the program. Array options (``states0``) are traced, the others (``tol``, ``segments``,
-    an optax ``optimizer``, cost ``terms``, a ``progress`` callback) are part of the compiled program. ``vmap``
+    an optax ``optimizer``, ``stage_terms``, a ``progress`` callback) are part of the compiled program. ``vmap``
     it over a batch of problems, or call it inside your own ``jit``."""
     if solver not in SOLVERS:
         raise ValueError(f"solver = {solver!r}, expected one of {SOLVERS}")
