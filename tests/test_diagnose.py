@@ -134,12 +134,12 @@ def test_neighbour_sums_are_blind_to_thrust_moved_between_the_diagonal_pairs():
     yaw = 0.07 * np.array([1.0, -1.0, 1.0, -1.0])
     for name in ("x", "plus"):
         a, b = (
-            G._yaw_free_pairs(get_layout(name), (c, blocks + (c - change)), [], [], 1, 8, 3.0)
+            G._yaw_free_pairs(get_layout(name), (c, blocks + (c - change)), [], [], 1, 8, 3.0, arm_length=0.046)
             for c in (change, change + yaw)
         )
         np.testing.assert_allclose([q["change"] for q in a], [q["change"] for q in b], atol=1e-15)
         np.testing.assert_allclose([q["std"] for q in a], [q["std"] for q in b], rtol=1e-12)
-    assert G._yaw_free_pairs(ring(6), (np.zeros(6), np.zeros((8, 6))), [], [], 1, 8, 3.0) == []
+    assert G._yaw_free_pairs(ring(6), (np.zeros(6), np.zeros((8, 6))), [], [], 1, 8, 3.0, arm_length=0.046) == []
 
 
 def test_a_centre_of_mass_offset_with_climbs_flags_no_rotor(healthy):
@@ -152,6 +152,11 @@ def test_a_centre_of_mass_offset_with_climbs_flags_no_rotor(healthy):
         np.testing.assert_allclose([d.com_shift["x"], d.com_shift["y"]], c, atol=1e-3)
         assert d.com_shift["explains_trim"] and flagged(d) == {} and "alone explains this trim" in d.com_shift["note"]
         assert abs(d.com_shift["collective"]) < 3 * d.com_shift["collective_std"]
+        # Each neighbours' sum read as a shift towards the pair: the offset's projection on the back (M2+M3, 2.0 mm)
+        # and the left side (M3+M4, 2.2 mm), away from the others, within 0.5 mm (first order; measured 1.6-2.6).
+        shift = [q["shift_equivalent"] for q in d.pairs]
+        np.testing.assert_allclose(shift, [-2.2e-3, 2.0e-3, 2.2e-3, -2.0e-3], atol=5e-4)
+        assert "the smallest" not in d.summary()  # the shift explains it: no other reading offered
     weak = G.diagnose(hover(10, motor_scale=(1.0, 1.0, 0.9, 1.0)), healthy, absolute=True)
     assert not weak.com_shift["explains_trim"] and weak.com_shift["collective"] > 0.02 and flagged(weak) == {3: True}
 
@@ -234,6 +239,12 @@ def test_crazypad_every_flight_is_diagnosed_in_absolute_terms(shared_data):
     sums = {tuple(q["motors"]): q for q in found["cut_M1_M2_3mm_each_blade/E9_log04"].pairs}
     assert sums[(1, 2)]["change"] < -0.35 and sums[(1, 2)]["significant"]
     assert -0.14 < sums[(3, 4)]["change"] < -0.08 and sums[(3, 4)]["significant"]
+    # For M3 and M4 both to be unchanged: every rotor about 5.6 % weaker in that flight, or the centre of mass about
+    # 1.8 mm towards them (docs/diagnose.md); the report says so for the smallest significant sum.
+    assert sums[(3, 4)]["common_equivalent"] == pytest.approx(0.5 * sums[(3, 4)]["change"], rel=1e-12)
+    assert 1.5e-3 < sums[(3, 4)]["shift_equivalent"] < 2.2e-3
+    text = found["cut_M1_M2_3mm_each_blade/E9_log04"].summary()
+    assert "the smallest, M3+M4, is also what M3 and M4 unchanged would read" in text and "mm towards M3 and M4" in text
     # The taped weight near M3: the collective and the yaw balance are the references', so the shift explains it.
     w = found["weight_W1_near_M3/E9_log04"]
     assert w.com_shift["explains_trim"] and w.com_shift["towards"] == "towards M3 (back-left)" and flagged(w) == {}

@@ -100,8 +100,27 @@ class Diagnosis:
             for q in self.pairs:
                 a, b = q["motors"]
                 lines.append(f"  M{a}+M{b}: {100 * q['change']:+.1f} % ± {100 * q['std']:.1f} % -- {q['verdict']}")
+            lines += _least_pair(self.pairs, self.com_shift)
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
+
+
+def _least_pair(pairs: list, com: dict) -> list[str]:
+    """The summary's line on the smallest significant neighbours' sum: what else gives it with both rotors
+    unchanged (where a centre-of-mass shift does not already explain the trim)."""
+    sig = [q for q in pairs if q["significant"]]
+    if not sig or com.get("explains_trim"):
+        return []
+    q = min(sig, key=lambda q: abs(q["change"]))
+    a, b = q["motors"]
+    common, shift = q["common_equivalent"], q["shift_equivalent"]
+    return [
+        f"  the smallest, M{a}+M{b}, is also what M{a} and M{b} unchanged would read if every rotor gave "
+        f"about {100 * abs(common):.1f} % {'less' if common < 0 else 'more'} thrust per command² in this flight than in "
+        f"the references (the vehicle's mass, its battery, the motors' temperature) or the centre of mass sat about {1000 * abs(shift):.1f} mm "
+        f"{'towards' if shift > 0 else 'away from'} M{a} and M{b}: hover cannot tell these apart (references flown "
+        f"with this flight's battery and mounting, or a log with the pitch angle or the gyro, can)"
+    ]
 
 
 def diagnose(
@@ -188,7 +207,9 @@ def diagnose(
         _shift_explains(com, motors, (change, block_change), tr, threshold, blocks)
     pairs = []
     if absolute:
-        pairs = _yaw_free_pairs(lay, (change, block_change), alternates, ref_changes, len(tr), blocks, threshold)
+        pairs = _yaw_free_pairs(
+            lay, (change, block_change), alternates, ref_changes, len(tr), blocks, threshold, arm_length=arm_length
+        )
     return Diagnosis(
         motors,
         com,
@@ -200,12 +221,20 @@ def diagnose(
     )
 
 
-def _yaw_free_pairs(lay, changes: tuple, alternates: list, ref_changes: list, refs: int, blocks: int, threshold):
+def _yaw_free_pairs(
+    lay, changes: tuple, alternates: list, ref_changes: list, refs: int, blocks: int, threshold, *, arm_length: float
+):
     """Each pair of neighbouring rotors' summed change, its standard deviation and verdict, on four rotors of
     alternating spin (else ``[]``). A propeller's yaw-moment change moves thrust along the spins, from one diagonal
     pair to the other, with no force or roll and pitch torque: hover cannot tell it from thrust changes, but a sum
     of two neighbours is blind to it. The standard deviation is a rotor's statistic on the sum (the flight's
-    blocks, its alternative trims, the references' spread pooled over the pairs)."""
+    blocks, its alternative trims, the references' spread pooled over the pairs).
+
+    Each pair also carries what would give its sum with both its rotors unchanged (to first order): every rotor's
+    thrust per command² changed alike by half the sum (``common_equivalent``: a heavier vehicle, the battery, warm
+    motors), or the centre of mass moved towards the pair by ``shift_equivalent`` m. The pair's side carries
+    ``W/2 (1 + c/h)`` with the centre of mass ``c`` towards it, ``h`` the distance of the pair's midpoint from the
+    centre, so both its rotors read ``-c/h`` and their sum ``-2c/h``."""
     spin = np.asarray(lay.spin)
     n = len(spin)
     if n != 4 or not np.all(spin == spin[0] * np.array([1, -1, 1, -1])):
@@ -222,9 +251,11 @@ def _yaw_free_pairs(lay, changes: tuple, alternates: list, ref_changes: list, re
         refs,
         blocks,
     )
+    xy = np.asarray(lay.xy, float) * arm_length
     out = []
     for (i, j), c, sf in zip(idx, change @ pair, std_flight):
         c, std = float(c), math.sqrt(sf**2 + spread**2)
+        h = float(np.linalg.norm(0.5 * (xy[i] + xy[j])))
         sig = abs(c) > threshold * std
         if not sig:
             verdict = _unchanged(refs)
@@ -233,7 +264,17 @@ def _yaw_free_pairs(lay, changes: tuple, alternates: list, ref_changes: list, re
                 f"{'weaker' if c < 0 else 'stronger'}: M{i + 1} or M{j + 1} (or both) changed, however a yaw-moment "
                 "change is split between them"
             )
-        out.append({"motors": [i + 1, j + 1], "change": c, "std": std, "significant": bool(sig), "verdict": verdict})
+        out.append(
+            {
+                "motors": [i + 1, j + 1],
+                "change": c,
+                "std": std,
+                "significant": bool(sig),
+                "verdict": verdict,
+                "common_equivalent": 0.5 * c,
+                "shift_equivalent": -0.5 * c * h,
+            }
+        )
     return out
 
 
