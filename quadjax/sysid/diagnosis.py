@@ -116,10 +116,11 @@ def _least_pair(pairs: list, com: dict) -> list[str]:
     common, shift = q["common_equivalent"], q["shift_equivalent"]
     return [
         f"  the smallest, M{a}+M{b}, is also what M{a} and M{b} unchanged would read if every rotor gave "
-        f"about {100 * abs(common):.1f} % {'less' if common < 0 else 'more'} thrust per command² in this flight than in "
-        f"the references (the vehicle's mass, its battery, the motors' temperature) or the centre of mass sat about {1000 * abs(shift):.1f} mm "
-        f"{'towards' if shift > 0 else 'away from'} M{a} and M{b}: hover cannot tell these apart (references flown "
-        f"with this flight's battery and mounting, or a log with the pitch angle or the gyro, can)"
+        f"about {100 * abs(common):.1f} % {'less' if common < 0 else 'more'} thrust per command² in this flight "
+        "than in the references (the vehicle's mass, its battery, the motors' temperature) or the centre of mass "
+        f"sat about {1000 * abs(shift):.1f} mm {'towards' if shift > 0 else 'away from'} M{a} and M{b}: hover cannot "
+        "tell these apart (references flown with this flight's battery and mounting, or a log with the pitch angle "
+        "or the gyro, can)"
     ]
 
 
