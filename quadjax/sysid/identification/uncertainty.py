@@ -181,7 +181,10 @@ def motor_scale_report(
         name = f"{MOTOR_SCALE}_{k + 1}"
         sd, sdr = float(np.sqrt(max(var[k], 0.0))), float(np.sqrt(max(var_r[k], 0.0)))
         out[name] = {"value": float(s[k]), "std": sd, "std_robust": sdr, "unit": "1", "start": 1.0}
-        how = "; to determine it, fly changes of collective thrust as well as roll and pitch manoeuvres"
+        how = (
+            "; to determine it, fly roll, pitch and yaw manoeuvres (each rotor's scale multiplies its own command "
+            "changes; climbs and descents change every command alike)"
+        )
         if ran_off:
             identifiability[name] = ran_off + how
         elif max(sd, sdr) > 0.2 * poor_std:
@@ -221,8 +224,10 @@ def what_to_fly(name: str) -> str:
         return "fly fast command changes (rate or thrust steps) logged at 500 Hz or more"
     if name in COM:
         return (
-            "fly changes of collective thrust (climbs and descents) as well as roll and pitch manoeuvres: in "
-            "hover a centre-of-mass offset and per-motor thrust differences look alike"
+            "fly roll and pitch manoeuvres (attitude doublets): in hover, and in climbs and descents, which change "
+            "every rotor's command alike, a centre-of-mass offset and per-motor thrust differences look alike; a "
+            "rotor's scale multiplies its own command changes, an offset does not"
+            f"; or let `quadjax design --for {name}` compute a position trajectory that does"
         )
     if name.startswith(("drag_", "velocity_moment")):
         return "fly fast translations (1-2 m/s) in each direction with motion capture"
