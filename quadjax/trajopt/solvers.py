@@ -489,10 +489,10 @@ def solve(
     it over a batch of problems, or call it inside your own ``jit``."""
     if solver not in SOLVERS:
         raise ValueError(f"solver = {solver!r}, expected one of {SOLVERS}")
-    traced = {k: v for k, v in options.items() if _has_arrays(v)}
-    fixed = []
+    fixed, traced = [], {}
     for k, v in sorted(options.items()):
-        if k in traced:
+        if _has_arrays(v):
+            traced[k] = v
             continue
         v = tuple(v) if isinstance(v, list) else v
         try:

@@ -226,8 +226,7 @@ def what_to_fly(name: str) -> str:
         return (
             "fly roll and pitch manoeuvres (attitude doublets): in hover, and in climbs and descents, which change "
             "every rotor's command alike, a centre-of-mass offset and per-motor thrust differences look alike; a "
-            "rotor's scale multiplies its own command changes, an offset does not"
-            f"; or let `quadjax design --for {name}` compute a position trajectory that does"
+            "rotor's scale multiplies its own command changes, an offset does not" + design
         )
     if name.startswith(("drag_", "velocity_moment")):
         return "fly fast translations (1-2 m/s) in each direction with motion capture"
