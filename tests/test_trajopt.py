@@ -13,10 +13,11 @@ from quadjax import control as K
 from quadjax import trajopt as T
 
 MODEL = qj.Model()
-# The solvers' own tests (iLQR against shooting, multiple shooting, batching) fly the midpoint integrator: what
-# they check does not depend on the integrator, and their programs compile about 2.7 times faster than with RK4
-# (shooting 4.2 against 11.5 s on 2 cores). The flip, the landing, the tracking and the examples fly the default.
-SOLVER_MODEL = qj.Model(integrator="midpoint")
+# The solvers' own tests (iLQR against shooting, multiple shooting, batching) fly Euler's method: what they check
+# does not depend on the integrator, and their programs compile faster than with RK4 or the midpoint rule
+# (shooting's loop 2.3, 4.2 and 11.5 s on 2 cores; the three tests alone from a cold cache 40 s, 48 s with the
+# midpoint rule). The flip, the landing, the tracking and the examples fly the default, RK4.
+SOLVER_MODEL = qj.Model(integrator="euler")
 PARAMS = qj.preset("crazyflie21", dtype=jnp.float64)
 
 
