@@ -36,10 +36,16 @@ demo-fleet: $(STAMP)
 	$(VENV)/bin/quadjax simulate --preset crazyflie21 --num 1024 --duration 4 --controller-setpoint 0,0,1 \
 		--plot out/demo.png --out out/demo.npz
 
-# The whole suite in the default environment (the brax tests skip there), then the
+# The whole suite in the default environment (the brax tests skip there), and beside it the
 # brax tests (each env step checked against quadjax.rollout there) and the sharded paths in the
-# rl environment; simulate's own tests run once, in the default environment.
-test: lint test-core test-rl
+# rl environment; simulate's own tests run once, in the default environment. After the default
+# environment's install (pip writes quadjax.egg-info here, so the two installs do not overlap), the
+# rl environment's install and suite run beside the lint and the core suite (make -j2): where one
+# leaves a core idle (pip, a suite's last file) the other uses it. Each target's output is printed
+# whole when it ends.
+test:
+	$(MAKE) --no-print-directory venv
+	$(MAKE) --no-print-directory -j2 --output-sync=target lint test-core test-rl
 
 # ruff (configured in pyproject.toml): the code is formatted and passes the linter.
 lint: $(STAMP)
