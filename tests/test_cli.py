@@ -113,15 +113,17 @@ def test_optimize_writes_json_and_plot(tmp_path, capsys):
     assert len(sol["commands"]) == 30 and len(sol["states"]) == 31
     assert sol["violations"]["command_above_max"] == 0.0
     assert (tmp_path / "sol.png").stat().st_size > 10_000
-    # The same numbers as the library's solver for the same problem and iterations (one call, no restarts).
+    # The same numbers as the library's iLQR for the same problem and iterations (no restarts), in the command
+    # line's chunks (tests/test_trajopt.py checks that they equal one ilqr call): no program compiled again.
     import jax.numpy as jnp
+    from _trajopt import ilqr_in_chunks
 
     import quadjax as qj
     from quadjax import trajopt as T
 
     model, params = qj.Model(), qj.preset("crazyflie21", dtype=jnp.float64)
     prob, us = T.task("goto", model, params, goal=(0.2, 0.0, 1.0), duration=0.6)
-    lib = T.solve(model, params, prob, us, "ilqr", 50)
+    lib = ilqr_in_chunks(model, params, prob, us, 50, 10)
     assert sol["cost"] == pytest.approx(float(lib.cost), rel=1e-9)
     assert sol["iterations"] == 50 and len(sol["cost_history"]) == 51  # the start, then every iteration
     # A goal 100 m away in 0.6 s (the same compiled solver): the best it finds misses; exit 1 and a sentence.

@@ -50,7 +50,9 @@ def test_sysid_demo_end_to_end(tmp_path, capsys):
 
 
 def test_trajectories_example(tmp_path):
-    out = load("trajectories").main(["--out", str(tmp_path), "--iterations", "60"])
+    # At the example's default 100 iterations its flip is the program tests/test_trajopt.py's flip compiles (the
+    # same function of the same problem): whichever runs second loads it from the tests' compilation cache.
+    out = load("trajectories").main(["--out", str(tmp_path)])
     assert out["flip"]["error_m"] < 0.05 and out["flip"]["attitude_deg"] < 5.0
     assert abs(out["flip"]["turned_deg"] - 360.0) < 15.0
     assert out["waypoints"]["error_m"] < 0.05

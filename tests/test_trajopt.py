@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _trajopt import ilqr_in_chunks
 
 import quadjax as qj
 from quadjax import control
@@ -95,6 +96,14 @@ def test_batched_solutions_equal_individual_ones():
         np.testing.assert_allclose(together.commands[i], alone.commands, rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(together.cost[i], alone.cost, rtol=1e-9)
     assert T.solvers._solve_compiled._cache_size() - compiled == 1
+    # ilqr_start, ilqr_continue in chunks and ilqr_result (as quadjax optimize runs them) give the same solution.
+    chunked = ilqr_in_chunks(SOLVER_MODEL, PARAMS, *probs[2], 15, 5)
+    np.testing.assert_allclose(chunked.commands, alone.commands, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(chunked.states, alone.states, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(chunked.cost_history, alone.cost_history, rtol=1e-9)
+    assert float(chunked.cost) == pytest.approx(float(alone.cost), rel=1e-12) and bool(chunked.converged) == bool(
+        alone.converged
+    )
     with pytest.raises(
         ValueError, match=r"shooting: option optimizer = \{'lr': 0.1\} is neither an array nor hashable"
     ):
@@ -209,7 +218,9 @@ def test_landing_touches_down_softly_and_ends_at_rest_with_the_motors_idle(tmp_p
 
     model, params = qj.Model(ground=T.LAND_GROUND), qj.preset("crazyflie21", dtype=jnp.float64)
     prob, us = T.task("land", model, params)
-    sol = T.solve(model, params, prob, us, "ilqr", 100)
+    # iLQR's 100 iterations in the command line's chunks of 10 (test_batched_solutions_equal_individual_ones: the
+    # same solution as one call), so that the command line below compiles nothing.
+    sol = ilqr_in_chunks(model, params, prob, us, 100, 10)
     xs = np.asarray(sol.states)
     td = T.touchdown(prob, sol)
     assert td is not None and td["sink_rate_m_s"] <= 0.5 + 1e-3 and td["over_limit_m_s"] <= 1e-3
