@@ -376,7 +376,7 @@ def _predictions(sets, model: Model, cmds, start: dict, lead_start: Optional[dic
 #: Windows per call of evaluate's compiled simulation. Every flight runs through one program per set structure,
 #: whatever its length (a flight with fewer windows, through one for the power of two above their number): the
 #: windows go in pieces of this many, the last piece filled with copies of the flight's last window, dropped after.
-PIECE = 256
+PIECE = 64
 
 
 def _simulate_pieces(model: Model, params: Params, commands, start: dict, dt: float, pre: int, delay, bias) -> dict:
