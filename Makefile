@@ -11,7 +11,7 @@ RLVENV ?= .venv-rl
 RLPY := $(RLVENV)/bin/python
 RLSTAMP := $(RLVENV)/.installed-rl
 
-.PHONY: demo demo-fleet lint test test-core test-rl train-hover bench bench-rl venv venv-rl docs docs-serve clean
+.PHONY: demo demo-fleet lint test test-core test-suite test-xla test-rl train-hover bench bench-rl venv venv-rl docs docs-serve clean
 
 venv: $(STAMP)
 
@@ -39,21 +39,27 @@ demo-fleet: $(STAMP)
 # The whole suite in the default environment (the brax tests skip there), and beside it the
 # brax tests (each env step checked against quadjax.rollout there) and the sharded paths in the
 # rl environment; simulate's own tests run once, in the default environment. After the default
-# environment's install (pip writes quadjax.egg-info here, so the two installs do not overlap), the
-# rl environment's install and suite run beside the lint and the core suite (make -j2): where one
-# leaves a core idle (pip, a suite's last file) the other uses it. Each target's output is printed
-# whole when it ends.
+# environment's install (pip writes quadjax.egg-info here, so the two installs do not overlap), two
+# jobs share the cores (make -j2): the core suite in one, the lint, tests/test_xla_cpu.py, the rl
+# environment's install and its tests one after the other in the other; where one leaves a core idle
+# (pip, a suite's last file) the other uses it. Each target's output is printed whole when it ends.
 test:
 	$(MAKE) --no-print-directory venv
-	$(MAKE) --no-print-directory -j2 --output-sync=target lint test-core test-rl
+	$(MAKE) --no-print-directory -j2 --output-sync=target lint test-suite test-xla test-rl
 
 # ruff (configured in pyproject.toml): the code is formatted and passes the linter.
 lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/ruff check .
 
-test-core: $(STAMP)
+# The default environment's tests: the suite, then tests/test_xla_cpu.py in a process of its own under XLA's
+# default emitters (the suite compiles with the classic ones, tests/conftest.py).
+test-core: test-suite test-xla
+
+test-suite: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 tests
+
+test-xla: $(STAMP)
 	QUADJAX_TEST_XLA_DEFAULTS=1 $(PY) -m pytest -q -n 2 --dist load tests/test_xla_cpu.py
 
 test-rl: $(RLSTAMP)
