@@ -74,27 +74,6 @@ def test_true_parameters_rank_first_and_beat_persistence(flight):
     assert "gyro over the first h s" in text and "h = 0.1 " in text, text
 
 
-def test_windows_in_pieces_equal_one_batch_and_flights_share_a_program(flight, monkeypatch):
-    """evaluate simulates the windows in pieces of PIECE (the last one filled with copies of the last window, a
-    flight with fewer windows in one piece of the power of two above): in pieces of 8 the same numbers as in one
-    piece of 32 (1e-12), with the disturbance observer too; a shorter flight (21 windows) reuses the program."""
-    sets = [E.ParamSet("truth", TRUE), E.ParamSet("nominal", NOMINAL)]
-    whole = [E.evaluate(flight, sets, horizon=0.2, observer=lead) for lead in (0.0, 0.05)]
-    compiled = E._simulate._cache_size()
-    shorter = E.evaluate(flight, sets, horizon=0.2, time_ranges=[(0.0, 4.7)])
-    assert shorter.sets["truth"]["windows"] == 21 and E._simulate._cache_size() == compiled
-    monkeypatch.setattr(E, "PIECE", 8)
-    for rep, lead in zip(whole, (0.0, 0.05)):
-        pieces = E.evaluate(flight, sets, horizon=0.2, observer=lead)
-        assert pieces.sets["truth"]["windows"] == 27
-        for label, row in rep.sets.items():
-            for k, v in row.items():
-                if isinstance(v, float):
-                    assert pieces.sets[label][k] == pytest.approx(v, rel=1e-12, abs=1e-15), (lead, label, k)
-            for k, c in rep.curve[label].items():
-                np.testing.assert_allclose(pieces.curve[label][k], c, rtol=1e-12, atol=1e-15)
-
-
 def test_persistence_is_exact_for_constant_rates():
     """Constant body rates, no attitude logged: the gyro-integrated reference equals the held rates exactly."""
     n = 400

@@ -366,35 +366,12 @@ def _predictions(sets, model: Model, cmds, start: dict, lead_start: Optional[dic
         delay = jnp.asarray(s.delay or 0.0, dtype) if any_delay else None
         bias = None
         if lead:  # the constant torque that would have closed the body-rate gap over the lead
-            before = _simulate_pieces(m, s.params, cmds[:, : pre + lead], lead_start, dt, pre, delay, None)
-            gap = start["omega"] - jnp.asarray(before["gyro"][:, -1], dtype)
+            before = _simulate(m, s.params, cmds[:, : pre + lead], lead_start, dt, pre, delay, None)
+            gap = start["omega"] - before["gyro"][:, -1]
             bias = s.params.inertia[None, :] * gap / (lead * dt)
-        predictions[s.label] = _simulate_pieces(m, s.params, cmds[:, lead:], start, dt, pre, delay, bias)
+        out = _simulate(m, s.params, cmds[:, lead:], start, dt, pre, delay, bias)
+        predictions[s.label] = {k: np.asarray(v, float) for k, v in out.items()}
     return predictions
-
-
-#: Windows per call of evaluate's compiled simulation. Every flight runs through one program per set structure,
-#: whatever its length (a flight with fewer windows, through one for the power of two above their number): the
-#: windows go in pieces of this many, the last piece filled with copies of the flight's last window, dropped after.
-PIECE = 64
-
-
-def _simulate_pieces(model: Model, params: Params, commands, start: dict, dt: float, pre: int, delay, bias) -> dict:
-    """:func:`_simulate` of every window, in pieces of :data:`PIECE` windows: numpy arrays by signal."""
-    num = commands.shape[0]
-    size = min(PIECE, 1 << max(num - 1, 0).bit_length())
-    fill = -num % size
-    pad = lambda x: x if x is None or not fill else jnp.concatenate([x, jnp.repeat(x[-1:], fill, axis=0)])
-    commands, start, bias = pad(commands), {k: pad(v) for k, v in start.items()}, pad(bias)
-    pieces = []
-    for i in range(0, num + fill, size):
-        part = slice(i, i + size)
-        piece_bias = None if bias is None else bias[part]
-        out = _simulate(
-            model, params, commands[part], {k: v[part] for k, v in start.items()}, dt, pre, delay, piece_bias
-        )
-        pieces.append({k: np.asarray(v, float) for k, v in out.items()})
-    return {k: np.concatenate([p[k] for p in pieces])[:num] for k in pieces[0]}
 
 
 def _scores(predictions: dict, meas: dict, q_ref, sets, num: int, steps: int, dt: float) -> tuple[dict, dict]:
