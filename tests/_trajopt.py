@@ -15,8 +15,8 @@ def _jitted():
 
 def ilqr_in_chunks(model, params, prob, us, iterations: int, chunk: int):
     """``trajopt.ilqr(..., iterations)``'s solution from ``ilqr_start``, ``ilqr_continue`` ``chunk`` iterations at a
-    time and ``ilqr_result``: the programs ``quadjax optimize`` compiles (jitted the same way), so a command-line
-    run of the same problem after it loads them from the tests' compilation cache instead of compiling them."""
+    time and ``ilqr_result``: the programs ``quadjax optimize`` compiles (jitted the same way), so that of a
+    command-line run and this on the same problem, the second loads them from the tests' compilation cache."""
     start, more = _jitted()
     state, costs = start(model, params, prob, us), []
     for _ in range(iterations // chunk):

@@ -114,7 +114,8 @@ def test_optimize_writes_json_and_plot(tmp_path, capsys):
     assert sol["violations"]["command_above_max"] == 0.0
     assert (tmp_path / "sol.png").stat().st_size > 10_000
     # The same numbers as the library's iLQR for the same problem and iterations (no restarts), in the command
-    # line's chunks (tests/test_trajopt.py checks that they equal one ilqr call): no program compiled again.
+    # line's chunks (tests/test_trajopt.py checks that they equal one ilqr call): its programs, loaded from the tests'
+    # compilation cache.
     import jax.numpy as jnp
     from _trajopt import ilqr_in_chunks
 

@@ -219,7 +219,7 @@ def test_landing_touches_down_softly_and_ends_at_rest_with_the_motors_idle(tmp_p
     model, params = qj.Model(ground=T.LAND_GROUND), qj.preset("crazyflie21", dtype=jnp.float64)
     prob, us = T.task("land", model, params)
     # iLQR's 100 iterations in the command line's chunks of 10 (test_batched_solutions_equal_individual_ones: the
-    # same solution as one call), so that the command line below compiles nothing.
+    # same solution as one call): the command line below loads these programs from the tests' compilation cache.
     sol = ilqr_in_chunks(model, params, prob, us, 100, 10)
     xs = np.asarray(sol.states)
     td = T.touchdown(prob, sol)
