@@ -226,19 +226,28 @@ def _attitude(t: np.ndarray, n: int, w: np.ndarray, f0: np.ndarray) -> np.ndarra
     roll, pitch = math.atan2(f0[1], f0[2]), math.atan2(-f0[0], math.hypot(f0[1], f0[2]))
     q = np.empty((t.size, 4))
     q[:n] = np.asarray(rot.euler_to_quat(np.array([roll, pitch, 0.0])), float)
+    # Python floats step by step (numpy's per-call overhead on 3-vectors is most of the time otherwise).
+    ts, ws = t.tolist(), w.tolist()
+    qw, qx, qy, qz = q[n - 1].tolist()
+    out = []
     for k in range(n, t.size):  # exact rotation per step at the trapezoidal rate
-        h = 0.25 * (t[k] - t[k - 1]) * (w[k - 1] + w[k])
-        a = math.sqrt(h @ h)
+        quarter = 0.25 * (ts[k] - ts[k - 1])
+        (w0, w1, w2), (v0, v1, v2) = ws[k - 1], ws[k]
+        h0, h1, h2 = quarter * (w0 + v0), quarter * (w1 + v1), quarter * (w2 + v2)
+        a = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
         s = math.sin(a) / a if a > 1e-12 else 1.0
-        dw, dx, dy, dz = math.cos(a), s * h[0], s * h[1], s * h[2]
-        qw, qx, qy, qz = q[k - 1]
+        dw, dx, dy, dz = math.cos(a), s * h0, s * h1, s * h2
         qk = (
             qw * dw - qx * dx - qy * dy - qz * dz,
             qw * dx + qx * dw + qy * dz - qz * dy,
             qw * dy - qx * dz + qy * dw + qz * dx,
             qw * dz + qx * dy - qy * dx + qz * dw,
         )
-        q[k] = np.asarray(qk) / math.sqrt(sum(c * c for c in qk))
+        norm = math.sqrt(sum(c * c for c in qk))
+        qw, qx, qy, qz = qk[0] / norm, qk[1] / norm, qk[2] / norm, qk[3] / norm
+        out.append((qw, qx, qy, qz))
+    if out:
+        q[n:] = out
     return q
 
 
@@ -247,10 +256,17 @@ def _leaky_velocity(t: np.ndarray, n: int, q: np.ndarray, acc: np.ndarray, g: fl
     a_world = np.array(rot.quat_rotate(q, acc), float)
     a_world[:, 2] -= g
     v = np.zeros((t.size, 3))
-    for k in range(n, t.size):
-        d = t[k] - t[k - 1]
-        e = math.exp(-d / leak)
-        v[k] = e * v[k - 1] + leak * (1.0 - e) * 0.5 * (a_world[k - 1] + a_world[k])
+    ts, aw = t.tolist(), a_world.tolist()
+    v0 = v1 = v2 = 0.0
+    out = []
+    for k in range(n, t.size):  # Python floats step by step, as in _attitude
+        e = math.exp(-(ts[k] - ts[k - 1]) / leak)
+        gain = leak * (1.0 - e) * 0.5
+        (p0, p1, p2), (a0, a1, a2) = aw[k - 1], aw[k]
+        v0, v1, v2 = e * v0 + gain * (p0 + a0), e * v1 + gain * (p1 + a1), e * v2 + gain * (p2 + a2)
+        out.append((v0, v1, v2))
+    if out:
+        v[n:] = out
     return v
 
 
@@ -258,16 +274,24 @@ def _drag_aided_velocity(t, n, q, w, acc, g, k, b, tau, leak) -> np.ndarray:
     """World-frame velocity of :func:`dead_reckoning` with ``drag``: the body velocity integrated, its x/y pulled
     toward the accelerometer's drag reading ``-(f_xy - b) / k`` with time constant ``tau``, its z leaky."""
     up_b = np.array(rot.quat_rotate(rot.quat_conj(q), np.broadcast_to([0.0, 0.0, 1.0], (t.size, 3))), float)
-    reading = -(acc[:, :2] - b) / k
+    reading = (-(acc[:, :2] - b) / k).tolist()
+    base = (acc - g * up_b).tolist()  # the body-frame acceleration but the ω × v_b term
+    ts, ws = t.tolist(), w.tolist()
     vb = np.zeros((t.size, 3))
-    for i in range(n, t.size):
-        d = t[i] - t[i - 1]
-        u = vb[i - 1]
-        a = acc[i] - g * up_b[i] - np.cross(w[i], u)  # body-frame acceleration of the body velocity
-        nxt = u + d * a
-        nxt[:2] += (1.0 - math.exp(-d / tau)) * (reading[i] - nxt[:2])
-        nxt[2] *= math.exp(-d / leak)
-        vb[i] = nxt
+    u0 = u1 = u2 = 0.0
+    out = []
+    for i in range(n, t.size):  # Python floats step by step (numpy's per-call overhead is most of the time)
+        d = ts[i] - ts[i - 1]
+        (w0, w1, w2), (f0, f1, f2), (r0, r1) = ws[i], base[i], reading[i]
+        # u + d (f - g Rᵀz - ω × u), then x/y pulled toward the drag reading and z leaky
+        n0 = u0 + d * (f0 - (w1 * u2 - w2 * u1))
+        n1 = u1 + d * (f1 - (w2 * u0 - w0 * u2))
+        n2 = u2 + d * (f2 - (w0 * u1 - w1 * u0))
+        pull = 1.0 - math.exp(-d / tau)
+        u0, u1, u2 = n0 + pull * (r0 - n0), n1 + pull * (r1 - n1), n2 * math.exp(-d / leak)
+        out.append((u0, u1, u2))
+    if out:
+        vb[n:] = out
     return np.array(rot.quat_rotate(q, vb), float)
 
 
