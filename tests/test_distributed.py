@@ -19,7 +19,10 @@ def _free_port() -> int:
 
 
 def _simulate(extra, out, **popen):
+    # 0.4 s is too short for the spread fleet to settle within simulate's default 5 cm: the test asks each run
+    # to pass at 1 m (exit 0) and compares the trajectories themselves.
     argv = [sys.executable, "-m", "quadjax.cli", "simulate", "--num", "8", "--duration", "0.4", "--x64"]
+    argv += ["--tolerance", "1.0"]
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one CPU device per process
     return subprocess.Popen(
         argv + extra + ["--out", str(out)],
@@ -50,6 +53,7 @@ def test_two_processes_fly_the_fleet_of_one(tmp_path):
                 q.kill()
             pytest.fail("a simulate process did not finish in 240 s")
         outs.append(out)
+        assert p.returncode == 0, out
     assert "8 vehicles over 2 processes" in outs[0], outs[0]
     assert "process 0 of 2: vehicles 0..3" in outs[0] and "process 1 of 2: vehicles 4..7" in outs[1], outs
     one = np.load(tmp_path / "one.npz")
