@@ -44,11 +44,14 @@ def _flight(
     f_sp, a_sp, p_sp = rng.uniform(0.2, 2.0, (2, 6)), rng.uniform(1.0, 3.0, (2, 6)), rng.uniform(0, 6.3, (2, 6))
     f_d, p_d = rng.uniform(0.3, 3.0, (2, tones)), rng.uniform(0, 6.3, (2, tones))
 
+    w_sp, w_d = 2 * np.pi * f_sp, 2 * np.pi * f_d  # rad/s (the right-hand sides' arithmetic, in their order)
+    d_scale = disturbance * np.sqrt(2 / tones)
+
     def setpoint(t):  # rad
-        return np.radians(np.sum(a_sp * np.sin(2 * np.pi * f_sp * t + p_sp), axis=-1))
+        return np.radians((a_sp * np.sin(w_sp * t + p_sp)).sum(axis=-1))
 
     def dist(t):
-        return disturbance * np.sqrt(2 / tones) * np.sum(np.sin(2 * np.pi * f_d * t + p_d), axis=-1)
+        return d_scale * np.sin(w_d * t + p_d).sum(axis=-1)
 
     def torque(t, x):
         w, att, i_att = x[0:2], x[2:4], x[4:6]
