@@ -10,6 +10,10 @@ STAMP := $(VENV)/.installed-dev
 RLVENV ?= .venv-rl
 RLPY := $(RLVENV)/bin/python
 RLSTAMP := $(RLVENV)/.installed-rl
+# The default suite's pytest workers: one per CPU this process may use, at least 2 and at most 8, and no more
+# than one per 3 GiB of memory (a worker holds its own JAX runtime and compiled programs: 2.5 GB at its peak).
+# 2 on a 2-core machine; `make test WORKERS=4` chooses.
+WORKERS ?= $(shell $(PYTHON) -c "import os; c = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else (os.cpu_count() or 2); m = os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30; print(max(2, min(8, c, int(m // 3))))" 2>/dev/null || echo 2)
 
 .PHONY: demo demo-fleet lint test test-core test-suite test-xla test-rl train-hover bench bench-rl venv venv-rl docs docs-serve clean
 
@@ -57,7 +61,7 @@ lint: $(STAMP)
 test-core: test-suite test-xla
 
 test-suite: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 tests
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile --durations=15 tests
 
 test-xla: $(STAMP)
 	QUADJAX_TEST_XLA_DEFAULTS=1 $(PY) -m pytest -q -n 2 --dist load tests/test_xla_cpu.py
