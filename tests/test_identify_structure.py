@@ -83,9 +83,17 @@ def test_torque_bias_is_fitted_per_flight():
     for name in ("C_F", "Ixx", "Iyy", "tau"):
         assert abs(rel_err(fitted, name)) < 0.02, name
     assert any("per flight" in n for n in report.identifiability["notes"])
-    # One bias for both flights (the old behaviour) cannot fit either: the shared value lies between them.
+    # One bias for both flights (the old behaviour) cannot fit either: the shared value lies between them. (Fitted
+    # with the per-flight fit's width of the parameter vector, 12: its compiled program, not one of its own.)
     _, shared = I.identify(
-        flights, NOMINAL, fit, model=MID, fix={"Izz": float(TRUE.inertia[2])}, per_log_nuisance=False, progress=False
+        flights,
+        NOMINAL,
+        fit,
+        model=MID,
+        fix={"Izz": float(TRUE.inertia[2])},
+        per_log_nuisance=False,
+        progress=False,
+        width=12,
     )
     assert "torque_bias_x[1]" not in shared.params
     assert min(biases[0][1], biases[1][1]) < shared.params["torque_bias_y"]["value"] < max(biases[0][1], biases[1][1])
